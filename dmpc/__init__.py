@@ -1,0 +1,1 @@
+"""dmpc: distributed MPC for multi-zone buildings over Zenoh."""

@@ -1,0 +1,1 @@
+"""dmpc.messages"""

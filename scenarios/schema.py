@@ -1,0 +1,357 @@
+"""The scenario format: one pydantic model, loaded from TOML, validated as a whole.
+
+Every physical quantity is SI unless its field name says otherwise (``_deg``, ``_lux``, ``_h``);
+the unit is in the field description, which also lands in the exported JSON schema.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+SCENARIO_DIR = Path(__file__).resolve().parent
+"""Where the packaged scenarios (``six_rooms.toml`` ...) live."""
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; ``problems`` holds one line per problem, each naming its field."""
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: " + "; ".join(problems) if len(problems) == 1 else
+                         f"{source}: {len(problems)} problems\n  " + "\n  ".join(problems))
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=False, validate_assignment=True)
+
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+class Construction(_Strict):
+    """A wall or slab lumped into ``nodes`` equal capacities joined by equal conductances."""
+
+    u_value_W_m2K: PositiveFloat = Field(description="Surface-to-surface thermal transmittance, W/(m2 K)")
+    heat_capacity_J_m2K: PositiveFloat = Field(description="Areal heat capacity of the whole construction, J/(m2 K)")
+    nodes: int = Field(ge=2, le=6, description="Number of lumped capacities (more than one)")
+
+
+def _default_constructions() -> dict[str, Construction]:
+    return {
+        # insulated masonry facade: U ~ 0.35 W/m2K surface to surface
+        "external_wall": Construction(u_value_W_m2K=0.35, heat_capacity_J_m2K=250e3, nodes=3),
+        # 12 cm masonry partition
+        "inner_wall": Construction(u_value_W_m2K=2.5, heat_capacity_J_m2K=150e3, nodes=2),
+        # 25 cm concrete slab with screed; its middle node is the CCA core
+        "slab": Construction(u_value_W_m2K=4.0, heat_capacity_J_m2K=500e3, nodes=3),
+    }
+
+
+class Window(_Strict):
+    area_m2: float = Field(ge=0, description="Glazed area, m2")
+    u_value_W_m2K: PositiveFloat = Field(default=1.3, description="Glazing transmittance, W/(m2 K)")
+    heat_capacity_J_m2K: PositiveFloat = Field(default=20e3, description="Areal heat capacity of the panes, J/(m2 K)")
+    solar_transmittance: float = Field(default=0.6, ge=0, le=1, description="g-value of the glazing, -")
+    visible_transmittance: float = Field(default=0.7, ge=0, le=1, description="Visible light transmittance, -")
+
+
+class Convector(_Strict):
+    supply_temperature_K: PositiveFloat = Field(default=323.15, description="Supply water temperature, K")
+    mass_flow_max_kg_s: PositiveFloat = Field(default=0.1, description="Upper bound of the water mass flow, kg/s")
+    ua_W_K: PositiveFloat = Field(default=40.0, description="Heat exchanger UA between water and room air, W/K")
+
+
+class Room(_Strict):
+    id: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$", description="Room (zone) identifier, used in bus keys")
+    floor_area_m2: PositiveFloat = Field(description="Floor area, m2")
+    height_m: PositiveFloat = Field(default=3.0, description="Clear room height, m")
+    facade_azimuth_deg: float = Field(ge=0, lt=360, description="Facade orientation, degrees from north, clockwise (90 east, 180 south, 270 west)")
+    external_wall_area_m2: float = Field(ge=0, description="Opaque external wall area (window excluded), m2")
+    external_wall_construction: str = Field(default="external_wall", description="Name of a construction")
+    window: Window
+    slab_construction: str = Field(default="slab", description="Name of the floor/ceiling slab construction")
+    occupants: int = Field(ge=0, description="People present during office hours")
+    occupant_heat_W: float = Field(default=80.0, ge=0, description="Sensible heat per person, W")
+    illuminance_setpoint_lux: float = Field(default=500.0, ge=0, description="Illuminance required when occupied, lux")
+    air_capacity_factor: float = Field(default=5.0, ge=1, description="Multiplier on the air heat capacity for furniture, -")
+    infiltration_ach: float = Field(default=0.3, ge=0, description="Outdoor air change rate, 1/h")
+    convector: Convector = Field(default_factory=Convector)
+    initial_temperature_K: float = Field(default=293.5, gt=250, lt=330, description="Initial temperature of every node of the room, K")
+
+
+class Door(_Strict):
+    width_m: PositiveFloat = Field(default=0.9, description="Door width, m")
+    height_m: PositiveFloat = Field(default=2.1, description="Door height, m")
+    discharge_coefficient: float = Field(default=0.65, gt=0, le=1, description="Discharge coefficient Cd, -")
+    open: Literal["occupied", "always", "never"] = Field(default="occupied", description="When the door stands open")
+
+    @property
+    def area_m2(self) -> float:
+        return self.width_m * self.height_m
+
+
+class Coupling(_Strict):
+    rooms: tuple[str, str] = Field(description="The two rooms that share this inner wall")
+    wall_area_m2: PositiveFloat = Field(description="Inner wall area between the rooms, door excluded, m2")
+    wall_construction: str = Field(default="inner_wall", description="Name of a construction")
+    door: Door | None = Field(default=None, description="An inner door in this wall, if any")
+
+
+class CcaCircuit(_Strict):
+    id: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$", description="Circuit identifier")
+    rooms: list[str] = Field(min_length=1, description="Rooms whose slab this circuit activates")
+    supply_temperature_K: PositiveFloat = Field(default=303.15, description="Supply water temperature, K")
+    mass_flow_max_kg_s: PositiveFloat = Field(default=0.1, description="Upper bound of the shared supply mass flow (per room section), kg/s")
+    ua_W_m2K: PositiveFloat = Field(default=20.0, description="Water-to-core heat transfer per m2 of floor, W/(m2 K)")
+
+
+class Weather(_Strict):
+    format: Literal["tmy3", "epw"] = Field(description="File format: TMY3 CSV or EnergyPlus EPW")
+    file: str = Field(description="File path; relative paths are searched beside the scenario, in $DMPC_WEATHER_DIR, then in pvlib's package data")
+
+
+class Comfort(_Strict):
+    occupied_lower_K: float = Field(default=293.0, description="Lower comfort bound when occupied, K")
+    occupied_upper_K: float = Field(default=295.5, description="Upper comfort bound when occupied, K")
+    unoccupied_lower_K: float = Field(default=292.0, description="Lower comfort bound when unoccupied, K")
+    unoccupied_upper_K: float = Field(default=296.5, description="Upper comfort bound when unoccupied, K")
+
+
+class Schedule(_Strict):
+    office_hours: list[tuple[float, float]] = Field(default=[(8.0, 12.0), (13.0, 18.0)], description="Occupied periods of a working day, hours [start, end)")
+    working_days: list[int] = Field(default=[0, 1, 2, 3, 4], description="Working weekdays, 0 = Monday")
+
+
+class Blinds(_Strict):
+    position_max: float = Field(default=1.0, ge=0, le=1, description="Upper bound of the shading position (0 open, 1 closed), -")
+    slat_angle_max_deg: float = Field(default=90.0, ge=0, le=90, description="Upper bound of the slat angle (0 open, 90 closed), deg")
+
+
+class Costs(_Strict):
+    convector_weight: float = Field(default=1.0, ge=0, description="Weight on convector heat, per kWh")
+    cca_weight: float = Field(default=1.0, ge=0, description="Weight on CCA heat, per kWh")
+    light_weight: float = Field(default=1.0, ge=0, description="Weight on artificial light electricity, per kWh")
+    light_power_W_m2_lux: float = Field(default=0.02, ge=0, description="Lighting power per lux and m2 of floor, W/(m2 lux)")
+    discomfort_weight: float = Field(default=20.0, ge=0, description="theta: weight on squared comfort slack per interval, per K2")
+
+
+class Admm(_Strict):
+    rho: PositiveFloat = Field(default=100.0, description="Penalty parameter, per (kg/s)2 per interval")
+    primal_threshold: PositiveFloat = Field(default=0.01, description="Eq. 12 threshold, kg/s")
+    dual_threshold: PositiveFloat = Field(default=0.2, description="Eq. 13 threshold, kg/s")
+    nash_threshold: PositiveFloat = Field(default=0.2, description="Eq. 1 threshold, K")
+    max_iterations: int = Field(default=7, ge=1, description="K: at most this many iterations per MPC step")
+
+
+class Solver(_Strict):
+    tol: PositiveFloat = Field(default=1e-6, description="IPOPT tol")
+    max_iter: int = Field(default=500, ge=1, description="IPOPT max_iter")
+    warm_start: bool = Field(default=True, description="Warm-start IPOPT from the previous primal-dual solution")
+
+
+class Scenario(_Strict):
+    name: str = Field(min_length=1, description="Scenario name")
+    description: str = Field(default="", description="Free text")
+    start: _dt.datetime = Field(description="Local start time of the run (the weather file's year is ignored)")
+    duration_days: PositiveFloat = Field(default=5.0, description="Simulated time, days")
+    sampling_s: PositiveFloat = Field(default=900.0, description="MPC sampling period, s")
+    horizon_steps: int = Field(default=96, ge=2, description="Prediction horizon, sampling intervals")
+    collocation_points: int = Field(default=2, ge=1, le=4, description="Radau collocation points per interval")
+    weather: Weather
+    constructions: dict[str, Construction] = Field(default_factory=_default_constructions, description="Named constructions")
+    rooms: list[Room] = Field(min_length=1)
+    couplings: list[Coupling] = Field(default_factory=list)
+    cca_circuits: list[CcaCircuit] = Field(min_length=1)
+    comfort: Comfort = Field(default_factory=Comfort)
+    schedule: Schedule = Field(default_factory=Schedule)
+    blinds: Blinds = Field(default_factory=Blinds)
+    costs: Costs = Field(default_factory=Costs)
+    admm: Admm = Field(default_factory=Admm)
+    solver: Solver = Field(default_factory=Solver)
+    source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
+
+    # -- derived views -----------------------------------------------------------------------
+    @property
+    def room_ids(self) -> list[str]:
+        return [r.id for r in self.rooms]
+
+    def room(self, room_id: str) -> Room:
+        for r in self.rooms:
+            if r.id == room_id:
+                return r
+        raise KeyError(f"unknown room {room_id!r}; the scenario has {', '.join(self.room_ids)}")
+
+    def couplings_of(self, room_id: str) -> list[int]:
+        """Indices of the couplings that touch ``room_id``."""
+        return [i for i, c in enumerate(self.couplings) if room_id in c.rooms]
+
+    def neighbours_of(self, room_id: str) -> list[str]:
+        out: list[str] = []
+        for i in self.couplings_of(room_id):
+            a, b = self.couplings[i].rooms
+            other = b if a == room_id else a
+            if other not in out:
+                out.append(other)
+        return out
+
+    def circuit_of(self, room_id: str) -> CcaCircuit | None:
+        for c in self.cca_circuits:
+            if room_id in c.rooms:
+                return c
+        return None
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_days * 86400.0 / self.sampling_s))
+
+    def validate_references(self) -> list[str]:
+        """Cross-field checks pydantic cannot do field by field; one line per problem."""
+        problems: list[str] = []
+        ids = self.room_ids
+        seen: set[str] = set()
+        for i, rid in enumerate(ids):
+            if rid in seen:
+                problems.append(f"rooms[{i}].id: duplicate room id {rid!r}")
+            seen.add(rid)
+        for i, r in enumerate(self.rooms):
+            for field in ("external_wall_construction", "slab_construction"):
+                name = getattr(r, field)
+                if name not in self.constructions:
+                    problems.append(f"rooms[{i}].{field}: unknown construction {name!r} (known: {', '.join(self.constructions)})")
+        pairs: set[frozenset[str]] = set()
+        for i, c in enumerate(self.couplings):
+            a, b = c.rooms
+            for j, rid in enumerate((a, b)):
+                if rid not in seen:
+                    problems.append(f"couplings[{i}].rooms[{j}]: unknown room {rid!r}")
+            if a == b:
+                problems.append(f"couplings[{i}].rooms: a room cannot be coupled to itself ({a!r})" +
+                                (" (its door would lead to itself)" if c.door else ""))
+            key = frozenset((a, b))
+            if a != b and key in pairs:
+                problems.append(f"couplings[{i}].rooms: rooms {a!r} and {b!r} are coupled twice; merge the walls")
+            pairs.add(key)
+            if c.wall_construction not in self.constructions:
+                problems.append(f"couplings[{i}].wall_construction: unknown construction {c.wall_construction!r}")
+        owner: dict[str, str] = {}
+        circuit_ids: set[str] = set()
+        for i, circ in enumerate(self.cca_circuits):
+            if circ.id in circuit_ids:
+                problems.append(f"cca_circuits[{i}].id: duplicate circuit id {circ.id!r}")
+            circuit_ids.add(circ.id)
+            for j, rid in enumerate(circ.rooms):
+                if rid not in seen:
+                    problems.append(f"cca_circuits[{i}].rooms[{j}]: unknown room {rid!r}")
+                elif rid in owner:
+                    problems.append(f"cca_circuits[{i}].rooms[{j}]: room {rid!r} is already in circuit {owner[rid]!r}; a room can be in one circuit only")
+                else:
+                    owner[rid] = circ.id
+        for i, r in enumerate(self.rooms):
+            if r.id not in owner:
+                problems.append(f"rooms[{i}]: room {r.id!r} is in no CCA circuit")
+        cf = self.comfort
+        if cf.occupied_lower_K >= cf.occupied_upper_K:
+            problems.append("comfort.occupied_lower_K: must be below occupied_upper_K")
+        if cf.unoccupied_lower_K >= cf.unoccupied_upper_K:
+            problems.append("comfort.unoccupied_lower_K: must be below unoccupied_upper_K")
+        for i, (h0, h1) in enumerate(self.schedule.office_hours):
+            if not (0 <= h0 < h1 <= 24):
+                problems.append(f"schedule.office_hours[{i}]: need 0 <= start < end <= 24, got [{h0}, {h1}]")
+        if self.steps < 1:
+            problems.append("duration_days: shorter than one sampling period")
+        return problems
+
+    def resolve_weather_file(self) -> Path:
+        """The weather file's real path, or a ScenarioError that says where it was looked for."""
+        candidates: list[Path] = []
+        p = Path(os.path.expandvars(os.path.expanduser(self.weather.file)))
+        if p.is_absolute():
+            candidates.append(p)
+        else:
+            if self.source_dir:
+                candidates.append(Path(self.source_dir) / p)
+            if os.environ.get("DMPC_WEATHER_DIR"):
+                candidates.append(Path(os.environ["DMPC_WEATHER_DIR"]) / p.name)
+            import pvlib  # packaged TMY3 files
+
+            candidates.append(Path(pvlib.__file__).parent / "data" / p.name)
+        for c in candidates:
+            if c.is_file():
+                return c
+        raise ScenarioError(self.name, [f"weather.file: {self.weather.file!r} not found (looked in: {', '.join(str(c) for c in candidates)}); "
+                                        "give a path, or put the file in $DMPC_WEATHER_DIR"])
+
+
+def _format_pydantic(err: ValidationError) -> list[str]:
+    lines = []
+    for e in err.errors():
+        loc = ""
+        for part in e["loc"]:
+            loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field (misspelt?)"
+        lines.append(f"{loc or '(top level)'}: {msg}")
+    return lines
+
+
+def scenario_from_dict(data: dict, source: str = "<scenario>", source_dir: str | None = None) -> Scenario:
+    """Validate a whole scenario; raise ScenarioError listing every problem, or return it complete."""
+    try:
+        scenario = Scenario.model_validate({**data, "source_dir": source_dir})
+    except ValidationError as exc:
+        raise ScenarioError(source, _format_pydantic(exc)) from None
+    problems = scenario.validate_references()
+    if problems:
+        raise ScenarioError(source, problems)
+    return scenario
+
+
+def load_scenario(path: str | os.PathLike | None = None) -> Scenario:
+    """Load a TOML scenario; ``None`` or a bare packaged name (``six_rooms``) loads from this package."""
+    if path is None:
+        path = "six_rooms"
+    p = Path(path)
+    if not p.exists() and not p.suffix and (SCENARIO_DIR / f"{p}.toml").exists():
+        p = SCENARIO_DIR / f"{p}.toml"
+    if not p.is_file():
+        raise ScenarioError(str(path), [f"no such scenario file (packaged: {', '.join(sorted(q.stem for q in SCENARIO_DIR.glob('*.toml')))})"])
+    return scenario_from_dict(_read_toml(p), source=str(p), source_dir=str(p.resolve().parent))
+
+
+def _read_toml(p: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """Read a TOML scenario, resolving ``extends = "base.toml"`` (tables merged, lists replaced)."""
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(p), [f"not valid TOML: {exc}"]) from None
+    except OSError as exc:
+        raise ScenarioError(str(p), [f"cannot read: {exc.strerror}"]) from None
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return data
+    base_path = (p.parent / base_name).resolve()
+    if base_path in chain or base_path == p.resolve():
+        raise ScenarioError(str(p), [f"extends: {base_name!r} extends itself"])
+    if not base_path.is_file():
+        raise ScenarioError(str(p), [f"extends: no such file {str(base_path)!r}"])
+    return _merge(_read_toml(base_path, chain + (p.resolve(),)), data)
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def scenario_json_schema() -> str:
+    return json.dumps(Scenario.model_json_schema(), indent=2)
