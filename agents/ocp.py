@@ -1,0 +1,354 @@
+"""The optimal control problems of the paper (Eq. 2-9), direct collocation, CasADi + IPOPT.
+
+One builder serves every MPC strategy: a zone's problem (its room and the walls it shares, the
+neighbours' air temperature trajectories and the ADMM terms as parameters), the decentralized
+variant (same, coupling ignored, no ADMM terms), and the centralized problem (the coupled building,
+one shared CCA mass flow per circuit). Each is built once as an ``nlpsol`` with parameters and
+re-solved with new parameters, warm-started from the previous primal-dual point (shifted by one
+interval between MPC steps).
+
+Layout: the decision vector is interval-major, each block holding the Radau collocation states
+(deviations from T_REF, K), the scaled inputs and the two comfort slacks per room; constraints are
+interval-major too, so a warm start shifts by whole blocks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
+from ..plant.weather import Disturbances
+
+T_REF = 293.15  # K: states enter the NLP as deviations from this
+LIGHT_SCALE_LUX = 500.0
+LIGHT_MAX_LUX = 2000.0
+SLAT_SCALE_DEG = 90.0
+
+_HEAT_INDEX = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
+
+
+def radau_coefficients(degree: int):
+    """Collocation times (without 0), derivative matrix C and quadrature weights B (Radau IIA)."""
+    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
+    C = np.zeros((degree + 1, degree + 1))
+    B = np.zeros(degree + 1)
+    for j in range(degree + 1):
+        basis = np.poly1d([1.0])
+        for r in range(degree + 1):
+            if r != j:
+                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        derivative = np.polyder(basis)
+        for r in range(degree + 1):
+            C[j, r] = derivative(tau[r])
+        B[j] = np.polyint(basis)(1.0)
+    return tau, C, B
+
+
+def ipopt_options(tol: float, max_iter: int, warm: bool) -> dict:
+    opts = {
+        "ipopt.tol": tol,
+        "ipopt.max_iter": max_iter,
+        "ipopt.acceptable_iter": 0,  # never stop at "Solved To Acceptable Level"
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "print_time": False,
+        "ipopt.linear_solver": "mumps",
+    }
+    if warm:
+        opts.update({
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-6,
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_slack_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+        })
+    return opts
+
+
+@dataclass
+class Solution:
+    """One solve: trajectories in physical units, over the horizon (N intervals)."""
+
+    rooms: list[str]
+    inputs: np.ndarray  # (N, rooms, 5) per INPUT_NAMES
+    air_temperature_K: np.ndarray  # (N, collocation points, rooms) at the collocation points
+    states_K: np.ndarray  # (N, nx) node temperatures at interval ends
+    slack_K: np.ndarray  # (N, rooms, 2) lower, upper comfort slack
+    energy_kWh: np.ndarray  # (N, rooms) weighted heat + light energy
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    solve_s: float
+    warm: bool
+
+    @property
+    def cca_mass_flow(self) -> np.ndarray:
+        """(N, rooms) CCA mass flow each room's problem plans, kg/s."""
+        return self.inputs[:, :, 1]
+
+    def air_at_interval_ends(self) -> np.ndarray:
+        return self.air_temperature_K[:, -1, :]
+
+
+class CollocationProblem:
+    """The NLP of one controller (a zone, or the whole building). See the module docstring."""
+
+    def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
+        sc = physics.scenario
+        self.physics, self.model, self.rooms = physics, model, rooms
+        self.shared_cca, self.admm = shared_cca, admm
+        self.N, self.degree, self.dt = sc.horizon_steps, sc.collocation_points, sc.sampling_s
+        self.nx = len(model.nodes)
+        self.n_rooms = len(rooms)
+        self.n_doors = int(model.doors.numel())
+        self.n_neighbours = int(model.neighbour_air.numel()) if model.neighbour_air is not None else 0
+        self.circuits = [c for c in sc.cca_circuits if any(r in c.rooms for r in rooms)] if shared_cca else []
+        self.air_index = [model.index(f"{r}.air") for r in rooms]
+        self._build()
+        self._solvers: dict[bool, ca.Function] = {}
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._shift_pending = False
+
+    # -- construction ------------------------------------------------------------------------
+    def _input_scales(self) -> np.ndarray:
+        scales = []
+        for r in self.rooms:
+            room = self.physics.scenario.room(r)
+            circuit = self.physics.scenario.circuit_of(r)
+            scales.append([room.convector.mass_flow_max_kg_s, circuit.mass_flow_max_kg_s, 1.0, SLAT_SCALE_DEG, LIGHT_SCALE_LUX])
+        return np.array(scales)
+
+    def _build(self):
+        sc = self.physics.scenario
+        N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
+        tau, C, B = radau_coefficients(dc)
+        self.tau = tau
+        f = self.model.function()
+        nu_room = len(INPUT_NAMES)
+        per_room_inputs = nu_room - 1 if self.shared_cca else nu_room
+        self.n_udec = nr * per_room_inputs + len(self.circuits)
+        self.block = dc * nx + self.n_udec + 2 * nr
+        self.g_block = dc * nx + 3 * nr
+        scales = self._input_scales()
+        self.input_scales = scales
+        nd = 3
+
+        x0 = ca.SX.sym("x0", nx)
+        D = ca.SX.sym("disturbances", nr * nd, N)
+        doors = ca.SX.sym("door_open", self.n_doors, N)
+        lower = ca.SX.sym("comfort_lower", nr, N)
+        upper = ca.SX.sym("comfort_upper", nr, N)
+        eset = ca.SX.sym("illuminance_setpoint", nr, N)
+        params = [x0, D, doors, lower, upper, eset]
+        nb = None
+        if self.n_neighbours:
+            nb = ca.SX.sym("neighbour_air", self.n_neighbours * dc, N)
+            params.append(nb)
+        if self.admm:
+            z = ca.SX.sym("cca_global", N)
+            lam = ca.SX.sym("cca_dual", N)
+            rho = ca.SX.sym("rho")
+            params += [z, lam, rho]
+        self.n_params = sum(int(p.numel()) for p in params)
+
+        costs = sc.costs
+        weights = np.zeros(len(HEAT_CATEGORIES))
+        weights[_HEAT_INDEX["convector"]] = costs.convector_weight
+        weights[_HEAT_INDEX["cca"]] = costs.cca_weight
+        weights[_HEAT_INDEX["light"]] = costs.light_weight
+
+        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+        objective = 0
+        energy_terms = []
+        x_start = x0 - T_REF
+        for k in range(N):
+            Xc = ca.SX.sym(f"X_{k}", nx, dc)
+            Ud = ca.SX.sym(f"U_{k}", self.n_udec)
+            S = ca.SX.sym(f"S_{k}", 2 * nr)
+            w += [ca.vec(Xc), Ud, S]
+            lbw += [-60.0] * (nx * dc)
+            ubw += [60.0] * (nx * dc)
+            u_rows = []
+            for r, rid in enumerate(self.rooms):
+                base = r * per_room_inputs
+                if self.shared_cca:
+                    circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
+                    scaled = [Ud[base], Ud[nr * per_room_inputs + circuit_pos], Ud[base + 1], Ud[base + 2], Ud[base + 3]]
+                else:
+                    scaled = [Ud[base + i] for i in range(nu_room)]
+                u_rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
+                ub_room = [1.0, 1.0, sc.blinds.position_max, sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG, LIGHT_MAX_LUX / LIGHT_SCALE_LUX]
+                if self.shared_cca:
+                    ub_room = [ub_room[0]] + ub_room[2:]
+                lbw += [0.0] * per_room_inputs
+                ubw += ub_room
+            if self.shared_cca:
+                lbw += [0.0] * len(self.circuits)
+                ubw += [1.0] * len(self.circuits)
+            lbw += [0.0] * (2 * nr)
+            ubw += [ca.inf] * (2 * nr)
+            u_k = ca.vertcat(*u_rows)
+            X = [x_start] + [Xc[:, j] for j in range(dc)]
+            energy_k = ca.SX.zeros(nr)
+            for j in range(1, dc + 1):
+                args = [X[j] + T_REF, u_k, D[:, k], doors[:, k]]
+                if nb is not None:
+                    args.append(nb[(j - 1) * self.n_neighbours:j * self.n_neighbours, k])
+                xdot, heat = f(*args)
+                slope = sum(C[r, j] * X[r] for r in range(dc + 1))
+                g.append(self.dt * xdot - slope)
+                lbg += [0.0] * nx
+                ubg += [0.0] * nx
+                heat = ca.reshape(heat, len(HEAT_CATEGORIES), nr)
+                energy_k += B[j] * ca.mtimes(heat.T, weights) * (self.dt / 3.6e6)
+            x_end = Xc[:, dc - 1]
+            for r in range(nr):
+                t_air = x_end[self.air_index[r]] + T_REF
+                g.append(t_air + S[2 * r] - lower[r, k])
+                g.append(upper[r, k] + S[2 * r + 1] - t_air)
+                daylight = self.physics.daylight_illuminance(self.rooms[r], u_rows[r][2], u_rows[r][3], D[r * nd + 1, k])
+                g.append((daylight + u_rows[r][4] - eset[r, k]) / LIGHT_SCALE_LUX)
+                lbg += [0.0, 0.0, 0.0]
+                ubg += [ca.inf, ca.inf, ca.inf]
+                objective += energy_k[r] + costs.discomfort_weight * (S[2 * r] ** 2 + S[2 * r + 1] ** 2)
+            if self.admm:
+                deviation = u_rows[0][1] - z[k]
+                objective += lam[k] * deviation + 0.5 * rho * deviation ** 2
+            energy_terms.append(energy_k)
+            x_start = x_end
+
+        self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
+        self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
+        self._nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": objective, "g": ca.vertcat(*g)}
+        self._energy = ca.Function("energy", [self._nlp["x"], self._nlp["p"]], [ca.horzcat(*energy_terms).T])
+        self.n_w = int(self._nlp["x"].numel())
+        self.n_g = int(self._nlp["g"].numel())
+
+    def solver(self, warm: bool) -> ca.Function:
+        """The IPOPT solver, built on first use and kept for the life of the problem."""
+        if warm not in self._solvers:
+            sc = self.physics.scenario
+            self._solvers[warm] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, ipopt_options(sc.solver.tol, sc.solver.max_iter, warm))
+        return self._solvers[warm]
+
+    # -- parameters and guesses --------------------------------------------------------------
+    def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0) -> np.ndarray:
+        N = self.N
+        idx = [window.room_ids.index(r) for r in self.rooms]
+        coupling_ids = self._coupling_ids()
+        parts = [np.asarray(x0, float)]
+        dist = np.stack([np.broadcast_to(window.outdoor_temperature_K[:N], (len(idx), N)),
+                         window.facade_irradiance_W_m2[idx, :N], window.occupants[idx, :N]], axis=2)  # (rooms, N, 3)
+        parts.append(dist.transpose(1, 0, 2).ravel())
+        doors = window.door_open[coupling_ids, :N].T if coupling_ids else np.zeros((N, 1))
+        parts.append(np.ascontiguousarray(doors).ravel())
+        for arr in (window.comfort_lower_K, window.comfort_upper_K, window.illuminance_setpoint_lux):
+            parts.append(np.ascontiguousarray(arr[idx, :N].T).ravel())
+        if self.n_neighbours:
+            parts.append(np.asarray(neighbour_air, float).reshape(N, self.degree, self.n_neighbours).ravel())
+        if self.admm:
+            parts += [np.asarray(cca_global, float).ravel(), np.asarray(cca_dual, float).ravel(), np.array([rho], float)]
+        p = np.concatenate(parts)
+        if p.size != self.n_params:
+            raise ValueError(f"parameter vector has {p.size} entries, the problem expects {self.n_params}")
+        return p
+
+    def _coupling_ids(self) -> list[int]:
+        sc = self.physics.scenario
+        if len(self.rooms) == len(sc.rooms):
+            return list(range(len(sc.couplings)))
+        return sc.couplings_of(self.rooms[0])
+
+    def cold_guess(self, x0, window: Disturbances) -> np.ndarray:
+        block = np.zeros((self.N, self.block))
+        dev = np.asarray(x0, float) - T_REF
+        block[:, : self.degree * self.nx] = np.tile(dev, self.degree)
+        u0 = np.zeros(self.n_udec)
+        per_room = len(INPUT_NAMES) - 1 if self.shared_cca else len(INPUT_NAMES)
+        for r in range(self.n_rooms):
+            u0[r * per_room] = 0.2
+            if not self.shared_cca:
+                u0[r * per_room + 1] = 0.2
+            u0[r * per_room + per_room - 1] = 1.0
+        if self.shared_cca:
+            u0[self.n_rooms * per_room:] = 0.2
+        block[:, self.degree * self.nx: self.degree * self.nx + self.n_udec] = u0
+        return block.ravel()
+
+    # -- warm start --------------------------------------------------------------------------
+    def begin_step(self):
+        """A new MPC step: the next solve starts from the previous solution shifted one interval."""
+        self._shift_pending = True
+
+    def reset(self):
+        self._last = None
+        self._shift_pending = False
+
+    @staticmethod
+    def _shift(vector: np.ndarray, block: int) -> np.ndarray:
+        blocks = vector.reshape(-1, block)
+        return np.vstack([blocks[1:], blocks[-1:]]).ravel()
+
+    # -- solve -------------------------------------------------------------------------------
+    def solve(self, p: np.ndarray, cold_guess: np.ndarray | None = None) -> Solution:
+        warm = self._last is not None and self.physics.scenario.solver.warm_start
+        args = {"p": p, "lbx": self.lbw, "ubx": self.ubw, "lbg": self.lbg, "ubg": self.ubg}
+        if warm:
+            w0, lam_x, lam_g = self._last
+            if self._shift_pending:
+                w0, lam_x, lam_g = self._shift(w0, self.block), self._shift(lam_x, self.block), self._shift(lam_g, self.g_block)
+            args.update(x0=w0, lam_x0=lam_x, lam_g0=lam_g)
+        else:
+            args["x0"] = cold_guess if cold_guess is not None else np.zeros(self.n_w)
+        self._shift_pending = False
+        solver = self.solver(warm)
+        started = time.perf_counter()
+        res = solver(**args)
+        elapsed = time.perf_counter() - started
+        stats = solver.stats()
+        w = np.array(res["x"]).ravel()
+        finite = bool(np.all(np.isfinite(w)))
+        success = bool(stats.get("success", False)) and finite
+        if finite:
+            self._last = (w, np.array(res["lam_x"]).ravel(), np.array(res["lam_g"]).ravel())
+        return self._decode(w, p, float(res["f"]), stats.get("return_status", "unknown"), success,
+                            int(stats.get("iter_count", -1)), elapsed, warm)
+
+    def _decode(self, w, p, objective, status, success, iterations, elapsed, warm) -> Solution:
+        N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
+        blocks = w.reshape(N, self.block)
+        Xc = blocks[:, : dc * nx].reshape(N, dc, nx) + T_REF
+        Ud = blocks[:, dc * nx: dc * nx + self.n_udec]
+        S = blocks[:, dc * nx + self.n_udec:].reshape(N, nr, 2)
+        inputs = np.zeros((N, nr, len(INPUT_NAMES)))
+        per_room = len(INPUT_NAMES) - 1 if self.shared_cca else len(INPUT_NAMES)
+        for r, rid in enumerate(self.rooms):
+            cols = Ud[:, r * per_room:(r + 1) * per_room]
+            if self.shared_cca:
+                circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
+                cols = np.column_stack([cols[:, 0], Ud[:, nr * per_room + circuit_pos], cols[:, 1:]])
+            inputs[:, r, :] = cols * self.input_scales[r]
+        air = Xc[:, :, self.air_index]
+        energy = np.array(self._energy(w, p)) if np.all(np.isfinite(w)) else np.full((N, nr), np.nan)
+        return Solution(self.rooms, inputs, air, Xc[:, -1, :], S, energy, objective, status, success, iterations, elapsed, warm)
+
+
+class ZoneProblem(CollocationProblem):
+    """A room's local problem (Eq. 2-9): coupled to neighbours by parameters; ADMM terms optional."""
+
+    def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True):
+        self.room_id = room_id
+        self.neighbours = physics.scenario.neighbours_of(room_id) if coupled else []
+        super().__init__(physics, physics.zone_model(room_id, coupled=coupled), [room_id], shared_cca=False, admm=admm)
+
+
+class CentralizedProblem(CollocationProblem):
+    """The coupled building in one NLP, one shared CCA mass flow per circuit."""
+
+    def __init__(self, physics: BuildingPhysics):
+        super().__init__(physics, physics.building_model, list(physics.room_ids), shared_cca=True, admm=False)

@@ -1,0 +1,95 @@
+"""The coordinator's mathematics: consensus ADMM on the shared CCA mass flow (paper Eq. 10-13) and the
+Nash residual of the exchanged room-air temperature trajectories (Eq. 1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def global_cca(local_copies: dict[str, np.ndarray], duals: dict[str, np.ndarray], rho: float, upper_bound: float) -> np.ndarray:
+    """Eq. 10: argmin_z sum_i lambda_i (u_i - z) + rho/2 (u_i - z)^2 = mean(u_i + lambda_i / rho),
+    clipped to the actuator bounds [0, upper_bound] kg/s."""
+    zones = sorted(local_copies)
+    stacked = np.stack([local_copies[z] + duals[z] / rho for z in zones])
+    return np.clip(stacked.mean(axis=0), 0.0, upper_bound)
+
+
+def update_duals(local_copies: dict[str, np.ndarray], duals: dict[str, np.ndarray], z: np.ndarray, rho: float) -> dict[str, np.ndarray]:
+    """Eq. 11: lambda_i <- lambda_i + rho (u_i - z)."""
+    return {zone: duals[zone] + rho * (local_copies[zone] - z) for zone in local_copies}
+
+
+def primal_residuals(local_copies: dict[str, np.ndarray], z: np.ndarray) -> dict[str, float]:
+    """Eq. 12 per zone: mean over the horizon of |u_i - z|, kg/s."""
+    return {zone: float(np.mean(np.abs(u - z))) for zone, u in local_copies.items()}
+
+
+def dual_residual(z_new: np.ndarray, z_old: np.ndarray) -> float:
+    """Eq. 13: mean over the horizon of |z^{k+1} - z^k|, kg/s."""
+    return float(np.mean(np.abs(z_new - z_old)))
+
+
+def nash_residuals(trajectories: dict[str, np.ndarray], previous: dict[str, np.ndarray]) -> dict[str, float]:
+    """Eq. 1 per zone: mean over the horizon of |T^{k+1} - T^k| of the room air, K.
+    A zone without a previous trajectory has not reached an equilibrium: infinite residual."""
+    return {zone: (float(np.mean(np.abs(t - previous[zone]))) if zone in previous else float("inf")) for zone, t in trajectories.items()}
+
+
+@dataclass
+class IterationResult:
+    z: np.ndarray
+    duals: dict[str, np.ndarray]
+    primal: dict[str, float]
+    dual: float
+    nash: dict[str, float]
+    converged: bool
+
+    @property
+    def primal_max(self) -> float:
+        return max(self.primal.values(), default=0.0)
+
+    @property
+    def nash_max(self) -> float:
+        return max(self.nash.values(), default=0.0)
+
+
+@dataclass
+class ConsensusState:
+    """ADMM variables of one CCA circuit across iterations and MPC steps (shifted between steps)."""
+
+    horizon: int
+    rho: float
+    upper_bound: float
+    primal_threshold: float
+    dual_threshold: float
+    nash_threshold: float
+    z: np.ndarray = field(init=False)
+    duals: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.z = np.zeros(self.horizon)
+
+    def dual_of(self, zone: str) -> np.ndarray:
+        """A zone's dual; a zone seen for the first time starts at 0 (Algorithm 1)."""
+        return self.duals.setdefault(zone, np.zeros(self.horizon))
+
+    def iterate(self, local_copies: dict[str, np.ndarray], trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]) -> IterationResult:
+        """One coordinator update from the zones that answered: Eq. 10, 11, 12, 13 and 1, and the stop rule."""
+        duals = {zone: self.dual_of(zone) for zone in local_copies}
+        z_new = global_cca(local_copies, duals, self.rho, self.upper_bound)
+        new_duals = update_duals(local_copies, duals, z_new, self.rho)
+        primal = primal_residuals(local_copies, z_new)
+        dual = dual_residual(z_new, self.z)
+        nash = nash_residuals(trajectories, previous_trajectories)
+        self.z = z_new
+        self.duals.update(new_duals)
+        converged = (max(primal.values(), default=0.0) < self.primal_threshold and dual < self.dual_threshold
+                     and max(nash.values(), default=0.0) < self.nash_threshold)
+        return IterationResult(z_new, new_duals, primal, dual, nash, converged)
+
+    def shift(self):
+        """A new MPC step: the horizon moves one interval; the last value is repeated."""
+        self.z = np.append(self.z[1:], self.z[-1])
+        self.duals = {zone: np.append(lam[1:], lam[-1]) for zone, lam in self.duals.items()}

@@ -1,0 +1,281 @@
+"""The closed loop in one process: MPC step, apply, simulate one sampling period, re-initialise.
+
+Runs every strategy (distributed = Nash + ADMM, decentralized, centralized, rule-based) on the same
+plant and records the same time series, so their KPIs compare like with like. The multi-process run
+over Zenoh (``coordinator.process``) carries exactly the distributed step implemented here, and
+builds its rows with the same ``timeseries_row``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+from ..agents.ocp import CentralizedProblem
+from ..agents.zone import ZoneController, ZoneOutcome
+from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..plant.rule_based import RuleBasedController
+from ..plant.simulator import BuildingSimulator, StepOutcome
+from ..plant.weather import Disturbances, disturbances_for
+from ..scenarios.schema import Scenario
+from .admm import ConsensusState
+
+STRATEGIES = ("distributed", "decentralized", "centralized", "rule-based")
+
+
+@dataclass
+class StepReport:
+    """What a controller decided for one MPC step (before the plant ran)."""
+
+    inputs: np.ndarray  # (rooms, 5) applied inputs
+    cca_local: dict[str, float] = field(default_factory=dict)  # room -> its first-interval CCA copy
+    cca_global: dict[str, float] = field(default_factory=dict)  # circuit -> applied mass flow
+    predicted_air_K: dict[str, float] = field(default_factory=dict)
+    fallback: set[str] = field(default_factory=set)
+    iterations: int = 1
+    primal_residual: float = float("nan")
+    dual_residual: float = float("nan")
+    nash_residual: float = float("nan")
+    iteration_rows: list[dict] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)
+    computation_s: float = 0.0
+
+
+def plant_disturbances(window: Disturbances, step: int) -> np.ndarray:
+    """(rooms, 3) disturbances of interval ``step`` in physics.DISTURBANCE_NAMES order."""
+    n = len(window.room_ids)
+    return np.stack([np.full(n, window.outdoor_temperature_K[step]), window.facade_irradiance_W_m2[:, step], window.occupants[:, step]], axis=1)
+
+
+def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcome, state_end: np.ndarray,
+               lower: np.ndarray, upper: np.ndarray) -> float:
+    """The paper's objective (Eq. 2 without ADMM terms) for one step, from what the plant measured:
+    weighted energy in kWh + theta * sum of squared end-of-step comfort violations."""
+    costs = scenario.costs
+    idx = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
+    heat = np.clip(outcome.heat_J, 0.0, None)
+    energy_kWh = (costs.convector_weight * heat[:, idx["convector"]] + costs.cca_weight * heat[:, idx["cca"]]
+                  + costs.light_weight * heat[:, idx["light"]]).sum() / 3.6e6
+    model = physics.building_model
+    air = np.array([state_end[model.index(f"{r}.air")] for r in physics.room_ids])
+    violation = np.maximum(0.0, lower - air) + np.maximum(0.0, air - upper)
+    return float(energy_kWh + costs.discomfort_weight * np.sum(violation ** 2))
+
+
+def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, disturbances: Disturbances, report: StepReport,
+                   outcome: StepOutcome) -> dict:
+    """One row of timeseries.csv (see architecture.md) for step ``step``."""
+    dt = scenario.sampling_s
+    start = pd.Timestamp(scenario.start) + pd.Timedelta(seconds=step * dt)
+    model = physics.building_model
+    lower = disturbances.comfort_lower_K[:, step]
+    upper = disturbances.comfort_upper_K[:, step]
+    row = {"step": step, "time_s": step * dt, "datetime": start.isoformat(), "outdoor_temperature_K": float(disturbances.outdoor_temperature_K[step])}
+    for r, rid in enumerate(physics.room_ids):
+        u = report.inputs[r]
+        irradiance = float(disturbances.facade_irradiance_W_m2[r, step])
+        row[f"{rid}.air_temperature_K"] = float(outcome.state[model.index(f"{rid}.air")])
+        row[f"{rid}.comfort_lower_K"] = float(lower[r])
+        row[f"{rid}.comfort_upper_K"] = float(upper[r])
+        row[f"{rid}.occupants"] = float(disturbances.occupants[r, step])
+        row[f"{rid}.facade_irradiance_W_m2"] = irradiance
+        for name, value in zip(INPUT_NAMES, u):
+            row[f"{rid}.{name}"] = float(value)
+        row[f"{rid}.cca_local_mass_flow_kg_s"] = float(report.cca_local.get(rid, np.nan))
+        row[f"{rid}.daylight_illuminance_lux"] = float(physics.daylight_illuminance(rid, u[2], u[3], irradiance))
+        for c, category in enumerate(HEAT_CATEGORIES):
+            row[f"{rid}.heat_{category}_W"] = float(outcome.heat_J[r, c] / dt)
+        row[f"{rid}.light_power_W"] = row[f"{rid}.heat_light_W"]
+        row[f"{rid}.discomfort_Kh"] = float(outcome.discomfort_Kh[r])
+        row[f"{rid}.fallback"] = int(rid in report.fallback)
+        row[f"{rid}.predicted_air_temperature_K"] = float(report.predicted_air_K.get(rid, np.nan))
+    for circuit in scenario.cca_circuits:
+        row[f"{circuit.id}.cca_global_mass_flow_kg_s"] = float(report.cca_global.get(circuit.id, np.nan))
+    row.update(iterations=report.iterations, primal_residual=report.primal_residual, dual_residual=report.dual_residual,
+               nash_residual=report.nash_residual, computation_s=report.computation_s,
+               stage_cost=stage_cost(scenario, physics, outcome, outcome.state, lower, upper))
+    return row
+
+
+def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, cca_by_circuit: dict[str, float]) -> np.ndarray:
+    """Every room of a circuit receives that circuit's mass flow."""
+    out = inputs.copy()
+    for r, rid in enumerate(physics.room_ids):
+        out[r, 1] = cca_by_circuit[scenario.circuit_of(rid).id]
+    return out
+
+
+class RuleBasedStrategy:
+    def __init__(self, physics: BuildingPhysics):
+        self.physics = physics
+        self.controller = RuleBasedController(physics, physics.scenario.sampling_s)
+
+    def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
+        model = self.physics.building_model
+        air = {r: float(state[model.index(f"{r}.air")]) for r in self.physics.room_ids}
+        inputs = self.controller.act(air, disturbances, step)
+        sc = self.physics.scenario
+        cca = {c.id: float(np.mean([inputs[self.physics.room_ids.index(r), 1] for r in c.rooms])) for c in sc.cca_circuits}
+        return StepReport(inputs=apply_cca(sc, self.physics, inputs, cca), cca_global=cca)
+
+
+class CentralizedStrategy:
+    def __init__(self, physics: BuildingPhysics):
+        self.physics = physics
+        self.problem = CentralizedProblem(physics)
+        self.rule_based = RuleBasedController(physics, physics.scenario.sampling_s)
+
+    def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
+        sc = self.physics.scenario
+        window = disturbances.window(step, sc.horizon_steps)
+        self.problem.begin_step()
+        solution = self.problem.solve(self.problem.parameters(state, window), self.problem.cold_guess(state, window))
+        row = {"step": step, "iteration": 1, "zone": "building", "solve_s": solution.solve_s, "ipopt_iterations": solution.iterations,
+               "status": solution.status, "success": solution.success, "primal_residual": np.nan, "nash_residual": np.nan,
+               "dual_residual": np.nan, "converged": True}
+        if not solution.success:
+            self.problem.reset()
+            report = RuleBasedStrategy(self.physics).decide(step, state, disturbances)
+            report.fallback = set(self.physics.room_ids)
+            report.events.append({"step": step, "event": "solver_failure", "zone": "building", "status": solution.status})
+            report.iteration_rows.append(row)
+            return report
+        inputs = solution.inputs[0]
+        cca = {c.id: float(inputs[self.physics.room_ids.index(c.rooms[0]), 1]) for c in sc.cca_circuits}
+        predicted = {r: float(solution.air_at_interval_ends()[0, i]) for i, r in enumerate(self.physics.room_ids)}
+        return StepReport(inputs=inputs, cca_global=cca, predicted_air_K=predicted, iteration_rows=[row])
+
+
+class ZoneStrategy:
+    """Decentralized (each room alone, applied CCA = mean of the local copies) and distributed
+    (Nash exchange of air trajectories + consensus ADMM on the CCA, Algorithm 1), in one process."""
+
+    def __init__(self, physics: BuildingPhysics, mode: str):
+        self.physics, self.mode = physics, mode
+        sc = physics.scenario
+        self.zones = {r: ZoneController(physics, r, mode) for r in physics.room_ids}
+        self.consensus = {c.id: ConsensusState(sc.horizon_steps, sc.admm.rho, c.mass_flow_max_kg_s, sc.admm.primal_threshold,
+                                               sc.admm.dual_threshold, sc.admm.nash_threshold) for c in sc.cca_circuits}
+        self.trajectories: dict[str, np.ndarray] = {}  # room -> (N, collocation points) air, last accepted
+
+    def _shifted_trajectories(self) -> dict[str, np.ndarray]:
+        return {r: np.vstack([t[1:], t[-1:]]) for r, t in self.trajectories.items()}
+
+    def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
+        sc = self.physics.scenario
+        N = sc.horizon_steps
+        window = disturbances.window(step, N)
+        model = self.physics.building_model
+        for zone in self.zones.values():
+            zone.begin_step()
+        for consensus in self.consensus.values():
+            if step > 0:
+                consensus.shift()
+        measured_air = {r: float(state[model.index(f"{r}.air")]) for r in self.physics.room_ids}
+        previous = self._shifted_trajectories() if self.trajectories else {}
+        shared = previous or {r: np.full((N, sc.collocation_points), measured_air[r]) for r in self.physics.room_ids}
+        report = StepReport(inputs=np.zeros((len(self.physics.room_ids), len(INPUT_NAMES))))
+        max_iterations = sc.admm.max_iterations if self.mode == "distributed" else 1
+        outcomes: dict[str, ZoneOutcome] = {}
+        for k in range(1, max_iterations + 1):
+            outcomes = {}
+            for rid, zone in self.zones.items():
+                circuit = sc.circuit_of(rid).id
+                neighbour_air = np.stack([shared[n] for n in zone.neighbours], axis=2) if zone.neighbours else None
+                consensus = self.consensus[circuit]
+                outcomes[rid] = zone.solve(step, zone.state_from_building(state), window, neighbour_air,
+                                           consensus.z, consensus.dual_of(rid), sc.admm.rho)
+            trajectories = {r: o.air_trajectory for r, o in outcomes.items()}
+            iteration_converged = True
+            residual_rows = {}
+            if self.mode == "distributed":
+                primal_max, dual_max, nash_max = 0.0, 0.0, 0.0
+                for circuit in sc.cca_circuits:
+                    members = [r for r in circuit.rooms if r in outcomes]
+                    result = self.consensus[circuit.id].iterate({r: outcomes[r].cca_local for r in members},
+                                                                {r: trajectories[r][:, -1] for r in members},
+                                                                {r: previous[r][:, -1] for r in members if r in previous})
+                    iteration_converged &= result.converged
+                    primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
+                    residual_rows.update({r: (result.primal[r], result.nash[r], result.dual) for r in members})
+                report.primal_residual, report.dual_residual, report.nash_residual = primal_max, dual_max, nash_max
+            for rid, o in outcomes.items():
+                primal, nash, dual = residual_rows.get(rid, (np.nan, np.nan, np.nan))
+                report.iteration_rows.append({"step": step, "iteration": k, "zone": rid, "solve_s": o.solve_s, "ipopt_iterations": o.ipopt_iterations,
+                                              "status": o.status, "success": not o.failed, "primal_residual": primal, "nash_residual": nash,
+                                              "dual_residual": dual, "converged": iteration_converged})
+                if o.failed:
+                    report.events.append({"step": step, "event": "solver_failure", "zone": rid, "status": o.status, "iteration": k})
+            report.iterations = k
+            previous, shared = trajectories, trajectories
+            if iteration_converged:
+                break
+        self.trajectories = {r: o.air_trajectory for r, o in outcomes.items()}
+        for r, rid in enumerate(self.physics.room_ids):
+            report.inputs[r] = outcomes[rid].inputs[0]
+            report.cca_local[rid] = float(outcomes[rid].cca_local[0])
+            report.predicted_air_K[rid] = float(outcomes[rid].air_trajectory[0, -1])
+            if outcomes[rid].failed:
+                report.fallback.add(rid)
+        # Algorithm 1, step 10: the plant gets the average of the local copies, within bounds
+        for circuit in sc.cca_circuits:
+            report.cca_global[circuit.id] = float(np.clip(np.mean([report.cca_local[r] for r in circuit.rooms]), 0.0, circuit.mass_flow_max_kg_s))
+        report.inputs = apply_cca(sc, self.physics, report.inputs, report.cca_global)
+        return report
+
+
+def make_strategy(physics: BuildingPhysics, strategy: str):
+    if strategy == "rule-based":
+        return RuleBasedStrategy(physics)
+    if strategy == "centralized":
+        return CentralizedStrategy(physics)
+    if strategy in ("distributed", "decentralized"):
+        return ZoneStrategy(physics, strategy)
+    raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    strategy: str
+    timeseries: pd.DataFrame
+    iterations: pd.DataFrame
+    events: list[dict]
+    computation_s: float
+    final_state: np.ndarray
+
+
+ProgressCallback = Callable[[int, int, StepReport], None]
+
+
+def run_closed_loop(scenario: Scenario, strategy: str, steps: int | None = None, progress: ProgressCallback | None = None,
+                    physics: BuildingPhysics | None = None) -> RunResult:
+    """Run ``strategy`` on the scenario's plant for ``steps`` sampling periods (default: its duration)."""
+    steps = scenario.steps if steps is None else steps
+    physics = physics or BuildingPhysics(scenario)
+    simulator = BuildingSimulator(physics, scenario.sampling_s)
+    disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
+    controller = make_strategy(physics, strategy)
+    state = simulator.initial_state
+    rows, iteration_rows, events = [], [], []
+    computation = 0.0
+    for step in range(steps):
+        started = time.perf_counter()
+        report = controller.decide(step, state, disturbances)
+        report.computation_s = time.perf_counter() - started
+        computation += report.computation_s
+        outcome = simulator.step(state, report.inputs, plant_disturbances(disturbances, step), disturbances.door_open[:, step],
+                                 disturbances.comfort_lower_K[:, step], disturbances.comfort_upper_K[:, step])
+        rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
+        iteration_rows += report.iteration_rows
+        events += [{"time": time.time(), **e} for e in report.events]
+        state = outcome.state
+        if progress is not None:
+            progress(step, steps, report)
+    iterations = pd.DataFrame(iteration_rows, columns=["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success",
+                                                       "primal_residual", "nash_residual", "dual_residual", "converged"])
+    return RunResult(scenario, strategy, pd.DataFrame(rows), iterations, events, computation, state)
