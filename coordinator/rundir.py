@@ -1,0 +1,183 @@
+"""The run directory: ``kpis.json``, ``timeseries.csv``, ``iterations.csv``, ``events.jsonl``,
+``scenario.json``, ``summary.md`` and ``plots/``.
+
+Every file is written to a temporary file beside it and moved into place with ``os.replace``, so a
+killed process leaves either the previous file or the complete new one, never half of one.
+``kpis.json`` is written last: when it is there, the rest of the directory is complete.
+Events are best recorded while the run goes, with an :class:`EventLog`, so they survive a crash.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+import pandas as pd
+
+from dmpc.plant.kpis import to_json_value
+from dmpc.scenarios.schema import Scenario
+
+EVENT_KEYS = ("time", "step", "event", "zone")
+"""Keys every line of ``events.jsonl`` has (``None`` where they do not apply)."""
+RUN_FILE_MODE = 0o644
+"""Permissions of written files (the temporary files they start as are private to the owner)."""
+
+
+class EventLog:
+    """Append-only ``events.jsonl`` writer, opened at run start; every event is one flushed line.
+
+    ``EventLog(path).emit("zone_joined", step=0, zone="room1", pid=1234)`` writes
+    ``{"time": <unix time>, "step": 0, "event": "zone_joined", "zone": "room1", "pid": 1234}``.
+    Safe to call from several threads.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "a", encoding="utf-8")
+        self._lock = threading.Lock()
+
+    def emit(self, event: str, step: int | None, zone: str | None = None, **details) -> dict:
+        """Write one event line now and return the record written."""
+        if "time" in details:
+            raise TypeError("EventLog.emit: 'time' is set by the log; give other time fields another name")
+        record = to_json_value({"time": time.time(), "step": step, "event": event, "zone": zone, **details})
+        line = json.dumps(record, allow_nan=False) + "\n"
+        with self._lock:
+            self._file.write(line)
+            self._file.flush()
+        return record
+
+    def close(self) -> None:
+        with self._lock:
+            self._file.close()
+
+    def __enter__(self) -> EventLog:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def write_run_dir(out_dir: str | os.PathLike, scenario: Scenario, strategy: str, timeseries: pd.DataFrame,
+                  iterations: pd.DataFrame, events: Iterable[dict] | None, kpis: dict, plots: bool = True) -> Path:
+    """Write the whole run directory and return its path.
+
+    ``events``: the run's event dicts, written as ``events.jsonl`` (replacing any file there); or
+    ``None`` when an :class:`EventLog` has been writing ``events.jsonl`` during the run, which is
+    then kept as it is (an empty one is created if there is none).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "timeseries.csv", timeseries.to_csv(index=False))
+    write_text_atomic(out / "iterations.csv", iterations.to_csv(index=False))
+    events_path = out / "events.jsonl"
+    if events is not None:
+        write_text_atomic(events_path, "".join(_event_line(event) for event in events))
+    elif not events_path.exists():
+        write_text_atomic(events_path, "")
+    write_text_atomic(out / "scenario.json", json.dumps(scenario.model_dump(mode="json"), indent=2) + "\n")
+    if plots:
+        from dmpc.coordinator.plots import write_plots  # matplotlib only when plotting
+
+        write_plots(timeseries, iterations, scenario, out / "plots", strategy)
+    plain_kpis = to_json_value(kpis)
+    write_text_atomic(out / "summary.md", _summary_markdown(plain_kpis, scenario))
+    write_text_atomic(out / "kpis.json", json.dumps(plain_kpis, indent=2, allow_nan=False) + "\n")
+    return out
+
+
+def format_kpi_summary(kpis: dict) -> str:
+    """A few terminal lines: energy, discomfort, computation time, iterations, consensus."""
+    return "\n".join([
+        f"{kpis.get('strategy')}: {kpis.get('steps')} steps of {_number(kpis.get('sampling_s'), '.0f')} s, "
+        f"{kpis.get('zones')} zones",
+        f"  energy          {_number(kpis.get('energy_kJ'), ',.0f')} kJ (weighted)",
+        f"  discomfort      {_number(kpis.get('discomfort_Kh'), '.2f')} Kh total, "
+        f"{_number(kpis.get('discomfort_Kh_per_zone'), '.2f')} Kh per zone",
+        f"  computation     {_number(kpis.get('computation_s'), '.1f')} s, "
+        f"time ratio {_number(kpis.get('time_ratio'), '.4f')}",
+        f"  iterations      mean {_number(kpis.get('iterations_mean'), '.2f')}, "
+        f"max {_number(kpis.get('iterations_max'), '.0f')}",
+        f"  consensus MAE   {_number(kpis.get('consensus_mae'), '.2e')} kg/s",
+    ])
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file in ``path``'s directory, then move it onto ``path``."""
+    descriptor, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(descriptor, "wb") as tmp:
+            tmp.write(data)
+            tmp.flush()
+            os.fsync(tmp.fileno())
+        os.chmod(tmp_name, RUN_FILE_MODE)
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+
+
+def _event_line(event: dict) -> str:
+    record = {key: event.get(key) for key in EVENT_KEYS}
+    record.update({key: value for key, value in event.items() if key not in EVENT_KEYS})
+    return json.dumps(to_json_value(record), allow_nan=False) + "\n"
+
+
+def _number(value, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+_SUMMARY_ROWS = (
+    ("Energy (weighted)", "energy_kJ", "kJ", ",.0f"),
+    ("Energy, CCA", ("energy_kJ_by_source", "cca"), "kJ", ",.0f"),
+    ("Energy, convectors", ("energy_kJ_by_source", "convector"), "kJ", ",.0f"),
+    ("Energy, lighting", ("energy_kJ_by_source", "light"), "kJ", ",.0f"),
+    ("Energy per floor area (weighted)", "energy_kWh_per_m2", "kWh/m2", ".3f"),
+    ("Discomfort, sum over rooms", "discomfort_Kh", "K h", ".3f"),
+    ("Discomfort per zone (BOPTEST tdis_tot)", "discomfort_Kh_per_zone", "K h", ".3f"),
+    ("Closed-loop cost", "closed_loop_cost", "-", ".3f"),
+    ("Computation time", "computation_s", "s", ".1f"),
+    ("Time ratio (computation / simulated)", "time_ratio", "-", ".4f"),
+    ("Iterations per step, mean", "iterations_mean", "-", ".2f"),
+    ("Iterations per step, max", "iterations_max", "-", ".0f"),
+    ("Steps at the iteration cap", "steps_at_iteration_cap", "-", ".0f"),
+    ("Consensus error, MAE", "consensus_mae", "kg/s", ".2e"),
+    ("Consensus error, RMSE", "consensus_rmse", "kg/s", ".2e"),
+    ("Solver failures", "solver_failures", "-", ".0f"),
+)
+
+
+def _summary_markdown(kpis: dict, scenario: Scenario) -> str:
+    lines = [
+        f"# Run summary: {kpis.get('strategy')} on {scenario.name}",
+        "",
+        f"{kpis.get('zones')} zones, {kpis.get('steps')} steps of {_number(kpis.get('sampling_s'), '.0f')} s "
+        f"({_number((kpis.get('simulated_s') or 0) / 3600.0, '.2f')} h simulated), start {scenario.start.isoformat()}.",
+        "",
+        "| KPI | value | unit |",
+        "|---|---:|---|",
+    ]
+    for label, key, unit, spec in _SUMMARY_ROWS:
+        value = kpis.get(key[0], {}).get(key[1]) if isinstance(key, tuple) else kpis.get(key)
+        lines.append(f"| {label} | {_number(value, spec)} | {unit} |")
+    discomfort_by_zone = kpis.get("discomfort_Kh_by_zone", {})
+    fallback_by_zone = kpis.get("fallback_steps_by_zone", {})
+    lines += ["", "| zone | discomfort, K h | steps under fallback |", "|---|---:|---:|"]
+    for zone in scenario.room_ids:
+        lines.append(f"| {zone} | {_number(discomfort_by_zone.get(zone), '.3f')} | "
+                     f"{_number(fallback_by_zone.get(zone), '.0f')} |")
+    status_counts = kpis.get("solver_status_counts", {})
+    if status_counts:
+        lines += ["", "| solver status | solves |", "|---|---:|"]
+        lines += [f"| {status} | {count} |" for status, count in status_counts.items()]
+    return "\n".join(lines) + "\n"
