@@ -133,7 +133,7 @@ class CollocationProblem:
         per_room_inputs = nu_room - 1 if self.shared_cca else nu_room
         self.n_udec = nr * per_room_inputs + len(self.circuits)
         self.block = dc * nx + self.n_udec + 2 * nr
-        self.g_block = dc * nx + 3 * nr
+        self.g_block = dc * nx + 4 * nr
         scales = self._input_scales()
         self.input_scales = scales
         nd = 3
@@ -213,8 +213,10 @@ class CollocationProblem:
                 g.append(upper[r, k] + S[2 * r + 1] - t_air)
                 daylight = self.physics.daylight_illuminance(self.rooms[r], u_rows[r][2], u_rows[r][3], D[r * nd + 1, k])
                 g.append((daylight + u_rows[r][4] - eset[r, k]) / LIGHT_SCALE_LUX)
-                lbg += [0.0, 0.0, 0.0]
-                ubg += [ca.inf, ca.inf, ca.inf]
+                # artificial light serves the set-point, never more: lamps are not heaters
+                g.append((u_rows[r][4] - eset[r, k]) / LIGHT_SCALE_LUX)
+                lbg += [0.0, 0.0, 0.0, -ca.inf]
+                ubg += [ca.inf, ca.inf, ca.inf, 0.0]
                 objective += energy_k[r] + costs.discomfort_weight * (S[2 * r] ** 2 + S[2 * r + 1] ** 2)
             if self.admm:
                 deviation = u_rows[0][1] - z[k]

@@ -1,0 +1,111 @@
+"""The Python face of dmpc, for notebooks and scripts; the command line is a thin layer over it.
+
+    import dmpc
+    scenario = dmpc.load_scenario("six_rooms")
+    scenario.admm.rho = 50.0
+    result = dmpc.run(scenario, "distributed", days=1, out="runs/rho50")
+    result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from .coordinator.closed_loop import STRATEGIES, ProgressCallback, RunResult, run_closed_loop
+from .coordinator.rundir import write_run_dir
+from .plant.kpis import compute_kpis
+from .scenarios.schema import Scenario, load_scenario
+
+
+@dataclass
+class Run:
+    """A finished run: KPIs, time series and where they were written."""
+
+    result: RunResult
+    kpis: dict
+    out_dir: Path | None
+
+    @property
+    def timeseries(self) -> pd.DataFrame:
+        return self.result.timeseries
+
+    @property
+    def iterations(self) -> pd.DataFrame:
+        return self.result.iterations
+
+
+def steps_for(scenario: Scenario, days: float | None) -> int:
+    if days is None:
+        return scenario.steps
+    steps = int(round(days * 86400.0 / scenario.sampling_s))
+    if steps < 1:
+        raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
+    return steps
+
+
+def default_out_dir(scenario: Scenario, strategy: str) -> Path:
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{scenario.name}-{strategy}-{stamp}"
+
+
+def run(scenario: Scenario | str | os.PathLike | None = None, strategy: str = "distributed", days: float | None = None,
+        out: str | os.PathLike | None = None, progress: ProgressCallback | None = None, plots: bool = True) -> Run:
+    """Run one strategy in this process and, if ``out`` is given, write the run directory."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    result = run_closed_loop(scenario, strategy, steps_for(scenario, days), progress=progress)
+    kpis = compute_kpis(result.timeseries, result.iterations, scenario, strategy, result.computation_s)
+    out_dir = None
+    if out is not None:
+        out_dir = write_run_dir(out, scenario, strategy, result.timeseries, result.iterations, result.events, kpis, plots=plots)
+    return Run(result, kpis, out_dir)
+
+
+PAPER_TABLE_1 = {
+    # Table 1 of the paper (JModelica + IPOPT 3.13 + ma27, 8 vCPU, 5 days, San Francisco)
+    "distributed": {"energy_kJ": 683668, "discomfort_Kh": 3.03, "computation_s": 20928, "time_ratio": 0.048},
+    "decentralized": {"energy_kJ": 686558, "discomfort_Kh": 7.15, "computation_s": 13772, "time_ratio": 0.032},
+    "centralized": {"energy_kJ": 818130, "discomfort_Kh": 6.18, "computation_s": 292213, "time_ratio": 0.676},
+}
+
+
+def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
+    """The paper's Table 1 with our figures beside it, as Markdown."""
+    lines = [f"# Strategy comparison ({days:g} days)", "",
+             "| strategy | energy kJ | discomfort Kh | Kh per zone | closed-loop cost | computation s | time ratio | iterations mean | consensus MAE kg/s | solver failures |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for strategy, k in kpis_by_strategy.items():
+        mae = "-" if k.get("consensus_mae") is None else f"{k['consensus_mae']:.4f}"
+        lines.append(f"| {strategy} | {k['energy_kJ']:,.0f} | {k['discomfort_Kh']:.2f} | {k['discomfort_Kh_per_zone']:.2f} | {k['closed_loop_cost']:.2f} | "
+                     f"{k['computation_s']:.1f} | {k['time_ratio']:.4f} | {k['iterations_mean']:.2f} | {mae} | {k['solver_failures']} |")
+    lines += ["", "The paper's Table 1 (5 days, San Francisco, JModelica + IPOPT/ma27 on 8 vCPU):", "",
+              "| strategy | energy kJ | discomfort Kh | computation s | time ratio |", "|---|---|---|---|---|"]
+    for strategy, k in PAPER_TABLE_1.items():
+        lines.append(f"| {strategy} | {k['energy_kJ']:,} | {k['discomfort_Kh']:.2f} | {k['computation_s']:,} | {k['time_ratio']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def compare(scenario: Scenario | str | os.PathLike | None = None, days: float | None = None, out: str | os.PathLike = "runs/compare",
+            strategies: tuple[str, ...] = ("rule-based", "decentralized", "centralized", "distributed"),
+            progress_for=None) -> dict[str, Run]:
+    """Run several strategies on one scenario and write comparison.md / comparison.json in ``out``."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    out = Path(out)
+    runs = {}
+    for strategy in strategies:
+        runs[strategy] = run(scenario, strategy, days, out / strategy, progress=progress_for(strategy) if progress_for else None)
+    kpis = {s: r.kpis for s, r in runs.items()}
+    out.mkdir(parents=True, exist_ok=True)
+    simulated_days = next(iter(kpis.values()))["simulated_s"] / 86400.0
+    (out / "comparison.md").write_text(comparison_table(kpis, simulated_days), encoding="utf-8")
+    (out / "comparison.json").write_text(json.dumps({"ours": kpis, "paper_table_1": PAPER_TABLE_1}, indent=2), encoding="utf-8")
+    return runs
