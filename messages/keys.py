@@ -1,0 +1,179 @@
+"""Key expressions of the bus, all under one prefix per building run (``dmpc/<building>``).
+
+Every key is built by a method of :class:`BusKeys`, never written by hand, and every received key
+is read back with :meth:`BusKeys.parse`. The key layout under the prefix::
+
+    zone/<zone_id>/temperature          ZoneTemperature    a zone's room-air trajectory
+    zone/<zone_id>/cca                  ZoneCca            its local CCA copy and solve info
+    zone/<zone_id>/plan                 ZonePlan           its control plan when the iteration ends
+    zone/<zone_id>/alive/<incarnation>  liveliness token
+    coordinator/iteration               CoordinatorIteration
+    coordinator/step                    StepStart
+    coordinator/register                queryable: RegisterRequest -> RegisterReply
+    coordinator/alive/<incarnation>     liveliness token
+    plant/trigger                       PlantTrigger
+    plant/measurement                   PlantMeasurement
+    plant/forecast/<zone_id>            PlantForecast      one zone's disturbance forecast
+    plant/alive/<incarnation>           liveliness token
+    run/control                         RunControl
+
+For a published key the kind :meth:`BusKeys.parse` returns is the ``kind`` of the message it
+carries, so a receiver can pass it to ``decode(..., expected_kind=...)``.
+Liveliness keys carry the process incarnation because Zenoh aggregates tokens with the same key:
+a restarted process must not declare the key of its predecessor.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+"""Zone and circuit ids: what a key chunk may hold (the scenario's room id pattern, at most 64)."""
+
+INCARNATION_PATTERN = r"^[0-9a-f]{32}$"
+"""A process incarnation: the hex of a uuid4 drawn when the process starts."""
+
+ANY = "*"
+"""Wildcard accepted wherever a zone id or incarnation goes, to build subscription patterns."""
+
+KeyKind = Literal[
+    "zone_temperature", "zone_cca", "zone_plan", "zone_alive",
+    "coordinator_iteration", "step_start", "coordinator_register", "coordinator_alive",
+    "plant_trigger", "plant_measurement", "plant_forecast", "plant_alive",
+    "run_control",
+]
+
+_ID = re.compile(ID_PATTERN)
+_INCARNATION = re.compile(INCARNATION_PATTERN)
+_PREFIX_CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+_ZONE_KEYS: dict[str, KeyKind] = {"temperature": "zone_temperature", "cca": "zone_cca", "plan": "zone_plan"}
+_FIXED_KEYS: dict[tuple[str, str], KeyKind] = {
+    ("coordinator", "iteration"): "coordinator_iteration",
+    ("coordinator", "step"): "step_start",
+    ("coordinator", "register"): "coordinator_register",
+    ("plant", "trigger"): "plant_trigger",
+    ("plant", "measurement"): "plant_measurement",
+    ("run", "control"): "run_control",
+}
+_ALIVE_KEYS: dict[str, KeyKind] = {"coordinator": "coordinator_alive", "plant": "plant_alive"}
+
+
+class ParsedKey(NamedTuple):
+    """What a received key is: its kind and, for zone keys, the zone id (else None)."""
+
+    kind: KeyKind
+    zone_id: str | None
+
+
+def new_incarnation() -> str:
+    """A fresh incarnation id for this process (uuid4 hex, 32 characters)."""
+    return uuid.uuid4().hex
+
+
+def building_prefix(building: str, root: str = "dmpc") -> str:
+    """The prefix of one building's run, ``<root>/<building>``."""
+    return BusKeys(f"{root}/{building}").prefix
+
+
+def _zone(zone_id: str) -> str:
+    if zone_id != ANY and not _ID.match(zone_id):
+        raise ValueError(f"zone id {zone_id!r} does not match {ID_PATTERN}")
+    return zone_id
+
+
+def _incarnation(incarnation: str) -> str:
+    if incarnation != ANY and not _INCARNATION.match(incarnation):
+        raise ValueError(f"incarnation {incarnation!r} is not a uuid4 hex")
+    return incarnation
+
+
+@dataclass(frozen=True)
+class BusKeys:
+    """Builds and parses the key expressions of one run, all under ``prefix``.
+
+    ``prefix`` is one or more ``/``-separated chunks of letters, digits, ``_``, ``.`` and ``-``
+    (no wildcards), for example ``dmpc/six_rooms``.
+    """
+
+    prefix: str
+
+    def __post_init__(self) -> None:
+        chunks = self.prefix.split("/")
+        if not all(_PREFIX_CHUNK.match(chunk) for chunk in chunks):
+            raise ValueError(f"bus prefix {self.prefix!r} must be '/'-separated chunks of [A-Za-z0-9_.-]")
+
+    # -- zones -----------------------------------------------------------------------------
+    def zone_temperature(self, zone_id: str) -> str:
+        return f"{self.prefix}/zone/{_zone(zone_id)}/temperature"
+
+    def zone_cca(self, zone_id: str) -> str:
+        return f"{self.prefix}/zone/{_zone(zone_id)}/cca"
+
+    def zone_plan(self, zone_id: str) -> str:
+        return f"{self.prefix}/zone/{_zone(zone_id)}/plan"
+
+    def zone_alive(self, zone_id: str, incarnation: str) -> str:
+        return f"{self.prefix}/zone/{_zone(zone_id)}/alive/{_incarnation(incarnation)}"
+
+    # -- coordinator -----------------------------------------------------------------------
+    def coordinator_iteration(self) -> str:
+        return f"{self.prefix}/coordinator/iteration"
+
+    def step_start(self) -> str:
+        return f"{self.prefix}/coordinator/step"
+
+    def coordinator_register(self) -> str:
+        return f"{self.prefix}/coordinator/register"
+
+    def coordinator_alive(self, incarnation: str) -> str:
+        return f"{self.prefix}/coordinator/alive/{_incarnation(incarnation)}"
+
+    # -- plant -----------------------------------------------------------------------------
+    def plant_trigger(self) -> str:
+        return f"{self.prefix}/plant/trigger"
+
+    def plant_measurement(self) -> str:
+        return f"{self.prefix}/plant/measurement"
+
+    def plant_forecast(self, zone_id: str) -> str:
+        return f"{self.prefix}/plant/forecast/{_zone(zone_id)}"
+
+    def plant_alive(self, incarnation: str) -> str:
+        return f"{self.prefix}/plant/alive/{_incarnation(incarnation)}"
+
+    # -- run -------------------------------------------------------------------------------
+    def run_control(self) -> str:
+        return f"{self.prefix}/run/control"
+
+    def everything(self) -> str:
+        """Every key of this run (for a recorder's subscriber)."""
+        return f"{self.prefix}/**"
+
+    def parse(self, key: str) -> ParsedKey:
+        """The kind and zone id of a received key; ValueError for a key outside this contract."""
+        head = self.prefix + "/"
+        if not key.startswith(head):
+            raise ValueError(f"key {key!r} is not under {self.prefix!r}")
+        parts = key[len(head):].split("/")
+        match parts:
+            case ["zone", zone_id, leaf] if leaf in _ZONE_KEYS and _ID.match(zone_id):
+                return ParsedKey(_ZONE_KEYS[leaf], zone_id)
+            case ["zone", zone_id, "alive", incarnation] if _ID.match(zone_id) and _INCARNATION.match(incarnation):
+                return ParsedKey("zone_alive", zone_id)
+            case ["plant", "forecast", zone_id] if _ID.match(zone_id):
+                return ParsedKey("plant_forecast", zone_id)
+            case [role, "alive", incarnation] if role in _ALIVE_KEYS and _INCARNATION.match(incarnation):
+                return ParsedKey(_ALIVE_KEYS[role], None)
+            case [group, leaf] if (group, leaf) in _FIXED_KEYS:
+                return ParsedKey(_FIXED_KEYS[(group, leaf)], None)
+        raise ValueError(f"key {key!r} is not a dmpc bus key")
+
+    def incarnation_of(self, alive_key: str) -> str:
+        """The incarnation id at the end of a liveliness key (zone, coordinator or plant)."""
+        if not self.parse(alive_key).kind.endswith("_alive"):
+            raise ValueError(f"key {alive_key!r} is not a liveliness key")
+        return alive_key.rsplit("/", 1)[1]
