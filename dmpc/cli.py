@@ -67,11 +67,80 @@ def cmd_run(args) -> int:
     from .coordinator.rundir import format_kpi_summary
 
     scenario = api.load_scenario(args.scenario)
-    api.steps_for(scenario, args.days)
+    steps = api.steps_for(scenario, args.days)
     out = args.out or api.default_out_dir(scenario, args.strategy)
-    finished = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots)
-    print(format_kpi_summary(finished.kpis))
-    print(f"results: {finished.out_dir}")
+    if args.strategy == "distributed" and not args.in_process:
+        from .launcher import run_distributed
+
+        kpis = run_distributed(scenario, steps, out, progress=Progress("distributed"))
+    else:
+        kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
+    print(format_kpi_summary(kpis))
+    print(f"results: {out}")
+    return 0
+
+
+def _bus_config(args, lease_ms: int | None = None):
+    from .bus import config_from_args
+
+    try:
+        return config_from_args(args, lease_ms=lease_ms)
+    except Exception as exc:  # zenoh raises its own ZError for a bad config file or key
+        raise UserError(f"zenoh configuration: {exc}") from None
+
+
+def cmd_zone(args) -> int:
+    from .agents.process import main as zone_main
+    from .scenarios.schema import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.zone not in scenario.room_ids:
+        raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
+    config = _bus_config(args, lease_ms=args.lease_ms)
+    try:
+        return zone_main(scenario, args.zone, config, run_id=args.run_id)
+    except TimeoutError as exc:
+        raise UserError(str(exc)) from None
+
+
+def cmd_plant(args) -> int:
+    from . import api
+    from .plant.process import main as plant_main
+
+    scenario = api.load_scenario(args.scenario)
+    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days), run_id=args.run_id)
+
+
+def cmd_coordinator(args) -> int:
+    from . import api
+    from .coordinator.process import Settings
+    from .coordinator.process import main as coordinator_main
+    from .coordinator.rundir import format_kpi_summary
+
+    scenario = api.load_scenario(args.scenario)
+    steps = api.steps_for(scenario, args.days)
+    out = args.out or api.default_out_dir(scenario, "distributed")
+    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout)
+    kpis = coordinator_main(scenario, _bus_config(args), steps, out, run_id=args.run_id, settings=settings, progress=Progress("distributed"))
+    print(format_kpi_summary(kpis))
+    print(f"results: {out}")
+    return 0
+
+
+def cmd_router(args) -> int:
+    import threading
+
+    import zenoh
+
+    args.mode = args.mode or "router"
+    config = _bus_config(args)
+    with zenoh.open(config) as session:
+        print(f"dmpc router {session.zid()} listening on {', '.join(args.listen) or 'the default endpoint (tcp/[::]:7447)'}; Ctrl-C stops it",
+              flush=True)
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:
+            pass
     return 0
 
 
@@ -109,10 +178,33 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run one strategy end to end and write a run directory")
     _add_run_arguments(p)
+    p.add_argument("--in-process", action="store_true", help="distributed strategy in one process (no bus)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="run rule-based, decentralized, centralized and distributed; write comparison.md/.json")
     _add_run_arguments(p, strategy=False)
     p.set_defaults(func=cmd_compare)
+    from .bus import add_bus_arguments
+
+    for role, text in (("zone", "run one zone agent"), ("plant", "run the plant (building simulation and forecasts)"),
+                       ("coordinator", "run the coordinator: it owns the run directory and ends the run")):
+        p = sub.add_parser(role, help=text)
+        p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (or a run's scenario.json)")
+        p.add_argument("--run-id", default=None, help="run-specific key prefix chunk; every process of a run must use the same")
+        add_bus_arguments(p)
+        if role == "zone":
+            p.add_argument("--zone", required=True, help="the room this agent controls")
+        if role in ("zone", "plant"):
+            p.add_argument("--lease-ms", type=int, default=2000, help="session lease: a hung process is dropped after about this long")
+        if role in ("plant", "coordinator"):
+            p.add_argument("--days", type=float, default=None, help="simulated days (default: the scenario's duration)")
+        if role == "coordinator":
+            p.add_argument("--out", default=None, help="run directory")
+            p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
+            p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")
+        p.set_defaults(func={"zone": cmd_zone, "plant": cmd_plant, "coordinator": cmd_coordinator}[role])
+    p = sub.add_parser("router", help="run a Zenoh router (no zenohd needed)")
+    add_bus_arguments(p)
+    p.set_defaults(func=cmd_router)
     p = sub.add_parser("schema", help="print the scenario file's JSON schema")
     p.set_defaults(func=cmd_schema)
     p = sub.add_parser("check", help="validate a scenario file and find its weather file")
@@ -122,6 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
@@ -133,3 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         print("dmpc: interrupted", file=sys.stderr)
         return 130
     return EXIT_USER_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -324,7 +324,14 @@ def load_scenario(path: str | os.PathLike | None = None) -> Scenario:
         p = SCENARIO_DIR / f"{p}.toml"
     if not p.is_file():
         raise ScenarioError(str(path), [f"no such scenario file (packaged: {', '.join(sorted(q.stem for q in SCENARIO_DIR.glob('*.toml')))})"])
-    return scenario_from_dict(_read_toml(p), source=str(p), source_dir=str(p.resolve().parent))
+    if p.suffix == ".json":  # a run directory's scenario.json
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ScenarioError(str(p), [f"not a readable JSON scenario: {exc}"]) from None
+    else:
+        data = _read_toml(p)
+    return scenario_from_dict(data, source=str(p), source_dir=str(p.resolve().parent))
 
 
 def _read_toml(p: Path, chain: tuple[Path, ...] = ()) -> dict:

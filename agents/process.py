@@ -1,0 +1,253 @@
+"""The zone agent process: one room's controller on the bus.
+
+It registers with the coordinator, then for every MPC step it takes part in: waits for its forecast
+and measured state, solves its local problem (neighbours' air trajectories and the ADMM terms as
+parameters), publishes its air trajectory (neighbours subscribe to it directly) and its local CCA
+copy, and reacts to the coordinator's iteration status: solve again, or publish its plan.
+Everything arrives through one inbox; the agent blocks on it and acts when what it needs is there.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from ..messages import (BusKeys, CoordinatorIteration, PlantForecast, PlantMeasurement, RegisterReply, RegisterRequest,
+                        RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
+                        new_incarnation)
+from ..plant.physics import INPUT_NAMES, BuildingPhysics
+from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
+from ..scenarios.schema import Scenario
+from .zone import ZoneController
+
+log = logging.getLogger("dmpc.zone")
+
+NEIGHBOUR_GRACE_S = 2.0
+"""How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
+the iteration just ended before it goes on with the latest one it has."""
+
+
+@dataclass
+class ForecastWindow:
+    """The disturbances of one zone over its horizon, in the shape the zone problem reads."""
+
+    room_ids: list[str]
+    outdoor_temperature_K: np.ndarray
+    facade_irradiance_W_m2: np.ndarray
+    occupants: np.ndarray
+    comfort_lower_K: np.ndarray
+    comfort_upper_K: np.ndarray
+    illuminance_setpoint_lux: np.ndarray
+    door_open: np.ndarray
+
+    @classmethod
+    def from_forecast(cls, scenario: Scenario, room_id: str, forecast: PlantForecast) -> "ForecastWindow":
+        N = scenario.horizon_steps
+        series = forecast.series
+        for name, values in series.items():
+            check_length(values, N, name)
+        doors = np.zeros((max(len(scenario.couplings), 1), N))
+        for i in scenario.couplings_of(room_id):
+            doors[i] = series.get(f"door_open:{i}", np.zeros(N))
+        row = lambda name: np.asarray(series[name], float)[None, :]  # noqa: E731  (one room's row)
+        return cls([room_id], np.asarray(series["outdoor_temperature_K"], float), row("facade_irradiance_W_m2"), row("occupants"),
+                   row("comfort_lower_K"), row("comfort_upper_K"), row("illuminance_setpoint_lux"), doors)
+
+
+class ZoneAgent:
+    def __init__(self, scenario: Scenario, zone_id: str, session: zenoh.Session, keys: BusKeys, incarnation: str, inbox: Inbox):
+        self.scenario, self.zone_id, self.session, self.keys, self.incarnation, self.inbox = scenario, zone_id, session, keys, incarnation, inbox
+        physics = BuildingPhysics(scenario)
+        self.controller = ZoneController(physics, zone_id, "distributed")
+        self.circuit = scenario.circuit_of(zone_id).id
+        self.N, self.degree = scenario.horizon_steps, scenario.collocation_points
+        self.initial_state = physics.initial_state(self.controller.problem.model.nodes)
+        self.step_start: StepStart | None = None
+        self.forecasts: dict[int, PlantForecast] = {}
+        self.measurements: dict[int, PlantMeasurement] = {}
+        self.coordinator_update: CoordinatorIteration | None = None
+        self.neighbour_trajectories: dict[str, ZoneTemperature] = {}
+        self.coordinators: set[str] = set()
+        self.seen_coordinator = False
+        self.finished = False
+        self.z = np.zeros(self.N)
+        self.dual = np.zeros(self.N)
+        self.solved_step = -1
+        self.publishers = {name: session.declare_publisher(key) for name, key in
+                           (("temperature", keys.zone_temperature(zone_id)), ("cca", keys.zone_cca(zone_id)), ("plan", keys.zone_plan(zone_id)))}
+
+    def close(self):
+        for p in self.publishers.values():
+            p.undeclare()
+
+    # -- inbox -------------------------------------------------------------------------------
+    def absorb(self, item) -> None:
+        """Fold one inbox item into what the agent knows."""
+        if isinstance(item, Liveliness):
+            if item.kind == "coordinator_alive":
+                (self.coordinators.add if item.alive else self.coordinators.discard)(item.incarnation)
+                self.seen_coordinator |= item.alive
+                if self.seen_coordinator and not self.coordinators:
+                    log.warning("%s: coordinator gone, stopping", self.zone_id)
+                    self.finished = True
+        elif isinstance(item, RunControl):
+            self.finished = True
+        elif isinstance(item, StepStart):
+            self.step_start = item
+        elif isinstance(item, PlantForecast):
+            if item.zone_id == self.zone_id:
+                self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
+                self.forecasts[item.step] = item
+        elif isinstance(item, PlantMeasurement):
+            if self.zone_id in item.rooms:
+                self.measurements = {s: m for s, m in self.measurements.items() if s >= item.step - 1}
+                self.measurements[item.step] = item
+        elif isinstance(item, CoordinatorIteration):
+            self.coordinator_update = item
+            if self.circuit in item.global_cca_kg_s and len(item.global_cca_kg_s[self.circuit]) == self.N:
+                self.z = np.asarray(item.global_cca_kg_s[self.circuit], float)
+            if self.zone_id in item.duals and len(item.duals[self.zone_id]) == self.N:
+                self.dual = np.asarray(item.duals[self.zone_id], float)
+        elif isinstance(item, ZoneTemperature):
+            if item.zone_id in self.controller.neighbours and item.trajectory_K.shape == (self.N, self.degree):
+                self.neighbour_trajectories[item.zone_id] = item
+
+    def wait_until(self, ready, timeout_s: float | None = None) -> bool:
+        """Absorb inbox items until ``ready()`` holds (True), the run ends or ``timeout_s`` passes (False)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not ready():
+            if self.finished:
+                return False
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                return False
+            item = self.inbox.get(timeout=remaining)
+            if item is not None:
+                self.absorb(item)
+        return True
+
+    # -- one MPC step ------------------------------------------------------------------------
+    def _step_ready(self) -> bool:
+        s = self.step_start
+        if s is None or s.step <= self.solved_step or self.zone_id not in s.participants:
+            return False
+        return s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.measurements)
+
+    def neighbour_air(self, step: int) -> np.ndarray | None:
+        """(N, collocation points, neighbours): each neighbour's latest trajectory, shifted to ``step``;
+        a neighbour never heard of is taken at this room's own last trajectory."""
+        if not self.controller.neighbours:
+            return None
+        columns = []
+        for nb in self.controller.neighbours:
+            msg = self.neighbour_trajectories.get(nb)
+            if msg is None:
+                columns.append(np.full((self.N, self.degree), self.own_air))
+                continue
+            shift = min(max(step - msg.step, 0), self.N - 1)
+            idx = np.minimum(np.arange(self.N) + shift, self.N - 1)
+            columns.append(np.asarray(msg.trajectory_K, float)[idx])
+        return np.stack(columns, axis=2)
+
+    def run_step(self) -> None:
+        start = self.step_start
+        step = start.step
+        self.solved_step = step
+        if step == 0 or (step - 1) not in self.measurements:
+            zone_state = self.initial_state
+        else:
+            zone_state = np.asarray(self.measurements[step - 1].rooms[self.zone_id].state_K, float)
+        window = ForecastWindow.from_forecast(self.scenario, self.zone_id, self.forecasts[step])
+        self.own_air = float(zone_state[self.controller.state_names.index(f"{self.zone_id}.air")])
+        self.controller.begin_step()
+        if self.coordinator_update is not None and self.coordinator_update.step < step:
+            self.z, self.dual = np.append(self.z[1:], self.z[-1]), np.append(self.dual[1:], self.dual[-1])
+        iteration = 1
+        while True:
+            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step), self.z, self.dual, self.scenario.admm.rho)
+            common = dict(sender=self.zone_id, incarnation=self.incarnation, step=step, iteration=iteration, zone_id=self.zone_id)
+            self.publishers["temperature"].put(encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float))))
+            self.publishers["cca"].put(encode(ZoneCca(**common, circuit_id=self.circuit, mass_flow_kg_s=np.ascontiguousarray(outcome.cca_local, float),
+                                                      objective=float(outcome.solution.objective) if outcome.solution else 0.0,
+                                                      solve_time_s=float(outcome.solve_s), solver_status=str(outcome.status)[:500],
+                                                      solver_success=not outcome.failed, solver_iterations=max(int(outcome.ipopt_iterations), 0))))
+            answered = self.wait_until(lambda: self._iteration_answered(step, iteration) or self._step_moved_on(step))
+            if not answered or self._step_moved_on(step):
+                return
+            update = self.coordinator_update
+            if update.status == "continue":
+                self.wait_until(lambda: self._neighbours_caught_up(step, iteration, update.missing_zones), NEIGHBOUR_GRACE_S)
+                iteration = update.next_iteration
+                continue
+            self.publishers["plan"].put(encode(ZonePlan(**{**common, "iteration": update.iteration},
+                                                        inputs={name: np.ascontiguousarray(outcome.inputs[:, i], float) for i, name in enumerate(INPUT_NAMES)})))
+            return
+
+    def _iteration_answered(self, step: int, iteration: int) -> bool:
+        u = self.coordinator_update
+        return u is not None and u.step == step and u.iteration >= iteration
+
+    def _step_moved_on(self, step: int) -> bool:
+        return self.step_start is not None and self.step_start.step > step
+
+    def _neighbours_caught_up(self, step: int, iteration: int, missing: list[str]) -> bool:
+        for nb in self.controller.neighbours:
+            if nb in missing or (self.step_start and nb not in self.step_start.participants):
+                continue
+            msg = self.neighbour_trajectories.get(nb)
+            if msg is None or (msg.step, msg.iteration) < (step, iteration):
+                return False
+        return True
+
+    def run(self) -> None:
+        while not self.finished:
+            if self.wait_until(self._step_ready):
+                self.run_step()
+
+
+def register(session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float) -> RegisterReply:
+    """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet)."""
+    request = encode(RegisterRequest(sender=zone_id, incarnation=incarnation, step=0, iteration=0, zone_id=zone_id,
+                                     scenario_name=scenario.name, scenario_hash=scenario_hash(scenario)))
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for reply in session.get(keys.coordinator_register(), payload=request, timeout=5.0):
+            if reply.ok is not None:
+                return decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
+        time.sleep(0.5)  # registration only, before the run: the coordinator is not there yet
+    raise TimeoutError(f"no coordinator answered on {keys.coordinator_register()} within {timeout_s:.0f} s")
+
+
+def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | None = None, register_timeout_s: float = 120.0) -> int:
+    """Run one zone agent until the coordinator ends the run or goes away."""
+    scenario.room(zone_id)
+    keys = BusKeys(run_prefix(scenario, run_id))
+    incarnation = new_incarnation()
+    inbox = Inbox(keys)
+    with zenoh.open(config) as session:
+        subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in
+                       (keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone_id), keys.plant_measurement())]
+        subscribers += [session.declare_subscriber(keys.zone_temperature(nb), inbox.on_sample) for nb in scenario.neighbours_of(zone_id)]
+        watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
+        agent = None
+        # last, so that whoever sees this token finds every subscriber above already declared
+        token = session.liveliness().declare_token(keys.zone_alive(zone_id, incarnation))
+        try:
+            reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s)
+            if not reply.accepted:
+                log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
+                return 2
+            agent = ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox)
+            agent.run()
+            return 0
+        finally:
+            if agent is not None:
+                agent.close()
+            watch.undeclare()
+            for s in subscribers:
+                s.undeclare()
+            token.undeclare()

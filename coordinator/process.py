@@ -1,0 +1,322 @@
+"""The coordinator process: membership, the ADMM iterations of every MPC step, the plant trigger and
+the run directory.
+
+Per step (paper, Algorithm 1): announce the step and its participants; per iteration, gather the
+zones' local CCA copies (and their air trajectories, for the Nash residual), compute the global CCA
+(Eq. 10), the duals (Eq. 11) and the residuals (Eq. 1, 12, 13), publish them with the status; when
+converged or at K, gather the plans, trigger the plant and wait for its measurement. A zone that
+misses an iteration's deadline, or whose liveliness token goes away, is left out for the rest of
+the step and its room runs the fallback controller; zones are admitted at step boundaries only.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import zenoh
+
+from ..messages import (COORDINATOR_SENDER, AdmmSettings, BusKeys, CoordinatorIteration, MessageRejected, PlantMeasurement, PlantTrigger,
+                        RegisterReply, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, decode, encode,
+                        new_incarnation)
+from ..plant.kpis import compute_kpis
+from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..plant.simulator import StepOutcome
+from ..plant.weather import disturbances_for
+from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
+from ..scenarios.schema import Scenario
+from .admm import ConsensusState
+from .closed_loop import StepReport, timeseries_row
+from .rundir import EventLog, write_run_dir
+
+log = logging.getLogger("dmpc.coordinator")
+
+ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success", "primal_residual",
+                     "nash_residual", "dual_residual", "converged"]
+
+
+@dataclass
+class Settings:
+    iteration_timeout_s: float = 120.0
+    plant_timeout_s: float = 120.0
+    startup_timeout_s: float = 180.0
+
+
+@dataclass
+class Membership:
+    """Registered zones and their live incarnations; the queryable's thread and the main thread share it."""
+
+    registered: dict[str, str] = field(default_factory=dict)  # zone -> incarnation that registered
+    alive: dict[str, set[str]] = field(default_factory=dict)  # zone -> live incarnations
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def live_zones(self) -> set[str]:
+        with self.lock:
+            return {z for z, inc in self.registered.items() if inc in self.alive.get(z, set())}
+
+
+class Coordinator:
+    def __init__(self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path,
+                 settings: Settings, progress=None):
+        self.scenario, self.session, self.keys, self.steps = scenario, session, keys, steps
+        self.out_dir, self.settings, self.progress = Path(out_dir), settings, progress
+        self.incarnation = new_incarnation()
+        self.physics = BuildingPhysics(scenario)
+        self.disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
+        self.inbox = Inbox(keys)
+        self.membership = Membership()
+        self.hash = scenario_hash(scenario)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.events = EventLog(self.out_dir / "events.jsonl")
+        adm = scenario.admm
+        self.consensus = {c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.mass_flow_max_kg_s, adm.primal_threshold,
+                                               adm.dual_threshold, adm.nash_threshold) for c in scenario.cca_circuits}
+        self.plant_alive: set[str] = set()
+        self.trajectories: dict[str, np.ndarray] = {}
+        self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
+        self.measurements: dict[int, PlantMeasurement] = {}
+        self.departed: set[str] = set()
+        self.rows: list[dict] = []
+        self.iteration_rows: list[dict] = []
+        self.computation_s = 0.0
+        self.state = self.physics.initial_state(self.physics.building_nodes)
+
+    # -- bus callbacks (zenoh threads) -------------------------------------------------------
+    def on_register(self, query: zenoh.Query) -> None:
+        try:
+            request = decode(query.payload.to_bytes() if query.payload else b"", expected_kind="register_request")
+        except MessageRejected as exc:  # a foreign request: answered, counted, never raised into zenoh
+            self.inbox.counter.reject(str(query.key_expr), exc)
+            query.reply_err(b"malformed registration request")
+            return
+        accepted, reason = True, ""
+        if request.zone_id not in self.scenario.room_ids:
+            accepted, reason = False, f"zone {request.zone_id!r} is not a room of scenario {self.scenario.name!r}"
+        elif request.scenario_hash != self.hash:
+            accepted, reason = False, f"scenario differs from the coordinator's (hash {request.scenario_hash} != {self.hash})"
+        if accepted:
+            with self.membership.lock:
+                self.membership.registered[request.zone_id] = request.incarnation
+        adm = self.scenario.admm
+        reply = RegisterReply(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=max(len(self.rows), 0), iteration=0,
+                              zone_id=request.zone_id, accepted=accepted, reason=reason, scenario_name=self.scenario.name,
+                              scenario_hash=self.hash, horizon_steps=self.scenario.horizon_steps, sampling_s=self.scenario.sampling_s,
+                              admm=AdmmSettings(rho=adm.rho, primal_threshold=adm.primal_threshold, dual_threshold=adm.dual_threshold,
+                                                nash_threshold=adm.nash_threshold, max_iterations=adm.max_iterations))
+        query.reply(str(query.key_expr), encode(reply))
+        self.inbox.put(("registered", request.zone_id, request.incarnation, accepted, reason))
+
+    # -- main-thread bookkeeping -------------------------------------------------------------
+    def absorb(self, item) -> None:
+        if isinstance(item, Liveliness):
+            if item.kind == "plant_alive":
+                (self.plant_alive.add if item.alive else self.plant_alive.discard)(item.incarnation)
+            elif item.kind == "zone_alive":
+                with self.membership.lock:
+                    live = self.membership.alive.setdefault(item.zone_id, set())
+                    (live.add if item.alive else live.discard)(item.incarnation)
+                    registered = self.membership.registered.get(item.zone_id) == item.incarnation
+                if not item.alive and registered:
+                    self.departed.add(item.zone_id)
+                    self.events.emit("zone_left", len(self.rows), zone=item.zone_id, incarnation=item.incarnation)
+        elif isinstance(item, tuple) and item[0] == "registered":
+            _, zone, incarnation, accepted, reason = item
+            self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
+        elif isinstance(item, (ZoneCca, ZoneTemperature, ZonePlan)):
+            if self.membership.registered.get(item.zone_id) == item.incarnation:
+                self.messages[(item.kind, item.step, item.iteration if not isinstance(item, ZonePlan) else 0, item.zone_id)] = item
+        elif isinstance(item, PlantMeasurement):
+            self.measurements[item.step] = item
+
+    def wait_until(self, ready, timeout_s: float | None) -> bool:
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not ready():
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                return False
+            item = self.inbox.get(timeout=remaining)
+            if item is not None:
+                self.absorb(item)
+        return True
+
+    def publish(self, key: str, message) -> None:
+        self.session.put(key, encode(message))
+
+    # -- the run -----------------------------------------------------------------------------
+    def wait_for_members(self) -> None:
+        expected = set(self.scenario.room_ids)
+        self.wait_until(lambda: bool(self.plant_alive) and expected <= self.membership.live_zones(), self.settings.startup_timeout_s)
+        if not self.plant_alive:
+            raise RuntimeError("no plant process appeared on the bus")
+        missing = expected - self.membership.live_zones()
+        for zone in sorted(missing):
+            self.events.emit("zone_missing_at_start", 0, zone=zone)
+
+    def run(self) -> None:
+        self.wait_for_members()
+        for step in range(self.steps):
+            started = time.perf_counter()
+            report = self.run_step(step)
+            outcome = self.plant_step(step, report)
+            report.computation_s = time.perf_counter() - started
+            self.computation_s += report.computation_s
+            self.rows.append(timeseries_row(self.scenario, self.physics, step, self.disturbances, report, outcome))
+            self.iteration_rows += report.iteration_rows
+            self.messages = {k: v for k, v in self.messages.items() if k[1] >= step}
+            if self.progress:
+                self.progress(step, self.steps, report)
+
+    def run_step(self, step: int) -> StepReport:
+        sc = self.scenario
+        self.departed.clear()
+        participants = sorted(self.membership.live_zones())
+        if step > 0:
+            for consensus in self.consensus.values():
+                consensus.shift()
+        self.publish(self.keys.step_start(), StepStart(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0,
+                                                       simulated_time_s=step * sc.sampling_s, iteration_budget=sc.admm.max_iterations,
+                                                       deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
+                                                       participants=participants))
+        report = StepReport(inputs=np.zeros((len(sc.rooms), len(INPUT_NAMES))))
+        previous = {z: np.vstack([t[1:], t[-1:]]) for z, t in self.trajectories.items()}
+        active = list(participants)
+        status = "converged"
+        last_cca: dict[str, ZoneCca] = {}
+        for k in range(1, sc.admm.max_iterations + 1):
+            self.wait_until(lambda: all(("zone_cca", step, k, z) in self.messages or z in self.departed for z in active),
+                            self.settings.iteration_timeout_s)
+            answered = [z for z in active if ("zone_cca", step, k, z) in self.messages]
+            for z in sorted(set(active) - set(answered)):
+                if z not in self.departed:
+                    self.events.emit("zone_timed_out", step, zone=z, iteration=k)
+            active = answered
+            cca = {z: self.messages[("zone_cca", step, k, z)] for z in active}
+            last_cca.update(cca)
+            trajectories = {}
+            for z in active:
+                t = self.messages.get(("zone_temperature", step, k, z))
+                if t is not None:
+                    trajectories[z] = np.asarray(t.trajectory_K, float)
+            converged = bool(active)
+            primal_max = dual_max = nash_max = 0.0
+            per_zone = {}
+            for circuit in sc.cca_circuits:
+                members = [z for z in active if z in circuit.rooms]
+                if not members:
+                    continue
+                result = self.consensus[circuit.id].iterate({z: np.asarray(cca[z].mass_flow_kg_s, float) for z in members},
+                                                            {z: trajectories[z][:, -1] for z in members if z in trajectories},
+                                                            {z: previous[z][:, -1] for z in members if z in previous})
+                converged &= result.converged
+                primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
+                per_zone.update({z: (result.primal.get(z, np.nan), result.nash.get(z, np.nan), result.dual) for z in members})
+            status = "converged" if converged else ("cap_reached" if k == sc.admm.max_iterations or not active else "continue")
+            for z in active:
+                primal, nash, dual = per_zone.get(z, (np.nan, np.nan, np.nan))
+                m = cca[z]
+                report.iteration_rows.append({"step": step, "iteration": k, "zone": z, "solve_s": m.solve_time_s, "ipopt_iterations": m.solver_iterations,
+                                              "status": m.solver_status, "success": m.solver_success, "primal_residual": primal,
+                                              "nash_residual": nash, "dual_residual": dual, "converged": converged})
+                if not m.solver_success:
+                    self.events.emit("solver_failure", step, zone=z, iteration=k, status=m.solver_status)
+            report.iterations, report.primal_residual, report.dual_residual, report.nash_residual = k, primal_max, dual_max, nash_max
+            self.publish(self.keys.coordinator_iteration(), CoordinatorIteration(
+                sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=k,
+                global_cca_kg_s={c: s.z.copy() for c, s in self.consensus.items()},
+                duals={z: self.consensus[sc.circuit_of(z).id].dual_of(z).copy() for z in active},
+                primal_residual_kg_s=primal_max, dual_residual_kg_s=dual_max, nash_residual_K=nash_max if np.isfinite(nash_max) else None,
+                status=status, next_iteration=k + 1 if status == "continue" else k,
+                missing_zones=sorted(set(participants) - set(active))))
+            previous.update(trajectories)
+            if status != "continue":
+                break
+        self.trajectories.update({z: previous[z] for z in active if z in previous})
+        self.wait_until(lambda: all(("zone_plan", step, 0, z) in self.messages or z in self.departed for z in active), self.settings.iteration_timeout_s)
+        for r, rid in enumerate(self.physics.room_ids):
+            plan = self.messages.get(("zone_plan", step, 0, rid)) if rid in active else None
+            if plan is None:
+                report.fallback.add(rid)
+                continue
+            report.inputs[r] = [float(plan.inputs[name][0]) for name in INPUT_NAMES]
+            report.cca_local[rid] = float(plan.inputs["cca_mass_flow_kg_s"][0])
+            t = self.trajectories.get(rid)
+            report.predicted_air_K[rid] = float(t[0, -1]) if t is not None else np.nan
+        for circuit in sc.cca_circuits:
+            local = [report.cca_local[r] for r in circuit.rooms if r in report.cca_local]
+            if local:
+                report.cca_global[circuit.id] = float(np.clip(np.mean(local), 0.0, circuit.mass_flow_max_kg_s))
+        for rid in sorted(report.fallback):
+            self.events.emit("fallback", step, zone=rid)
+        return report
+
+    def plant_step(self, step: int, report: StepReport) -> StepOutcome:
+        zone_inputs = {rid: {name: float(report.inputs[r, i]) for i, name in enumerate(INPUT_NAMES)}
+                       for r, rid in enumerate(self.physics.room_ids) if rid not in report.fallback}
+        self.publish(self.keys.plant_trigger(), PlantTrigger(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0,
+                                                             zone_inputs=zone_inputs, cca_mass_flow_kg_s=report.cca_global,
+                                                             fallback_zones=sorted(report.fallback)))
+        if not self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s):
+            raise RuntimeError(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s")
+        measurement = self.measurements.pop(step)
+        dt = self.scenario.sampling_s
+        heat = np.zeros((len(self.physics.room_ids), len(HEAT_CATEGORIES)))
+        discomfort = np.zeros(len(self.physics.room_ids))
+        names = [n.name for n in self.physics.building_nodes]
+        for r, rid in enumerate(self.physics.room_ids):
+            room = measurement.rooms[rid]
+            heat[r] = [room.heat_flows_W[c] * dt for c in HEAT_CATEGORIES]
+            discomfort[r] = room.kpi_increments["discomfort_Kh"]
+            for node, value in zip(self.physics.zone_nodes(rid), room.state_K):
+                self.state[names.index(node.name)] = value
+            applied = room.applied_inputs
+            report.inputs[r] = [applied[name] for name in INPUT_NAMES]
+            if room.kpi_increments.get("fallback", 0.0) > 0.5:
+                report.fallback.add(rid)
+        stored = 0.0
+        return StepOutcome(state=self.state.copy(), heat_J=heat, discomfort_Kh=discomfort, stored_J=stored)
+
+    def finish(self, reason: str = "run complete") -> dict:
+        self.publish(self.keys.run_control(), RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows),
+                                                         iteration=0, command="shutdown", reason=reason))
+        timeseries = pd.DataFrame(self.rows)
+        iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)
+        rejected = self.inbox.counter.counts()
+        kpis = compute_kpis(timeseries, iterations, self.scenario, "distributed", self.computation_s,
+                            extra={"processes": "multiprocess", "messages_rejected": rejected})
+        self.events.close()
+        write_run_dir(self.out_dir, self.scenario, "distributed", timeseries, iterations, None, kpis, plots=True)
+        return kpis
+
+
+def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, run_id: str | None = None,
+         settings: Settings | None = None, progress=None) -> dict:
+    """Coordinate a distributed run of ``steps`` MPC steps and write its run directory."""
+    keys = BusKeys(run_prefix(scenario, run_id))
+    with zenoh.open(config) as session:
+        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), progress)
+        inbox = coordinator.inbox
+        queryable = session.declare_queryable(keys.coordinator_register(), coordinator.on_register)
+        subscribers = [session.declare_subscriber(f"{keys.prefix}/zone/*/{leaf}", inbox.on_sample) for leaf in ("cca", "temperature", "plan")]
+        subscribers.append(session.declare_subscriber(keys.plant_measurement(), inbox.on_sample))
+        watches = [session.liveliness().declare_subscriber(pattern, inbox.on_liveliness, history=True)
+                   for pattern in (f"{keys.prefix}/zone/*/alive/*", f"{keys.prefix}/plant/alive/*")]
+        # last, so that whoever sees this token finds every subscriber above already declared
+        token = session.liveliness().declare_token(keys.coordinator_alive(coordinator.incarnation))
+        try:
+            coordinator.run()
+            return coordinator.finish()
+        except BaseException:
+            coordinator.finish(reason="coordinator stopped")
+            raise
+        finally:
+            for w in watches:
+                w.undeclare()
+            for s in subscribers:
+                s.undeclare()
+            queryable.undeclare()
+            token.undeclare()

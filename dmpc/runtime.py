@@ -1,0 +1,80 @@
+"""What every dmpc process shares: one inbox fed by Zenoh callbacks, drained by the process's own
+thread. Callbacks only decode and enqueue (bad payloads are counted and dropped, never raised), so
+the process logic runs single-threaded and reacts to messages as they come: no polling, no sleeps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import queue
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from .messages import BusKeys, RejectionCounter, safe_decode
+from .scenarios.schema import Scenario
+
+log = logging.getLogger("dmpc")
+
+
+@dataclass(frozen=True)
+class Liveliness:
+    """A liveliness change seen on the bus: ``alive`` False when the token went away."""
+
+    kind: str  # zone_alive, coordinator_alive, plant_alive
+    zone_id: str | None
+    incarnation: str
+    alive: bool
+
+
+class Inbox:
+    """Decoded messages and liveliness changes, in arrival order, for one consumer thread."""
+
+    def __init__(self, keys: BusKeys, counter: RejectionCounter | None = None):
+        self.keys = keys
+        self.counter = counter or RejectionCounter(log)
+        self._queue: queue.Queue = queue.Queue()
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            parsed = self.keys.parse(key)
+        except ValueError:
+            return
+        message = safe_decode(sample.payload.to_bytes(), self.counter, key, expected_kind=parsed.kind)
+        if message is not None:
+            self._queue.put(message)
+
+    def on_liveliness(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            parsed = self.keys.parse(key)
+            incarnation = self.keys.incarnation_of(key)
+        except ValueError:
+            return
+        self._queue.put(Liveliness(parsed.kind, parsed.zone_id, incarnation, sample.kind == zenoh.SampleKind.PUT))
+
+    def put(self, item: Any) -> None:
+        self._queue.put(item)
+
+    def get(self, timeout: float | None = None) -> Any | None:
+        """The next item, or None when ``timeout`` s passed without one."""
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+def scenario_hash(scenario: Scenario) -> str:
+    """A short digest of everything that shapes the problems: zones refuse to join another building."""
+    text = json.dumps(scenario.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def run_prefix(scenario: Scenario, run_id: str | None) -> str:
+    """The bus prefix of a run: ``dmpc/<scenario>`` or ``dmpc/<scenario>/<run id>``."""
+    base = f"dmpc/{scenario.name}"
+    return f"{base}/{run_id}" if run_id else base
