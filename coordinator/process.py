@@ -37,7 +37,9 @@ from .rundir import EventLog, write_run_dir
 log = logging.getLogger("dmpc.coordinator")
 
 ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success", "primal_residual",
-                     "nash_residual", "dual_residual", "converged"]
+                     "nash_residual", "dual_residual", "converged", "iteration_wall_s"]
+"""``iteration_wall_s``: from the step start (or the previous iteration's update) until the last local
+CCA copy of the iteration arrived; minus the slowest zone's solve it is the framework's overhead."""
 
 
 @dataclass
@@ -187,9 +189,11 @@ class Coordinator:
         active = list(participants)
         status = "converged"
         last_cca: dict[str, ZoneCca] = {}
+        iteration_started = time.perf_counter()
         for k in range(1, sc.admm.max_iterations + 1):
             self.wait_until(lambda: all(("zone_cca", step, k, z) in self.messages or z in self.departed for z in active),
                             self.settings.iteration_timeout_s)
+            iteration_wall = time.perf_counter() - iteration_started
             answered = [z for z in active if ("zone_cca", step, k, z) in self.messages]
             for z in sorted(set(active) - set(answered)):
                 if z not in self.departed:
@@ -221,7 +225,8 @@ class Coordinator:
                 m = cca[z]
                 report.iteration_rows.append({"step": step, "iteration": k, "zone": z, "solve_s": m.solve_time_s, "ipopt_iterations": m.solver_iterations,
                                               "status": m.solver_status, "success": m.solver_success, "primal_residual": primal,
-                                              "nash_residual": nash, "dual_residual": dual, "converged": converged})
+                                              "nash_residual": nash, "dual_residual": dual, "converged": converged,
+                                              "iteration_wall_s": iteration_wall})
                 if not m.solver_success:
                     self.events.emit("solver_failure", step, zone=z, iteration=k, status=m.solver_status)
             report.iterations, report.primal_residual, report.dual_residual, report.nash_residual = k, primal_max, dual_max, nash_max
@@ -233,6 +238,7 @@ class Coordinator:
                 status=status, next_iteration=k + 1 if status == "continue" else k,
                 missing_zones=sorted(set(participants) - set(active))))
             previous.update(trajectories)
+            iteration_started = time.perf_counter()
             if status != "continue":
                 break
         self.trajectories.update({z: previous[z] for z in active if z in previous})
@@ -277,13 +283,18 @@ class Coordinator:
             report.inputs[r] = [applied[name] for name in INPUT_NAMES]
             if room.kpi_increments.get("fallback", 0.0) > 0.5:
                 report.fallback.add(rid)
-        stored = 0.0
-        return StepOutcome(state=self.state.copy(), heat_J=heat, discomfort_Kh=discomfort, stored_J=stored)
+        return StepOutcome(state=self.state.copy(), heat_J=heat, discomfort_Kh=discomfort, stored_J=float("nan"))
+
+    def timeseries_columns(self) -> list[str]:
+        """The columns of timeseries.csv, also for a run stopped before its first step ended."""
+        n_rooms = len(self.physics.room_ids)
+        empty = StepOutcome(state=self.state, heat_J=np.zeros((n_rooms, len(HEAT_CATEGORIES))), discomfort_Kh=np.zeros(n_rooms), stored_J=0.0)
+        return list(timeseries_row(self.scenario, self.physics, 0, self.disturbances, StepReport(inputs=np.zeros((n_rooms, len(INPUT_NAMES)))), empty))
 
     def finish(self, reason: str = "run complete") -> dict:
         self.publish(self.keys.run_control(), RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows),
                                                          iteration=0, command="shutdown", reason=reason))
-        timeseries = pd.DataFrame(self.rows)
+        timeseries = pd.DataFrame(self.rows, columns=self.timeseries_columns())
         iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)
         rejected = self.inbox.counter.counts()
         kpis = compute_kpis(timeseries, iterations, self.scenario, "distributed", self.computation_s,

@@ -213,10 +213,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     import logging
 
+    import signal
+
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    signal.signal(signal.SIGTERM, _interrupt)  # a terminated process ends like Ctrl-C: sessions closed, run directory written
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

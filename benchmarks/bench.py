@@ -1,0 +1,113 @@
+"""Benchmark: prints figures and writes them as JSON (a script, not a test).
+
+    python benchmarks/bench.py                 # zone solves + a 1-day distributed run over Zenoh
+    python benchmarks/bench.py --days 1 5      # also the 5-day run (the target: under 600 s here)
+    python benchmarks/bench.py --centralized   # the same days for the centralized MPC (slow)
+
+Figures: per-zone solve time cold and warm (IPOPT iterations too), wall time per ADMM iteration
+minus the slowest zone's solve (the framework's own overhead: bus, codec, coordinator), iterations
+per step, wall time and time ratio of whole runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dmpc.agents.ocp import ZoneProblem
+from dmpc.launcher import run_distributed
+from dmpc.plant.physics import BuildingPhysics
+from dmpc.plant.weather import disturbances_for
+from dmpc.scenarios.schema import load_scenario
+
+
+def zone_solve_times(scenario, room_id: str = "room3", repeats: int = 5) -> dict:
+    physics = BuildingPhysics(scenario)
+    disturbances = disturbances_for(scenario, scenario.horizon_steps + repeats + 1)
+    problem = ZoneProblem(physics, room_id)
+    x0 = physics.initial_state(problem.model.nodes)
+    neighbours = np.full((scenario.horizon_steps, scenario.collocation_points, len(problem.neighbours)), 293.0)
+    N = scenario.horizon_steps
+    window = disturbances.window(0, N)
+    build_started = time.perf_counter()
+    problem.solver(False)
+    problem.solver(True)
+    build_s = time.perf_counter() - build_started
+    cold = problem.solve(problem.parameters(x0, window, neighbours, np.zeros(N), np.zeros(N), scenario.admm.rho), problem.cold_guess(x0, window))
+    warm_admm, warm_shift = [], []
+    for k in range(repeats):
+        sol = problem.solve(problem.parameters(x0, window, neighbours + 0.05 * k, np.full(N, 0.01 * k), np.full(N, 0.2 * k), scenario.admm.rho))
+        warm_admm.append((sol.solve_s, sol.iterations, sol.status))
+    for k in range(1, repeats + 1):
+        problem.begin_step()
+        sol = problem.solve(problem.parameters(x0, disturbances.window(k, N), neighbours, np.zeros(N), np.zeros(N), scenario.admm.rho))
+        warm_shift.append((sol.solve_s, sol.iterations, sol.status))
+    return {
+        "room": room_id, "variables": problem.n_w, "constraints": problem.n_g, "states": problem.nx, "solver_build_s": build_s,
+        "cold_s": cold.solve_s, "cold_iterations": cold.iterations, "cold_status": cold.status,
+        "warm_admm_median_s": statistics.median(t for t, _, _ in warm_admm), "warm_admm_iterations": [i for _, i, _ in warm_admm],
+        "warm_shifted_median_s": statistics.median(t for t, _, _ in warm_shift), "warm_shifted_iterations": [i for _, i, _ in warm_shift],
+        "statuses": sorted({s for _, _, s in warm_admm + warm_shift} | {cold.status}),
+    }
+
+
+def distributed_run(scenario, days: float) -> dict:
+    steps = int(round(days * 86400 / scenario.sampling_s))
+    with tempfile.TemporaryDirectory() as tmp:
+        started = time.perf_counter()
+        kpis = run_distributed(scenario, steps, Path(tmp) / "run")
+        wall = time.perf_counter() - started
+        iterations = pd.read_csv(Path(tmp) / "run" / "iterations.csv")
+    per_iteration = iterations.groupby(["step", "iteration"]).agg(wall=("iteration_wall_s", "first"), slowest=("solve_s", "max"))
+    overhead_ms = (per_iteration.wall - per_iteration.slowest) * 1000.0
+    steady = overhead_ms[overhead_ms.index.get_level_values("step") > 0]
+    return {
+        "days": days, "steps": steps, "wall_s": wall, "computation_s": kpis["computation_s"], "time_ratio": kpis["time_ratio"],
+        "iterations_mean": kpis["iterations_mean"], "iterations_max": kpis["iterations_max"], "steps_at_cap": kpis["steps_at_iteration_cap"],
+        "overhead_ms_median": float(steady.median()) if len(steady) else None, "overhead_ms_p90": float(steady.quantile(0.9)) if len(steady) else None,
+        "energy_kJ": kpis["energy_kJ"], "discomfort_Kh": kpis["discomfort_Kh"], "consensus_mae": kpis["consensus_mae"],
+        "solver_failures": kpis["solver_failures"],
+    }
+
+
+def centralized_run(scenario, days: float) -> dict:
+    from dmpc.api import run
+
+    started = time.perf_counter()
+    result = run(scenario, "centralized", days)
+    return {"days": days, "wall_s": time.perf_counter() - started, "computation_s": result.kpis["computation_s"],
+            "time_ratio": result.kpis["time_ratio"], "energy_kJ": result.kpis["energy_kJ"], "discomfort_Kh": result.kpis["discomfort_Kh"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario", nargs="?", default=None)
+    parser.add_argument("--days", type=float, nargs="*", default=[1.0])
+    parser.add_argument("--centralized", action="store_true")
+    parser.add_argument("--out", default="benchmarks/results.json")
+    args = parser.parse_args()
+    scenario = load_scenario(args.scenario)
+    results = {"machine": {"python": platform.python_version(), "cpu_count": __import__("os").cpu_count(), "platform": platform.platform()}}
+    results["zone_solve"] = zone_solve_times(scenario)
+    print(json.dumps(results["zone_solve"], indent=2), flush=True)
+    results["distributed"] = []
+    for days in args.days:
+        results["distributed"].append(distributed_run(scenario, days))
+        print(json.dumps(results["distributed"][-1], indent=2), flush=True)
+    if args.centralized:
+        results["centralized"] = [centralized_run(scenario, d) for d in args.days]
+        print(json.dumps(results["centralized"], indent=2), flush=True)
+    Path(args.out).write_text(json.dumps(results, indent=2))
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    main()

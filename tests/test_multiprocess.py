@@ -1,0 +1,124 @@
+"""Real distributed runs: one process per zone, a plant and a coordinator, over real Zenoh sessions
+on a private loopback endpoint, with real IPOPT solves."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+pytestmark = pytest.mark.multiprocess
+
+ARCHITECTURE_KPIS = {"strategy", "zones", "steps", "sampling_s", "simulated_s", "energy_kJ", "energy_kJ_by_source", "discomfort_Kh",
+                     "discomfort_Kh_per_zone", "discomfort_Kh_by_zone", "computation_s", "time_ratio", "closed_loop_cost",
+                     "iterations_mean", "iterations_max", "steps_at_iteration_cap", "consensus_mae", "consensus_rmse", "solver_failures"}
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Pids of live processes whose command line contains ``text`` (the run directory)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State:")), "")
+        except OSError:
+            continue
+        if text in cmdline and "zombie" not in state:
+            found.append(int(entry.name))
+    return found
+
+
+def dmpc(*args: str) -> subprocess.Popen:
+    # A shell's background job starts with SIGINT ignored; give the child the default, as a terminal would.
+    return subprocess.Popen([sys.executable, "-m", "dmpc.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def wait_for_event(events: Path, predicate, timeout_s: float) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if events.exists():
+            for line in events.read_text().splitlines():
+                if line.strip() and predicate(json.loads(line)):
+                    return json.loads(line)
+        time.sleep(0.2)  # the test watches a file written by another process
+    raise AssertionError(f"no matching event in {events} within {timeout_s} s")
+
+
+def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directory(tmp_path):
+    out = tmp_path / "run"
+    proc = dmpc("run", "--days", str(4 * 900 / 86400), "--out", str(out))
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert ARCHITECTURE_KPIS <= set(kpis)
+    assert kpis["steps"] == 4 and kpis["zones"] == 6 and kpis["processes"] == "multiprocess"
+    assert kpis["consensus_mae"] < 0.005
+    assert kpis["solver_failures"] == 0
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert len(ts) == 4
+    assert (ts[[f"room{i}.fallback" for i in range(1, 7)]] == 0).all().all(), "every room was controlled by its agent"
+    iterations = pd.read_csv(out / "iterations.csv")
+    assert set(iterations.zone) == {f"room{i}" for i in range(1, 7)}
+    assert (iterations.groupby("step").iteration.max() <= 7).all()
+    assert (out / "plots" / "overview.png").stat().st_size > 0
+    assert "results:" in stdout
+    assert processes_mentioning(str(out)) == [], "no process of the run outlives it"
+
+
+def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
+    out = tmp_path / "run"
+    proc = dmpc("run", "--days", str(6 * 900 / 86400), "--out", str(out))
+    try:
+        wait_for_event(out / "events.jsonl", lambda e: e["event"] == "zone_registered" and e["zone"] == "room2", 120)
+        victims = [pid for pid in processes_mentioning(str(out)) if "--zone room2" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
+        assert len(victims) == 1
+        time.sleep(8)  # let it take part in the first steps before it dies
+        os.kill(victims[0], signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines() if line.strip()]
+    assert any(e["event"] == "zone_left" and e["zone"] == "room2" for e in events)
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == 6
+    assert kpis["fallback_steps_by_zone"]["room2"] >= 1, "room2 ran the fallback controller once its agent was gone"
+    assert all(kpis["fallback_steps_by_zone"][f"room{i}"] == 0 for i in (1, 3, 4, 5, 6))
+    assert processes_mentioning(str(out)) == []
+
+
+def test_ctrl_c_stops_every_process_and_leaves_a_readable_run_directory(tmp_path):
+    out = tmp_path / "run"
+    proc = dmpc("run", "--days", "1", "--out", str(out), "--no-plots")
+    try:
+        wait_for_event(out / "events.jsonl", lambda e: e["event"] == "zone_registered", 120)
+        time.sleep(10)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr[-3000:]
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["strategy"] == "distributed"
+    for line in (out / "events.jsonl").read_text().splitlines():
+        json.loads(line)
+    assert processes_mentioning(str(out)) == []
+
+
+def test_a_zone_for_an_unknown_room_is_a_user_error(tmp_path):
+    proc = dmpc("zone", "--zone", "attic", "--connect", "tcp/127.0.0.1:9")
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert "unknown zone 'attic'" in stderr and "Traceback" not in stderr
