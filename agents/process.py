@@ -139,19 +139,28 @@ class ZoneAgent:
 
     def neighbour_air(self, step: int) -> np.ndarray | None:
         """(N, collocation points, neighbours): each neighbour's latest trajectory, shifted to ``step``;
-        a neighbour never heard of is taken at this room's own last trajectory."""
+        a neighbour never heard of, or without an agent in this step, is held at its measured air
+        temperature (as the in-process run does)."""
         if not self.controller.neighbours:
             return None
         columns = []
+        participants = self.step_start.participants if self.step_start else []
         for nb in self.controller.neighbours:
             msg = self.neighbour_trajectories.get(nb)
-            if msg is None:
-                columns.append(np.full((self.N, self.degree), self.own_air))
+            if msg is None or nb not in participants:
+                columns.append(np.full((self.N, self.degree), self.measured_air(nb, step)))
                 continue
             shift = min(max(step - msg.step, 0), self.N - 1)
             idx = np.minimum(np.arange(self.N) + shift, self.N - 1)
             columns.append(np.asarray(msg.trajectory_K, float)[idx])
         return np.stack(columns, axis=2)
+
+    def measured_air(self, room_id: str, step: int) -> float:
+        """A room's air temperature at the start of ``step``: measured, or the scenario's initial one."""
+        measurement = self.measurements.get(step - 1)
+        if measurement is not None and room_id in measurement.rooms:
+            return float(measurement.rooms[room_id].air_temperature_K)
+        return float(self.scenario.room(room_id).initial_temperature_K)
 
     def run_step(self) -> None:
         start = self.step_start

@@ -42,6 +42,31 @@ ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations",
 CCA copy of the iteration arrived; minus the slowest zone's solve it is the framework's overhead."""
 
 
+def outcome_from_measurement(physics: BuildingPhysics, measurement: PlantMeasurement, previous_state: np.ndarray
+                             ) -> tuple[StepOutcome, np.ndarray, set[str]]:
+    """What the plant reported for a step, as the in-process loop sees it: the outcome (building
+    state, heat per room and category, discomfort), the inputs actually applied (rooms, 5) and the
+    rooms that ran the fallback controller. ``previous_state`` fills nodes no room reported."""
+    dt = physics.scenario.sampling_s
+    n_rooms = len(physics.room_ids)
+    heat = np.zeros((n_rooms, len(HEAT_CATEGORIES)))
+    discomfort = np.zeros(n_rooms)
+    applied = np.zeros((n_rooms, len(INPUT_NAMES)))
+    state = np.array(previous_state, float)
+    names = [n.name for n in physics.building_nodes]
+    fallback = set()
+    for r, rid in enumerate(physics.room_ids):
+        room = measurement.rooms[rid]
+        heat[r] = [room.heat_flows_W[c] * dt for c in HEAT_CATEGORIES]
+        discomfort[r] = room.kpi_increments["discomfort_Kh"]
+        for node, value in zip(physics.zone_nodes(rid), room.state_K):
+            state[names.index(node.name)] = value
+        applied[r] = [room.applied_inputs[name] for name in INPUT_NAMES]
+        if room.kpi_increments.get("fallback", 0.0) > 0.5:
+            fallback.add(rid)
+    return StepOutcome(state=state, heat_J=heat, discomfort_Kh=discomfort, stored_J=float("nan")), applied, fallback
+
+
 @dataclass
 class Settings:
     iteration_timeout_s: float = 120.0
@@ -87,6 +112,9 @@ class Coordinator:
         self.iteration_rows: list[dict] = []
         self.computation_s = 0.0
         self.state = self.physics.initial_state(self.physics.building_nodes)
+        self.admitted: dict[str, str] = {}  # zone -> incarnation taking part in the current step
+        self.ever_admitted: set[str] = set()
+        self.rejections_reported: dict[str, int] = {}
 
     # -- bus callbacks (zenoh threads) -------------------------------------------------------
     def on_register(self, query: zenoh.Query) -> None:
@@ -125,6 +153,7 @@ class Coordinator:
                     registered = self.membership.registered.get(item.zone_id) == item.incarnation
                 if not item.alive and registered:
                     self.departed.add(item.zone_id)
+                    self.admitted.pop(item.zone_id, None)
                     self.events.emit("zone_left", len(self.rows), zone=item.zone_id, incarnation=item.incarnation)
         elif isinstance(item, tuple) and item[0] == "registered":
             _, zone, incarnation, accepted, reason = item
@@ -151,7 +180,7 @@ class Coordinator:
 
     # -- the run -----------------------------------------------------------------------------
     def wait_for_members(self) -> None:
-        expected = set(self.scenario.room_ids)
+        expected = set(self.scenario.agent_rooms)
         self.wait_until(lambda: bool(self.plant_alive) and expected <= self.membership.live_zones(), self.settings.startup_timeout_s)
         if not self.plant_alive:
             raise RuntimeError("no plant process appeared on the bus")
@@ -170,13 +199,14 @@ class Coordinator:
             self.rows.append(timeseries_row(self.scenario, self.physics, step, self.disturbances, report, outcome))
             self.iteration_rows += report.iteration_rows
             self.messages = {k: v for k, v in self.messages.items() if k[1] >= step}
+            self.report_rejections(step)
             if self.progress:
                 self.progress(step, self.steps, report)
 
     def run_step(self, step: int) -> StepReport:
         sc = self.scenario
         self.departed.clear()
-        participants = sorted(self.membership.live_zones())
+        participants = self.admit(step)
         if step > 0:
             for consensus in self.consensus.values():
                 consensus.shift()
@@ -260,6 +290,26 @@ class Coordinator:
             self.events.emit("fallback", step, zone=rid)
         return report
 
+    def admit(self, step: int) -> list[str]:
+        """Membership changes take effect here, at the step boundary, never inside an iteration."""
+        with self.membership.lock:
+            live = {z: inc for z, inc in self.membership.registered.items() if inc in self.membership.alive.get(z, set())}
+        for zone, incarnation in sorted(live.items()):
+            if self.admitted.get(zone) != incarnation:
+                event = "zone_rejoined" if zone in self.ever_admitted else "zone_joined"
+                self.events.emit(event, step, zone=zone, incarnation=incarnation)
+                self.ever_admitted.add(zone)
+        self.admitted = live
+        return sorted(live)
+
+    def report_rejections(self, step: int) -> None:
+        """One ``message_rejected`` event per reason whose count grew during the step."""
+        for reason, count in self.inbox.counter.counts().items():
+            new = count - self.rejections_reported.get(reason, 0)
+            if new > 0:
+                self.events.emit("message_rejected", step, reason=reason, count=new, total=count)
+                self.rejections_reported[reason] = count
+
     def plant_step(self, step: int, report: StepReport) -> StepOutcome:
         zone_inputs = {rid: {name: float(report.inputs[r, i]) for i, name in enumerate(INPUT_NAMES)}
                        for r, rid in enumerate(self.physics.room_ids) if rid not in report.fallback}
@@ -268,22 +318,11 @@ class Coordinator:
                                                              fallback_zones=sorted(report.fallback)))
         if not self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s):
             raise RuntimeError(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s")
-        measurement = self.measurements.pop(step)
-        dt = self.scenario.sampling_s
-        heat = np.zeros((len(self.physics.room_ids), len(HEAT_CATEGORIES)))
-        discomfort = np.zeros(len(self.physics.room_ids))
-        names = [n.name for n in self.physics.building_nodes]
-        for r, rid in enumerate(self.physics.room_ids):
-            room = measurement.rooms[rid]
-            heat[r] = [room.heat_flows_W[c] * dt for c in HEAT_CATEGORIES]
-            discomfort[r] = room.kpi_increments["discomfort_Kh"]
-            for node, value in zip(self.physics.zone_nodes(rid), room.state_K):
-                self.state[names.index(node.name)] = value
-            applied = room.applied_inputs
-            report.inputs[r] = [applied[name] for name in INPUT_NAMES]
-            if room.kpi_increments.get("fallback", 0.0) > 0.5:
-                report.fallback.add(rid)
-        return StepOutcome(state=self.state.copy(), heat_J=heat, discomfort_Kh=discomfort, stored_J=float("nan"))
+        outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
+        self.state = outcome.state
+        report.inputs = applied
+        report.fallback |= fallback
+        return outcome
 
     def timeseries_columns(self) -> list[str]:
         """The columns of timeseries.csv, also for a run stopped before its first step ended."""

@@ -93,6 +93,10 @@ def cmd_zone(args) -> int:
     from .agents.process import main as zone_main
     from .scenarios.schema import load_scenario
 
+    if args.join:
+        bus = _read_bus_file(args.join)
+        args.scenario, args.run_id = args.scenario or bus["scenario"], args.run_id or bus["run_id"]
+        args.connect = args.connect or [bus["endpoint"]]
     scenario = load_scenario(args.scenario)
     if args.zone not in scenario.room_ids:
         raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
@@ -101,6 +105,17 @@ def cmd_zone(args) -> int:
         return zone_main(scenario, args.zone, config, run_id=args.run_id)
     except TimeoutError as exc:
         raise UserError(str(exc)) from None
+
+
+def _read_bus_file(run_dir: str) -> dict:
+    import json
+    from pathlib import Path
+
+    path = Path(run_dir) / "bus.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise UserError(f"--join {run_dir}: cannot read {path} ({exc}); is it the directory of a run started by 'dmpc run'?") from None
 
 
 def cmd_plant(args) -> int:
@@ -193,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
         add_bus_arguments(p)
         if role == "zone":
             p.add_argument("--zone", required=True, help="the room this agent controls")
+            p.add_argument("--join", metavar="RUN_DIR", default=None,
+                           help="join a run started by 'dmpc run' on this machine (reads RUN_DIR/bus.json for scenario, endpoint and run id)")
         if role in ("zone", "plant"):
             p.add_argument("--lease-ms", type=int, default=2000, help="session lease: a hung process is dropped after about this long")
         if role in ("plant", "coordinator"):

@@ -89,9 +89,11 @@ def run_distributed(scenario: Scenario, steps: int, out_dir: Path, progress=None
     run_id = uuid.uuid4().hex[:12]
     days = steps * scenario.sampling_s / 86400.0
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # How to reach this run, for a zone added by hand: dmpc zone --join RUN_DIR --zone ID
+    (out_dir / "bus.json").write_text(json.dumps({"endpoint": endpoint, "run_id": run_id, "scenario": str(scenario_file)}, indent=2), encoding="utf-8")
     with Children(out_dir / "logs") as children:
         config = zenoh_config("peer", listen=[endpoint], multicast=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env)
-        for zone in zones if zones is not None else scenario.room_ids:
+        for zone in zones if zones is not None else scenario.agent_rooms:
             children.start(f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone), env)
         return coordinator_main(scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress)

@@ -176,6 +176,7 @@ class Scenario(_Strict):
     costs: Costs = Field(default_factory=Costs)
     admm: Admm = Field(default_factory=Admm)
     solver: Solver = Field(default_factory=Solver)
+    mpc_rooms: list[str] | None = Field(default=None, description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); the others run the fallback controller until an agent joins")
     source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
 
     # -- derived views -----------------------------------------------------------------------
@@ -207,6 +208,11 @@ class Scenario(_Strict):
             if room_id in c.rooms:
                 return c
         return None
+
+    @property
+    def agent_rooms(self) -> list[str]:
+        """The rooms under MPC from the start (``mpc_rooms``, default all)."""
+        return list(self.mpc_rooms) if self.mpc_rooms is not None else self.room_ids
 
     @property
     def steps(self) -> int:
@@ -257,6 +263,9 @@ class Scenario(_Strict):
         for i, r in enumerate(self.rooms):
             if r.id not in owner:
                 problems.append(f"rooms[{i}]: room {r.id!r} is in no CCA circuit")
+        for j, rid in enumerate(self.mpc_rooms or []):
+            if rid not in seen:
+                problems.append(f"mpc_rooms[{j}]: unknown room {rid!r}")
         cf = self.comfort
         if cf.occupied_lower_K >= cf.occupied_upper_K:
             problems.append("comfort.occupied_lower_K: must be below occupied_upper_K")

@@ -122,3 +122,54 @@ def test_a_zone_for_an_unknown_room_is_a_user_error(tmp_path):
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert "unknown zone 'attic'" in stderr and "Traceback" not in stderr
+
+
+def read_events(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
+    """Plug-n-play: five of six agents start; the sixth joins later; one is killed and restarted."""
+    from dmpc.scenarios import SCENARIO_DIR
+
+    scenario = tmp_path / "five_of_six.toml"
+    scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\n')
+    out = tmp_path / "run"
+    steps = 40
+    proc = dmpc("run", str(scenario), "--days", str(steps * 900 / 86400), "--out", str(out))
+    events_path = out / "events.jsonl"
+    joiners = []
+    try:
+        wait_for_event(events_path, lambda e: e["event"] == "fallback" and e["zone"] == "room6" and e["step"] >= 2, 180)
+        joiners.append(dmpc("zone", "--join", str(out), "--zone", "room6"))
+        joined = wait_for_event(events_path, lambda e: e["event"] == "zone_joined" and e["zone"] == "room6", 120)
+        time.sleep(4)
+        victim = [pid for pid in processes_mentioning(str(out))
+                  if "--zone room3" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
+        assert len(victim) == 1
+        os.kill(victim[0], signal.SIGKILL)
+        left = wait_for_event(events_path, lambda e: e["event"] == "zone_left" and e["zone"] == "room3", 30)
+        wait_for_event(events_path, lambda e: e["event"] == "fallback" and e["zone"] == "room3", 60)
+        joiners.append(dmpc("zone", "--join", str(out), "--zone", "room3"))
+        rejoined = wait_for_event(events_path, lambda e: e["event"] == "zone_rejoined" and e["zone"] == "room3", 120)
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        for p in [proc, *joiners]:
+            if p.poll() is None:
+                p.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    for p in joiners:
+        p.wait(timeout=60)
+        assert p.returncode == 0, "a joined zone ends with the run"
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert len(ts) == steps
+    room6 = ts["room6.fallback"].to_numpy()
+    assert room6[: joined["step"]].all() and not room6[joined["step"]:].any(), "room6 under fallback exactly until it was admitted"
+    room3 = ts["room3.fallback"].to_numpy()
+    assert not room3[: left["step"]].any(), "room3 had its agent before the kill"
+    assert room3[left["step"]:rejoined["step"]].any(), "room3 fell back while its agent was gone"
+    assert not room3[rejoined["step"]:].any(), "room3 back under MPC after the rejoin"
+    assert (ts[[f"room{i}.fallback" for i in (1, 2, 4, 5)]] == 0).all().all()
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["fallback_steps_by_zone"]["room6"] == joined["step"]
+    assert processes_mentioning(str(out)) == []
