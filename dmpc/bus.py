@@ -53,6 +53,9 @@ def zenoh_config(mode: str | None = "peer", connect: Iterable[str] = (), listen:
         _insert(config, "scouting/multicast/enabled", multicast)
     if lease_ms is not None:
         _insert(config, "transport/link/tx/lease", lease_ms)
+    if mode == "client":
+        # a client started before its router waits for it instead of failing at once
+        _insert(config, "connect/timeout_ms", -1)
     return config
 
 
