@@ -31,20 +31,26 @@ SLAT_SCALE_DEG = 90.0
 _HEAT_INDEX = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
 
 
+def _lagrange(points: np.ndarray, j: int) -> np.poly1d:
+    basis = np.poly1d([1.0])
+    for r, point in enumerate(points):
+        if r != j:
+            basis *= np.poly1d([1.0, -point]) / (points[j] - point)
+    return basis
+
+
 def radau_coefficients(degree: int):
-    """Collocation times (without 0), derivative matrix C and quadrature weights B (Radau IIA)."""
+    """Times (0 and the Radau points), derivative matrix C of the state polynomial through them, and
+    quadrature weights B of a function known at the collocation points (B[0] = 0): Radau IIA."""
     tau = np.append(0.0, ca.collocation_points(degree, "radau"))
     C = np.zeros((degree + 1, degree + 1))
-    B = np.zeros(degree + 1)
     for j in range(degree + 1):
-        basis = np.poly1d([1.0])
-        for r in range(degree + 1):
-            if r != j:
-                basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
-        derivative = np.polyder(basis)
+        derivative = np.polyder(_lagrange(tau, j))
         for r in range(degree + 1):
             C[j, r] = derivative(tau[r])
-        B[j] = np.polyint(basis)(1.0)
+    B = np.zeros(degree + 1)
+    for j in range(1, degree + 1):
+        B[j] = np.polyint(_lagrange(tau[1:], j - 1))(1.0)
     return tau, C, B
 
 

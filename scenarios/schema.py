@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, field_validator
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 """Where the packaged scenarios (``six_rooms.toml`` ...) live."""
@@ -113,9 +113,32 @@ class CcaCircuit(_Strict):
     ua_W_m2K: PositiveFloat = Field(default=20.0, description="Water-to-core heat transfer per m2 of floor, W/(m2 K)")
 
 
+MEASUREMENT_ONLY_WEATHER_FIELDS = ("latitude_deg", "longitude_deg", "altitude_m", "utc_offset_h", "ignore_columns")
+"""Fields of [weather] that only a ``format = "measurements"`` CSV uses (a TMY3/EPW file carries its site)."""
+
+
 class Weather(_Strict):
-    format: Literal["tmy3", "epw"] = Field(description="File format: TMY3 CSV or EnergyPlus EPW")
+    """Where the disturbances come from: a typical-year weather file (TMY3, EPW) with the scenario's
+    schedules, or a CSV of measurements with a timestamp column (``format = "measurements"``; its
+    columns are described in ``dmpc.plant.measured``)."""
+
+    format: Literal["tmy3", "epw", "measurements"] = Field(
+        description="File format: TMY3 CSV, EnergyPlus EPW, or a CSV of measurements with a timestamp column")
     file: str = Field(description="File path; relative paths are searched beside the scenario, in $DMPC_WEATHER_DIR, then in pvlib's package data")
+    latitude_deg: float | None = Field(default=None, ge=-90, le=90, description="measurements only: site latitude, deg north (needed to transpose GHI/DNI/DHI onto the facades)")
+    longitude_deg: float | None = Field(default=None, ge=-180, le=180, description="measurements only: site longitude, deg east (needed to transpose GHI/DNI/DHI)")
+    altitude_m: float | None = Field(default=None, ge=-500, le=9000, description="measurements only: site altitude above sea level, m (default 0)")
+    utc_offset_h: float | None = Field(default=None, ge=-12, le=14, description="measurements only: local standard time minus UTC, h (needed for GHI/DNI/DHI, and for timestamps that carry a UTC offset)")
+    ignore_columns: list[str] | None = Field(default=None, description="measurements only: CSV columns to skip (other data in the file)")
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_measurement_fields(self, handler):
+        # a TMY3/EPW scenario dumps exactly as before the measurement fields existed (same scenario.json, same hash)
+        data = handler(self)
+        for name in MEASUREMENT_ONLY_WEATHER_FIELDS:
+            if data.get(name, 0) is None:
+                del data[name]
+        return data
 
 
 class Comfort(_Strict):
@@ -160,7 +183,7 @@ class Solver(_Strict):
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")
     description: str = Field(default="", description="Free text")
-    start: _dt.datetime = Field(description="Local start time of the run (the weather file's year is ignored)")
+    start: _dt.datetime = Field(description="Local start time of the run (a weather file's year is ignored; measurements are matched by their full date and time)")
     duration_days: PositiveFloat = Field(default=5.0, description="Simulated time, days")
     sampling_s: PositiveFloat = Field(default=900.0, description="MPC sampling period, s")
     horizon_steps: int = Field(default=96, ge=2, description="Prediction horizon, sampling intervals")
@@ -178,6 +201,12 @@ class Scenario(_Strict):
     solver: Solver = Field(default_factory=Solver)
     mpc_rooms: list[str] | None = Field(default=None, description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); the others run the fallback controller until an agent joins")
     source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
+
+    @field_validator("constructions", mode="after")
+    @classmethod
+    def _keep_default_constructions(cls, value: dict[str, Construction]) -> dict[str, Construction]:
+        """Naming one construction in a file changes that one; the other defaults stay."""
+        return {**_default_constructions(), **value}
 
     # -- derived views -----------------------------------------------------------------------
     @property
@@ -276,6 +305,12 @@ class Scenario(_Strict):
                 problems.append(f"schedule.office_hours[{i}]: need 0 <= start < end <= 24, got [{h0}, {h1}]")
         if self.steps < 1:
             problems.append("duration_days: shorter than one sampling period")
+        if self.weather.format != "measurements":
+            for name in MEASUREMENT_ONLY_WEATHER_FIELDS:
+                if getattr(self.weather, name) is not None:
+                    problems.append(f"weather.{name}: only for format = \"measurements\" (a {self.weather.format.upper()} file carries its own site and columns)")
+        elif self.start.tzinfo is not None:
+            problems.append("start: give local standard time without a UTC offset (set weather.utc_offset_h for the site)")
         return problems
 
     def resolve_weather_file(self) -> Path:

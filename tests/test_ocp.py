@@ -27,8 +27,6 @@ def test_radau_points_and_weights_are_radau_iia(degree):
     assert B.sum() == pytest.approx(1.0)
 
 
-@pytest.mark.xfail(strict=True, reason="source bug: for collocation_points = 1, radau_coefficients puts weight 1/2 on "
-                   "tau = 0 and 1/2 on tau = 1, and CollocationProblem uses only B[1:], so the stage energy is halved")
 def test_radau_1_weight_is_backward_euler():
     tau, C, B = radau_coefficients(1)
     np.testing.assert_allclose(tau, [0.0, 1.0])
