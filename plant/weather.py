@@ -25,6 +25,11 @@ sub-interval point; direct normal irradiance is zero while the sun is below the 
 interpolation would otherwise spread some of the sunrise hour's beam before sunrise). Total
 irradiance on each room's vertical facade is pvlib's Hay-Davies transposition (beam + sky diffuse
 + ground reflected, albedo 0.2).
+
+Measured data. A scenario with ``weather.format = "measurements"`` takes the outdoor temperature,
+the irradiance (per facade, or GHI/DNI/DHI transposed as above) and optionally occupants and door
+states from a CSV with a timestamp column instead (``dmpc.plant.measured``): matched by full date,
+year included, interpolated linearly between its rows and averaged with the same midpoint rule.
 """
 
 from __future__ import annotations
@@ -181,41 +186,80 @@ def seconds_into_typical_year(moment: dt.datetime) -> float:
 
 
 def disturbances_for(scenario: Scenario, steps: int) -> Disturbances:
-    """Disturbances of ``scenario`` for ``steps`` sampling intervals from ``scenario.start``."""
+    """Disturbances of ``scenario`` for ``steps`` sampling intervals from ``scenario.start``.
+
+    With ``weather.format = "measurements"`` they come from a CSV of measurements instead of a
+    weather file (see ``dmpc.plant.measured``): the same interval means of the same signals, with the
+    measured occupants and door states, where given, in place of the schedule and the door rules.
+    """
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
+    if scenario.weather.format == "measurements":
+        from .measured import measured_signals  # measured imports this module
+
+        signals = measured_signals(scenario, steps)
+        return assemble_disturbances(scenario, steps, signals.outdoor_temperature_K, signals.facade_irradiance_W_m2,
+                                     signals.occupants, signals.door_open)
     weather = read_hourly_weather(scenario.resolve_weather_file(), scenario.weather.format)
-    sampling_s = scenario.sampling_s
-    substeps = max(1, math.ceil(sampling_s / SUBSTEP_S))
-    substep_s = sampling_s / substeps
+    substeps, substep_s = quadrature(scenario.sampling_s)
     typical_s = (seconds_into_typical_year(scenario.start)
                  + (np.arange(steps * substeps) + 0.5) * substep_s) % TYPICAL_YEAR_S
 
-    def interval_mean(samples: np.ndarray) -> np.ndarray:
-        return samples.reshape(*samples.shape[:-1], steps, substeps).mean(axis=-1)
-
     temperature_C = np.interp(typical_s, weather.hour_end_s, weather.temperature_C, period=TYPICAL_YEAR_S)
     facade = _facade_irradiance(weather, typical_s, temperature_C, [r.facade_azimuth_deg for r in scenario.rooms])
+    return assemble_disturbances(scenario, steps, interval_means(temperature_C, steps) + 273.15, interval_means(facade, steps))
 
+
+def quadrature(sampling_s: float) -> tuple[int, float]:
+    """Sub-intervals per sampling interval and their length, s (the midpoint rule of the interval means)."""
+    substeps = max(1, math.ceil(sampling_s / SUBSTEP_S))
+    return substeps, sampling_s / substeps
+
+
+def interval_means(samples: np.ndarray, steps: int) -> np.ndarray:
+    """Means over each sampling interval of samples taken at the midpoints of its sub-intervals (last axis)."""
+    return samples.reshape(*samples.shape[:-1], steps, -1).mean(axis=-1)
+
+
+def assemble_disturbances(scenario: Scenario, steps: int, outdoor_temperature_K: np.ndarray, facade_irradiance_W_m2: np.ndarray,
+                          occupants: dict[str, np.ndarray] | None = None,
+                          door_open: dict[int, np.ndarray] | None = None) -> Disturbances:
+    """The disturbances from the interval means of the weather signals, the schedule and the door rules.
+
+    ``occupants`` (room -> (steps,) measured people) replace the schedule's for those rooms, and such
+    a room requires its illuminance where more than half a person is present on average (instead of
+    in office hours); ``door_open`` (coupling index -> (steps,) open fraction) replaces those doors'
+    rules. Comfort bounds and ``occupied`` always follow the schedule (the building's operating hours).
+    """
+    occupants = occupants or {}
+    door_open = door_open or {}
     occupied_fraction = _office_hours_fraction(scenario, steps)
     occupied = occupied_fraction > 0.5
     room_shape = (len(scenario.rooms), steps)
     comfort = scenario.comfort
-    door_open = np.zeros((len(scenario.couplings), steps))
+    people = np.outer([r.occupants for r in scenario.rooms], occupied_fraction)
+    illuminance = np.outer([r.illuminance_setpoint_lux for r in scenario.rooms], occupied)
+    for i, room in enumerate(scenario.rooms):
+        if room.id in occupants:
+            people[i] = occupants[room.id]
+            illuminance[i] = np.where(people[i] > 0.5, room.illuminance_setpoint_lux, 0.0)
+    doors = np.zeros((len(scenario.couplings), steps))
     for i, coupling in enumerate(scenario.couplings):
-        if coupling.door is not None:
-            door_open[i] = {"occupied": occupied, "always": True, "never": False}[coupling.door.open]
+        if i in door_open:
+            doors[i] = door_open[i]
+        elif coupling.door is not None:
+            doors[i] = {"occupied": occupied, "always": True, "never": False}[coupling.door.open]
     return Disturbances(
-        sampling_s=sampling_s,
+        sampling_s=scenario.sampling_s,
         start=scenario.start,
         room_ids=scenario.room_ids,
-        outdoor_temperature_K=interval_mean(temperature_C) + 273.15,
-        facade_irradiance_W_m2=interval_mean(facade),
-        occupants=np.outer([r.occupants for r in scenario.rooms], occupied_fraction),
-        illuminance_setpoint_lux=np.outer([r.illuminance_setpoint_lux for r in scenario.rooms], occupied),
+        outdoor_temperature_K=np.asarray(outdoor_temperature_K, dtype=float),
+        facade_irradiance_W_m2=np.asarray(facade_irradiance_W_m2, dtype=float),
+        occupants=people,
+        illuminance_setpoint_lux=illuminance,
         comfort_lower_K=np.broadcast_to(np.where(occupied, comfort.occupied_lower_K, comfort.unoccupied_lower_K), room_shape).copy(),
         comfort_upper_K=np.broadcast_to(np.where(occupied, comfort.occupied_upper_K, comfort.unoccupied_upper_K), room_shape).copy(),
-        door_open=door_open,
+        door_open=doors,
         occupied=occupied,
     )
 
@@ -230,16 +274,28 @@ def _facade_irradiance(weather: HourlyWeather, typical_s: np.ndarray, temperatur
 
     year_start = pd.Timestamp(_REFERENCE_YEAR, 1, 1, tz=dt.timezone(dt.timedelta(hours=weather.utc_offset_h)))
     times = pd.DatetimeIndex(year_start + pd.to_timedelta(typical_s, unit="s"))
-    sun = pvlib.solarposition.get_solarposition(times, weather.latitude_deg, weather.longitude_deg, weather.altitude_m,
-                                                pressure=pvlib.atmosphere.alt2pres(weather.altitude_m),
+    return transpose_to_facades(times, weather.latitude_deg, weather.longitude_deg, weather.altitude_m, temperature_C,
+                                irradiance(weather.ghi_W_m2), irradiance(weather.dni_W_m2), irradiance(weather.dhi_W_m2),
+                                facade_azimuths_deg)
+
+
+def transpose_to_facades(times: pd.DatetimeIndex, latitude_deg: float, longitude_deg: float, altitude_m: float,
+                         temperature_C: np.ndarray, ghi_W_m2: np.ndarray, dni_W_m2: np.ndarray, dhi_W_m2: np.ndarray,
+                         facade_azimuths_deg: list[float]) -> np.ndarray:
+    """(n_facades, n_points) total irradiance on vertical facades from GHI/DNI/DHI at ``times`` (tz-aware), W/m2.
+
+    Hay-Davies, albedo GROUND_ALBEDO; DNI is taken as zero while the sun is below the horizon.
+    """
+    sun = pvlib.solarposition.get_solarposition(times, latitude_deg, longitude_deg, altitude_m,
+                                                pressure=pvlib.atmosphere.alt2pres(altitude_m),
                                                 temperature=temperature_C)
     zenith_deg = sun["apparent_zenith"].to_numpy()
     azimuth_deg = sun["azimuth"].to_numpy()
-    dni = np.where(zenith_deg < 90.0, irradiance(weather.dni_W_m2), 0.0)
-    ghi = irradiance(weather.ghi_W_m2)
-    dhi = irradiance(weather.dhi_W_m2)
+    dni = np.where(zenith_deg < 90.0, dni_W_m2, 0.0)
+    ghi = ghi_W_m2
+    dhi = dhi_W_m2
     dni_extra = pvlib.irradiance.get_extra_radiation(times).to_numpy()
-    out = np.empty((len(facade_azimuths_deg), typical_s.size))
+    out = np.empty((len(facade_azimuths_deg), len(times)))
     for i, azimuth in enumerate(facade_azimuths_deg):
         total = pvlib.irradiance.get_total_irradiance(
             FACADE_TILT_DEG, azimuth, zenith_deg, azimuth_deg, dni, ghi, dhi,
