@@ -14,6 +14,8 @@ interval-major too, so a warm start shifts by whole blocks.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import time
 from dataclasses import dataclass
 
@@ -21,7 +23,9 @@ import casadi as ca
 import numpy as np
 
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
-from ..plant.weather import Disturbances
+
+if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
+    from ..plant.weather import Disturbances
 
 T_REF = 293.15  # K: states enter the NLP as deviations from this
 LIGHT_SCALE_LUX = 500.0
@@ -103,6 +107,11 @@ class Solution:
 
 class CollocationProblem:
     """The NLP of one controller (a zone, or the whole building). See the module docstring."""
+
+    warm_start_duals = True
+    """Re-solve from the previous primal-dual point with IPOPT's warm-start options; when False,
+    only the primal point is reused (the centralized problem: measured here, its shifted
+    multipliers cost more IPOPT iterations than a plain start from the shifted primal)."""
 
     def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
         sc = physics.scenario
@@ -306,15 +315,18 @@ class CollocationProblem:
     def solve(self, p: np.ndarray, cold_guess: np.ndarray | None = None) -> Solution:
         warm = self._last is not None and self.physics.scenario.solver.warm_start
         args = {"p": p, "lbx": self.lbw, "ubx": self.ubw, "lbg": self.lbg, "ubg": self.ubg}
+        dual_warm = warm and self.warm_start_duals
         if warm:
             w0, lam_x, lam_g = self._last
             if self._shift_pending:
                 w0, lam_x, lam_g = self._shift(w0, self.block), self._shift(lam_x, self.block), self._shift(lam_g, self.g_block)
-            args.update(x0=w0, lam_x0=lam_x, lam_g0=lam_g)
+            args["x0"] = w0
+            if dual_warm:
+                args.update(lam_x0=lam_x, lam_g0=lam_g)
         else:
             args["x0"] = cold_guess if cold_guess is not None else np.zeros(self.n_w)
         self._shift_pending = False
-        solver = self.solver(warm)
+        solver = self.solver(dual_warm)
         started = time.perf_counter()
         res = solver(**args)
         elapsed = time.perf_counter() - started
@@ -357,6 +369,8 @@ class ZoneProblem(CollocationProblem):
 
 class CentralizedProblem(CollocationProblem):
     """The coupled building in one NLP, one shared CCA mass flow per circuit."""
+
+    warm_start_duals = False
 
     def __init__(self, physics: BuildingPhysics):
         super().__init__(physics, physics.building_model, list(physics.room_ids), shared_cca=True, admm=False)

@@ -4,13 +4,17 @@ on when a solve fails."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..plant.physics import BuildingPhysics
-from ..plant.weather import Disturbances
 from .ocp import Solution, ZoneProblem
+
+if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
+    from ..plant.weather import Disturbances
 
 
 @dataclass

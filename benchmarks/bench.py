@@ -16,6 +16,7 @@ import json
 import platform
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -59,12 +60,34 @@ def zone_solve_times(scenario, room_id: str = "room3", repeats: int = 5) -> dict
     }
 
 
+class ZoneMemory(threading.Thread):
+    """Samples the resident memory of the run's zone processes (VmRSS) while the run goes on."""
+
+    def __init__(self, run_dir: Path):
+        super().__init__(daemon=True)
+        self.run_dir, self.peak_kB, self.stop = str(run_dir), 0, threading.Event()
+
+    def run(self):
+        while not self.stop.wait(1.0):
+            for entry in Path("/proc").iterdir():
+                try:
+                    cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+                    if self.run_dir in cmdline and " zone " in cmdline:
+                        rss = next(int(line.split()[1]) for line in (entry / "status").read_text().splitlines() if line.startswith("VmRSS"))
+                        self.peak_kB = max(self.peak_kB, rss)
+                except (OSError, ValueError, StopIteration):
+                    continue
+
+
 def distributed_run(scenario, days: float) -> dict:
     steps = int(round(days * 86400 / scenario.sampling_s))
     with tempfile.TemporaryDirectory() as tmp:
+        memory = ZoneMemory(Path(tmp) / "run")
+        memory.start()
         started = time.perf_counter()
         kpis = run_distributed(scenario, steps, Path(tmp) / "run")
         wall = time.perf_counter() - started
+        memory.stop.set()
         iterations = pd.read_csv(Path(tmp) / "run" / "iterations.csv")
     per_iteration = iterations.groupby(["step", "iteration"]).agg(wall=("iteration_wall_s", "first"), slowest=("solve_s", "max"))
     overhead_ms = (per_iteration.wall - per_iteration.slowest) * 1000.0
@@ -74,7 +97,7 @@ def distributed_run(scenario, days: float) -> dict:
         "iterations_mean": kpis["iterations_mean"], "iterations_max": kpis["iterations_max"], "steps_at_cap": kpis["steps_at_iteration_cap"],
         "overhead_ms_median": float(steady.median()) if len(steady) else None, "overhead_ms_p90": float(steady.quantile(0.9)) if len(steady) else None,
         "energy_kJ": kpis["energy_kJ"], "discomfort_Kh": kpis["discomfort_Kh"], "consensus_mae": kpis["consensus_mae"],
-        "solver_failures": kpis["solver_failures"],
+        "solver_failures": kpis["solver_failures"], "zone_process_peak_rss_MB": memory.peak_kB / 1024.0,
     }
 
 
