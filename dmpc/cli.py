@@ -185,10 +185,63 @@ def cmd_schema(args) -> int:
 def cmd_check(args) -> int:
     from .scenarios.schema import load_scenario
 
+    from .plant.weather import disturbances_for
+
     scenario = load_scenario(args.scenario)
     scenario.resolve_weather_file()
+    disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
     print(f"{scenario.name}: {len(scenario.rooms)} rooms, {len(scenario.couplings)} couplings, "
           f"{len(scenario.cca_circuits)} CCA circuit(s), {scenario.steps} steps of {scenario.sampling_s:g} s: OK")
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    from .coordinator.record import read_record
+    from .coordinator.replay import export_run_dir, format_inspection, inspect_record
+
+    inspection = inspect_record(read_record(args.record))
+    print(format_inspection(inspection))
+    if args.export:
+        print(f"exported: {export_run_dir(inspection, args.export, plots=not args.no_plots)}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    import uuid
+
+    from .coordinator import replay
+    from .coordinator.record import read_record
+
+    resolve = (args.zone, args.step, args.iteration)
+    if any(v is not None for v in resolve) and None in resolve:
+        raise UserError("--zone, --step and --iteration go together: the zone subproblem of one recorded iteration")
+    if (args.settings or args.steps is not None or args.tolerance is not None) and not args.check:
+        raise UserError("--set, --steps and --tolerance go with --check")
+    if args.check and args.zone is not None:
+        raise UserError("--check re-runs the whole scenario; --zone re-solves one subproblem: choose one")
+    record = read_record(args.record)
+    if args.check:
+        tolerance = replay.DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+        result = replay.check_record(record, tolerance, args.settings, args.steps, progress=Progress("re-run"))
+        print(replay.format_check(result))
+        return 0 if result.first_difference is None else 1
+    if args.zone is not None:
+        print(replay.format_resolve(replay.resolve_zone(record, args.zone, args.step, args.iteration)))
+        return 0
+    import zenoh
+
+    prefix = args.prefix or replay.replay_prefix(record, uuid.uuid4().hex[:8])
+    speed = None if args.as_fast_as_possible else args.speed
+    try:
+        session = zenoh.open(_bus_config(args))
+    except zenoh.ZError as exc:
+        raise UserError(f"cannot open the bus: {exc}") from None
+    with session:
+        print(f"replaying {record.path} under prefix {prefix}"
+              f" ({'as fast as possible' if speed is None else f'speed x{speed:g}'}); subscribe to {prefix}/**", flush=True)
+        done = replay.republish(record, session, prefix, speed)
+    print(f"replayed {done.messages} messages and {done.liveliness_changes} liveliness changes in {done.elapsed_s:.2f} s "
+          f"(recorded over {done.recorded_span_s:.2f} s)")
     return 0
 
 
@@ -231,6 +284,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate a scenario file and find its weather file")
     p.add_argument("scenario", nargs="?", default=None)
     p.set_defaults(func=cmd_check)
+    p = sub.add_parser("inspect", help="summarise a run record: scenario, steps, messages, events, KPIs recomputed")
+    p.add_argument("record", help="record.msgpack, or the run directory that holds it")
+    p.add_argument("--export", metavar="DIR", default=None, help="write the run directory files recomputed from the record to DIR")
+    p.add_argument("--no-plots", action="store_true", help="with --export: skip the PNG figures")
+    p.set_defaults(func=cmd_inspect)
+    p = sub.add_parser("replay", help="re-publish a run record on a bus; --check: re-run and compare; --zone: re-solve one subproblem")
+    p.add_argument("record", help="record.msgpack, or the run directory that holds it")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, metavar="X", help="recorded spacing scaled by 1/X (default 1)")
+    pace.add_argument("--as-fast-as-possible", action="store_true", help="no spacing: publish as fast as the bus takes it")
+    p.add_argument("--prefix", default=None, help="key prefix to publish under (default: <recorded prefix>/replay-<short uuid>)")
+    add_bus_arguments(p)
+    p.add_argument("--check", action="store_true", help="re-run the recorded scenario in this process and compare step by step; exit 1 at a difference")
+    p.add_argument("--tolerance", type=float, default=None, help="with --check: largest accepted difference, K and input units (default 1e-4)")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="FIELD=VALUE",
+                   help="with --check: change a scenario setting before re-running, e.g. admm.rho=50 (repeatable)")
+    p.add_argument("--steps", type=int, default=None, help="with --check: compare only the first N steps")
+    p.add_argument("--zone", default=None, help="re-solve this zone's subproblem of --step J, --iteration K from the recorded inputs")
+    p.add_argument("--step", type=int, default=None, metavar="J")
+    p.add_argument("--iteration", type=int, default=None, metavar="K")
+    p.set_defaults(func=cmd_replay)
     return parser
 
 
