@@ -26,6 +26,10 @@ from .zone import ZoneController
 
 log = logging.getLogger("dmpc.zone")
 
+DEGRADED_AFTER_FAILURES = 3
+DEGRADED_PREFIX = "degraded: "
+"""After this many failed solves in a row a zone reports itself degraded (its status starts so)."""
+
 NEIGHBOUR_GRACE_S = 2.0
 """How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
 the iteration just ended before it goes on with the latest one it has."""
@@ -77,6 +81,7 @@ class ZoneAgent:
         self.z = np.zeros(self.N)
         self.dual = np.zeros(self.N)
         self.solved_step = -1
+        self.consecutive_failures = 0
         self.publishers = {name: session.declare_publisher(key) for name, key in
                            (("temperature", keys.zone_temperature(zone_id)), ("cca", keys.zone_cca(zone_id)), ("plan", keys.zone_plan(zone_id)))}
 
@@ -178,11 +183,17 @@ class ZoneAgent:
         iteration = 1
         while True:
             outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step), self.z, self.dual, self.scenario.admm.rho)
+            self.consecutive_failures = self.consecutive_failures + 1 if outcome.failed else 0
+            status = str(outcome.status)
+            if outcome.failed:
+                log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, status, step, iteration)
+            if self.consecutive_failures >= DEGRADED_AFTER_FAILURES:
+                status = f"{DEGRADED_PREFIX}{status}"
             common = dict(sender=self.zone_id, incarnation=self.incarnation, step=step, iteration=iteration, zone_id=self.zone_id)
             self.publishers["temperature"].put(encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float))))
             self.publishers["cca"].put(encode(ZoneCca(**common, circuit_id=self.circuit, mass_flow_kg_s=np.ascontiguousarray(outcome.cca_local, float),
                                                       objective=float(outcome.solution.objective) if outcome.solution else 0.0,
-                                                      solve_time_s=float(outcome.solve_s), solver_status=str(outcome.status)[:500],
+                                                      solve_time_s=float(outcome.solve_s), solver_status=status[:500],
                                                       solver_success=not outcome.failed, solver_iterations=max(int(outcome.ipopt_iterations), 0))))
             answered = self.wait_until(lambda: self._iteration_answered(step, iteration) or self._step_moved_on(step))
             if not answered or self._step_moved_on(step):

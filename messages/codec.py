@@ -35,6 +35,7 @@ ReasonKind = Literal[
     "non_finite",      # NaN or infinity in a number or an array
     "unknown_sender",  # a sender the receiver does not know
     "wrong_shape",     # an array whose length does not fit the receiver's scenario
+    "out_of_range",    # a value outside the physical or actuator range the receiver accepts
 ]
 REASON_KINDS: tuple[str, ...] = get_args(ReasonKind)
 
