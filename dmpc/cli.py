@@ -10,6 +10,8 @@ import argparse
 import sys
 import time
 
+from zenoh import ZError
+
 from .scenarios.schema import ScenarioError
 
 EXIT_USER_ERROR = 2
@@ -308,6 +310,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _zenoh_reason(exc: Exception) -> str:
+    """Zenoh's message without the Rust source locations."""
+    import re
+
+    return re.sub(r"\s*at /\S+\.rs:\d+\.?", "", str(exc)).strip()
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -326,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dmpc: error: {exc}", file=sys.stderr)
     except (UserError, ValueError) as exc:
         print(f"dmpc: error: {exc}", file=sys.stderr)
+    except ZError as exc:  # the bus could not be opened: endpoint in use, unreachable, bad certificate
+        print(f"dmpc: error: cannot open the Zenoh session: {_zenoh_reason(exc)}", file=sys.stderr)
     except KeyboardInterrupt:
         print("dmpc: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,28 @@
+"""User errors: one line naming the problem, exit status 2, no traceback."""
+
+import socket
+
+from dmpc.cli import main
+
+
+def test_an_endpoint_in_use_is_a_user_error(capsys):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["router", "--listen", f"tcp/127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert "Address already in use" in err and "Traceback" not in err and ".rs:" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_a_misspelt_zenoh_config_key_is_a_user_error(tmp_path, capsys):
+    config = tmp_path / "bad.json5"
+    config.write_text('{ mode: "peer", scoutin: { multicast: { enabled: false } } }')
+    assert main(["router", "--config", str(config)]) == 2
+    assert "zenoh configuration" in capsys.readouterr().err
+
+
+def test_join_needs_a_run_directory(tmp_path, capsys):
+    assert main(["zone", "--join", str(tmp_path), "--zone", "room1"]) == 2
+    assert "bus.json" in capsys.readouterr().err
