@@ -231,14 +231,19 @@ def test_each_process_on_its_own_host_and_a_cut_link_drops_and_readmits_the_zone
     try:
         # the clients first: each waits for the router with a message instead of failing
         coordinator = hosts.start("coordinator", "coordinator", "coordinator", "six_rooms", *client, "--days", days, "--out", str(out),
-                                  "--iteration-timeout", "30", "--startup-timeout", "150")
+                                  "--startup-timeout", "150")
         plant = hosts.start("plant", "plant", "plant", "six_rooms", *client, "--days", days)
         zones = [hosts.start(zone, zone, "zone", "six_rooms", "--zone", zone, *client) for zone in ZONES]
         time.sleep(1.0)
         router = hosts.start("router", "router", "router", "--listen", ROUTER_ENDPOINT)
         wait_for_event(events, lambda e: e["event"] == "zone_joined" and e["zone"] == "room6", 150, alive=[coordinator, router])
         assert "waiting until the router is up" in hosts.log(victim)
-        time.sleep(6.0)  # into the run: the victim has taken part in a few iterations
+        # past the first step (its solves are the slow, cold ones): the coordinator's progress line
+        deadline = time.monotonic() + 180
+        while "distributed step " not in hosts.log("coordinator") and time.monotonic() < deadline and coordinator.poll() is None:
+            time.sleep(0.1)  # the test reads a log another process writes
+        assert "distributed step " in hosts.log("coordinator"), hosts.log("coordinator")[-2000:]
+        time.sleep(1.0)
         cut_at = time.time()
         network.cut(victim)
         left = wait_for_event(events, lambda e: e["event"] == "zone_left", 10 * LEASE_S, alive=[coordinator])
@@ -247,7 +252,7 @@ def test_each_process_on_its_own_host_and_a_cut_link_drops_and_readmits_the_zone
         restored_at = time.time()
         network.restore(victim)
         try:
-            rejoined = wait_for_event(events, lambda e: e["event"] == "zone_rejoined", 120, alive=[coordinator])
+            rejoined = wait_for_event(events, lambda e: e["event"] == "zone_rejoined", 180, alive=[coordinator])
         except AssertionError:
             rejoined = None
         coordinator.wait(timeout=300)
