@@ -34,6 +34,12 @@ NEIGHBOUR_GRACE_S = 2.0
 """How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
 the iteration just ended before it goes on with the latest one it has."""
 
+COORDINATOR_GRACE_S = 30.0
+"""How long a zone waits for a coordinator to reappear after the last one's liveliness token went
+away before it stops. A zone whose own link was cut sees the coordinator go too, when its session
+to the router closes (and reconnects ms later, once the link is back): it must survive that to be
+re-admitted. A run that ends normally stops the zone at once (RunControl)."""
+
 
 @dataclass
 class ForecastWindow:
@@ -77,6 +83,7 @@ class ZoneAgent:
         self.neighbour_trajectories: dict[str, ZoneTemperature] = {}
         self.coordinators: set[str] = set()
         self.seen_coordinator = False
+        self.coordinator_lost_at: float | None = None
         self.finished = False
         self.z = np.zeros(self.N)
         self.dual = np.zeros(self.N)
@@ -96,9 +103,13 @@ class ZoneAgent:
             if item.kind == "coordinator_alive":
                 (self.coordinators.add if item.alive else self.coordinators.discard)(item.incarnation)
                 self.seen_coordinator |= item.alive
-                if self.seen_coordinator and not self.coordinators:
-                    log.warning("%s: coordinator gone, stopping", self.zone_id)
-                    self.finished = True
+                if self.coordinators:
+                    if self.coordinator_lost_at is not None:
+                        log.info("%s: coordinator back after %.1f s", self.zone_id, time.monotonic() - self.coordinator_lost_at)
+                    self.coordinator_lost_at = None
+                elif self.seen_coordinator and self.coordinator_lost_at is None:
+                    log.warning("%s: coordinator gone (or this zone's link is down); waiting %.0f s for it", self.zone_id, COORDINATOR_GRACE_S)
+                    self.coordinator_lost_at = time.monotonic()
         elif isinstance(item, RunControl):
             self.finished = True
         elif isinstance(item, StepStart):
@@ -127,10 +138,17 @@ class ZoneAgent:
         while not ready():
             if self.finished:
                 return False
+            if self.coordinator_lost_at is not None and time.monotonic() - self.coordinator_lost_at >= COORDINATOR_GRACE_S:
+                log.warning("%s: coordinator gone for %.0f s, stopping", self.zone_id, COORDINATOR_GRACE_S)
+                self.finished = True
+                return False
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:
                 return False
-            item = self.inbox.get(timeout=remaining)
+            if self.coordinator_lost_at is not None:
+                grace = self.coordinator_lost_at + COORDINATOR_GRACE_S - time.monotonic()
+                remaining = grace if remaining is None else min(remaining, grace)
+            item = self.inbox.get(timeout=max(remaining, 0.0) if remaining is not None else None)
             if item is not None:
                 self.absorb(item)
         return True
