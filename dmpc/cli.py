@@ -156,8 +156,8 @@ def cmd_router(args) -> int:
     args.mode = args.mode or "router"
     config = _bus_config(args)
     with zenoh.open(config) as session:
-        print(f"dmpc router {session.zid()} listening on {', '.join(args.listen) or 'the default endpoint (tcp/[::]:7447)'}; Ctrl-C stops it",
-              flush=True)
+        where = ", ".join(args.listen) or ("the endpoints of " + args.config if args.config else "the default endpoint (tcp/[::]:7447)")
+        print(f"dmpc router {session.zid()} listening on {where}; Ctrl-C stops it", flush=True)
         try:
             threading.Event().wait()
         except KeyboardInterrupt:
