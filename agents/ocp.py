@@ -312,9 +312,28 @@ class CollocationProblem:
         return np.vstack([blocks[1:], blocks[-1:]]).ravel()
 
     # -- solve -------------------------------------------------------------------------------
-    def solve(self, p: np.ndarray, cold_guess: np.ndarray | None = None) -> Solution:
+    def bounds_with_inputs_fixed(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Decision bounds that pin every input to ``inputs`` (N, rooms, 5) (the shared CCA to the
+        rooms' mean): the NLP then only finds the states and slacks of that plan, i.e. its cost."""
+        N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
+        per_room = len(INPUT_NAMES) - 1 if self.shared_cca else len(INPUT_NAMES)
+        scaled = np.asarray(inputs, float) / self.input_scales[None, :, :]
+        fixed = np.zeros((N, self.n_udec))
+        for r in range(nr):
+            fixed[:, r * per_room:(r + 1) * per_room] = np.delete(scaled[:, r, :], 1, axis=1) if self.shared_cca else scaled[:, r, :]
+        for c, circuit in enumerate(self.circuits):
+            members = [self.rooms.index(room) for room in circuit.rooms if room in self.rooms]
+            fixed[:, nr * per_room + c] = scaled[:, members, 1].mean(axis=1)
+        lbw = self.lbw.reshape(N, self.block).copy()
+        ubw = self.ubw.reshape(N, self.block).copy()
+        lbw[:, dc * nx: dc * nx + self.n_udec] = fixed
+        ubw[:, dc * nx: dc * nx + self.n_udec] = fixed
+        return lbw.ravel(), ubw.ravel()
+
+    def solve(self, p: np.ndarray, cold_guess: np.ndarray | None = None, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Solution:
         warm = self._last is not None and self.physics.scenario.solver.warm_start
-        args = {"p": p, "lbx": self.lbw, "ubx": self.ubw, "lbg": self.lbg, "ubg": self.ubg}
+        lbx, ubx = bounds if bounds is not None else (self.lbw, self.ubw)
+        args = {"p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg, "ubg": self.ubg}
         dual_warm = warm and self.warm_start_duals
         if warm:
             w0, lam_x, lam_g = self._last

@@ -161,6 +161,7 @@ class ZoneStrategy:
         self.consensus = {c.id: ConsensusState(sc.horizon_steps, sc.admm.rho, c.mass_flow_max_kg_s, sc.admm.primal_threshold,
                                                sc.admm.dual_threshold, sc.admm.nash_threshold) for c in sc.cca_circuits}
         self.trajectories: dict[str, np.ndarray] = {}  # room -> (N, collocation points) air, last accepted
+        self.last_outcomes: dict[str, ZoneOutcome] = {}  # room -> its outcome in the last iteration of the last step
 
     def _shifted_trajectories(self) -> dict[str, np.ndarray]:
         return {r: np.vstack([t[1:], t[-1:]]) for r, t in self.trajectories.items()}
@@ -215,6 +216,7 @@ class ZoneStrategy:
             if iteration_converged:
                 break
         self.trajectories = {r: o.air_trajectory for r, o in outcomes.items()}
+        self.last_outcomes = outcomes
         for r, rid in enumerate(self.physics.room_ids):
             report.inputs[r] = outcomes[rid].inputs[0]
             report.cca_local[rid] = float(outcomes[rid].cca_local[0])
