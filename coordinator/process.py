@@ -346,9 +346,19 @@ class Coordinator:
 def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, run_id: str | None = None,
          settings: Settings | None = None, progress=None) -> dict:
     """Coordinate a distributed run of ``steps`` MPC steps and write its run directory."""
+    from .record import Recorder
+
     keys = BusKeys(run_prefix(scenario, run_id))
     with zenoh.open(config) as session:
-        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), progress)
+        # first, so that the record holds every message of the run and the tokens already there
+        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir)
+
+        def step_completed(step: int, steps: int, report: StepReport) -> None:
+            recorder.sync(step)  # the record is durable up to the end of every step
+            if progress:
+                progress(step, steps, report)
+
+        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed)
         inbox = coordinator.inbox
         queryable = session.declare_queryable(keys.coordinator_register(), coordinator.on_register)
         subscribers = [session.declare_subscriber(f"{keys.prefix}/zone/*/{leaf}", inbox.on_sample) for leaf in ("cca", "temperature", "plan")]
@@ -370,3 +380,4 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
                 s.undeclare()
             queryable.undeclare()
             token.undeclare()
+            recorder.close()

@@ -234,11 +234,9 @@ def cmd_replay(args) -> int:
 
     prefix = args.prefix or replay.replay_prefix(record, uuid.uuid4().hex[:8])
     speed = None if args.as_fast_as_possible else args.speed
-    try:
-        session = zenoh.open(_bus_config(args))
-    except zenoh.ZError as exc:
-        raise UserError(f"cannot open the bus: {exc}") from None
-    with session:
+    with zenoh.open(_bus_config(args)) as session:
+        if args.connect and not (session.info.peers_zid() or session.info.routers_zid()):
+            print(f"dmpc: warning: reached none of {', '.join(args.connect)}: the replay goes to no one there", file=sys.stderr)
         print(f"replaying {record.path} under prefix {prefix}"
               f" ({'as fast as possible' if speed is None else f'speed x{speed:g}'}); subscribe to {prefix}/**", flush=True)
         done = replay.republish(record, session, prefix, speed)

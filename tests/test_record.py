@@ -1,0 +1,203 @@
+"""The run record's framing, its reader and the Recorder on a real (in-process) Zenoh session; no
+child processes."""
+
+from __future__ import annotations
+
+import threading
+
+import msgpack
+import pytest
+import zenoh
+
+from dmpc.bus import free_local_endpoint, zenoh_config
+from dmpc.coordinator.record import (RECORD_FILE, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame,
+                                     read_record, record_path)
+from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
+from dmpc.scenarios.schema import load_scenario
+
+PREFIX = "dmpc/record_test/0123abcd"
+PLANT_INCARNATION = "00112233445566778899aabbccddeeff"
+COORDINATOR_INCARNATION = "fedcba9876543210fedcba9876543210"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("six_rooms")
+
+
+def header(scenario, **changes) -> dict:
+    return {"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": PREFIX, "run_id": "0123abcd",
+            "scenario": scenario.model_dump(mode="json"), "started_at": 1_700_000_000.0, "steps": 4} | changes
+
+
+def measurement(step: int) -> bytes:
+    return encode(PlantMeasurement(sender="plant", incarnation=PLANT_INCARNATION, step=step, iteration=0,
+                                   simulated_time_s=900.0 * (step + 1), rooms={}, sent_at=1_700_000_000.5))
+
+
+def step_start(step: int) -> bytes:
+    return encode(StepStart(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=step, iteration=0,
+                            simulated_time_s=900.0 * step, iteration_budget=7, deadline_s=60.0, participants=["room1"], sent_at=1_700_000_000.5))
+
+
+def message_frame(key: str, payload: bytes, m: float, sender: str | None = "plant") -> dict:
+    return {"t": 1_700_000_000.0 + m, "m": m, "key": f"{PREFIX}/{key}", "sender": sender, "payload": payload}
+
+
+def write_frames(path, frames: list[dict]) -> list[bytes]:
+    packed = [pack_frame(f) for f in frames]
+    path.write_bytes(b"".join(packed))
+    return packed
+
+
+def a_run(scenario) -> list[dict]:
+    return [header(scenario),
+            {"t": 1_700_000_000.1, "m": 0.1, "key": f"{PREFIX}/plant/alive/{PLANT_INCARNATION}", "alive": True},
+            message_frame("coordinator/step", step_start(0), 0.2, sender="coordinator"),
+            message_frame("plant/measurement", measurement(0), 0.3),
+            {"t": 1_700_000_000.4, "m": 0.4, "sync": 0},
+            message_frame("coordinator/step", step_start(1), 0.5, sender="coordinator"),
+            message_frame("plant/measurement", measurement(1), 0.6),
+            {"t": 1_700_000_000.7, "m": 0.7, "sync": 1}]
+
+
+def test_frames_written_back_to_back_are_read_in_order(tmp_path, scenario):
+    frames = a_run(scenario)
+    write_frames(tmp_path / RECORD_FILE, frames)
+    record = read_record(tmp_path / RECORD_FILE)
+    assert record.header == frames[0]
+    assert record.frames == frames[1:]
+    assert record.torn_tail_bytes == 0
+    assert record.sync_steps == [0, 1] and record.last_sync == 1
+    assert record.complete_steps == 2
+    assert [m.kind for m in record.messages()] == ["step_start", "plant_measurement"] * 2
+    assert record.scenario().name == scenario.name
+    assert record.keys.prefix == PREFIX
+
+
+def test_the_run_directory_stands_for_its_record(tmp_path, scenario):
+    write_frames(tmp_path / RECORD_FILE, a_run(scenario))
+    assert record_path(tmp_path) == tmp_path / RECORD_FILE
+    assert read_record(tmp_path).frames == read_record(tmp_path / RECORD_FILE).frames
+
+
+def test_a_record_with_its_last_37_bytes_cut_off_is_read_up_to_the_last_whole_frame(tmp_path, scenario):
+    path = tmp_path / RECORD_FILE
+    frames = a_run(scenario)
+    packed = write_frames(path, frames)
+    data = path.read_bytes()
+    path.write_bytes(data[:-37])
+    ends = [sum(len(p) for p in packed[:i + 1]) for i in range(len(packed))]
+    whole = [i for i, end in enumerate(ends) if end <= len(data) - 37]
+    assert len(whole) < len(frames) - 1, "the cut reaches into the frame before the last sync marker"
+    record = read_record(path)
+    assert record.frames == frames[1:whole[-1] + 1], "every whole frame, the cut one left out"
+    assert record.torn_tail_bytes == len(data) - 37 - ends[whole[-1]]
+    assert record.size_bytes == len(data) - 37
+    assert record.last_sync == 0 and record.complete_steps == 1
+
+
+def test_a_cut_payload_is_a_torn_tail_not_a_rejected_message(tmp_path, scenario):
+    path = tmp_path / RECORD_FILE
+    frames = a_run(scenario)[:4]
+    packed = write_frames(path, frames)
+    path.write_bytes(path.read_bytes()[:-(len(packed[-1]) // 2)])
+    record = read_record(path)
+    assert record.frames == frames[1:3]
+    assert record.complete_steps == 0, "the measurement of step 0 was cut off"
+    assert record.torn_tail_bytes == len(packed[-1]) - len(packed[-1]) // 2
+
+
+def test_bytes_that_are_not_frames_end_the_record_there(tmp_path, scenario):
+    path = tmp_path / RECORD_FILE
+    frames = a_run(scenario)
+    write_frames(path, frames)
+    with open(path, "ab") as f:
+        f.write(msgpack.packb([1, 2, 3]) + b"\xc1garbage")
+    record = read_record(path)
+    assert record.frames == frames[1:]
+    assert record.torn_tail_bytes == len(msgpack.packb([1, 2, 3])) + len(b"\xc1garbage")
+
+
+def test_messages_that_do_not_decode_are_kept_with_their_rejection(tmp_path, scenario):
+    frames = [header(scenario), message_frame("plant/measurement", b"\x93\x01\x02\x03", 0.1, sender=None),
+              message_frame("plant/measurement", step_start(0), 0.2, sender=None),
+              message_frame("not/a/dmpc/key", measurement(0), 0.3, sender=None)]
+    write_frames(tmp_path / RECORD_FILE, frames)
+    recorded = read_record(tmp_path).recorded_messages
+    assert [r.rejection.reason_kind if r.rejection else None for r in recorded] == ["not_a_message", "wrong_kind", None]
+    assert recorded[2].kind is None and recorded[2].message is None, "a key outside the contract is foreign, not rejected"
+    assert [r.payload for r in recorded] == [f["payload"] for f in frames[1:]]
+
+
+@pytest.mark.parametrize("content, problem", [
+    (b"", "no whole header"),
+    (pack_frame({"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": PREFIX})[:-3], "no whole header"),
+    (pack_frame({"format": "something-else", "version": 1}), "not a dmpc run record"),
+    (pack_frame({"format": RECORD_FORMAT, "version": 99}), "record version 99"),
+    (b"\xc1\xc1\xc1", "no whole header"),
+])
+def test_a_file_without_a_whole_dmpc_header_is_not_a_record(tmp_path, content, problem):
+    path = tmp_path / RECORD_FILE
+    path.write_bytes(content)
+    with pytest.raises(RecordError, match=problem):
+        read_record(path)
+
+
+def test_a_missing_record_is_a_record_error(tmp_path):
+    with pytest.raises(RecordError, match="cannot read the run record"):
+        read_record(tmp_path / "nothing-here")
+
+
+def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_markers(tmp_path, scenario):
+    keys = BusKeys(PREFIX)
+    foreign_payload = b"\x00 not msgpack"
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        seen_token = threading.Event()
+        with Recorder(session, keys, scenario, "0123abcd", 4, tmp_path) as recorder:
+            watch = session.liveliness().declare_subscriber(f"{PREFIX}/**", lambda sample: seen_token.set())
+            token = session.liveliness().declare_token(keys.plant_alive(PLANT_INCARNATION))
+            assert seen_token.wait(5.0)
+            session.put(keys.step_start(), step_start(0))
+            session.put(keys.zone_cca("room1"), foreign_payload)
+            session.put(keys.plant_measurement(), measurement(0))
+            recorder.sync(0)
+            durable = read_record(tmp_path)  # read by another reader while the recorder is still open
+            token.undeclare()
+            watch.undeclare()
+            session.put(keys.step_start(), step_start(1))
+            session.put(keys.plant_measurement(), measurement(1))
+            recorder.sync(1)  # waits until the measurement of step 1, put last, is recorded
+        record = read_record(tmp_path)
+    assert durable.frames[-1]["sync"] == 0 and durable.torn_tail_bytes == 0
+    assert record.header["format"] == RECORD_FORMAT and record.header["prefix"] == PREFIX
+    assert record.header["run_id"] == "0123abcd" and record.header["steps"] == 4
+    assert record.header["scenario"] == scenario.model_dump(mode="json")
+    messages = [f for f in record.frames if "payload" in f]
+    assert [(f["key"], f["sender"], f["payload"]) for f in messages] == [
+        (keys.step_start(), "coordinator", step_start(0)),
+        (keys.zone_cca("room1"), None, foreign_payload),
+        (keys.plant_measurement(), "plant", measurement(0)),
+        (keys.step_start(), "coordinator", step_start(1)),
+        (keys.plant_measurement(), "plant", measurement(1)),
+    ]
+    liveliness = [(f["key"], f["alive"]) for f in record.frames if "alive" in f]
+    assert liveliness == [(keys.plant_alive(PLANT_INCARNATION), True), (keys.plant_alive(PLANT_INCARNATION), False)]
+    order = [("sync" if "sync" in f else f["key"]) for f in record.frames if "alive" not in f]
+    assert order == [keys.step_start(), keys.zone_cca("room1"), keys.plant_measurement(), "sync",
+                     keys.step_start(), keys.plant_measurement(), "sync"], "each marker follows its step's measurement"
+    times = [f["m"] for f in record.frames]
+    assert times == sorted(times) and all(f["t"] > record.header["started_at"] - 1 for f in record.frames)
+    assert record.sync_steps == [0, 1] and record.complete_steps == 2 and recorder.callback_errors == 0
+
+
+def test_sync_waits_for_the_measurement_of_its_step(tmp_path, scenario):
+    keys = BusKeys(PREFIX)
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        with Recorder(session, keys, scenario, None, 1, tmp_path, measurement_wait_s=5.0) as recorder:
+            late = threading.Timer(0.3, lambda: session.put(keys.plant_measurement(), measurement(0)))
+            late.start()
+            recorder.sync(0)
+            late.join()
+    frames = read_record(tmp_path).frames
+    assert "sync" in frames[-1] and frames[-2]["key"] == keys.plant_measurement()
