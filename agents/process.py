@@ -30,6 +30,9 @@ DEGRADED_AFTER_FAILURES = 3
 DEGRADED_PREFIX = "degraded: "
 """After this many failed solves in a row a zone reports itself degraded (its status starts so)."""
 
+NEIGHBOUR_HISTORY = 16
+"""Trajectories kept per neighbour: enough to pick the one of the previous iteration."""
+
 NEIGHBOUR_GRACE_S = 2.0
 """How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
 the iteration just ended before it goes on with the latest one it has."""
@@ -80,7 +83,7 @@ class ZoneAgent:
         self.forecasts: dict[int, PlantForecast] = {}
         self.measurements: dict[int, PlantMeasurement] = {}
         self.coordinator_update: CoordinatorIteration | None = None
-        self.neighbour_trajectories: dict[str, ZoneTemperature] = {}
+        self.neighbour_trajectories: dict[str, list[ZoneTemperature]] = {}  # the latest few per neighbour
         self.coordinators: set[str] = set()
         self.seen_coordinator = False
         self.coordinator_lost_at: float | None = None
@@ -130,7 +133,9 @@ class ZoneAgent:
                 self.dual = np.asarray(item.duals[self.zone_id], float)
         elif isinstance(item, ZoneTemperature):
             if item.zone_id in self.controller.neighbours and item.trajectory_K.shape == (self.N, self.degree):
-                self.neighbour_trajectories[item.zone_id] = item
+                history = self.neighbour_trajectories.setdefault(item.zone_id, [])
+                history.append(item)
+                del history[:-NEIGHBOUR_HISTORY]
 
     def wait_until(self, ready, timeout_s: float | None = None) -> bool:
         """Absorb inbox items until ``ready()`` holds (True), the run ends or ``timeout_s`` passes (False)."""
@@ -160,7 +165,13 @@ class ZoneAgent:
             return False
         return s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.measurements)
 
-    def neighbour_air(self, step: int) -> np.ndarray | None:
+    def neighbour_trajectory(self, neighbour: str, step: int, iteration: int) -> ZoneTemperature | None:
+        """Jacobi: the neighbour's latest trajectory from before (step, iteration), so a fast
+        neighbour's answer to this very iteration is never mixed in."""
+        earlier = [m for m in self.neighbour_trajectories.get(neighbour, []) if (m.step, m.iteration) < (step, iteration)]
+        return max(earlier, key=lambda m: (m.step, m.iteration), default=None)
+
+    def neighbour_air(self, step: int, iteration: int) -> np.ndarray | None:
         """(N, collocation points, neighbours): each neighbour's latest trajectory, shifted to ``step``;
         a neighbour never heard of, or without an agent in this step, is held at its measured air
         temperature (as the in-process run does)."""
@@ -169,7 +180,7 @@ class ZoneAgent:
         columns = []
         participants = self.step_start.participants if self.step_start else []
         for nb in self.controller.neighbours:
-            msg = self.neighbour_trajectories.get(nb)
+            msg = self.neighbour_trajectory(nb, step, iteration)
             if msg is None or nb not in participants:
                 columns.append(np.full((self.N, self.degree), self.measured_air(nb, step)))
                 continue
@@ -200,7 +211,7 @@ class ZoneAgent:
             self.z, self.dual = np.append(self.z[1:], self.z[-1]), np.append(self.dual[1:], self.dual[-1])
         iteration = 1
         while True:
-            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step), self.z, self.dual, self.scenario.admm.rho)
+            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.scenario.admm.rho)
             self.consecutive_failures = self.consecutive_failures + 1 if outcome.failed else 0
             status = str(outcome.status)
             if outcome.failed:
@@ -236,8 +247,8 @@ class ZoneAgent:
         for nb in self.controller.neighbours:
             if nb in missing or (self.step_start and nb not in self.step_start.participants):
                 continue
-            msg = self.neighbour_trajectories.get(nb)
-            if msg is None or (msg.step, msg.iteration) < (step, iteration):
+            history = self.neighbour_trajectories.get(nb, [])
+            if not history or (history[-1].step, history[-1].iteration) < (step, iteration):
                 return False
         return True
 

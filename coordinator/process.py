@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import zenoh
 
-from ..messages import (COORDINATOR_SENDER, AdmmSettings, BusKeys, CoordinatorIteration, MessageRejected, PlantMeasurement, PlantTrigger,
+from ..messages import (COORDINATOR_SENDER, AdmmSettings, BusKeys, CoordinatorIteration, MessageRejected, PlantMeasurement, check_length, check_shape, PlantTrigger,
                         RegisterReply, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, decode, encode,
                         new_incarnation)
 from ..plant.kpis import compute_kpis
@@ -35,6 +35,9 @@ from .closed_loop import StepReport, timeseries_row
 from .rundir import EventLog, write_run_dir
 
 log = logging.getLogger("dmpc.coordinator")
+
+MASS_FLOW_TOLERANCE = 1e-6  # kg/s: IPOPT's bound tolerance
+PHYSICAL_TEMPERATURE_K = (250.0, 340.0)  # a room-air temperature outside this is a broken sender
 
 ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success", "primal_residual",
                      "nash_residual", "dual_residual", "converged", "iteration_wall_s"]
@@ -159,10 +162,45 @@ class Coordinator:
             _, zone, incarnation, accepted, reason = item
             self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
         elif isinstance(item, (ZoneCca, ZoneTemperature, ZonePlan)):
-            if self.membership.registered.get(item.zone_id) == item.incarnation:
-                self.messages[(item.kind, item.step, item.iteration if not isinstance(item, ZonePlan) else 0, item.zone_id)] = item
+            key = f"{self.keys.prefix}/zone/{item.zone_id}/{item.kind}"
+            if self.membership.registered.get(item.zone_id) != item.incarnation:
+                self.inbox.counter.reject(key, MessageRejected("unknown_sender", f"{item.zone_id}/{item.incarnation} is not a registered incarnation"))
+                return
+            try:
+                self.check_zone_message(item)
+            except MessageRejected as exc:
+                self.inbox.counter.reject(key, exc)
+                return
+            self.messages[(item.kind, item.step, item.iteration if not isinstance(item, ZonePlan) else 0, item.zone_id)] = item
         elif isinstance(item, PlantMeasurement):
             self.measurements[item.step] = item
+
+    def check_zone_message(self, item) -> None:
+        """Shapes against the scenario and values within the physical and actuator ranges, or MessageRejected."""
+        sc = self.scenario
+        N, dc = sc.horizon_steps, sc.collocation_points
+        if isinstance(item, ZoneCca):
+            check_length(item.mass_flow_kg_s, N, "mass_flow_kg_s")
+            circuit = sc.circuit_of(item.zone_id)
+            if item.circuit_id != circuit.id:
+                raise MessageRejected("invalid_field", f"{item.zone_id} is in circuit {circuit.id!r}, not {item.circuit_id!r}")
+            if np.any(item.mass_flow_kg_s < -MASS_FLOW_TOLERANCE) or np.any(item.mass_flow_kg_s > circuit.mass_flow_max_kg_s + MASS_FLOW_TOLERANCE):
+                raise MessageRejected("out_of_range", f"CCA copy outside [0, {circuit.mass_flow_max_kg_s}] kg/s")
+        elif isinstance(item, ZoneTemperature):
+            check_shape(item.trajectory_K, (N, dc), "trajectory_K")
+            if np.any(item.trajectory_K < PHYSICAL_TEMPERATURE_K[0]) or np.any(item.trajectory_K > PHYSICAL_TEMPERATURE_K[1]):
+                raise MessageRejected("out_of_range", f"air temperature outside {PHYSICAL_TEMPERATURE_K} K")
+        elif isinstance(item, ZonePlan):
+            missing = [name for name in INPUT_NAMES if name not in item.inputs]
+            if missing:
+                raise MessageRejected("invalid_field", f"plan lacks {', '.join(missing)}")
+            room = sc.room(item.zone_id)
+            upper = {"convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s, "cca_mass_flow_kg_s": sc.circuit_of(item.zone_id).mass_flow_max_kg_s,
+                     "blind_position": sc.blinds.position_max, "slat_angle_deg": sc.blinds.slat_angle_max_deg, "artificial_illuminance_lux": 1e4}
+            for name, bound in upper.items():
+                values = item.inputs[name]
+                if len(values) == 0 or np.any(values < -1e-6 * max(bound, 1.0)) or np.any(values > bound * (1 + 1e-6) + 1e-9):
+                    raise MessageRejected("out_of_range", f"plan {name} outside [0, {bound}]")
 
     def wait_until(self, ready, timeout_s: float | None) -> bool:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -221,8 +259,9 @@ class Coordinator:
         last_cca: dict[str, ZoneCca] = {}
         iteration_started = time.perf_counter()
         for k in range(1, sc.admm.max_iterations + 1):
-            self.wait_until(lambda: all(("zone_cca", step, k, z) in self.messages or z in self.departed for z in active),
-                            self.settings.iteration_timeout_s)
+            # both: a zone's trajectory and its CCA copy come through different subscribers, in either order
+            self.wait_until(lambda: all((("zone_cca", step, k, z) in self.messages and ("zone_temperature", step, k, z) in self.messages)
+                                        or z in self.departed for z in active), self.settings.iteration_timeout_s)
             iteration_wall = time.perf_counter() - iteration_started
             answered = [z for z in active if ("zone_cca", step, k, z) in self.messages]
             for z in sorted(set(active) - set(answered)):
@@ -259,6 +298,8 @@ class Coordinator:
                                               "iteration_wall_s": iteration_wall})
                 if not m.solver_success:
                     self.events.emit("solver_failure", step, zone=z, iteration=k, status=m.solver_status)
+                    if m.solver_status.startswith("degraded"):
+                        self.events.emit("zone_degraded", step, zone=z, iteration=k)
             report.iterations, report.primal_residual, report.dual_residual, report.nash_residual = k, primal_max, dual_max, nash_max
             self.publish(self.keys.coordinator_iteration(), CoordinatorIteration(
                 sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=k,

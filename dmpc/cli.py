@@ -107,6 +107,7 @@ def cmd_zone(args) -> int:
     if args.zone not in scenario.room_ids:
         raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
     config = _bus_config(args, lease_ms=args.lease_ms)
+    _terminate_at_once()
     try:
         return zone_main(scenario, args.zone, config, run_id=args.run_id)
     except TimeoutError as exc:
@@ -129,6 +130,7 @@ def cmd_plant(args) -> int:
     from .plant.process import main as plant_main
 
     scenario = api.load_scenario(args.scenario)
+    _terminate_at_once()
     return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days), run_id=args.run_id)
 
 
@@ -162,6 +164,17 @@ def cmd_router(args) -> int:
             threading.Event().wait()
         except KeyboardInterrupt:
             pass
+    return 0
+
+
+def cmd_security(args) -> int:
+    from . import api
+    from .security import init
+
+    scenario = api.load_scenario(args.scenario)
+    deployment = init(scenario, args.out, tuple(args.router_host), args.run_id, args.listen, args.cert_dir,
+                      scenario_arg=args.scenario, force=args.force)
+    print(deployment.summary())
     return 0
 
 
@@ -279,6 +292,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="run a Zenoh router (no zenohd needed)")
     add_bus_arguments(p)
     p.set_defaults(func=cmd_router)
+    p = sub.add_parser("security", help="secure deployments: a CA, a certificate per process, mutual TLS and an access-control list")
+    security = p.add_subparsers(dest="security_command", required=True)
+    p = security.add_parser("init", help="write the CA, the keys and certificates, router.json5 and one client config per process")
+    p.add_argument("scenario", help="scenario TOML file or packaged name: its zones get certificates and ACL rules")
+    p.add_argument("--out", required=True, help="directory to write")
+    p.add_argument("--router-host", action="append", default=[], metavar="HOST",
+                   help="name or address clients reach the router by; in its certificate, the first in the client configs (repeatable; default localhost)")
+    p.add_argument("--run-id", default=None, help="the run id every process will be started with: the ACL names the run's exact key prefix")
+    p.add_argument("--listen", default=None, help="the router's endpoint (default tls/0.0.0.0:7447)")
+    p.add_argument("--cert-dir", default=None, help="where the files will be on the machines, as the configs name them (default: --out, absolute)")
+    p.add_argument("--force", action="store_true", help="replace an existing deployment in --out (a new CA: every process needs the new files)")
+    p.set_defaults(func=cmd_security)
     p = sub.add_parser("schema", help="print the scenario file's JSON schema")
     p.set_defaults(func=cmd_schema)
     p = sub.add_parser("check", help="validate a scenario file and find its weather file")
@@ -313,6 +338,15 @@ def _zenoh_reason(exc: Exception) -> str:
     import re
 
     return re.sub(r"\s*at /\S+\.rs:\d+\.?", "", str(exc)).strip()
+
+
+def _terminate_at_once() -> None:
+    """Zones and the plant keep nothing worth saving (the coordinator owns the record): on SIGTERM
+    they exit at once, also in the middle of a solve, where CasADi would swallow an interrupt."""
+    import os
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(128 + signum))
 
 
 def _interrupt(signum, frame):
