@@ -101,6 +101,13 @@ def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, dist
     return row
 
 
+def timeseries_columns(scenario: Scenario, physics: BuildingPhysics, disturbances: Disturbances, state: np.ndarray) -> list[str]:
+    """The columns of timeseries.csv, also for a run that ended before its first step did."""
+    n_rooms = len(physics.room_ids)
+    empty = StepOutcome(state=np.asarray(state, float), heat_J=np.zeros((n_rooms, len(HEAT_CATEGORIES))), discomfort_Kh=np.zeros(n_rooms), stored_J=0.0)
+    return list(timeseries_row(scenario, physics, 0, disturbances, StepReport(inputs=np.zeros((n_rooms, len(INPUT_NAMES)))), empty))
+
+
 def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, cca_by_circuit: dict[str, float]) -> np.ndarray:
     """Every room of a circuit receives that circuit's mass flow."""
     out = inputs.copy()

@@ -31,7 +31,7 @@ from ..plant.weather import disturbances_for
 from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState
-from .closed_loop import StepReport, timeseries_row
+from .closed_loop import StepReport, timeseries_columns, timeseries_row
 from .rundir import EventLog, write_run_dir
 
 log = logging.getLogger("dmpc.coordinator")
@@ -365,16 +365,10 @@ class Coordinator:
         report.fallback |= fallback
         return outcome
 
-    def timeseries_columns(self) -> list[str]:
-        """The columns of timeseries.csv, also for a run stopped before its first step ended."""
-        n_rooms = len(self.physics.room_ids)
-        empty = StepOutcome(state=self.state, heat_J=np.zeros((n_rooms, len(HEAT_CATEGORIES))), discomfort_Kh=np.zeros(n_rooms), stored_J=0.0)
-        return list(timeseries_row(self.scenario, self.physics, 0, self.disturbances, StepReport(inputs=np.zeros((n_rooms, len(INPUT_NAMES)))), empty))
-
     def finish(self, reason: str = "run complete") -> dict:
         self.publish(self.keys.run_control(), RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows),
                                                          iteration=0, command="shutdown", reason=reason))
-        timeseries = pd.DataFrame(self.rows, columns=self.timeseries_columns())
+        timeseries = pd.DataFrame(self.rows, columns=timeseries_columns(self.scenario, self.physics, self.disturbances, self.state))
         iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)
         rejected = self.inbox.counter.counts()
         kpis = compute_kpis(timeseries, iterations, self.scenario, "distributed", self.computation_s,

@@ -36,7 +36,7 @@ from ..plant.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.weather import Disturbances, disturbances_for
 from ..scenarios.schema import Scenario, scenario_from_dict
 from .admm import dual_residual, nash_residuals, primal_residuals
-from .closed_loop import StepReport, run_closed_loop, timeseries_row
+from .closed_loop import StepReport, run_closed_loop, timeseries_columns, timeseries_row
 from .process import ITERATION_COLUMNS, outcome_from_measurement
 from .record import Record, RecordedMessage
 from .rundir import format_kpi_summary, write_run_dir
@@ -281,7 +281,8 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
         report.computation_s = measured.m - started.m
         computation_s += report.computation_s
         rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
-    return Reconstruction(pd.DataFrame(rows), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s, mismatches)
+    columns = timeseries_columns(scenario, physics, disturbances, state)
+    return Reconstruction(pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s, mismatches)
 
 
 def reconstruct_events(record: Record) -> list[dict]:

@@ -155,6 +155,7 @@ def cmd_router(args) -> int:
 
     import zenoh
 
+    zenoh.try_init_log_from_env()  # RUST_LOG=zenoh::net::routing::interceptor=trace shows what an ACL drops
     args.mode = args.mode or "router"
     config = _bus_config(args)
     with zenoh.open(config) as session:

@@ -264,7 +264,8 @@ def test_receiver_checks_lengths_against_its_scenario():
 
 
 def test_every_reason_kind_is_tested():
-    assert set(REJECTED) | {"wrong_kind", "unknown_sender", "wrong_shape"} == set(REASON_KINDS)
+    # wrong_kind, unknown_sender, wrong_shape: receiver-side checks tested below; out_of_range: the coordinator's (test_coordinator_checks)
+    assert set(REJECTED) | {"wrong_kind", "unknown_sender", "wrong_shape", "out_of_range"} == set(REASON_KINDS)
 
 
 def test_counter_logs_once_per_reason_kind(caplog):
