@@ -12,7 +12,7 @@ import pytest
 from dmpc.cli import main
 from dmpc.scenarios.schema import SCENARIO_DIR, Scenario, ScenarioError, load_scenario, scenario_from_dict, scenario_json_schema
 
-SHARED_WEATHER_DIR = Path("/work/shared/data/weather")
+SHARED_WEATHER_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "weather"  # ../shared beside the project
 SAN_FRANCISCO_EPW = "USA_CA_San.Francisco.Intl.AP.724940_TMY3.epw"
 
 # A complete, valid two-room scenario; each broken variant below changes it in one or more places.
