@@ -248,6 +248,10 @@ class CollocationProblem:
 
     def solver(self, warm: bool) -> ca.Function:
         """The IPOPT solver, built on first use and kept for the life of the problem."""
+        if warm and self.warm_start_duals:
+            # the cold solver served the first solve; freeing it before the warm one is built keeps a
+            # zone process's memory to one solver (a reset after a failure builds it again)
+            self._solvers.pop(False, None)
         if warm not in self._solvers:
             sc = self.physics.scenario
             self._solvers[warm] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, ipopt_options(sc.solver.tol, sc.solver.max_iter, warm))

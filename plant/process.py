@@ -8,6 +8,7 @@ fallback controller), simulates one period and publishes the measured state of e
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 import zenoh
@@ -22,6 +23,10 @@ from .simulator import BuildingSimulator
 from .weather import Disturbances, disturbances_for
 
 log = logging.getLogger("dmpc.plant")
+
+COORDINATOR_GRACE_S = 30.0
+"""As for a zone: a plant whose link flaps sees the coordinator's token go and come back; it stops
+only when no coordinator is back within this long (a normal end is a RunControl)."""
 
 FORECAST_SERIES = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "comfort_lower_K", "comfort_upper_K",
                    "illuminance_setpoint_lux")
@@ -114,14 +119,21 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
         # last, so that whoever sees this token finds every subscriber above already declared
         token = session.liveliness().declare_token(keys.plant_alive(incarnation))
         try:
+            lost_at = None
             while True:
-                item = inbox.get()
+                grace_left = None if lost_at is None else lost_at + COORDINATOR_GRACE_S - time.monotonic()
+                if grace_left is not None and grace_left <= 0:
+                    log.warning("coordinator gone for %.0f s: plant stops", COORDINATOR_GRACE_S)
+                    return 0
+                item = inbox.get(timeout=grace_left)
                 if isinstance(item, Liveliness):
                     (coordinators.add if item.alive else coordinators.discard)(item.incarnation)
                     seen_coordinator |= item.alive
-                    if seen_coordinator and not coordinators:
-                        log.warning("coordinator gone: plant stops")
-                        return 0
+                    if coordinators:
+                        lost_at = None
+                    elif seen_coordinator and lost_at is None:
+                        log.warning("coordinator gone (or this plant's link is down); waiting %.0f s for it", COORDINATOR_GRACE_S)
+                        lost_at = time.monotonic()
                 elif isinstance(item, RunControl):
                     return 0
                 elif isinstance(item, StepStart):
