@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from dmpc.bus import free_local_endpoint
+from processes import processes_mentioning
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -30,20 +31,6 @@ ROLES = ("router", "coordinator", "plant", "zone")
 DMPC = str(Path(sys.executable).parent / "dmpc")  # the console script, as the image's ENTRYPOINT runs it
 
 
-def processes_mentioning(text: str) -> list[int]:
-    """Pids of live processes whose command line contains ``text``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State:")), "")
-        except OSError:
-            continue
-        if text in cmdline and "zombie" not in state:
-            found.append(int(entry.name))
-    return found
 
 
 class Processes:

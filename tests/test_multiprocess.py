@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from processes import processes_mentioning
 
 pytestmark = pytest.mark.multiprocess
 
@@ -21,20 +22,6 @@ ARCHITECTURE_KPIS = {"strategy", "zones", "steps", "sampling_s", "simulated_s", 
                      "iterations_mean", "iterations_max", "steps_at_iteration_cap", "consensus_mae", "consensus_rmse", "solver_failures"}
 
 
-def processes_mentioning(text: str) -> list[int]:
-    """Pids of live processes whose command line contains ``text`` (the run directory)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State:")), "")
-        except OSError:
-            continue
-        if text in cmdline and "zombie" not in state:
-            found.append(int(entry.name))
-    return found
 
 
 def dmpc(*args: str) -> subprocess.Popen:

@@ -24,6 +24,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from processes import processes_mentioning
 
 pytestmark = pytest.mark.multiprocess
 
@@ -174,19 +175,6 @@ class Hosts:
             process.wait(timeout=30)
 
 
-def processes_mentioning(text: str) -> list[int]:
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State:")), "")
-        except OSError:
-            continue
-        if text in cmdline and "zombie" not in state:
-            found.append(int(entry.name))
-    return found
 
 
 def read_events(path: Path) -> list[dict]:

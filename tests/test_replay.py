@@ -22,6 +22,7 @@ from dmpc.bus import free_local_endpoint, zenoh_config
 from dmpc.coordinator.record import RecordError, read_record
 from dmpc.coordinator.replay import RunIndex, apply_settings, resolve_zone
 from dmpc.scenarios.schema import load_scenario
+from processes import processes_mentioning as live_processes_mentioning
 
 STEPS = 3
 SAMPLING_S = 900.0
@@ -33,20 +34,6 @@ def dmpc(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "dmpc.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def live_processes_mentioning(text: str) -> list[int]:
-    """Pids of live, non-zombie processes whose command line contains ``text``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State:")), "")
-        except OSError:
-            continue
-        if text in cmdline and "zombie" not in state:
-            found.append(int(entry.name))
-    return found
 
 
 @pytest.fixture(scope="module")

@@ -33,6 +33,7 @@ from dmpc import security
 from dmpc.api import load_scenario
 from dmpc.bus import free_local_endpoint
 from dmpc.messages import BusKeys
+from processes import processes_mentioning
 
 SCENARIO = "six_rooms"
 ZONES = [f"room{i}" for i in range(1, 7)]
@@ -41,20 +42,6 @@ CONNECT_TIMEOUT_MS = 3000
 DELIVERY_S = 5.0
 
 
-def processes_mentioning(text: str) -> list[int]:
-    """Pids of live processes whose command line contains ``text``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = next((line for line in (entry / "status").read_text().splitlines() if line.startswith("State:")), "")
-        except OSError:
-            continue
-        if text in cmdline and "zombie" not in state:
-            found.append(int(entry.name))
-    return found
 
 
 def start(log: Path, args: list[str]) -> subprocess.Popen:
