@@ -21,9 +21,9 @@ import numpy as np
 import pandas as pd
 import zenoh
 
-from ..messages import (COORDINATOR_SENDER, AdmmSettings, BusKeys, CoordinatorIteration, MessageRejected, PlantMeasurement, check_length, check_shape, PlantTrigger,
-                        RegisterReply, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, decode, encode,
-                        new_incarnation)
+from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIteration, MessageRejected,
+                        PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart, ZoneCca, ZonePlan,
+                        ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
 from ..plant.kpis import compute_kpis
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
