@@ -301,6 +301,11 @@ class CollocationProblem:
         return block.ravel()
 
     # -- warm start --------------------------------------------------------------------------
+    @property
+    def needs_cold_start(self) -> bool:
+        """Whether the next solve starts from a cold guess (no previous solution to warm-start from)."""
+        return self._last is None or not self.physics.scenario.solver.warm_start
+
     def begin_step(self):
         """A new MPC step: the next solve starts from the previous solution shifted one interval."""
         self._shift_pending = True

@@ -57,7 +57,8 @@ class ZoneController:
               cca_global: np.ndarray | None = None, cca_dual: np.ndarray | None = None, rho: float = 0.0) -> ZoneOutcome:
         """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K."""
         p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho)
-        solution = self.problem.solve(p, self.problem.cold_guess(zone_state, window))
+        cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
+        solution = self.problem.solve(p, cold_guess)
         if solution.success:
             self._plan = (step, solution)
             return ZoneOutcome(solution, solution.inputs[:, 0, :], solution.cca_mass_flow[:, 0], solution.air_temperature_K[:, :, 0],
