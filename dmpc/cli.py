@@ -74,7 +74,9 @@ def cmd_run(args) -> int:
     if args.strategy == "distributed" and not args.in_process:
         from .launcher import run_distributed
 
-        kpis = run_distributed(scenario, steps, out, progress=Progress("distributed"))
+        from .coordinator.process import Settings
+
+        kpis = run_distributed(scenario, steps, out, progress=Progress("distributed"), settings=Settings(iteration_timeout_s=args.iteration_timeout))
     else:
         kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
@@ -265,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run one strategy end to end and write a run directory")
     _add_run_arguments(p)
     p.add_argument("--in-process", action="store_true", help="distributed strategy in one process (no bus)")
+    p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="run rule-based, decentralized, centralized and distributed; write comparison.md/.json")
     _add_run_arguments(p, strategy=False)
