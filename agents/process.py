@@ -258,6 +258,19 @@ class ZoneAgent:
                 self.run_step()
 
 
+def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> None:
+    """Before registering: see the plant's liveliness token. On a peer network the token arrives over
+    this zone's own link to the plant, so once it is seen the plant can reach this zone's
+    subscribers; registering earlier could lose the first step's forecast (measured: one run in
+    several timed out its first iteration that way)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if list(session.liveliness().get(f"{keys.prefix}/plant/alive/*", timeout=2.0)):
+            return
+        time.sleep(0.5)  # start-up only, before registration
+    raise TimeoutError(f"no plant seen under {keys.prefix} within {timeout_s:.0f} s")
+
+
 def register(session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float) -> RegisterReply:
     """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet)."""
     request = encode(RegisterRequest(sender=zone_id, incarnation=incarnation, step=0, iteration=0, zone_id=zone_id,
@@ -286,6 +299,7 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
         # last, so that whoever sees this token finds every subscriber above already declared
         token = session.liveliness().declare_token(keys.zone_alive(zone_id, incarnation))
         try:
+            wait_for_plant(session, keys, register_timeout_s)
             reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s)
             if not reply.accepted:
                 log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)

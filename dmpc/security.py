@@ -194,6 +194,9 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
                _rule(f"{zone}-put", "ingress", ["put"], [keys.zone_temperature(zone), keys.zone_cca(zone), keys.zone_plan(zone)]),
                _rule(f"{zone}-token", "ingress", ["liveliness_token"], [keys.zone_alive(zone, "*")]),
                *watcher(zone, inputs),
+               # a zone waits to see the plant's token before it registers (agents.process.wait_for_plant)
+               _rule(f"{zone}-see-plant", "ingress", ["liveliness_query"], [keys.plant_alive("*")]),
+               _rule(f"{zone}-see-plant-token", "egress", ["liveliness_token"], [keys.plant_alive("*")]),
                _rule(f"{zone}-register", "ingress", ["query"], [register]),
                _rule(f"{zone}-register-reply", "egress", ["reply"], [register]))
     subjects = [{"id": identity, "cert_common_names": [identity]} for identity in (COORDINATOR, PLANT, *scenario.room_ids)]
