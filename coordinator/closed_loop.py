@@ -19,7 +19,7 @@ from ..agents.ocp import CentralizedProblem
 from ..agents.zone import ZoneController, ZoneOutcome
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.rule_based import RuleBasedController
-from ..plant.simulator import BuildingSimulator, StepOutcome
+from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
 from ..plant.weather import Disturbances, disturbances_for
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState
@@ -43,12 +43,6 @@ class StepReport:
     iteration_rows: list[dict] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
     computation_s: float = 0.0
-
-
-def plant_disturbances(window: Disturbances, step: int) -> np.ndarray:
-    """(rooms, 3) disturbances of interval ``step`` in physics.DISTURBANCE_NAMES order."""
-    n = len(window.room_ids)
-    return np.stack([np.full(n, window.outdoor_temperature_K[step]), window.facade_irradiance_W_m2[:, step], window.occupants[:, step]], axis=1)
 
 
 def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcome, state_end: np.ndarray,

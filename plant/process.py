@@ -19,7 +19,7 @@ from ..runtime import Inbox, Liveliness, run_prefix
 from ..scenarios.schema import Scenario
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from .rule_based import RuleBasedController
-from .simulator import BuildingSimulator
+from .simulator import BuildingSimulator, plant_disturbances
 from .weather import Disturbances, disturbances_for
 
 log = logging.getLogger("dmpc.plant")
@@ -85,7 +85,7 @@ class Plant:
         d = self.disturbances
         step = trigger.step
         inputs, fallback = self.inputs_for(trigger)
-        disturbances = np.stack([np.full(len(d.room_ids), d.outdoor_temperature_K[step]), d.facade_irradiance_W_m2[:, step], d.occupants[:, step]], axis=1)
+        disturbances = plant_disturbances(d, step)
         outcome = self.simulator.step(self.state, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
         self.state = outcome.state
         self.simulated_steps = step + 1

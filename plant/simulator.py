@@ -10,6 +10,14 @@ import numpy as np
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 
 
+def plant_disturbances(disturbances, step: int) -> np.ndarray:
+    """(rooms, 3) disturbances of interval ``step`` of a ``weather.Disturbances``, in
+    DISTURBANCE_NAMES order: what ``BuildingSimulator.step`` takes."""
+    n = len(disturbances.room_ids)
+    return np.stack([np.full(n, disturbances.outdoor_temperature_K[step]), disturbances.facade_irradiance_W_m2[:, step],
+                     disturbances.occupants[:, step]], axis=1)
+
+
 @dataclass(frozen=True)
 class StepOutcome:
     """What one sampling period did to the building."""

@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dmpc.coordinator.closed_loop import plant_disturbances
+from dmpc.plant.simulator import plant_disturbances
 from dmpc.plant.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from dmpc.plant.simulator import BuildingSimulator
 from dmpc.plant.weather import disturbances_for
