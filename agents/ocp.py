@@ -245,12 +245,16 @@ class CollocationProblem:
         self.n_w = int(self._nlp["x"].numel())
         self.n_g = int(self._nlp["g"].numel())
 
+    def build_solvers(self) -> None:
+        """Build every solver this problem will use (cold, and warm with multipliers when enabled).
+        A process calls this before it joins a run: each build takes about a second (several under
+        load), which inside an ADMM iteration would count against its deadline."""
+        self.solver(False)
+        if self.physics.scenario.solver.warm_start and self.warm_start_duals:
+            self.solver(True)
+
     def solver(self, warm: bool) -> ca.Function:
         """The IPOPT solver, built on first use and kept for the life of the problem."""
-        if warm and self.warm_start_duals:
-            # the cold solver served the first solve; freeing it before the warm one is built keeps a
-            # zone process's memory to one solver (a reset after a failure builds it again)
-            self._solvers.pop(False, None)
         if warm not in self._solvers:
             sc = self.physics.scenario
             self._solvers[warm] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, ipopt_options(sc.solver.tol, sc.solver.max_iter, warm))

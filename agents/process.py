@@ -76,6 +76,7 @@ class ZoneAgent:
         self.scenario, self.zone_id, self.session, self.keys, self.incarnation, self.inbox = scenario, zone_id, session, keys, incarnation, inbox
         physics = BuildingPhysics(scenario)
         self.controller = ZoneController(physics, zone_id, "distributed")
+        self.controller.problem.build_solvers()
         self.circuit = scenario.circuit_of(zone_id).id
         self.N, self.degree = scenario.horizon_steps, scenario.collocation_points
         self.initial_state = physics.initial_state(self.controller.problem.model.nodes)
@@ -295,7 +296,8 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
                        (keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone_id), keys.plant_measurement())]
         subscribers += [session.declare_subscriber(keys.zone_temperature(nb), inbox.on_sample) for nb in scenario.neighbours_of(zone_id)]
         watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
-        agent = None
+        # ready to solve before it registers: a zone admitted at a step boundary answers that step
+        agent = ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox)
         # last, so that whoever sees this token finds every subscriber above already declared
         token = session.liveliness().declare_token(keys.zone_alive(zone_id, incarnation))
         try:
@@ -304,12 +306,10 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
             if not reply.accepted:
                 log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
                 return 2
-            agent = ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox)
             agent.run()
             return 0
         finally:
-            if agent is not None:
-                agent.close()
+            agent.close()
             watch.undeclare()
             for s in subscribers:
                 s.undeclare()

@@ -39,8 +39,7 @@ def zone_solve_times(scenario, room_id: str = "room3", repeats: int = 5) -> dict
     N = scenario.horizon_steps
     window = disturbances.window(0, N)
     build_started = time.perf_counter()
-    problem.solver(False)
-    problem.solver(True)
+    problem.build_solvers()
     build_s = time.perf_counter() - build_started
     cold = problem.solve(problem.parameters(x0, window, neighbours, np.zeros(N), np.zeros(N), scenario.admm.rho), problem.cold_guess(x0, window))
     warm_admm, warm_shift = [], []

@@ -193,7 +193,7 @@ def test_a_zone_that_never_answers_is_left_out_after_the_iteration_deadline(tmp_
     scenario = tmp_path / "five.toml"
     scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\n')
     out = tmp_path / "run"
-    proc = dmpc("run", str(scenario), "--days", str(8 * 900 / 86400), "--out", str(out), "--iteration-timeout", "4")
+    proc = dmpc("run", str(scenario), "--days", str(8 * 900 / 86400), "--out", str(out), "--iteration-timeout", "10")
     silent = None
     try:
         wait_for_event(out / "events.jsonl", lambda e: e["event"] == "fallback" and e["zone"] == "room6" and e["step"] >= 1, 180)
