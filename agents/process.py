@@ -5,6 +5,10 @@ and measured state, solves its local problem (neighbours' air trajectories and t
 parameters), publishes its air trajectory (neighbours subscribe to it directly) and its local CCA
 copy, and reacts to the coordinator's iteration status: solve again, or publish its plan.
 Everything arrives through one inbox; the agent blocks on it and acts when what it needs is there.
+
+When its coordinator dies the zone waits for another (``faults.coordinator_wait_s``): a coordinator
+resumed with ``--resume`` shows a new liveliness token, the zone registers with it again and
+answers its steps; a step the old one left unfinished is solved again.
 """
 
 from __future__ import annotations
@@ -37,11 +41,8 @@ NEIGHBOUR_GRACE_S = 2.0
 """How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
 the iteration just ended before it goes on with the latest one it has."""
 
-COORDINATOR_GRACE_S = 30.0
-"""How long a zone waits for a coordinator to reappear after the last one's liveliness token went
-away before it stops. A zone whose own link was cut sees the coordinator go too, when its session
-to the router closes (and reconnects ms later, once the link is back): it must survive that to be
-re-admitted. A run that ends normally stops the zone at once (RunControl)."""
+REREGISTER_TIMEOUT_S = 30.0
+"""How long a zone tries to register with a coordinator that replaced its own."""
 
 
 @dataclass
@@ -91,7 +92,10 @@ class ZoneAgent:
         self.finished = False
         self.z = np.zeros(self.N)
         self.dual = np.zeros(self.N)
-        self.solved_step = -1
+        self.solved: tuple[str, int] | None = None  # (coordinator incarnation, step) last solved
+        self.registered_with: str | None = None  # the coordinator incarnation that accepted this zone
+        self.reregister = False  # a new coordinator replaced the one registered with
+        self.wait_for_coordinator_s = scenario.faults.coordinator_wait_s
         self.consecutive_failures = 0
         self.publishers = {name: session.declare_publisher(key) for name, key in
                            (("temperature", keys.zone_temperature(zone_id)), ("cca", keys.zone_cca(zone_id)), ("plan", keys.zone_plan(zone_id)))}
@@ -107,12 +111,15 @@ class ZoneAgent:
             if item.kind == "coordinator_alive":
                 (self.coordinators.add if item.alive else self.coordinators.discard)(item.incarnation)
                 self.seen_coordinator |= item.alive
+                if (item.alive and self.registered_with is not None and item.incarnation != self.registered_with
+                        and self.registered_with not in self.coordinators):
+                    self.reregister = True
                 if self.coordinators:
                     if self.coordinator_lost_at is not None:
                         log.info("%s: coordinator back after %.1f s", self.zone_id, time.monotonic() - self.coordinator_lost_at)
                     self.coordinator_lost_at = None
                 elif self.seen_coordinator and self.coordinator_lost_at is None:
-                    log.warning("%s: coordinator gone (or this zone's link is down); waiting %.0f s for it", self.zone_id, COORDINATOR_GRACE_S)
+                    log.warning("%s: coordinator gone (or this zone's link is down); waiting %.0f s for it", self.zone_id, self.wait_for_coordinator_s)
                     self.coordinator_lost_at = time.monotonic()
         elif isinstance(item, RunControl):
             self.finished = True
@@ -127,6 +134,8 @@ class ZoneAgent:
                 self.measurements = {s: m for s, m in self.measurements.items() if s >= item.step - 1}
                 self.measurements[item.step] = item
         elif isinstance(item, CoordinatorIteration):
+            if item.incarnation != self.registered_with:
+                return
             self.coordinator_update = item
             if self.circuit in item.global_cca_kg_s and len(item.global_cca_kg_s[self.circuit]) == self.N:
                 self.z = np.asarray(item.global_cca_kg_s[self.circuit], float)
@@ -144,15 +153,15 @@ class ZoneAgent:
         while not ready():
             if self.finished:
                 return False
-            if self.coordinator_lost_at is not None and time.monotonic() - self.coordinator_lost_at >= COORDINATOR_GRACE_S:
-                log.warning("%s: coordinator gone for %.0f s, stopping", self.zone_id, COORDINATOR_GRACE_S)
+            if self.coordinator_lost_at is not None and time.monotonic() - self.coordinator_lost_at >= self.wait_for_coordinator_s:
+                log.warning("%s: coordinator gone for %.0f s, stopping", self.zone_id, self.wait_for_coordinator_s)
                 self.finished = True
                 return False
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:
                 return False
             if self.coordinator_lost_at is not None:
-                grace = self.coordinator_lost_at + COORDINATOR_GRACE_S - time.monotonic()
+                grace = self.coordinator_lost_at + self.wait_for_coordinator_s - time.monotonic()
                 remaining = grace if remaining is None else min(remaining, grace)
             item = self.inbox.get(timeout=max(remaining, 0.0) if remaining is not None else None)
             if item is not None:
@@ -162,7 +171,9 @@ class ZoneAgent:
     # -- one MPC step ------------------------------------------------------------------------
     def _step_ready(self) -> bool:
         s = self.step_start
-        if s is None or s.step <= self.solved_step or self.zone_id not in s.participants:
+        if s is None or s.incarnation != self.registered_with or self.zone_id not in s.participants:
+            return False
+        if self.solved is not None and self.solved[0] == s.incarnation and s.step <= self.solved[1]:
             return False
         return s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.measurements)
 
@@ -200,7 +211,7 @@ class ZoneAgent:
     def run_step(self) -> None:
         start = self.step_start
         step = start.step
-        self.solved_step = step
+        self.solved = (start.incarnation, step)
         if step == 0 or (step - 1) not in self.measurements:
             zone_state = self.initial_state
         else:
@@ -208,8 +219,10 @@ class ZoneAgent:
         window = ForecastWindow.from_forecast(self.scenario, self.zone_id, self.forecasts[step])
         self.own_air = float(zone_state[self.controller.state_names.index(f"{self.zone_id}.air")])
         self.controller.begin_step()
-        if self.coordinator_update is not None and self.coordinator_update.step < step:
-            self.z, self.dual = np.append(self.z[1:], self.z[-1]), np.append(self.dual[1:], self.dual[-1])
+        # iteration 1 starts from the coordinator's values: after a resume or a rejoin they are not
+        # the ones this zone last heard
+        self.z = self._horizon_vector(start.global_cca_kg_s.get(self.circuit))
+        self.dual = self._horizon_vector(start.duals.get(self.zone_id))
         iteration = 1
         while True:
             outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.scenario.admm.rho)
@@ -225,8 +238,8 @@ class ZoneAgent:
                                                       objective=float(outcome.solution.objective) if outcome.solution else 0.0,
                                                       solve_time_s=float(outcome.solve_s), solver_status=status[:500],
                                                       solver_success=not outcome.failed, solver_iterations=max(int(outcome.ipopt_iterations), 0))))
-            answered = self.wait_until(lambda: self._iteration_answered(step, iteration) or self._step_moved_on(step))
-            if not answered or self._step_moved_on(step):
+            answered = self.wait_until(lambda: self._iteration_answered(start, iteration) or self._step_moved_on(start))
+            if not answered or self._step_moved_on(start):
                 return
             update = self.coordinator_update
             if update.status == "continue":
@@ -237,12 +250,17 @@ class ZoneAgent:
                                                         inputs={name: np.ascontiguousarray(outcome.inputs[:, i], float) for i, name in enumerate(INPUT_NAMES)})))
             return
 
-    def _iteration_answered(self, step: int, iteration: int) -> bool:
-        u = self.coordinator_update
-        return u is not None and u.step == step and u.iteration >= iteration
+    def _horizon_vector(self, values: np.ndarray | None) -> np.ndarray:
+        return np.asarray(values, float).copy() if values is not None and len(values) == self.N else np.zeros(self.N)
 
-    def _step_moved_on(self, step: int) -> bool:
-        return self.step_start is not None and self.step_start.step > step
+    def _iteration_answered(self, start: StepStart, iteration: int) -> bool:
+        u = self.coordinator_update
+        return u is not None and u.incarnation == start.incarnation and u.step == start.step and u.iteration >= iteration
+
+    def _step_moved_on(self, start: StepStart) -> bool:
+        """A later step began, or another coordinator took over: this step's answer will not come."""
+        current = self.step_start
+        return self.reregister or (current is not None and (current.step > start.step or current.incarnation != start.incarnation))
 
     def _neighbours_caught_up(self, step: int, iteration: int, missing: list[str]) -> bool:
         for nb in self.controller.neighbours:
@@ -255,8 +273,25 @@ class ZoneAgent:
 
     def run(self) -> None:
         while not self.finished:
-            if self.wait_until(self._step_ready):
+            if self.reregister:
+                self.register_again()
+            elif self.wait_until(lambda: self._step_ready() or self.reregister) and not self.reregister:
                 self.run_step()
+
+    def register_again(self) -> None:
+        """A coordinator replaced the one this zone registered with (``dmpc coordinator --resume``)."""
+        self.reregister = False
+        try:
+            reply = register(self.session, self.keys, self.scenario, self.zone_id, self.incarnation, REREGISTER_TIMEOUT_S)
+        except TimeoutError:
+            log.warning("%s: the new coordinator did not answer the registration; waiting for another", self.zone_id)
+            return
+        if not reply.accepted:
+            log.error("%s: the new coordinator refused this zone: %s", self.zone_id, reply.reason)
+            self.finished = True
+            return
+        log.info("%s: registered with coordinator %s", self.zone_id, reply.incarnation)
+        self.registered_with = reply.incarnation
 
 
 def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> None:
@@ -306,6 +341,7 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
             if not reply.accepted:
                 log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
                 return 2
+            agent.registered_with = reply.incarnation
             agent.run()
             return 0
         finally:

@@ -22,8 +22,8 @@ import pandas as pd
 import zenoh
 
 from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIteration, MessageRejected,
-                        PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart, ZoneCca, ZonePlan,
-                        ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
+                        PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart,
+                        ZoneCca, ZonePlan, ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
 from ..plant.kpis import compute_kpis
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
@@ -118,6 +118,12 @@ class Coordinator:
         self.admitted: dict[str, str] = {}  # zone -> incarnation taking part in the current step
         self.ever_admitted: set[str] = set()
         self.rejections_reported: dict[str, int] = {}
+        self.rejected_before: dict[str, int] = {}  # by a coordinator this one resumed from
+        self.last_measurement: PlantMeasurement | None = None  # for a restarted plant (coordinator/plant_state)
+        self.plant_seen = False
+        self.plant_restarted = False
+        self.current_step_start: StepStart | None = None  # republished to a restarted plant
+        self.current_trigger: PlantTrigger | None = None
 
     # -- bus callbacks (zenoh threads) -------------------------------------------------------
     def on_register(self, query: zenoh.Query) -> None:
@@ -144,11 +150,30 @@ class Coordinator:
         query.reply(str(query.key_expr), encode(reply))
         self.inbox.put(("registered", request.zone_id, request.incarnation, accepted, reason))
 
+    def on_plant_state(self, query: zenoh.Query) -> None:
+        """A restarted plant asks where the building is: the last measurement received, if any."""
+        try:
+            decode(query.payload.to_bytes() if query.payload else b"", expected_kind="plant_state_request")
+        except MessageRejected as exc:
+            self.inbox.counter.reject(str(query.key_expr), exc)
+            query.reply_err(b"malformed plant state request")
+            return
+        measurement = self.last_measurement
+        if measurement is not None:
+            query.reply(str(query.key_expr), encode(measurement))
+
     # -- main-thread bookkeeping -------------------------------------------------------------
     def absorb(self, item) -> None:
         if isinstance(item, Liveliness):
             if item.kind == "plant_alive":
                 (self.plant_alive.add if item.alive else self.plant_alive.discard)(item.incarnation)
+                if item.alive:
+                    self.plant_restarted |= self.plant_seen
+                    self.plant_seen = True
+                    if self.plant_restarted:
+                        self.events.emit("plant_rejoined", len(self.rows), incarnation=item.incarnation)
+                else:
+                    self.events.emit("plant_left", len(self.rows), incarnation=item.incarnation)
             elif item.kind == "zone_alive":
                 with self.membership.lock:
                     live = self.membership.alive.setdefault(item.zone_id, set())
@@ -174,6 +199,8 @@ class Coordinator:
             self.messages[(item.kind, item.step, item.iteration if not isinstance(item, ZonePlan) else 0, item.zone_id)] = item
         elif isinstance(item, PlantMeasurement):
             self.measurements[item.step] = item
+            if self.last_measurement is None or item.step >= self.last_measurement.step:
+                self.last_measurement = item
 
     def check_zone_message(self, item) -> None:
         """Shapes against the scenario and values within the physical and actuator ranges, or MessageRejected."""
@@ -211,7 +238,18 @@ class Coordinator:
             item = self.inbox.get(timeout=remaining)
             if item is not None:
                 self.absorb(item)
+            if self.plant_restarted:
+                self.brief_restarted_plant()
         return True
+
+    def brief_restarted_plant(self) -> None:
+        """A new plant incarnation (the old one crashed): the step under way again, for its
+        forecasts, and the trigger it may have missed."""
+        self.plant_restarted = False
+        if self.current_step_start is not None:
+            self.publish(self.keys.step_start(), self.current_step_start)
+        if self.current_trigger is not None:
+            self.publish(self.keys.plant_trigger(), self.current_trigger)
 
     def publish(self, key: str, message) -> None:
         self.session.put(key, encode(message))
@@ -226,9 +264,11 @@ class Coordinator:
         for zone in sorted(missing):
             self.events.emit("zone_missing_at_start", 0, zone=zone)
 
-    def run(self) -> None:
-        self.wait_for_members()
-        for step in range(self.steps):
+    def run(self, first_step: int = 0) -> None:
+        """Steps ``first_step`` on; a resumed run (first step > 0) had its members awaited by the resume."""
+        if first_step == 0:
+            self.wait_for_members()
+        for step in range(first_step, self.steps):
             started = time.perf_counter()
             report = self.run_step(step)
             outcome = self.plant_step(step, report)
@@ -248,10 +288,12 @@ class Coordinator:
         if step > 0:
             for consensus in self.consensus.values():
                 consensus.shift()
-        self.publish(self.keys.step_start(), StepStart(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0,
-                                                       simulated_time_s=step * sc.sampling_s, iteration_budget=sc.admm.max_iterations,
-                                                       deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
-                                                       participants=participants))
+        self.current_step_start = StepStart(
+            sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0, simulated_time_s=step * sc.sampling_s,
+            iteration_budget=sc.admm.max_iterations, deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
+            participants=participants, global_cca_kg_s={c: state.z.copy() for c, state in self.consensus.items()},
+            duals={z: self.consensus[sc.circuit_of(z).id].dual_of(z).copy() for z in participants})
+        self.publish(self.keys.step_start(), self.current_step_start)
         report = StepReport(inputs=np.zeros((len(sc.rooms), len(INPUT_NAMES))))
         previous = {z: np.vstack([t[1:], t[-1:]]) for z, t in self.trajectories.items()}
         active = list(participants)
@@ -348,16 +390,20 @@ class Coordinator:
         for reason, count in self.inbox.counter.counts().items():
             new = count - self.rejections_reported.get(reason, 0)
             if new > 0:
-                self.events.emit("message_rejected", step, reason=reason, count=new, total=count)
+                self.events.emit("message_rejected", step, reason=reason, count=new, total=count + self.rejected_before.get(reason, 0))
                 self.rejections_reported[reason] = count
 
     def plant_step(self, step: int, report: StepReport) -> StepOutcome:
         zone_inputs = {rid: {name: float(report.inputs[r, i]) for i, name in enumerate(INPUT_NAMES)}
                        for r, rid in enumerate(self.physics.room_ids) if rid not in report.fallback}
-        self.publish(self.keys.plant_trigger(), PlantTrigger(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0,
-                                                             zone_inputs=zone_inputs, cca_mass_flow_kg_s=report.cca_global,
-                                                             fallback_zones=sorted(report.fallback)))
-        if not self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s):
+        self.current_step_start = None
+        self.current_trigger = PlantTrigger(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0,
+                                            zone_inputs=zone_inputs, cca_mass_flow_kg_s=report.cca_global,
+                                            fallback_zones=sorted(report.fallback))
+        self.publish(self.keys.plant_trigger(), self.current_trigger)
+        answered = self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s)
+        self.current_trigger = None
+        if not answered:
             raise RuntimeError(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s")
         outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
         self.state = outcome.state
@@ -370,7 +416,9 @@ class Coordinator:
                                                          iteration=0, command="shutdown", reason=reason))
         timeseries = pd.DataFrame(self.rows, columns=timeseries_columns(self.scenario, self.physics, self.disturbances, self.state))
         iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)
-        rejected = self.inbox.counter.counts()
+        rejected = dict(self.rejected_before)
+        for reason, count in self.inbox.counter.counts().items():
+            rejected[reason] = rejected.get(reason, 0) + count
         kpis = compute_kpis(timeseries, iterations, self.scenario, "distributed", self.computation_s,
                             extra={"processes": "multiprocess", "messages_rejected": rejected})
         self.events.close()
@@ -379,14 +427,16 @@ class Coordinator:
 
 
 def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, run_id: str | None = None,
-         settings: Settings | None = None, progress=None) -> dict:
-    """Coordinate a distributed run of ``steps`` MPC steps and write its run directory."""
+         settings: Settings | None = None, progress=None, resume: bool = False) -> dict:
+    """Coordinate a distributed run of ``steps`` MPC steps and write its run directory; with
+    ``resume``, continue the run recorded in ``out_dir`` (see :mod:`dmpc.coordinator.resume`)."""
     from .record import Recorder
+    from .resume import resume as resume_run
 
     keys = BusKeys(run_prefix(scenario, run_id))
     with zenoh.open(config) as session:
         # first, so that the record holds every message of the run and the tokens already there
-        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir)
+        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume)
 
         def step_completed(step: int, steps: int, report: StepReport) -> None:
             recorder.sync(step)  # the record is durable up to the end of every step
@@ -395,7 +445,8 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
 
         coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed)
         inbox = coordinator.inbox
-        queryable = session.declare_queryable(keys.coordinator_register(), coordinator.on_register)
+        queryables = [session.declare_queryable(keys.coordinator_register(), coordinator.on_register),
+                      session.declare_queryable(keys.coordinator_plant_state(), coordinator.on_plant_state)]
         subscribers = [session.declare_subscriber(f"{keys.prefix}/zone/*/{leaf}", inbox.on_sample) for leaf in ("cca", "temperature", "plan")]
         subscribers.append(session.declare_subscriber(keys.plant_measurement(), inbox.on_sample))
         watches = [session.liveliness().declare_subscriber(pattern, inbox.on_liveliness, history=True)
@@ -403,7 +454,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
         # last, so that whoever sees this token finds every subscriber above already declared
         token = session.liveliness().declare_token(keys.coordinator_alive(coordinator.incarnation))
         try:
-            coordinator.run()
+            coordinator.run(resume_run(coordinator, recorder, session) if resume else 0)
             return coordinator.finish()
         except BaseException:
             coordinator.finish(reason="coordinator stopped")
@@ -413,6 +464,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
                 w.undeclare()
             for s in subscribers:
                 s.undeclare()
-            queryable.undeclare()
+            for q in queryables:
+                q.undeclare()
             token.undeclare()
             recorder.close()

@@ -25,7 +25,12 @@ msgpack bin. Times: ``t`` is the recording process's ``time.time()`` when the fr
    - a liveliness change: ``{"t", "m", "key": str, "alive": bool}``; True when the token appeared
      (or existed when recording started), False when it went away;
    - a sync marker: ``{"t", "m", "sync": j}``, written when MPC step ``j`` ended (its plant
-     measurement is recorded before the marker); the file was flushed and ``fsync``-ed right after it.
+     measurement is recorded before the marker); the file was flushed and ``fsync``-ed right after it;
+   - a resume marker: ``{"t", "m", "resumed": j, "incarnation": str}``, written by a coordinator
+     restarted with ``--resume`` that continues at step ``j``. Before it come the frames of its
+     predecessor (a step it left unfinished is run again: its StepStart comes again and replaces
+     the unfinished one's messages) and the plant measurements of the steps the plant applied alone
+     meanwhile, fetched from the plant and recorded then. ``m`` goes on from the predecessor's.
 
 Durability: at a sync marker the file has been flushed and fsync-ed, so every frame up to it survives
 even a crash of the machine. Later frames may still sit in the writer's buffer: a killed coordinator
@@ -82,22 +87,51 @@ class Recorder:
     """
 
     def __init__(self, session: zenoh.Session, keys: BusKeys, scenario: Scenario, run_id: str | None, steps: int,
-                 out_dir: str | os.PathLike, measurement_wait_s: float = MEASUREMENT_WAIT_S):
+                 out_dir: str | os.PathLike, measurement_wait_s: float = MEASUREMENT_WAIT_S, resume: bool = False):
         self.keys = keys
         self.path = Path(out_dir) / RECORD_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.measurement_wait_s = measurement_wait_s
         self.frames_written = 0
         self.callback_errors = 0
+        self.torn_bytes_dropped = 0
         self._started = time.monotonic()
         self._lock = threading.Lock()
         self._measured = threading.Condition(self._lock)
         self._measured_steps: set[int] = set()
-        self._file = open(self.path, "wb")  # a new run, a new record
-        self._write({"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": keys.prefix, "run_id": run_id,
-                     "scenario": scenario.model_dump(mode="json"), "started_at": time.time(), "steps": steps})
+        if resume:
+            self._continue_record()
+        else:
+            self._file = open(self.path, "wb")  # a new run, a new record
+            self._write({"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": keys.prefix, "run_id": run_id,
+                         "scenario": scenario.model_dump(mode="json"), "started_at": time.time(), "steps": steps})
         self._subscribers = [session.declare_subscriber(keys.everything(), self.on_sample),
                              session.liveliness().declare_subscriber(keys.everything(), self.on_liveliness, history=True)]
+
+    def _continue_record(self) -> None:
+        """Append to the record of the run being resumed: a torn last frame (the predecessor died
+        writing it) is cut off, and ``m`` goes on from the last frame's."""
+        existing = read_record(self.path)
+        if existing.header.get("prefix") != self.keys.prefix:
+            raise RecordError(f"{self.path} records {existing.header.get('prefix')!r}, not {self.keys.prefix!r}")
+        last = existing.frames[-1] if existing.frames else {"t": existing.header["started_at"], "m": 0.0}
+        self._started -= float(last["m"]) + max(time.time() - float(last["t"]), 0.0)
+        self.torn_bytes_dropped = existing.torn_tail_bytes
+        with open(self.path, "r+b") as stream:
+            stream.truncate(existing.size_bytes - existing.torn_tail_bytes)
+        self._file = open(self.path, "ab")
+
+    def record_message(self, key: str, payload: bytes) -> None:
+        """A message that reached this process other than through its subscriber (a query's reply)."""
+        message = decode_payload(self.keys, key, payload)
+        with self._lock:
+            self._write({**self._stamp(), "key": key, "sender": message.sender if message else None, "payload": payload})
+            if message is not None and message.kind == "plant_measurement":
+                self._measured_steps.add(message.step)
+
+    def mark_resumed(self, step: int, incarnation: str) -> None:
+        with self._lock:
+            self._write({**self._stamp(), "resumed": step, "incarnation": incarnation})
 
     def _stamp(self) -> dict:
         return {"t": time.time(), "m": time.monotonic() - self._started}
@@ -145,6 +179,13 @@ class Recorder:
                 return
             self._file.flush()
             os.fsync(self._file.fileno())
+
+    def flush(self) -> None:
+        """Every frame so far on disk (flushed and fsync-ed)."""
+        with self._lock:
+            if not self._file.closed:
+                self._file.flush()
+                os.fsync(self._file.fileno())
 
     def close(self) -> None:
         """Stop recording; the file is flushed, synced and closed."""

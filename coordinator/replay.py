@@ -73,6 +73,8 @@ class RunIndex:
                 continue
             match m.kind:
                 case "step_start":
+                    if m.step in index.step_starts and index.step_starts[m.step].message.incarnation != m.incarnation:
+                        index._forget_unfinished(m.step)  # a resumed coordinator runs the step again
                     index.step_starts[m.step] = recorded
                 case "coordinator_iteration":
                     index.iterations.setdefault(m.step, {})[m.iteration] = recorded
@@ -89,6 +91,16 @@ class RunIndex:
                 case "plant_measurement":
                     index.measurements[m.step] = recorded
         return index
+
+
+    def _forget_unfinished(self, step: int) -> None:
+        self.iterations.pop(step, None)
+        self.triggers.pop(step, None)
+        for table in (self.cca, self.temperatures):
+            for key in [k for k in table if k[0] == step]:
+                del table[key]
+        for key in [k for k in self.plans if k[0] == step]:
+            del self.plans[key]
 
 
 # -- inspect -------------------------------------------------------------------------------------
@@ -191,6 +203,15 @@ class Reconstruction:
     iterations: pd.DataFrame
     computation_s: float
     nash_mismatches: list[NashMismatch]
+    state: np.ndarray | None = None
+    """The building state at the end of the last step (every node)."""
+    trajectories: dict[str, np.ndarray] = field(default_factory=dict)
+    """Each zone's last room-air trajectory, as the coordinator keeps it for the next Nash residual."""
+    global_cca: dict[str, np.ndarray] = field(default_factory=dict)
+    duals: dict[str, np.ndarray] = field(default_factory=dict)
+    """The consensus variables after the last step, shifted once per step since their last update."""
+    admitted: set[str] = field(default_factory=set)
+    """Zones that took part in some step."""
 
 
 def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_steps: int) -> Reconstruction:
@@ -202,6 +223,9 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
 
     Computation and iteration wall times are the record's receive times (step start to plant
     measurement; previous update to the iteration's last local copy), not the coordinator's clock.
+
+    A step the plant applied alone (no coordinator alive: no trigger in the record) has no
+    iterations; its rooms are under the fallback controller, or held, as its measurement says.
     """
     physics = BuildingPhysics(scenario)
     disturbances = recorded_disturbances(scenario, index, steps, planned_steps)
@@ -209,15 +233,26 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
     state = physics.initial_state(physics.building_nodes)
     trajectories: dict[str, np.ndarray] = {}
     global_cca = {c.id: np.zeros(scenario.horizon_steps) for c in scenario.cca_circuits}
+    duals: dict[str, np.ndarray] = {}
+    admitted: set[str] = set()
     rows, iteration_rows = [], []
     mismatches: list[NashMismatch] = []
     computation_s = 0.0
     for step in range(steps):
-        started = index.step_starts[step]
         previous = {z: _shifted(t) for z, t in trajectories.items()}
         if step > 0:
             global_cca = {c: _shifted(z) for c, z in global_cca.items()}
+            duals = {zone: _shifted(lam) for zone, lam in duals.items()}
         report = StepReport(inputs=np.zeros((n_rooms, len(INPUT_NAMES))))
+        measured = index.measurements[step]
+        if step not in index.triggers:  # applied by the plant alone
+            outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
+            state = outcome.state
+            report.inputs, report.fallback = applied, set(fallback)
+            rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
+            continue
+        started = index.step_starts[step]
+        admitted.update(started.message.participants)
         active: list[str] = []
         iteration_started = started.m
         for k, recorded_update in sorted(index.iterations.get(step, {}).items()):
@@ -239,6 +274,7 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
                 dual = dual_residual(z_new, global_cca[circuit.id])
                 per_zone.update({z: (primal.get(z, np.nan), nash.get(z, np.nan), dual) for z in members})
             global_cca = {c: np.asarray(z, float) for c, z in update.global_cca_kg_s.items()}
+            duals.update({zone: np.asarray(lam, float) for zone, lam in update.duals.items()})
             for z in active:
                 primal, nash, dual = per_zone.get(z, (np.nan, np.nan, np.nan))
                 m = cca[z].message
@@ -273,7 +309,6 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
             t = trajectories.get(rid)
             report.predicted_air_K[rid] = float(t[0, -1]) if t is not None else np.nan
         report.cca_global = dict(trigger.cca_mass_flow_kg_s)
-        measured = index.measurements[step]
         outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
         state = outcome.state
         report.inputs = applied
@@ -282,7 +317,8 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
         computation_s += report.computation_s
         rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
     columns = timeseries_columns(scenario, physics, disturbances, state)
-    return Reconstruction(pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s, mismatches)
+    return Reconstruction(pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s,
+                          mismatches, state, trajectories, global_cca, duals, admitted)
 
 
 def reconstruct_events(record: Record) -> list[dict]:

@@ -142,11 +142,23 @@ def cmd_coordinator(args) -> int:
     from .coordinator.process import main as coordinator_main
     from .coordinator.rundir import format_kpi_summary
 
-    scenario = api.load_scenario(args.scenario)
-    steps = api.steps_for(scenario, args.days)
-    out = args.out or api.default_out_dir(scenario, "distributed")
     settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout)
-    kpis = coordinator_main(scenario, _bus_config(args), steps, out, run_id=args.run_id, settings=settings, progress=Progress("distributed"))
+    if args.resume:
+        from .coordinator.record import RecordError, read_record
+
+        if args.scenario or args.days is not None or args.run_id or args.out:
+            raise UserError("--resume RUN_DIR takes the scenario, steps, run id and run directory from the run's record: give none of them")
+        try:
+            record = read_record(args.resume)
+        except RecordError as exc:
+            raise UserError(f"--resume {args.resume}: {exc}") from None
+        scenario, steps, run_id, out = record.scenario(), record.planned_steps, record.header["run_id"], args.resume
+    else:
+        scenario = api.load_scenario(args.scenario)
+        steps, run_id = api.steps_for(scenario, args.days), args.run_id
+        out = args.out or api.default_out_dir(scenario, "distributed")
+    kpis = coordinator_main(scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress("distributed"),
+                            resume=bool(args.resume))
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -292,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--out", default=None, help="run directory")
             p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")
+            p.add_argument("--resume", metavar="RUN_DIR", default=None,
+                           help="continue the run recorded in RUN_DIR after its coordinator died (the plant and the zones kept running)")
         p.set_defaults(func={"zone": cmd_zone, "plant": cmd_plant, "coordinator": cmd_coordinator}[role])
     p = sub.add_parser("router", help="run a Zenoh router (no zenohd needed)")
     add_bus_arguments(p)

@@ -14,8 +14,10 @@ identity put, subscribe, query and declare liveliness tokens only on the keys of
   receives the coordinator's topics, its own forecast, the measurements, its neighbours'
   temperatures and the coordinator's tokens, and queries ``coordinator/register``;
 - only the coordinator puts ``coordinator/*``, ``plant/trigger`` and ``run/control``, answers
-  ``coordinator/register``, and may receive everything under the run's prefix (its recorder does);
-- only the plant puts ``plant/measurement`` and ``plant/forecast/*``.
+  ``coordinator/register`` and ``coordinator/plant_state``, queries ``plant/history``, and may receive
+  everything under the run's prefix (its recorder does);
+- only the plant puts ``plant/measurement`` and ``plant/forecast/*``; it answers ``plant/history``
+  and queries ``coordinator/plant_state`` (to resume after a restart).
 
 The ACL names the run's exact key prefix, ``dmpc/<scenario>/<run id>``: every process must be
 started with the ``--run-id`` given to ``init`` (none given: the prefix is ``dmpc/<scenario>``).
@@ -160,6 +162,7 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
     p = keys.prefix
     coordinator_alive = keys.coordinator_alive("*")
     register = keys.coordinator_register()
+    plant_state, plant_history = keys.coordinator_plant_state(), keys.plant_history()
     rules: list[dict] = []
     policies: list[dict] = []
 
@@ -181,11 +184,19 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
            _rule("coordinator-token", "ingress", ["liveliness_token"], [coordinator_alive]),
            _rule("coordinator-observe", "ingress", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], [f"{p}/**"]),
            _rule("coordinator-receive", "egress", ["put", "liveliness_token", "declare_subscriber"], [f"{p}/**"]),
-           _rule("coordinator-register-serve", "ingress", ["declare_queryable", "reply"], [register]),
-           _rule("coordinator-register-queries", "egress", ["query"], [register]))
+           _rule("coordinator-register-serve", "ingress", ["declare_queryable", "reply"], [register, plant_state]),
+           _rule("coordinator-register-queries", "egress", ["query"], [register, plant_state]),
+           # a resumed coordinator fetches what the plant applied while none was alive
+           _rule("coordinator-history", "ingress", ["query"], [plant_history]),
+           _rule("coordinator-history-reply", "egress", ["reply"], [plant_history]))
     policy(PLANT,
            _rule("plant-put", "ingress", ["put"], [keys.plant_measurement(), keys.plant_forecast("*")]),
            _rule("plant-token", "ingress", ["liveliness_token"], [keys.plant_alive("*")]),
+           _rule("plant-history-serve", "ingress", ["declare_queryable", "reply"], [plant_history]),
+           _rule("plant-history-queries", "egress", ["query"], [plant_history]),
+           # a restarted plant asks the coordinator for the state to continue from
+           _rule("plant-state", "ingress", ["query"], [plant_state]),
+           _rule("plant-state-reply", "egress", ["reply"], [plant_state]),
            *watcher(PLANT, [keys.step_start(), keys.plant_trigger(), keys.run_control()]))
     for zone in scenario.room_ids:
         inputs = [keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone),

@@ -12,7 +12,8 @@ from .codec import (ARRAY_EXT_TYPE, REASON_KINDS, MessageRejected, ReasonKind, c
                     decode, encode, pack, unpack)
 from .keys import ANY, BusKeys, KeyKind, ParsedKey, building_prefix, new_incarnation
 from .models import (COORDINATOR_SENDER, MESSAGE_TYPES, PLANT_SENDER, SCHEMA_VERSION, AdmmSettings, BusMessage,
-                     CoordinatorIteration, Message, PlantForecast, PlantMeasurement, PlantTrigger,
+                     CoordinatorIteration, Message, PlantForecast, PlantHistoryRequest, PlantMeasurement, PlantStateRequest,
+                     PlantTrigger,
                      RegisterReply, RegisterRequest, RoomMeasurement, RunControl, StepStart, ZoneCca,
                      ZonePlan, ZoneTemperature)
 from .rejections import RejectionCounter, safe_decode
@@ -21,7 +22,8 @@ from .schema import message_json_schema
 __all__ = [
     "ANY", "ARRAY_EXT_TYPE", "COORDINATOR_SENDER", "MESSAGE_TYPES", "PLANT_SENDER", "REASON_KINDS",
     "SCHEMA_VERSION", "AdmmSettings", "BusKeys", "BusMessage", "CoordinatorIteration", "KeyKind", "Message",
-    "MessageRejected", "ParsedKey", "PlantForecast", "PlantMeasurement", "PlantTrigger", "ReasonKind",
+    "MessageRejected", "ParsedKey", "PlantForecast", "PlantHistoryRequest", "PlantMeasurement", "PlantStateRequest",
+    "PlantTrigger", "ReasonKind",
     "RegisterReply", "RegisterRequest", "RejectionCounter", "RoomMeasurement", "RunControl", "StepStart",
     "ZoneCca", "ZonePlan", "ZoneTemperature", "building_prefix", "check_length", "check_shape", "decode",
     "encode", "message_json_schema", "new_incarnation", "pack", "safe_decode", "unpack",

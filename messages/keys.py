@@ -10,10 +10,12 @@ is read back with :meth:`BusKeys.parse`. The key layout under the prefix::
     coordinator/iteration               CoordinatorIteration
     coordinator/step                    StepStart
     coordinator/register                queryable: RegisterRequest -> RegisterReply
+    coordinator/plant_state             queryable: PlantStateRequest -> the last PlantMeasurement it received
     coordinator/alive/<incarnation>     liveliness token
     plant/trigger                       PlantTrigger
     plant/measurement                   PlantMeasurement
     plant/forecast/<zone_id>            PlantForecast      one zone's disturbance forecast
+    plant/history                       queryable: PlantHistoryRequest -> PlantMeasurement per step since
     plant/alive/<incarnation>           liveliness token
     run/control                         RunControl
 
@@ -41,8 +43,8 @@ ANY = "*"
 
 KeyKind = Literal[
     "zone_temperature", "zone_cca", "zone_plan", "zone_alive",
-    "coordinator_iteration", "step_start", "coordinator_register", "coordinator_alive",
-    "plant_trigger", "plant_measurement", "plant_forecast", "plant_alive",
+    "coordinator_iteration", "step_start", "coordinator_register", "coordinator_plant_state", "coordinator_alive",
+    "plant_trigger", "plant_measurement", "plant_forecast", "plant_history", "plant_alive",
     "run_control",
 ]
 
@@ -55,8 +57,10 @@ _FIXED_KEYS: dict[tuple[str, str], KeyKind] = {
     ("coordinator", "iteration"): "coordinator_iteration",
     ("coordinator", "step"): "step_start",
     ("coordinator", "register"): "coordinator_register",
+    ("coordinator", "plant_state"): "coordinator_plant_state",
     ("plant", "trigger"): "plant_trigger",
     ("plant", "measurement"): "plant_measurement",
+    ("plant", "history"): "plant_history",
     ("run", "control"): "run_control",
 }
 _ALIVE_KEYS: dict[str, KeyKind] = {"coordinator": "coordinator_alive", "plant": "plant_alive"}
@@ -129,6 +133,9 @@ class BusKeys:
     def coordinator_register(self) -> str:
         return f"{self.prefix}/coordinator/register"
 
+    def coordinator_plant_state(self) -> str:
+        return f"{self.prefix}/coordinator/plant_state"
+
     def coordinator_alive(self, incarnation: str) -> str:
         return f"{self.prefix}/coordinator/alive/{_incarnation(incarnation)}"
 
@@ -141,6 +148,9 @@ class BusKeys:
 
     def plant_forecast(self, zone_id: str) -> str:
         return f"{self.prefix}/plant/forecast/{_zone(zone_id)}"
+
+    def plant_history(self) -> str:
+        return f"{self.prefix}/plant/history"
 
     def plant_alive(self, incarnation: str) -> str:
         return f"{self.prefix}/plant/alive/{_incarnation(incarnation)}"

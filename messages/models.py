@@ -181,6 +181,10 @@ class StepStart(BusMessage):
     iteration_budget: int = Field(ge=1, description="At most this many ADMM iterations in this step")
     deadline_s: float = Field(gt=0, description="Wall time after receipt by which the step's iterations end, s (relative: clocks are not synchronised)")
     participants: list[ZoneId] = Field(description="Zones expected to take part in this step")
+    global_cca_kg_s: dict[CircuitId, Array1D] = Field(
+        default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s")
+    duals: dict[ZoneId, Array1D] = Field(
+        default_factory=dict, description="Participant -> the dual it starts iteration 1 from (its last one shifted; zeros for a new zone), shape (horizon,)")
 
 
 class CoordinatorIteration(BusMessage):
@@ -236,6 +240,20 @@ class RoomMeasurement(_Strict):
     kpi_increments: dict[Name, float] = Field(description="KPI name (unit as suffix, e.g. 'energy_kJ', 'discomfort_Kh') -> increment over the step")
 
 
+class PlantHistoryRequest(BusMessage):
+    """A resumed coordinator asking the plant for its measurements from step ``step`` on (the payload
+    of a get on plant/history); the plant replies with one PlantMeasurement per step it simulated."""
+
+    kind: Literal["plant_history_request"] = "plant_history_request"
+
+
+class PlantStateRequest(BusMessage):
+    """A restarted plant asking the coordinator for the last measurement it received (the payload of
+    a get on coordinator/plant_state); the reply is that PlantMeasurement, or none before step 0 ended."""
+
+    kind: Literal["plant_state_request"] = "plant_state_request"
+
+
 class PlantMeasurement(BusMessage):
     """The plant's measurement after simulating step ``step``."""
 
@@ -258,7 +276,8 @@ class PlantForecast(BusMessage):
 
 Message = Annotated[
     Union[ZoneTemperature, ZoneCca, ZonePlan, RegisterRequest, RegisterReply, StepStart,
-          CoordinatorIteration, RunControl, PlantTrigger, PlantMeasurement, PlantForecast],
+          CoordinatorIteration, RunControl, PlantTrigger, PlantHistoryRequest, PlantStateRequest, PlantMeasurement,
+          PlantForecast],
     Field(discriminator="kind"),
 ]
 """Any bus message, discriminated by ``kind``."""

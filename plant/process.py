@@ -3,18 +3,29 @@
 Reacts to the coordinator: on a step start it publishes each zone's disturbance forecast for the
 horizon; on a trigger it applies the zones' planned inputs (rooms without a plan run the local
 fallback controller), simulates one period and publishes the measured state of every room.
+
+Faults (the scenario's ``faults`` table): while no coordinator is alive the building does not
+stop. After ``plant_autonomous_after_s`` of wall time, and again every that long, the plant applies
+a step on its own, holding the last applied inputs or running the fallback controller in every room
+(``coordinator_loss``); those measurements carry ``kpi_increments["coordinator_absent"] = 1`` and a
+resumed coordinator fetches them from the ``plant/history`` queryable, which serves every
+measurement the plant published. A plant started while a coordinator runs (a restart after a
+crash) asks it for the last measurement it received (``coordinator/plant_state``) and continues
+from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
 import numpy as np
 import zenoh
 
-from ..messages import (PLANT_SENDER, BusKeys, PlantForecast, PlantMeasurement, PlantTrigger, RoomMeasurement,
-                             RunControl, StepStart, encode, new_incarnation)
+from ..messages import (PLANT_SENDER, BusKeys, MessageRejected, PlantForecast, PlantMeasurement,
+                        PlantStateRequest, PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
+                        new_incarnation)
 from ..runtime import Inbox, Liveliness, run_prefix
 from ..scenarios.schema import Scenario
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
@@ -24,9 +35,8 @@ from .weather import Disturbances, disturbances_for
 
 log = logging.getLogger("dmpc.plant")
 
-COORDINATOR_GRACE_S = 30.0
-"""As for a zone: a plant whose link flaps sees the coordinator's token go and come back; it stops
-only when no coordinator is back within this long (a normal end is a RunControl)."""
+STATE_QUERY_TIMEOUT_S = 5.0
+"""How long a starting plant asks a running coordinator for the state to resume from."""
 
 FORECAST_SERIES = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "comfort_lower_K", "comfort_upper_K",
                    "illuminance_setpoint_lux")
@@ -57,6 +67,31 @@ class Plant:
         self.simulated_steps = 0
         names = [n.name for n in self.physics.building_nodes]
         self.zone_state_index = {r: np.array([names.index(n.name) for n in self.physics.zone_nodes(r)]) for r in self.physics.room_ids}
+        self.last_applied: dict[str, dict[str, float]] = {}
+
+    def resume_from(self, measurement: PlantMeasurement) -> None:
+        """Continue after ``measurement``'s step, from the building state it reports (every node
+        belongs to some room, so the rooms' states make the whole building's)."""
+        state = np.array(self.state, float)
+        for rid, room in measurement.rooms.items():
+            state[self.zone_state_index[rid]] = room.state_K
+            self.last_applied[rid] = dict(room.applied_inputs)
+        self.state = state
+        self.simulated_steps = measurement.step + 1
+
+    def autonomous_trigger(self, mode: str, incarnation: str) -> PlantTrigger:
+        """What the plant applies on its own at its next step: the last applied inputs held, or the
+        fallback controller in every room."""
+        zone_inputs, cca = {}, {}
+        if mode == "hold" and self.last_applied:
+            zone_inputs = {rid: dict(inputs) for rid, inputs in self.last_applied.items()}
+            for circuit in self.scenario.cca_circuits:
+                flows = [self.last_applied[r]["cca_mass_flow_kg_s"] for r in circuit.rooms if r in self.last_applied]
+                if flows:
+                    cca[circuit.id] = float(np.mean(flows))
+        return PlantTrigger(sender=PLANT_SENDER, incarnation=incarnation, step=self.simulated_steps, iteration=0,
+                            zone_inputs=zone_inputs, cca_mass_flow_kg_s=cca,
+                            fallback_zones=[] if zone_inputs else list(self.physics.room_ids))
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
         """(rooms, 5) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
@@ -81,7 +116,7 @@ class Plant:
                 inputs[r, 1] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))
         return inputs, fallback
 
-    def simulate(self, trigger: PlantTrigger) -> tuple[dict[str, RoomMeasurement], object]:
+    def simulate(self, trigger: PlantTrigger, coordinator_absent: bool = False) -> tuple[dict[str, RoomMeasurement], object]:
         d = self.disturbances
         step = trigger.step
         inputs, fallback = self.inputs_for(trigger)
@@ -99,45 +134,112 @@ class Plant:
                 applied_inputs={name: float(v) for name, v in zip(INPUT_NAMES, inputs[r])},
                 disturbances={name: float(v) for name, v in zip(DISTURBANCE_NAMES, disturbances[r])},
                 heat_flows_W={c: float(outcome.heat_J[r, i] / dt) for i, c in enumerate(HEAT_CATEGORIES)},
-                kpi_increments={"discomfort_Kh": float(outcome.discomfort_Kh[r]), "fallback": float(rid in fallback)},
+                kpi_increments={"discomfort_Kh": float(outcome.discomfort_Kh[r]), "fallback": float(rid in fallback),
+                                "coordinator_absent": float(coordinator_absent)},
             )
+            self.last_applied[rid] = dict(rooms[rid].applied_inputs)
         return rooms, outcome
 
 
+class History:
+    """Every measurement this plant published, encoded, for the ``plant/history`` queryable (served
+    on a zenoh thread)."""
+
+    def __init__(self, inbox: Inbox):
+        self.inbox = inbox
+        self._payloads: dict[int, bytes] = {}
+        self._lock = threading.Lock()
+
+    def add(self, step: int, payload: bytes) -> None:
+        with self._lock:
+            self._payloads[step] = payload
+
+    def on_query(self, query: zenoh.Query) -> None:
+        try:
+            request = decode(query.payload.to_bytes() if query.payload else b"", expected_kind="plant_history_request")
+        except MessageRejected as exc:
+            self.inbox.counter.reject(str(query.key_expr), exc)
+            query.reply_err(b"malformed history request")
+            return
+        with self._lock:
+            payloads = [self._payloads[s] for s in sorted(self._payloads) if s >= request.step]
+        for payload in payloads:
+            query.reply(str(query.key_expr), payload)
+
+
+def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, incarnation: str) -> PlantMeasurement | None:
+    """The last measurement a running coordinator received (a restarted plant resumes from it), or
+    None: no coordinator, or none received yet."""
+    request = PlantStateRequest(sender=PLANT_SENDER, incarnation=incarnation, step=0, iteration=0)
+    for reply in session.get(keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
+        if reply.ok is None:
+            continue
+        try:
+            return decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
+        except MessageRejected as exc:
+            log.warning("the coordinator's plant state was not usable: %s", exc)
+    return None
+
+
 def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | None = None) -> int:
-    """Run the plant until the coordinator ends the run (or goes away)."""
+    """Run the plant until the coordinator ends the run (or stays away longer than the scenario allows)."""
     keys = BusKeys(run_prefix(scenario, run_id))
     incarnation = new_incarnation()
     plant = Plant(scenario, steps)
     inbox = Inbox(keys)
+    history = History(inbox)
+    faults = scenario.faults
     coordinators: set[str] = set()
     seen_coordinator = False
     with zenoh.open(config) as session:
         subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in (keys.step_start(), keys.plant_trigger(), keys.run_control())]
         watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
+        queryable = session.declare_queryable(keys.plant_history(), history.on_query)
         publisher = session.declare_publisher(keys.plant_measurement())
+        resumed = last_coordinator_measurement(session, keys, incarnation)
+        if resumed is not None:
+            plant.resume_from(resumed)
+            history.add(resumed.step, encode(resumed))
+            log.warning("plant restarted into a running run: continuing after step %d from the coordinator's last measurement", resumed.step)
         # last, so that whoever sees this token finds every subscriber above already declared
         token = session.liveliness().declare_token(keys.plant_alive(incarnation))
+
+        def publish(step: int, rooms: dict[str, RoomMeasurement]) -> None:
+            payload = encode(PlantMeasurement(sender=PLANT_SENDER, incarnation=incarnation, step=step, iteration=0,
+                                              simulated_time_s=(step + 1) * scenario.sampling_s, rooms=rooms))
+            history.add(step, payload)
+            publisher.put(payload)
+
         try:
-            lost_at = None
+            lost_at = None  # when the last coordinator went away
+            next_autonomous = None  # when the plant applies a step on its own
             while True:
-                grace_left = None if lost_at is None else lost_at + COORDINATOR_GRACE_S - time.monotonic()
-                if grace_left is not None and grace_left <= 0:
-                    log.warning("coordinator gone for %.0f s: plant stops", COORDINATOR_GRACE_S)
+                now = time.monotonic()
+                if lost_at is not None and now - lost_at >= faults.coordinator_wait_s:
+                    log.warning("coordinator gone for %.0f s: plant stops", faults.coordinator_wait_s)
                     return 0
-                item = inbox.get(timeout=grace_left)
+                if next_autonomous is not None and now >= next_autonomous:
+                    if plant.simulated_steps < plant.steps:
+                        step = plant.simulated_steps
+                        log.warning("no coordinator: step %d applied by the plant alone (%s)", step, faults.coordinator_loss)
+                        rooms, _ = plant.simulate(plant.autonomous_trigger(faults.coordinator_loss, incarnation), coordinator_absent=True)
+                        publish(step, rooms)
+                    next_autonomous = now + faults.plant_autonomous_after_s
+                wakes = [t for t in (next_autonomous, None if lost_at is None else lost_at + faults.coordinator_wait_s) if t is not None]
+                item = inbox.get(timeout=max(min(wakes) - time.monotonic(), 0.0) if wakes else None)
                 if isinstance(item, Liveliness):
                     (coordinators.add if item.alive else coordinators.discard)(item.incarnation)
                     seen_coordinator |= item.alive
                     if coordinators:
-                        lost_at = None
+                        lost_at = next_autonomous = None
                     elif seen_coordinator and lost_at is None:
-                        log.warning("coordinator gone (or this plant's link is down); waiting %.0f s for it", COORDINATOR_GRACE_S)
+                        log.warning("coordinator gone (or this plant's link is down); waiting %.0f s for it", faults.coordinator_wait_s)
                         lost_at = time.monotonic()
+                        next_autonomous = lost_at + faults.plant_autonomous_after_s
                 elif isinstance(item, RunControl):
                     return 0
                 elif isinstance(item, StepStart):
-                    if item.step + plant.scenario.horizon_steps > plant.disturbances.steps:
+                    if item.step != plant.simulated_steps or item.step + plant.scenario.horizon_steps > plant.disturbances.steps:
                         continue
                     for rid in item.participants:
                         if rid in plant.physics.room_ids:
@@ -150,10 +252,10 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
                         log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
                         continue
                     rooms, _ = plant.simulate(item)
-                    publisher.put(encode(PlantMeasurement(sender=PLANT_SENDER, incarnation=incarnation, step=item.step, iteration=0,
-                                                          simulated_time_s=(item.step + 1) * scenario.sampling_s, rooms=rooms)))
+                    publish(item.step, rooms)
         finally:
             publisher.undeclare()
+            queryable.undeclare()
             watch.undeclare()
             for s in subscribers:
                 s.undeclare()

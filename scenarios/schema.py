@@ -180,6 +180,15 @@ class Solver(_Strict):
     warm_start: bool = Field(default=True, description="Warm-start IPOPT from the previous primal-dual solution")
 
 
+class Faults(_Strict):
+    coordinator_loss: Literal["hold", "fallback"] = Field(
+        default="fallback", description="What the plant applies while no coordinator is alive: 'hold' the last applied inputs, or 'fallback': the local rule-based controller in every room")
+    plant_autonomous_after_s: PositiveFloat = Field(
+        default=10.0, description="Wall time without a live coordinator after which the simulated plant applies one step on its own, and again every this long, s (a real building keeps its own clock)")
+    coordinator_wait_s: PositiveFloat = Field(
+        default=300.0, description="Wall time the plant and the zones wait for a coordinator to come back (a resumed one) before they stop, s")
+
+
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")
     description: str = Field(default="", description="Free text")
@@ -199,6 +208,7 @@ class Scenario(_Strict):
     costs: Costs = Field(default_factory=Costs)
     admm: Admm = Field(default_factory=Admm)
     solver: Solver = Field(default_factory=Solver)
+    faults: Faults = Field(default_factory=Faults)
     mpc_rooms: list[str] | None = Field(default=None, description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); the others run the fallback controller until an agent joins")
     source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
 

@@ -10,11 +10,9 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -22,53 +20,14 @@ from pathlib import Path
 import pytest
 
 from dmpc.bus import free_local_endpoint
-from processes import processes_mentioning
+from processes import Processes, processes_mentioning
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
 ROUTER_SERVICE, ROUTER_PORT = "router", 7447
 ROLES = ("router", "coordinator", "plant", "zone")
-DMPC = str(Path(sys.executable).parent / "dmpc")  # the console script, as the image's ENTRYPOINT runs it
 
 
-
-
-class Processes:
-    """dmpc processes with their output in log files; every one killed on ``kill_all()``."""
-
-    def __init__(self, log_dir: Path):
-        self.log_dir = log_dir
-        self.started: dict[str, subprocess.Popen] = {}
-        log_dir.mkdir(parents=True, exist_ok=True)
-
-    def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
-        with open(self.log_dir / f"{name}.log", "wb") as log:
-            # a shell's background job starts with SIGINT ignored; give the child the default, as a terminal would
-            process = subprocess.Popen([DMPC, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-                                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        self.started[name] = process
-        return process
-
-    def log(self, name: str) -> str:
-        return (self.log_dir / f"{name}.log").read_text(errors="replace")
-
-    def wait_for_output(self, name: str, text: str, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if text in self.log(name):
-                return
-            if self.started[name].poll() is not None:
-                break
-            time.sleep(0.1)  # the test reads a log file another process writes
-        raise AssertionError(f"{name} did not print {text!r} (status {self.started[name].poll()}):\n{self.log(name)[-2000:]}")
-
-    def kill_all(self) -> None:
-        for process in self.started.values():
-            if process.poll() is None:
-                process.kill()
-        for process in self.started.values():
-            process.wait(timeout=30)
 
 
 def check_run_dir(out: Path, steps: int) -> dict:

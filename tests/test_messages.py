@@ -17,7 +17,8 @@ from hypothesis.extra.numpy import array_shapes, arrays
 from pydantic import ValidationError
 
 from dmpc.messages import (ANY, MESSAGE_TYPES, REASON_KINDS, SCHEMA_VERSION, AdmmSettings, BusKeys, BusMessage,
-                           CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, PlantTrigger,
+                           CoordinatorIteration, MessageRejected, PlantForecast, PlantHistoryRequest, PlantMeasurement,
+                           PlantStateRequest, PlantTrigger,
                            RegisterReply, RegisterRequest, RejectionCounter, RoomMeasurement, RunControl,
                            StepStart, ZoneCca, ZonePlan, ZoneTemperature, building_prefix, check_length,
                            check_shape, decode, encode, message_json_schema, new_incarnation, pack,
@@ -62,7 +63,8 @@ def sample_messages() -> list[BusMessage]:
         RegisterReply(**coordinator, zone_id="room1", accepted=True, scenario_name="six_rooms", scenario_hash="ab12",
                       horizon_steps=HORIZON, sampling_s=900.0, admm=admm),
         StepStart(**coordinator, simulated_time_s=2700.0, iteration_budget=7, deadline_s=60.0,
-                  participants=["room1", "room2"]),
+                  participants=["room1", "room2"], global_cca_kg_s={"cca1": _ramp(HORIZON) / 900},
+                  duals={"room1": _ramp(HORIZON) - 3.0, "room2": np.zeros(HORIZON)}),
         CoordinatorIteration(**coordinator, global_cca_kg_s={"cca1": _ramp(HORIZON) / 900},
                              duals={"room1": _ramp(HORIZON) - 3.0, "room2": -_ramp(HORIZON)},
                              primal_residual_kg_s=0.02, dual_residual_kg_s=None, nash_residual_K=0.4,
@@ -71,6 +73,8 @@ def sample_messages() -> list[BusMessage]:
         PlantTrigger(**coordinator, zone_inputs={"room1": {"convector_mass_flow_kg_s": 0.01}, "room2": {}},
                      cca_mass_flow_kg_s={"cca1": 0.05}, fallback_zones=["room2"]),
         PlantMeasurement(**plant, simulated_time_s=3600.0, rooms={"room1": room, "room2": room}),
+        PlantHistoryRequest(**coordinator | {"iteration": 0}),
+        PlantStateRequest(**plant),
         PlantForecast(**plant, zone_id="room1", start_time_s=3600.0, sampling_s=900.0,
                       series={"outdoor_temperature_K": _ramp(HORIZON, start=270.0), "occupancy": np.ones(HORIZON)}),
     ]
@@ -373,6 +377,8 @@ KEY_CASES = [
     (KEYS.coordinator_iteration(), "coordinator_iteration", None),
     (KEYS.step_start(), "step_start", None),
     (KEYS.coordinator_register(), "coordinator_register", None),
+    (KEYS.coordinator_plant_state(), "coordinator_plant_state", None),
+    (KEYS.plant_history(), "plant_history", None),
     (KEYS.coordinator_alive(INCARNATION), "coordinator_alive", None),
     (KEYS.plant_trigger(), "plant_trigger", None),
     (KEYS.plant_measurement(), "plant_measurement", None),
@@ -389,9 +395,10 @@ def test_keys_round_trip(key, kind, zone_id):
 
 
 def test_published_keys_are_named_after_their_message_kind():
-    published = {kind for _, kind, _ in KEY_CASES if not kind.endswith("_alive") and kind != "coordinator_register"}
+    queryables = {"coordinator_register", "coordinator_plant_state", "plant_history"}
+    published = {kind for _, kind, _ in KEY_CASES if not kind.endswith("_alive") and kind not in queryables}
     assert published <= set(MESSAGE_TYPES)
-    assert set(MESSAGE_TYPES) - published == {"register_request", "register_reply"}
+    assert set(MESSAGE_TYPES) - published == {"register_request", "register_reply", "plant_history_request", "plant_state_request"}
 
 
 def test_key_layout():

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from processes import processes_mentioning
+from processes import processes_mentioning, read_events, wait_for_event, wait_for_steps
 
 pytestmark = pytest.mark.multiprocess
 
@@ -28,17 +28,6 @@ def dmpc(*args: str) -> subprocess.Popen:
     # A shell's background job starts with SIGINT ignored; give the child the default, as a terminal would.
     return subprocess.Popen([sys.executable, "-m", "dmpc.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-
-def wait_for_event(events: Path, predicate, timeout_s: float) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if events.exists():
-            for line in events.read_text().splitlines():
-                if line.strip() and predicate(json.loads(line)):
-                    return json.loads(line)
-        time.sleep(0.2)  # the test watches a file written by another process
-    raise AssertionError(f"no matching event in {events} within {timeout_s} s")
 
 
 def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directory(tmp_path):
@@ -64,12 +53,12 @@ def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directo
 
 def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
     out = tmp_path / "run"
-    proc = dmpc("run", "--days", str(6 * 900 / 86400), "--out", str(out))
+    proc = dmpc("run", "--days", str(12 * 900 / 86400), "--out", str(out))
     try:
         wait_for_event(out / "events.jsonl", lambda e: e["event"] == "zone_registered" and e["zone"] == "room2", 120)
         victims = [pid for pid in processes_mentioning(str(out)) if "--zone room2" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
         assert len(victims) == 1
-        time.sleep(8)  # let it take part in the first steps before it dies
+        wait_for_steps(out, 2, 120)  # it took part in the first steps before it dies
         os.kill(victims[0], signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=600)
     finally:
@@ -79,7 +68,7 @@ def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines() if line.strip()]
     assert any(e["event"] == "zone_left" and e["zone"] == "room2" for e in events)
     kpis = json.loads((out / "kpis.json").read_text())
-    assert kpis["steps"] == 6
+    assert kpis["steps"] == 12
     assert kpis["fallback_steps_by_zone"]["room2"] >= 1, "room2 ran the fallback controller once its agent was gone"
     assert all(kpis["fallback_steps_by_zone"][f"room{i}"] == 0 for i in (1, 3, 4, 5, 6))
     assert processes_mentioning(str(out)) == []
@@ -111,10 +100,6 @@ def test_a_zone_for_an_unknown_room_is_a_user_error(tmp_path):
     assert "unknown zone 'attic'" in stderr and "Traceback" not in stderr
 
 
-def read_events(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     """Plug-n-play: five of six agents start; the sixth joins later; one is killed and restarted."""
     from dmpc.scenarios import SCENARIO_DIR
@@ -122,7 +107,7 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     scenario = tmp_path / "five_of_six.toml"
     scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\n')
     out = tmp_path / "run"
-    steps = 40
+    steps = 96  # long enough for a restarted agent (imports, solver builds) to rejoin under load
     proc = dmpc("run", str(scenario), "--days", str(steps * 900 / 86400), "--out", str(out))
     events_path = out / "events.jsonl"
     joiners = []

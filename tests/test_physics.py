@@ -3,7 +3,6 @@ plant model, and the actuators and blinds behave as physics says."""
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 

@@ -153,9 +153,14 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
     keys = BusKeys(PREFIX)
     foreign_payload = b"\x00 not msgpack"
     with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
-        seen_token = threading.Event()
+        seen_token, seen_gone = threading.Event(), threading.Event()
+
+        def on_token(sample):
+            (seen_token if sample.kind == zenoh.SampleKind.PUT else seen_gone).set()
+
         with Recorder(session, keys, scenario, "0123abcd", 4, tmp_path) as recorder:
-            watch = session.liveliness().declare_subscriber(f"{PREFIX}/**", lambda sample: seen_token.set())
+            # declared after the recorder's: on this session it is called after the recorder's
+            watch = session.liveliness().declare_subscriber(f"{PREFIX}/**", on_token)
             token = session.liveliness().declare_token(keys.plant_alive(PLANT_INCARNATION))
             assert seen_token.wait(5.0)
             session.put(keys.step_start(), step_start(0))
@@ -164,6 +169,7 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
             recorder.sync(0)
             durable = read_record(tmp_path)  # read by another reader while the recorder is still open
             token.undeclare()
+            assert seen_gone.wait(5.0)
             watch.undeclare()
             session.put(keys.step_start(), step_start(1))
             session.put(keys.plant_measurement(), measurement(1))

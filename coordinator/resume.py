@@ -1,0 +1,129 @@
+"""``dmpc coordinator --resume RUN_DIR``: a coordinator that was killed comes back and continues the run.
+
+What a resumed coordinator knows it takes from the run directory and the plant, never from memory:
+
+1. The record (``record.msgpack``) holds every message of the run up to its predecessor's death, less
+   at most the frames it had not written out yet. A torn last frame is cut off; recording goes on in
+   the same file, after a resume marker.
+2. The plant never stopped: while no coordinator was alive it applied steps on its own (held inputs
+   or the fallback controller, as the scenario's ``faults`` say). Its ``plant/history`` queryable
+   returns every measurement since the record's last one; they are recorded now.
+3. The rows of every step so far, the building state, the last trajectories and the ADMM variables
+   are rebuilt from the record exactly as ``dmpc inspect`` does (:func:`reconstruct_run`).
+4. The run continues at the plant's next step: a step the predecessor left unfinished before its
+   trigger is run again (its StepStart replaces the unfinished one), a step the plant has applied is
+   never applied again. The zones still alive register again when they see this coordinator's token.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import zenoh
+
+from ..messages import COORDINATOR_SENDER, MessageRejected, PlantHistoryRequest, decode, encode
+from .process import Coordinator
+from .record import Recorder, read_record
+from .replay import RunIndex, reconstruct_run
+
+log = logging.getLogger("dmpc.coordinator")
+
+HISTORY_QUERY_TIMEOUT_S = 10.0
+LIVELINESS_QUERY_TIMEOUT_S = 5.0
+
+
+class ResumeError(RuntimeError):
+    """The run directory cannot be resumed (no record, or nothing the plant and record agree on)."""
+
+
+def previous_rejections(events_path: Path) -> dict[str, int]:
+    """Totals per reason of the messages the predecessor rejected (its last ``message_rejected`` lines)."""
+    totals: dict[str, int] = {}
+    if not events_path.exists():
+        return totals
+    for line in events_path.read_text(encoding="utf-8").splitlines():
+        try:
+            event = json.loads(line)
+        except json.JSONDecodeError:  # a line cut short by the kill
+            continue
+        if event.get("event") == "message_rejected":
+            totals[event["reason"]] = int(event["total"])
+    return totals
+
+
+def fetch_plant_history(session: zenoh.Session, coordinator: Coordinator, since_step: int) -> dict[int, bytes]:
+    """Step -> encoded measurement, for every step from ``since_step`` the plant has applied."""
+    request = PlantHistoryRequest(sender=COORDINATOR_SENDER, incarnation=coordinator.incarnation, step=since_step, iteration=0)
+    found: dict[int, bytes] = {}
+    # every reply has the same key: the default consolidation would keep only one of them
+    for reply in session.get(coordinator.keys.plant_history(), payload=encode(request), timeout=HISTORY_QUERY_TIMEOUT_S,
+                             consolidation=zenoh.ConsolidationMode.NONE):
+        if reply.ok is None:
+            continue
+        payload = reply.ok.payload.to_bytes()
+        try:
+            measurement = decode(payload, expected_kind="plant_measurement")
+        except MessageRejected as exc:
+            coordinator.inbox.counter.reject(coordinator.keys.plant_history(), exc)
+            continue
+        if measurement.step >= since_step:
+            found[measurement.step] = payload
+    return found
+
+
+def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session) -> int:
+    """Bring ``coordinator`` to where the run is; return the step it continues at."""
+    out_dir = coordinator.out_dir
+    recorded = read_record(out_dir)
+    recorded_steps = recorded.complete_steps
+    if not coordinator.wait_until(lambda: bool(coordinator.plant_alive), coordinator.settings.startup_timeout_s):
+        raise ResumeError("no plant on the bus: a resumed coordinator continues from the plant's state")
+    history = fetch_plant_history(session, coordinator, recorded_steps)
+    plant_steps = recorded_steps
+    while plant_steps in history:
+        plant_steps += 1
+    keys = coordinator.keys
+    for step in range(recorded_steps, plant_steps):
+        recorder.record_message(keys.plant_measurement(), history[step])
+        recorder.sync(step)
+    recorder.mark_resumed(plant_steps, coordinator.incarnation)
+    recorder.flush()
+    record = read_record(out_dir)
+    index = RunIndex.of(record)
+    run = reconstruct_run(coordinator.scenario, index, plant_steps, record.planned_steps)
+
+    coordinator.rows = run.timeseries.to_dict("records")
+    coordinator.iteration_rows = run.iterations.to_dict("records")
+    coordinator.computation_s = run.computation_s
+    coordinator.state = run.state
+    coordinator.trajectories = dict(run.trajectories)
+    for circuit_id, z in run.global_cca.items():
+        coordinator.consensus[circuit_id].z = z.copy()
+    for zone, dual in run.duals.items():
+        coordinator.consensus[coordinator.scenario.circuit_of(zone).id].duals[zone] = dual.copy()
+    coordinator.ever_admitted = set(run.admitted)
+    coordinator.rejected_before = previous_rejections(out_dir / "events.jsonl")
+    coordinator.measurements = {s: m for s, m in coordinator.measurements.items() if s >= plant_steps}
+    if plant_steps > 0:
+        coordinator.last_measurement = index.measurements[plant_steps - 1].message
+
+    # the zones still alive register again when they see this coordinator's token: wait for them
+    live = set()
+    for reply in session.liveliness().get(f"{keys.prefix}/zone/*/alive/*", timeout=LIVELINESS_QUERY_TIMEOUT_S):
+        if reply.ok is not None:
+            live.add(keys.parse(str(reply.ok.key_expr)).zone_id)
+    if not coordinator.wait_until(lambda: live <= coordinator.membership.live_zones(), coordinator.settings.startup_timeout_s):
+        log.warning("zones alive but not registered again: %s", ", ".join(sorted(live - coordinator.membership.live_zones())))
+
+    alone = [s for s in range(recorded_steps, plant_steps) if s not in index.triggers]
+    coordinator.events.emit("coordinator_resumed", plant_steps, incarnation=coordinator.incarnation, recorded_steps=recorded_steps,
+                            steps_applied_by_plant_alone=len(alone), torn_bytes_dropped=recorder.torn_bytes_dropped)
+    for step in alone:
+        rooms = index.measurements[step].message.rooms
+        coordinator.events.emit("plant_alone", step, mode=coordinator.scenario.faults.coordinator_loss)
+        for rid in sorted(r for r, room in rooms.items() if room.kpi_increments.get("fallback", 0.0) > 0.5):
+            coordinator.events.emit("fallback", step, zone=rid)
+    log.warning("resumed at step %d: %d steps in the record, %d applied by the plant alone", plant_steps, recorded_steps, len(alone))
+    return plant_steps
