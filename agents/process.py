@@ -345,6 +345,7 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
             agent.run()
             return 0
         finally:
+            inbox.report_rejections(zone_id)
             agent.close()
             watch.undeclare()
             for s in subscribers:

@@ -57,6 +57,10 @@ class Inbox:
             return
         self._queue.put(Liveliness(parsed.kind, parsed.zone_id, incarnation, sample.kind == zenoh.SampleKind.PUT))
 
+    def report_rejections(self, who: str) -> None:
+        """One log line, at exit, with what this process rejected: ``<who> rejected payloads: {json}``."""
+        log.info("%s rejected payloads: %s", who, json.dumps(self.counter.counts(), sort_keys=True))
+
     def put(self, item: Any) -> None:
         self._queue.put(item)
 

@@ -254,6 +254,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
                     rooms, _ = plant.simulate(item)
                     publish(item.step, rooms)
         finally:
+            inbox.report_rejections("plant")
             publisher.undeclare()
             queryable.undeclare()
             watch.undeclare()

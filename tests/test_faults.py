@@ -9,13 +9,17 @@ import uuid
 from collections import Counter
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 from dmpc.bus import free_local_endpoint
 from dmpc.coordinator.record import read_record
 from dmpc.coordinator.replay import inspect_record
+from dmpc.scenarios import load_scenario
 from processes import Processes, processes_mentioning, read_events, wait_for_steps
 
 pytestmark = pytest.mark.multiprocess
@@ -24,11 +28,11 @@ STEPS = 10
 AGENTS = ["room1", "room2", "room3"]
 
 
-def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback") -> Path:
+def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback", agents: list[str] = AGENTS) -> Path:
     from dmpc.scenarios import SCENARIO_DIR
 
     path = tmp_path / "faults.toml"
-    path.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {AGENTS!r}\n'
+    path.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {agents!r}\n'
                     f'[faults]\ncoordinator_loss = "{coordinator_loss}"\nplant_autonomous_after_s = 2.0\ncoordinator_wait_s = 120.0\n'
                     .replace("'", '"'))
     return path
@@ -37,19 +41,20 @@ def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback") -> Path:
 class Run:
     """A router, the plant, the agents and the coordinator, each its own process, on loopback."""
 
-    def __init__(self, tmp_path: Path, scenario: Path):
+    def __init__(self, tmp_path: Path, scenario: Path, steps: int = STEPS):
         self.endpoint = free_local_endpoint()
         self.run_id = f"flt{uuid.uuid4().hex[:10]}"
         self.out = tmp_path / "run"
         self.scenario = scenario
         self.client = ["--mode", "client", "--connect", self.endpoint]
-        self.days = str(STEPS * 900 / 86400)
+        self.days = str(steps * 900 / 86400)
         self.procs = Processes(tmp_path / "logs")
         self.router = self.procs.start("router", ["router", "--listen", self.endpoint])
         self.coordinator = self.procs.start("coordinator", ["coordinator", str(scenario), *self.client, "--run-id", self.run_id,
                                                             "--days", self.days, "--out", str(self.out)])
         self.plant = self.start_plant("plant")
-        self.zones = [self.procs.start(z, ["zone", str(scenario), "--zone", z, *self.client, "--run-id", self.run_id]) for z in AGENTS]
+        self.agents = load_scenario(scenario).agent_rooms
+        self.zones = [self.procs.start(z, ["zone", str(scenario), "--zone", z, *self.client, "--run-id", self.run_id]) for z in self.agents]
 
     def start_plant(self, name: str):
         return self.procs.start(name, ["plant", str(self.scenario), *self.client, "--run-id", self.run_id, "--days", self.days])
@@ -153,3 +158,128 @@ def test_a_killed_plant_restarts_from_its_last_published_state(tmp_path):
         assert np.allclose(room.state_K, by_step[first_of_new].rooms[rid].state_K, rtol=0, atol=1e-9), rid
     assert not ts[[f"{r}.fallback" for r in AGENTS]].any().any()
     assert processes_mentioning(run.run_id) == []
+
+
+# -- fuzz ----------------------------------------------------------------------------------------
+FUZZ_SECONDS = 15.0
+FUZZ_STEPS = 96
+
+
+def sample_payloads() -> dict[str, bytes]:
+    """A valid encoded message of every kind, to be mutated."""
+    from dmpc.messages import encode
+    from test_messages import sample_messages
+
+    return {m.kind: encode(m) for m in sample_messages()}
+
+
+@st.composite
+def payloads(draw, valid: dict[str, bytes]) -> bytes:
+    """Random bytes, random msgpack, and valid messages of every kind cut, spliced or bit-flipped."""
+    choice = draw(st.integers(0, 3))
+    if choice == 0:
+        return draw(st.binary(max_size=400))
+    if choice == 1:
+        leaves = st.none() | st.booleans() | st.integers(-2**63, 2**63 - 1) | st.floats() | st.text(max_size=20) | st.binary(max_size=20)
+        tree = st.recursive(leaves, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=12), inner, max_size=5), max_leaves=20)
+        return msgpack.packb(draw(tree), use_bin_type=True)
+    base = bytearray(valid[draw(st.sampled_from(sorted(valid)))])
+    if choice == 2:
+        for _ in range(draw(st.integers(1, 8))):
+            position = draw(st.integers(0, len(base) - 1))
+            base[position] ^= 1 << draw(st.integers(0, 7))
+        return bytes(base)
+    cut = draw(st.integers(0, len(base)))
+    return bytes(base[:cut]) + draw(st.binary(max_size=40))
+
+
+def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_goes_on(tmp_path):
+    """Every key some process of the run subscribes to gets random and mutated payloads (each one
+    a payload its receiver must reject) for FUZZ_SECONDS, plus registrations and queries with bad
+    payloads and well-formed local CCA copies from an incarnation nobody registered. No process
+    dies, the run completes, and every process's count equals what reached it."""
+    import json
+    import time
+
+    import zenoh
+
+    from dmpc.bus import zenoh_config
+    from dmpc.messages import BusKeys, MessageRejected, ZoneCca, decode, encode, new_incarnation
+
+    agents = ["room1", "room2", "room3", "room4", "room5", "room6"]
+    run = Run(tmp_path, scenario_file(tmp_path, agents=agents), steps=FUZZ_STEPS)
+    scenario = load_scenario(run.scenario)
+    keys = BusKeys(f"dmpc/{scenario.name}/{run.run_id}")
+    # key -> (kind, receivers)
+    targets = {keys.step_start(): ("step_start", ["plant", *agents]), keys.coordinator_iteration(): ("coordinator_iteration", agents),
+               keys.run_control(): ("run_control", ["plant", *agents]), keys.plant_trigger(): ("plant_trigger", ["plant"]),
+               keys.plant_measurement(): ("plant_measurement", ["coordinator", *agents])}
+    for z in agents:
+        targets[keys.plant_forecast(z)] = ("plant_forecast", [z])
+        targets[keys.zone_temperature(z)] = ("zone_temperature", ["coordinator", *scenario.neighbours_of(z)])
+        targets[keys.zone_cca(z)] = ("zone_cca", ["coordinator"])
+        targets[keys.zone_plan(z)] = ("zone_plan", ["coordinator"])
+    queries = {keys.coordinator_register(): ("register_request", "coordinator"),
+               keys.coordinator_plant_state(): ("plant_state_request", "coordinator"),
+               keys.plant_history(): ("plant_history_request", "plant")}
+    expected: Counter = Counter()
+    sent = Counter()
+    valid = sample_payloads()
+    try:
+        wait_for_steps(run.out, 2, 240)
+        with zenoh.open(zenoh_config("client", connect=[run.endpoint])) as session:
+            publishers = {key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK) for key in targets}
+            fuzz_until = time.monotonic() + FUZZ_SECONDS
+
+            @settings(max_examples=250, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+            @given(key=st.sampled_from(sorted(targets) + sorted(queries)), payload=payloads(valid))
+            def throw(key, payload):
+                if time.monotonic() > fuzz_until:
+                    return
+                kind = (targets.get(key) or queries[key])[0]
+                try:
+                    decode(payload, expected_kind=kind)
+                    assume(False)  # a valid message: not what this test throws
+                except MessageRejected:
+                    pass
+                if key in queries:
+                    list(session.get(key, payload=payload, timeout=5.0))
+                    expected[queries[key][1]] += 1
+                else:
+                    publishers[key].put(payload)
+                    expected.update(targets[key][1])
+                    sent["published"] += 1
+                sent["payloads"] += 1
+
+            while time.monotonic() < fuzz_until:  # hypothesis has no time budget: batches until the time is up
+                throw()
+            # well-formed, but from no registered incarnation: the coordinator counts unknown_sender
+            stranger = new_incarnation()
+            for i in range(200):
+                publishers[keys.zone_cca("room1")].put(encode(ZoneCca(
+                    sender="room1", incarnation=stranger, step=i, iteration=1, zone_id="room1", circuit_id=scenario.cca_circuits[0].id,
+                    mass_flow_kg_s=np.zeros(scenario.horizon_steps), objective=0.0, solve_time_s=0.1, solver_status="Solve_Succeeded",
+                    solver_success=True, solver_iterations=1)))
+            expected["coordinator"] += 200
+            for p in publishers.values():
+                p.undeclare()
+        assert run.coordinator.poll() is None, "the run ended before the fuzzing did: raise FUZZ_STEPS"
+        assert sent["payloads"] >= 1000, f"only {sent['payloads']} payloads in {FUZZ_SECONDS} s"
+        run.finish(run.coordinator)
+    finally:
+        run.procs.kill_all()
+    kpis = json.loads((run.out / "kpis.json").read_text())
+    assert kpis["steps"] == FUZZ_STEPS and kpis["solver_failures"] == 0
+    assert sum(kpis["messages_rejected"].values()) == expected["coordinator"], kpis["messages_rejected"]
+    assert kpis["messages_rejected"]["unknown_sender"] >= 200
+    for name in ["plant", *agents]:
+        lines = [line for line in run.procs.log(name).splitlines() if f"{name} rejected payloads: " in line]
+        assert lines, f"{name} did not report its rejections"
+        counts = json.loads(lines[-1].split("rejected payloads: ", 1)[1])
+        assert sum(counts.values()) == expected[name], (name, counts, expected[name])
+    recorded = inspect_record(read_record(run.out))
+    assert sum(recorded.rejected_by_reason.values()) == sent["published"], "the record holds every bad payload published"
+    assert processes_mentioning(run.run_id) == []
+    print(f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "
+          f"and 200 from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
+          + ", ".join(f"{z} {expected[z]}" for z in agents))
