@@ -41,10 +41,11 @@ class Processes:
         self.started: dict[str, subprocess.Popen] = {}
         log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
+    def start(self, name: str, args: list[str], env: dict[str, str] | None = None, program: list[str] | None = None) -> subprocess.Popen:
+        """``dmpc ARGS`` (or ``PROGRAM ARGS``) with its output in ``<name>.log``."""
         with open(self.log_dir / f"{name}.log", "wb") as log:
             # a shell's background job starts with SIGINT ignored; give the child the default, as a terminal would
-            process = subprocess.Popen([DMPC, *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            process = subprocess.Popen([*(program or [DMPC]), *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                        env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
                                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         self.started[name] = process

@@ -41,7 +41,8 @@ def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback", agents: li
 class Run:
     """A router, the plant, the agents and the coordinator, each its own process, on loopback."""
 
-    def __init__(self, tmp_path: Path, scenario: Path, steps: int = STEPS):
+    def __init__(self, tmp_path: Path, scenario: Path, steps: int = STEPS, coordinator_args: tuple[str, ...] = (),
+                 zone_programs: dict[str, list[str]] | None = None):
         self.endpoint = free_local_endpoint()
         self.run_id = f"flt{uuid.uuid4().hex[:10]}"
         self.out = tmp_path / "run"
@@ -51,10 +52,12 @@ class Run:
         self.procs = Processes(tmp_path / "logs")
         self.router = self.procs.start("router", ["router", "--listen", self.endpoint])
         self.coordinator = self.procs.start("coordinator", ["coordinator", str(scenario), *self.client, "--run-id", self.run_id,
-                                                            "--days", self.days, "--out", str(self.out)])
+                                                            "--days", self.days, "--out", str(self.out), *coordinator_args])
         self.plant = self.start_plant("plant")
         self.agents = load_scenario(scenario).agent_rooms
-        self.zones = [self.procs.start(z, ["zone", str(scenario), "--zone", z, *self.client, "--run-id", self.run_id]) for z in self.agents]
+        programs = zone_programs or {}
+        self.zones = [self.procs.start(z, ["zone", str(scenario), "--zone", z, *self.client, "--run-id", self.run_id], program=programs.get(z))
+                      for z in self.agents]
 
     def start_plant(self, name: str):
         return self.procs.start(name, ["plant", str(self.scenario), *self.client, "--run-id", self.run_id, "--days", self.days])
@@ -283,3 +286,57 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     print(f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "
           f"and 200 from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
           + ", ".join(f"{z} {expected[z]}" for z in agents))
+
+
+# -- a slow zone ---------------------------------------------------------------------------------
+SLOW_ZONE = r'''
+import sys, time
+from dmpc.agents.zone import ZoneController
+solve = ZoneController.solve
+def slow_solve(self, *args, **kwargs):
+    outcome = solve(self, *args, **kwargs)
+    time.sleep(float(sys.argv[1]))  # a real zone agent on an overloaded machine
+    return outcome
+ZoneController.solve = slow_solve
+from dmpc.cli import main
+sys.exit(main(sys.argv[2:]))
+'''
+
+
+def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_answers_are_not_used(tmp_path):
+    """A real zone agent whose every solve takes 4 s longer than the iteration deadline: the
+    coordinator's iteration does not wait for it, the zone is recorded as timed out in every step,
+    its late answers reach the bus but never the consensus, and its room runs the fallback controller."""
+    import sys
+
+    deadline_s, steps = 10.0, 4
+    agents = ["room1", "room2", "room3", "room4", "room5", "room6"]
+    script = tmp_path / "slow_zone.py"
+    script.write_text(SLOW_ZONE)
+    run = Run(tmp_path, scenario_file(tmp_path, agents=agents), steps=steps, coordinator_args=("--iteration-timeout", str(deadline_s)),
+              zone_programs={"room6": [sys.executable, str(script), str(deadline_s + 4)]})
+    try:
+        run.finish(run.coordinator)
+    finally:
+        run.procs.kill_all()
+    events = read_events(run.out / "events.jsonl")
+    timed_out = sorted(e["step"] for e in events if e["event"] == "zone_timed_out" and e["zone"] == "room6")
+    assert timed_out == list(range(steps)), "timed out in every step"
+    assert all(e["iteration"] == 1 for e in events if e["event"] == "zone_timed_out")
+    iterations = pd.read_csv(run.out / "iterations.csv")
+    assert "room6" not in set(iterations["zone"]), "no late answer was used"
+    ts = pd.read_csv(run.out / "timeseries.csv")
+    assert len(ts) == steps and ts["room6.fallback"].all()
+    assert not ts[[f"room{i}.fallback" for i in range(1, 6)]].any().any()
+    # it did answer, late: after the coordinator had closed that iteration without it
+    closed, late = {}, []
+    for position, recorded in enumerate(read_record(run.out).recorded_messages):
+        m = recorded.message
+        if m is not None and m.kind == "coordinator_iteration" and m.iteration == 1:
+            closed[m.step] = position
+            assert "room6" in m.missing_zones
+        if m is not None and m.kind == "zone_cca" and m.zone_id == "room6":
+            late.append((m.step, position))
+    assert late, "the slowed zone answered"
+    assert all(step in closed and position > closed[step] for step, position in late)
+    assert processes_mentioning(run.run_id) == []

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from processes import processes_mentioning, read_events, wait_for_event, wait_for_steps
+from processes import processes_mentioning, wait_for_event, wait_for_steps
 
 pytestmark = pytest.mark.multiprocess
 
@@ -144,59 +144,4 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     assert (ts[[f"room{i}.fallback" for i in (1, 2, 4, 5)]] == 0).all().all()
     kpis = json.loads((out / "kpis.json").read_text())
     assert kpis["fallback_steps_by_zone"]["room6"] == joined["step"]
-    assert processes_mentioning(str(out)) == []
-
-
-SILENT_ZONE = r'''
-import json, sys, threading
-import zenoh
-from dmpc.bus import zenoh_config
-from dmpc.messages import BusKeys, RegisterRequest, decode, encode, new_incarnation
-from dmpc.runtime import run_prefix, scenario_hash
-from dmpc.scenarios import load_scenario
-
-bus = json.load(open(sys.argv[1] + "/bus.json"))
-scenario = load_scenario(bus["scenario"])
-keys = BusKeys(run_prefix(scenario, bus["run_id"]))
-incarnation = new_incarnation()
-with zenoh.open(zenoh_config("peer", connect=[bus["endpoint"]])) as session:
-    token = session.liveliness().declare_token(keys.zone_alive("room6", incarnation))
-    request = RegisterRequest(sender="room6", incarnation=incarnation, step=0, iteration=0, zone_id="room6",
-                              scenario_name=scenario.name, scenario_hash=scenario_hash(scenario))
-    replies = list(session.get(keys.coordinator_register(), payload=encode(request), timeout=10.0))
-    print("registered", decode(replies[0].ok.payload.to_bytes()).accepted, flush=True)
-    threading.Event().wait(float(sys.argv[2]))  # an agent that never answers an iteration
-    token.undeclare()
-'''
-
-
-def test_a_zone_that_never_answers_is_left_out_after_the_iteration_deadline(tmp_path):
-    """A registered, live zone that never sends its CCA copy: the coordinator's iteration does not
-    wait forever; the zone is recorded as timed out and its room runs the fallback controller."""
-    from dmpc.scenarios import SCENARIO_DIR
-
-    scenario = tmp_path / "five.toml"
-    scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\n')
-    out = tmp_path / "run"
-    proc = dmpc("run", str(scenario), "--days", str(8 * 900 / 86400), "--out", str(out), "--iteration-timeout", "10")
-    silent = None
-    try:
-        wait_for_event(out / "events.jsonl", lambda e: e["event"] == "fallback" and e["zone"] == "room6" and e["step"] >= 1, 180)
-        script = tmp_path / "silent_zone.py"
-        script.write_text(SILENT_ZONE)
-        silent = subprocess.Popen([sys.executable, str(script), str(out), "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        timed_out = wait_for_event(out / "events.jsonl", lambda e: e["event"] == "zone_timed_out" and e["zone"] == "room6", 120)
-        stdout, stderr = proc.communicate(timeout=600)
-    finally:
-        for p in (proc, silent):
-            if p is not None and p.poll() is None:
-                p.kill()
-    assert proc.returncode == 0, stderr[-3000:]
-    events = read_events(out / "events.jsonl")
-    assert any(e["event"] == "zone_joined" and e["zone"] == "room6" for e in events)
-    assert timed_out["iteration"] == 1
-    ts = pd.read_csv(out / "timeseries.csv")
-    assert len(ts) == 8
-    assert ts["room6.fallback"].all(), "room6 never had a plan: fallback in every step"
-    assert (ts[[f"room{i}.fallback" for i in range(1, 6)]] == 0).all().all()
     assert processes_mentioning(str(out)) == []
