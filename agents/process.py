@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from ..messages import (BusKeys, CoordinatorIteration, PlantForecast, PlantMeasurement, RegisterReply, RegisterRequest,
+from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, RegisterReply, RegisterRequest,
                         RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
                         new_incarnation)
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
@@ -86,6 +86,7 @@ class ZoneAgent:
         self.measurements: dict[int, PlantMeasurement] = {}
         self.coordinator_update: CoordinatorIteration | None = None
         self.neighbour_trajectories: dict[str, list[ZoneTemperature]] = {}  # the latest few per neighbour
+        self.neighbour_incarnations: dict[str, set[str]] = {}  # every incarnation of a neighbour seen alive
         self.coordinators: set[str] = set()
         self.seen_coordinator = False
         self.coordinator_lost_at: float | None = None
@@ -108,7 +109,9 @@ class ZoneAgent:
     def absorb(self, item) -> None:
         """Fold one inbox item into what the agent knows."""
         if isinstance(item, Liveliness):
-            if item.kind == "coordinator_alive":
+            if item.kind == "zone_alive" and item.alive:
+                self.neighbour_incarnations.setdefault(item.zone_id, set()).add(item.incarnation)
+            elif item.kind == "coordinator_alive":
                 (self.coordinators.add if item.alive else self.coordinators.discard)(item.incarnation)
                 self.seen_coordinator |= item.alive
                 if (item.alive and self.registered_with is not None and item.incarnation != self.registered_with
@@ -142,6 +145,12 @@ class ZoneAgent:
             if self.zone_id in item.duals and len(item.duals[self.zone_id]) == self.N:
                 self.dual = np.asarray(item.duals[self.zone_id], float)
         elif isinstance(item, ZoneTemperature):
+            key = self.keys.zone_temperature(item.zone_id)
+            if item.incarnation not in self.neighbour_incarnations.get(item.zone_id, set()):
+                # a neighbour's agent declares its token before it registers: a trajectory from an
+                # incarnation never seen alive is a stranger's
+                self.inbox.counter.reject(key, MessageRejected("unknown_sender", f"{item.zone_id}/{item.incarnation} never seen alive"))
+                return
             if item.zone_id in self.controller.neighbours and item.trajectory_K.shape == (self.N, self.degree):
                 history = self.neighbour_trajectories.setdefault(item.zone_id, [])
                 history.append(item)
@@ -330,7 +339,8 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
         subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in
                        (keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone_id), keys.plant_measurement())]
         subscribers += [session.declare_subscriber(keys.zone_temperature(nb), inbox.on_sample) for nb in scenario.neighbours_of(zone_id)]
-        watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
+        watches = [session.liveliness().declare_subscriber(pattern, inbox.on_liveliness, history=True) for pattern in
+                   (f"{keys.prefix}/coordinator/alive/*", *(keys.zone_alive(nb, "*") for nb in scenario.neighbours_of(zone_id)))]
         # ready to solve before it registers: a zone admitted at a step boundary answers that step
         agent = ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox)
         # last, so that whoever sees this token finds every subscriber above already declared
@@ -347,7 +357,8 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
         finally:
             inbox.report_rejections(zone_id)
             agent.close()
-            watch.undeclare()
+            for w in watches:
+                w.undeclare()
             for s in subscribers:
                 s.undeclare()
             token.undeclare()

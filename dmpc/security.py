@@ -12,7 +12,7 @@ identity put, subscribe, query and declare liveliness tokens only on the keys of
 
 - a zone puts its own ``zone/<id>/{temperature,cca,plan}``, declares its token ``zone/<id>/alive/*``,
   receives the coordinator's topics, its own forecast, the measurements, its neighbours'
-  temperatures and the coordinator's tokens, and queries ``coordinator/register``;
+  temperatures and tokens and the coordinator's tokens, and queries ``coordinator/register``;
 - only the coordinator puts ``coordinator/*``, ``plant/trigger`` and ``run/control``, answers
   ``coordinator/register`` and ``coordinator/plant_state``, queries ``plant/history``, and may receive
   everything under the run's prefix (its recorder does);
@@ -201,7 +201,11 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
     for zone in scenario.room_ids:
         inputs = [keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone),
                   keys.plant_measurement(), *(keys.zone_temperature(nb) for nb in scenario.neighbours_of(zone))]
-        policy(zone,
+        # a zone uses a neighbour's trajectory only from an incarnation whose token it has seen
+        neighbour_tokens = [keys.zone_alive(nb, "*") for nb in scenario.neighbours_of(zone)]
+        neighbours = (_rule(f"{zone}-see-neighbours", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], neighbour_tokens),
+                      _rule(f"{zone}-see-neighbour-tokens", "egress", ["liveliness_token"], neighbour_tokens)) if neighbour_tokens else ()
+        policy(zone, *neighbours,
                _rule(f"{zone}-put", "ingress", ["put"], [keys.zone_temperature(zone), keys.zone_cca(zone), keys.zone_plan(zone)]),
                _rule(f"{zone}-token", "ingress", ["liveliness_token"], [keys.zone_alive(zone, "*")]),
                *watcher(zone, inputs),

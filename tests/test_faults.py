@@ -199,7 +199,8 @@ def payloads(draw, valid: dict[str, bytes]) -> bytes:
 def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_goes_on(tmp_path):
     """Every key some process of the run subscribes to gets random and mutated payloads (each one
     a payload its receiver must reject) for FUZZ_SECONDS, plus registrations and queries with bad
-    payloads and well-formed local CCA copies from an incarnation nobody registered. No process
+    payloads, and well-formed local CCA copies and room2 trajectories from an incarnation nobody
+    registered or saw alive. No process
     dies, the run completes, and every process's count equals what reached it."""
     import json
     import time
@@ -207,7 +208,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     import zenoh
 
     from dmpc.bus import zenoh_config
-    from dmpc.messages import BusKeys, MessageRejected, ZoneCca, decode, encode, new_incarnation
+    from dmpc.messages import BusKeys, MessageRejected, ZoneCca, ZoneTemperature, decode, encode, new_incarnation
 
     agents = ["room1", "room2", "room3", "room4", "room5", "room6"]
     run = Run(tmp_path, scenario_file(tmp_path, agents=agents), steps=FUZZ_STEPS)
@@ -264,6 +265,12 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
                     mass_flow_kg_s=np.zeros(scenario.horizon_steps), objective=0.0, solve_time_s=0.1, solver_status="Solve_Succeeded",
                     solver_success=True, solver_iterations=1)))
             expected["coordinator"] += 200
+            # a well-formed trajectory as room2 from a stranger: the coordinator and room2's neighbours refuse it
+            for i in range(100):
+                publishers[keys.zone_temperature("room2")].put(encode(ZoneTemperature(
+                    sender="room2", incarnation=stranger, step=i, iteration=1, zone_id="room2", initial_K=293.0,
+                    trajectory_K=np.full((scenario.horizon_steps, scenario.collocation_points), 293.0))))
+            expected.update({z: 100 for z in ["coordinator", *scenario.neighbours_of("room2")]})
             for p in publishers.values():
                 p.undeclare()
         assert run.coordinator.poll() is None, "the run ended before the fuzzing did: raise FUZZ_STEPS"
@@ -274,7 +281,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     kpis = json.loads((run.out / "kpis.json").read_text())
     assert kpis["steps"] == FUZZ_STEPS and kpis["solver_failures"] == 0
     assert sum(kpis["messages_rejected"].values()) == expected["coordinator"], kpis["messages_rejected"]
-    assert kpis["messages_rejected"]["unknown_sender"] >= 200
+    assert kpis["messages_rejected"]["unknown_sender"] >= 300
     for name in ["plant", *agents]:
         lines = [line for line in run.procs.log(name).splitlines() if f"{name} rejected payloads: " in line]
         assert lines, f"{name} did not report its rejections"
@@ -284,7 +291,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     assert sum(recorded.rejected_by_reason.values()) == sent["published"], "the record holds every bad payload published"
     assert processes_mentioning(run.run_id) == []
     print(f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "
-          f"and 200 from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
+          f"and 300 well-formed from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
           + ", ".join(f"{z} {expected[z]}" for z in agents))
 
 

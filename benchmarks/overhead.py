@@ -1,0 +1,93 @@
+"""Benchmark: the framework's own time per ADMM iteration, with the solves taken out (a script, not a test).
+
+    python benchmarks/overhead.py              # six zones, 20 steps of 7 iterations each
+
+``benchmarks/bench.py`` measures the overhead of real runs: an iteration's wall time minus its
+slowest solve. With six zones on two cores that figure also holds the time a zone waits for a core
+while the others solve. Here each zone agent answers from its first real solution: every later solve
+returns it again (solve time 0) through the unchanged agent, bus and coordinator. The ADMM
+thresholds are set unreachably small, so every step runs all K = 7 iterations. What is left of an
+iteration is the framework: publish, route, decode, the coordinator's Eq. 10-13 and Eq. 1, encode,
+publish back.
+
+The zones are patched by a ``sitecustomize`` module put on the children's PYTHONPATH; the
+coordinator, in this process, is not patched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+
+from dmpc.launcher import run_distributed
+from dmpc.scenarios.schema import load_scenario, scenario_from_dict
+
+INSTANT_SOLVES = textwrap.dedent('''
+    """Zone agents of benchmarks/overhead.py: every solve after the first returns the first's outcome."""
+    import dataclasses
+    import sys
+
+    if "zone" in sys.argv:
+        from dmpc.agents.zone import ZoneController
+
+        real_solve = ZoneController.solve
+        first = {}
+
+        def solve_once(self, *args, **kwargs):
+            if self.room_id not in first:
+                first[self.room_id] = real_solve(self, *args, **kwargs)
+                return first[self.room_id]
+            return dataclasses.replace(first[self.room_id], solve_s=0.0)
+
+        ZoneController.solve = solve_once
+''')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario", nargs="?", default=None)
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--out", default="benchmarks/results-overhead.json")
+    args = parser.parse_args()
+    base = load_scenario(args.scenario)
+    data = base.model_dump(mode="json")
+    data["weather"]["file"] = str(base.resolve_weather_file())
+    data["admm"].update(primal_threshold=1e-12, dual_threshold=1e-12, nash_threshold=1e-12)
+    scenario = scenario_from_dict(data, source="overhead benchmark")
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "sitecustomize.py").write_text(INSTANT_SOLVES)
+        os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (tmp, os.environ.get("PYTHONPATH")) if p)
+        kpis = run_distributed(scenario, args.steps, Path(tmp) / "run")
+        iterations = pd.read_csv(Path(tmp) / "run" / "iterations.csv")
+    per_iteration = iterations.groupby(["step", "iteration"]).agg(wall=("iteration_wall_s", "first"), solve=("solve_s", "max")).reset_index()
+    per_iteration = per_iteration[per_iteration["step"] >= 1]  # step 0: the real cold solves
+    overhead_ms = (per_iteration["wall"] - per_iteration["solve"]) * 1000
+    first = overhead_ms[per_iteration["iteration"] == 1]
+    later = overhead_ms[per_iteration["iteration"] > 1]
+
+    def figures(values: pd.Series) -> dict:
+        ordered = sorted(values)
+        return {"count": len(ordered), "median_ms": statistics.median(ordered), "p90_ms": ordered[int(0.9 * (len(ordered) - 1))],
+                "max_ms": ordered[-1]}
+
+    result = {"machine": platform.platform(), "cpus": os.cpu_count(), "zones": len(scenario.agent_rooms), "steps": args.steps,
+              "iterations_mean": kpis["iterations_mean"], "iteration_1": figures(first), "iterations_2_on": figures(later),
+              "all": figures(overhead_ms)}
+    print(f"framework overhead per ADMM iteration, {result['zones']} zones, solves taken out, steps 1-{args.steps - 1}:")
+    for name in ("iteration_1", "iterations_2_on", "all"):
+        f = result[name]
+        print(f"  {name:16s} n={f['count']:4d}  median {f['median_ms']:.2f} ms  p90 {f['p90_ms']:.2f} ms  max {f['max_ms']:.2f} ms")
+    Path(args.out).write_text(json.dumps(result, indent=2))
+    print(f"written: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
