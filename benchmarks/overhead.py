@@ -1,6 +1,7 @@
 """Benchmark: the framework's own time per ADMM iteration, with the solves taken out (a script, not a test).
 
     python benchmarks/overhead.py              # six zones, 20 steps of 7 iterations each
+    python benchmarks/overhead.py --agents 2   # two zones (the other rooms under the fallback controller)
 
 ``benchmarks/bench.py`` measures the overhead of real runs: an iteration's wall time minus its
 slowest solve. With six zones on two cores that figure also holds the time a zone waits for a core
@@ -55,12 +56,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", nargs="?", default=None)
     parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--agents", type=int, default=None, help="only the first N rooms get an agent (default: every room)")
     parser.add_argument("--out", default="benchmarks/results-overhead.json")
     args = parser.parse_args()
     base = load_scenario(args.scenario)
     data = base.model_dump(mode="json")
     data["weather"]["file"] = str(base.resolve_weather_file())
     data["admm"].update(primal_threshold=1e-12, dual_threshold=1e-12, nash_threshold=1e-12)
+    if args.agents is not None:
+        data["mpc_rooms"] = base.room_ids[: args.agents]
     scenario = scenario_from_dict(data, source="overhead benchmark")
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "sitecustomize.py").write_text(INSTANT_SOLVES)
