@@ -53,8 +53,9 @@ def zenoh_config(mode: str | None = "peer", connect: Iterable[str] = (), listen:
         _insert(config, "scouting/multicast/enabled", multicast)
     if lease_ms is not None:
         _insert(config, "transport/link/tx/lease", lease_ms)
-    if mode == "client":
-        # a client started before its router waits for it instead of failing at once
+    if json.loads(config.get_json("mode")) == "client" and (mode == "client" or json.loads(config.get_json("connect/timeout_ms")) is None):
+        # a client started before its router waits for it instead of failing at once (also when the
+        # mode comes from the file, unless the file sets its own connect timeout)
         _insert(config, "connect/timeout_ms", -1)
     return config
 

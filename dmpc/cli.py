@@ -85,13 +85,15 @@ def cmd_run(args) -> int:
 
 
 def _bus_config(args, lease_ms: int | None = None):
+    import json
+
     from .bus import config_from_args
 
     try:
         config = config_from_args(args, lease_ms=lease_ms)
     except Exception as exc:  # zenoh raises its own ZError for a bad config file or key
         raise UserError(f"zenoh configuration: {exc}") from None
-    if args.mode == "client":
+    if json.loads(config.get_json("connect/timeout_ms")) == -1:
         print(f"dmpc: connecting to {', '.join(args.connect) or 'the configured router'} "
               "(waiting until the router is up; Ctrl-C to give up)", file=sys.stderr, flush=True)
     return config

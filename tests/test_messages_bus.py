@@ -191,6 +191,17 @@ def test_config_sets_what_it_is_given():
         zenoh_config("server")
 
 
+def test_a_client_waits_for_its_router_also_when_its_mode_comes_from_a_file(tmp_path):
+    from_file = tmp_path / "client.json5"
+    from_file.write_text('{mode: "client", connect: {endpoints: ["tcp/127.0.0.1:7447"]}}')
+    assert json.loads(zenoh_config(None, config_file=str(from_file)).get_json("connect/timeout_ms")) == -1
+    own_timeout = tmp_path / "own.json5"
+    own_timeout.write_text('{mode: "client", connect: {endpoints: ["tcp/127.0.0.1:7447"], timeout_ms: 5000}}')
+    assert json.loads(zenoh_config(None, config_file=str(own_timeout)).get_json("connect/timeout_ms")) == 5000
+    assert json.loads(zenoh_config("client", config_file=str(own_timeout)).get_json("connect/timeout_ms")) == -1
+    assert json.loads(zenoh_config("peer").get_json("connect/timeout_ms")) is None
+
+
 def test_bus_arguments_and_config_file(tmp_path):
     parser = argparse.ArgumentParser()
     add_bus_arguments(parser)
