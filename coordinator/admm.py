@@ -38,13 +38,43 @@ def nash_residuals(trajectories: dict[str, np.ndarray], previous: dict[str, np.n
 
 
 @dataclass
-class IterationResult:
-    z: np.ndarray
-    duals: dict[str, np.ndarray]
+class Residuals:
+    """Eq. 12 and Eq. 1 per zone and Eq. 13 for the circuit, after one iteration."""
+
     primal: dict[str, float]
     dual: float
     nash: dict[str, float]
+
+    def of(self, zone: str) -> tuple[float, float, float]:
+        """(primal, Nash, dual) of one zone; NaN where it has none (no trajectory this iteration)."""
+        return self.primal.get(zone, float("nan")), self.nash.get(zone, float("nan")), self.dual
+
+
+def residuals(local_copies: dict[str, np.ndarray], z_new: np.ndarray, z_old: np.ndarray,
+              trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]) -> Residuals:
+    """The residuals the coordinator decides on, from what it had: shared by the live coordinator
+    and by replays of its record, so the two cannot drift apart."""
+    return Residuals(primal_residuals(local_copies, z_new), dual_residual(z_new, z_old), nash_residuals(trajectories, previous_trajectories))
+
+
+@dataclass
+class IterationResult:
+    z: np.ndarray
+    duals: dict[str, np.ndarray]
+    residuals: Residuals
     converged: bool
+
+    @property
+    def primal(self) -> dict[str, float]:
+        return self.residuals.primal
+
+    @property
+    def dual(self) -> float:
+        return self.residuals.dual
+
+    @property
+    def nash(self) -> dict[str, float]:
+        return self.residuals.nash
 
     @property
     def primal_max(self) -> float:
@@ -80,14 +110,12 @@ class ConsensusState:
         duals = {zone: self.dual_of(zone) for zone in local_copies}
         z_new = global_cca(local_copies, duals, self.rho, self.upper_bound)
         new_duals = update_duals(local_copies, duals, z_new, self.rho)
-        primal = primal_residuals(local_copies, z_new)
-        dual = dual_residual(z_new, self.z)
-        nash = nash_residuals(trajectories, previous_trajectories)
+        found = residuals(local_copies, z_new, self.z, trajectories, previous_trajectories)
         self.z = z_new
         self.duals.update(new_duals)
-        converged = (max(primal.values(), default=0.0) < self.primal_threshold and dual < self.dual_threshold
-                     and max(nash.values(), default=0.0) < self.nash_threshold)
-        return IterationResult(z_new, new_duals, primal, dual, nash, converged)
+        converged = (max(found.primal.values(), default=0.0) < self.primal_threshold and found.dual < self.dual_threshold
+                     and max(found.nash.values(), default=0.0) < self.nash_threshold)
+        return IterationResult(z_new, new_duals, found, converged)
 
     def shift(self):
         """A new MPC step: the horizon moves one interval; the last value is repeated."""

@@ -203,7 +203,7 @@ class ZoneStrategy:
                                                                 {r: previous[r][:, -1] for r in members if r in previous})
                     iteration_converged &= result.converged
                     primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
-                    residual_rows.update({r: (result.primal[r], result.nash[r], result.dual) for r in members})
+                    residual_rows.update({r: result.residuals.of(r) for r in members})
                 report.primal_residual, report.dual_residual, report.nash_residual = primal_max, dual_max, nash_max
             for rid, o in outcomes.items():
                 primal, nash, dual = residual_rows.get(rid, (np.nan, np.nan, np.nan))

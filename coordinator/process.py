@@ -329,7 +329,7 @@ class Coordinator:
                                                             {z: previous[z][:, -1] for z in members if z in previous})
                 converged &= result.converged
                 primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
-                per_zone.update({z: (result.primal.get(z, np.nan), result.nash.get(z, np.nan), result.dual) for z in members})
+                per_zone.update({z: result.residuals.of(z) for z in members})
             status = "converged" if converged else ("cap_reached" if k == sc.admm.max_iterations or not active else "continue")
             for z in active:
                 primal, nash, dual = per_zone.get(z, (np.nan, np.nan, np.nan))

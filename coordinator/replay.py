@@ -35,7 +35,7 @@ from ..plant.kpis import compute_kpis
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.weather import Disturbances, disturbances_for
 from ..scenarios.schema import Scenario, scenario_from_dict
-from .admm import dual_residual, nash_residuals, primal_residuals
+from .admm import residuals
 from .closed_loop import StepReport, run_closed_loop, timeseries_columns, timeseries_row
 from .process import ITERATION_COLUMNS, outcome_from_measurement
 from .record import Record, RecordedMessage
@@ -267,12 +267,11 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
                 members = [z for z in active if z in circuit.rooms]
                 if not members:
                     continue
-                z_new = np.asarray(update.global_cca_kg_s[circuit.id], float)
-                primal = primal_residuals({z: np.asarray(cca[z].message.mass_flow_kg_s, float) for z in members}, z_new)
-                nash = nash_residuals({z: step_trajectories[z][:, -1] for z in members if z in step_trajectories},
-                                      {z: previous[z][:, -1] for z in members if z in previous})
-                dual = dual_residual(z_new, global_cca[circuit.id])
-                per_zone.update({z: (primal.get(z, np.nan), nash.get(z, np.nan), dual) for z in members})
+                found = residuals({z: np.asarray(cca[z].message.mass_flow_kg_s, float) for z in members},
+                                  np.asarray(update.global_cca_kg_s[circuit.id], float), global_cca[circuit.id],
+                                  {z: step_trajectories[z][:, -1] for z in members if z in step_trajectories},
+                                  {z: previous[z][:, -1] for z in members if z in previous})
+                per_zone.update({z: found.of(z) for z in members})
             global_cca = {c: np.asarray(z, float) for c, z in update.global_cca_kg_s.items()}
             duals.update({zone: np.asarray(lam, float) for zone, lam in update.duals.items()})
             for z in active:

@@ -26,3 +26,11 @@ def test_a_misspelt_zenoh_config_key_is_a_user_error(tmp_path, capsys):
 def test_join_needs_a_run_directory(tmp_path, capsys):
     assert main(["zone", "--join", str(tmp_path), "--zone", "room1"]) == 2
     assert "bus.json" in capsys.readouterr().err
+
+
+def test_resume_needs_a_run_record_and_takes_nothing_the_record_says(tmp_path, capsys):
+    assert main(["coordinator", "--resume", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--resume" in err and "cannot read the run record" in err and "Traceback" not in err
+    assert main(["coordinator", "six_rooms", "--resume", str(tmp_path)]) == 2
+    assert "give none of them" in capsys.readouterr().err
