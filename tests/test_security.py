@@ -32,7 +32,7 @@ from cryptography.x509.oid import NameOID
 from dmpc import security
 from dmpc.api import load_scenario
 from dmpc.bus import free_local_endpoint
-from dmpc.messages import BusKeys
+from dmpc.messages import BusKeys, new_incarnation
 from processes import processes_mentioning
 
 SCENARIO = "six_rooms"
@@ -40,6 +40,7 @@ ZONES = [f"room{i}" for i in range(1, 7)]
 DMPC = str(Path(sys.executable).parent / "dmpc")
 CONNECT_TIMEOUT_MS = 3000
 DELIVERY_S = 5.0
+INCARNATION = new_incarnation()
 
 
 
@@ -233,6 +234,46 @@ def test_a_zone_cannot_publish_as_another_zone_nor_a_global_cca(deployment):
 
     assert not set(forged.items()) & set(coordinator_sees.seen), f"forged messages reached the coordinator: {coordinator_sees.seen}"
     assert not set(forged.items()) & set(room2_sees.seen), f"forged messages reached room2: {room2_sees.seen}"
+
+
+def answered(session: zenoh.Session, key: str, timeout_s: float = DELIVERY_S) -> list[bytes]:
+    """The replies to a get on ``key``, retried until there is one (declarations take a moment)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        replies = [r.ok.payload.to_bytes() for r in session.get(key, timeout=1.0) if r.ok is not None]
+        if replies:
+            return replies
+    return []
+
+
+@pytest.mark.multiprocess
+def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_only(deployment):
+    """A resumed coordinator asks the plant's history, a restarted plant the coordinator's last
+    measurement, a zone watches its neighbours' tokens; a zone may do none of the first two, nor
+    watch a room that is not its neighbour."""
+    k = deployment.keys
+    with ExitStack() as stack:
+        coordinator = stack.enter_context(zenoh.open(deployment.config("coordinator")))
+        plant = stack.enter_context(zenoh.open(deployment.config("plant")))
+        room1 = stack.enter_context(zenoh.open(deployment.config("room1")))
+        room2 = stack.enter_context(zenoh.open(deployment.config("room2")))
+        room4 = stack.enter_context(zenoh.open(deployment.config("room4")))
+        stack.callback(coordinator.declare_queryable(k.coordinator_plant_state(), lambda q: q.reply(k.coordinator_plant_state(), b"state")).undeclare)
+        stack.callback(plant.declare_queryable(k.plant_history(), lambda q: q.reply(k.plant_history(), b"history")).undeclare)
+        assert answered(plant, k.coordinator_plant_state()) == [b"state"]
+        assert answered(coordinator, k.plant_history()) == [b"history"]
+        assert answered(room1, k.plant_history(), 2.0) == [] and answered(room1, k.coordinator_plant_state(), 2.0) == []
+        scenario = load_scenario(SCENARIO)
+        assert "room2" in scenario.neighbours_of("room1") and "room4" not in scenario.neighbours_of("room1")
+        neighbour, stranger = Received(), Received()
+        room1.liveliness().declare_subscriber(k.zone_alive("room2", "*"), neighbour, history=True)
+        room1.liveliness().declare_subscriber(k.zone_alive("room4", "*"), stranger, history=True)
+        tokens = [room2.liveliness().declare_token(k.zone_alive("room2", INCARNATION)),
+                  room4.liveliness().declare_token(k.zone_alive("room4", INCARNATION))]
+        assert neighbour.wait_for(k.zone_alive("room2", INCARNATION), b"")
+        assert not stranger.wait_for(k.zone_alive("room4", INCARNATION), b"", 2.0)
+        for token in tokens:
+            token.undeclare()
 
 
 @pytest.mark.multiprocess
