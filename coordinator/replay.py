@@ -322,7 +322,8 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
 
 def reconstruct_events(record: Record) -> list[dict]:
     """events.jsonl lines from the record: processes joining, leaving and rejoining (liveliness),
-    zones that missed an iteration, solver failures, rooms under fallback, and per step and reason
+    zones that missed an iteration, solver failures, rooms under fallback, a coordinator resumed,
+    the steps the plant applied alone, and per step and reason
     one ``message_rejected`` with its count. ``step`` is the MPC step under way when the frame
     arrived (plant measurements recorded before it)."""
     keys = record.keys
@@ -347,6 +348,9 @@ def reconstruct_events(record: Record) -> list[dict]:
             else:
                 event = f"{role}_left"
             events.append({"time": frame["t"], "step": step, "event": event, "zone": parsed.zone_id, "incarnation": incarnation})
+        elif "resumed" in frame:
+            events.append({"time": frame["t"], "step": frame["resumed"], "event": "coordinator_resumed", "zone": None,
+                           "incarnation": frame["incarnation"]})
         elif "payload" in frame:
             recorded = next(recorded_messages)
             m = recorded.message
@@ -361,6 +365,11 @@ def reconstruct_events(record: Record) -> list[dict]:
                 continue
             elif m.kind == "plant_measurement":
                 step = m.step + 1
+                rooms = m.rooms.values()
+                if rooms and all(room.kpi_increments.get("coordinator_absent", 0.0) > 0.5 for room in rooms):
+                    events.append({"time": frame["t"], "step": m.step, "event": "plant_alone", "zone": None})
+                    events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone}
+                               for zone, room in sorted(m.rooms.items()) if room.kpi_increments.get("fallback", 0.0) > 0.5]
             elif m.kind == "zone_cca" and not m.solver_success:
                 events.append({"time": frame["t"], "step": m.step, "event": "solver_failure", "zone": m.zone_id,
                                "iteration": m.iteration, "status": m.solver_status})
