@@ -595,7 +595,7 @@ def check_record(record: Record, tolerance: float = DEFAULT_TOLERANCE, settings:
             inputs += [Difference(rid, name, room.applied_inputs[name], float(ts.at[step, f"{rid}.{name}"])) for name in INPUT_NAMES]
         comparisons.append(StepComparison(step, max(inputs, key=lambda d: d.delta), max(air, key=lambda d: d.delta)))
     fallback_steps = sorted(step for step in range(steps)
-                            if index.triggers[step].message.fallback_zones
+                            if (step in index.triggers and index.triggers[step].message.fallback_zones)
                             or any(room.kpi_increments.get("fallback", 0.0) > 0.5 for room in index.measurements[step].message.rooms.values()))
     recorded = reconstruct_run(record.scenario(), index, steps, record.planned_steps)
     return CheckResult(scenario.name, settings, tolerance, comparisons, fallback_steps, recorded.nash_mismatches)

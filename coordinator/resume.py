@@ -117,7 +117,8 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
     if not coordinator.wait_until(lambda: live <= coordinator.membership.live_zones(), coordinator.settings.startup_timeout_s):
         log.warning("zones alive but not registered again: %s", ", ".join(sorted(live - coordinator.membership.live_zones())))
 
-    alone = [s for s in range(recorded_steps, plant_steps) if s not in index.triggers]
+    alone = [s for s in range(recorded_steps, plant_steps)
+             if all(room.kpi_increments.get("coordinator_absent", 0.0) > 0.5 for room in index.measurements[s].message.rooms.values())]
     coordinator.events.emit("coordinator_resumed", plant_steps, incarnation=coordinator.incarnation, recorded_steps=recorded_steps,
                             steps_applied_by_plant_alone=len(alone), torn_bytes_dropped=recorder.torn_bytes_dropped)
     for step in alone:

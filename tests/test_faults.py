@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from dmpc.bus import free_local_endpoint
 from dmpc.coordinator.record import read_record
-from dmpc.coordinator.replay import inspect_record, reconstruct_events
+from dmpc.coordinator.replay import check_record, inspect_record, reconstruct_events
 from dmpc.scenarios import load_scenario
 from processes import Processes, processes_mentioning, read_events, wait_for_steps
 
@@ -129,6 +129,8 @@ def test_a_killed_coordinator_resumes_from_its_record_and_the_plant_carries_on_m
     from_record = reconstruct_events(read_record(run.out))  # what dmpc inspect shows
     assert [e["step"] for e in from_record if e["event"] == "plant_alone"] == alone
     assert [e["step"] for e in from_record if e["event"] == "coordinator_resumed"] == [resumed_at["step"]]
+    checked = check_record(read_record(run.out), steps=alone[0] + 1)  # dmpc replay --check reads a resumed record too
+    assert alone[0] in checked.recorded_fallback_steps
     assert processes_mentioning(run.run_id) == []
 
 
