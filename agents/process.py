@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, RegisterReply, RegisterRequest,
+from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantStateRequest, PlantMeasurement, RegisterReply, RegisterRequest,
                         RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
                         new_incarnation)
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
@@ -37,12 +37,18 @@ DEGRADED_PREFIX = "degraded: "
 NEIGHBOUR_HISTORY = 16
 """Trajectories kept per neighbour: enough to pick the one of the previous iteration."""
 
+STATE_QUERY_TIMEOUT_S = 5.0
 NEIGHBOUR_GRACE_S = 2.0
 """How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
 the iteration just ended before it goes on with the latest one it has."""
 
 REREGISTER_TIMEOUT_S = 30.0
 """How long a zone tries to register with a coordinator that replaced its own."""
+
+INPUTS_GRACE_S = 2.0
+"""How long after a step's start a zone waits for that step's forecast and previous measurement
+before it says which is missing and asks the coordinator for the measurement (a message lost on
+the way, seen once in many runs, would otherwise leave it idle until the iteration deadline)."""
 
 
 @dataclass
@@ -97,6 +103,8 @@ class ZoneAgent:
         self.registered_with: str | None = None  # the coordinator incarnation that accepted this zone
         self.reregister = False  # a new coordinator replaced the one registered with
         self.wait_for_coordinator_s = scenario.faults.coordinator_wait_s
+        self.step_start_received = 0.0
+        self.inputs_chased: tuple[str, int] | None = None  # the step whose missing inputs were chased
         self.consecutive_failures = 0
         self.publishers = {name: session.declare_publisher(key) for name, key in
                            (("temperature", keys.zone_temperature(zone_id)), ("cca", keys.zone_cca(zone_id)), ("plan", keys.zone_plan(zone_id)))}
@@ -128,6 +136,7 @@ class ZoneAgent:
             self.finished = True
         elif isinstance(item, StepStart):
             self.step_start = item
+            self.step_start_received = time.monotonic()
         elif isinstance(item, PlantForecast):
             if item.zone_id == self.zone_id:
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
@@ -179,12 +188,8 @@ class ZoneAgent:
 
     # -- one MPC step ------------------------------------------------------------------------
     def _step_ready(self) -> bool:
-        s = self.step_start
-        if s is None or s.incarnation != self.registered_with or self.zone_id not in s.participants:
-            return False
-        if self.solved is not None and self.solved[0] == s.incarnation and s.step <= self.solved[1]:
-            return False
-        return s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.measurements)
+        s = self._awaited_step()
+        return s is not None and s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.measurements)
 
     def neighbour_trajectory(self, neighbour: str, step: int, iteration: int) -> ZoneTemperature | None:
         """Jacobi: the neighbour's latest trajectory from before (step, iteration), so a fast
@@ -284,8 +289,51 @@ class ZoneAgent:
         while not self.finished:
             if self.reregister:
                 self.register_again()
-            elif self.wait_until(lambda: self._step_ready() or self.reregister) and not self.reregister:
-                self.run_step()
+            elif self.wait_until(lambda: self._step_ready() or self.reregister, self._inputs_grace_left()):
+                if not self.reregister:
+                    self.run_step()
+            elif not self.finished:
+                self.chase_missing_inputs()
+
+    def _awaited_step(self) -> StepStart | None:
+        """The step this zone is to solve next and has not solved, if one has started."""
+        s = self.step_start
+        if s is None or s.incarnation != self.registered_with or self.zone_id not in s.participants:
+            return None
+        if self.solved is not None and self.solved[0] == s.incarnation and s.step <= self.solved[1]:
+            return None
+        return s
+
+    def _inputs_grace_left(self) -> float | None:
+        """Until the awaited step's inputs are overdue (None: nothing awaited, or chased already)."""
+        s = self._awaited_step()
+        if s is None or self.inputs_chased == (s.incarnation, s.step):
+            return None
+        return max(self.step_start_received + INPUTS_GRACE_S - time.monotonic(), 0.0)
+
+    def chase_missing_inputs(self) -> None:
+        """A step started INPUTS_GRACE_S ago and its inputs are not all here: say which, and ask the
+        coordinator for the last measurement it received (once per step)."""
+        s = self._awaited_step()
+        if s is None:
+            return
+        self.inputs_chased = (s.incarnation, s.step)
+        missing = [] if s.step in self.forecasts else [f"forecast of step {s.step}"]
+        if s.step > 0 and (s.step - 1) not in self.measurements:
+            missing.append(f"measurement of step {s.step - 1}")
+        log.warning("%s: step %d started %.1f s ago without its %s", self.zone_id, s.step, INPUTS_GRACE_S, " and ".join(missing) or "inputs")
+        if s.step > 0 and (s.step - 1) not in self.measurements:
+            request = PlantStateRequest(sender=self.zone_id, incarnation=self.incarnation, step=s.step, iteration=0)
+            for reply in self.session.get(self.keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
+                if reply.ok is None:
+                    continue
+                try:
+                    measurement = decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
+                except MessageRejected as exc:
+                    self.inbox.counter.reject(self.keys.coordinator_plant_state(), exc)
+                    continue
+                self.absorb(measurement)
+                log.warning("%s: got the measurement of step %d from the coordinator", self.zone_id, measurement.step)
 
     def register_again(self) -> None:
         """A coordinator replaced the one this zone registered with (``dmpc coordinator --resume``)."""

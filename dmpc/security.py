@@ -12,7 +12,8 @@ identity put, subscribe, query and declare liveliness tokens only on the keys of
 
 - a zone puts its own ``zone/<id>/{temperature,cca,plan}``, declares its token ``zone/<id>/alive/*``,
   receives the coordinator's topics, its own forecast, the measurements, its neighbours'
-  temperatures and tokens and the coordinator's tokens, and queries ``coordinator/register``;
+  temperatures and tokens and the coordinator's tokens, and queries ``coordinator/register`` and
+  ``coordinator/plant_state``;
 - only the coordinator puts ``coordinator/*``, ``plant/trigger`` and ``run/control``, answers
   ``coordinator/register`` and ``coordinator/plant_state``, queries ``plant/history``, and may receive
   everything under the run's prefix (its recorder does);
@@ -212,8 +213,9 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
                # a zone waits to see the plant's token before it registers (agents.process.wait_for_plant)
                _rule(f"{zone}-see-plant", "ingress", ["liveliness_query"], [keys.plant_alive("*")]),
                _rule(f"{zone}-see-plant-token", "egress", ["liveliness_token"], [keys.plant_alive("*")]),
-               _rule(f"{zone}-register", "ingress", ["query"], [register]),
-               _rule(f"{zone}-register-reply", "egress", ["reply"], [register]))
+               # registration, and the last measurement when the plant's did not arrive
+               _rule(f"{zone}-register", "ingress", ["query"], [register, plant_state]),
+               _rule(f"{zone}-register-reply", "egress", ["reply"], [register, plant_state]))
     subjects = [{"id": identity, "cert_common_names": [identity]} for identity in (COORDINATOR, PLANT, *scenario.room_ids)]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 

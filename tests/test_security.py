@@ -248,9 +248,9 @@ def answered(session: zenoh.Session, key: str, timeout_s: float = DELIVERY_S) ->
 
 @pytest.mark.multiprocess
 def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_only(deployment):
-    """A resumed coordinator asks the plant's history, a restarted plant the coordinator's last
-    measurement, a zone watches its neighbours' tokens; a zone may do none of the first two, nor
-    watch a room that is not its neighbour."""
+    """A resumed coordinator asks the plant's history, a restarted plant (or a zone that missed a
+    measurement) the coordinator's last measurement, a zone watches its neighbours' tokens; a zone
+    may not read the plant's history, nor watch a room that is not its neighbour."""
     k = deployment.keys
     with ExitStack() as stack:
         coordinator = stack.enter_context(zenoh.open(deployment.config("coordinator")))
@@ -262,7 +262,8 @@ def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_o
         stack.callback(plant.declare_queryable(k.plant_history(), lambda q: q.reply(k.plant_history(), b"history")).undeclare)
         assert answered(plant, k.coordinator_plant_state()) == [b"state"]
         assert answered(coordinator, k.plant_history()) == [b"history"]
-        assert answered(room1, k.plant_history(), 2.0) == [] and answered(room1, k.coordinator_plant_state(), 2.0) == []
+        assert answered(room1, k.plant_history(), 2.0) == [], "a zone cannot read the plant's history"
+        assert answered(room1, k.coordinator_plant_state()) == [b"state"], "a zone may ask for a measurement it missed"
         scenario = load_scenario(SCENARIO)
         assert "room2" in scenario.neighbours_of("room1") and "room4" not in scenario.neighbours_of("room1")
         neighbour, stranger = Received(), Received()
