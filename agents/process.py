@@ -24,6 +24,7 @@ from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantFor
                         RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
                         new_incarnation)
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
+from ..bus import open_session
 from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
@@ -383,7 +384,7 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
     keys = BusKeys(run_prefix(scenario, run_id))
     incarnation = new_incarnation()
     inbox = Inbox(keys)
-    with zenoh.open(config) as session:
+    with open_session(config) as session:
         subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in
                        (keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone_id), keys.plant_measurement())]
         subscribers += [session.declare_subscriber(keys.zone_temperature(nb), inbox.on_sample) for nb in scenario.neighbours_of(zone_id)]

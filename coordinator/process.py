@@ -28,6 +28,7 @@ from ..plant.kpis import compute_kpis
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.weather import disturbances_for
+from ..bus import open_session
 from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState
@@ -434,7 +435,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
     from .resume import resume as resume_run
 
     keys = BusKeys(run_prefix(scenario, run_id))
-    with zenoh.open(config) as session:
+    with open_session(config) as session:
         # first, so that the record holds every message of the run and the tokens already there
         recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume)
 

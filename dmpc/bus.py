@@ -3,7 +3,7 @@
     parser = argparse.ArgumentParser()
     add_bus_arguments(parser)
     args = parser.parse_args()
-    with zenoh.open(config_from_args(args)) as session:
+    with open_session(config_from_args(args)) as session:
         ...
 
 Always open the session with ``with`` (or close it in ``finally``): a session with callback
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import threading
 from collections.abc import Iterable
 from typing import Any
 
@@ -58,6 +59,28 @@ def zenoh_config(mode: str | None = "peer", connect: Iterable[str] = (), listen:
         # mode comes from the file, unless the file sets its own connect timeout)
         _insert(config, "connect/timeout_ms", -1)
     return config
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open(config)``, interruptible: a client waiting for its router blocks inside Zenoh,
+    where Python's signal handlers never run, so Ctrl-C and SIGTERM would not stop it. The session
+    is opened on a helper thread while this one waits, and a signal reaches it as usual."""
+    opened: dict[str, object] = {}
+    done = threading.Event()
+
+    def opener() -> None:
+        try:
+            opened["session"] = zenoh.open(config)
+        except BaseException as exc:  # raised again in the caller's thread
+            opened["error"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+    done.wait()
+    if "error" in opened:
+        raise opened["error"]
+    return opened["session"]
 
 
 def free_local_endpoint() -> str:

@@ -171,10 +171,12 @@ def cmd_router(args) -> int:
 
     import zenoh
 
+    from .bus import open_session
+
     zenoh.try_init_log_from_env()  # RUST_LOG=zenoh::net::routing::interceptor=trace shows what an ACL drops
     args.mode = args.mode or "router"
     config = _bus_config(args)
-    with zenoh.open(config) as session:
+    with open_session(config) as session:
         where = ", ".join(args.listen) or ("the endpoints of " + args.config if args.config else "the default endpoint (tcp/[::]:7447)")
         print(f"dmpc router {session.zid()} listening on {where}; Ctrl-C stops it", flush=True)
         try:
@@ -260,11 +262,11 @@ def cmd_replay(args) -> int:
     if args.zone is not None:
         print(replay.format_resolve(replay.resolve_zone(record, args.zone, args.step, args.iteration)))
         return 0
-    import zenoh
+    from .bus import open_session
 
     prefix = args.prefix or replay.replay_prefix(record, uuid.uuid4().hex[:8])
     speed = None if args.as_fast_as_possible else args.speed
-    with zenoh.open(_bus_config(args)) as session:
+    with open_session(_bus_config(args)) as session:
         if args.connect and not (session.info.peers_zid() or session.info.routers_zid()):
             print(f"dmpc: warning: reached none of {', '.join(args.connect)}: the replay goes to no one there", file=sys.stderr)
         print(f"replaying {record.path} under prefix {prefix}"

@@ -26,6 +26,7 @@ import zenoh
 from ..messages import (PLANT_SENDER, BusKeys, MessageRejected, PlantForecast, PlantMeasurement,
                         PlantStateRequest, PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
                         new_incarnation)
+from ..bus import open_session
 from ..runtime import Inbox, Liveliness, run_prefix
 from ..scenarios.schema import Scenario
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
@@ -191,7 +192,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
     faults = scenario.faults
     coordinators: set[str] = set()
     seen_coordinator = False
-    with zenoh.open(config) as session:
+    with open_session(config) as session:
         subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in (keys.step_start(), keys.plant_trigger(), keys.run_control())]
         watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
         queryable = session.declare_queryable(keys.plant_history(), history.on_query)

@@ -85,6 +85,26 @@ def test_a_run_through_a_router_started_after_its_clients(tmp_path):
 
 # -- docker-compose.yml ----------------------------------------------------------------------------
 
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("role, stop, status", [("zone", signal.SIGINT, 130), ("plant", signal.SIGTERM, 128 + signal.SIGTERM),
+                                                ("coordinator", signal.SIGINT, 130)])
+def test_a_client_waiting_for_its_router_stops_on_ctrl_c_or_sigterm(tmp_path, role, stop, status):
+    """While a client waits for its router it sits inside Zenoh, where Python's signal handlers do
+    not run: the session is opened on a helper thread so that Ctrl-C and SIGTERM still work."""
+    endpoint = free_local_endpoint()  # nobody listens there
+    procs = Processes(tmp_path / "logs")
+    args = {"zone": ["zone", "six_rooms", "--zone", "room1"], "plant": ["plant", "six_rooms"],
+            "coordinator": ["coordinator", "six_rooms", "--out", str(tmp_path / "run")]}[role]
+    try:
+        process = procs.start(role, [*args, "--mode", "client", "--connect", endpoint, "--run-id", "nobody"])
+        procs.wait_for_output(role, "waiting until the router is up", 60)
+        time.sleep(1.0)  # inside zenoh.open by now
+        process.send_signal(stop)
+        assert process.wait(timeout=20) == status, procs.log(role)[-2000:]
+    finally:
+        procs.kill_all()
+
+
 def load_compose() -> dict:
     yaml = pytest.importorskip("yaml", reason="PyYAML (the test extra) reads docker-compose.yml")
     return yaml.safe_load(COMPOSE.read_text())
