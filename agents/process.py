@@ -20,12 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantStateRequest, PlantMeasurement, RegisterReply, RegisterRequest,
+from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, RegisterReply, RegisterRequest,
                         RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
                         new_incarnation)
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
 from ..bus import open_session
-from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
+from ..runtime import Inbox, Liveliness, last_coordinator_measurement, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
 
@@ -38,7 +38,6 @@ DEGRADED_PREFIX = "degraded: "
 NEIGHBOUR_HISTORY = 16
 """Trajectories kept per neighbour: enough to pick the one of the previous iteration."""
 
-STATE_QUERY_TIMEOUT_S = 5.0
 NEIGHBOUR_GRACE_S = 2.0
 """How long a zone waits, after the coordinator says "continue", for a neighbour's trajectory of
 the iteration just ended before it goes on with the latest one it has."""
@@ -324,15 +323,8 @@ class ZoneAgent:
             missing.append(f"measurement of step {s.step - 1}")
         log.warning("%s: step %d started %.1f s ago without its %s", self.zone_id, s.step, INPUTS_GRACE_S, " and ".join(missing) or "inputs")
         if s.step > 0 and (s.step - 1) not in self.measurements:
-            request = PlantStateRequest(sender=self.zone_id, incarnation=self.incarnation, step=s.step, iteration=0)
-            for reply in self.session.get(self.keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
-                if reply.ok is None:
-                    continue
-                try:
-                    measurement = decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
-                except MessageRejected as exc:
-                    self.inbox.counter.reject(self.keys.coordinator_plant_state(), exc)
-                    continue
+            measurement = last_coordinator_measurement(self.session, self.keys, self.zone_id, self.incarnation, self.inbox.counter)
+            if measurement is not None:
                 self.absorb(measurement)
                 log.warning("%s: got the measurement of step %d from the coordinator", self.zone_id, measurement.step)
 

@@ -122,12 +122,13 @@ class Recorder:
         self._file = open(self.path, "ab")
 
     def record_message(self, key: str, payload: bytes) -> None:
-        """A message that reached this process other than through its subscriber (a query's reply)."""
+        """One message: from the subscriber, or one that reached this process otherwise (a query's reply)."""
         message = decode_payload(self.keys, key, payload)
         with self._lock:
             self._write({**self._stamp(), "key": key, "sender": message.sender if message else None, "payload": payload})
             if message is not None and message.kind == "plant_measurement":
                 self._measured_steps.add(message.step)
+                self._measured.notify_all()
 
     def mark_resumed(self, step: int, incarnation: str) -> None:
         with self._lock:
@@ -146,14 +147,7 @@ class Recorder:
     # -- zenoh callbacks ---------------------------------------------------------------------
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
-            key = str(sample.key_expr)
-            payload = sample.payload.to_bytes()
-            message = decode_payload(self.keys, key, payload)
-            with self._lock:
-                self._write({**self._stamp(), "key": key, "sender": message.sender if message else None, "payload": payload})
-                if message is not None and message.kind == "plant_measurement":
-                    self._measured_steps.add(message.step)
-                    self._measured.notify_all()
+            self.record_message(str(sample.key_expr), sample.payload.to_bytes())
         except Exception:  # zenoh prints and swallows callback errors: count them instead
             with self._lock:
                 self.callback_errors += 1

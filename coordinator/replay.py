@@ -45,6 +45,12 @@ DEFAULT_TOLERANCE = 1e-4
 """replay --check: largest accepted difference, in K for air temperatures and in each input's unit."""
 
 
+def applied_alone(measurement) -> bool:
+    """Whether the plant applied this step on its own, with no coordinator alive (it marks every room)."""
+    rooms = measurement.rooms.values()
+    return bool(rooms) and all(room.kpi_increments.get("coordinator_absent", 0.0) > 0.5 for room in rooms)
+
+
 def _shifted(values: np.ndarray) -> np.ndarray:
     """One interval on: drop the first row, repeat the last (as the coordinator and the zones shift)."""
     return np.concatenate([values[1:], values[-1:]])
@@ -365,8 +371,7 @@ def reconstruct_events(record: Record) -> list[dict]:
                 continue
             elif m.kind == "plant_measurement":
                 step = m.step + 1
-                rooms = m.rooms.values()
-                if rooms and all(room.kpi_increments.get("coordinator_absent", 0.0) > 0.5 for room in rooms):
+                if applied_alone(m):
                     events.append({"time": frame["t"], "step": m.step, "event": "plant_alone", "zone": None})
                     events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone}
                                for zone, room in sorted(m.rooms.items()) if room.kpi_increments.get("fallback", 0.0) > 0.5]

@@ -26,7 +26,7 @@ import zenoh
 from ..messages import COORDINATOR_SENDER, MessageRejected, PlantHistoryRequest, decode, encode
 from .process import Coordinator
 from .record import Recorder, read_record
-from .replay import RunIndex, reconstruct_run
+from .replay import RunIndex, applied_alone, reconstruct_run
 
 log = logging.getLogger("dmpc.coordinator")
 
@@ -117,8 +117,7 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
     if not coordinator.wait_until(lambda: live <= coordinator.membership.live_zones(), coordinator.settings.startup_timeout_s):
         log.warning("zones alive but not registered again: %s", ", ".join(sorted(live - coordinator.membership.live_zones())))
 
-    alone = [s for s in range(recorded_steps, plant_steps)
-             if all(room.kpi_increments.get("coordinator_absent", 0.0) > 0.5 for room in index.measurements[s].message.rooms.values())]
+    alone = [s for s in range(recorded_steps, plant_steps) if applied_alone(index.measurements[s].message)]
     coordinator.events.emit("coordinator_resumed", plant_steps, incarnation=coordinator.incarnation, recorded_steps=recorded_steps,
                             steps_applied_by_plant_alone=len(alone), torn_bytes_dropped=recorder.torn_bytes_dropped)
     for step in alone:

@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from .messages import BusKeys, RejectionCounter, safe_decode
+from .messages import BusKeys, MessageRejected, PlantMeasurement, PlantStateRequest, RejectionCounter, decode, encode, safe_decode
 from .scenarios.schema import Scenario
 
 log = logging.getLogger("dmpc")
@@ -70,6 +70,26 @@ class Inbox:
             return self._queue.get(timeout=timeout)
         except queue.Empty:
             return None
+
+
+STATE_QUERY_TIMEOUT_S = 5.0
+"""How long a process asks the coordinator for the last measurement it received."""
+
+
+def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, sender: str, incarnation: str,
+                                 counter: RejectionCounter) -> PlantMeasurement | None:
+    """The last plant measurement a running coordinator received (``coordinator/plant_state``), or
+    None: no coordinator, or none received yet. A restarted plant resumes from it; a zone whose
+    measurement got lost catches up with it. An unusable reply is counted in ``counter``."""
+    request = PlantStateRequest(sender=sender, incarnation=incarnation, step=0, iteration=0)
+    for reply in session.get(keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
+        if reply.ok is None:
+            continue
+        try:
+            return decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
+        except MessageRejected as exc:
+            counter.reject(keys.coordinator_plant_state(), exc)
+    return None
 
 
 def scenario_hash(scenario: Scenario) -> str:

@@ -24,10 +24,10 @@ import numpy as np
 import zenoh
 
 from ..messages import (PLANT_SENDER, BusKeys, MessageRejected, PlantForecast, PlantMeasurement,
-                        PlantStateRequest, PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
+                        PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
                         new_incarnation)
 from ..bus import open_session
-from ..runtime import Inbox, Liveliness, run_prefix
+from ..runtime import Inbox, Liveliness, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from .rule_based import RuleBasedController
@@ -36,8 +36,6 @@ from .weather import Disturbances, disturbances_for
 
 log = logging.getLogger("dmpc.plant")
 
-STATE_QUERY_TIMEOUT_S = 5.0
-"""How long a starting plant asks a running coordinator for the state to resume from."""
 
 FORECAST_SERIES = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "comfort_lower_K", "comfort_upper_K",
                    "illuminance_setpoint_lux")
@@ -168,20 +166,6 @@ class History:
             query.reply(str(query.key_expr), payload)
 
 
-def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, incarnation: str) -> PlantMeasurement | None:
-    """The last measurement a running coordinator received (a restarted plant resumes from it), or
-    None: no coordinator, or none received yet."""
-    request = PlantStateRequest(sender=PLANT_SENDER, incarnation=incarnation, step=0, iteration=0)
-    for reply in session.get(keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
-        if reply.ok is None:
-            continue
-        try:
-            return decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
-        except MessageRejected as exc:
-            log.warning("the coordinator's plant state was not usable: %s", exc)
-    return None
-
-
 def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | None = None) -> int:
     """Run the plant until the coordinator ends the run (or stays away longer than the scenario allows)."""
     keys = BusKeys(run_prefix(scenario, run_id))
@@ -197,7 +181,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
         watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
         queryable = session.declare_queryable(keys.plant_history(), history.on_query)
         publisher = session.declare_publisher(keys.plant_measurement())
-        resumed = last_coordinator_measurement(session, keys, incarnation)
+        resumed = last_coordinator_measurement(session, keys, PLANT_SENDER, incarnation, inbox.counter)
         if resumed is not None:
             plant.resume_from(resumed)
             history.add(resumed.step, encode(resumed))
