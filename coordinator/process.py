@@ -28,8 +28,8 @@ from ..plant.kpis import compute_kpis
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.weather import disturbances_for
-from ..bus import open_session
-from ..runtime import Inbox, Liveliness, run_prefix, scenario_hash
+from ..bus import open_session, publication
+from ..runtime import Inbox, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState
 from .closed_loop import StepReport, timeseries_columns, timeseries_row
@@ -38,6 +38,7 @@ from .rundir import EventLog, write_run_dir
 log = logging.getLogger("dmpc.coordinator")
 
 MASS_FLOW_TOLERANCE = 1e-6  # kg/s: IPOPT's bound tolerance
+WAITING_LOG_S = 10.0  # s: how often a coordinator waiting for its members says who is missing
 PHYSICAL_TEMPERATURE_K = (250.0, 340.0)  # a room-air temperature outside this is a broken sender
 
 ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success", "primal_residual",
@@ -175,6 +176,10 @@ class Coordinator:
                         self.events.emit("plant_rejoined", len(self.rows), incarnation=item.incarnation)
                 else:
                     self.events.emit("plant_left", len(self.rows), incarnation=item.incarnation)
+                    if not self.plant_alive:
+                        log.warning("the plant (%s) left at step %d; waiting up to %.0f s for a plant to take over "
+                                    "(start it again: dmpc plant ... with the same --run-id)", item.incarnation,
+                                    len(self.rows), self.settings.plant_timeout_s)
             elif item.kind == "zone_alive":
                 with self.membership.lock:
                     live = self.membership.alive.setdefault(item.zone_id, set())
@@ -184,6 +189,8 @@ class Coordinator:
                     self.departed.add(item.zone_id)
                     self.admitted.pop(item.zone_id, None)
                     self.events.emit("zone_left", len(self.rows), zone=item.zone_id, incarnation=item.incarnation)
+                    log.warning("zone %s left at step %d; its room runs the fallback controller until an agent "
+                                "for it registers again", item.zone_id, len(self.rows))
         elif isinstance(item, tuple) and item[0] == "registered":
             _, zone, incarnation, accepted, reason = item
             self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
@@ -202,6 +209,18 @@ class Coordinator:
             self.measurements[item.step] = item
             if self.last_measurement is None or item.step >= self.last_measurement.step:
                 self.last_measurement = item
+        elif isinstance(item, MemberExit):
+            self.member_exited(item)
+
+    def member_exited(self, ended: MemberExit) -> None:
+        """A child of ``dmpc run`` ended. A zone killed from outside is a lost agent (its liveliness
+        token goes too, and its room falls back); a zone that failed on its own, or the plant, which
+        nobody in this run restarts, ends the run."""
+        self.events.emit("process_exited", len(self.rows), process=ended.name, returncode=ended.returncode, reason=ended.last_error)
+        if ended.role == "zone" and (ended.returncode == 0 or ended.killed_from_outside):
+            log.warning("%s", ended.describe())
+            return
+        raise RunAborted(ended.describe())
 
     def check_zone_message(self, item) -> None:
         """Shapes against the scenario and values within the physical and actuator ranges, or MessageRejected."""
@@ -253,15 +272,26 @@ class Coordinator:
             self.publish(self.keys.plant_trigger(), self.current_trigger)
 
     def publish(self, key: str, message) -> None:
-        self.session.put(key, encode(message))
+        self.session.put(key, encode(message), **publication(self.keys.parse(key).kind))
 
     # -- the run -----------------------------------------------------------------------------
+    def missing_members(self) -> list[str]:
+        """Who the run still waits for at start: the plant and the scenario's agent rooms not registered and alive."""
+        live = self.membership.live_zones()
+        return ([] if self.plant_alive else ["the plant"]) + [f"zone {z}" for z in self.scenario.agent_rooms if z not in live]
+
     def wait_for_members(self) -> None:
-        expected = set(self.scenario.agent_rooms)
-        self.wait_until(lambda: bool(self.plant_alive) and expected <= self.membership.live_zones(), self.settings.startup_timeout_s)
+        """Wait for the plant and every agent room; say every WAITING_LOG_S who is still missing. Zones
+        still missing at the start deadline join later; without a plant there is no run."""
+        deadline = time.monotonic() + self.settings.startup_timeout_s
+        while self.missing_members() and time.monotonic() < deadline:
+            if not self.wait_until(lambda: not self.missing_members(), min(WAITING_LOG_S, deadline - time.monotonic())):
+                log.info("waiting for %s on %s (%.0f s left of %.0f s)", ", ".join(self.missing_members()), self.keys.prefix,
+                         max(deadline - time.monotonic(), 0.0), self.settings.startup_timeout_s)
         if not self.plant_alive:
-            raise RuntimeError("no plant process appeared on the bus")
-        missing = expected - self.membership.live_zones()
+            raise RunAborted(f"no plant appeared under {self.keys.prefix} within {self.settings.startup_timeout_s:.0f} s "
+                             f"(start one: dmpc plant {self.scenario.name} ... with the same --run-id)")
+        missing = set(self.scenario.agent_rooms) - self.membership.live_zones()
         for zone in sorted(missing):
             self.events.emit("zone_missing_at_start", 0, zone=zone)
 
@@ -405,14 +435,15 @@ class Coordinator:
         answered = self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s)
         self.current_trigger = None
         if not answered:
-            raise RuntimeError(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s")
+            why = "it is alive but silent" if self.plant_alive else "no plant is alive on the bus"
+            raise RunAborted(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s ({why})")
         outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
         self.state = outcome.state
         report.inputs = applied
         report.fallback |= fallback
         return outcome
 
-    def finish(self, reason: str = "run complete") -> dict:
+    def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(self.keys.run_control(), RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows),
                                                          iteration=0, command="shutdown", reason=reason))
         timeseries = pd.DataFrame(self.rows, columns=timeseries_columns(self.scenario, self.physics, self.disturbances, self.state))
@@ -423,14 +454,18 @@ class Coordinator:
         kpis = compute_kpis(timeseries, iterations, self.scenario, "distributed", self.computation_s,
                             extra={"processes": "multiprocess", "messages_rejected": rejected})
         self.events.close()
-        write_run_dir(self.out_dir, self.scenario, "distributed", timeseries, iterations, None, kpis, plots=True)
+        write_run_dir(self.out_dir, self.scenario, "distributed", timeseries, iterations, None, kpis, plots=plots)
         return kpis
 
 
 def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, run_id: str | None = None,
-         settings: Settings | None = None, progress=None, resume: bool = False) -> dict:
+         settings: Settings | None = None, progress=None, resume: bool = False, member_exits=None, plots: bool = True) -> dict:
     """Coordinate a distributed run of ``steps`` MPC steps and write its run directory; with
-    ``resume``, continue the run recorded in ``out_dir`` (see :mod:`dmpc.coordinator.resume`)."""
+    ``resume``, continue the run recorded in ``out_dir`` (see :mod:`dmpc.coordinator.resume`).
+    ``member_exits``, from a launcher of child processes, is given the callback that tells this
+    coordinator of a child that ended (:class:`~dmpc.runtime.MemberExit`). A run stopped by
+    :class:`~dmpc.runtime.RunAborted` gets no plots, so that it ends within seconds (``dmpc inspect
+    RUN --export DIR`` draws them from the record)."""
     from .record import Recorder
     from .resume import resume as resume_run
 
@@ -446,6 +481,8 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
 
         coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed)
         inbox = coordinator.inbox
+        if member_exits is not None:
+            member_exits(inbox.put)
         queryables = [session.declare_queryable(keys.coordinator_register(), coordinator.on_register),
                       session.declare_queryable(keys.coordinator_plant_state(), coordinator.on_plant_state)]
         subscribers = [session.declare_subscriber(f"{keys.prefix}/zone/*/{leaf}", inbox.on_sample) for leaf in ("cca", "temperature", "plan")]
@@ -456,9 +493,12 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
         token = session.liveliness().declare_token(keys.coordinator_alive(coordinator.incarnation))
         try:
             coordinator.run(resume_run(coordinator, recorder, session) if resume else 0)
-            return coordinator.finish()
+            return coordinator.finish(plots=plots)
+        except RunAborted as exc:
+            coordinator.finish(reason=str(exc), plots=False)
+            raise
         except BaseException:
-            coordinator.finish(reason="coordinator stopped")
+            coordinator.finish(reason="coordinator stopped", plots=plots)
             raise
         finally:
             for w in watches:

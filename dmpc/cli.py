@@ -12,9 +12,11 @@ import time
 
 from zenoh import ZError
 
+from .runtime import RunAborted
 from .scenarios.schema import ScenarioError
 
 EXIT_USER_ERROR = 2
+EXIT_RUN_FAILED = 1  # the run started and could not go on (a process died, the plant fell silent)
 
 
 class UserError(Exception):
@@ -55,10 +57,23 @@ def _clock(seconds: float) -> str:
     return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
+STRATEGIES = ("rule-based", "decentralized", "centralized", "distributed")
+
+
+def _strategy_list(text: str) -> tuple[str, ...]:
+    """``--strategies distributed,rule-based``: known names, each once, at least one."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in STRATEGIES]
+    if unknown or not names or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text!r}: give one or more of {', '.join(STRATEGIES)}, comma-separated, each once"
+                                         + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+    return tuple(names)
+
+
 def _add_run_arguments(p: argparse.ArgumentParser, strategy: bool = True):
     p.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or packaged name (default: six_rooms)")
     if strategy:
-        p.add_argument("--strategy", default="distributed", choices=["distributed", "decentralized", "centralized", "rule-based"])
+        p.add_argument("--strategy", default="distributed", choices=["distributed", *[s for s in STRATEGIES if s != "distributed"]])
     p.add_argument("--days", type=float, default=None, help="simulated days, may be fractional (default: the scenario's duration)")
     p.add_argument("--out", default=None, help="run directory to write (default: runs/<scenario>-<strategy>-<time>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -76,7 +91,8 @@ def cmd_run(args) -> int:
 
         from .coordinator.process import Settings
 
-        kpis = run_distributed(scenario, steps, out, progress=Progress("distributed"), settings=Settings(iteration_timeout_s=args.iteration_timeout))
+        kpis = run_distributed(scenario, steps, out, progress=Progress("distributed"), settings=Settings(iteration_timeout_s=args.iteration_timeout),
+                               plots=not args.no_plots)
     else:
         kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
@@ -203,7 +219,7 @@ def cmd_compare(args) -> int:
     scenario = api.load_scenario(args.scenario)
     api.steps_for(scenario, args.days)
     out = args.out or f"runs/{scenario.name}-compare"
-    api.compare(scenario, args.days, out, progress_for=lambda s: Progress(s))
+    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=lambda s: Progress(s))
     print((api.Path(out) / "comparison.md").read_text())
     print(f"results: {out}")
     return 0
@@ -287,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="run rule-based, decentralized, centralized and distributed; write comparison.md/.json")
     _add_run_arguments(p, strategy=False)
+    p.add_argument("--strategies", type=_strategy_list, default=STRATEGIES,
+                   help=f"comma-separated subset to run, in this order (default: {','.join(STRATEGIES)})")
     p.set_defaults(func=cmd_compare)
     from .bus import add_bus_arguments
 
@@ -391,6 +409,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dmpc: error: {exc}", file=sys.stderr)
     except ZError as exc:  # the bus could not be opened: endpoint in use, unreachable, bad certificate
         print(f"dmpc: error: cannot open the Zenoh session: {_zenoh_reason(exc)}", file=sys.stderr)
+    except RunAborted as exc:  # a member of the run is gone and nothing covers for it; the run directory is written
+        print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     except KeyboardInterrupt:
         print("dmpc: interrupted", file=sys.stderr)
         return 130

@@ -2,9 +2,11 @@
 coordinator (this process), on a private peer network (multicast off, a fresh loopback endpoint and
 a run-specific key prefix, so two runs on one machine never see each other).
 
-Children die with this process (PR_SET_PDEATHSIG) and are stopped in ``finally``; a zone or plant
-that dies on its own is seen through liveliness and handled by the coordinator. Nothing outlives
-the run.
+Children die with this process (PR_SET_PDEATHSIG) and are stopped in ``finally``. A child that ends
+while the run goes on is reported to the coordinator at once (:class:`~dmpc.runtime.MemberExit`,
+with the last error line of its log): a zone killed from outside is a lost agent, whose room the
+fallback controller takes over; a zone that fails on its own, or the plant, ends the run with one
+line that says which process and why. Nothing outlives the run.
 """
 
 from __future__ import annotations
@@ -13,14 +15,18 @@ import ctypes
 import json
 import os
 import signal
+import re
 import subprocess
 import sys
+import threading
 import uuid
 from pathlib import Path
+from typing import Callable
 
 from .bus import free_local_endpoint, zenoh_config
 from .coordinator.process import Settings
 from .coordinator.process import main as coordinator_main
+from .runtime import MemberExit
 from .scenarios.schema import Scenario, scenario_from_dict
 
 PR_SET_PDEATHSIG = 1
@@ -33,7 +39,11 @@ def _die_with_parent() -> None:
 
 
 def child_command(role: str, scenario_file: Path, endpoint: str, run_id: str, days: float, zone: str | None = None) -> list[str]:
-    cmd = [sys.executable, "-m", "dmpc.cli", role, str(scenario_file), "--connect", endpoint, "--run-id", run_id]
+    """The child runs the program this process runs: this interpreter and the installed ``dmpc``.
+    ``-P`` keeps the working directory off ``sys.path``: started from a checkout's root, the
+    checkout's own ``dmpc/`` folder (which lacks the subpackages the install maps in from
+    ``agents/``, ``plant/``, ...) would otherwise shadow the installed package."""
+    cmd = [sys.executable, "-P", "-m", "dmpc.cli", role, str(scenario_file), "--connect", endpoint, "--run-id", run_id]
     if role == "zone":
         cmd += ["--zone", zone]
     if role == "plant":
@@ -41,22 +51,71 @@ def child_command(role: str, scenario_file: Path, endpoint: str, run_id: str, da
     return cmd
 
 
+ERROR_LINE = re.compile(r"^(dmpc: error: .*|[A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt)\b.*|.* (ERROR|CRITICAL) .*)$")
+
+
+def last_error_line(log_file: Path, tail_bytes: int = 64_000) -> str:
+    """The last line of a child's log that states an error (an exception, ``dmpc: error: ...``, an
+    ERROR log record), or its last line; "" for an empty or missing log."""
+    try:
+        with open(log_file, "rb") as f:
+            f.seek(max(f.seek(0, os.SEEK_END) - tail_bytes, 0))
+            lines = [line.strip() for line in f.read().decode("utf-8", "replace").splitlines() if line.strip()]
+    except OSError:
+        return ""
+    for line in reversed(lines):
+        if ERROR_LINE.match(line):
+            return line
+    return lines[-1] if lines else ""
+
+
 class Children:
-    """The child processes of a run; stopped (TERM, then KILL) on exit from the ``with`` block."""
+    """The child processes of a run; stopped (TERM, then KILL) on exit from the ``with`` block.
+
+    A thread per child waits for it; one that ends before :meth:`stop` is reported to the
+    callback given to :meth:`report_exits_to` (held until a callback is given)."""
 
     def __init__(self, log_dir: Path):
         self.log_dir = log_dir
         self.processes: dict[str, subprocess.Popen] = {}
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._report: Callable[[MemberExit], None] | None = None
+        self._unreported: list[MemberExit] = []
 
-    def start(self, name: str, command: list[str], env: dict | None = None) -> subprocess.Popen:
+    def start(self, name: str, command: list[str], env: dict | None = None, role: str = "", label: str = "") -> subprocess.Popen:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        with open(self.log_dir / f"{name}.log", "wb") as log_file:
+        log_path = self.log_dir / f"{name}.log"
+        with open(log_path, "wb") as log_file:
             process = subprocess.Popen(command, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                        preexec_fn=_die_with_parent, env=env)
         self.processes[name] = process
+        threading.Thread(target=self._watch, args=(process, role or name, label or name, log_path),
+                         name=f"watch-{name}", daemon=True).start()
         return process
 
+    def _watch(self, process: subprocess.Popen, role: str, label: str, log_path: Path) -> None:
+        returncode = process.wait()
+        with self._lock:
+            if self._stopping:
+                return
+            ended = MemberExit(label, role, returncode, last_error_line(log_path), str(log_path))
+            if self._report is None:
+                self._unreported.append(ended)
+                return
+            report = self._report
+        report(ended)
+
+    def report_exits_to(self, report: Callable[[MemberExit], None]) -> None:
+        """From now on, pass every child that ends on its own to ``report`` (those already gone first)."""
+        with self._lock:
+            self._report, pending, self._unreported = report, self._unreported, []
+        for ended in pending:
+            report(ended)
+
     def stop(self, timeout_s: float = 10.0) -> None:
+        with self._lock:
+            self._stopping = True
         for process in self.processes.values():
             if process.poll() is None:
                 process.terminate()
@@ -75,7 +134,7 @@ class Children:
 
 
 def run_distributed(scenario: Scenario, steps: int, out_dir: Path, progress=None, settings: Settings | None = None,
-                    zones: list[str] | None = None) -> dict:
+                    zones: list[str] | None = None, plots: bool = True) -> dict:
     """Run the distributed strategy as separate processes; return the KPIs (the run directory is written)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -93,7 +152,9 @@ def run_distributed(scenario: Scenario, steps: int, out_dir: Path, progress=None
     (out_dir / "bus.json").write_text(json.dumps({"endpoint": endpoint, "run_id": run_id, "scenario": str(scenario_file)}, indent=2), encoding="utf-8")
     with Children(out_dir / "logs") as children:
         config = zenoh_config("peer", listen=[endpoint], multicast=False)
-        children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env)
+        children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env, role="plant", label="plant")
         for zone in zones if zones is not None else scenario.agent_rooms:
-            children.start(f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone), env)
-        return coordinator_main(scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress)
+            children.start(f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone), env,
+                           role="zone", label=f"zone {zone}")
+        return coordinator_main(scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress,
+                                member_exits=children.report_exits_to, plots=plots)

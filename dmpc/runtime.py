@@ -9,6 +9,7 @@ import hashlib
 import json
 import logging
 import queue
+import signal
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +29,41 @@ class Liveliness:
     zone_id: str | None
     incarnation: str
     alive: bool
+
+
+class RunAborted(RuntimeError):
+    """The run cannot go on (a member no fallback covers is gone, or never came): one line saying
+    who and why, for the user; the run directory is still written."""
+
+
+KILLED_FROM_OUTSIDE = (-signal.SIGKILL, -signal.SIGTERM, -signal.SIGINT)
+"""Exit statuses of a process stopped by someone else: a lost agent, not a broken one."""
+
+
+@dataclass(frozen=True)
+class MemberExit:
+    """A child process of ``dmpc run`` ended while the run went on (seen by the launcher)."""
+
+    name: str  # "plant", "zone room3"
+    role: str  # plant, zone
+    returncode: int
+    last_error: str  # the last error line of its log, or ""
+    log_file: str
+
+    @property
+    def killed_from_outside(self) -> bool:
+        return self.returncode in KILLED_FROM_OUTSIDE
+
+    def describe(self) -> str:
+        if self.returncode < 0:
+            try:
+                how = f"was killed by {signal.Signals(-self.returncode).name}"
+            except ValueError:
+                how = f"was killed by signal {-self.returncode}"
+        else:
+            how = f"exited with status {self.returncode}"
+        reason = f": {self.last_error}" if self.last_error else ""
+        return f"{self.name} {how}{reason} (log: {self.log_file})"
 
 
 class Inbox:
