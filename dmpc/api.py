@@ -95,14 +95,14 @@ def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
 
 def compare(scenario: Scenario | str | os.PathLike | None = None, days: float | None = None, out: str | os.PathLike = "runs/compare",
             strategies: tuple[str, ...] = ("rule-based", "decentralized", "centralized", "distributed"),
-            progress_for=None) -> dict[str, Run]:
+            progress_for=None, plots: bool = True) -> dict[str, Run]:
     """Run several strategies on one scenario and write comparison.md / comparison.json in ``out``."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     out = Path(out)
     runs = {}
     for strategy in strategies:
-        runs[strategy] = run(scenario, strategy, days, out / strategy, progress=progress_for(strategy) if progress_for else None)
+        runs[strategy] = run(scenario, strategy, days, out / strategy, progress=progress_for(strategy) if progress_for else None, plots=plots)
     kpis = {s: r.kpis for s, r in runs.items()}
     out.mkdir(parents=True, exist_ok=True)
     simulated_days = next(iter(kpis.values()))["simulated_s"] / 86400.0

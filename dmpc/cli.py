@@ -219,7 +219,8 @@ def cmd_compare(args) -> int:
     scenario = api.load_scenario(args.scenario)
     api.steps_for(scenario, args.days)
     out = args.out or f"runs/{scenario.name}-compare"
-    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=lambda s: Progress(s))
+    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=lambda s: Progress(s),
+                plots=not args.no_plots)
     print((api.Path(out) / "comparison.md").read_text())
     print(f"results: {out}")
     return 0

@@ -34,3 +34,23 @@ def test_resume_needs_a_run_record_and_takes_nothing_the_record_says(tmp_path, c
     assert "--resume" in err and "cannot read the run record" in err and "Traceback" not in err
     assert main(["coordinator", "six_rooms", "--resume", str(tmp_path)]) == 2
     assert "give none of them" in capsys.readouterr().err
+
+
+def test_compare_runs_the_chosen_strategies_only_in_the_order_given(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert main(["compare", "--days", str(900 / 86400), "--strategies", "distributed,rule-based", "--out", str(out), "--no-plots"]) == 0
+    table = (out / "comparison.md").read_text()
+    rows = [line.split("|")[1].strip() for line in table.split("The paper's")[0].splitlines() if line.startswith("| ") and "strategy" not in line]
+    assert rows == ["distributed", "rule-based"]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["distributed", "rule-based"]
+
+
+def test_compare_refuses_an_unknown_or_repeated_strategy(capsys):
+    import pytest
+
+    for bad in ("distributed,fuzzy", "rule-based,rule-based", ","):
+        with pytest.raises(SystemExit) as exited:
+            main(["compare", "--strategies", bad])
+        assert exited.value.code == 2
+        err = capsys.readouterr().err
+        assert "--strategies" in err and "rule-based, decentralized, centralized, distributed" in err and "Traceback" not in err
