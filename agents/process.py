@@ -24,7 +24,7 @@ from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantFor
                         RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
                         new_incarnation)
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
-from ..bus import open_session
+from ..bus import open_session, publication
 from ..runtime import Inbox, Liveliness, last_coordinator_measurement, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
@@ -106,7 +106,7 @@ class ZoneAgent:
         self.step_start_received = 0.0
         self.inputs_chased: tuple[str, int] | None = None  # the step whose missing inputs were chased
         self.consecutive_failures = 0
-        self.publishers = {name: session.declare_publisher(key) for name, key in
+        self.publishers = {name: session.declare_publisher(key, **publication(keys.parse(key).kind)) for name, key in
                            (("temperature", keys.zone_temperature(zone_id)), ("cca", keys.zone_cca(zone_id)), ("plan", keys.zone_plan(zone_id)))}
 
     def close(self):

@@ -26,7 +26,7 @@ import zenoh
 from ..messages import (PLANT_SENDER, BusKeys, MessageRejected, PlantForecast, PlantMeasurement,
                         PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
                         new_incarnation)
-from ..bus import open_session
+from ..bus import open_session, publication
 from ..runtime import Inbox, Liveliness, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
@@ -180,7 +180,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
         subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in (keys.step_start(), keys.plant_trigger(), keys.run_control())]
         watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
         queryable = session.declare_queryable(keys.plant_history(), history.on_query)
-        publisher = session.declare_publisher(keys.plant_measurement())
+        publisher = session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement"))
         resumed = last_coordinator_measurement(session, keys, PLANT_SENDER, incarnation, inbox.counter)
         if resumed is not None:
             plant.resume_from(resumed)
@@ -231,7 +231,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
                             session.put(keys.plant_forecast(rid), encode(PlantForecast(
                                 sender=PLANT_SENDER, incarnation=incarnation, step=item.step, iteration=0, zone_id=rid,
                                 start_time_s=item.step * scenario.sampling_s, sampling_s=scenario.sampling_s,
-                                series=forecast_series(scenario, plant.disturbances, rid, item.step))))
+                                series=forecast_series(scenario, plant.disturbances, rid, item.step))), **publication("plant_forecast"))
                 elif isinstance(item, PlantTrigger):
                     if item.step != plant.simulated_steps:
                         log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
