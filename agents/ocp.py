@@ -22,13 +22,14 @@ import casadi as ca
 import numpy as np
 
 from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
+from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
     from ..plant.weather import Disturbances
 
 T_REF = 293.15  # K: states enter the NLP as deviations from this
 LIGHT_SCALE_LUX = 500.0
-LIGHT_MAX_LUX = 2000.0
+LIGHT_MAX_LUX = ARTIFICIAL_LIGHT_MAX_LUX
 SLAT_SCALE_DEG = 90.0
 
 _HEAT_INDEX = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
@@ -197,6 +198,8 @@ class CollocationProblem:
                     scaled = [Ud[base + i] for i in range(nu_room)]
                 u_rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
                 ub_room = [1.0, 1.0, sc.blinds.position_max, sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG, LIGHT_MAX_LUX / LIGHT_SCALE_LUX]
+                if not self.physics.has_window(rid):
+                    ub_room[2] = ub_room[3] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
                 if self.shared_cca:
                     ub_room = [ub_room[0]] + ub_room[2:]
                 lbw += [0.0] * per_room_inputs

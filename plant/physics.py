@@ -2,7 +2,9 @@
 
 A thermal network of lumped capacities per room (air, a multi-node external wall, window, a slab
 whose middle node is the CCA core, with the floor on top and the ceiling below) and per inner wall
-(multi-node, owned by the coupling between two rooms, not by either room). Every heat flow is one
+(multi-node, owned by the coupling between two rooms, not by either room). A room without opaque
+external wall (an interior room, a corridor, a fully glazed facade) has no external-wall nodes, and
+a room without glazing no window node: a surface of zero area is absent, not a node of zero capacity. Every heat flow is one
 expression added to one node and taken from another, so energy is conserved by construction; the
 flows that cross the building's boundary or come from actuators and people are booked by category so
 that an energy balance can be checked and KPIs read off.
@@ -16,7 +18,8 @@ The same network yields
 Nonlinear where the physics is: temperature-dependent natural convection, sigma*T^4 long-wave
 exchange between the room's surfaces, effectiveness-form convector and CCA heat transfer, Venetian
 blinds (position x slat angle) on solar and visible transmission, the door's buoyancy-driven air
-exchange (an even polynomial in the temperature difference, fitted in ``plant.door``).
+exchange (an even polynomial in the temperature difference, fitted in ``plant.door``, continued by
+the closed form beyond its fit range: ``door_heat_flow_W``).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from ..scenarios.schema import Scenario
-from .door import fit_door
+from .door import closed_form_heat_flow_W, fit_door
 
 STEFAN_BOLTZMANN = 5.670374419e-8  # W/(m2 K4)
 CP_WATER = 4186.0  # J/(kg K)
@@ -64,6 +67,25 @@ def effectiveness_heat(mass_flow, supply_temperature, body_temperature, ua):
     """Heat from water to a body at fixed temperature, W: m cp (Ts - Tb) (1 - exp(-UA / (m cp)))."""
     capacity_rate = CP_WATER * (mass_flow + MASS_FLOW_REGULARISATION)
     return mass_flow * CP_WATER * (supply_temperature - body_temperature) * (1.0 - ca.exp(-ua / capacity_rate))
+
+
+def door_heat_flow_W(door, fit, dT):
+    """Heat through an open door into this room, W, for dT = T_other - T_this, K (casadi expression).
+
+    The fitted even polynomial of ``plant.door`` over its fit range, |dT| <= fit.fit_range_K. Beyond
+    it the polynomial turns over (its heat flow peaks at the range edge and then falls, so it would
+    pump heat from the cold room to the warm one and the network would run away); there the closed
+    form takes over, shifted to meet the polynomial at the edge: continuous, antisymmetric and
+    growing with |dT| as the real exchange does. Inside the range the value is the polynomial's,
+    exactly (a small room with a large heater, or an unheated room behind an always-open door, is
+    what leaves the range)."""
+    edge = fit.fit_range_K
+    dT_squared = dT * dT
+    # closed form k |dT|^(1/2) dT, with |dT| clipped below at the edge: the branch not taken is
+    # still evaluated (and differentiated), and sqrt has an infinite slope at 0
+    k = closed_form_heat_flow_W(door, 1.0)
+    beyond = k * ca.fmax(dT_squared, edge * edge) ** 0.25 * dT - ca.sign(dT) * (closed_form_heat_flow_W(door, edge) - fit.heat_flow_W(edge))
+    return ca.if_else(dT_squared <= edge * edge, fit.heat_flow_W(dT), beyond)
 
 
 def radiation(G, Ta, Tb):
@@ -128,10 +150,24 @@ class BuildingPhysics:
         slab = sc.constructions[room.slab_construction]
         air = RHO_AIR * CP_AIR * room.floor_area_m2 * room.height_m * room.air_capacity_factor
         nodes = [Node(f"{room_id}.air", air)]
-        nodes += [Node(f"{room_id}.ext_wall_{k}", ew.heat_capacity_J_m2K * room.external_wall_area_m2 / ew.nodes) for k in range(ew.nodes)]
-        nodes.append(Node(f"{room_id}.window", room.window.heat_capacity_J_m2K * max(room.window.area_m2, 1e-3)))
+        # A surface of zero area has no node at all (see has_facade): its capacity and every
+        # conductance to it would be zero, so its temperature would be undefined (0/0), not just
+        # fast. Any positive area is fine as it is: a node's capacity and its conductances both
+        # scale with its area, so its time constant does not depend on the area.
+        if self.has_facade(room_id):
+            nodes += [Node(f"{room_id}.ext_wall_{k}", ew.heat_capacity_J_m2K * room.external_wall_area_m2 / ew.nodes) for k in range(ew.nodes)]
+        if self.has_window(room_id):
+            nodes.append(Node(f"{room_id}.window", room.window.heat_capacity_J_m2K * room.window.area_m2))
         nodes += [Node(f"{room_id}.slab_{k}", slab.heat_capacity_J_m2K * room.floor_area_m2 / slab.nodes) for k in range(slab.nodes)]
         return nodes
+
+    def has_facade(self, room_id: str) -> bool:
+        """Whether the room has opaque external wall (an interior room, a corridor, has none)."""
+        return self.scenario.room(room_id).external_wall_area_m2 > 0
+
+    def has_window(self, room_id: str) -> bool:
+        """Whether the room has glazing (and so blinds and daylight)."""
+        return self.scenario.room(room_id).window.area_m2 > 0
 
     def wall_nodes(self, coupling_index: int) -> list[Node]:
         c = self.scenario.couplings[coupling_index]
@@ -160,15 +196,11 @@ class BuildingPhysics:
         """Every node at its room's initial temperature (walls at the mean of their two rooms)."""
         sc = self.scenario
         t0 = {r.id: r.initial_temperature_K for r in sc.rooms}
-        out = []
-        for n in nodes:
-            if n.name.startswith("wall"):
-                idx = int(n.name[4:n.name.index(".")])
-                a, b = sc.couplings[idx].rooms
-                out.append(0.5 * (t0[a] + t0[b]))
-            else:
-                out.append(t0[n.name.split(".")[0]])
-        return np.array(out)
+        start = {n.name: t0[r] for r in self.room_ids for n in self.room_nodes(r)}
+        for i, c in enumerate(sc.couplings):
+            a, b = c.rooms
+            start.update({n.name: 0.5 * (t0[a] + t0[b]) for n in self.wall_nodes(i)})
+        return np.array([start[n.name] for n in nodes])
 
     # -- flows -------------------------------------------------------------------------------
     def room_flows(self, net: Network, room_id: str, T: dict, u, d):
@@ -181,45 +213,56 @@ class BuildingPhysics:
         conv_flow, cca_flow, position, slat, light_lux = (u[k] for k in range(5))
         t_out, irradiance, occupants = (d[k] for k in range(3))
         air = f"{room_id}.air"
-        ew_in, ew_out = self.ext_wall_node(room_id, "in"), self.ext_wall_node(room_id, "out")
-        window, floor, core, ceiling = f"{room_id}.window", self.slab_node(room_id, "floor"), self.slab_node(room_id, "core"), self.slab_node(room_id, "ceiling")
+        facade, glazed = self.has_facade(room_id), self.has_window(room_id)
+        ew_in, ew_out = (self.ext_wall_node(room_id, "in"), self.ext_wall_node(room_id, "out")) if facade else (None, None)
+        window = f"{room_id}.window" if glazed else None
+        floor, core, ceiling = self.slab_node(room_id, "floor"), self.slab_node(room_id, "core"), self.slab_node(room_id, "ceiling")
         A_ew, A_win, A_floor = room.external_wall_area_m2, room.window.area_m2, room.floor_area_m2
 
-        # external wall: outdoor | node 0 ... node n-1 | room
-        net.inject(ew_out, H_OUTSIDE * A_ew * (t_out - T[ew_out]), room_id, "outdoor")
-        for k in range(ew.nodes - 1):
-            a, b = f"{room_id}.ext_wall_{k}", f"{room_id}.ext_wall_{k + 1}"
-            net.flow(a, b, ew.u_value_W_m2K * (ew.nodes - 1) * A_ew * (T[a] - T[b]))
-        # window: the outdoor-side conductance makes the overall U right with ~7.7 W/m2K inside
-        g_window_out = A_win / max(1.0 / room.window.u_value_W_m2K - 1.0 / 7.7, 0.05)
-        net.inject(window, g_window_out * (t_out - T[window]), room_id, "outdoor")
+        if facade:
+            # external wall: outdoor | node 0 ... node n-1 | room
+            net.inject(ew_out, H_OUTSIDE * A_ew * (t_out - T[ew_out]), room_id, "outdoor")
+            for k in range(ew.nodes - 1):
+                a, b = f"{room_id}.ext_wall_{k}", f"{room_id}.ext_wall_{k + 1}"
+                net.flow(a, b, ew.u_value_W_m2K * (ew.nodes - 1) * A_ew * (T[a] - T[b]))
+        if glazed:
+            # window: the outdoor-side conductance makes the overall U right with ~7.7 W/m2K inside
+            g_window_out = A_win / max(1.0 / room.window.u_value_W_m2K - 1.0 / 7.7, 0.05)
+            net.inject(window, g_window_out * (t_out - T[window]), room_id, "outdoor")
         # slab: floor surface | ... core ... | ceiling surface (the slab of the floor below mirrors it)
         for k in range(slab.nodes - 1):
             a, b = f"{room_id}.slab_{k}", f"{room_id}.slab_{k + 1}"
             net.flow(a, b, slab.u_value_W_m2K * (slab.nodes - 1) * A_floor * (T[a] - T[b]))
+        # the room's own surfaces: the facade and the window where it has them, always floor and ceiling
+        surfaces = [(node, area, coefficient) for node, area, coefficient in
+                    ((ew_in, A_ew, 1.31), (window, A_win, 1.31), (floor, A_floor, 1.52), (ceiling, A_floor, 0.76)) if node is not None]
         # convection from the room's surfaces to its air
-        for surface, area, coefficient in ((ew_in, A_ew, 1.31), (window, A_win, 1.31), (floor, A_floor, 1.52), (ceiling, A_floor, 0.76)):
+        for surface, area, coefficient in surfaces:
             dT = T[surface] - T[air]
             net.flow(surface, air, natural_convection(dT, coefficient) * area * dT)
         # long-wave radiation among the room's own surfaces (pairwise, symmetric: conservative)
-        surfaces = [(ew_in, A_ew), (window, A_win), (floor, A_floor), (ceiling, A_floor)]
-        total_area = sum(a for _, a in surfaces)
+        total_area = sum(a for _, a, _ in surfaces)
         for i in range(len(surfaces)):
             for j in range(i + 1, len(surfaces)):
-                (na, aa), (nb, ab) = surfaces[i], surfaces[j]
+                (na, aa, _), (nb, ab, _) = surfaces[i], surfaces[j]
                 G = EMISSIVITY * STEFAN_BOLTZMANN * aa * ab / total_area
                 net.flow(na, nb, radiation(G, T[na], T[nb]))
         # infiltration
         g_inf = RHO_AIR * CP_AIR * A_floor * room.height_m * room.infiltration_ach / 3600.0
         net.inject(air, g_inf * (t_out - T[air]), room_id, "outdoor")
         # sun: absorbed on the facade and the panes, transmitted through glazing and blinds
-        net.inject(ew_out, SOLAR_ABSORPTANCE_WALL * A_ew * irradiance, room_id, "solar")
-        blinds = solar_blind_factor(position, slat)
-        net.inject(window, SOLAR_ABSORPTANCE_GLASS * A_win * irradiance * blinds, room_id, "solar")
-        transmitted = room.window.solar_transmittance * A_win * irradiance * blinds
-        targets = {"floor": floor, "ext_wall_in": ew_in, "ceiling": ceiling, "air": air}
-        for where, share in SOLAR_SHARES.items():
-            net.inject(targets[where], share * transmitted, room_id, "solar")
+        if facade:
+            net.inject(ew_out, SOLAR_ABSORPTANCE_WALL * A_ew * irradiance, room_id, "solar")
+        if glazed:
+            blinds = solar_blind_factor(position, slat)
+            net.inject(window, SOLAR_ABSORPTANCE_GLASS * A_win * irradiance * blinds, room_id, "solar")
+            transmitted = room.window.solar_transmittance * A_win * irradiance * blinds
+            targets = {"floor": floor, "ext_wall_in": ew_in, "ceiling": ceiling, "air": air}
+            shares = SOLAR_SHARES
+            if not facade:  # a fully glazed facade: the facade's share lands on the other targets
+                shares = {where: share / (1.0 - SOLAR_SHARES["ext_wall_in"]) for where, share in SOLAR_SHARES.items() if where != "ext_wall_in"}
+            for where, share in shares.items():
+                net.inject(targets[where], share * transmitted, room_id, "solar")
         # people, artificial light, convector, CCA
         net.inject(air, room.occupant_heat_W * occupants, room_id, "people")
         net.inject(air, sc.costs.light_power_W_m2_lux * A_floor * light_lux, room_id, "light")
@@ -245,7 +288,7 @@ class BuildingPhysics:
                 net.book(room_side, "walls", heat)
         if coupling_index in self.door_fits:
             # heat into a's air from b's air (antisymmetric: what a gains, b loses)
-            heat = door_open * self.door_fits[coupling_index].heat_flow_W(T[f"{b}.air"] - T[f"{a}.air"])
+            heat = door_open * door_heat_flow_W(c.door, self.door_fits[coupling_index], T[f"{b}.air"] - T[f"{a}.air"])
             net.flow(f"{b}.air", f"{a}.air", heat)
             if a in book_rooms:
                 net.book(a, "doors", heat)

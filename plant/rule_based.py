@@ -39,7 +39,8 @@ class RuleBasedController:
         self.integral_K_h[room_id] = integral
         share = np.clip((HEATING_CURVE_BALANCE_K - outdoor_K) / (HEATING_CURVE_BALANCE_K - HEATING_CURVE_DESIGN_K), 0.0, 1.0)
         cca = float(share * circuit.mass_flow_max_kg_s)
-        shade = irradiance > BLIND_IRRADIANCE_W_M2 and air_K > lower_K + SETPOINT_MARGIN_K + BLIND_WARM_MARGIN_K
+        shade = (self.physics.has_window(room_id) and irradiance > BLIND_IRRADIANCE_W_M2
+                 and air_K > lower_K + SETPOINT_MARGIN_K + BLIND_WARM_MARGIN_K)  # a room without a window has no blinds to move
         position, slat = (1.0, BLIND_SLAT_DEG) if shade else (0.0, 0.0)
         daylight = float(self.physics.daylight_illuminance(room_id, position, slat, irradiance))
         light = max(0.0, setpoint_lux - daylight)

@@ -34,6 +34,8 @@ class _Strict(BaseModel):
 
 
 PositiveFloat = Annotated[float, Field(gt=0)]
+ARTIFICIAL_LIGHT_MAX_LUX = 2000.0
+"""What a room's artificial light can give on the work plane, lux (the controllers' upper bound)."""
 
 
 class Construction(_Strict):
@@ -80,7 +82,7 @@ class Room(_Strict):
     slab_construction: str = Field(default="slab", description="Name of the floor/ceiling slab construction")
     occupants: int = Field(ge=0, description="People present during office hours")
     occupant_heat_W: float = Field(default=80.0, ge=0, description="Sensible heat per person, W")
-    illuminance_setpoint_lux: float = Field(default=500.0, ge=0, description="Illuminance required when occupied, lux")
+    illuminance_setpoint_lux: float = Field(default=500.0, ge=0, le=ARTIFICIAL_LIGHT_MAX_LUX, description="Illuminance required when occupied, at most what the artificial light gives alone (a room without a window, or at night), lux")
     air_capacity_factor: float = Field(default=5.0, ge=1, description="Multiplier on the air heat capacity for furniture, -")
     infiltration_ach: float = Field(default=0.3, ge=0, description="Outdoor air change rate, 1/h")
     convector: Convector = Field(default_factory=Convector)
@@ -286,6 +288,8 @@ class Scenario(_Strict):
             pairs.add(key)
             if c.wall_construction not in self.constructions:
                 problems.append(f"couplings[{i}].wall_construction: unknown construction {c.wall_construction!r}")
+            if c.door is not None and a in seen and b in seen:
+                problems += _door_problems(f"couplings[{i}].door", c, self.room(a), self.room(b))
         owner: dict[str, str] = {}
         circuit_ids: set[str] = set()
         for i, circ in enumerate(self.cca_circuits):
@@ -342,6 +346,22 @@ class Scenario(_Strict):
                 return c
         raise ScenarioError(self.name, [f"weather.file: {self.weather.file!r} not found (looked in: {', '.join(str(c) for c in candidates)}); "
                                         "give a path, or put the file in $DMPC_WEATHER_DIR"])
+
+
+def _door_problems(where: str, coupling: Coupling, a: Room, b: Room) -> list[str]:
+    """A door must fit in its wall. The wall runs from floor to ceiling of the lower room; around the
+    door it keeps at least the strip above the door, door width x (room height - door height). So the
+    door must be no taller than the lower room, and the wall's net area (``wall_area_m2``, door
+    excluded) no smaller than that strip."""
+    door, height = coupling.door, min(a.height_m, b.height_m)
+    lower = a if a.height_m <= b.height_m else b
+    if door.height_m > height:
+        return [f"{where}.height_m: a {door.height_m:g} m high door does not fit under the {height:g} m ceiling of room {lower.id!r}"]
+    strip = door.width_m * (height - door.height_m)
+    if coupling.wall_area_m2 < strip - 1e-9:  # (0.9 x 0.9 is 0.8100000000000002)
+        return [f"{where}: a {door.width_m:g} m x {door.height_m:g} m door is larger than its wall: the wall above it alone is "
+                f"{door.width_m:g} m x {height - door.height_m:g} m = {strip:.3g} m2, but wall_area_m2 (door excluded) is {coupling.wall_area_m2:g} m2"]
+    return []
 
 
 def _format_pydantic(err: ValidationError) -> list[str]:

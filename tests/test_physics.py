@@ -3,14 +3,16 @@ plant model, and the actuators and blinds behave as physics says."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
+from dmpc.plant.door import closed_form_heat_flow_W, fit_door
 from dmpc.plant.simulator import plant_disturbances
-from dmpc.plant.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from dmpc.plant.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, door_heat_flow_W
 from dmpc.plant.simulator import BuildingSimulator
 from dmpc.plant.weather import disturbances_for
-from dmpc.scenarios.schema import load_scenario
+from dmpc.scenarios.schema import Door, load_scenario
 
 EXTERNAL = ("convector", "cca", "solar", "people", "light", "outdoor")
 INTERNAL = ("walls", "doors")
@@ -289,3 +291,31 @@ def test_state_counts(physics):
     assert len(physics.building_model.nodes) == 6 * 8 + 7 * 2
     assert int(physics.building_model.u.numel()) == 6 * NU
     assert int(physics.zone_model("room3").neighbour_air.numel()) == 3
+
+
+def test_door_heat_is_the_polynomial_inside_its_range_and_keeps_growing_beyond():
+    """Inside the fit range the network's door exchange is the fitted polynomial, to the last bit;
+    beyond it (where the polynomial turns over and would pump heat from the cold room into the warm
+    one) the closed form continues it: continuous at the edge, antisymmetric, always into the colder
+    room and growing with the difference, with a finite slope everywhere."""
+    door = Door(width_m=0.9, height_m=2.1)
+    fit = fit_door(door)
+    dT = ca.SX.sym("dT")
+    q = door_heat_flow_W(door, fit, dT)
+    heat = ca.Function("heat", [dT], [q])
+    slope = ca.Function("slope", [dT], [ca.jacobian(q, dT), ca.hessian(q, dT)[0]])
+    inside = np.linspace(-fit.fit_range_K, fit.fit_range_K, 601)
+    np.testing.assert_array_equal(np.array(heat(inside.reshape(1, -1))).ravel(), fit.heat_flow_W(inside))
+    edge = fit.fit_range_K
+    assert float(heat(edge + 1e-9)) == pytest.approx(fit.heat_flow_W(edge), rel=1e-8)
+    wide = np.linspace(-20.0, 20.0, 4001)
+    values = np.array(heat(wide.reshape(1, -1))).ravel()
+    np.testing.assert_allclose(values[::-1], -values, rtol=0, atol=1e-9)  # antisymmetric
+    assert np.all(np.diff(values[wide >= 0]) > 0)  # grows with the difference (the polynomial alone peaks at the edge)
+    assert fit.heat_flow_W(2 * edge) < fit.heat_flow_W(edge)  # ... which is why
+    # far out it follows the closed form, offset by the polynomial's error at the edge
+    offset = closed_form_heat_flow_W(door, edge) - fit.heat_flow_W(edge)
+    assert float(heat(10.0)) == pytest.approx(closed_form_heat_flow_W(door, 10.0) - offset, rel=1e-12)
+    for x in (0.0, edge, -edge, 5.0, 1e-12):
+        first, second = (float(v) for v in slope(x))
+        assert np.isfinite(first) and first > 0 and np.isfinite(second), x
