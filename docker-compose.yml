@@ -2,12 +2,17 @@
 # zone agent per room, all from the image the Dockerfile builds. Every agent is a client of the
 # router, found by its service name (tcp/router:7447); they share one --run-id.
 #
-# NOTE: not yet run on a Docker engine (none on the build machines). tests/test_deployment.py
-# parses this file, checks every command against the dmpc CLI and runs the same commands as plain
-# processes (router -> 127.0.0.1 and a free port, a few steps).
-#
 #   docker compose up --build --abort-on-container-exit --exit-code-from coordinator
 #   # results in ./runs/six_rooms-compose (kpis.json, timeseries.csv, plots/, events.jsonl)
+#   DMPC_DAYS=0.25 docker compose up ...     # a shorter run (simulated days; default 1)
+#   DMPC_ROUTER_PORT=17447 docker compose up ...   # the router on another port of the host
+#
+# Run on podman (podman-compose 1.0.3; .ci/containers.sh installs it and builds the image) by
+# tests/test_containers.py, with the same KPIs as the same steps run as processes:
+#   podman-compose up --abort-on-container-exit; podman-compose down
+# (podman-compose ignores --exit-code-from: read the coordinator's with `podman inspect`).
+# tests/test_deployment.py checks every command against the dmpc CLI and runs the same commands as
+# plain processes.
 #
 # Zones and plant exit when the coordinator ends the run; the router runs until it is stopped
 # (--abort-on-container-exit stops it). Agents on other machines can join through the published
@@ -30,7 +35,7 @@ services:
     environment:
       PYTHONUNBUFFERED: "1"
     ports:
-      - "7447:7447"
+      - "${DMPC_ROUTER_PORT:-7447}:7447"
     # Alternative: the official zenohd image with the config in deploy/ (same endpoint):
     #   image: eclipse/zenoh:1.10.2
     #   command: ["-c", "/cfg/router.json5"]
@@ -40,13 +45,13 @@ services:
   coordinator:
     <<: *agent
     command: ["coordinator", "six_rooms", "--mode", "client", "--connect", "tcp/router:7447", "--run-id", "compose",
-              "--days", "1", "--out", "/runs/six_rooms-compose"]
+              "--days", "${DMPC_DAYS:-1}", "--out", "/runs/six_rooms-compose"]
     volumes:
       - ./runs:/runs
 
   plant:
     <<: *agent
-    command: ["plant", "six_rooms", "--mode", "client", "--connect", "tcp/router:7447", "--run-id", "compose", "--days", "1"]
+    command: ["plant", "six_rooms", "--mode", "client", "--connect", "tcp/router:7447", "--run-id", "compose", "--days", "${DMPC_DAYS:-1}"]
 
   room1:
     <<: *agent
