@@ -15,17 +15,20 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
-from ..messages import (BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, RegisterReply, RegisterRequest,
-                        RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode, encode,
-                        new_incarnation)
+from ..messages import (ANY, BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, RegisterReply,
+                        RegisterRequest, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode,
+                        encode, new_incarnation)
+from ..messages.roles import zone_role
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
 from ..bus import open_session, publication
-from ..runtime import Inbox, Liveliness, last_coordinator_measurement, run_prefix, scenario_hash
+from ..runtime import (Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix,
+                       scenario_hash)
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
 
@@ -78,9 +81,13 @@ class ForecastWindow:
                    row("comfort_lower_K"), row("comfort_upper_K"), row("illuminance_setpoint_lux"), doors)
 
 
-class ZoneAgent:
+class ZoneAgent(InboxLoop):
+    """One zone's controller on the bus. Its publishers are declared here (after its solvers are
+    built) and undeclared by :meth:`close`, or at the end of a ``with`` block."""
+
     def __init__(self, scenario: Scenario, zone_id: str, session: zenoh.Session, keys: BusKeys, incarnation: str, inbox: Inbox):
         self.scenario, self.zone_id, self.session, self.keys, self.incarnation, self.inbox = scenario, zone_id, session, keys, incarnation, inbox
+        self.role = zone_role(keys, zone_id, scenario.neighbours_of(zone_id), incarnation)
         physics = BuildingPhysics(scenario)
         self.controller = ZoneController(physics, zone_id, "distributed")
         self.controller.problem.build_solvers()
@@ -106,12 +113,21 @@ class ZoneAgent:
         self.step_start_received = 0.0
         self.inputs_chased: tuple[str, int] | None = None  # the step whose missing inputs were chased
         self.consecutive_failures = 0
-        self.publishers = {name: session.declare_publisher(key, **publication(keys.parse(key).kind)) for name, key in
-                           (("temperature", keys.zone_temperature(zone_id)), ("cca", keys.zone_cca(zone_id)), ("plan", keys.zone_plan(zone_id)))}
+        self._declared = ExitStack()
+        self.publishers = {}  # kind -> publisher: zone_temperature, zone_cca, zone_plan
+        for key in self.role.publishes:
+            kind = keys.parse(key).kind
+            self.publishers[kind] = self._declared.enter_context(session.declare_publisher(key, **publication(kind)))
 
-    def close(self):
-        for p in self.publishers.values():
-            p.undeclare()
+    def close(self) -> None:
+        """Undeclare the publishers."""
+        self._declared.close()
+
+    def __enter__(self) -> "ZoneAgent":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # -- inbox -------------------------------------------------------------------------------
     def absorb(self, item) -> None:
@@ -165,26 +181,15 @@ class ZoneAgent:
                 history.append(item)
                 del history[:-NEIGHBOUR_HISTORY]
 
-    def wait_until(self, ready, timeout_s: float | None = None) -> bool:
-        """Absorb inbox items until ``ready()`` holds (True), the run ends or ``timeout_s`` passes (False)."""
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while not ready():
-            if self.finished:
-                return False
-            if self.coordinator_lost_at is not None and time.monotonic() - self.coordinator_lost_at >= self.wait_for_coordinator_s:
-                log.warning("%s: coordinator gone for %.0f s, stopping", self.zone_id, self.wait_for_coordinator_s)
-                self.finished = True
-                return False
-            remaining = None if deadline is None else deadline - time.monotonic()
-            if remaining is not None and remaining <= 0:
-                return False
-            if self.coordinator_lost_at is not None:
-                grace = self.coordinator_lost_at + self.wait_for_coordinator_s - time.monotonic()
-                remaining = grace if remaining is None else min(remaining, grace)
-            item = self.inbox.get(timeout=max(remaining, 0.0) if remaining is not None else None)
-            if item is not None:
-                self.absorb(item)
-        return True
+    def tend(self) -> float | None:
+        """A coordinator gone for ``coordinator_wait_s`` ends the zone; until then, wake when it will."""
+        if self.coordinator_lost_at is None:
+            return None
+        if time.monotonic() - self.coordinator_lost_at >= self.wait_for_coordinator_s:
+            log.warning("%s: coordinator gone for %.0f s, stopping", self.zone_id, self.wait_for_coordinator_s)
+            self.finished = True
+            return None
+        return self.coordinator_lost_at + self.wait_for_coordinator_s
 
     # -- one MPC step ------------------------------------------------------------------------
     def _step_ready(self) -> bool:
@@ -247,8 +252,8 @@ class ZoneAgent:
             if self.consecutive_failures >= DEGRADED_AFTER_FAILURES:
                 status = f"{DEGRADED_PREFIX}{status}"
             common = dict(sender=self.zone_id, incarnation=self.incarnation, step=step, iteration=iteration, zone_id=self.zone_id)
-            self.publishers["temperature"].put(encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float))))
-            self.publishers["cca"].put(encode(ZoneCca(**common, circuit_id=self.circuit, mass_flow_kg_s=np.ascontiguousarray(outcome.cca_local, float),
+            self.publishers["zone_temperature"].put(encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float))))
+            self.publishers["zone_cca"].put(encode(ZoneCca(**common, circuit_id=self.circuit, mass_flow_kg_s=np.ascontiguousarray(outcome.cca_local, float),
                                                       objective=float(outcome.solution.objective) if outcome.solution else 0.0,
                                                       solve_time_s=float(outcome.solve_s), solver_status=status[:500],
                                                       solver_success=not outcome.failed, solver_iterations=max(int(outcome.ipopt_iterations), 0))))
@@ -260,7 +265,7 @@ class ZoneAgent:
                 self.wait_until(lambda: self._neighbours_caught_up(step, iteration, update.missing_zones), NEIGHBOUR_GRACE_S)
                 iteration = update.next_iteration
                 continue
-            self.publishers["plan"].put(encode(ZonePlan(**{**common, "iteration": update.iteration},
+            self.publishers["zone_plan"].put(encode(ZonePlan(**{**common, "iteration": update.iteration},
                                                         inputs={name: np.ascontiguousarray(outcome.inputs[:, i], float) for i, name in enumerate(INPUT_NAMES)})))
             return
 
@@ -351,7 +356,7 @@ def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> N
     several timed out its first iteration that way)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if list(session.liveliness().get(f"{keys.prefix}/plant/alive/*", timeout=2.0)):
+        if list(session.liveliness().get(keys.plant_alive(ANY), timeout=2.0)):
             return
         time.sleep(0.5)  # start-up only, before registration
     raise TimeoutError(f"no plant seen under {keys.prefix} within {timeout_s:.0f} s")
@@ -375,31 +380,20 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
     scenario.room(zone_id)
     keys = BusKeys(run_prefix(scenario, run_id))
     incarnation = new_incarnation()
+    role = zone_role(keys, zone_id, scenario.neighbours_of(zone_id), incarnation)
     inbox = Inbox(keys)
-    with open_session(config) as session:
-        subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in
-                       (keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone_id), keys.plant_measurement())]
-        subscribers += [session.declare_subscriber(keys.zone_temperature(nb), inbox.on_sample) for nb in scenario.neighbours_of(zone_id)]
-        watches = [session.liveliness().declare_subscriber(pattern, inbox.on_liveliness, history=True) for pattern in
-                   (f"{keys.prefix}/coordinator/alive/*", *(keys.zone_alive(nb, "*") for nb in scenario.neighbours_of(zone_id)))]
+    with open_session(config) as session, ExitStack() as stack:
+        declare_listeners(stack, session, role, inbox)
         # ready to solve before it registers: a zone admitted at a step boundary answers that step
-        agent = ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox)
+        agent = stack.enter_context(ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox))
         # last, so that whoever sees this token finds every subscriber above already declared
-        token = session.liveliness().declare_token(keys.zone_alive(zone_id, incarnation))
-        try:
-            wait_for_plant(session, keys, register_timeout_s)
-            reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s)
-            if not reply.accepted:
-                log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
-                return 2
-            agent.registered_with = reply.incarnation
-            agent.run()
-            return 0
-        finally:
-            inbox.report_rejections(zone_id)
-            agent.close()
-            for w in watches:
-                w.undeclare()
-            for s in subscribers:
-                s.undeclare()
-            token.undeclare()
+        declare_tokens(stack, session, role)
+        stack.callback(inbox.report_rejections, zone_id)
+        wait_for_plant(session, keys, register_timeout_s)
+        reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s)
+        if not reply.accepted:
+            log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
+            return 2
+        agent.registered_with = reply.incarnation
+        agent.run()
+        return 0

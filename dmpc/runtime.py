@@ -1,6 +1,21 @@
 """What every dmpc process shares: one inbox fed by Zenoh callbacks, drained by the process's own
 thread. Callbacks only decode and enqueue (bad payloads are counted and dropped, never raised), so
 the process logic runs single-threaded and reacts to messages as they come: no polling, no sleeps.
+
+Every process (zone, plant, coordinator) has the same shape::
+
+    def main(scenario, config, ...):
+        role = zone_role(keys, ...)                     # what it declares: dmpc.messages.roles
+        with open_session(config) as session, ExitStack() as stack:
+            declare_listeners(stack, session, role, inbox, queryables={...})
+            process = stack.enter_context(ZoneAgent(...))   # its publishers
+            declare_tokens(stack, session, role)        # last
+            process.run()                               # wait_until(...) -> absorb(item), in a loop
+
+and its class is an :class:`InboxLoop`: ``absorb(item)`` folds one inbox item into what it knows,
+``wait_until(ready, timeout_s)`` absorbs items until ``ready()`` holds, and ``tend()`` does what
+time alone makes due (a timer of the fault handling). Every declaration is owned by the stack and
+undeclared, in reverse order, when it closes.
 """
 
 from __future__ import annotations
@@ -10,12 +25,16 @@ import json
 import logging
 import queue
 import signal
+import time
+from collections.abc import Callable, Mapping
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from .messages import BusKeys, MessageRejected, PlantMeasurement, PlantStateRequest, RejectionCounter, decode, encode, safe_decode
+from .messages.roles import Role
 from .scenarios.schema import Scenario
 
 log = logging.getLogger("dmpc")
@@ -106,6 +125,66 @@ class Inbox:
             return self._queue.get(timeout=timeout)
         except queue.Empty:
             return None
+
+
+class InboxLoop:
+    """The loop every dmpc process runs: its thread blocks on the inbox and absorbs what comes.
+
+    Subclasses set ``inbox`` and implement :meth:`absorb`; one with timers implements :meth:`tend`.
+    ``finished`` set (by ``absorb`` or ``tend``) ends every wait: the process is done.
+    """
+
+    inbox: Inbox
+    finished: bool = False
+
+    def absorb(self, item: Any) -> None:
+        """Fold one inbox item (a decoded message, a :class:`Liveliness` change, ...) into what the
+        process knows."""
+        raise NotImplementedError
+
+    def tend(self) -> float | None:
+        """Do what time alone has made due (may set ``finished``); return the ``time.monotonic()``
+        at which something next falls due, None for nothing. Called before every wait on the inbox."""
+        return None
+
+    def wait_until(self, ready: Callable[[], bool], timeout_s: float | None = None) -> bool:
+        """Absorb inbox items until ``ready()`` holds (True), the process is finished or ``timeout_s``
+        passes (False). Blocks on the inbox in between: no polling."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not ready():
+            if self.finished:
+                return False
+            due = self.tend()
+            if self.finished:
+                return False
+            now = time.monotonic()
+            if deadline is not None and deadline - now <= 0:
+                return False
+            wake = min((t for t in (deadline, due) if t is not None), default=None)
+            item = self.inbox.get(timeout=None if wake is None else max(wake - now, 0.0))
+            if item is not None:
+                self.absorb(item)
+        return True
+
+
+def declare_listeners(stack: ExitStack, session: zenoh.Session, role: Role, inbox: Inbox,
+                      queryables: Mapping[str, Callable[[zenoh.Query], None]] | None = None) -> None:
+    """Declare what ``role`` listens to, each undeclared when ``stack`` closes: its subscribers (into
+    ``inbox``), its liveliness subscribers (with history, into ``inbox``) and its queryables (each
+    answered by ``queryables[key]``; KeyError for a served key without a handler)."""
+    for key in role.subscribes:
+        stack.enter_context(session.declare_subscriber(key, inbox.on_sample))
+    for pattern in role.watches:
+        stack.enter_context(session.liveliness().declare_subscriber(pattern, inbox.on_liveliness, history=True))
+    for key in role.serves:
+        stack.enter_context(session.declare_queryable(key, (queryables or {})[key]))
+
+
+def declare_tokens(stack: ExitStack, session: zenoh.Session, role: Role) -> None:
+    """Declare ``role``'s liveliness tokens, withdrawn when ``stack`` closes. Call it last, so that
+    whoever sees a token finds every subscriber and queryable of the process already declared."""
+    for key in role.tokens:
+        stack.enter_context(session.liveliness().declare_token(key))
 
 
 STATE_QUERY_TIMEOUT_S = 5.0

@@ -8,15 +8,16 @@ Every process is a client of one router over mutual TLS: the router refuses a li
 certificate signed by the deployment's CA (no certificate, another CA, plain TCP). The common name
 of a certificate is the process's identity (``router``, ``coordinator``, ``plant`` or a zone id) and
 the router's access-control list, generated from the scenario and deny by default, lets each
-identity put, subscribe, query and declare liveliness tokens only on the keys of its role:
+identity put, subscribe, query and declare liveliness tokens only on the keys of its role. The
+rules are generated from the very lists the processes declare from (:mod:`dmpc.messages.roles`):
 
 - a zone puts its own ``zone/<id>/{temperature,cca,plan}``, declares its token ``zone/<id>/alive/*``,
   receives the coordinator's topics, its own forecast, the measurements, its neighbours'
-  temperatures and tokens and the coordinator's tokens, and queries ``coordinator/register`` and
-  ``coordinator/plant_state``;
-- only the coordinator puts ``coordinator/*``, ``plant/trigger`` and ``run/control``, answers
-  ``coordinator/register`` and ``coordinator/plant_state``, queries ``plant/history``, and may receive
-  everything under the run's prefix (its recorder does);
+  temperatures and tokens and the coordinator's tokens, sees the plant's tokens, and queries
+  ``coordinator/register`` and ``coordinator/plant_state``;
+- only the coordinator puts ``coordinator/{step,iteration}``, ``plant/trigger`` and ``run/control``,
+  answers ``coordinator/register`` and ``coordinator/plant_state``, queries ``plant/history``, and
+  may receive everything under the run's prefix (its recorder does);
 - only the plant puts ``plant/measurement`` and ``plant/forecast/*``; it answers ``plant/history``
   and queries ``coordinator/plant_state`` (to resume after a restart).
 
@@ -46,6 +47,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from .messages import BusKeys
 from .messages.keys import ID_PATTERN
+from .messages.roles import Role, run_roles
 from .runtime import run_prefix
 from .scenarios.schema import Scenario
 
@@ -139,84 +141,62 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str]) ->
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
+def role_rules(role: Role, keys: BusKeys) -> list[dict]:
+    """The rules that let ``role.identity`` declare what ``role`` lists, and nothing more: each list of
+    :class:`~dmpc.messages.roles.Role` gives the key expressions of the rules that what it declares
+    needs (see :func:`access_control`). Rule ids are ``<identity>-<what>``."""
+    tokens_seen = tuple(dict.fromkeys(role.watches + role.liveliness_queries))
+    wanted = [
+        ("put", "ingress", ["put"], role.publishes),
+        # its publishers learn which subscriptions exist (the key layout is no secret)
+        ("matching", "egress", ["declare_subscriber"], (keys.everything(),) if role.publishes else ()),
+        ("subscribe", "ingress", ["declare_subscriber"], role.subscribes),
+        ("receive", "egress", ["put"], role.subscribes),
+        ("token", "ingress", ["liveliness_token"], role.tokens),
+        ("watch", "ingress", ["declare_liveliness_subscriber"], role.watches),
+        ("see", "ingress", ["liveliness_query"], role.liveliness_queries),
+        ("see-tokens", "egress", ["liveliness_token"], tokens_seen),
+        ("serve", "ingress", ["declare_queryable", "reply"], role.serves),
+        ("serve-queries", "egress", ["query"], role.serves),
+        ("ask", "ingress", ["query"], role.queries),
+        ("ask-replies", "egress", ["reply"], role.queries),
+    ]
+    return [_rule(f"{role.identity}-{what}", flow, messages, list(key_exprs)) for what, flow, messages, key_exprs in wanted if key_exprs]
+
+
 def access_control(scenario: Scenario, keys: BusKeys) -> dict:
-    """The router's ``access_control`` section: deny by default, one policy per identity.
+    """The router's ``access_control`` section: deny by default, one policy per identity, generated
+    from the lists of :mod:`dmpc.messages.roles` that the processes declare from
+    (:func:`role_rules`): the coordinator (with its recorder), the plant and every room of the
+    scenario (its neighbours from the scenario).
 
     Flows are seen from the router: ``ingress`` is what a client sends it, ``egress`` what it
     forwards to a client. As measured with zenoh 1.10: receiving a put needs the subscriber's
     declaration allowed (ingress ``declare_subscriber``, on a key expression the rule includes, not
     merely intersects) and the put's delivery (egress ``put``); a liveliness subscriber needs ingress
     ``declare_liveliness_subscriber`` and egress ``liveliness_token`` (declarations and undeclarations
-    alike; its history too), ``liveliness().get`` also ingress ``liveliness_query``; a token needs
-    ingress ``liveliness_token``. A query needs ingress ``query`` and egress ``reply`` for the asker,
-    ingress ``declare_queryable`` and ``reply`` and egress ``query`` for the answerer.
+    alike; its history too), ``liveliness().get`` ingress ``liveliness_query`` and egress
+    ``liveliness_token``; a token needs ingress ``liveliness_token``. A query needs ingress ``query``
+    and egress ``reply`` for the asker, ingress ``declare_queryable`` and ``reply`` and egress
+    ``query`` for the answerer.
 
     A declared publisher (``session.declare_publisher``) sends only while it knows a matching
     subscriber, and it learns of one only through the subscriber's declaration forwarded to it
     (egress ``declare_subscriber``), again only when the rule includes the subscriber's key
     expression (``zone/*/cca``, the recorder's ``<prefix>/**``): without it, its puts, and the
-    session's own ``put`` on the same key, never leave the process. So every identity may learn
-    which subscriptions exist under the prefix (egress ``declare_subscriber`` on ``<prefix>/**``):
-    the key layout is no secret, and what a process may send or receive stays governed by the
-    ``put`` rules.
+    session's own ``put`` on the same key, never leave the process. So every identity that publishes
+    may learn which subscriptions exist under the prefix (egress ``declare_subscriber`` on
+    ``<prefix>/**``): the key layout is no secret, and what a process may send or receive stays
+    governed by the ``put`` rules.
     """
-    p = keys.prefix
-    coordinator_alive = keys.coordinator_alive("*")
-    register = keys.coordinator_register()
-    plant_state, plant_history = keys.coordinator_plant_state(), keys.plant_history()
+    roles = run_roles(keys, {zone: scenario.neighbours_of(zone) for zone in scenario.room_ids})
     rules: list[dict] = []
     policies: list[dict] = []
-
-    def policy(identity: str, *identity_rules: dict) -> None:
-        rules.extend(identity_rules)
-        policies.append({"id": identity, "rules": [r["id"] for r in identity_rules], "subjects": [identity]})
-
-    def watcher(identity: str, inputs: list[str]) -> tuple[dict, ...]:
-        """What a zone or the plant receives: ``inputs`` and the coordinator's liveliness; and which
-        subscriptions exist, for its publishers."""
-        return (_rule(f"{identity}-matching", "egress", ["declare_subscriber"], [f"{p}/**"]),
-                _rule(f"{identity}-subscribe", "ingress", ["declare_subscriber"], inputs),
-                _rule(f"{identity}-receive", "egress", ["put"], inputs),
-                _rule(f"{identity}-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [coordinator_alive]),
-                _rule(f"{identity}-watch-receive", "egress", ["liveliness_token"], [coordinator_alive]))
-
-    policy(COORDINATOR,
-           _rule("coordinator-put", "ingress", ["put"], [f"{p}/coordinator/*", keys.plant_trigger(), keys.run_control()]),
-           _rule("coordinator-token", "ingress", ["liveliness_token"], [coordinator_alive]),
-           _rule("coordinator-observe", "ingress", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], [f"{p}/**"]),
-           _rule("coordinator-receive", "egress", ["put", "liveliness_token", "declare_subscriber"], [f"{p}/**"]),
-           _rule("coordinator-register-serve", "ingress", ["declare_queryable", "reply"], [register, plant_state]),
-           _rule("coordinator-register-queries", "egress", ["query"], [register, plant_state]),
-           # a resumed coordinator fetches what the plant applied while none was alive
-           _rule("coordinator-history", "ingress", ["query"], [plant_history]),
-           _rule("coordinator-history-reply", "egress", ["reply"], [plant_history]))
-    policy(PLANT,
-           _rule("plant-put", "ingress", ["put"], [keys.plant_measurement(), keys.plant_forecast("*")]),
-           _rule("plant-token", "ingress", ["liveliness_token"], [keys.plant_alive("*")]),
-           _rule("plant-history-serve", "ingress", ["declare_queryable", "reply"], [plant_history]),
-           _rule("plant-history-queries", "egress", ["query"], [plant_history]),
-           # a restarted plant asks the coordinator for the state to continue from
-           _rule("plant-state", "ingress", ["query"], [plant_state]),
-           _rule("plant-state-reply", "egress", ["reply"], [plant_state]),
-           *watcher(PLANT, [keys.step_start(), keys.plant_trigger(), keys.run_control()]))
-    for zone in scenario.room_ids:
-        inputs = [keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone),
-                  keys.plant_measurement(), *(keys.zone_temperature(nb) for nb in scenario.neighbours_of(zone))]
-        # a zone uses a neighbour's trajectory only from an incarnation whose token it has seen
-        neighbour_tokens = [keys.zone_alive(nb, "*") for nb in scenario.neighbours_of(zone)]
-        neighbours = (_rule(f"{zone}-see-neighbours", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], neighbour_tokens),
-                      _rule(f"{zone}-see-neighbour-tokens", "egress", ["liveliness_token"], neighbour_tokens)) if neighbour_tokens else ()
-        policy(zone, *neighbours,
-               _rule(f"{zone}-put", "ingress", ["put"], [keys.zone_temperature(zone), keys.zone_cca(zone), keys.zone_plan(zone)]),
-               _rule(f"{zone}-token", "ingress", ["liveliness_token"], [keys.zone_alive(zone, "*")]),
-               *watcher(zone, inputs),
-               # a zone waits to see the plant's token before it registers (agents.process.wait_for_plant)
-               _rule(f"{zone}-see-plant", "ingress", ["liveliness_query"], [keys.plant_alive("*")]),
-               _rule(f"{zone}-see-plant-token", "egress", ["liveliness_token"], [keys.plant_alive("*")]),
-               # registration, and the last measurement when the plant's did not arrive
-               _rule(f"{zone}-register", "ingress", ["query"], [register, plant_state]),
-               _rule(f"{zone}-register-reply", "egress", ["reply"], [register, plant_state]))
-    subjects = [{"id": identity, "cert_common_names": [identity]} for identity in (COORDINATOR, PLANT, *scenario.room_ids)]
+    for role in roles:
+        allowed = role_rules(role, keys)
+        rules += allowed
+        policies.append({"id": role.identity, "rules": [r["id"] for r in allowed], "subjects": [role.identity]})
+    subjects = [{"id": role.identity, "cert_common_names": [role.identity]} for role in roles]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

@@ -20,7 +20,13 @@ is read back with :meth:`BusKeys.parse`. The key layout under the prefix::
     run/control                         RunControl
 
 For a published key the kind :meth:`BusKeys.parse` returns is the ``kind`` of the message it
-carries, so a receiver can pass it to ``decode(..., expected_kind=...)``.
+carries, so a receiver can pass it to ``decode(..., expected_kind=...)``, and :meth:`BusKeys.key_of`
+goes back from a message's kind (and zone) to its key.
+
+Patterns are built by the same methods with :data:`ANY` for a zone id or an incarnation:
+``zone_cca(ANY)`` is every zone's CCA copy, ``zone_alive(ANY, ANY)`` every zone's token,
+``coordinator_alive(ANY)`` every coordinator incarnation's; :meth:`BusKeys.everything` is the whole
+run. What each process declares with them is listed once, in :mod:`.roles`.
 Liveliness keys carry the process incarnation because Zenoh aggregates tokens with the same key:
 a restarted process must not declare the key of its predecessor.
 """
@@ -64,6 +70,8 @@ _FIXED_KEYS: dict[tuple[str, str], KeyKind] = {
     ("run", "control"): "run_control",
 }
 _ALIVE_KEYS: dict[str, KeyKind] = {"coordinator": "coordinator_alive", "plant": "plant_alive"}
+_ZONE_LEAVES = {kind: leaf for leaf, kind in _ZONE_KEYS.items()}
+_FIXED_PATHS = {kind: path for path, kind in _FIXED_KEYS.items()}
 
 
 class ParsedKey(NamedTuple):
@@ -162,6 +170,18 @@ class BusKeys:
     def everything(self) -> str:
         """Every key of this run (for a recorder's subscriber)."""
         return f"{self.prefix}/**"
+
+    def key_of(self, kind: KeyKind, zone_id: str | None = None) -> str:
+        """The key of ``kind``: what a message of that kind is published on (``zone_id``: the zone of
+        a zone key or a forecast); the inverse of :meth:`parse`. Liveliness keys, which need an
+        incarnation, have their own methods."""
+        if kind in _ZONE_LEAVES or kind == "plant_forecast":
+            if zone_id is None:
+                raise ValueError(f"a {kind} key needs a zone id")
+            return self.plant_forecast(zone_id) if kind == "plant_forecast" else f"{self.prefix}/zone/{_zone(zone_id)}/{_ZONE_LEAVES[kind]}"
+        if kind in _FIXED_PATHS:
+            return f"{self.prefix}/{'/'.join(_FIXED_PATHS[kind])}"
+        raise ValueError(f"{kind!r} is not the kind of a published or queried key")
 
     def parse(self, key: str) -> ParsedKey:
         """The kind and zone id of a received key; ValueError for a key outside this contract."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from contextlib import ExitStack
 
 import numpy as np
 import zenoh
@@ -26,8 +27,9 @@ import zenoh
 from ..messages import (PLANT_SENDER, BusKeys, MessageRejected, PlantForecast, PlantMeasurement,
                         PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
                         new_incarnation)
+from ..messages.roles import plant_role
 from ..bus import open_session, publication
-from ..runtime import Inbox, Liveliness, last_coordinator_measurement, run_prefix
+from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
 from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from .rule_based import RuleBasedController
@@ -166,83 +168,116 @@ class History:
             query.reply(str(query.key_expr), payload)
 
 
+class PlantProcess(InboxLoop):
+    """The plant on the bus: forecasts on a step start, one simulated period per trigger, and on its
+    own while no coordinator is alive (the scenario's ``faults``). Its publisher is declared here and
+    undeclared by :meth:`close`, or at the end of a ``with`` block."""
+
+    def __init__(self, plant: Plant, session: zenoh.Session, keys: BusKeys, incarnation: str, inbox: Inbox):
+        self.plant, self.session, self.keys, self.incarnation, self.inbox = plant, session, keys, incarnation, inbox
+        self.scenario = plant.scenario
+        self.faults = plant.scenario.faults
+        self.role = plant_role(keys, incarnation)
+        self.history = History(inbox)
+        self.coordinators: set[str] = set()
+        self.seen_coordinator = False
+        self.lost_at: float | None = None  # when the last coordinator went away
+        self.next_autonomous: float | None = None  # when the plant applies a step on its own
+        self._declared = ExitStack()
+        # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
+        self.publisher = self._declared.enter_context(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
+
+    def close(self) -> None:
+        """Undeclare the publisher."""
+        self._declared.close()
+
+    def __enter__(self) -> "PlantProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def resume_if_running(self) -> None:
+        """A plant started while a coordinator runs (a restart after a crash) continues from the last
+        measurement that coordinator received."""
+        resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter)
+        if resumed is not None:
+            self.plant.resume_from(resumed)
+            self.history.add(resumed.step, encode(resumed))
+            log.warning("plant restarted into a running run: continuing after step %d from the coordinator's last measurement", resumed.step)
+
+    def run(self) -> None:
+        """Until the coordinator ends the run, or stays away longer than the scenario allows."""
+        self.wait_until(lambda: self.finished)
+
+    def publish(self, step: int, rooms: dict[str, RoomMeasurement]) -> None:
+        payload = encode(PlantMeasurement(sender=PLANT_SENDER, incarnation=self.incarnation, step=step, iteration=0,
+                                          simulated_time_s=(step + 1) * self.scenario.sampling_s, rooms=rooms))
+        self.history.add(step, payload)
+        self.publisher.put(payload)
+
+    def tend(self) -> float | None:
+        """No coordinator: stop after ``coordinator_wait_s``; until then a step on its own every
+        ``plant_autonomous_after_s``."""
+        plant, faults = self.plant, self.faults
+        now = time.monotonic()
+        if self.lost_at is not None and now - self.lost_at >= faults.coordinator_wait_s:
+            log.warning("coordinator gone for %.0f s: plant stops", faults.coordinator_wait_s)
+            self.finished = True
+            return None
+        if self.next_autonomous is not None and now >= self.next_autonomous:
+            if plant.simulated_steps < plant.steps:
+                step = plant.simulated_steps
+                log.warning("no coordinator: step %d applied by the plant alone (%s)", step, faults.coordinator_loss)
+                rooms, _ = plant.simulate(plant.autonomous_trigger(faults.coordinator_loss, self.incarnation), coordinator_absent=True)
+                self.publish(step, rooms)
+            self.next_autonomous = now + faults.plant_autonomous_after_s
+        wakes = [t for t in (self.next_autonomous, None if self.lost_at is None else self.lost_at + faults.coordinator_wait_s) if t is not None]
+        return min(wakes) if wakes else None
+
+    def absorb(self, item) -> None:
+        plant, scenario = self.plant, self.scenario
+        if isinstance(item, Liveliness):
+            (self.coordinators.add if item.alive else self.coordinators.discard)(item.incarnation)
+            self.seen_coordinator |= item.alive
+            if self.coordinators:
+                self.lost_at = self.next_autonomous = None
+            elif self.seen_coordinator and self.lost_at is None:
+                log.warning("coordinator gone (or this plant's link is down); waiting %.0f s for it", self.faults.coordinator_wait_s)
+                self.lost_at = time.monotonic()
+                self.next_autonomous = self.lost_at + self.faults.plant_autonomous_after_s
+        elif isinstance(item, RunControl):
+            self.finished = True
+        elif isinstance(item, StepStart):
+            if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
+                return
+            for rid in item.participants:
+                if rid in plant.physics.room_ids:
+                    self.session.put(self.keys.plant_forecast(rid), encode(PlantForecast(
+                        sender=PLANT_SENDER, incarnation=self.incarnation, step=item.step, iteration=0, zone_id=rid,
+                        start_time_s=item.step * scenario.sampling_s, sampling_s=scenario.sampling_s,
+                        series=forecast_series(scenario, plant.disturbances, rid, item.step))), **publication("plant_forecast"))
+        elif isinstance(item, PlantTrigger):
+            if item.step != plant.simulated_steps:
+                log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
+                return
+            rooms, _ = plant.simulate(item)
+            self.publish(item.step, rooms)
+
+
 def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | None = None) -> int:
     """Run the plant until the coordinator ends the run (or stays away longer than the scenario allows)."""
     keys = BusKeys(run_prefix(scenario, run_id))
     incarnation = new_incarnation()
+    role = plant_role(keys, incarnation)
     plant = Plant(scenario, steps)
     inbox = Inbox(keys)
-    history = History(inbox)
-    faults = scenario.faults
-    coordinators: set[str] = set()
-    seen_coordinator = False
-    with open_session(config) as session:
-        subscribers = [session.declare_subscriber(k, inbox.on_sample) for k in (keys.step_start(), keys.plant_trigger(), keys.run_control())]
-        watch = session.liveliness().declare_subscriber(f"{keys.prefix}/coordinator/alive/*", inbox.on_liveliness, history=True)
-        queryable = session.declare_queryable(keys.plant_history(), history.on_query)
-        publisher = session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement"))
-        resumed = last_coordinator_measurement(session, keys, PLANT_SENDER, incarnation, inbox.counter)
-        if resumed is not None:
-            plant.resume_from(resumed)
-            history.add(resumed.step, encode(resumed))
-            log.warning("plant restarted into a running run: continuing after step %d from the coordinator's last measurement", resumed.step)
+    with open_session(config) as session, ExitStack() as stack:
+        process = stack.enter_context(PlantProcess(plant, session, keys, incarnation, inbox))
+        declare_listeners(stack, session, role, inbox, queryables={keys.plant_history(): process.history.on_query})
+        process.resume_if_running()
         # last, so that whoever sees this token finds every subscriber above already declared
-        token = session.liveliness().declare_token(keys.plant_alive(incarnation))
-
-        def publish(step: int, rooms: dict[str, RoomMeasurement]) -> None:
-            payload = encode(PlantMeasurement(sender=PLANT_SENDER, incarnation=incarnation, step=step, iteration=0,
-                                              simulated_time_s=(step + 1) * scenario.sampling_s, rooms=rooms))
-            history.add(step, payload)
-            publisher.put(payload)
-
-        try:
-            lost_at = None  # when the last coordinator went away
-            next_autonomous = None  # when the plant applies a step on its own
-            while True:
-                now = time.monotonic()
-                if lost_at is not None and now - lost_at >= faults.coordinator_wait_s:
-                    log.warning("coordinator gone for %.0f s: plant stops", faults.coordinator_wait_s)
-                    return 0
-                if next_autonomous is not None and now >= next_autonomous:
-                    if plant.simulated_steps < plant.steps:
-                        step = plant.simulated_steps
-                        log.warning("no coordinator: step %d applied by the plant alone (%s)", step, faults.coordinator_loss)
-                        rooms, _ = plant.simulate(plant.autonomous_trigger(faults.coordinator_loss, incarnation), coordinator_absent=True)
-                        publish(step, rooms)
-                    next_autonomous = now + faults.plant_autonomous_after_s
-                wakes = [t for t in (next_autonomous, None if lost_at is None else lost_at + faults.coordinator_wait_s) if t is not None]
-                item = inbox.get(timeout=max(min(wakes) - time.monotonic(), 0.0) if wakes else None)
-                if isinstance(item, Liveliness):
-                    (coordinators.add if item.alive else coordinators.discard)(item.incarnation)
-                    seen_coordinator |= item.alive
-                    if coordinators:
-                        lost_at = next_autonomous = None
-                    elif seen_coordinator and lost_at is None:
-                        log.warning("coordinator gone (or this plant's link is down); waiting %.0f s for it", faults.coordinator_wait_s)
-                        lost_at = time.monotonic()
-                        next_autonomous = lost_at + faults.plant_autonomous_after_s
-                elif isinstance(item, RunControl):
-                    return 0
-                elif isinstance(item, StepStart):
-                    if item.step != plant.simulated_steps or item.step + plant.scenario.horizon_steps > plant.disturbances.steps:
-                        continue
-                    for rid in item.participants:
-                        if rid in plant.physics.room_ids:
-                            session.put(keys.plant_forecast(rid), encode(PlantForecast(
-                                sender=PLANT_SENDER, incarnation=incarnation, step=item.step, iteration=0, zone_id=rid,
-                                start_time_s=item.step * scenario.sampling_s, sampling_s=scenario.sampling_s,
-                                series=forecast_series(scenario, plant.disturbances, rid, item.step))), **publication("plant_forecast"))
-                elif isinstance(item, PlantTrigger):
-                    if item.step != plant.simulated_steps:
-                        log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
-                        continue
-                    rooms, _ = plant.simulate(item)
-                    publish(item.step, rooms)
-        finally:
-            inbox.report_rejections("plant")
-            publisher.undeclare()
-            queryable.undeclare()
-            watch.undeclare()
-            for s in subscribers:
-                s.undeclare()
-            token.undeclare()
+        declare_tokens(stack, session, role)
+        stack.callback(inbox.report_rejections, "plant")
+        process.run()
+    return 0

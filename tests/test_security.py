@@ -180,6 +180,42 @@ def test_init_writes_a_ca_a_certificate_per_process_private_keys_0600_and_the_co
     assert again.returncode == 2 and "already holds a deployment" in again.stderr, "an existing CA is never replaced silently"
 
 
+def test_the_acl_is_generated_from_the_role_lists_the_processes_declare_from():
+    """Each identity's rules grant what its role (dmpc.messages.roles) lists, nothing else; that each
+    process declares exactly its lists is tests/test_process_shape.py."""
+    from collections import defaultdict
+
+    from dmpc.messages.roles import run_roles
+    from dmpc.runtime import run_prefix
+
+    scenario = load_scenario(SCENARIO)
+    keys = BusKeys(run_prefix(scenario, "b1"))
+    acl = security.access_control(scenario, keys)
+    roles = run_roles(keys, {zone: scenario.neighbours_of(zone) for zone in scenario.room_ids})
+    assert [r.identity for r in roles] == ["coordinator", "plant", *scenario.room_ids]
+    assert acl["rules"] == [rule for role in roles for rule in security.role_rules(role, keys)]
+    rules = {r["id"]: r for r in acl["rules"]}
+    for role in roles:
+        policy = next(p for p in acl["policies"] if p["id"] == role.identity)
+        granted = defaultdict(set)  # (flow, message) -> key expressions
+        for rule_id in policy["rules"]:
+            rule = rules[rule_id]
+            for flow in rule["flows"]:
+                for message in rule["messages"]:
+                    granted[(flow, message)] |= set(rule["key_exprs"])
+        needs = {("ingress", "put"): role.publishes, ("ingress", "declare_subscriber"): role.subscribes,
+                 ("egress", "put"): role.subscribes, ("ingress", "liveliness_token"): role.tokens,
+                 ("ingress", "declare_liveliness_subscriber"): role.watches,
+                 ("ingress", "liveliness_query"): role.liveliness_queries,
+                 ("egress", "liveliness_token"): role.watches + role.liveliness_queries,
+                 ("ingress", "declare_queryable"): role.serves, ("ingress", "reply"): role.serves, ("egress", "query"): role.serves,
+                 ("ingress", "query"): role.queries, ("egress", "reply"): role.queries,
+                 ("egress", "declare_subscriber"): (keys.everything(),)}
+        assert {need: set(exprs) for need, exprs in needs.items() if exprs} == dict(granted), role.identity
+    # a zone's token pattern covers its incarnations only
+    assert rules["room1-token"]["key_exprs"] == [keys.zone_alive("room1", "*")]
+
+
 # -- who may connect -----------------------------------------------------------------------------
 
 @pytest.mark.multiprocess
