@@ -3,18 +3,25 @@
 # client of the router and proves its identity with its own certificate; each container gets only
 # the CA certificate and its own certificate, key and config (read-only), never another's key.
 #
-# NOTE: not yet run on a Docker engine (none on the build machines); tests/test_security.py checks
+# Run once by hand on podman 4.3 with podman-compose 1.0.3 (see docker-compose.yml and
+# .ci/containers.sh), unmodified, for its full day: 96 steps in about 3 min, every container exit
+# status 0, no denial in the router's log. Not part of any test run: tests/test_security.py checks
 # this file against the CLI and the files `dmpc security init` writes.
 #
 # 1. once, the certificates and configs (the router certificate names the service `router`; the
 #    configs name the files by their path in the containers, /secure; add --router-host <docker
 #    host> for agents on other machines):
 #      docker compose -f docker-compose.secure.yml build
+#      mkdir -p secure       # podman does not make a missing bind-mount source, docker makes it
 #      docker run --rm -v "$PWD/secure:/secure" dmpc:latest \
 #          security init six_rooms --out /secure --router-host router --run-id compose
-# 2. the run:
-#      docker compose -f docker-compose.secure.yml up --abort-on-container-exit --exit-code-from coordinator
+# 2. the run (not `up --abort-on-container-exit`: see docker-compose.yml):
+#      docker compose -f docker-compose.secure.yml up -d
+#      docker wait "$(docker compose -f docker-compose.secure.yml ps -q coordinator)"
+#      docker compose -f docker-compose.secure.yml down
 #      # results in ./runs/six_rooms-secure
+#    with podman: podman-compose -f docker-compose.secure.yml up -d; podman wait
+#    <project>_coordinator_1; podman-compose -f docker-compose.secure.yml down
 #
 # The ACL names the prefix dmpc/six_rooms/compose: every process runs with --run-id compose (the
 # --run-id given to init). ./secure/ca.key is needed by no container: keep it off the machines.

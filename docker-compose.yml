@@ -2,21 +2,31 @@
 # zone agent per room, all from the image the Dockerfile builds. Every agent is a client of the
 # router, found by its service name (tcp/router:7447); they share one --run-id.
 #
-#   docker compose up --build --abort-on-container-exit --exit-code-from coordinator
+#   docker compose up --build -d
+#   docker wait "$(docker compose ps -q coordinator)"   # until the run ends; prints its exit status
+#   docker compose down                                 # the router runs until it is stopped
 #   # results in ./runs/six_rooms-compose (kpis.json, timeseries.csv, plots/, events.jsonl)
-#   DMPC_DAYS=0.25 docker compose up ...     # a shorter run (simulated days; default 1)
-#   DMPC_ROUTER_PORT=17447 docker compose up ...   # the router on another port of the host
 #
-# Run on podman (podman-compose 1.0.3; .ci/containers.sh installs it and builds the image) by
-# tests/test_containers.py, with the same KPIs as the same steps run as processes:
-#   podman-compose up --abort-on-container-exit; podman-compose down
-# (podman-compose ignores --exit-code-from: read the coordinator's with `podman inspect`).
+#   DMPC_DAYS=0.25 docker compose up ...            # a shorter run (simulated days; default 1)
+#   DMPC_ROUTER_PORT=17447 docker compose up ...    # the router on another port of the host
+#
+# Not `up --abort-on-container-exit` (nor --exit-code-from, which implies it): the zones and the
+# plant exit as soon as the coordinator ends the run, while it still writes its results, and
+# compose then stops the coordinator too (done so by hand under podman: the coordinator was drawing
+# its plots, "dmpc: interrupted", status 130).
+#
+# Run on podman 4.3 with podman-compose 1.0.3 (Debian's; `bash .ci/containers.sh` installs them
+# with their settings and builds the image as localhost/dmpc:latest) by tests/test_containers.py,
+# `pytest -m container`, with the KPIs and time series of the same steps run as processes:
+#   . /tmp/dmpc-containers/env                      # the settings .ci/containers.sh wrote
+#   podman-compose up -d                            # containers <project>_<service>_1, <project> = this folder's name
+#   podman wait <project>_coordinator_1
+#   podman-compose down; podman network rm <project>_default   # 1.0.3's down leaves the network
 # tests/test_deployment.py checks every command against the dmpc CLI and runs the same commands as
 # plain processes.
 #
-# Zones and plant exit when the coordinator ends the run; the router runs until it is stopped
-# (--abort-on-container-exit stops it). Agents on other machines can join through the published
-# port: dmpc zone six_rooms --zone room3 --mode client --connect tcp/<docker host>:7447 --run-id compose
+# Agents on other machines can join through the published port:
+#   dmpc zone six_rooms --zone room3 --mode client --connect tcp/<docker host>:7447 --run-id compose
 
 x-agent: &agent
   build: .            # one image for all (same context: built once, then cached)

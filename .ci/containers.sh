@@ -18,8 +18,9 @@
 #             module from the machine's Debian mirror (no image registry is reachable); made once
 #   image     localhost/dmpc:latest from the Dockerfile (BASE=that image), built with the host's
 #             network and CA bundle (the package index is reached through them)
-# Settings (no secrets) go to $DMPC_CONTAINERS_DIR (default /tmp/dmpc-containers), images and
-# containers to /var/lib/dmpc-containers/<driver>.
+# Settings (no secrets) go to $DMPC_CONTAINERS_DIR (default /tmp/dmpc-containers; the test reads
+# the same variable), images and containers to /var/lib/dmpc-containers/<driver>;
+# DMPC_CONTAINERS_DRIVER=vfs forces the slow storage driver.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -62,8 +63,11 @@ overlay_mounts() {  # can this machine mount an overlay where the images go?
 }
 
 settings() {
-    local driver=vfs
-    if overlay_mounts; then driver=overlay; fi
+    local driver=${DMPC_CONTAINERS_DRIVER:-}  # overlay or vfs, to choose; by default what works
+    if [ -z "$driver" ]; then
+        driver=vfs
+        if overlay_mounts; then driver=overlay; fi
+    fi
     cat >"$CONF_DIR/containers.conf" <<'EOF'
 [containers]
 default_ulimits = []
