@@ -58,7 +58,7 @@ def _default_constructions() -> dict[str, Construction]:
 
 
 class Window(_Strict):
-    area_m2: float = Field(ge=0, description="Glazed area, m2")
+    area_m2: float = Field(ge=0, description="Glazed area (0 for a room without a window), m2")
     u_value_W_m2K: PositiveFloat = Field(default=1.3, description="Glazing transmittance, W/(m2 K)")
     heat_capacity_J_m2K: PositiveFloat = Field(default=20e3, description="Areal heat capacity of the panes, J/(m2 K)")
     solar_transmittance: float = Field(default=0.6, ge=0, le=1, description="g-value of the glazing, -")
@@ -75,8 +75,8 @@ class Room(_Strict):
     id: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$", description="Room (zone) identifier, used in bus keys")
     floor_area_m2: PositiveFloat = Field(description="Floor area, m2")
     height_m: PositiveFloat = Field(default=3.0, description="Clear room height, m")
-    facade_azimuth_deg: float = Field(ge=0, lt=360, description="Facade orientation, degrees from north, clockwise (90 east, 180 south, 270 west)")
-    external_wall_area_m2: float = Field(ge=0, description="Opaque external wall area (window excluded), m2")
+    facade_azimuth_deg: float = Field(ge=0, lt=360, description="Facade orientation, degrees from north, clockwise (90 east, 180 south, 270 west); any value for a room with no facade and no window")
+    external_wall_area_m2: float = Field(ge=0, description="Opaque external wall area (window excluded; 0 for an interior room or a fully glazed facade), m2")
     external_wall_construction: str = Field(default="external_wall", description="Name of a construction")
     window: Window
     slab_construction: str = Field(default="slab", description="Name of the floor/ceiling slab construction")

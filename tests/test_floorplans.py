@@ -13,6 +13,7 @@ field, exit status 2.
 from __future__ import annotations
 
 import fnmatch
+import json
 import tomllib
 from pathlib import Path
 
@@ -201,7 +202,8 @@ def test_interior_room_states(plan):
     physics = BuildingPhysics(plan)
     interior = max((r.id for r in plan.rooms if r.external_wall_area_m2 == 0 and r.window.area_m2 == 0), key=lambda r: len(plan.neighbours_of(r)))
     walls = sum(plan.constructions[plan.couplings[i].wall_construction].nodes for i in plan.couplings_of(interior))
-    assert len(physics.zone_model(interior).nodes) == 1 + 3 + walls
+    slab = plan.constructions[plan.room(interior).slab_construction].nodes
+    assert len(physics.zone_model(interior).nodes) == 1 + slab + walls
     assert int(physics.zone_model(interior).neighbour_air.numel()) == len(plan.neighbours_of(interior)) >= 4
 
 
@@ -288,11 +290,28 @@ def test_every_strategy_runs_a_few_steps(name, strategy):
     check_run(scenario, result.timeseries, kpis, SHORT_STEPS)
 
 
+def test_dmpc_run_writes_the_run_directory_of_the_corridor_example(tmp_path, capsys):
+    """`dmpc run` on the example, in-process (rule-based): KPIs for every room and the plots."""
+    out = tmp_path / "run"
+    assert main(["run", str(EXAMPLE), "--strategy", "rule-based", "--days", "0.05", "--out", str(out)]) == 0
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["zones"] == 7 and set(kpis["discomfort_Kh_by_zone"]) == set(corridor_example().room_ids)
+    assert all(np.isfinite(v) for v in kpis["energy_kJ_by_source"].values())
+    assert {p.name for p in (out / "plots").glob("*.png")} >= {"overview.png", "temperatures.png", "blinds.png", "interzone_heat.png"}
+    assert "7 zones" in capsys.readouterr().out
+
+
+DAY_HORIZON_STEPS = {"centralized": 16}
+"""The centralized NLP of the whole wing at the example's 12 h horizon took 36 min of computation
+for the simulated day here (two shared cores); with a 4 h horizon it takes under 3 min. The other
+strategies run the example as shipped (about a minute each for the MPC strategies)."""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_every_strategy_runs_a_day_on_the_corridor_example(strategy):
-    """The example as shipped (a 12 h horizon), one simulated day, through the public API."""
-    scenario = corridor_example()
+    """The example (see DAY_HORIZON_STEPS), one simulated day, through the public API."""
+    scenario = corridor_example(DAY_HORIZON_STEPS.get(strategy))
     run = api.run(scenario, strategy, days=1)
     check_run(scenario, run.timeseries, run.kpis, 96)
     ts = run.timeseries

@@ -45,7 +45,7 @@ def buildings(draw, max_rooms: int = 12) -> dict:
             "id": f"r{i}",
             "floor_area_m2": area(draw, 2.0, 80.0),
             "height_m": area(draw, 2.4, 4.5),
-            "facade_azimuth_deg": draw(st.sampled_from([0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0])),
+            "facade_azimuth_deg": float(draw(st.integers(0, 359))),
             "external_wall_area_m2": area(draw, 0.05, 40.0) if kind in KINDS[:2] else 0.0,
             "window": {"area_m2": area(draw, 0.05, 20.0) if kind in (KINDS[0], KINDS[2]) else 0.0},
             "occupants": draw(st.integers(0, 5)),
@@ -54,7 +54,8 @@ def buildings(draw, max_rooms: int = 12) -> dict:
             "initial_temperature_K": draw(st.floats(292.0, 295.0)),
         })
     pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
-    chosen = draw(st.lists(st.sampled_from(pairs), unique=True, max_size=2 * n)) if pairs else []
+    density = draw(st.sampled_from([0.0, 15, 35, 70]))  # percent of the pairs of rooms that share a wall
+    chosen = [pair for pair in pairs if draw(st.integers(0, 99)) < density]
     couplings = []
     for a, b in chosen:
         ceiling = min(rooms[a]["height_m"], rooms[b]["height_m"])
@@ -134,19 +135,19 @@ def check_mpc_and_rule_based_steps(scenario: Scenario):
         assert not [e for e in report.events if e["event"] == "solver_failure"], report.events
 
 
-@settings(PROPERTY, max_examples=40)
+@settings(PROPERTY, max_examples=50)
 @given(buildings())
 def test_energy_balance_closes_on_generated_buildings(data):
     check_energy_balance(scenario_of(data))
 
 
-@settings(PROPERTY, max_examples=40)
+@settings(PROPERTY, max_examples=50)
 @given(buildings())
 def test_zone_models_are_the_building_model_on_generated_buildings(data):
     assert_zone_models_match(BuildingPhysics(scenario_of(data)), seeds=[0])
 
 
-@settings(PROPERTY, max_examples=12)
+@settings(PROPERTY, max_examples=20)
 @given(buildings(max_rooms=8))
 def test_one_distributed_and_one_rule_based_step_give_finite_inputs(data):
     check_mpc_and_rule_based_steps(scenario_of(data))

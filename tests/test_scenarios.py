@@ -201,6 +201,41 @@ def test_negative_area(tmp_path):
     assert "greater than 0" in problems[0]
 
 
+def test_room_with_no_floor_area(tmp_path):
+    problems = problems_of(write(tmp_path, replaced("floor_area_m2 = 20.0\nfacade_azimuth_deg = 0.0", "floor_area_m2 = 0.0\nfacade_azimuth_deg = 0.0")))
+    assert problems == ["rooms[1].floor_area_m2: Input should be greater than 0"]
+
+
+def test_circuit_with_no_rooms(tmp_path):
+    problems = problems_of(write(tmp_path, TINY + '\n[[cca_circuits]]\nid = "empty"\nrooms = []\n'))
+    assert len(problems) == 1 and problems[0].startswith("cca_circuits[1].rooms:")
+
+
+def test_door_larger_than_its_wall(tmp_path):
+    # 3 m rooms, a 0.9 x 2.1 m door: the wall keeps at least the 0.9 x 0.9 m strip above the door
+    problems = problems_of(write(tmp_path, replaced("wall_area_m2 = 12.0", "wall_area_m2 = 0.5")))
+    assert len(problems) == 1
+    assert problems[0].startswith("couplings[0].door: a 0.9 m x 2.1 m door is larger than its wall")
+    assert "0.81 m2" in problems[0] and "wall_area_m2" in problems[0]
+    assert load_scenario(write(tmp_path, replaced("wall_area_m2 = 12.0", "wall_area_m2 = 0.81"), "fits.toml"))
+
+
+def test_door_taller_than_the_rooms(tmp_path):
+    text = replaced("door = { width_m = 0.9, height_m = 2.1 }", "door = { width_m = 0.9, height_m = 2.1 }".replace("2.1", "2.6"))
+    text = replaced('id = "b"\n', 'id = "b"\nheight_m = 2.5\n', text)
+    problems = problems_of(write(tmp_path, text))
+    assert problems == ["couplings[0].door.height_m: a 2.6 m high door does not fit under the 2.5 m ceiling of room 'b'"]
+
+
+def test_rooms_without_facade_or_window_are_valid(tmp_path):
+    text = replaced("external_wall_area_m2 = 9.0\noccupants = 1\nwindow = { area_m2 = 6.0 }",
+                    "external_wall_area_m2 = 0.0\noccupants = 1\nwindow = { area_m2 = 0.0 }")
+    text = replaced("external_wall_area_m2 = 9.0\noccupants = 2\nwindow = { area_m2 = 6.0 }",
+                    "external_wall_area_m2 = 9.0\noccupants = 2\nwindow = { area_m2 = 0.0 }", text)
+    scenario = load_scenario(write(tmp_path, text))
+    assert [(r.external_wall_area_m2, r.window.area_m2) for r in scenario.rooms] == [(9.0, 0.0), (0.0, 0.0)]
+
+
 def test_missing_required_field(tmp_path):
     problems = problems_of(write(tmp_path, replaced("occupants = 2\n", "")))
     assert problems == ["rooms[0].occupants: Field required"]
