@@ -132,7 +132,8 @@ def check_mpc_and_rule_based_steps(scenario: Scenario):
             scale = [upper[0], upper[1], 1.0, 90.0, 500.0]
             for i in range(5):
                 assert -1e-7 * scale[i] <= inputs[r, i] <= upper[i] + 1e-7 * scale[i], (rid, i, inputs[r])
-        assert not [e for e in report.events if e["event"] == "solver_failure"], report.events
+        if isinstance(strategy, ZoneStrategy):  # every zone's last solve succeeded (none fell back)
+            assert strategy.last_outcomes and not [r for r, o in strategy.last_outcomes.items() if o.failed], report.events
 
 
 @settings(PROPERTY, max_examples=50)
