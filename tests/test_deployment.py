@@ -2,9 +2,10 @@
 
 - A run by hand through ``dmpc router``, with the clients (the coordinator first) started before
   the router: they wait for it, then the run completes and every process but the router exits.
-- ``docker-compose.yml`` (no Docker engine here): every service's command is a valid ``dmpc``
-  command, every zone of the scenario has a service, endpoints and run ids line up; and the same
-  commands, run as plain processes against a router on 127.0.0.1, complete a short run.
+- ``docker-compose.yml`` (run on podman by tests/test_containers.py, ``pytest -m container``): every
+  service's command is a valid ``dmpc`` command, every zone of the scenario has a service, endpoints
+  and run ids line up; and the same commands, run as plain processes against a router on 127.0.0.1,
+  complete a short run.
 """
 
 from __future__ import annotations
@@ -106,8 +107,9 @@ def test_a_client_waiting_for_its_router_stops_on_ctrl_c_or_sigterm(tmp_path, ro
 
 
 def load_compose() -> dict:
+    """The compose file as compose reads it with no variable set: ${DMPC_DAYS:-1} is 1."""
     yaml = pytest.importorskip("yaml", reason="PyYAML (the test extra) reads docker-compose.yml")
-    return yaml.safe_load(COMPOSE.read_text())
+    return yaml.safe_load(re.sub(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-([^}]*)\}", r"\1", COMPOSE.read_text()))
 
 
 def parse_command(service: str, command) -> "argparse.Namespace":  # noqa: F821
@@ -124,14 +126,14 @@ def compose_services() -> dict[str, tuple[dict, object]]:
     return {name: (spec, parse_command(name, spec.get("command"))) for name, spec in load_compose()["services"].items()}
 
 
-def test_the_compose_file_says_it_has_not_run_on_a_docker_engine():
-    head = COMPOSE.read_text().splitlines()[:12]
-    assert any("not yet run on a Docker engine" in line and line.lstrip().startswith("#") for line in head)
+def test_every_variable_of_the_compose_file_has_a_default():
+    text = COMPOSE.read_text()
+    assert re.findall(r"\$\{[^}]*\}", text) == re.findall(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-[^}]+\}", text), "every ${VAR} as ${VAR:-default}"
 
 
 def test_every_compose_service_runs_a_valid_dmpc_command_from_the_project_image():
     dockerfile = (ROOT / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim\b", dockerfile, re.M)
+    assert re.search(r"^ARG BASE=python:3\.11-slim\s*$", dockerfile, re.M) and re.search(r"^FROM \$\{BASE\}\s*$", dockerfile, re.M)
     assert re.search(r'^ENTRYPOINT \["dmpc"\]\s*$', dockerfile, re.M), "the image's entry point is the dmpc command"
     roles = {}
     for name, (spec, args) in compose_services().items():

@@ -301,10 +301,12 @@ def test_dmpc_run_writes_the_run_directory_of_the_corridor_example(tmp_path, cap
     assert "7 zones" in capsys.readouterr().out
 
 
-DAY_HORIZON_STEPS = {"centralized": 16}
-"""The centralized NLP of the whole wing at the example's 12 h horizon took 36 min of computation
-for the simulated day here (two shared cores); with a 4 h horizon it takes under 3 min. The other
-strategies run the example as shipped (about a minute each for the MPC strategies)."""
+DAY_HORIZON_STEPS = {"centralized": 8, "distributed": 16, "decentralized": 16}
+"""Horizons (intervals of 15 min) for the day test, so that the default suite stays within its
+time budget: the centralized NLP of the whole wing at the example's 12 h horizon took 36 min of
+computation for the simulated day here (two shared cores), 161 s at 4 h; the zone problems about a
+minute each at 12 h. What the test checks (every strategy runs the plan for a day, finite, with the
+band held and the corridor lit) does not depend on the horizon's length."""
 
 
 @pytest.mark.slow
