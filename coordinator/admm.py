@@ -8,6 +8,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def shift_horizon(values: np.ndarray, by: int = 1) -> np.ndarray:
+    """The horizon moved on ``by`` intervals along the first axis: the first ``by`` rows dropped, the
+    last one repeated in their place (``by`` at or past the horizon: the last row throughout). Used
+    between MPC steps for the global CCA, the duals, the air trajectories and warm starts."""
+    values = np.asarray(values)
+    n = len(values)
+    return values[np.minimum(np.arange(n) + by, n - 1)] if n else values.copy()
+
+
 def global_cca(local_copies: dict[str, np.ndarray], duals: dict[str, np.ndarray], rho: float, upper_bound: float) -> np.ndarray:
     """Eq. 10: argmin_z sum_i lambda_i (u_i - z) + rho/2 (u_i - z)^2 = mean(u_i + lambda_i / rho),
     clipped to the actuator bounds [0, upper_bound] kg/s."""
@@ -113,11 +122,26 @@ class ConsensusState:
         found = residuals(local_copies, z_new, self.z, trajectories, previous_trajectories)
         self.z = z_new
         self.duals.update(new_duals)
-        converged = (max(found.primal.values(), default=0.0) < self.primal_threshold and found.dual < self.dual_threshold
-                     and max(found.nash.values(), default=0.0) < self.nash_threshold)
-        return IterationResult(z_new, new_duals, found, converged)
+        return IterationResult(z_new, new_duals, found, self.stops(found))
+
+    def stops(self, found: Residuals) -> bool:
+        """The stop rule: every zone's primal and Nash residual and the dual residual under their thresholds."""
+        return (max(found.primal.values(), default=0.0) < self.primal_threshold and found.dual < self.dual_threshold
+                and max(found.nash.values(), default=0.0) < self.nash_threshold)
 
     def shift(self):
         """A new MPC step: the horizon moves one interval; the last value is repeated."""
-        self.z = np.append(self.z[1:], self.z[-1])
-        self.duals = {zone: np.append(lam[1:], lam[-1]) for zone, lam in self.duals.items()}
+        self.z = shift_horizon(self.z)
+        self.duals = {zone: shift_horizon(lam) for zone, lam in self.duals.items()}
+
+    def adopt(self, local_copies: dict[str, np.ndarray], z: np.ndarray, duals: dict[str, np.ndarray],
+              trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]) -> IterationResult:
+        """One iteration whose update is known (a replay of a record: what the coordinator sent): the
+        residuals (Eq. 12, 13, 1) of the local copies against the given ``z``, which, with ``duals``,
+        becomes the state; the stop rule as in :meth:`iterate`."""
+        z = np.asarray(z, float)
+        duals = {zone: np.asarray(lam, float) for zone, lam in duals.items()}
+        found = residuals(local_copies, z, self.z, trajectories, previous_trajectories)
+        self.z = z
+        self.duals.update(duals)
+        return IterationResult(z, duals, found, self.stops(found))

@@ -2,14 +2,14 @@
 
 Runs every strategy (distributed = Nash + ADMM, decentralized, centralized, rule-based) on the same
 plant and records the same time series, so their KPIs compare like with like. The multi-process run
-over Zenoh (``coordinator.process``) carries exactly the distributed step implemented here, and
+over Zenoh (``coordinator.process``) runs the same distributed step (``coordinator.engine``), and
 builds its rows with the same ``timeseries_row``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -22,27 +22,9 @@ from ..plant.rule_based import RuleBasedController
 from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
 from ..plant.weather import Disturbances, disturbances_for
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState
+from .engine import IN_PROCESS_ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned
 
 STRATEGIES = ("distributed", "decentralized", "centralized", "rule-based")
-
-
-@dataclass
-class StepReport:
-    """What a controller decided for one MPC step (before the plant ran)."""
-
-    inputs: np.ndarray  # (rooms, 5) applied inputs
-    cca_local: dict[str, float] = field(default_factory=dict)  # room -> its first-interval CCA copy
-    cca_global: dict[str, float] = field(default_factory=dict)  # circuit -> applied mass flow
-    predicted_air_K: dict[str, float] = field(default_factory=dict)
-    fallback: set[str] = field(default_factory=set)
-    iterations: int = 1
-    primal_residual: float = float("nan")
-    dual_residual: float = float("nan")
-    nash_residual: float = float("nan")
-    iteration_rows: list[dict] = field(default_factory=list)
-    events: list[dict] = field(default_factory=list)
-    computation_s: float = 0.0
 
 
 def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcome, state_end: np.ndarray,
@@ -153,19 +135,14 @@ class CentralizedStrategy:
 
 class ZoneStrategy:
     """Decentralized (each room alone, applied CCA = mean of the local copies) and distributed
-    (Nash exchange of air trajectories + consensus ADMM on the CCA, Algorithm 1), in one process."""
+    (Nash exchange of air trajectories + consensus ADMM on the CCA, Algorithm 1), in one process:
+    the step is :class:`~.engine.StepEngine`'s, the answers come from each room's ZoneController."""
 
     def __init__(self, physics: BuildingPhysics, mode: str):
         self.physics, self.mode = physics, mode
-        sc = physics.scenario
         self.zones = {r: ZoneController(physics, r, mode) for r in physics.room_ids}
-        self.consensus = {c.id: ConsensusState(sc.horizon_steps, sc.admm.rho, c.mass_flow_max_kg_s, sc.admm.primal_threshold,
-                                               sc.admm.dual_threshold, sc.admm.nash_threshold) for c in sc.cca_circuits}
-        self.trajectories: dict[str, np.ndarray] = {}  # room -> (N, collocation points) air, last accepted
+        self.engine = StepEngine(physics.scenario, admm=mode == "distributed")
         self.last_outcomes: dict[str, ZoneOutcome] = {}  # room -> its outcome in the last iteration of the last step
-
-    def _shifted_trajectories(self) -> dict[str, np.ndarray]:
-        return {r: np.vstack([t[1:], t[-1:]]) for r, t in self.trajectories.items()}
 
     def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
         sc = self.physics.scenario
@@ -174,59 +151,27 @@ class ZoneStrategy:
         model = self.physics.building_model
         for zone in self.zones.values():
             zone.begin_step()
-        for consensus in self.consensus.values():
-            if step > 0:
-                consensus.shift()
+        engine = self.engine
+        engine.begin_step(step, self.physics.room_ids)
         measured_air = {r: float(state[model.index(f"{r}.air")]) for r in self.physics.room_ids}
-        previous = self._shifted_trajectories() if self.trajectories else {}
-        shared = previous or {r: np.full((N, sc.collocation_points), measured_air[r]) for r in self.physics.room_ids}
-        report = StepReport(inputs=np.zeros((len(self.physics.room_ids), len(INPUT_NAMES))))
-        max_iterations = sc.admm.max_iterations if self.mode == "distributed" else 1
+        events: list[dict] = []
         outcomes: dict[str, ZoneOutcome] = {}
-        for k in range(1, max_iterations + 1):
+        for k in range(1, engine.max_iterations + 1):
+            # Jacobi: the neighbours' trajectories of the iteration before (in iteration 1: of the step before, shifted)
+            shared = engine.previous or {r: np.full((N, sc.collocation_points), measured_air[r]) for r in self.physics.room_ids}
             outcomes = {}
             for rid, zone in self.zones.items():
-                circuit = sc.circuit_of(rid).id
                 neighbour_air = np.stack([shared[n] for n in zone.neighbours], axis=2) if zone.neighbours else None
-                consensus = self.consensus[circuit]
-                outcomes[rid] = zone.solve(step, zone.state_from_building(state), window, neighbour_air,
-                                           consensus.z, consensus.dual_of(rid), sc.admm.rho)
-            trajectories = {r: o.air_trajectory for r, o in outcomes.items()}
-            iteration_converged = True
-            residual_rows = {}
-            if self.mode == "distributed":
-                primal_max, dual_max, nash_max = 0.0, 0.0, 0.0
-                for circuit in sc.cca_circuits:
-                    members = [r for r in circuit.rooms if r in outcomes]
-                    result = self.consensus[circuit.id].iterate({r: outcomes[r].cca_local for r in members},
-                                                                {r: trajectories[r][:, -1] for r in members},
-                                                                {r: previous[r][:, -1] for r in members if r in previous})
-                    iteration_converged &= result.converged
-                    primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
-                    residual_rows.update({r: result.residuals.of(r) for r in members})
-                report.primal_residual, report.dual_residual, report.nash_residual = primal_max, dual_max, nash_max
-            for rid, o in outcomes.items():
-                primal, nash, dual = residual_rows.get(rid, (np.nan, np.nan, np.nan))
-                report.iteration_rows.append({"step": step, "iteration": k, "zone": rid, "solve_s": o.solve_s, "ipopt_iterations": o.ipopt_iterations,
-                                              "status": o.status, "success": not o.failed, "primal_residual": primal, "nash_residual": nash,
-                                              "dual_residual": dual, "converged": iteration_converged})
-                if o.failed:
-                    report.events.append({"step": step, "event": "solver_failure", "zone": rid, "status": o.status, "iteration": k})
-            report.iterations = k
-            previous, shared = trajectories, trajectories
-            if iteration_converged:
+                z, dual = engine.targets(rid)
+                outcomes[rid] = zone.solve(step, zone.state_from_building(state), window, neighbour_air, z, dual, sc.admm.rho)
+            update = engine.iterate(k, {r: ZoneAnswer(o.cca_local, o.air_trajectory, o.solve_s, o.ipopt_iterations, o.status, not o.failed)
+                                        for r, o in outcomes.items()})
+            events += [{"step": step, "event": e.event, "zone": e.zone, **e.details, "iteration": e.iteration} for e in update.events]
+            if update.status != "continue":
                 break
-        self.trajectories = {r: o.air_trajectory for r, o in outcomes.items()}
         self.last_outcomes = outcomes
-        for r, rid in enumerate(self.physics.room_ids):
-            report.inputs[r] = outcomes[rid].inputs[0]
-            report.cca_local[rid] = float(outcomes[rid].cca_local[0])
-            report.predicted_air_K[rid] = float(outcomes[rid].air_trajectory[0, -1])
-            if outcomes[rid].failed:
-                report.fallback.add(rid)
-        # Algorithm 1, step 10: the plant gets the average of the local copies, within bounds
-        for circuit in sc.cca_circuits:
-            report.cca_global[circuit.id] = float(np.clip(np.mean([report.cca_local[r] for r in circuit.rooms]), 0.0, circuit.mass_flow_max_kg_s))
+        report = engine.finish({r: ZonePlanned(o.inputs[0], o.cca_local[0], fallback=o.failed) for r, o in outcomes.items()})
+        report.events += events
         report.inputs = apply_cca(sc, self.physics, report.inputs, report.cca_global)
         return report
 
@@ -279,6 +224,5 @@ def run_closed_loop(scenario: Scenario, strategy: str, steps: int | None = None,
         state = outcome.state
         if progress is not None:
             progress(step, steps, report)
-    iterations = pd.DataFrame(iteration_rows, columns=["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success",
-                                                       "primal_residual", "nash_residual", "dual_residual", "converged"])
+    iterations = pd.DataFrame(iteration_rows, columns=IN_PROCESS_ITERATION_COLUMNS)
     return RunResult(scenario, strategy, pd.DataFrame(rows), iterations, events, computation, state)

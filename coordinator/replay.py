@@ -1,4 +1,5 @@
-"""Using a run record after the run (the format is in ``coordinator.record``).
+"""Using a run record after the run (the format is in ``coordinator.record``; the run rebuilt from
+it, step by step, in ``coordinator.reconstruct``).
 
 - :func:`inspect_record`: what the record holds (scenario, steps, messages per kind, rejected
   payloads, events from the liveliness changes) and the run's time series, iterations and KPIs
@@ -10,18 +11,20 @@
   distributed strategy), compared step by step with the recorded applied inputs and measured air.
 - :func:`resolve_zone`: one zone subproblem solved again, cold, from the inputs it had in one
   recorded iteration, compared with the answer it published.
+
+Over 400 lines because it holds four tools on one record index: they go into a package of their
+own, with the record, when the layout is reorganised (issue 10, item 3).
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import datetime as dt
 import json
 import time
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,80 +36,16 @@ from ..agents.zone import ZoneController
 from ..messages import BusKeys
 from ..plant.kpis import compute_kpis
 from ..plant.physics import INPUT_NAMES, BuildingPhysics
-from ..plant.weather import Disturbances, disturbances_for
 from ..scenarios.schema import Scenario, scenario_from_dict
-from .admm import residuals
-from .closed_loop import StepReport, run_closed_loop, timeseries_columns, timeseries_row
-from .process import ITERATION_COLUMNS, outcome_from_measurement
-from .record import Record, RecordedMessage
+from .admm import shift_horizon
+from .closed_loop import run_closed_loop
+from .reconstruct import NashMismatch, RunIndex, reconstruct_events, reconstruct_run
+from .reconstruct import applied_alone  # noqa: F401 (resume.py before Coordinator.restore imports it from here)
+from .record import Record
 from .rundir import format_kpi_summary, write_run_dir
 
 DEFAULT_TOLERANCE = 1e-4
 """replay --check: largest accepted difference, in K for air temperatures and in each input's unit."""
-
-
-def applied_alone(measurement) -> bool:
-    """Whether the plant applied this step on its own, with no coordinator alive (it marks every room)."""
-    rooms = measurement.rooms.values()
-    return bool(rooms) and all(room.kpi_increments.get("coordinator_absent", 0.0) > 0.5 for room in rooms)
-
-
-def _shifted(values: np.ndarray) -> np.ndarray:
-    """One interval on: drop the first row, repeat the last (as the coordinator and the zones shift)."""
-    return np.concatenate([values[1:], values[-1:]])
-
-
-@dataclass
-class RunIndex:
-    """The decoded messages of a record by what they are about; a later message replaces an earlier
-    one with the same key, as in the coordinator's message table."""
-
-    step_starts: dict[int, RecordedMessage] = field(default_factory=dict)
-    iterations: dict[int, dict[int, RecordedMessage]] = field(default_factory=dict)  # step -> iteration -> update
-    cca: dict[tuple[int, int, str], RecordedMessage] = field(default_factory=dict)  # (step, iteration, zone)
-    temperatures: dict[tuple[int, int, str], RecordedMessage] = field(default_factory=dict)
-    plans: dict[tuple[int, str], RecordedMessage] = field(default_factory=dict)  # (step, zone)
-    forecasts: dict[tuple[int, str], RecordedMessage] = field(default_factory=dict)
-    triggers: dict[int, RecordedMessage] = field(default_factory=dict)
-    measurements: dict[int, RecordedMessage] = field(default_factory=dict)
-
-    @classmethod
-    def of(cls, record: Record) -> RunIndex:
-        index = cls()
-        for recorded in record.recorded_messages:
-            m = recorded.message
-            if m is None:
-                continue
-            match m.kind:
-                case "step_start":
-                    if m.step in index.step_starts and index.step_starts[m.step].message.incarnation != m.incarnation:
-                        index._forget_unfinished(m.step)  # a resumed coordinator runs the step again
-                    index.step_starts[m.step] = recorded
-                case "coordinator_iteration":
-                    index.iterations.setdefault(m.step, {})[m.iteration] = recorded
-                case "zone_cca":
-                    index.cca[(m.step, m.iteration, m.zone_id)] = recorded
-                case "zone_temperature":
-                    index.temperatures[(m.step, m.iteration, m.zone_id)] = recorded
-                case "zone_plan":
-                    index.plans[(m.step, m.zone_id)] = recorded
-                case "plant_forecast":
-                    index.forecasts[(m.step, m.zone_id)] = recorded
-                case "plant_trigger":
-                    index.triggers[m.step] = recorded
-                case "plant_measurement":
-                    index.measurements[m.step] = recorded
-        return index
-
-
-    def _forget_unfinished(self, step: int) -> None:
-        self.iterations.pop(step, None)
-        self.triggers.pop(step, None)
-        for table in (self.cca, self.temperatures):
-            for key in [k for k in table if k[0] == step]:
-                del table[key]
-        for key in [k for k in self.plans if k[0] == step]:
-            del self.plans[key]
 
 
 # -- inspect -------------------------------------------------------------------------------------
@@ -151,242 +90,6 @@ def inspect_record(record: Record) -> Inspection:
                                "recomputed_from": str(record.path)})
     return Inspection(record, scenario, complete, dict(kinds.most_common()), dict(sizes), dict(rejected), foreign,
                       reconstruct_events(record), run.timeseries, run.iterations, kpis, run.nash_mismatches)
-
-
-def recorded_disturbances(scenario: Scenario, index: RunIndex, steps: int, planned_steps: int) -> Disturbances:
-    """The scenario's disturbances with the values the record holds put in for the first ``steps``
-    intervals: outdoor temperature, facade irradiance and occupants as the plant applied them (its
-    measurements), comfort bounds, illuminance set-points and doors as the zones were told (their
-    forecasts' first interval). So the recomputed rows do not depend on how today's code reads the
-    weather; the computed values remain only where the record has none (a room without a forecast)."""
-    computed = disturbances_for(scenario, planned_steps + scenario.horizon_steps)
-    arrays = {name: np.array(getattr(computed, name)) for name in
-              ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "illuminance_setpoint_lux",
-               "comfort_lower_K", "comfort_upper_K", "door_open")}
-    for step in range(steps):
-        for r, rid in enumerate(scenario.room_ids):
-            applied = index.measurements[step].message.rooms[rid].disturbances
-            arrays["outdoor_temperature_K"][step] = applied["outdoor_temperature_K"]
-            arrays["facade_irradiance_W_m2"][r, step] = applied["facade_irradiance_W_m2"]
-            arrays["occupants"][r, step] = applied["occupants"]
-            forecast = index.forecasts.get((step, rid))
-            if forecast is None:
-                continue
-            series = forecast.message.series
-            for name in ("illuminance_setpoint_lux", "comfort_lower_K", "comfort_upper_K"):
-                arrays[name][r, step] = series[name][0]
-            for coupling in scenario.couplings_of(rid):
-                arrays["door_open"][coupling, step] = series.get(f"door_open:{coupling}", np.zeros(1))[0]
-    return dataclasses.replace(computed, **arrays)
-
-
-@dataclass(frozen=True)
-class NashMismatch:
-    """An iteration whose published Nash residual (Eq. 1) is not the one of the recorded trajectories:
-    the coordinator decided without a trajectory that was on the bus (a zone's ZoneTemperature can
-    reach the coordinator after its ZoneCca: they come through different subscribers), or against a
-    stale one it kept because of such a miss in an earlier iteration."""
-
-    step: int
-    iteration: int
-    published_K: float  # inf where the coordinator published None
-    recorded_K: float
-    zones: list[str]
-    """Zones whose residual from the recorded trajectories alone exceeds the published one."""
-    changed_decision: bool
-    """Whether the recorded trajectories give the other convergence decision."""
-
-    def describe(self) -> str:
-        decision = "; with them it would have decided otherwise" if self.changed_decision else ""
-        zones = f" ({', '.join(self.zones)} above it)" if self.zones else ""
-        return (f"step {self.step} iteration {self.iteration}: published Nash residual {self.published_K:.6g} K, "
-                f"the recorded trajectories give {self.recorded_K:.6g} K{zones}{decision}")
-
-
-@dataclass
-class Reconstruction:
-    timeseries: pd.DataFrame
-    iterations: pd.DataFrame
-    computation_s: float
-    nash_mismatches: list[NashMismatch]
-    state: np.ndarray | None = None
-    """The building state at the end of the last step (every node)."""
-    trajectories: dict[str, np.ndarray] = field(default_factory=dict)
-    """Each zone's last room-air trajectory, as the coordinator keeps it for the next Nash residual."""
-    global_cca: dict[str, np.ndarray] = field(default_factory=dict)
-    duals: dict[str, np.ndarray] = field(default_factory=dict)
-    """The consensus variables after the last step, shifted once per step since their last update."""
-    admitted: set[str] = field(default_factory=set)
-    """Zones that took part in some step."""
-
-
-def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_steps: int) -> Reconstruction:
-    """timeseries.csv and iterations.csv rows of the first ``steps`` steps, and the computation time,
-    from the recorded messages, following ``Coordinator.run_step`` / ``plant_step``: residuals per
-    zone from the recorded local copies, global CCA and trajectories (Eq. 1, 12, 13); inputs, heat
-    and discomfort from the plant measurement (``outcome_from_measurement``). The Nash residuals use
-    every recorded trajectory; where the coordinator published another one, a NashMismatch says so.
-
-    Computation and iteration wall times are the record's receive times (step start to plant
-    measurement; previous update to the iteration's last local copy), not the coordinator's clock.
-
-    A step the plant applied alone (no coordinator alive: no trigger in the record) has no
-    iterations; its rooms are under the fallback controller, or held, as its measurement says.
-    """
-    physics = BuildingPhysics(scenario)
-    disturbances = recorded_disturbances(scenario, index, steps, planned_steps)
-    n_rooms = len(physics.room_ids)
-    state = physics.initial_state(physics.building_nodes)
-    trajectories: dict[str, np.ndarray] = {}
-    global_cca = {c.id: np.zeros(scenario.horizon_steps) for c in scenario.cca_circuits}
-    duals: dict[str, np.ndarray] = {}
-    admitted: set[str] = set()
-    rows, iteration_rows = [], []
-    mismatches: list[NashMismatch] = []
-    computation_s = 0.0
-    for step in range(steps):
-        previous = {z: _shifted(t) for z, t in trajectories.items()}
-        if step > 0:
-            global_cca = {c: _shifted(z) for c, z in global_cca.items()}
-            duals = {zone: _shifted(lam) for zone, lam in duals.items()}
-        report = StepReport(inputs=np.zeros((n_rooms, len(INPUT_NAMES))))
-        measured = index.measurements[step]
-        if step not in index.triggers:  # applied by the plant alone
-            outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
-            state = outcome.state
-            report.inputs, report.fallback = applied, set(fallback)
-            rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
-            continue
-        started = index.step_starts[step]
-        admitted.update(started.message.participants)
-        active: list[str] = []
-        iteration_started = started.m
-        for k, recorded_update in sorted(index.iterations.get(step, {}).items()):
-            update = recorded_update.message
-            active = list(update.duals)  # the coordinator sends a dual to exactly the zones that answered
-            cca = {z: index.cca[(step, k, z)] for z in active}
-            answered_at = max((c.m for c in cca.values()), default=iteration_started)
-            step_trajectories = {z: np.asarray(index.temperatures[(step, k, z)].message.trajectory_K, float)
-                                 for z in active if (step, k, z) in index.temperatures}
-            per_zone = {}
-            for circuit in scenario.cca_circuits:
-                members = [z for z in active if z in circuit.rooms]
-                if not members:
-                    continue
-                found = residuals({z: np.asarray(cca[z].message.mass_flow_kg_s, float) for z in members},
-                                  np.asarray(update.global_cca_kg_s[circuit.id], float), global_cca[circuit.id],
-                                  {z: step_trajectories[z][:, -1] for z in members if z in step_trajectories},
-                                  {z: previous[z][:, -1] for z in members if z in previous})
-                per_zone.update({z: found.of(z) for z in members})
-            global_cca = {c: np.asarray(z, float) for c, z in update.global_cca_kg_s.items()}
-            duals.update({zone: np.asarray(lam, float) for zone, lam in update.duals.items()})
-            for z in active:
-                primal, nash, dual = per_zone.get(z, (np.nan, np.nan, np.nan))
-                m = cca[z].message
-                iteration_rows.append({"step": step, "iteration": k, "zone": z, "solve_s": m.solve_time_s,
-                                       "ipopt_iterations": m.solver_iterations, "status": m.solver_status,
-                                       "success": m.solver_success, "primal_residual": primal, "nash_residual": nash,
-                                       "dual_residual": dual, "converged": update.status == "converged",
-                                       "iteration_wall_s": answered_at - iteration_started})
-            # the coordinator publishes None for an infinite Nash residual (a zone without a previous trajectory)
-            nash_max = update.nash_residual_K if update.nash_residual_K is not None else float("inf")
-            recorded_nash = {z: values[1] for z, values in per_zone.items() if not np.isnan(values[1])}
-            recorded_max = max(recorded_nash.values(), default=0.0)
-            if not np.isclose(recorded_max, nash_max, rtol=1e-9, atol=1e-12) and not (np.isinf(recorded_max) and np.isinf(nash_max)):
-                admm = scenario.admm
-                would_converge = (bool(active) and update.primal_residual_kg_s < admm.primal_threshold
-                                  and update.dual_residual_kg_s < admm.dual_threshold and recorded_max < admm.nash_threshold)
-                mismatches.append(NashMismatch(step, k, nash_max, recorded_max,
-                                               sorted(z for z, value in recorded_nash.items() if value > nash_max * (1 + 1e-9)),
-                                               would_converge != (update.status == "converged")))
-            report.iterations, report.primal_residual, report.dual_residual, report.nash_residual = (
-                k, update.primal_residual_kg_s, update.dual_residual_kg_s, nash_max)
-            previous.update(step_trajectories)
-            iteration_started = recorded_update.m
-        trajectories.update({z: previous[z] for z in active if z in previous})
-        trigger = index.triggers[step].message
-        for rid in physics.room_ids:
-            if rid not in trigger.zone_inputs:
-                report.fallback.add(rid)
-                continue
-            plan = index.plans[(step, rid)].message
-            report.cca_local[rid] = float(plan.inputs["cca_mass_flow_kg_s"][0])
-            t = trajectories.get(rid)
-            report.predicted_air_K[rid] = float(t[0, -1]) if t is not None else np.nan
-        report.cca_global = dict(trigger.cca_mass_flow_kg_s)
-        outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
-        state = outcome.state
-        report.inputs = applied
-        report.fallback |= fallback
-        report.computation_s = measured.m - started.m
-        computation_s += report.computation_s
-        rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
-    columns = timeseries_columns(scenario, physics, disturbances, state)
-    return Reconstruction(pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s,
-                          mismatches, state, trajectories, global_cca, duals, admitted)
-
-
-def reconstruct_events(record: Record) -> list[dict]:
-    """events.jsonl lines from the record: processes joining, leaving and rejoining (liveliness),
-    zones that missed an iteration, solver failures, rooms under fallback, a coordinator resumed,
-    the steps the plant applied alone, and per step and reason
-    one ``message_rejected`` with its count. ``step`` is the MPC step under way when the frame
-    arrived (plant measurements recorded before it)."""
-    keys = record.keys
-    events: list[dict] = []
-    incarnations: dict[str, set[str]] = {}
-    timed_out: set[tuple[int, str]] = set()
-    rejections: dict[tuple[int, str], dict] = {}
-    recorded_messages = iter(record.recorded_messages)
-    step = 0
-    for frame in record.frames:
-        if "alive" in frame:
-            try:
-                parsed = keys.parse(frame["key"])
-                incarnation = keys.incarnation_of(frame["key"])
-            except ValueError:
-                continue
-            role = parsed.kind.removesuffix("_alive")
-            subject = parsed.zone_id or role
-            if frame["alive"]:
-                event = f"{role}_rejoined" if incarnations.get(subject) else f"{role}_joined"
-                incarnations.setdefault(subject, set()).add(incarnation)
-            else:
-                event = f"{role}_left"
-            events.append({"time": frame["t"], "step": step, "event": event, "zone": parsed.zone_id, "incarnation": incarnation})
-        elif "resumed" in frame:
-            events.append({"time": frame["t"], "step": frame["resumed"], "event": "coordinator_resumed", "zone": None,
-                           "incarnation": frame["incarnation"]})
-        elif "payload" in frame:
-            recorded = next(recorded_messages)
-            m = recorded.message
-            if recorded.rejection is not None:
-                reason = recorded.rejection.reason_kind
-                if (step, reason) not in rejections:
-                    rejections[(step, reason)] = {"time": frame["t"], "step": step, "event": "message_rejected", "zone": None,
-                                                  "reason": reason, "count": 0, "first_key": frame["key"]}
-                    events.append(rejections[(step, reason)])
-                rejections[(step, reason)]["count"] += 1
-            elif m is None:
-                continue
-            elif m.kind == "plant_measurement":
-                step = m.step + 1
-                if applied_alone(m):
-                    events.append({"time": frame["t"], "step": m.step, "event": "plant_alone", "zone": None})
-                    events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone}
-                               for zone, room in sorted(m.rooms.items()) if room.kpi_increments.get("fallback", 0.0) > 0.5]
-            elif m.kind == "zone_cca" and not m.solver_success:
-                events.append({"time": frame["t"], "step": m.step, "event": "solver_failure", "zone": m.zone_id,
-                               "iteration": m.iteration, "status": m.solver_status})
-            elif m.kind == "coordinator_iteration":
-                for zone in m.missing_zones:
-                    if (m.step, zone) not in timed_out:
-                        timed_out.add((m.step, zone))
-                        events.append({"time": frame["t"], "step": m.step, "event": "zone_timed_out", "zone": zone,
-                                       "iteration": m.iteration})
-            elif m.kind == "plant_trigger":
-                events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone} for zone in m.fallback_zones]
-    return events
 
 
 def export_run_dir(inspection: Inspection, out_dir: str | Path, plots: bool = True) -> Path:
@@ -704,7 +407,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         msg_step, msg_iteration, _ = max(heard)
         trajectory = np.asarray(index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K, float)
         shift = min(step - msg_step, N - 1)
-        columns.append(trajectory[np.minimum(np.arange(N) + shift, N - 1)])
+        columns.append(shift_horizon(trajectory, shift))
         sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}"
                        + (f", shifted {shift} interval(s)" if shift else ""))
     neighbour_air = np.stack(columns, axis=2) if columns else None
@@ -719,7 +422,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         if zone in update.duals:
             dual, dual_from = np.asarray(update.duals[zone], float), (j, k)
     if updates and updates[-1][0][0] < step:
-        z, dual = _shifted(z), _shifted(dual)
+        z, dual = shift_horizon(z), shift_horizon(dual)
     for name, origin in (("global CCA", z_from), ("dual", dual_from)):
         if origin is None:
             sources.append(f"{name}: zeros (no coordinator update before)")
