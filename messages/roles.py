@@ -1,9 +1,12 @@
 """What each process of a run declares on the bus, listed once.
 
-The processes declare exactly these (each loops over its role's lists: ``dmpc.runtime.declare_listeners``
-and ``declare_tokens``, its publishers over ``publishes``), and the secure router's access-control
-list is generated from the same lists (``dmpc.security.access_control``), so the two cannot drift
-apart. Every key comes from :class:`~.keys.BusKeys`; ``*`` (:data:`~.keys.ANY`) marks a pattern.
+The processes declare exactly these: each loops over its role's lists (``dmpc.runtime.declare_listeners``
+and ``declare_tokens``; a zone declares a publisher per ``publishes`` key, the plant one for its
+measurements and a put per forecast on ``plant/forecast/<zone>``; the recorder, ``coordinator/record.py``,
+declares its two ``**`` subscribers itself). The secure router's access-control list is generated
+from the same lists (``dmpc.security.access_control``), so the two cannot drift apart, and
+tests/test_process_shape.py checks the declarations of a real run against them. Every key comes
+from :class:`~.keys.BusKeys`; ``*`` (:data:`~.keys.ANY`) marks a pattern.
 
 ============  ====================================================================================
 role          lists (``P`` is the run's prefix, ``Z`` the zone, ``N`` each of its neighbours)
