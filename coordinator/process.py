@@ -14,8 +14,10 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -25,51 +27,24 @@ from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIt
                         PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart,
                         ZoneCca, ZonePlan, ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
 from ..plant.kpis import compute_kpis
-from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..plant.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.weather import disturbances_for
 from ..bus import open_session, publication
-from ..runtime import Inbox, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
+from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState
-from .closed_loop import StepReport, timeseries_columns, timeseries_row
+from .closed_loop import timeseries_columns, timeseries_row
+from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from .rundir import EventLog, write_run_dir
+
+if TYPE_CHECKING:  # a coordinator that is not resumed never loads the reconstruction
+    from .reconstruct import Reconstruction
 
 log = logging.getLogger("dmpc.coordinator")
 
 MASS_FLOW_TOLERANCE = 1e-6  # kg/s: IPOPT's bound tolerance
 WAITING_LOG_S = 10.0  # s: how often a coordinator waiting for its members says who is missing
 PHYSICAL_TEMPERATURE_K = (250.0, 340.0)  # a room-air temperature outside this is a broken sender
-
-ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success", "primal_residual",
-                     "nash_residual", "dual_residual", "converged", "iteration_wall_s"]
-"""``iteration_wall_s``: from the step start (or the previous iteration's update) until the last local
-CCA copy of the iteration arrived; minus the slowest zone's solve it is the framework's overhead."""
-
-
-def outcome_from_measurement(physics: BuildingPhysics, measurement: PlantMeasurement, previous_state: np.ndarray
-                             ) -> tuple[StepOutcome, np.ndarray, set[str]]:
-    """What the plant reported for a step, as the in-process loop sees it: the outcome (building
-    state, heat per room and category, discomfort), the inputs actually applied (rooms, 5) and the
-    rooms that ran the fallback controller. ``previous_state`` fills nodes no room reported."""
-    dt = physics.scenario.sampling_s
-    n_rooms = len(physics.room_ids)
-    heat = np.zeros((n_rooms, len(HEAT_CATEGORIES)))
-    discomfort = np.zeros(n_rooms)
-    applied = np.zeros((n_rooms, len(INPUT_NAMES)))
-    state = np.array(previous_state, float)
-    names = [n.name for n in physics.building_nodes]
-    fallback = set()
-    for r, rid in enumerate(physics.room_ids):
-        room = measurement.rooms[rid]
-        heat[r] = [room.heat_flows_W[c] * dt for c in HEAT_CATEGORIES]
-        discomfort[r] = room.kpi_increments["discomfort_Kh"]
-        for node, value in zip(physics.zone_nodes(rid), room.state_K):
-            state[names.index(node.name)] = value
-        applied[r] = [room.applied_inputs[name] for name in INPUT_NAMES]
-        if room.kpi_increments.get("fallback", 0.0) > 0.5:
-            fallback.add(rid)
-    return StepOutcome(state=state, heat_J=heat, discomfort_Kh=discomfort, stored_J=float("nan")), applied, fallback
 
 
 @dataclass
@@ -92,7 +67,7 @@ class Membership:
             return {z for z, inc in self.registered.items() if inc in self.alive.get(z, set())}
 
 
-class Coordinator:
+class Coordinator(InboxLoop):
     def __init__(self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path,
                  settings: Settings, progress=None):
         self.scenario, self.session, self.keys, self.steps = scenario, session, keys, steps
@@ -105,11 +80,8 @@ class Coordinator:
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.events = EventLog(self.out_dir / "events.jsonl")
-        adm = scenario.admm
-        self.consensus = {c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.mass_flow_max_kg_s, adm.primal_threshold,
-                                               adm.dual_threshold, adm.nash_threshold) for c in scenario.cca_circuits}
+        self.engine = StepEngine(scenario)  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
-        self.trajectories: dict[str, np.ndarray] = {}
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
         self.measurements: dict[int, PlantMeasurement] = {}
         self.departed: set[str] = set()
@@ -174,6 +146,7 @@ class Coordinator:
                     self.plant_seen = True
                     if self.plant_restarted:
                         self.events.emit("plant_rejoined", len(self.rows), incarnation=item.incarnation)
+                        self.brief_restarted_plant()
                 else:
                     self.events.emit("plant_left", len(self.rows), incarnation=item.incarnation)
                     if not self.plant_alive:
@@ -195,7 +168,7 @@ class Coordinator:
             _, zone, incarnation, accepted, reason = item
             self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
         elif isinstance(item, (ZoneCca, ZoneTemperature, ZonePlan)):
-            key = f"{self.keys.prefix}/zone/{item.zone_id}/{item.kind}"
+            key = self.keys.key_of(item.kind, item.zone_id)
             if self.membership.registered.get(item.zone_id) != item.incarnation:
                 self.inbox.counter.reject(key, MessageRejected("unknown_sender", f"{item.zone_id}/{item.incarnation} is not a registered incarnation"))
                 return
@@ -249,18 +222,7 @@ class Coordinator:
                 if len(values) == 0 or np.any(values < -1e-6 * max(bound, 1.0)) or np.any(values > bound * (1 + 1e-6) + 1e-9):
                     raise MessageRejected("out_of_range", f"plan {name} outside [0, {bound}]")
 
-    def wait_until(self, ready, timeout_s: float | None) -> bool:
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while not ready():
-            remaining = None if deadline is None else deadline - time.monotonic()
-            if remaining is not None and remaining <= 0:
-                return False
-            item = self.inbox.get(timeout=remaining)
-            if item is not None:
-                self.absorb(item)
-            if self.plant_restarted:
-                self.brief_restarted_plant()
-        return True
+    # wait_until(ready, timeout_s): dmpc.runtime.InboxLoop's, absorbing into absorb() above
 
     def brief_restarted_plant(self) -> None:
         """A new plant incarnation (the old one crashed): the step under way again, for its
@@ -312,94 +274,62 @@ class Coordinator:
             if self.progress:
                 self.progress(step, self.steps, report)
 
+    def restore(self, run: Reconstruction, steps_done: int, rejected_before: dict[str, int],
+                last_measurement: PlantMeasurement | None) -> None:
+        """Take over a run rebuilt from its record (``coordinator.resume``): its rows, computation time,
+        building state, ADMM state (the engine with the consensus variables and last trajectories) and
+        the zones that ever took part; the predecessor's rejection counts; the last plant measurement
+        of the ``steps_done`` steps the plant has applied (measurements of those received meanwhile are dropped)."""
+        self.rows = run.timeseries.to_dict("records")
+        self.iteration_rows = run.iterations.to_dict("records")
+        self.computation_s = run.computation_s
+        self.state = run.state
+        self.engine = run.engine
+        self.ever_admitted = set(run.admitted)
+        self.rejected_before = dict(rejected_before)
+        self.measurements = {s: m for s, m in self.measurements.items() if s >= steps_done}
+        if last_measurement is not None:
+            self.last_measurement = last_measurement
+
     def run_step(self, step: int) -> StepReport:
+        """One MPC step over the bus: the waiting, deadlines and publishing here, the step itself the
+        engine's (:class:`~.engine.StepEngine`)."""
         sc = self.scenario
         self.departed.clear()
         participants = self.admit(step)
-        if step > 0:
-            for consensus in self.consensus.values():
-                consensus.shift()
+        begun = self.engine.begin_step(step, participants)
         self.current_step_start = StepStart(
             sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0, simulated_time_s=step * sc.sampling_s,
             iteration_budget=sc.admm.max_iterations, deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
-            participants=participants, global_cca_kg_s={c: state.z.copy() for c, state in self.consensus.items()},
-            duals={z: self.consensus[sc.circuit_of(z).id].dual_of(z).copy() for z in participants})
+            participants=participants, global_cca_kg_s=begun.z, duals=begun.duals)
         self.publish(self.keys.step_start(), self.current_step_start)
-        report = StepReport(inputs=np.zeros((len(sc.rooms), len(INPUT_NAMES))))
-        previous = {z: np.vstack([t[1:], t[-1:]]) for z, t in self.trajectories.items()}
-        active = list(participants)
-        status = "converged"
-        last_cca: dict[str, ZoneCca] = {}
         iteration_started = time.perf_counter()
-        for k in range(1, sc.admm.max_iterations + 1):
+        for k in range(1, self.engine.max_iterations + 1):
+            active = self.engine.active
             # both: a zone's trajectory and its CCA copy come through different subscribers, in either order
             self.wait_until(lambda: all((("zone_cca", step, k, z) in self.messages and ("zone_temperature", step, k, z) in self.messages)
                                         or z in self.departed for z in active), self.settings.iteration_timeout_s)
             iteration_wall = time.perf_counter() - iteration_started
-            answered = [z for z in active if ("zone_cca", step, k, z) in self.messages]
-            for z in sorted(set(active) - set(answered)):
+            answers = {z: ZoneAnswer.from_messages(self.messages[("zone_cca", step, k, z)], self.messages.get(("zone_temperature", step, k, z)))
+                       for z in active if ("zone_cca", step, k, z) in self.messages}
+            update = self.engine.iterate(k, answers, wall_s=iteration_wall)
+            for z in update.dropped:
                 if z not in self.departed:
                     self.events.emit("zone_timed_out", step, zone=z, iteration=k)
-            active = answered
-            cca = {z: self.messages[("zone_cca", step, k, z)] for z in active}
-            last_cca.update(cca)
-            trajectories = {}
-            for z in active:
-                t = self.messages.get(("zone_temperature", step, k, z))
-                if t is not None:
-                    trajectories[z] = np.asarray(t.trajectory_K, float)
-            converged = bool(active)
-            primal_max = dual_max = nash_max = 0.0
-            per_zone = {}
-            for circuit in sc.cca_circuits:
-                members = [z for z in active if z in circuit.rooms]
-                if not members:
-                    continue
-                result = self.consensus[circuit.id].iterate({z: np.asarray(cca[z].mass_flow_kg_s, float) for z in members},
-                                                            {z: trajectories[z][:, -1] for z in members if z in trajectories},
-                                                            {z: previous[z][:, -1] for z in members if z in previous})
-                converged &= result.converged
-                primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
-                per_zone.update({z: result.residuals.of(z) for z in members})
-            status = "converged" if converged else ("cap_reached" if k == sc.admm.max_iterations or not active else "continue")
-            for z in active:
-                primal, nash, dual = per_zone.get(z, (np.nan, np.nan, np.nan))
-                m = cca[z]
-                report.iteration_rows.append({"step": step, "iteration": k, "zone": z, "solve_s": m.solve_time_s, "ipopt_iterations": m.solver_iterations,
-                                              "status": m.solver_status, "success": m.solver_success, "primal_residual": primal,
-                                              "nash_residual": nash, "dual_residual": dual, "converged": converged,
-                                              "iteration_wall_s": iteration_wall})
-                if not m.solver_success:
-                    self.events.emit("solver_failure", step, zone=z, iteration=k, status=m.solver_status)
-                    if m.solver_status.startswith("degraded"):
-                        self.events.emit("zone_degraded", step, zone=z, iteration=k)
-            report.iterations, report.primal_residual, report.dual_residual, report.nash_residual = k, primal_max, dual_max, nash_max
+            for event in update.events:
+                self.events.emit(event.event, step, zone=event.zone, iteration=event.iteration, **event.details)
             self.publish(self.keys.coordinator_iteration(), CoordinatorIteration(
-                sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=k,
-                global_cca_kg_s={c: s.z.copy() for c, s in self.consensus.items()},
-                duals={z: self.consensus[sc.circuit_of(z).id].dual_of(z).copy() for z in active},
-                primal_residual_kg_s=primal_max, dual_residual_kg_s=dual_max, nash_residual_K=nash_max if np.isfinite(nash_max) else None,
-                status=status, next_iteration=k + 1 if status == "continue" else k,
-                missing_zones=sorted(set(participants) - set(active))))
-            previous.update(trajectories)
+                sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=k, global_cca_kg_s=update.z,
+                duals=update.duals, primal_residual_kg_s=update.primal_max, dual_residual_kg_s=update.dual_max,
+                nash_residual_K=update.nash_published, status=update.status, next_iteration=update.next_iteration,
+                missing_zones=update.missing))
             iteration_started = time.perf_counter()
-            if status != "continue":
+            if update.status != "continue":
                 break
-        self.trajectories.update({z: previous[z] for z in active if z in previous})
+        active = self.engine.active
         self.wait_until(lambda: all(("zone_plan", step, 0, z) in self.messages or z in self.departed for z in active), self.settings.iteration_timeout_s)
-        for r, rid in enumerate(self.physics.room_ids):
-            plan = self.messages.get(("zone_plan", step, 0, rid)) if rid in active else None
-            if plan is None:
-                report.fallback.add(rid)
-                continue
-            report.inputs[r] = [float(plan.inputs[name][0]) for name in INPUT_NAMES]
-            report.cca_local[rid] = float(plan.inputs["cca_mass_flow_kg_s"][0])
-            t = self.trajectories.get(rid)
-            report.predicted_air_K[rid] = float(t[0, -1]) if t is not None else np.nan
-        for circuit in sc.cca_circuits:
-            local = [report.cca_local[r] for r in circuit.rooms if r in report.cca_local]
-            if local:
-                report.cca_global[circuit.id] = float(np.clip(np.mean(local), 0.0, circuit.mass_flow_max_kg_s))
+        report = self.engine.finish({z: ZonePlanned.from_message(self.messages[("zone_plan", step, 0, z)])
+                                     for z in active if ("zone_plan", step, 0, z) in self.messages})
         for rid in sorted(report.fallback):
             self.events.emit("fallback", step, zone=rid)
         return report
@@ -466,13 +396,17 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
     coordinator of a child that ended (:class:`~dmpc.runtime.MemberExit`). A run stopped by
     :class:`~dmpc.runtime.RunAborted` gets no plots, so that it ends within seconds (``dmpc inspect
     RUN --export DIR`` draws them from the record)."""
+    from ..messages.roles import coordinator_role
+    from ..runtime import declare_listeners, declare_tokens
     from .record import Recorder
     from .resume import resume as resume_run
 
     keys = BusKeys(run_prefix(scenario, run_id))
-    with open_session(config) as session:
+    with open_session(config) as session, ExitStack() as stack:
         # first, so that the record holds every message of the run and the tokens already there
+        # (messages.roles.recorder_role); closed last, after the token below is withdrawn
         recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume)
+        stack.callback(recorder.close)
 
         def step_completed(step: int, steps: int, report: StepReport) -> None:
             recorder.sync(step)  # the record is durable up to the end of every step
@@ -480,17 +414,13 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
                 progress(step, steps, report)
 
         coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed)
-        inbox = coordinator.inbox
+        role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
-            member_exits(inbox.put)
-        queryables = [session.declare_queryable(keys.coordinator_register(), coordinator.on_register),
-                      session.declare_queryable(keys.coordinator_plant_state(), coordinator.on_plant_state)]
-        subscribers = [session.declare_subscriber(f"{keys.prefix}/zone/*/{leaf}", inbox.on_sample) for leaf in ("cca", "temperature", "plan")]
-        subscribers.append(session.declare_subscriber(keys.plant_measurement(), inbox.on_sample))
-        watches = [session.liveliness().declare_subscriber(pattern, inbox.on_liveliness, history=True)
-                   for pattern in (f"{keys.prefix}/zone/*/alive/*", f"{keys.prefix}/plant/alive/*")]
+            member_exits(coordinator.inbox.put)
+        declare_listeners(stack, session, role, coordinator.inbox, queryables={
+            keys.coordinator_register(): coordinator.on_register, keys.coordinator_plant_state(): coordinator.on_plant_state})
         # last, so that whoever sees this token finds every subscriber above already declared
-        token = session.liveliness().declare_token(keys.coordinator_alive(coordinator.incarnation))
+        declare_tokens(stack, session, role)
         try:
             coordinator.run(resume_run(coordinator, recorder, session) if resume else 0)
             return coordinator.finish(plots=plots)
@@ -500,12 +430,3 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
         except BaseException:
             coordinator.finish(reason="coordinator stopped", plots=plots)
             raise
-        finally:
-            for w in watches:
-                w.undeclare()
-            for s in subscribers:
-                s.undeclare()
-            for q in queryables:
-                q.undeclare()
-            token.undeclare()
-            recorder.close()

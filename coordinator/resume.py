@@ -9,7 +9,8 @@ What a resumed coordinator knows it takes from the run directory and the plant, 
    or the fallback controller, as the scenario's ``faults`` say). Its ``plant/history`` queryable
    returns every measurement since the record's last one; they are recorded now.
 3. The rows of every step so far, the building state, the last trajectories and the ADMM variables
-   are rebuilt from the record exactly as ``dmpc inspect`` does (:func:`reconstruct_run`).
+   are rebuilt from the record exactly as ``dmpc inspect`` does (:func:`~.reconstruct.reconstruct_run`),
+   and the coordinator takes them over (:meth:`~.process.Coordinator.restore`).
 4. The run continues at the plant's next step: a step the predecessor left unfinished before its
    trigger is run again (its StepStart replaces the unfinished one), a step the plant has applied is
    never applied again. The zones still alive register again when they see this coordinator's token.
@@ -20,13 +21,17 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 
 from ..messages import COORDINATOR_SENDER, MessageRejected, PlantHistoryRequest, decode, encode
-from .process import Coordinator
+from ..messages.keys import ANY
+from .reconstruct import RunIndex, applied_alone, reconstruct_run
 from .record import Recorder, read_record
-from .replay import RunIndex, applied_alone, reconstruct_run
+
+if TYPE_CHECKING:  # the coordinator imports this module when it resumes, never the other way round
+    from .process import Coordinator
 
 log = logging.getLogger("dmpc.coordinator")
 
@@ -93,25 +98,12 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
     record = read_record(out_dir)
     index = RunIndex.of(record)
     run = reconstruct_run(coordinator.scenario, index, plant_steps, record.planned_steps)
-
-    coordinator.rows = run.timeseries.to_dict("records")
-    coordinator.iteration_rows = run.iterations.to_dict("records")
-    coordinator.computation_s = run.computation_s
-    coordinator.state = run.state
-    coordinator.trajectories = dict(run.trajectories)
-    for circuit_id, z in run.global_cca.items():
-        coordinator.consensus[circuit_id].z = z.copy()
-    for zone, dual in run.duals.items():
-        coordinator.consensus[coordinator.scenario.circuit_of(zone).id].duals[zone] = dual.copy()
-    coordinator.ever_admitted = set(run.admitted)
-    coordinator.rejected_before = previous_rejections(out_dir / "events.jsonl")
-    coordinator.measurements = {s: m for s, m in coordinator.measurements.items() if s >= plant_steps}
-    if plant_steps > 0:
-        coordinator.last_measurement = index.measurements[plant_steps - 1].message
+    coordinator.restore(run, plant_steps, previous_rejections(out_dir / "events.jsonl"),
+                        index.measurements[plant_steps - 1].message if plant_steps > 0 else None)
 
     # the zones still alive register again when they see this coordinator's token: wait for them
     live = set()
-    for reply in session.liveliness().get(f"{keys.prefix}/zone/*/alive/*", timeout=LIVELINESS_QUERY_TIMEOUT_S):
+    for reply in session.liveliness().get(keys.zone_alive(ANY, ANY), timeout=LIVELINESS_QUERY_TIMEOUT_S):
         if reply.ok is not None:
             live.add(keys.parse(str(reply.ok.key_expr)).zone_id)
     if not coordinator.wait_until(lambda: live <= coordinator.membership.live_zones(), coordinator.settings.startup_timeout_s):

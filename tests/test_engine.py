@@ -108,6 +108,7 @@ def test_decentralized_has_one_iteration_and_no_residuals(scenario):
 
 @pytest.mark.parametrize("module, not_loaded", [
     ("dmpc.coordinator.process", ["dmpc.coordinator.resume", "dmpc.coordinator.reconstruct", "dmpc.coordinator.replay"]),
+    ("dmpc.coordinator.resume", ["dmpc.coordinator.process", "dmpc.coordinator.replay"]),
     ("dmpc.coordinator.reconstruct", ["dmpc.coordinator.process", "dmpc.coordinator.resume", "dmpc.coordinator.replay"]),
     ("dmpc.coordinator.replay", ["dmpc.coordinator.process", "dmpc.coordinator.resume"]),
     ("dmpc.coordinator.engine", ["dmpc.coordinator.closed_loop", "dmpc.coordinator.process", "dmpc.coordinator.reconstruct"]),
