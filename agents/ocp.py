@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
+from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
 from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus

@@ -25,7 +25,7 @@ from ..messages import (ANY, BusKeys, CoordinatorIteration, MessageRejected, Pla
                         RegisterRequest, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode,
                         encode, new_incarnation)
 from ..messages.roles import zone_role
-from ..plant.physics import INPUT_NAMES, BuildingPhysics
+from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..bus import open_session, publication
 from ..runtime import (Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix,
                        scenario_hash)

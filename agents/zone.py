@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..plant.physics import BuildingPhysics
+from ..model.physics import BuildingPhysics
 from .ocp import Solution, ZoneProblem
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus

@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..agents.ocp import CentralizedProblem
 from ..agents.zone import ZoneController, ZoneOutcome
-from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.rule_based import RuleBasedController
 from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
 from ..plant.weather import Disturbances, disturbances_for

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan, ZoneTemperature
-from ..plant.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState, shift_horizon

@@ -27,7 +27,7 @@ from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIt
                         PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart,
                         ZoneCca, ZonePlan, ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
 from ..plant.kpis import compute_kpis
-from ..plant.physics import INPUT_NAMES, BuildingPhysics
+from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.weather import disturbances_for
 from ..bus import open_session, publication

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ..plant.physics import BuildingPhysics
+from ..model.physics import BuildingPhysics
 from ..plant.weather import Disturbances, disturbances_for
 from ..scenarios.schema import Scenario
 from .closed_loop import timeseries_columns, timeseries_row

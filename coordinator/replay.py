@@ -35,7 +35,7 @@ from ..agents.process import ForecastWindow
 from ..agents.zone import ZoneController
 from ..messages import BusKeys
 from ..plant.kpis import compute_kpis
-from ..plant.physics import INPUT_NAMES, BuildingPhysics
+from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..scenarios.schema import Scenario, scenario_from_dict
 from .admm import shift_horizon
 from .closed_loop import run_closed_loop

@@ -31,7 +31,7 @@ from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
-from .physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from .rule_based import RuleBasedController
 from .simulator import BuildingSimulator, plant_disturbances
 from .weather import Disturbances, disturbances_for

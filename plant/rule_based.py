@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .physics import INPUT_NAMES, BuildingPhysics
+from ..model.physics import INPUT_NAMES, BuildingPhysics
 
 SETPOINT_MARGIN_K = 0.5  # PI set-point above the lower comfort bound
 PROPORTIONAL_GAIN = 0.08  # kg/s per K

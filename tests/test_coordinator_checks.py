@@ -5,7 +5,7 @@ import pytest
 
 from dmpc.coordinator.process import Coordinator, Settings
 from dmpc.messages import BusKeys, ZoneCca, ZonePlan, ZoneTemperature, new_incarnation
-from dmpc.plant.physics import INPUT_NAMES
+from dmpc.model.physics import INPUT_NAMES
 from dmpc.scenarios import load_scenario
 
 

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dmpc.plant.door import closed_form_heat_flow_W, closed_form_volume_flow, fit_door, main
+from dmpc.model.door import closed_form_heat_flow_W, closed_form_volume_flow, fit_door, main
 from dmpc.scenarios.schema import Door, load_scenario
 
 PAPER_DOOR = Door(width_m=0.9, height_m=2.1, discharge_coefficient=0.65)

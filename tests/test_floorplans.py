@@ -24,7 +24,7 @@ import dmpc.api as api
 from dmpc.cli import main
 from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
 from dmpc.plant.kpis import compute_kpis
-from dmpc.plant.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
 from dmpc.plant.weather import disturbances_for
 from dmpc.scenarios.schema import SCENARIO_DIR, Scenario, load_scenario, scenario_from_dict

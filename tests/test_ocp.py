@@ -9,7 +9,7 @@ import pytest
 from dmpc.agents.ocp import ZoneProblem, radau_coefficients
 from dmpc.coordinator.admm import (ConsensusState, dual_residual, global_cca, nash_residuals, primal_residuals,
                                    update_duals)
-from dmpc.plant.physics import BuildingPhysics
+from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.weather import disturbances_for
 from dmpc.scenarios.schema import load_scenario
 

@@ -6,7 +6,7 @@ import pytest
 
 from dmpc.agents.ocp import CentralizedProblem
 from dmpc.coordinator.closed_loop import ZoneStrategy
-from dmpc.plant.physics import BuildingPhysics
+from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.weather import disturbances_for
 from dmpc.scenarios import load_scenario
 

@@ -7,9 +7,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dmpc.plant.door import closed_form_heat_flow_W, fit_door
+from dmpc.model.door import closed_form_heat_flow_W, fit_door
 from dmpc.plant.simulator import plant_disturbances
-from dmpc.plant.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, door_heat_flow_W
+from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, door_heat_flow_W
 from dmpc.plant.simulator import BuildingSimulator
 from dmpc.plant.weather import disturbances_for
 from dmpc.scenarios.schema import Door, load_scenario

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from test_floorplans import admissible_inputs, assert_zone_models_match, balance_errors, simulate
 
 from dmpc.coordinator.closed_loop import RuleBasedStrategy, ZoneStrategy
-from dmpc.plant.physics import HEAT_CATEGORIES, BuildingPhysics
+from dmpc.model.physics import HEAT_CATEGORIES, BuildingPhysics
 from dmpc.plant.weather import disturbances_for
 from dmpc.scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX, Scenario, scenario_from_dict
 

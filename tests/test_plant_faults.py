@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dmpc.messages import PLANT_SENDER, PlantMeasurement, PlantTrigger, new_incarnation
-from dmpc.plant.physics import INPUT_NAMES
+from dmpc.model.physics import INPUT_NAMES
 from dmpc.plant.process import Plant
 from dmpc.scenarios import SCENARIO_DIR, load_scenario
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dmpc.agents.zone import ZoneController
-from dmpc.plant.physics import BuildingPhysics
+from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.weather import disturbances_for
 from dmpc.scenarios import load_scenario
 

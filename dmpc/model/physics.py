@@ -18,7 +18,7 @@ The same network yields
 Nonlinear where the physics is: temperature-dependent natural convection, sigma*T^4 long-wave
 exchange between the room's surfaces, effectiveness-form convector and CCA heat transfer, Venetian
 blinds (position x slat angle) on solar and visible transmission, the door's buoyancy-driven air
-exchange (an even polynomial in the temperature difference, fitted in ``plant.door``, continued by
+exchange (an even polynomial in the temperature difference, fitted in ``dmpc.model.door``, continued by
 the closed form beyond its fit range: ``door_heat_flow_W``).
 """
 
@@ -72,7 +72,7 @@ def effectiveness_heat(mass_flow, supply_temperature, body_temperature, ua):
 def door_heat_flow_W(door, fit, dT):
     """Heat through an open door into this room, W, for dT = T_other - T_this, K (casadi expression).
 
-    The fitted even polynomial of ``plant.door`` over its fit range, |dT| <= fit.fit_range_K. Beyond
+    The fitted even polynomial of ``dmpc.model.door`` over its fit range, |dT| <= fit.fit_range_K. Beyond
     it the polynomial turns over (its heat flow peaks at the range edge and then falls, so it would
     pump heat from the cold room to the warm one and the network would run away); there the closed
     form takes over, shifted to meet the polynomial at the edge: continuous, antisymmetric and

@@ -10,7 +10,7 @@ and the exchanged heat flow is Q = rho * cp * V * dT. The square root has an inf
 dT = 0, which an NLP solver does not like, so (as in the paper) V is replaced by the even polynomial
 V(dT) = c0 + c2 dT^2 + c4 dT^4 fitted by least squares over the range of dT met in operation.
 
-``python -m dmpc.plant.door`` prints the fit and its error against the closed form.
+``python -m dmpc.model.door`` prints the fit and its error against the closed form.
 """
 
 from __future__ import annotations
@@ -126,7 +126,7 @@ def _heat_flow_error_W(coefficients: tuple[float, float, float], door: Door, ran
 def main(argv: list[str] | None = None) -> None:
     """Print the fitted door polynomial, its errors and a table against the closed form."""
     defaults = Door()
-    parser = argparse.ArgumentParser(prog="python -m dmpc.plant.door", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m dmpc.model.door", description=__doc__.split("\n")[0])
     parser.add_argument("--width", type=float, default=defaults.width_m, help="door width, m (default %(default)s)")
     parser.add_argument("--height", type=float, default=defaults.height_m, help="door height, m (default %(default)s)")
     parser.add_argument("--cd", type=float, default=defaults.discharge_coefficient, help="discharge coefficient, - (default %(default)s)")
