@@ -58,6 +58,67 @@ HEAT_CATEGORIES = ("convector", "cca", "solar", "people", "light", "outdoor", "w
 infiltration; ``walls`` and ``doors`` are what reaches the room's air from its neighbours."""
 
 
+class NamedIndex:
+    """Positions of a fixed list of names, by attribute or by key (as do-mpc's ``model.u['Q_dot']``):
+    ``INPUT.cca_mass_flow_kg_s == INPUT["cca_mass_flow_kg_s"] == 1``. ``len()`` and iteration give
+    the names in order; an unknown name raises (AttributeError, KeyError) instead of a wrong column."""
+
+    def __init__(self, names: tuple[str, ...]):
+        self.__dict__["names"] = tuple(names)
+        self.__dict__["_position"] = {name: i for i, name in enumerate(self.names)}
+
+    def __getattr__(self, name: str) -> int:
+        try:
+            return self.__dict__["_position"][name]
+        except KeyError:
+            raise AttributeError(f"no entry {name!r} (known: {', '.join(self.__dict__.get('names', ()))})") from None
+
+    def __getitem__(self, name: str) -> int:
+        try:
+            return self._position[name]
+        except KeyError:
+            raise KeyError(f"no entry {name!r} (known: {', '.join(self.names)})") from None
+
+    def __setattr__(self, name, value):
+        raise AttributeError("a NamedIndex is immutable")
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __iter__(self):
+        return iter(self.names)
+
+    def __contains__(self, name) -> bool:
+        return name in self._position
+
+    def __repr__(self) -> str:
+        return f"NamedIndex({self.names!r})"
+
+
+INPUT = NamedIndex(INPUT_NAMES)
+"""Column of each input in a room's input row: ``INPUT.cca_mass_flow_kg_s == 1``."""
+DISTURBANCE = NamedIndex(DISTURBANCE_NAMES)
+"""Column of each disturbance in a room's disturbance row: ``DISTURBANCE.occupants == 2``."""
+HEAT = NamedIndex(HEAT_CATEGORIES)
+"""Column of each heat category in a room's heat row: ``HEAT.cca == 1``."""
+
+
+def air_node(room_id: str) -> str:
+    """The name of a room's air node (a state of every model that holds the room): ``<room>.air``."""
+    return f"{room_id}.air"
+
+
+DOOR_SERIES_PREFIX = "door_open:"
+
+
+def door_series_name(rooms: tuple[str, str] | list[str]) -> str:
+    """The name of a door's open-fraction series, in forecasts and in measured CSV files alike:
+    ``door_open:<roomA>-<roomB>``, its coupling's rooms in the scenario's order (measured files
+    may name them in either order). A name by the room pair stays right when couplings are reordered."""
+    a, b = rooms
+    return f"{DOOR_SERIES_PREFIX}{a}-{b}"
+
+
 def natural_convection(dT, coefficient: float):
     """Natural convection coefficient, W/(m2 K), ~ coefficient*|dT|^(1/3), smooth at dT = 0."""
     return 1.0 + coefficient * (dT * dT + 0.09) ** (1.0 / 6.0)
@@ -149,7 +210,7 @@ class BuildingPhysics:
         ew = sc.constructions[room.external_wall_construction]
         slab = sc.constructions[room.slab_construction]
         air = RHO_AIR * CP_AIR * room.floor_area_m2 * room.height_m * room.air_capacity_factor
-        nodes = [Node(f"{room_id}.air", air)]
+        nodes = [Node(air_node(room_id), air)]
         # A surface of zero area has no node at all (see has_facade): its capacity and every
         # conductance to it would be zero, so its temperature would be undefined (0/0), not just
         # fast. Any positive area is fine as it is: a node's capacity and its conductances both
@@ -210,9 +271,10 @@ class BuildingPhysics:
         circuit = sc.circuit_of(room_id)
         ew = sc.constructions[room.external_wall_construction]
         slab = sc.constructions[room.slab_construction]
-        conv_flow, cca_flow, position, slat, light_lux = (u[k] for k in range(5))
-        t_out, irradiance, occupants = (d[k] for k in range(3))
-        air = f"{room_id}.air"
+        conv_flow, cca_flow = u[INPUT.convector_mass_flow_kg_s], u[INPUT.cca_mass_flow_kg_s]
+        position, slat, light_lux = u[INPUT.blind_position], u[INPUT.slat_angle_deg], u[INPUT.artificial_illuminance_lux]
+        t_out, irradiance, occupants = d[DISTURBANCE.outdoor_temperature_K], d[DISTURBANCE.facade_irradiance_W_m2], d[DISTURBANCE.occupants]
+        air = air_node(room_id)
         facade, glazed = self.has_facade(room_id), self.has_window(room_id)
         ew_in, ew_out = (self.ext_wall_node(room_id, "in"), self.ext_wall_node(room_id, "out")) if facade else (None, None)
         window = f"{room_id}.window" if glazed else None
@@ -280,7 +342,7 @@ class BuildingPhysics:
         for k in range(con.nodes - 1):
             net.flow(nodes[k], nodes[k + 1], con.u_value_W_m2K * (con.nodes - 1) * area * (T[nodes[k]] - T[nodes[k + 1]]))
         for room_side, wall_face in ((a, nodes[0]), (b, nodes[-1])):
-            air = f"{room_side}.air"
+            air = air_node(room_side)
             dT = T[wall_face] - T[air]
             heat = (natural_convection(dT, 1.31) + H_INNER_WALL_RADIATIVE) * area * dT
             net.flow(wall_face, air, heat)
@@ -288,8 +350,8 @@ class BuildingPhysics:
                 net.book(room_side, "walls", heat)
         if coupling_index in self.door_fits:
             # heat into a's air from b's air (antisymmetric: what a gains, b loses)
-            heat = door_open * door_heat_flow_W(c.door, self.door_fits[coupling_index], T[f"{b}.air"] - T[f"{a}.air"])
-            net.flow(f"{b}.air", f"{a}.air", heat)
+            heat = door_open * door_heat_flow_W(c.door, self.door_fits[coupling_index], T[air_node(b)] - T[air_node(a)])
+            net.flow(air_node(b), air_node(a), heat)
             if a in book_rooms:
                 net.book(a, "doors", heat)
             if b in book_rooms:
@@ -333,7 +395,7 @@ class BuildingPhysics:
         neighbour_air = ca.SX.sym("neighbour_air", max(len(neighbours), 1))
         T = {n.name: x[i] for i, n in enumerate(nodes)}
         for k, nb in enumerate(neighbours):
-            T[f"{nb}.air"] = neighbour_air[k] if coupled else T[f"{room_id}.air"]
+            T[air_node(nb)] = neighbour_air[k] if coupled else T[air_node(room_id)]
         net = Network()
         self.room_flows(net, room_id, T, u, d)
         for k, i in enumerate(coupling_ids):
