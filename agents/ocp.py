@@ -25,7 +25,7 @@ from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
 from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
-    from ..plant.weather import Disturbances
+    from ..plant.signals import Disturbances
 
 T_REF = 293.15  # K: states enter the NLP as deviations from this
 LIGHT_SCALE_LUX = 500.0

@@ -13,7 +13,7 @@ from ..model.physics import BuildingPhysics
 from .ocp import Solution, ZoneProblem
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
-    from ..plant.weather import Disturbances
+    from ..plant.signals import Disturbances
 
 
 @dataclass

@@ -26,7 +26,7 @@ import pandas as pd
 from dmpc.agents.ocp import ZoneProblem
 from dmpc.launcher import run_distributed
 from dmpc.model.physics import BuildingPhysics
-from dmpc.plant.weather import disturbances_for
+from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import load_scenario
 
 

@@ -20,7 +20,8 @@ from ..agents.zone import ZoneController, ZoneOutcome
 from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from ..plant.rule_based import RuleBasedController
 from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
-from ..plant.weather import Disturbances, disturbances_for
+from ..plant.disturbances import disturbances_for
+from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
 from .engine import IN_PROCESS_ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned
 

@@ -29,7 +29,7 @@ from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIt
 from ..plant.kpis import compute_kpis
 from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
-from ..plant.weather import disturbances_for
+from ..plant.disturbances import disturbances_for
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario

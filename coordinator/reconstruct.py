@@ -17,7 +17,8 @@ import numpy as np
 import pandas as pd
 
 from ..model.physics import BuildingPhysics
-from ..plant.weather import Disturbances, disturbances_for
+from ..plant.disturbances import disturbances_for
+from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
 from .closed_loop import timeseries_columns, timeseries_row
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement

@@ -236,7 +236,7 @@ def cmd_schema(args) -> int:
 def cmd_check(args) -> int:
     from .scenarios.schema import load_scenario
 
-    from .plant.weather import disturbances_for
+    from .plant.disturbances import disturbances_for
 
     scenario = load_scenario(args.scenario)
     scenario.resolve_weather_file()

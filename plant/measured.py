@@ -70,7 +70,7 @@ import pandas as pd
 
 from dmpc.scenarios.schema import Scenario, ScenarioError, load_scenario
 
-from .weather import _office_hours_fraction, interval_means, quadrature, transpose_to_facades
+from .signals import interval_means, office_hours_fraction, quadrature, transpose_to_facades
 
 TEMPERATURE_UNITS = {"K": 0.0, "C": 273.15}
 """Units of ``outdoor_temperature_<unit>`` and the offset that converts them to K."""
@@ -125,7 +125,7 @@ class MeasurementTable:
 
 @dataclass(frozen=True, eq=False)
 class MeasuredSignals:
-    """Interval means from measurements, ready for ``weather.assemble_disturbances``."""
+    """Interval means from measurements, ready for ``signals.assemble_disturbances``."""
 
     outdoor_temperature_K: np.ndarray
     """(steps,) K"""
@@ -540,7 +540,7 @@ def measurements_from_run(timeseries: pd.DataFrame, scenario: Scenario, celsius:
     for room in scenario.room_ids:
         out[f"{room}.occupants"] = held(timeseries[f"{room}.occupants"])
     if doors:
-        occupied = _office_hours_fraction(scenario, steps) > 0.5
+        occupied = office_hours_fraction(scenario, steps) > 0.5
         for coupling in scenario.couplings:
             if coupling.door is not None:
                 rule = {"occupied": occupied, "always": np.ones(steps, bool), "never": np.zeros(steps, bool)}[coupling.door.open]

@@ -34,7 +34,8 @@ from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from .rule_based import RuleBasedController
 from .simulator import BuildingSimulator, plant_disturbances
-from .weather import Disturbances, disturbances_for
+from .disturbances import disturbances_for
+from .signals import Disturbances
 
 log = logging.getLogger("dmpc.plant")
 

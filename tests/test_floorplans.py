@@ -26,7 +26,7 @@ from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
 from dmpc.plant.kpis import compute_kpis
 from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
-from dmpc.plant.weather import disturbances_for
+from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import SCENARIO_DIR, Scenario, load_scenario, scenario_from_dict
 
 EXAMPLE = SCENARIO_DIR / "examples" / "corridor_offices.toml"

@@ -13,7 +13,8 @@ from dmpc import api
 from dmpc.cli import main as dmpc_main
 from dmpc.coordinator.closed_loop import run_closed_loop
 from dmpc.plant.measured import MeasurementError, main as measured_main, measurements_from_run
-from dmpc.plant.weather import TYPICAL_YEAR_S, disturbances_for, read_hourly_weather, seconds_into_typical_year
+from dmpc.plant.disturbances import disturbances_for
+from dmpc.plant.weather import TYPICAL_YEAR_S, read_hourly_weather, seconds_into_typical_year
 from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios" / "examples"

@@ -10,7 +10,7 @@ from dmpc.agents.ocp import ZoneProblem, radau_coefficients
 from dmpc.coordinator.admm import (ConsensusState, dual_residual, global_cca, nash_residuals, primal_residuals,
                                    update_duals)
 from dmpc.model.physics import BuildingPhysics
-from dmpc.plant.weather import disturbances_for
+from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import load_scenario
 
 # -- collocation ----------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from dmpc.model.door import closed_form_heat_flow_W, fit_door
 from dmpc.plant.simulator import plant_disturbances
 from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, door_heat_flow_W
 from dmpc.plant.simulator import BuildingSimulator
-from dmpc.plant.weather import disturbances_for
+from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import Door, load_scenario
 
 EXTERNAL = ("convector", "cca", "solar", "people", "light", "outdoor")

@@ -23,7 +23,7 @@ from test_floorplans import admissible_inputs, assert_zone_models_match, balance
 
 from dmpc.coordinator.closed_loop import RuleBasedStrategy, ZoneStrategy
 from dmpc.model.physics import HEAT_CATEGORIES, BuildingPhysics
-from dmpc.plant.weather import disturbances_for
+from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX, Scenario, scenario_from_dict
 
 KINDS = ("facade and window", "facade, no window", "fully glazed", "interior")

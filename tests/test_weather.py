@@ -10,7 +10,8 @@ import pandas as pd
 import pvlib
 import pytest
 
-from dmpc.plant.weather import DAY_S, disturbances_for, read_hourly_weather
+from dmpc.plant.disturbances import disturbances_for
+from dmpc.plant.weather import DAY_S, read_hourly_weather
 from dmpc.scenarios.schema import load_scenario
 
 SAN_FRANCISCO_EPW = Path(__file__).resolve().parents[2] / "shared/data/weather/USA_CA_San.Francisco.Intl.AP.724940_TMY3.epw"

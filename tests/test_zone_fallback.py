@@ -7,7 +7,7 @@ import pytest
 
 from dmpc.agents.zone import ZoneController
 from dmpc.model.physics import BuildingPhysics
-from dmpc.plant.weather import disturbances_for
+from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios import load_scenario
 
 
