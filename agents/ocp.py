@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, Model
+from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, Model, NamedIndex, air_node
 from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
@@ -31,8 +31,6 @@ T_REF = 293.15  # K: states enter the NLP as deviations from this
 LIGHT_SCALE_LUX = 500.0
 LIGHT_MAX_LUX = ARTIFICIAL_LIGHT_MAX_LUX
 SLAT_SCALE_DEG = 90.0
-
-_HEAT_INDEX = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
 
 
 def _lagrange(points: np.ndarray, j: int) -> np.poly1d:
@@ -99,7 +97,7 @@ class Solution:
     @property
     def cca_mass_flow(self) -> np.ndarray:
         """(N, rooms) CCA mass flow each room's problem plans, kg/s."""
-        return self.inputs[:, :, 1]
+        return self.inputs[:, :, INPUT.cca_mass_flow_kg_s]
 
     def air_at_interval_ends(self) -> np.ndarray:
         return self.air_temperature_K[:, -1, :]
@@ -123,7 +121,9 @@ class CollocationProblem:
         self.n_doors = int(model.doors.numel())
         self.n_neighbours = int(model.neighbour_air.numel()) if model.neighbour_air is not None else 0
         self.circuits = [c for c in sc.cca_circuits if any(r in c.rooms for r in rooms)] if shared_cca else []
-        self.air_index = [model.index(f"{r}.air") for r in rooms]
+        self.air_index = [model.index(air_node(r)) for r in rooms]
+        self.decision = NamedIndex(tuple(n for n in INPUT_NAMES if not (shared_cca and n == "cca_mass_flow_kg_s")))
+        """A room's own input decisions, in the order of its block (the shared CCA flows follow the rooms')."""
         self._build()
         self._solvers: dict[bool, ca.Function] = {}
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -135,7 +135,9 @@ class CollocationProblem:
         for r in self.rooms:
             room = self.physics.scenario.room(r)
             circuit = self.physics.scenario.circuit_of(r)
-            scales.append([room.convector.mass_flow_max_kg_s, circuit.mass_flow_max_kg_s, 1.0, SLAT_SCALE_DEG, LIGHT_SCALE_LUX])
+            scale = {"convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s, "cca_mass_flow_kg_s": circuit.mass_flow_max_kg_s,
+                     "blind_position": 1.0, "slat_angle_deg": SLAT_SCALE_DEG, "artificial_illuminance_lux": LIGHT_SCALE_LUX}
+            scales.append([scale[name] for name in INPUT_NAMES])
         return np.array(scales)
 
     def _build(self):
@@ -144,14 +146,14 @@ class CollocationProblem:
         tau, C, B = radau_coefficients(dc)
         self.tau = tau
         f = self.model.function()
-        nu_room = len(INPUT_NAMES)
-        per_room_inputs = nu_room - 1 if self.shared_cca else nu_room
+        nu_room = len(INPUT)
+        per_room_inputs = len(self.decision)
         self.n_udec = nr * per_room_inputs + len(self.circuits)
         self.block = dc * nx + self.n_udec + 2 * nr
         self.g_block = dc * nx + 4 * nr
         scales = self._input_scales()
         self.input_scales = scales
-        nd = 3
+        nd = len(DISTURBANCE)
 
         x0 = ca.SX.sym("x0", nx)
         D = ca.SX.sym("disturbances", nr * nd, N)
@@ -173,9 +175,9 @@ class CollocationProblem:
 
         costs = sc.costs
         weights = np.zeros(len(HEAT_CATEGORIES))
-        weights[_HEAT_INDEX["convector"]] = costs.convector_weight
-        weights[_HEAT_INDEX["cca"]] = costs.cca_weight
-        weights[_HEAT_INDEX["light"]] = costs.light_weight
+        weights[HEAT.convector] = costs.convector_weight
+        weights[HEAT.cca] = costs.cca_weight
+        weights[HEAT.light] = costs.light_weight
 
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         objective = 0
@@ -191,17 +193,16 @@ class CollocationProblem:
             u_rows = []
             for r, rid in enumerate(self.rooms):
                 base = r * per_room_inputs
+                scaled = [Ud[base + i] for i in range(per_room_inputs)]
                 if self.shared_cca:
                     circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
-                    scaled = [Ud[base], Ud[nr * per_room_inputs + circuit_pos], Ud[base + 1], Ud[base + 2], Ud[base + 3]]
-                else:
-                    scaled = [Ud[base + i] for i in range(nu_room)]
+                    scaled.insert(INPUT.cca_mass_flow_kg_s, Ud[nr * per_room_inputs + circuit_pos])
                 u_rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
-                ub_room = [1.0, 1.0, sc.blinds.position_max, sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG, LIGHT_MAX_LUX / LIGHT_SCALE_LUX]
+                upper_scaled = {"convector_mass_flow_kg_s": 1.0, "cca_mass_flow_kg_s": 1.0, "blind_position": sc.blinds.position_max,
+                                "slat_angle_deg": sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG, "artificial_illuminance_lux": LIGHT_MAX_LUX / LIGHT_SCALE_LUX}
                 if not self.physics.has_window(rid):
-                    ub_room[2] = ub_room[3] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
-                if self.shared_cca:
-                    ub_room = [ub_room[0]] + ub_room[2:]
+                    upper_scaled["blind_position"] = upper_scaled["slat_angle_deg"] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
+                ub_room = [upper_scaled[name] for name in self.decision]
                 lbw += [0.0] * per_room_inputs
                 ubw += ub_room
             if self.shared_cca:
@@ -228,15 +229,17 @@ class CollocationProblem:
                 t_air = x_end[self.air_index[r]] + T_REF
                 g.append(t_air + S[2 * r] - lower[r, k])
                 g.append(upper[r, k] + S[2 * r + 1] - t_air)
-                daylight = self.physics.daylight_illuminance(self.rooms[r], u_rows[r][2], u_rows[r][3], D[r * nd + 1, k])
-                g.append((daylight + u_rows[r][4] - eset[r, k]) / LIGHT_SCALE_LUX)
+                light = u_rows[r][INPUT.artificial_illuminance_lux]
+                daylight = self.physics.daylight_illuminance(self.rooms[r], u_rows[r][INPUT.blind_position], u_rows[r][INPUT.slat_angle_deg],
+                                                             D[r * nd + DISTURBANCE.facade_irradiance_W_m2, k])
+                g.append((daylight + light - eset[r, k]) / LIGHT_SCALE_LUX)
                 # artificial light serves the set-point, never more: lamps are not heaters
-                g.append((u_rows[r][4] - eset[r, k]) / LIGHT_SCALE_LUX)
+                g.append((light - eset[r, k]) / LIGHT_SCALE_LUX)
                 lbg += [0.0, 0.0, 0.0, -ca.inf]
                 ubg += [ca.inf, ca.inf, ca.inf, 0.0]
                 objective += energy_k[r] + costs.discomfort_weight * (S[2 * r] ** 2 + S[2 * r + 1] ** 2)
             if self.admm:
-                deviation = u_rows[0][1] - z[k]
+                deviation = u_rows[0][INPUT.cca_mass_flow_kg_s] - z[k]
                 objective += lam[k] * deviation + 0.5 * rho * deviation ** 2
             energy_terms.append(energy_k)
             x_start = x_end
@@ -269,8 +272,9 @@ class CollocationProblem:
         idx = [window.room_ids.index(r) for r in self.rooms]
         coupling_ids = self._coupling_ids()
         parts = [np.asarray(x0, float)]
-        dist = np.stack([np.broadcast_to(window.outdoor_temperature_K[:N], (len(idx), N)),
-                         window.facade_irradiance_W_m2[idx, :N], window.occupants[idx, :N]], axis=2)  # (rooms, N, 3)
+        rows = {"outdoor_temperature_K": np.broadcast_to(window.outdoor_temperature_K[:N], (len(idx), N)),
+                "facade_irradiance_W_m2": window.facade_irradiance_W_m2[idx, :N], "occupants": window.occupants[idx, :N]}
+        dist = np.stack([rows[name] for name in DISTURBANCE_NAMES], axis=2)  # (rooms, N, len(DISTURBANCE))
         parts.append(dist.transpose(1, 0, 2).ravel())
         doors = window.door_open[coupling_ids, :N].T if coupling_ids else np.zeros((N, 1))
         parts.append(np.ascontiguousarray(doors).ravel())
@@ -296,12 +300,12 @@ class CollocationProblem:
         dev = np.asarray(x0, float) - T_REF
         block[:, : self.degree * self.nx] = np.tile(dev, self.degree)
         u0 = np.zeros(self.n_udec)
-        per_room = len(INPUT_NAMES) - 1 if self.shared_cca else len(INPUT_NAMES)
+        per_room, own = len(self.decision), self.decision
         for r in range(self.n_rooms):
-            u0[r * per_room] = 0.2
-            if not self.shared_cca:
-                u0[r * per_room + 1] = 0.2
-            u0[r * per_room + per_room - 1] = 1.0
+            u0[r * per_room + own.convector_mass_flow_kg_s] = 0.2
+            if "cca_mass_flow_kg_s" in own:
+                u0[r * per_room + own.cca_mass_flow_kg_s] = 0.2
+            u0[r * per_room + own.artificial_illuminance_lux] = 1.0
         if self.shared_cca:
             u0[self.n_rooms * per_room:] = 0.2
         block[:, self.degree * self.nx: self.degree * self.nx + self.n_udec] = u0
@@ -331,14 +335,14 @@ class CollocationProblem:
         """Decision bounds that pin every input to ``inputs`` (N, rooms, 5) (the shared CCA to the
         rooms' mean): the NLP then only finds the states and slacks of that plan, i.e. its cost."""
         N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
-        per_room = len(INPUT_NAMES) - 1 if self.shared_cca else len(INPUT_NAMES)
+        per_room = len(self.decision)
         scaled = np.asarray(inputs, float) / self.input_scales[None, :, :]
         fixed = np.zeros((N, self.n_udec))
         for r in range(nr):
-            fixed[:, r * per_room:(r + 1) * per_room] = np.delete(scaled[:, r, :], 1, axis=1) if self.shared_cca else scaled[:, r, :]
+            fixed[:, r * per_room:(r + 1) * per_room] = np.delete(scaled[:, r, :], INPUT.cca_mass_flow_kg_s, axis=1) if self.shared_cca else scaled[:, r, :]
         for c, circuit in enumerate(self.circuits):
             members = [self.rooms.index(room) for room in circuit.rooms if room in self.rooms]
-            fixed[:, nr * per_room + c] = scaled[:, members, 1].mean(axis=1)
+            fixed[:, nr * per_room + c] = scaled[:, members, INPUT.cca_mass_flow_kg_s].mean(axis=1)
         lbw = self.lbw.reshape(N, self.block).copy()
         ubw = self.ubw.reshape(N, self.block).copy()
         lbw[:, dc * nx: dc * nx + self.n_udec] = fixed
@@ -380,12 +384,12 @@ class CollocationProblem:
         Ud = blocks[:, dc * nx: dc * nx + self.n_udec]
         S = blocks[:, dc * nx + self.n_udec:].reshape(N, nr, 2)
         inputs = np.zeros((N, nr, len(INPUT_NAMES)))
-        per_room = len(INPUT_NAMES) - 1 if self.shared_cca else len(INPUT_NAMES)
+        per_room = len(self.decision)
         for r, rid in enumerate(self.rooms):
             cols = Ud[:, r * per_room:(r + 1) * per_room]
             if self.shared_cca:
                 circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
-                cols = np.column_stack([cols[:, 0], Ud[:, nr * per_room + circuit_pos], cols[:, 1:]])
+                cols = np.insert(cols, INPUT.cca_mass_flow_kg_s, Ud[:, nr * per_room + circuit_pos], axis=1)
             inputs[:, r, :] = cols * self.input_scales[r]
         air = Xc[:, :, self.air_index]
         energy = np.array(self._energy(w, p)) if np.all(np.isfinite(w)) else np.full((N, nr), np.nan)
