@@ -1,7 +1,7 @@
 """The distributed MPC step (paper, Algorithm 1) without a bus and without a solver: one engine for
 the live coordinator (``coordinator.process``), the in-process run (``closed_loop.ZoneStrategy``,
 which also runs decentralized MPC with it: one iteration, no ADMM) and the reconstruction of a run
-from its record (``coordinator.reconstruct``).
+from its record (``dmpc.records.reconstruct``).
 
 One MPC step::
 

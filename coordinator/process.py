@@ -26,7 +26,7 @@ import zenoh
 from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIteration, MessageRejected,
                         PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart,
                         ZoneCca, ZonePlan, ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
-from ..plant.kpis import compute_kpis
+from ..output.kpis import compute_kpis
 from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.disturbances import disturbances_for
@@ -35,10 +35,10 @@ from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_
 from ..scenarios.schema import Scenario
 from .closed_loop import timeseries_columns, timeseries_row
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
-from .rundir import EventLog, write_run_dir
+from ..output.rundir import EventLog, write_run_dir
 
 if TYPE_CHECKING:  # a coordinator that is not resumed never loads the reconstruction
-    from .reconstruct import Reconstruction
+    from ..records.reconstruct import Reconstruction
 
 log = logging.getLogger("dmpc.coordinator")
 
@@ -398,7 +398,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
     RUN --export DIR`` draws them from the record)."""
     from ..messages.roles import coordinator_role
     from ..runtime import declare_listeners, declare_tokens
-    from .record import Recorder
+    from ..records.record import Recorder
     from .resume import resume as resume_run
 
     keys = BusKeys(run_prefix(scenario, run_id))

@@ -27,8 +27,8 @@ import zenoh
 
 from ..messages import COORDINATOR_SENDER, MessageRejected, PlantHistoryRequest, decode, encode
 from ..messages.keys import ANY
-from .reconstruct import RunIndex, applied_alone, reconstruct_run
-from .record import Recorder, read_record
+from ..records.reconstruct import RunIndex, applied_alone, reconstruct_run
+from ..records.record import Recorder, read_record
 
 if TYPE_CHECKING:  # the coordinator imports this module when it resumes, never the other way round
     from .process import Coordinator

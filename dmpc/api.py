@@ -18,8 +18,8 @@ from pathlib import Path
 import pandas as pd
 
 from .coordinator.closed_loop import STRATEGIES, ProgressCallback, RunResult, run_closed_loop
-from .coordinator.rundir import write_run_dir
-from .plant.kpis import compute_kpis
+from .output.rundir import write_run_dir
+from .output.kpis import compute_kpis
 from .scenarios.schema import Scenario, load_scenario
 
 

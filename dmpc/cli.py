@@ -81,7 +81,7 @@ def _add_run_arguments(p: argparse.ArgumentParser, strategy: bool = True):
 
 def cmd_run(args) -> int:
     from . import api
-    from .coordinator.rundir import format_kpi_summary
+    from .output.rundir import format_kpi_summary
 
     scenario = api.load_scenario(args.scenario)
     steps = api.steps_for(scenario, args.days)
@@ -158,11 +158,11 @@ def cmd_coordinator(args) -> int:
     from . import api
     from .coordinator.process import Settings
     from .coordinator.process import main as coordinator_main
-    from .coordinator.rundir import format_kpi_summary
+    from .output.rundir import format_kpi_summary
 
     settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout)
     if args.resume:
-        from .coordinator.record import RecordError, read_record
+        from .records.record import RecordError, read_record
 
         if args.scenario or args.days is not None or args.run_id or args.out:
             raise UserError("--resume RUN_DIR takes the scenario, steps, run id and run directory from the run's record: give none of them")
@@ -247,8 +247,8 @@ def cmd_check(args) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from .coordinator.record import read_record
-    from .coordinator.replay import export_run_dir, format_inspection, inspect_record
+    from .records.record import read_record
+    from .records.inspection import export_run_dir, format_inspection, inspect_record
 
     inspection = inspect_record(read_record(args.record))
     print(format_inspection(inspection))
@@ -260,8 +260,9 @@ def cmd_inspect(args) -> int:
 def cmd_replay(args) -> int:
     import uuid
 
-    from .coordinator import replay
-    from .coordinator.record import read_record
+    from .records import check, republish
+    from .records.resolve import format_resolve, resolve_zone
+    from .records.record import read_record
 
     resolve = (args.zone, args.step, args.iteration)
     if any(v is not None for v in resolve) and None in resolve:
@@ -272,23 +273,23 @@ def cmd_replay(args) -> int:
         raise UserError("--check re-runs the whole scenario; --zone re-solves one subproblem: choose one")
     record = read_record(args.record)
     if args.check:
-        tolerance = replay.DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
-        result = replay.check_record(record, tolerance, args.settings, args.steps, progress=Progress("re-run"))
-        print(replay.format_check(result))
+        tolerance = check.DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+        result = check.check_record(record, tolerance, args.settings, args.steps, progress=Progress("re-run"))
+        print(check.format_check(result))
         return 0 if result.first_difference is None else 1
     if args.zone is not None:
-        print(replay.format_resolve(replay.resolve_zone(record, args.zone, args.step, args.iteration)))
+        print(format_resolve(resolve_zone(record, args.zone, args.step, args.iteration)))
         return 0
     from .bus import open_session
 
-    prefix = args.prefix or replay.replay_prefix(record, uuid.uuid4().hex[:8])
+    prefix = args.prefix or republish.replay_prefix(record, uuid.uuid4().hex[:8])
     speed = None if args.as_fast_as_possible else args.speed
     with open_session(_bus_config(args)) as session:
         if args.connect and not (session.info.peers_zid() or session.info.routers_zid()):
             print(f"dmpc: warning: reached none of {', '.join(args.connect)}: the replay goes to no one there", file=sys.stderr)
         print(f"replaying {record.path} under prefix {prefix}"
               f" ({'as fast as possible' if speed is None else f'speed x{speed:g}'}); subscribe to {prefix}/**", flush=True)
-        done = replay.republish(record, session, prefix, speed)
+        done = republish.republish(record, session, prefix, speed)
     print(f"replayed {done.messages} messages and {done.liveliness_changes} liveliness changes in {done.elapsed_s:.2f} s "
           f"(recorded over {done.recorded_span_s:.2f} s)")
     return 0

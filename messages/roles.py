@@ -2,7 +2,7 @@
 
 The processes declare exactly these: each loops over its role's lists (``dmpc.runtime.declare_listeners``
 and ``declare_tokens``; a zone declares a publisher per ``publishes`` key, the plant one for its
-measurements and a put per forecast on ``plant/forecast/<zone>``; the recorder, ``coordinator/record.py``,
+measurements and a put per forecast on ``plant/forecast/<zone>``; the recorder, ``dmpc/records/record.py``,
 declares its two ``**`` subscribers itself). The secure router's access-control list is generated
 from the same lists (``dmpc.security.access_control``), so the two cannot drift apart, and
 tests/test_process_shape.py checks the declarations of a real run against them. Every key comes
@@ -130,7 +130,7 @@ def coordinator_role(keys: BusKeys, incarnation: str = ANY) -> Role:
 
 
 def recorder_role(keys: BusKeys) -> Role:
-    """The run recorder (``coordinator/record.py``), in the coordinator's process: every message and
+    """The run recorder (``dmpc/records/record.py``), in the coordinator's process: every message and
     every liveliness token of the run."""
     return Role(RECORDER, COORDINATOR, subscribes=(keys.everything(),), watches=(keys.everything(),))
 

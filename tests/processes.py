@@ -94,7 +94,7 @@ def read_events(path: Path) -> list[dict]:
 
 def wait_for_steps(run_dir: Path, steps: int, timeout_s: float) -> None:
     """Until the run record in ``run_dir`` holds the plant measurements of ``steps`` steps."""
-    from dmpc.coordinator.record import RecordError, read_record
+    from dmpc.records.record import RecordError, read_record
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

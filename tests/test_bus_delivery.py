@@ -118,10 +118,10 @@ def test_no_other_module_publishes_on_the_control_path():
     """A module outside PUBLISHING_MODULES that declares a publisher or puts on a session would
     escape the check above (the replay's republisher is off the control path, and blocks too)."""
     found = []
-    for path in sorted([*ROOT.glob("dmpc/*.py"), *ROOT.glob("agents/*.py"), *ROOT.glob("plant/*.py"),
+    for path in sorted([*ROOT.glob("dmpc/*.py"), *ROOT.glob("dmpc/*/*.py"), *ROOT.glob("agents/*.py"), *ROOT.glob("plant/*.py"),
                         *ROOT.glob("coordinator/*.py"), *ROOT.glob("messages/*.py")]):
         rel = str(path.relative_to(ROOT))
-        if rel in PUBLISHING_MODULES or rel == "coordinator/replay.py":
+        if rel in PUBLISHING_MODULES or rel == "dmpc/records/republish.py":
             continue
         found += [f"{rel}:{c.lineno}" for c in _session_calls(path)]
     assert not found, "publishes on the bus: add it to PUBLISHING_MODULES and give it publication(kind): " + ", ".join(found)
@@ -174,8 +174,9 @@ def load_program(role: str, *args: str) -> tuple[list[str], list[str]]:
 @pytest.mark.multiprocess
 def test_every_control_message_of_a_run_arrives_with_the_machine_and_the_bus_loaded(tmp_path):
     from dmpc.bus import free_local_endpoint
-    from dmpc.coordinator.record import read_record
-    from dmpc.coordinator.replay import RunIndex, inspect_record
+    from dmpc.records.record import read_record
+    from dmpc.records.inspection import inspect_record
+    from dmpc.records.reconstruct import RunIndex
     from dmpc.runtime import run_prefix
     from dmpc.scenarios import load_scenario
     from processes import Processes, processes_mentioning, read_events

@@ -13,7 +13,7 @@ import pytest
 
 from dmpc.cli import main
 from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
-from dmpc.plant.kpis import compute_kpis
+from dmpc.output.kpis import compute_kpis
 from dmpc.scenarios.schema import load_scenario
 
 STEPS = 3

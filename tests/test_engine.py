@@ -107,11 +107,11 @@ def test_decentralized_has_one_iteration_and_no_residuals(scenario):
 
 
 @pytest.mark.parametrize("module, not_loaded", [
-    ("dmpc.coordinator.process", ["dmpc.coordinator.resume", "dmpc.coordinator.reconstruct", "dmpc.coordinator.replay"]),
-    ("dmpc.coordinator.resume", ["dmpc.coordinator.process", "dmpc.coordinator.replay"]),
-    ("dmpc.coordinator.reconstruct", ["dmpc.coordinator.process", "dmpc.coordinator.resume", "dmpc.coordinator.replay"]),
-    ("dmpc.coordinator.replay", ["dmpc.coordinator.process", "dmpc.coordinator.resume"]),
-    ("dmpc.coordinator.engine", ["dmpc.coordinator.closed_loop", "dmpc.coordinator.process", "dmpc.coordinator.reconstruct"]),
+    ("dmpc.coordinator.process", ["dmpc.coordinator.resume", "dmpc.records.reconstruct", "dmpc.records.check"]),
+    ("dmpc.coordinator.resume", ["dmpc.coordinator.process", "dmpc.records.check"]),
+    ("dmpc.records.reconstruct", ["dmpc.coordinator.process", "dmpc.coordinator.resume", "dmpc.records.check"]),
+    ("dmpc.records.check", ["dmpc.coordinator.process", "dmpc.coordinator.resume"]),
+    ("dmpc.coordinator.engine", ["dmpc.coordinator.closed_loop", "dmpc.coordinator.process", "dmpc.records.reconstruct"]),
 ])
 def test_no_import_cycle_between_the_coordinator_and_the_reconstruction(module, not_loaded):
     code = f"import sys, {module}; print(' '.join(m for m in {not_loaded!r} if m in sys.modules))"

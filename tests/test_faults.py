@@ -17,8 +17,10 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from dmpc.bus import free_local_endpoint
-from dmpc.coordinator.record import read_record
-from dmpc.coordinator.replay import check_record, inspect_record, reconstruct_events
+from dmpc.records.record import read_record
+from dmpc.records.check import check_record
+from dmpc.records.inspection import inspect_record
+from dmpc.records.reconstruct import reconstruct_events
 from dmpc.scenarios import load_scenario
 from processes import Processes, processes_mentioning, read_events, wait_for_steps
 

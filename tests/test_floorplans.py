@@ -23,7 +23,7 @@ import pytest
 import dmpc.api as api
 from dmpc.cli import main
 from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
-from dmpc.plant.kpis import compute_kpis
+from dmpc.output.kpis import compute_kpis
 from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
 from dmpc.plant.disturbances import disturbances_for

@@ -10,10 +10,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dmpc.coordinator import rundir
-from dmpc.coordinator.plots import PLOT_FILES, write_plots
-from dmpc.coordinator.rundir import EventLog, format_kpi_summary, write_run_dir, write_text_atomic
-from dmpc.plant.kpis import compute_kpis
+from dmpc.output import rundir
+from dmpc.output.plots import PLOT_FILES, write_plots
+from dmpc.output.rundir import EventLog, format_kpi_summary, write_run_dir, write_text_atomic
+from dmpc.output.kpis import compute_kpis
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
 
 ARCHITECTURE_KPI_KEYS = (

@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from dmpc.bus import free_local_endpoint, zenoh_config
-from dmpc.coordinator.record import (RECORD_FILE, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame,
+from dmpc.records.record import (RECORD_FILE, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame,
                                      read_record, record_path)
 from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
 from dmpc.scenarios.schema import load_scenario

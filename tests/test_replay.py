@@ -19,8 +19,10 @@ import pytest
 import zenoh
 
 from dmpc.bus import free_local_endpoint, zenoh_config
-from dmpc.coordinator.record import RecordError, read_record
-from dmpc.coordinator.replay import RunIndex, apply_settings, resolve_zone
+from dmpc.records.record import RecordError, read_record
+from dmpc.records.check import apply_settings
+from dmpc.records.reconstruct import RunIndex
+from dmpc.records.resolve import resolve_zone
 from dmpc.scenarios.schema import load_scenario
 from processes import processes_mentioning as live_processes_mentioning
 

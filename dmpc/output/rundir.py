@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import threading
 import time
 from collections.abc import Iterable
@@ -19,13 +18,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from dmpc.plant.kpis import to_json_value
 from dmpc.scenarios.schema import Scenario
+
+from .atomic import write_text_atomic
+from .kpis import to_json_value
 
 EVENT_KEYS = ("time", "step", "event", "zone")
 """Keys every line of ``events.jsonl`` has (``None`` where they do not apply)."""
-RUN_FILE_MODE = 0o644
-"""Permissions of written files (the temporary files they start as are private to the owner)."""
 
 
 class EventLog:
@@ -83,7 +82,7 @@ def write_run_dir(out_dir: str | os.PathLike, scenario: Scenario, strategy: str,
         write_text_atomic(events_path, "")
     write_text_atomic(out / "scenario.json", json.dumps(scenario.model_dump(mode="json"), indent=2) + "\n")
     if plots:
-        from dmpc.coordinator.plots import write_plots  # matplotlib only when plotting
+        from .plots import write_plots  # matplotlib only when plotting (plots imports .atomic, not this module)
 
         write_plots(timeseries, iterations, scenario, out / "plots", strategy)
     plain_kpis = to_json_value(kpis)
@@ -106,25 +105,6 @@ def format_kpi_summary(kpis: dict) -> str:
         f"max {_number(kpis.get('iterations_max'), '.0f')}",
         f"  consensus MAE   {_number(kpis.get('consensus_mae'), '.2e')} kg/s",
     ])
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    write_bytes_atomic(path, text.encode("utf-8"))
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file in ``path``'s directory, then move it onto ``path``."""
-    descriptor, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "wb") as tmp:
-            tmp.write(data)
-            tmp.flush()
-            os.fsync(tmp.fileno())
-        os.chmod(tmp_name, RUN_FILE_MODE)
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
 
 
 def _event_line(event: dict) -> str:

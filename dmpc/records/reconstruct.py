@@ -1,5 +1,5 @@
-"""A run rebuilt from its record (the format is in ``coordinator.record``), step by step as the
-coordinator ran it: for ``dmpc inspect`` (``coordinator.replay``) and for a coordinator resumed with
+"""A run rebuilt from its record (the format is in ``dmpc.records.record``), step by step as the
+coordinator ran it: for ``dmpc inspect`` (``dmpc.records.inspection``) and for a coordinator resumed with
 ``--resume`` (``coordinator.resume``, ``Coordinator.restore``).
 
 - :class:`RunIndex`: the record's decoded messages by step, iteration and zone.
@@ -20,8 +20,8 @@ from ..model.physics import BuildingPhysics
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
-from .closed_loop import timeseries_columns, timeseries_row
-from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
+from ..coordinator.closed_loop import timeseries_columns, timeseries_row
+from ..coordinator.engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from .record import Record, RecordedMessage
 
 

@@ -19,8 +19,9 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from dmpc.coordinator.rundir import write_bytes_atomic
 from dmpc.scenarios.schema import Scenario
+
+from .atomic import write_bytes_atomic
 
 KELVIN_OFFSET = 273.15
 PLOT_FILES = ("temperatures.png", "mass_flows.png", "cca_consensus.png", "power.png", "blinds.png",

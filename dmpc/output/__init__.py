@@ -1,0 +1,2 @@
+"""Run output: the run directory (``rundir``), its figures (``plots``), the KPIs (``kpis``) and the
+atomic file writes they share (``atomic``)."""

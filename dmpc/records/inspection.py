@@ -1,0 +1,116 @@
+"""``dmpc inspect``: what a run record holds (the format is in ``dmpc.records.record``).
+
+:func:`inspect_record`: the scenario, steps, messages per kind, rejected payloads, events from the
+liveliness changes, and the run's time series, iterations and KPIs recomputed from the recorded
+messages the way the coordinator computed them (``dmpc.records.reconstruct``);
+:func:`export_run_dir` writes them as a run directory.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from ..output.kpis import compute_kpis
+from ..output.rundir import format_kpi_summary, write_run_dir
+from ..scenarios.schema import Scenario
+from .reconstruct import NashMismatch, RunIndex, reconstruct_events, reconstruct_run
+from .record import Record
+
+
+@dataclass
+class Inspection:
+    """What :func:`inspect_record` found in a record."""
+
+    record: Record
+    scenario: Scenario
+    complete_steps: int
+    messages_by_kind: dict[str, int]
+    bytes_by_kind: dict[str, int]
+    rejected_by_reason: dict[str, int]
+    foreign_messages: int
+    """Messages on keys outside the bus contract (e.g. a replay published under the run's prefix)."""
+    events: list[dict]
+    timeseries: pd.DataFrame
+    iterations: pd.DataFrame
+    kpis: dict
+    nash_mismatches: list[NashMismatch]
+
+
+def inspect_record(record: Record) -> Inspection:
+    scenario = record.scenario()
+    index = RunIndex.of(record)
+    complete = record.complete_steps
+    kinds: Counter[str] = Counter()
+    sizes: Counter[str] = Counter()
+    rejected: Counter[str] = Counter()
+    foreign = 0
+    for recorded in record.recorded_messages:
+        if recorded.kind is None:
+            foreign += 1
+        elif recorded.rejection is not None:
+            rejected[recorded.rejection.reason_kind] += 1
+        else:
+            kinds[recorded.kind] += 1
+            sizes[recorded.kind] += len(recorded.payload)
+    run = reconstruct_run(scenario, index, complete, record.planned_steps)
+    kpis = compute_kpis(run.timeseries, run.iterations, scenario, "distributed", run.computation_s,
+                        extra={"processes": "multiprocess", "messages_rejected": dict(rejected),
+                               "recomputed_from": str(record.path)})
+    return Inspection(record, scenario, complete, dict(kinds.most_common()), dict(sizes), dict(rejected), foreign,
+                      reconstruct_events(record), run.timeseries, run.iterations, kpis, run.nash_mismatches)
+
+
+def export_run_dir(inspection: Inspection, out_dir: str | Path, plots: bool = True) -> Path:
+    """The run directory files (timeseries.csv, iterations.csv, events.jsonl, kpis.json, plots/)
+    recomputed from the record."""
+    return write_run_dir(out_dir, inspection.scenario, "distributed", inspection.timeseries, inspection.iterations,
+                         inspection.events, inspection.kpis, plots=plots)
+
+
+def _kilobytes(size: int) -> str:
+    return f"{size / 1000:,.1f} kB"
+
+
+def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
+    record, sc = inspection.record, inspection.scenario
+    header = record.header
+    tail = f"torn tail of {record.torn_tail_bytes} bytes after the last whole frame (skipped)" if record.torn_tail_bytes else "no torn tail"
+    started = dt.datetime.fromtimestamp(header["started_at"]).isoformat(timespec="seconds")
+    last_sync = record.last_sync
+    per_step = record.size_bytes / inspection.complete_steps if inspection.complete_steps else float("nan")
+    lines = [
+        f"record    {record.path}: {record.size_bytes:,} bytes, {len(record.frames) + 1} frames, {tail}",
+        f"scenario  {sc.name}: {len(sc.rooms)} zones ({', '.join(sc.room_ids)}), {sc.sampling_s:g} s sampling, "
+        f"horizon {sc.horizon_steps} intervals",
+        f"run       prefix {header['prefix']}, run id {header['run_id']}, recording started {started}",
+        f"steps     {inspection.complete_steps} of {record.planned_steps} completed"
+        + (f", synced to disk after step {last_sync}" if last_sync is not None else ", never synced")
+        + (f", {_kilobytes(int(per_step))} of record per step" if inspection.complete_steps else ""),
+        "messages",
+    ]
+    for kind, count in inspection.messages_by_kind.items():
+        lines.append(f"  {kind:<22} {count:>7}  {_kilobytes(inspection.bytes_by_kind[kind]):>11}")
+    if inspection.foreign_messages:
+        lines.append(f"  {'(keys outside the contract)':<22} {inspection.foreign_messages:>7}")
+    rejected = ", ".join(f"{reason} {count}" for reason, count in sorted(inspection.rejected_by_reason.items()))
+    lines.append(f"rejected  {rejected or 'none'}")
+    lines.append("events")
+    origin = header["started_at"]
+    for event in inspection.events[:max_events]:
+        details = {k: v for k, v in event.items() if k not in ("time", "step", "event", "zone")}
+        detail_text = " ".join(f"{k}={v}" for k, v in details.items())
+        lines.append(f"  +{event['time'] - origin:8.3f} s  step {event['step']:>4}  {event['event']:<20} "
+                     f"{event['zone'] or '':<10} {detail_text}".rstrip())
+    if len(inspection.events) > max_events:
+        lines.append(f"  ... {len(inspection.events) - max_events} more (all of them: inspect --export DIR, events.jsonl)")
+    if inspection.nash_mismatches:
+        lines.append("Nash residuals the coordinator published that the recorded trajectories do not give")
+        lines += [f"  {mismatch.describe()}" for mismatch in inspection.nash_mismatches]
+    lines.append("KPIs recomputed from the record")
+    lines += ["  " + line for line in format_kpi_summary(inspection.kpis).splitlines()]
+    return "\n".join(lines)

@@ -1,0 +1,144 @@
+"""``dmpc replay --zone Z --step K --iteration J``: one zone subproblem solved again, cold, from the
+inputs it had in one recorded iteration, compared with the answer it published.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..agents.process import ForecastWindow
+from ..agents.zone import ZoneController
+from ..coordinator.admm import shift_horizon
+from ..model.physics import BuildingPhysics
+from .reconstruct import RunIndex
+from .record import Record
+
+
+@dataclass
+class ZoneResolve:
+    zone: str
+    step: int
+    iteration: int
+    status: str
+    success: bool
+    ipopt_iterations: int
+    solve_s: float
+    objective: float
+    recorded_status: str
+    recorded_ipopt_iterations: int
+    recorded_solve_s: float
+    recorded_objective: float
+    recorded_warm_start: bool
+    cca_max_abs_diff_kg_s: float
+    temperature_max_abs_diff_K: float
+    inputs_from: list[str]
+    """Where each input of the re-solve came from, for the printout."""
+
+
+def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneResolve:
+    """Solve zone ``zone``'s subproblem of (``step``, ``iteration``) again, cold, from the inputs the
+    zone agent had (``agents/process.py``): its measured state (the plant measurement of step-1, or the
+    scenario's initial state at step 0), its forecast of the step, its neighbours' trajectories of
+    the iteration before (for iteration 1 the last ones of the step before, shifted one interval; a
+    neighbour not taking part, or never heard of, at its measured air temperature) and the global CCA
+    and its dual from the coordinator's update before (for iteration 1 the previous step's last,
+    shifted; zeros at step 0)."""
+    scenario = record.scenario()
+    if zone not in scenario.room_ids:
+        raise ValueError(f"unknown zone {zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
+    index = RunIndex.of(record)
+    recorded_cca = index.cca.get((step, iteration, zone))
+    recorded_temperature = index.temperatures.get((step, iteration, zone))
+    if recorded_cca is None or recorded_temperature is None:
+        solved = sorted((j, k) for j, k, z in index.cca if z == zone)
+        span = f"from (step {solved[0][0]}, iteration {solved[0][1]}) to (step {solved[-1][0]}, iteration {solved[-1][1]})" if solved else "none"
+        raise ValueError(f"the record has no answer of {zone} for step {step}, iteration {iteration} (its solves: {span})")
+    physics = BuildingPhysics(scenario)
+    controller = ZoneController(physics, zone, "distributed")
+    N, degree = scenario.horizon_steps, scenario.collocation_points
+    sources = []
+
+    previous_measurement = index.measurements.get(step - 1)
+    if previous_measurement is None:
+        zone_state = physics.initial_state(controller.problem.model.nodes)
+        sources.append("state: the scenario's initial state")
+    else:
+        zone_state = np.asarray(previous_measurement.message.rooms[zone].state_K, float)
+        sources.append(f"state: plant measurement of step {step - 1}")
+
+    def measured_air(room: str) -> float:
+        if previous_measurement is not None and room in previous_measurement.message.rooms:
+            return float(previous_measurement.message.rooms[room].air_temperature_K)
+        return float(scenario.room(room).initial_temperature_K)
+
+    forecast = index.forecasts.get((step, zone))
+    if forecast is None:
+        raise ValueError(f"the record has no forecast of step {step} for {zone}")
+    window = ForecastWindow.from_forecast(scenario, zone, forecast.message)
+    sources.append(f"forecast: plant forecast of step {step}")
+
+    participants = index.step_starts[step].message.participants
+    columns = []
+    for nb in controller.neighbours:
+        heard = [key for key in index.temperatures if key[2] == nb and key[:2] < (step, iteration)]
+        if nb not in participants or not heard:
+            columns.append(np.full((N, degree), measured_air(nb)))
+            sources.append(f"neighbour {nb}: held at its measured air temperature")
+            continue
+        msg_step, msg_iteration, _ = max(heard)
+        trajectory = np.asarray(index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K, float)
+        shift = min(step - msg_step, N - 1)
+        columns.append(shift_horizon(trajectory, shift))
+        sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}"
+                       + (f", shifted {shift} interval(s)" if shift else ""))
+    neighbour_air = np.stack(columns, axis=2) if columns else None
+
+    circuit = scenario.circuit_of(zone).id
+    updates = sorted(((j, k), r.message) for j, by_k in index.iterations.items() for k, r in by_k.items() if (j, k) < (step, iteration))
+    z, dual = np.zeros(N), np.zeros(N)
+    z_from = dual_from = None
+    for (j, k), update in updates:
+        if circuit in update.global_cca_kg_s:
+            z, z_from = np.asarray(update.global_cca_kg_s[circuit], float), (j, k)
+        if zone in update.duals:
+            dual, dual_from = np.asarray(update.duals[zone], float), (j, k)
+    if updates and updates[-1][0][0] < step:
+        z, dual = shift_horizon(z), shift_horizon(dual)
+    for name, origin in (("global CCA", z_from), ("dual", dual_from)):
+        if origin is None:
+            sources.append(f"{name}: zeros (no coordinator update before)")
+        else:
+            sources.append(f"{name}: coordinator update of step {origin[0]}, iteration {origin[1]}"
+                           + (", shifted one interval" if origin[0] < step else ""))
+
+    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, scenario.admm.rho)
+    cca_message, temperature_message = recorded_cca.message, recorded_temperature.message
+    first_solve = min(key for key in index.cca if key[2] == zone) == (step, iteration, zone)
+    return ZoneResolve(
+        zone=zone, step=step, iteration=iteration, status=outcome.status, success=not outcome.failed,
+        ipopt_iterations=outcome.ipopt_iterations, solve_s=outcome.solve_s,
+        objective=float(outcome.solution.objective) if outcome.solution else float("nan"),
+        recorded_status=cca_message.solver_status, recorded_ipopt_iterations=cca_message.solver_iterations,
+        recorded_solve_s=cca_message.solve_time_s, recorded_objective=cca_message.objective,
+        recorded_warm_start=scenario.solver.warm_start and not first_solve,
+        cca_max_abs_diff_kg_s=float(np.max(np.abs(outcome.cca_local - cca_message.mass_flow_kg_s))),
+        temperature_max_abs_diff_K=float(np.max(np.abs(outcome.air_trajectory - temperature_message.trajectory_K))),
+        inputs_from=sources)
+
+
+def format_resolve(result: ZoneResolve) -> str:
+    warm = "warm-started from the zone's previous solve" if result.recorded_warm_start else "cold, like this one"
+    lines = [f"re-solved {result.zone}, step {result.step}, iteration {result.iteration}, cold, from the recorded inputs:"]
+    lines += [f"  {source}" for source in result.inputs_from]
+    lines += [
+        f"solver    now: {result.status} ({'success' if result.success else 'FAILED'}), {result.ipopt_iterations} IPOPT iterations, "
+        f"{result.solve_s:.2f} s, objective {result.objective:.9g}",
+        f"          recorded: {result.recorded_status}, {result.recorded_ipopt_iterations} IPOPT iterations, "
+        f"{result.recorded_solve_s:.2f} s, objective {result.recorded_objective:.9g} ({warm})",
+        f"difference to the recorded answer: max |d CCA copy| {result.cca_max_abs_diff_kg_s:.3e} kg/s, "
+        f"max |d air trajectory| {result.temperature_max_abs_diff_K:.3e} K, "
+        f"|d objective| {abs(result.objective - result.recorded_objective):.3e}",
+    ]
+    return "\n".join(lines)
