@@ -25,7 +25,7 @@ from ..messages import (ANY, BusKeys, CoordinatorIteration, MessageRejected, Pla
                         RegisterRequest, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode,
                         encode, new_incarnation)
 from ..messages.roles import zone_role
-from ..model.physics import INPUT_NAMES, BuildingPhysics
+from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node
 from ..bus import open_session, publication
 from ..runtime import (Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix,
                        scenario_hash)
@@ -236,7 +236,7 @@ class ZoneAgent(InboxLoop):
         else:
             zone_state = np.asarray(self.measurements[step - 1].rooms[self.zone_id].state_K, float)
         window = ForecastWindow.from_forecast(self.scenario, self.zone_id, self.forecasts[step])
-        self.own_air = float(zone_state[self.controller.state_names.index(f"{self.zone_id}.air")])
+        self.own_air = float(zone_state[self.controller.state_names.index(air_node(self.zone_id))])
         self.controller.begin_step()
         # iteration 1 starts from the coordinator's values: after a resume or a rejoin they are not
         # the ones this zone last heard

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..model.physics import BuildingPhysics
+from ..model.physics import INPUT, BuildingPhysics, air_node
 from .ocp import Solution, ZoneProblem
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
@@ -21,7 +21,7 @@ class ZoneOutcome:
     """What a zone has to offer after one iteration."""
 
     solution: Solution | None  # None when the solve failed and no plan was usable
-    inputs: np.ndarray  # (N, 5) inputs over the horizon (from the solve, or the shifted previous plan)
+    inputs: np.ndarray  # (N, len(INPUT)) inputs over the horizon (from the solve, or the shifted previous plan)
     cca_local: np.ndarray  # (N,) kg/s
     air_trajectory: np.ndarray  # (N, collocation points) K
     failed: bool
@@ -64,7 +64,7 @@ class ZoneController:
             return ZoneOutcome(solution, solution.inputs[:, 0, :], solution.cca_mass_flow[:, 0], solution.air_temperature_K[:, :, 0],
                                False, solution.solve_s, solution.status, solution.iterations)
         inputs, air = self.fallback_plan(step, zone_state)
-        return ZoneOutcome(None, inputs, inputs[:, 1], air, True, solution.solve_s, solution.status, solution.iterations)
+        return ZoneOutcome(None, inputs, inputs[:, INPUT.cca_mass_flow_kg_s], air, True, solution.solve_s, solution.status, solution.iterations)
 
     def fallback_plan(self, step: int, zone_state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The previous successful plan shifted to ``step`` (last interval repeated), or, with none,
@@ -75,6 +75,6 @@ class ZoneController:
             offset = min(step - made_at, N - 1)
             idx = np.minimum(np.arange(N) + offset, N - 1)
             return plan.inputs[idx, 0, :], plan.air_temperature_K[idx, :, 0]
-        inputs = np.zeros((N, 5))
-        air = np.full((N, dc), zone_state[self.state_names.index(f"{self.room_id}.air")])
+        inputs = np.zeros((N, len(INPUT)))
+        air = np.full((N, dc), zone_state[self.state_names.index(air_node(self.room_id))])
         return inputs, air

@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..agents.ocp import CentralizedProblem
 from ..agents.zone import ZoneController, ZoneOutcome
-from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.rule_based import RuleBasedController
 from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
 from ..plant.disturbances import disturbances_for
@@ -33,12 +33,11 @@ def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcom
     """The paper's objective (Eq. 2 without ADMM terms) for one step, from what the plant measured:
     weighted energy in kWh + theta * sum of squared end-of-step comfort violations."""
     costs = scenario.costs
-    idx = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
     heat = np.clip(outcome.heat_J, 0.0, None)
-    energy_kWh = (costs.convector_weight * heat[:, idx["convector"]] + costs.cca_weight * heat[:, idx["cca"]]
-                  + costs.light_weight * heat[:, idx["light"]]).sum() / 3.6e6
+    energy_kWh = (costs.convector_weight * heat[:, HEAT.convector] + costs.cca_weight * heat[:, HEAT.cca]
+                  + costs.light_weight * heat[:, HEAT.light]).sum() / 3.6e6
     model = physics.building_model
-    air = np.array([state_end[model.index(f"{r}.air")] for r in physics.room_ids])
+    air = np.array([state_end[model.index(air_node(r))] for r in physics.room_ids])
     violation = np.maximum(0.0, lower - air) + np.maximum(0.0, air - upper)
     return float(energy_kWh + costs.discomfort_weight * np.sum(violation ** 2))
 
@@ -55,7 +54,7 @@ def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, dist
     for r, rid in enumerate(physics.room_ids):
         u = report.inputs[r]
         irradiance = float(disturbances.facade_irradiance_W_m2[r, step])
-        row[f"{rid}.air_temperature_K"] = float(outcome.state[model.index(f"{rid}.air")])
+        row[f"{rid}.air_temperature_K"] = float(outcome.state[model.index(air_node(rid))])
         row[f"{rid}.comfort_lower_K"] = float(lower[r])
         row[f"{rid}.comfort_upper_K"] = float(upper[r])
         row[f"{rid}.occupants"] = float(disturbances.occupants[r, step])
@@ -63,7 +62,7 @@ def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, dist
         for name, value in zip(INPUT_NAMES, u):
             row[f"{rid}.{name}"] = float(value)
         row[f"{rid}.cca_local_mass_flow_kg_s"] = float(report.cca_local.get(rid, np.nan))
-        row[f"{rid}.daylight_illuminance_lux"] = float(physics.daylight_illuminance(rid, u[2], u[3], irradiance))
+        row[f"{rid}.daylight_illuminance_lux"] = float(physics.daylight_illuminance(rid, u[INPUT.blind_position], u[INPUT.slat_angle_deg], irradiance))
         for c, category in enumerate(HEAT_CATEGORIES):
             row[f"{rid}.heat_{category}_W"] = float(outcome.heat_J[r, c] / dt)
         row[f"{rid}.light_power_W"] = row[f"{rid}.heat_light_W"]
@@ -89,7 +88,7 @@ def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, 
     """Every room of a circuit receives that circuit's mass flow."""
     out = inputs.copy()
     for r, rid in enumerate(physics.room_ids):
-        out[r, 1] = cca_by_circuit[scenario.circuit_of(rid).id]
+        out[r, INPUT.cca_mass_flow_kg_s] = cca_by_circuit[scenario.circuit_of(rid).id]
     return out
 
 
@@ -100,10 +99,10 @@ class RuleBasedStrategy:
 
     def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
         model = self.physics.building_model
-        air = {r: float(state[model.index(f"{r}.air")]) for r in self.physics.room_ids}
+        air = {r: float(state[model.index(air_node(r))]) for r in self.physics.room_ids}
         inputs = self.controller.act(air, disturbances, step)
         sc = self.physics.scenario
-        cca = {c.id: float(np.mean([inputs[self.physics.room_ids.index(r), 1] for r in c.rooms])) for c in sc.cca_circuits}
+        cca = {c.id: float(np.mean([inputs[self.physics.room_ids.index(r), INPUT.cca_mass_flow_kg_s] for r in c.rooms])) for c in sc.cca_circuits}
         return StepReport(inputs=apply_cca(sc, self.physics, inputs, cca), cca_global=cca)
 
 
@@ -129,7 +128,7 @@ class CentralizedStrategy:
             report.iteration_rows.append(row)
             return report
         inputs = solution.inputs[0]
-        cca = {c.id: float(inputs[self.physics.room_ids.index(c.rooms[0]), 1]) for c in sc.cca_circuits}
+        cca = {c.id: float(inputs[self.physics.room_ids.index(c.rooms[0]), INPUT.cca_mass_flow_kg_s]) for c in sc.cca_circuits}
         predicted = {r: float(solution.air_at_interval_ends()[0, i]) for i, r in enumerate(self.physics.room_ids)}
         return StepReport(inputs=inputs, cca_global=cca, predicted_air_K=predicted, iteration_rows=[row])
 
@@ -154,7 +153,7 @@ class ZoneStrategy:
             zone.begin_step()
         engine = self.engine
         engine.begin_step(step, self.physics.room_ids)
-        measured_air = {r: float(state[model.index(f"{r}.air")]) for r in self.physics.room_ids}
+        measured_air = {r: float(state[model.index(air_node(r))]) for r in self.physics.room_ids}
         events: list[dict] = []
         outcomes: dict[str, ZoneOutcome] = {}
         for k in range(1, engine.max_iterations + 1):

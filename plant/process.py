@@ -31,7 +31,7 @@ from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
 from .rule_based import RuleBasedController
 from .simulator import BuildingSimulator, plant_disturbances
 from .disturbances import disturbances_for
@@ -96,7 +96,7 @@ class Plant:
                             fallback_zones=[] if zone_inputs else list(self.physics.room_ids))
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
-        """(rooms, 5) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
+        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
         model = self.physics.building_model
         d = self.disturbances
         step = trigger.step
@@ -107,7 +107,7 @@ class Plant:
                 rows.append([float(plan[name]) for name in INPUT_NAMES])
             else:
                 fallback.add(rid)
-                rows.append(self.fallback.room_inputs(rid, float(self.state[model.index(f"{rid}.air")]), float(d.outdoor_temperature_K[step]),
+                rows.append(self.fallback.room_inputs(rid, float(self.state[model.index(air_node(rid))]), float(d.outdoor_temperature_K[step]),
                                                       float(d.facade_irradiance_W_m2[r, step]), float(d.comfort_lower_K[r, step]),
                                                       float(d.illuminance_setpoint_lux[r, step])))
         inputs = np.array(rows)
@@ -115,7 +115,7 @@ class Plant:
             circuit = self.scenario.circuit_of(rid)
             applied = trigger.cca_mass_flow_kg_s.get(circuit.id)
             if applied is not None:
-                inputs[r, 1] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))
+                inputs[r, INPUT.cca_mass_flow_kg_s] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))
         return inputs, fallback
 
     def simulate(self, trigger: PlantTrigger, coordinator_absent: bool = False) -> tuple[dict[str, RoomMeasurement], object]:
@@ -131,7 +131,7 @@ class Plant:
         rooms = {}
         for r, rid in enumerate(self.physics.room_ids):
             rooms[rid] = RoomMeasurement(
-                air_temperature_K=float(outcome.state[model.index(f"{rid}.air")]),
+                air_temperature_K=float(outcome.state[model.index(air_node(rid))]),
                 state_K=outcome.state[self.zone_state_index[rid]].astype(float),
                 applied_inputs={name: float(v) for name, v in zip(INPUT_NAMES, inputs[r])},
                 disturbances={name: float(v) for name, v in zip(DISTURBANCE_NAMES, disturbances[r])},

@@ -44,10 +44,12 @@ class RuleBasedController:
         position, slat = (1.0, BLIND_SLAT_DEG) if shade else (0.0, 0.0)
         daylight = float(self.physics.daylight_illuminance(room_id, position, slat, irradiance))
         light = max(0.0, setpoint_lux - daylight)
-        return np.array([convector, cca, position, slat, light])
+        row = {"convector_mass_flow_kg_s": convector, "cca_mass_flow_kg_s": cca, "blind_position": position, "slat_angle_deg": slat,
+               "artificial_illuminance_lux": light}
+        return np.array([row[name] for name in INPUT_NAMES])
 
     def act(self, air_K: dict[str, float], window, step: int) -> np.ndarray:
-        """All rooms' inputs (rooms, 5) for interval ``step`` of the disturbance ``window``."""
+        """All rooms' inputs (rooms, len(INPUT_NAMES)) for interval ``step`` of the disturbance ``window``."""
         rows = []
         for r, rid in enumerate(self.physics.room_ids):
             rows.append(self.room_inputs(rid, air_K[rid], float(window.outdoor_temperature_K[step]),

@@ -7,15 +7,16 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 
 
 def plant_disturbances(disturbances, step: int) -> np.ndarray:
-    """(rooms, 3) disturbances of interval ``step`` of a ``weather.Disturbances``, in
+    """(rooms, len(DISTURBANCE)) disturbances of interval ``step`` of a ``signals.Disturbances``, in
     DISTURBANCE_NAMES order: what ``BuildingSimulator.step`` takes."""
     n = len(disturbances.room_ids)
-    return np.stack([np.full(n, disturbances.outdoor_temperature_K[step]), disturbances.facade_irradiance_W_m2[:, step],
-                     disturbances.occupants[:, step]], axis=1)
+    columns = {"outdoor_temperature_K": np.full(n, disturbances.outdoor_temperature_K[step]),
+               "facade_irradiance_W_m2": disturbances.facade_irradiance_W_m2[:, step], "occupants": disturbances.occupants[:, step]}
+    return np.stack([columns[name] for name in DISTURBANCE_NAMES], axis=1)
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class BuildingSimulator:
         self.capacities = model.capacities
         lower = ca.SX.sym("comfort_lower", self.n_rooms)
         upper = ca.SX.sym("comfort_upper", self.n_rooms)
-        air = ca.vertcat(*[model.x[model.index(f"{r}.air")] for r in physics.room_ids])
+        air = ca.vertcat(*[model.x[model.index(air_node(r))] for r in physics.room_ids])
         violation = ca.fmax(0, lower - air) + ca.fmax(0, air - upper)
         p = ca.vertcat(model.u, model.d, model.doors, lower, upper)
         dae = {"x": model.x, "p": p, "ode": model.xdot, "quad": ca.vertcat(model.heat, violation / 3600.0)}
@@ -52,7 +53,7 @@ class BuildingSimulator:
         return self.physics.initial_state(self.model.nodes)
 
     def step(self, state, inputs, disturbances, door_open, comfort_lower, comfort_upper) -> StepOutcome:
-        """Advance one period. ``inputs`` (rooms, 5) per INPUT_NAMES, ``disturbances`` (rooms, 3)."""
+        """Advance one period. ``inputs`` (rooms, len(INPUT)) per INPUT_NAMES, ``disturbances`` (rooms, len(DISTURBANCE))."""
         inputs = np.asarray(inputs, float).reshape(self.n_rooms, len(INPUT_NAMES))
         disturbances = np.asarray(disturbances, float).reshape(self.n_rooms, len(DISTURBANCE_NAMES))
         doors = np.atleast_1d(np.asarray(door_open, float))
