@@ -25,7 +25,7 @@ from ..messages import (ANY, BusKeys, CoordinatorIteration, MessageRejected, Pla
                         RegisterRequest, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode,
                         encode, new_incarnation)
 from ..messages.roles import zone_role
-from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node
+from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node, door_series_of
 from ..bus import open_session, publication
 from ..runtime import (Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix,
                        scenario_hash)
@@ -75,7 +75,8 @@ class ForecastWindow:
             check_length(values, N, name)
         doors = np.zeros((max(len(scenario.couplings), 1), N))
         for i in scenario.couplings_of(room_id):
-            doors[i] = series.get(f"door_open:{i}", np.zeros(N))
+            values = door_series_of(series, scenario.couplings[i].rooms, i)
+            doors[i] = np.zeros(N) if values is None else values
         row = lambda name: np.asarray(series[name], float)[None, :]  # noqa: E731  (one room's row)
         return cls([room_id], np.asarray(series["outdoor_temperature_K"], float), row("facade_irradiance_W_m2"), row("occupants"),
                    row("comfort_lower_K"), row("comfort_upper_K"), row("illuminance_setpoint_lux"), doors)

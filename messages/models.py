@@ -270,8 +270,9 @@ class PlantForecast(BusMessage):
     start_time_s: float = Field(ge=0, description="Simulated time at the start of the first interval, s since the run start")
     sampling_s: float = Field(gt=0, description="Interval length, s")
     series: dict[Name, Array1D] = Field(
-        description="Disturbance name (unit as suffix, e.g. 'outdoor_temperature_K', 'solar_facade_W_m2', "
-                    "'occupancy', 'door_open:room2') -> value per interval, shape (horizon,)")
+        description="Disturbance name (unit as suffix, e.g. 'outdoor_temperature_K', 'facade_irradiance_W_m2', "
+                    "'occupants'; a door as 'door_open:<roomA>-<roomB>', its coupling's rooms in the scenario's order) "
+                    "-> value per interval, shape (horizon,)")
 
 
 Message = Annotated[

@@ -70,6 +70,7 @@ import pandas as pd
 
 from dmpc.scenarios.schema import Scenario, ScenarioError, load_scenario
 
+from ..model.physics import DOOR_SERIES_PREFIX, door_series_name
 from .signals import interval_means, office_hours_fraction, quadrature, transpose_to_facades
 
 TEMPERATURE_UNITS = {"K": 0.0, "C": 273.15}
@@ -254,7 +255,7 @@ def _plan_columns(table: MeasurementTable, scenario: Scenario, problems: list[st
             continue
         if not name:
             problems.append("(unnamed column): a column has no name")
-        elif name.startswith("door_open:"):
+        elif name.startswith(DOOR_SERIES_PREFIX):
             index = _coupling_of(name, scenario, problems)
             if index is not None:
                 plan.doors[index] = name
@@ -333,7 +334,7 @@ def _unit(name: str, quantity: str, stem: str, units: dict, problems: list[str])
 
 
 def _coupling_of(name: str, scenario: Scenario, problems: list[str]) -> int | None:
-    pair = name[len("door_open:"):]
+    pair = name[len(DOOR_SERIES_PREFIX):]
     rooms = set(scenario.room_ids)
     splits = [(pair[:i], pair[i + 1:]) for i, c in enumerate(pair) if c == "-" and pair[:i] in rooms and pair[i + 1:] in rooms]
     if not splits:
@@ -544,7 +545,7 @@ def measurements_from_run(timeseries: pd.DataFrame, scenario: Scenario, celsius:
         for coupling in scenario.couplings:
             if coupling.door is not None:
                 rule = {"occupied": occupied, "always": np.ones(steps, bool), "never": np.zeros(steps, bool)}[coupling.door.open]
-                out[f"door_open:{coupling.rooms[0]}-{coupling.rooms[1]}"] = held(rule.astype(float))
+                out[door_series_name(coupling.rooms)] = held(rule.astype(float))
     return pd.DataFrame(out)
 
 

@@ -31,7 +31,7 @@ from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
+from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node, door_series_name
 from .rule_based import RuleBasedController
 from .simulator import BuildingSimulator, plant_disturbances
 from .disturbances import disturbances_for
@@ -45,7 +45,8 @@ FORECAST_SERIES = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants
 
 
 def forecast_series(scenario: Scenario, disturbances: Disturbances, room_id: str, step: int) -> dict[str, np.ndarray]:
-    """The series a zone needs over its horizon from ``step``; doors as ``door_open:<coupling index>``."""
+    """The series a zone needs over its horizon from ``step``; doors by their rooms, as in measured
+    files (``door_open:<roomA>-<roomB>``, ``door_series_name``)."""
     N = scenario.horizon_steps
     r = disturbances.room_ids.index(room_id)
     window = disturbances.window(step, N)
@@ -53,7 +54,7 @@ def forecast_series(scenario: Scenario, disturbances: Disturbances, room_id: str
     for name in FORECAST_SERIES[1:]:
         series[name] = getattr(window, name)[r].astype(float).copy()
     for i in scenario.couplings_of(room_id):
-        series[f"door_open:{i}"] = window.door_open[i].astype(float).copy()
+        series[door_series_name(scenario.couplings[i].rooms)] = window.door_open[i].astype(float).copy()
     return series
 
 

@@ -119,6 +119,14 @@ def door_series_name(rooms: tuple[str, str] | list[str]) -> str:
     return f"{DOOR_SERIES_PREFIX}{a}-{b}"
 
 
+def door_series_of(series, rooms: tuple[str, str] | list[str], coupling_index: int):
+    """The open-fraction series of the door between ``rooms`` in a forecast's ``series`` (name ->
+    values), or None when it has none. Records made before doors were named by their rooms carry
+    it as ``door_open:<coupling index>``; that name is read too, so they can still be checked."""
+    values = series.get(door_series_name(rooms))
+    return series.get(f"{DOOR_SERIES_PREFIX}{coupling_index}") if values is None else values
+
+
 def natural_convection(dT, coefficient: float):
     """Natural convection coefficient, W/(m2 K), ~ coefficient*|dT|^(1/3), smooth at dT = 0."""
     return 1.0 + coefficient * (dT * dT + 0.09) ** (1.0 / 6.0)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ..model.physics import BuildingPhysics
+from ..model.physics import BuildingPhysics, door_series_of
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
@@ -106,7 +106,8 @@ def recorded_disturbances(scenario: Scenario, index: RunIndex, steps: int, plann
             for name in ("illuminance_setpoint_lux", "comfort_lower_K", "comfort_upper_K"):
                 arrays[name][r, step] = series[name][0]
             for coupling in scenario.couplings_of(rid):
-                arrays["door_open"][coupling, step] = series.get(f"door_open:{coupling}", np.zeros(1))[0]
+                values = door_series_of(series, scenario.couplings[coupling].rooms, coupling)
+                arrays["door_open"][coupling, step] = 0.0 if values is None else values[0]
     return dataclasses.replace(computed, **arrays)
 
 
