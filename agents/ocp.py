@@ -3,7 +3,8 @@
 One builder serves every MPC strategy: a zone's problem (its room and the walls it shares, the
 neighbours' air temperature trajectories and the ADMM terms as parameters), the decentralized
 variant (same, coupling ignored, no ADMM terms), and the centralized problem (the coupled building,
-one shared CCA mass flow per circuit). Each is built once as an ``nlpsol`` with parameters and
+one shared CCA mass flow per circuit: ``coordinator/centralized.py``, since no agent solves it).
+Each is built once as an ``nlpsol`` with parameters and
 re-solved with new parameters, warm-started from the previous primal-dual point (shifted by one
 interval between MPC steps).
 
@@ -403,12 +404,3 @@ class ZoneProblem(CollocationProblem):
         self.room_id = room_id
         self.neighbours = physics.scenario.neighbours_of(room_id) if coupled else []
         super().__init__(physics, physics.zone_model(room_id, coupled=coupled), [room_id], shared_cca=False, admm=admm)
-
-
-class CentralizedProblem(CollocationProblem):
-    """The coupled building in one NLP, one shared CCA mass flow per circuit."""
-
-    warm_start_duals = False
-
-    def __init__(self, physics: BuildingPhysics):
-        super().__init__(physics, physics.building_model, list(physics.room_ids), shared_cca=True, admm=False)

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from ..agents.ocp import CentralizedProblem
+from .centralized import CentralizedProblem
 from ..agents.zone import ZoneController, ZoneOutcome
 from ..model.physics import HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.rule_based import RuleBasedController

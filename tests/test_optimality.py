@@ -4,7 +4,7 @@ agrees on costs less on the coupled building model (the formulation check the is
 import numpy as np
 import pytest
 
-from dmpc.agents.ocp import CentralizedProblem
+from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import ZoneStrategy
 from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
