@@ -68,13 +68,15 @@ def ipopt_options(tol: float, max_iter: int, warm: bool) -> dict:
         "ipopt.linear_solver": "mumps",
     }
     if warm:
-        opts.update({
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.mu_init": 1e-6,
-            "ipopt.warm_start_bound_push": 1e-6,
-            "ipopt.warm_start_slack_bound_push": 1e-6,
-            "ipopt.warm_start_mult_bound_push": 1e-6,
-        })
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.mu_init": 1e-6,
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_slack_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+            }
+        )
     return opts
 
 
@@ -136,8 +138,13 @@ class CollocationProblem:
         for r in self.rooms:
             room = self.physics.scenario.room(r)
             circuit = self.physics.scenario.circuit_of(r)
-            scale = {"convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s, "cca_mass_flow_kg_s": circuit.mass_flow_max_kg_s,
-                     "blind_position": 1.0, "slat_angle_deg": SLAT_SCALE_DEG, "artificial_illuminance_lux": LIGHT_SCALE_LUX}
+            scale = {
+                "convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s,
+                "cca_mass_flow_kg_s": circuit.mass_flow_max_kg_s,
+                "blind_position": 1.0,
+                "slat_angle_deg": SLAT_SCALE_DEG,
+                "artificial_illuminance_lux": LIGHT_SCALE_LUX,
+            }
             scales.append([scale[name] for name in INPUT_NAMES])
         return np.array(scales)
 
@@ -199,8 +206,13 @@ class CollocationProblem:
                     circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
                     scaled.insert(INPUT.cca_mass_flow_kg_s, Ud[nr * per_room_inputs + circuit_pos])
                 u_rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
-                upper_scaled = {"convector_mass_flow_kg_s": 1.0, "cca_mass_flow_kg_s": 1.0, "blind_position": sc.blinds.position_max,
-                                "slat_angle_deg": sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG, "artificial_illuminance_lux": LIGHT_MAX_LUX / LIGHT_SCALE_LUX}
+                upper_scaled = {
+                    "convector_mass_flow_kg_s": 1.0,
+                    "cca_mass_flow_kg_s": 1.0,
+                    "blind_position": sc.blinds.position_max,
+                    "slat_angle_deg": sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG,
+                    "artificial_illuminance_lux": LIGHT_MAX_LUX / LIGHT_SCALE_LUX,
+                }
                 if not self.physics.has_window(rid):
                     upper_scaled["blind_position"] = upper_scaled["slat_angle_deg"] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
                 ub_room = [upper_scaled[name] for name in self.decision]
@@ -217,7 +229,7 @@ class CollocationProblem:
             for j in range(1, dc + 1):
                 args = [X[j] + T_REF, u_k, D[:, k], doors[:, k]]
                 if nb is not None:
-                    args.append(nb[(j - 1) * self.n_neighbours:j * self.n_neighbours, k])
+                    args.append(nb[(j - 1) * self.n_neighbours : j * self.n_neighbours, k])
                 xdot, heat = f(*args)
                 slope = sum(C[r, j] * X[r] for r in range(dc + 1))
                 g.append(self.dt * xdot - slope)
@@ -231,8 +243,9 @@ class CollocationProblem:
                 g.append(t_air + S[2 * r] - lower[r, k])
                 g.append(upper[r, k] + S[2 * r + 1] - t_air)
                 light = u_rows[r][INPUT.artificial_illuminance_lux]
-                daylight = self.physics.daylight_illuminance(self.rooms[r], u_rows[r][INPUT.blind_position], u_rows[r][INPUT.slat_angle_deg],
-                                                             D[r * nd + DISTURBANCE.facade_irradiance_W_m2, k])
+                daylight = self.physics.daylight_illuminance(
+                    self.rooms[r], u_rows[r][INPUT.blind_position], u_rows[r][INPUT.slat_angle_deg], D[r * nd + DISTURBANCE.facade_irradiance_W_m2, k]
+                )
                 g.append((daylight + light - eset[r, k]) / LIGHT_SCALE_LUX)
                 # artificial light serves the set-point, never more: lamps are not heaters
                 g.append((light - eset[r, k]) / LIGHT_SCALE_LUX)
@@ -241,7 +254,7 @@ class CollocationProblem:
                 objective += energy_k[r] + costs.discomfort_weight * (S[2 * r] ** 2 + S[2 * r + 1] ** 2)
             if self.admm:
                 deviation = u_rows[0][INPUT.cca_mass_flow_kg_s] - z[k]
-                objective += lam[k] * deviation + 0.5 * rho * deviation ** 2
+                objective += lam[k] * deviation + 0.5 * rho * deviation**2
             energy_terms.append(energy_k)
             x_start = x_end
 
@@ -273,8 +286,11 @@ class CollocationProblem:
         idx = [window.room_ids.index(r) for r in self.rooms]
         coupling_ids = self._coupling_ids()
         parts = [np.asarray(x0, float)]
-        rows = {"outdoor_temperature_K": np.broadcast_to(window.outdoor_temperature_K[:N], (len(idx), N)),
-                "facade_irradiance_W_m2": window.facade_irradiance_W_m2[idx, :N], "occupants": window.occupants[idx, :N]}
+        rows = {
+            "outdoor_temperature_K": np.broadcast_to(window.outdoor_temperature_K[:N], (len(idx), N)),
+            "facade_irradiance_W_m2": window.facade_irradiance_W_m2[idx, :N],
+            "occupants": window.occupants[idx, :N],
+        }
         dist = np.stack([rows[name] for name in DISTURBANCE_NAMES], axis=2)  # (rooms, N, len(DISTURBANCE))
         parts.append(dist.transpose(1, 0, 2).ravel())
         doors = window.door_open[coupling_ids, :N].T if coupling_ids else np.zeros((N, 1))
@@ -308,8 +324,8 @@ class CollocationProblem:
                 u0[r * per_room + own.cca_mass_flow_kg_s] = 0.2
             u0[r * per_room + own.artificial_illuminance_lux] = 1.0
         if self.shared_cca:
-            u0[self.n_rooms * per_room:] = 0.2
-        block[:, self.degree * self.nx: self.degree * self.nx + self.n_udec] = u0
+            u0[self.n_rooms * per_room :] = 0.2
+        block[:, self.degree * self.nx : self.degree * self.nx + self.n_udec] = u0
         return block.ravel()
 
     # -- warm start --------------------------------------------------------------------------
@@ -340,14 +356,14 @@ class CollocationProblem:
         scaled = np.asarray(inputs, float) / self.input_scales[None, :, :]
         fixed = np.zeros((N, self.n_udec))
         for r in range(nr):
-            fixed[:, r * per_room:(r + 1) * per_room] = np.delete(scaled[:, r, :], INPUT.cca_mass_flow_kg_s, axis=1) if self.shared_cca else scaled[:, r, :]
+            fixed[:, r * per_room : (r + 1) * per_room] = np.delete(scaled[:, r, :], INPUT.cca_mass_flow_kg_s, axis=1) if self.shared_cca else scaled[:, r, :]
         for c, circuit in enumerate(self.circuits):
             members = [self.rooms.index(room) for room in circuit.rooms if room in self.rooms]
             fixed[:, nr * per_room + c] = scaled[:, members, INPUT.cca_mass_flow_kg_s].mean(axis=1)
         lbw = self.lbw.reshape(N, self.block).copy()
         ubw = self.ubw.reshape(N, self.block).copy()
-        lbw[:, dc * nx: dc * nx + self.n_udec] = fixed
-        ubw[:, dc * nx: dc * nx + self.n_udec] = fixed
+        lbw[:, dc * nx : dc * nx + self.n_udec] = fixed
+        ubw[:, dc * nx : dc * nx + self.n_udec] = fixed
         return lbw.ravel(), ubw.ravel()
 
     def solve(self, p: np.ndarray, cold_guess: np.ndarray | None = None, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Solution:
@@ -375,19 +391,18 @@ class CollocationProblem:
         success = bool(stats.get("success", False)) and finite
         if finite:
             self._last = (w, np.array(res["lam_x"]).ravel(), np.array(res["lam_g"]).ravel())
-        return self._decode(w, p, float(res["f"]), stats.get("return_status", "unknown"), success,
-                            int(stats.get("iter_count", -1)), elapsed, warm)
+        return self._decode(w, p, float(res["f"]), stats.get("return_status", "unknown"), success, int(stats.get("iter_count", -1)), elapsed, warm)
 
     def _decode(self, w, p, objective, status, success, iterations, elapsed, warm) -> Solution:
         N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
         blocks = w.reshape(N, self.block)
         Xc = blocks[:, : dc * nx].reshape(N, dc, nx) + T_REF
-        Ud = blocks[:, dc * nx: dc * nx + self.n_udec]
-        S = blocks[:, dc * nx + self.n_udec:].reshape(N, nr, 2)
+        Ud = blocks[:, dc * nx : dc * nx + self.n_udec]
+        S = blocks[:, dc * nx + self.n_udec :].reshape(N, nr, 2)
         inputs = np.zeros((N, nr, len(INPUT_NAMES)))
         per_room = len(self.decision)
         for r, rid in enumerate(self.rooms):
-            cols = Ud[:, r * per_room:(r + 1) * per_room]
+            cols = Ud[:, r * per_room : (r + 1) * per_room]
             if self.shared_cca:
                 circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
                 cols = np.insert(cols, INPUT.cca_mass_flow_kg_s, Ud[:, nr * per_room + circuit_pos], axis=1)

@@ -21,14 +21,29 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from ..messages import (ANY, BusKeys, CoordinatorIteration, MessageRejected, PlantForecast, PlantMeasurement, RegisterReply,
-                        RegisterRequest, RunControl, StepStart, ZoneCca, ZonePlan, ZoneTemperature, check_length, decode,
-                        encode, new_incarnation)
+from ..messages import (
+    ANY,
+    BusKeys,
+    CoordinatorIteration,
+    MessageRejected,
+    PlantForecast,
+    PlantMeasurement,
+    RegisterReply,
+    RegisterRequest,
+    RunControl,
+    StepStart,
+    ZoneCca,
+    ZonePlan,
+    ZoneTemperature,
+    check_length,
+    decode,
+    encode,
+    new_incarnation,
+)
 from ..messages.roles import zone_role
 from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node, door_series_of
 from ..bus import open_session, publication
-from ..runtime import (Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix,
-                       scenario_hash)
+from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
 
@@ -78,8 +93,16 @@ class ForecastWindow:
             values = door_series_of(series, scenario.couplings[i].rooms, i)
             doors[i] = np.zeros(N) if values is None else values
         row = lambda name: np.asarray(series[name], float)[None, :]  # noqa: E731  (one room's row)
-        return cls([room_id], np.asarray(series["outdoor_temperature_K"], float), row("facade_irradiance_W_m2"), row("occupants"),
-                   row("comfort_lower_K"), row("comfort_upper_K"), row("illuminance_setpoint_lux"), doors)
+        return cls(
+            [room_id],
+            np.asarray(series["outdoor_temperature_K"], float),
+            row("facade_irradiance_W_m2"),
+            row("occupants"),
+            row("comfort_lower_K"),
+            row("comfort_upper_K"),
+            row("illuminance_setpoint_lux"),
+            doors,
+        )
 
 
 class ZoneAgent(InboxLoop):
@@ -139,8 +162,12 @@ class ZoneAgent(InboxLoop):
             elif item.kind == "coordinator_alive":
                 (self.coordinators.add if item.alive else self.coordinators.discard)(item.incarnation)
                 self.seen_coordinator |= item.alive
-                if (item.alive and self.registered_with is not None and item.incarnation != self.registered_with
-                        and self.registered_with not in self.coordinators):
+                if (
+                    item.alive
+                    and self.registered_with is not None
+                    and item.incarnation != self.registered_with
+                    and self.registered_with not in self.coordinators
+                ):
                     self.reregister = True
                 if self.coordinators:
                     if self.coordinator_lost_at is not None:
@@ -253,11 +280,23 @@ class ZoneAgent(InboxLoop):
             if self.consecutive_failures >= DEGRADED_AFTER_FAILURES:
                 status = f"{DEGRADED_PREFIX}{status}"
             common = dict(sender=self.zone_id, incarnation=self.incarnation, step=step, iteration=iteration, zone_id=self.zone_id)
-            self.publishers["zone_temperature"].put(encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float))))
-            self.publishers["zone_cca"].put(encode(ZoneCca(**common, circuit_id=self.circuit, mass_flow_kg_s=np.ascontiguousarray(outcome.cca_local, float),
-                                                      objective=float(outcome.solution.objective) if outcome.solution else 0.0,
-                                                      solve_time_s=float(outcome.solve_s), solver_status=status[:500],
-                                                      solver_success=not outcome.failed, solver_iterations=max(int(outcome.ipopt_iterations), 0))))
+            self.publishers["zone_temperature"].put(
+                encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float)))
+            )
+            self.publishers["zone_cca"].put(
+                encode(
+                    ZoneCca(
+                        **common,
+                        circuit_id=self.circuit,
+                        mass_flow_kg_s=np.ascontiguousarray(outcome.cca_local, float),
+                        objective=float(outcome.solution.objective) if outcome.solution else 0.0,
+                        solve_time_s=float(outcome.solve_s),
+                        solver_status=status[:500],
+                        solver_success=not outcome.failed,
+                        solver_iterations=max(int(outcome.ipopt_iterations), 0),
+                    )
+                )
+            )
             answered = self.wait_until(lambda: self._iteration_answered(start, iteration) or self._step_moved_on(start))
             if not answered or self._step_moved_on(start):
                 return
@@ -266,8 +305,14 @@ class ZoneAgent(InboxLoop):
                 self.wait_until(lambda: self._neighbours_caught_up(step, iteration, update.missing_zones), NEIGHBOUR_GRACE_S)
                 iteration = update.next_iteration
                 continue
-            self.publishers["zone_plan"].put(encode(ZonePlan(**{**common, "iteration": update.iteration},
-                                                        inputs={name: np.ascontiguousarray(outcome.inputs[:, i], float) for i, name in enumerate(INPUT_NAMES)})))
+            self.publishers["zone_plan"].put(
+                encode(
+                    ZonePlan(
+                        **{**common, "iteration": update.iteration},
+                        inputs={name: np.ascontiguousarray(outcome.inputs[:, i], float) for i, name in enumerate(INPUT_NAMES)},
+                    )
+                )
+            )
             return
 
     def _horizon_vector(self, values: np.ndarray | None) -> np.ndarray:
@@ -365,8 +410,11 @@ def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> N
 
 def register(session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float) -> RegisterReply:
     """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet)."""
-    request = encode(RegisterRequest(sender=zone_id, incarnation=incarnation, step=0, iteration=0, zone_id=zone_id,
-                                     scenario_name=scenario.name, scenario_hash=scenario_hash(scenario)))
+    request = encode(
+        RegisterRequest(
+            sender=zone_id, incarnation=incarnation, step=0, iteration=0, zone_id=zone_id, scenario_name=scenario.name, scenario_hash=scenario_hash(scenario)
+        )
+    )
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for reply in session.get(keys.coordinator_register(), payload=request, timeout=5.0):

@@ -53,16 +53,32 @@ class ZoneController:
     def begin_step(self):
         self.problem.begin_step()
 
-    def solve(self, step: int, zone_state: np.ndarray, window: Disturbances, neighbour_air: np.ndarray | None = None,
-              cca_global: np.ndarray | None = None, cca_dual: np.ndarray | None = None, rho: float = 0.0) -> ZoneOutcome:
+    def solve(
+        self,
+        step: int,
+        zone_state: np.ndarray,
+        window: Disturbances,
+        neighbour_air: np.ndarray | None = None,
+        cca_global: np.ndarray | None = None,
+        cca_dual: np.ndarray | None = None,
+        rho: float = 0.0,
+    ) -> ZoneOutcome:
         """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K."""
         p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho)
         cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
         solution = self.problem.solve(p, cold_guess)
         if solution.success:
             self._plan = (step, solution)
-            return ZoneOutcome(solution, solution.inputs[:, 0, :], solution.cca_mass_flow[:, 0], solution.air_temperature_K[:, :, 0],
-                               False, solution.solve_s, solution.status, solution.iterations)
+            return ZoneOutcome(
+                solution,
+                solution.inputs[:, 0, :],
+                solution.cca_mass_flow[:, 0],
+                solution.air_temperature_K[:, :, 0],
+                False,
+                solution.solve_s,
+                solution.status,
+                solution.iterations,
+            )
         inputs, air = self.fallback_plan(step, zone_state)
         return ZoneOutcome(None, inputs, inputs[:, INPUT.cca_mass_flow_kg_s], air, True, solution.solve_s, solution.status, solution.iterations)
 

@@ -51,10 +51,18 @@ def zone_solve_times(scenario, room_id: str = "room3", repeats: int = 5) -> dict
         sol = problem.solve(problem.parameters(x0, disturbances.window(k, N), neighbours, np.zeros(N), np.zeros(N), scenario.admm.rho))
         warm_shift.append((sol.solve_s, sol.iterations, sol.status))
     return {
-        "room": room_id, "variables": problem.n_w, "constraints": problem.n_g, "states": problem.nx, "solver_build_s": build_s,
-        "cold_s": cold.solve_s, "cold_iterations": cold.iterations, "cold_status": cold.status,
-        "warm_admm_median_s": statistics.median(t for t, _, _ in warm_admm), "warm_admm_iterations": [i for _, i, _ in warm_admm],
-        "warm_shifted_median_s": statistics.median(t for t, _, _ in warm_shift), "warm_shifted_iterations": [i for _, i, _ in warm_shift],
+        "room": room_id,
+        "variables": problem.n_w,
+        "constraints": problem.n_g,
+        "states": problem.nx,
+        "solver_build_s": build_s,
+        "cold_s": cold.solve_s,
+        "cold_iterations": cold.iterations,
+        "cold_status": cold.status,
+        "warm_admm_median_s": statistics.median(t for t, _, _ in warm_admm),
+        "warm_admm_iterations": [i for _, i, _ in warm_admm],
+        "warm_shifted_median_s": statistics.median(t for t, _, _ in warm_shift),
+        "warm_shifted_iterations": [i for _, i, _ in warm_shift],
         "statuses": sorted({s for _, _, s in warm_admm + warm_shift} | {cold.status}),
     }
 
@@ -92,11 +100,21 @@ def distributed_run(scenario, days: float) -> dict:
     overhead_ms = (per_iteration.wall - per_iteration.slowest) * 1000.0
     steady = overhead_ms[overhead_ms.index.get_level_values("step") > 0]
     return {
-        "days": days, "steps": steps, "wall_s": wall, "computation_s": kpis["computation_s"], "time_ratio": kpis["time_ratio"],
-        "iterations_mean": kpis["iterations_mean"], "iterations_max": kpis["iterations_max"], "steps_at_cap": kpis["steps_at_iteration_cap"],
-        "overhead_ms_median": float(steady.median()) if len(steady) else None, "overhead_ms_p90": float(steady.quantile(0.9)) if len(steady) else None,
-        "energy_kJ": kpis["energy_kJ"], "discomfort_Kh": kpis["discomfort_Kh"], "consensus_mae": kpis["consensus_mae"],
-        "solver_failures": kpis["solver_failures"], "zone_process_peak_rss_MB": memory.peak_kB / 1024.0,
+        "days": days,
+        "steps": steps,
+        "wall_s": wall,
+        "computation_s": kpis["computation_s"],
+        "time_ratio": kpis["time_ratio"],
+        "iterations_mean": kpis["iterations_mean"],
+        "iterations_max": kpis["iterations_max"],
+        "steps_at_cap": kpis["steps_at_iteration_cap"],
+        "overhead_ms_median": float(steady.median()) if len(steady) else None,
+        "overhead_ms_p90": float(steady.quantile(0.9)) if len(steady) else None,
+        "energy_kJ": kpis["energy_kJ"],
+        "discomfort_Kh": kpis["discomfort_Kh"],
+        "consensus_mae": kpis["consensus_mae"],
+        "solver_failures": kpis["solver_failures"],
+        "zone_process_peak_rss_MB": memory.peak_kB / 1024.0,
     }
 
 
@@ -105,8 +123,14 @@ def centralized_run(scenario, days: float) -> dict:
 
     started = time.perf_counter()
     result = run(scenario, "centralized", days)
-    return {"days": days, "wall_s": time.perf_counter() - started, "computation_s": result.kpis["computation_s"],
-            "time_ratio": result.kpis["time_ratio"], "energy_kJ": result.kpis["energy_kJ"], "discomfort_Kh": result.kpis["discomfort_Kh"]}
+    return {
+        "days": days,
+        "wall_s": time.perf_counter() - started,
+        "computation_s": result.kpis["computation_s"],
+        "time_ratio": result.kpis["time_ratio"],
+        "energy_kJ": result.kpis["energy_kJ"],
+        "discomfort_Kh": result.kpis["discomfort_Kh"],
+    }
 
 
 def main() -> None:

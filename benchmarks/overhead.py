@@ -79,12 +79,18 @@ def main() -> None:
 
     def figures(values: pd.Series) -> dict:
         ordered = sorted(values)
-        return {"count": len(ordered), "median_ms": statistics.median(ordered), "p90_ms": ordered[int(0.9 * (len(ordered) - 1))],
-                "max_ms": ordered[-1]}
+        return {"count": len(ordered), "median_ms": statistics.median(ordered), "p90_ms": ordered[int(0.9 * (len(ordered) - 1))], "max_ms": ordered[-1]}
 
-    result = {"machine": platform.platform(), "cpus": os.cpu_count(), "zones": len(scenario.agent_rooms), "steps": args.steps,
-              "iterations_mean": kpis["iterations_mean"], "iteration_1": figures(first), "iterations_2_on": figures(later),
-              "all": figures(overhead_ms)}
+    result = {
+        "machine": platform.platform(),
+        "cpus": os.cpu_count(),
+        "zones": len(scenario.agent_rooms),
+        "steps": args.steps,
+        "iterations_mean": kpis["iterations_mean"],
+        "iteration_1": figures(first),
+        "iterations_2_on": figures(later),
+        "all": figures(overhead_ms),
+    }
     print(f"framework overhead per ADMM iteration, {result['zones']} zones, solves taken out, steps 1-{args.steps - 1}:")
     for name in ("iteration_1", "iterations_2_on", "all"):
         f = result[name]

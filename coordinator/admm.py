@@ -59,8 +59,9 @@ class Residuals:
         return self.primal.get(zone, float("nan")), self.nash.get(zone, float("nan")), self.dual
 
 
-def residuals(local_copies: dict[str, np.ndarray], z_new: np.ndarray, z_old: np.ndarray,
-              trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]) -> Residuals:
+def residuals(
+    local_copies: dict[str, np.ndarray], z_new: np.ndarray, z_old: np.ndarray, trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]
+) -> Residuals:
     """The residuals the coordinator decides on, from what it had: shared by the live coordinator
     and by replays of its record, so the two cannot drift apart."""
     return Residuals(primal_residuals(local_copies, z_new), dual_residual(z_new, z_old), nash_residuals(trajectories, previous_trajectories))
@@ -114,7 +115,9 @@ class ConsensusState:
         """A zone's dual; a zone seen for the first time starts at 0 (Algorithm 1)."""
         return self.duals.setdefault(zone, np.zeros(self.horizon))
 
-    def iterate(self, local_copies: dict[str, np.ndarray], trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]) -> IterationResult:
+    def iterate(
+        self, local_copies: dict[str, np.ndarray], trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]
+    ) -> IterationResult:
         """One coordinator update from the zones that answered: Eq. 10, 11, 12, 13 and 1, and the stop rule."""
         duals = {zone: self.dual_of(zone) for zone in local_copies}
         z_new = global_cca(local_copies, duals, self.rho, self.upper_bound)
@@ -126,16 +129,25 @@ class ConsensusState:
 
     def stops(self, found: Residuals) -> bool:
         """The stop rule: every zone's primal and Nash residual and the dual residual under their thresholds."""
-        return (max(found.primal.values(), default=0.0) < self.primal_threshold and found.dual < self.dual_threshold
-                and max(found.nash.values(), default=0.0) < self.nash_threshold)
+        return (
+            max(found.primal.values(), default=0.0) < self.primal_threshold
+            and found.dual < self.dual_threshold
+            and max(found.nash.values(), default=0.0) < self.nash_threshold
+        )
 
     def shift(self):
         """A new MPC step: the horizon moves one interval; the last value is repeated."""
         self.z = shift_horizon(self.z)
         self.duals = {zone: shift_horizon(lam) for zone, lam in self.duals.items()}
 
-    def adopt(self, local_copies: dict[str, np.ndarray], z: np.ndarray, duals: dict[str, np.ndarray],
-              trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]) -> IterationResult:
+    def adopt(
+        self,
+        local_copies: dict[str, np.ndarray],
+        z: np.ndarray,
+        duals: dict[str, np.ndarray],
+        trajectories: dict[str, np.ndarray],
+        previous_trajectories: dict[str, np.ndarray],
+    ) -> IterationResult:
         """One iteration whose update is known (a replay of a record: what the coordinator sent): the
         residuals (Eq. 12, 13, 1) of the local copies against the given ``z``, which, with ``duals``,
         becomes the state; the stop rule as in :meth:`iterate`."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
@@ -28,22 +28,21 @@ from .engine import IN_PROCESS_ITERATION_COLUMNS, StepEngine, StepReport, ZoneAn
 STRATEGIES = ("distributed", "decentralized", "centralized", "rule-based")
 
 
-def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcome, state_end: np.ndarray,
-               lower: np.ndarray, upper: np.ndarray) -> float:
+def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcome, state_end: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """The paper's objective (Eq. 2 without ADMM terms) for one step, from what the plant measured:
     weighted energy in kWh + theta * sum of squared end-of-step comfort violations."""
     costs = scenario.costs
     heat = np.clip(outcome.heat_J, 0.0, None)
-    energy_kWh = (costs.convector_weight * heat[:, HEAT.convector] + costs.cca_weight * heat[:, HEAT.cca]
-                  + costs.light_weight * heat[:, HEAT.light]).sum() / 3.6e6
+    energy_kWh = (
+        costs.convector_weight * heat[:, HEAT.convector] + costs.cca_weight * heat[:, HEAT.cca] + costs.light_weight * heat[:, HEAT.light]
+    ).sum() / 3.6e6
     model = physics.building_model
     air = np.array([state_end[model.index(air_node(r))] for r in physics.room_ids])
     violation = np.maximum(0.0, lower - air) + np.maximum(0.0, air - upper)
-    return float(energy_kWh + costs.discomfort_weight * np.sum(violation ** 2))
+    return float(energy_kWh + costs.discomfort_weight * np.sum(violation**2))
 
 
-def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, disturbances: Disturbances, report: StepReport,
-                   outcome: StepOutcome) -> dict:
+def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, disturbances: Disturbances, report: StepReport, outcome: StepOutcome) -> dict:
     """One row of timeseries.csv (see architecture.md) for step ``step``."""
     dt = scenario.sampling_s
     start = pd.Timestamp(scenario.start) + pd.Timedelta(seconds=step * dt)
@@ -71,9 +70,14 @@ def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, dist
         row[f"{rid}.predicted_air_temperature_K"] = float(report.predicted_air_K.get(rid, np.nan))
     for circuit in scenario.cca_circuits:
         row[f"{circuit.id}.cca_global_mass_flow_kg_s"] = float(report.cca_global.get(circuit.id, np.nan))
-    row.update(iterations=report.iterations, primal_residual=report.primal_residual, dual_residual=report.dual_residual,
-               nash_residual=report.nash_residual, computation_s=report.computation_s,
-               stage_cost=stage_cost(scenario, physics, outcome, outcome.state, lower, upper))
+    row.update(
+        iterations=report.iterations,
+        primal_residual=report.primal_residual,
+        dual_residual=report.dual_residual,
+        nash_residual=report.nash_residual,
+        computation_s=report.computation_s,
+        stage_cost=stage_cost(scenario, physics, outcome, outcome.state, lower, upper),
+    )
     return row
 
 
@@ -117,9 +121,19 @@ class CentralizedStrategy:
         window = disturbances.window(step, sc.horizon_steps)
         self.problem.begin_step()
         solution = self.problem.solve(self.problem.parameters(state, window), self.problem.cold_guess(state, window))
-        row = {"step": step, "iteration": 1, "zone": "building", "solve_s": solution.solve_s, "ipopt_iterations": solution.iterations,
-               "status": solution.status, "success": solution.success, "primal_residual": np.nan, "nash_residual": np.nan,
-               "dual_residual": np.nan, "converged": True}
+        row = {
+            "step": step,
+            "iteration": 1,
+            "zone": "building",
+            "solve_s": solution.solve_s,
+            "ipopt_iterations": solution.iterations,
+            "status": solution.status,
+            "success": solution.success,
+            "primal_residual": np.nan,
+            "nash_residual": np.nan,
+            "dual_residual": np.nan,
+            "converged": True,
+        }
         if not solution.success:
             self.problem.reset()
             report = RuleBasedStrategy(self.physics).decide(step, state, disturbances)
@@ -164,8 +178,9 @@ class ZoneStrategy:
                 neighbour_air = np.stack([shared[n] for n in zone.neighbours], axis=2) if zone.neighbours else None
                 z, dual = engine.targets(rid)
                 outcomes[rid] = zone.solve(step, zone.state_from_building(state), window, neighbour_air, z, dual, sc.admm.rho)
-            update = engine.iterate(k, {r: ZoneAnswer(o.cca_local, o.air_trajectory, o.solve_s, o.ipopt_iterations, o.status, not o.failed)
-                                        for r, o in outcomes.items()})
+            update = engine.iterate(
+                k, {r: ZoneAnswer(o.cca_local, o.air_trajectory, o.solve_s, o.ipopt_iterations, o.status, not o.failed) for r, o in outcomes.items()}
+            )
             events += [{"step": step, "event": e.event, "zone": e.zone, **e.details, "iteration": e.iteration} for e in update.events]
             if update.status != "continue":
                 break
@@ -200,8 +215,9 @@ class RunResult:
 ProgressCallback = Callable[[int, int, StepReport], None]
 
 
-def run_closed_loop(scenario: Scenario, strategy: str, steps: int | None = None, progress: ProgressCallback | None = None,
-                    physics: BuildingPhysics | None = None) -> RunResult:
+def run_closed_loop(
+    scenario: Scenario, strategy: str, steps: int | None = None, progress: ProgressCallback | None = None, physics: BuildingPhysics | None = None
+) -> RunResult:
     """Run ``strategy`` on the scenario's plant for ``steps`` sampling periods (default: its duration)."""
     steps = scenario.steps if steps is None else steps
     physics = physics or BuildingPhysics(scenario)
@@ -216,8 +232,14 @@ def run_closed_loop(scenario: Scenario, strategy: str, steps: int | None = None,
         report = controller.decide(step, state, disturbances)
         report.computation_s = time.perf_counter() - started
         computation += report.computation_s
-        outcome = simulator.step(state, report.inputs, plant_disturbances(disturbances, step), disturbances.door_open[:, step],
-                                 disturbances.comfort_lower_K[:, step], disturbances.comfort_upper_K[:, step])
+        outcome = simulator.step(
+            state,
+            report.inputs,
+            plant_disturbances(disturbances, step),
+            disturbances.door_open[:, step],
+            disturbances.comfort_lower_K[:, step],
+            disturbances.comfort_upper_K[:, step],
+        )
         rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
         iteration_rows += report.iteration_rows
         events += [{"time": time.time(), **e} for e in report.events]

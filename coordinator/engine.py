@@ -32,8 +32,20 @@ from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState, shift_horizon
 
-ITERATION_COLUMNS = ["step", "iteration", "zone", "solve_s", "ipopt_iterations", "status", "success", "primal_residual",
-                     "nash_residual", "dual_residual", "converged", "iteration_wall_s"]
+ITERATION_COLUMNS = [
+    "step",
+    "iteration",
+    "zone",
+    "solve_s",
+    "ipopt_iterations",
+    "status",
+    "success",
+    "primal_residual",
+    "nash_residual",
+    "dual_residual",
+    "converged",
+    "iteration_wall_s",
+]
 """The columns of iterations.csv, one row per zone and iteration. ``iteration_wall_s``: from the step
 start (or the previous iteration's update) until the last local CCA copy of the iteration arrived;
 minus the slowest zone's solve it is the framework's overhead. Only a run over the bus times its
@@ -77,8 +89,7 @@ class ZoneAnswer:
     def from_messages(cls, cca: ZoneCca, temperature: ZoneTemperature | None = None) -> ZoneAnswer:
         """From a ZoneCca and, if it arrived, the ZoneTemperature of the same iteration."""
         trajectory = None if temperature is None else np.asarray(temperature.trajectory_K, float)
-        return cls(np.asarray(cca.mass_flow_kg_s, float), trajectory, cca.solve_time_s, cca.solver_iterations,
-                   cca.solver_status, cca.solver_success)
+        return cls(np.asarray(cca.mass_flow_kg_s, float), trajectory, cca.solve_time_s, cca.solver_iterations, cca.solver_status, cca.solver_success)
 
 
 @dataclass(frozen=True)
@@ -149,13 +160,24 @@ class IterationUpdate:
         return self.nash_max if np.isfinite(self.nash_max) else None
 
 
-def iteration_row(step: int, iteration: int, zone: str, answer: ZoneAnswer, residuals: tuple[float, float, float],
-                  converged: bool, wall_s: float | None = None) -> dict:
+def iteration_row(
+    step: int, iteration: int, zone: str, answer: ZoneAnswer, residuals: tuple[float, float, float], converged: bool, wall_s: float | None = None
+) -> dict:
     """One row of iterations.csv (:data:`ITERATION_COLUMNS`); no ``iteration_wall_s`` without ``wall_s``."""
     primal, nash, dual = residuals
-    row = {"step": step, "iteration": iteration, "zone": zone, "solve_s": answer.solve_s, "ipopt_iterations": answer.ipopt_iterations,
-           "status": answer.status, "success": answer.success, "primal_residual": primal, "nash_residual": nash,
-           "dual_residual": dual, "converged": converged}
+    row = {
+        "step": step,
+        "iteration": iteration,
+        "zone": zone,
+        "solve_s": answer.solve_s,
+        "ipopt_iterations": answer.ipopt_iterations,
+        "status": answer.status,
+        "success": answer.success,
+        "primal_residual": primal,
+        "nash_residual": nash,
+        "dual_residual": dual,
+        "converged": converged,
+    }
     if wall_s is not None:
         row["iteration_wall_s"] = wall_s
     return row
@@ -169,8 +191,10 @@ class StepEngine:
         self.scenario, self.admm = scenario, admm
         adm = scenario.admm
         self.max_iterations = adm.max_iterations if admm else 1
-        self.consensus = {c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.mass_flow_max_kg_s, adm.primal_threshold,
-                                               adm.dual_threshold, adm.nash_threshold) for c in scenario.cca_circuits}
+        self.consensus = {
+            c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.mass_flow_max_kg_s, adm.primal_threshold, adm.dual_threshold, adm.nash_threshold)
+            for c in scenario.cca_circuits
+        }
         self.trajectories: dict[str, np.ndarray] = {}  # zone -> its last accepted (N, collocation points) room air
         self.previous: dict[str, np.ndarray] = {}  # zone -> the trajectory its next Nash residual compares with
         self.step = 0
@@ -194,11 +218,9 @@ class StepEngine:
         self.step, self.participants, self.active = step, list(participants), list(participants)
         self.previous = {z: shift_horizon(t) for z, t in self.trajectories.items()}
         self.report = StepReport(inputs=np.zeros((len(self.scenario.rooms), len(INPUT_NAMES))))
-        return StepBegin(step, list(participants), {c: s.z.copy() for c, s in self.consensus.items()},
-                         {z: self.dual_of(z).copy() for z in self.participants})
+        return StepBegin(step, list(participants), {c: s.z.copy() for c, s in self.consensus.items()}, {z: self.dual_of(z).copy() for z in self.participants})
 
-    def iterate(self, k: int, answers: dict[str, ZoneAnswer], wall_s: float | None = None,
-                recorded: CoordinatorIteration | None = None) -> IterationUpdate:
+    def iterate(self, k: int, answers: dict[str, ZoneAnswer], wall_s: float | None = None, recorded: CoordinatorIteration | None = None) -> IterationUpdate:
         """Iteration ``k`` from the answers of the zones still in the consensus (others are ignored):
         per circuit Eq. 10 and 11 and the residuals, their maxima, the stop rule, the rows and events.
         ``wall_s`` goes into the rows (a run over the bus). ``recorded``, a CoordinatorIteration from a
@@ -248,9 +270,22 @@ class StepEngine:
         if self.admm:
             report.primal_residual, report.dual_residual, report.nash_residual = primal_max, dual_max, nash_max
         self.previous.update(trajectories)
-        return IterationUpdate(self.step, k, status, {c: s.z.copy() for c, s in self.consensus.items()},
-                               {z: self.dual_of(z).copy() for z in answered}, primal_max, dual_max, nash_max, per_zone,
-                               answered, dropped, sorted(set(self.participants) - set(answered)), rows, events)
+        return IterationUpdate(
+            self.step,
+            k,
+            status,
+            {c: s.z.copy() for c, s in self.consensus.items()},
+            {z: self.dual_of(z).copy() for z in answered},
+            primal_max,
+            dual_max,
+            nash_max,
+            per_zone,
+            answered,
+            dropped,
+            sorted(set(self.participants) - set(answered)),
+            rows,
+            events,
+        )
 
     def finish(self, plans: dict[str, ZonePlanned]) -> StepReport:
         """The step's report from the plans of the zones in the consensus (a room without one runs the
@@ -276,8 +311,7 @@ class StepEngine:
         return report
 
 
-def outcome_from_measurement(physics: BuildingPhysics, measurement: PlantMeasurement, previous_state: np.ndarray
-                             ) -> tuple[StepOutcome, np.ndarray, set[str]]:
+def outcome_from_measurement(physics: BuildingPhysics, measurement: PlantMeasurement, previous_state: np.ndarray) -> tuple[StepOutcome, np.ndarray, set[str]]:
     """What the plant reported for a step, as the in-process loop sees it: the outcome (building
     state, heat per room and category, discomfort), the inputs actually applied (rooms, 5) and the
     rooms that ran the fallback controller. ``previous_state`` fills nodes no room reported."""

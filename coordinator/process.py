@@ -23,9 +23,26 @@ import numpy as np
 import pandas as pd
 import zenoh
 
-from ..messages import (AdmmSettings, BusKeys, COORDINATOR_SENDER, CoordinatorIteration, MessageRejected,
-                        PlantMeasurement, PlantTrigger, RegisterReply, RunControl, StepStart,
-                        ZoneCca, ZonePlan, ZoneTemperature, check_length, check_shape, decode, encode, new_incarnation)
+from ..messages import (
+    AdmmSettings,
+    BusKeys,
+    COORDINATOR_SENDER,
+    CoordinatorIteration,
+    MessageRejected,
+    PlantMeasurement,
+    PlantTrigger,
+    RegisterReply,
+    RunControl,
+    StepStart,
+    ZoneCca,
+    ZonePlan,
+    ZoneTemperature,
+    check_length,
+    check_shape,
+    decode,
+    encode,
+    new_incarnation,
+)
 from ..output.kpis import compute_kpis
 from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
@@ -68,8 +85,7 @@ class Membership:
 
 
 class Coordinator(InboxLoop):
-    def __init__(self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path,
-                 settings: Settings, progress=None):
+    def __init__(self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path, settings: Settings, progress=None):
         self.scenario, self.session, self.keys, self.steps = scenario, session, keys, steps
         self.out_dir, self.settings, self.progress = Path(out_dir), settings, progress
         self.incarnation = new_incarnation()
@@ -116,11 +132,26 @@ class Coordinator(InboxLoop):
             with self.membership.lock:
                 self.membership.registered[request.zone_id] = request.incarnation
         adm = self.scenario.admm
-        reply = RegisterReply(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=max(len(self.rows), 0), iteration=0,
-                              zone_id=request.zone_id, accepted=accepted, reason=reason, scenario_name=self.scenario.name,
-                              scenario_hash=self.hash, horizon_steps=self.scenario.horizon_steps, sampling_s=self.scenario.sampling_s,
-                              admm=AdmmSettings(rho=adm.rho, primal_threshold=adm.primal_threshold, dual_threshold=adm.dual_threshold,
-                                                nash_threshold=adm.nash_threshold, max_iterations=adm.max_iterations))
+        reply = RegisterReply(
+            sender=COORDINATOR_SENDER,
+            incarnation=self.incarnation,
+            step=max(len(self.rows), 0),
+            iteration=0,
+            zone_id=request.zone_id,
+            accepted=accepted,
+            reason=reason,
+            scenario_name=self.scenario.name,
+            scenario_hash=self.hash,
+            horizon_steps=self.scenario.horizon_steps,
+            sampling_s=self.scenario.sampling_s,
+            admm=AdmmSettings(
+                rho=adm.rho,
+                primal_threshold=adm.primal_threshold,
+                dual_threshold=adm.dual_threshold,
+                nash_threshold=adm.nash_threshold,
+                max_iterations=adm.max_iterations,
+            ),
+        )
         query.reply(str(query.key_expr), encode(reply))
         self.inbox.put(("registered", request.zone_id, request.incarnation, accepted, reason))
 
@@ -150,9 +181,13 @@ class Coordinator(InboxLoop):
                 else:
                     self.events.emit("plant_left", len(self.rows), incarnation=item.incarnation)
                     if not self.plant_alive:
-                        log.warning("the plant (%s) left at step %d; waiting up to %.0f s for a plant to take over "
-                                    "(start it again: dmpc plant ... with the same --run-id)", item.incarnation,
-                                    len(self.rows), self.settings.plant_timeout_s)
+                        log.warning(
+                            "the plant (%s) left at step %d; waiting up to %.0f s for a plant to take over "
+                            "(start it again: dmpc plant ... with the same --run-id)",
+                            item.incarnation,
+                            len(self.rows),
+                            self.settings.plant_timeout_s,
+                        )
             elif item.kind == "zone_alive":
                 with self.membership.lock:
                     live = self.membership.alive.setdefault(item.zone_id, set())
@@ -162,8 +197,9 @@ class Coordinator(InboxLoop):
                     self.departed.add(item.zone_id)
                     self.admitted.pop(item.zone_id, None)
                     self.events.emit("zone_left", len(self.rows), zone=item.zone_id, incarnation=item.incarnation)
-                    log.warning("zone %s left at step %d; its room runs the fallback controller until an agent "
-                                "for it registers again", item.zone_id, len(self.rows))
+                    log.warning(
+                        "zone %s left at step %d; its room runs the fallback controller until an agent for it registers again", item.zone_id, len(self.rows)
+                    )
         elif isinstance(item, tuple) and item[0] == "registered":
             _, zone, incarnation, accepted, reason = item
             self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
@@ -215,8 +251,13 @@ class Coordinator(InboxLoop):
             if missing:
                 raise MessageRejected("invalid_field", f"plan lacks {', '.join(missing)}")
             room = sc.room(item.zone_id)
-            upper = {"convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s, "cca_mass_flow_kg_s": sc.circuit_of(item.zone_id).mass_flow_max_kg_s,
-                     "blind_position": sc.blinds.position_max, "slat_angle_deg": sc.blinds.slat_angle_max_deg, "artificial_illuminance_lux": 1e4}
+            upper = {
+                "convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s,
+                "cca_mass_flow_kg_s": sc.circuit_of(item.zone_id).mass_flow_max_kg_s,
+                "blind_position": sc.blinds.position_max,
+                "slat_angle_deg": sc.blinds.slat_angle_max_deg,
+                "artificial_illuminance_lux": 1e4,
+            }
             for name, bound in upper.items():
                 values = item.inputs[name]
                 if len(values) == 0 or np.any(values < -1e-6 * max(bound, 1.0)) or np.any(values > bound * (1 + 1e-6) + 1e-9):
@@ -248,11 +289,18 @@ class Coordinator(InboxLoop):
         deadline = time.monotonic() + self.settings.startup_timeout_s
         while self.missing_members() and time.monotonic() < deadline:
             if not self.wait_until(lambda: not self.missing_members(), min(WAITING_LOG_S, deadline - time.monotonic())):
-                log.info("waiting for %s on %s (%.0f s left of %.0f s)", ", ".join(self.missing_members()), self.keys.prefix,
-                         max(deadline - time.monotonic(), 0.0), self.settings.startup_timeout_s)
+                log.info(
+                    "waiting for %s on %s (%.0f s left of %.0f s)",
+                    ", ".join(self.missing_members()),
+                    self.keys.prefix,
+                    max(deadline - time.monotonic(), 0.0),
+                    self.settings.startup_timeout_s,
+                )
         if not self.plant_alive:
-            raise RunAborted(f"no plant appeared under {self.keys.prefix} within {self.settings.startup_timeout_s:.0f} s "
-                             f"(start one: dmpc plant {self.scenario.name} ... with the same --run-id)")
+            raise RunAborted(
+                f"no plant appeared under {self.keys.prefix} within {self.settings.startup_timeout_s:.0f} s "
+                f"(start one: dmpc plant {self.scenario.name} ... with the same --run-id)"
+            )
         missing = set(self.scenario.agent_rooms) - self.membership.live_zones()
         for zone in sorted(missing):
             self.events.emit("zone_missing_at_start", 0, zone=zone)
@@ -274,8 +322,7 @@ class Coordinator(InboxLoop):
             if self.progress:
                 self.progress(step, self.steps, report)
 
-    def restore(self, run: Reconstruction, steps_done: int, rejected_before: dict[str, int],
-                last_measurement: PlantMeasurement | None) -> None:
+    def restore(self, run: Reconstruction, steps_done: int, rejected_before: dict[str, int], last_measurement: PlantMeasurement | None) -> None:
         """Take over a run rebuilt from its record (``coordinator.resume``): its rows, computation time,
         building state, ADMM state (the engine with the consensus variables and last trajectories) and
         the zones that ever took part; the predecessor's rejection counts; the last plant measurement
@@ -299,37 +346,65 @@ class Coordinator(InboxLoop):
         participants = self.admit(step)
         begun = self.engine.begin_step(step, participants)
         self.current_step_start = StepStart(
-            sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0, simulated_time_s=step * sc.sampling_s,
-            iteration_budget=sc.admm.max_iterations, deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
-            participants=participants, global_cca_kg_s=begun.z, duals=begun.duals)
+            sender=COORDINATOR_SENDER,
+            incarnation=self.incarnation,
+            step=step,
+            iteration=0,
+            simulated_time_s=step * sc.sampling_s,
+            iteration_budget=sc.admm.max_iterations,
+            deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
+            participants=participants,
+            global_cca_kg_s=begun.z,
+            duals=begun.duals,
+        )
         self.publish(self.keys.step_start(), self.current_step_start)
         iteration_started = time.perf_counter()
         for k in range(1, self.engine.max_iterations + 1):
             active = self.engine.active
             # both: a zone's trajectory and its CCA copy come through different subscribers, in either order
-            self.wait_until(lambda: all((("zone_cca", step, k, z) in self.messages and ("zone_temperature", step, k, z) in self.messages)
-                                        or z in self.departed for z in active), self.settings.iteration_timeout_s)
+            self.wait_until(
+                lambda: all(
+                    (("zone_cca", step, k, z) in self.messages and ("zone_temperature", step, k, z) in self.messages) or z in self.departed for z in active
+                ),
+                self.settings.iteration_timeout_s,
+            )
             iteration_wall = time.perf_counter() - iteration_started
-            answers = {z: ZoneAnswer.from_messages(self.messages[("zone_cca", step, k, z)], self.messages.get(("zone_temperature", step, k, z)))
-                       for z in active if ("zone_cca", step, k, z) in self.messages}
+            answers = {
+                z: ZoneAnswer.from_messages(self.messages[("zone_cca", step, k, z)], self.messages.get(("zone_temperature", step, k, z)))
+                for z in active
+                if ("zone_cca", step, k, z) in self.messages
+            }
             update = self.engine.iterate(k, answers, wall_s=iteration_wall)
             for z in update.dropped:
                 if z not in self.departed:
                     self.events.emit("zone_timed_out", step, zone=z, iteration=k)
             for event in update.events:
                 self.events.emit(event.event, step, zone=event.zone, iteration=event.iteration, **event.details)
-            self.publish(self.keys.coordinator_iteration(), CoordinatorIteration(
-                sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=k, global_cca_kg_s=update.z,
-                duals=update.duals, primal_residual_kg_s=update.primal_max, dual_residual_kg_s=update.dual_max,
-                nash_residual_K=update.nash_published, status=update.status, next_iteration=update.next_iteration,
-                missing_zones=update.missing))
+            self.publish(
+                self.keys.coordinator_iteration(),
+                CoordinatorIteration(
+                    sender=COORDINATOR_SENDER,
+                    incarnation=self.incarnation,
+                    step=step,
+                    iteration=k,
+                    global_cca_kg_s=update.z,
+                    duals=update.duals,
+                    primal_residual_kg_s=update.primal_max,
+                    dual_residual_kg_s=update.dual_max,
+                    nash_residual_K=update.nash_published,
+                    status=update.status,
+                    next_iteration=update.next_iteration,
+                    missing_zones=update.missing,
+                ),
+            )
             iteration_started = time.perf_counter()
             if update.status != "continue":
                 break
         active = self.engine.active
         self.wait_until(lambda: all(("zone_plan", step, 0, z) in self.messages or z in self.departed for z in active), self.settings.iteration_timeout_s)
-        report = self.engine.finish({z: ZonePlanned.from_message(self.messages[("zone_plan", step, 0, z)])
-                                     for z in active if ("zone_plan", step, 0, z) in self.messages})
+        report = self.engine.finish(
+            {z: ZonePlanned.from_message(self.messages[("zone_plan", step, 0, z)]) for z in active if ("zone_plan", step, 0, z) in self.messages}
+        )
         for rid in sorted(report.fallback):
             self.events.emit("fallback", step, zone=rid)
         return report
@@ -355,12 +430,21 @@ class Coordinator(InboxLoop):
                 self.rejections_reported[reason] = count
 
     def plant_step(self, step: int, report: StepReport) -> StepOutcome:
-        zone_inputs = {rid: {name: float(report.inputs[r, i]) for i, name in enumerate(INPUT_NAMES)}
-                       for r, rid in enumerate(self.physics.room_ids) if rid not in report.fallback}
+        zone_inputs = {
+            rid: {name: float(report.inputs[r, i]) for i, name in enumerate(INPUT_NAMES)}
+            for r, rid in enumerate(self.physics.room_ids)
+            if rid not in report.fallback
+        }
         self.current_step_start = None
-        self.current_trigger = PlantTrigger(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=step, iteration=0,
-                                            zone_inputs=zone_inputs, cca_mass_flow_kg_s=report.cca_global,
-                                            fallback_zones=sorted(report.fallback))
+        self.current_trigger = PlantTrigger(
+            sender=COORDINATOR_SENDER,
+            incarnation=self.incarnation,
+            step=step,
+            iteration=0,
+            zone_inputs=zone_inputs,
+            cca_mass_flow_kg_s=report.cca_global,
+            fallback_zones=sorted(report.fallback),
+        )
         self.publish(self.keys.plant_trigger(), self.current_trigger)
         answered = self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s)
         self.current_trigger = None
@@ -374,22 +458,35 @@ class Coordinator(InboxLoop):
         return outcome
 
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
-        self.publish(self.keys.run_control(), RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows),
-                                                         iteration=0, command="shutdown", reason=reason))
+        self.publish(
+            self.keys.run_control(),
+            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows), iteration=0, command="shutdown", reason=reason),
+        )
         timeseries = pd.DataFrame(self.rows, columns=timeseries_columns(self.scenario, self.physics, self.disturbances, self.state))
         iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)
         rejected = dict(self.rejected_before)
         for reason, count in self.inbox.counter.counts().items():
             rejected[reason] = rejected.get(reason, 0) + count
-        kpis = compute_kpis(timeseries, iterations, self.scenario, "distributed", self.computation_s,
-                            extra={"processes": "multiprocess", "messages_rejected": rejected})
+        kpis = compute_kpis(
+            timeseries, iterations, self.scenario, "distributed", self.computation_s, extra={"processes": "multiprocess", "messages_rejected": rejected}
+        )
         self.events.close()
         write_run_dir(self.out_dir, self.scenario, "distributed", timeseries, iterations, None, kpis, plots=plots)
         return kpis
 
 
-def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, run_id: str | None = None,
-         settings: Settings | None = None, progress=None, resume: bool = False, member_exits=None, plots: bool = True) -> dict:
+def main(
+    scenario: Scenario,
+    config: zenoh.Config,
+    steps: int,
+    out_dir: Path,
+    run_id: str | None = None,
+    settings: Settings | None = None,
+    progress=None,
+    resume: bool = False,
+    member_exits=None,
+    plots: bool = True,
+) -> dict:
     """Coordinate a distributed run of ``steps`` MPC steps and write its run directory; with
     ``resume``, continue the run recorded in ``out_dir`` (see :mod:`dmpc.coordinator.resume`).
     ``member_exits``, from a launcher of child processes, is given the callback that tells this
@@ -417,8 +514,13 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, out_dir: Path, ru
         role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
             member_exits(coordinator.inbox.put)
-        declare_listeners(stack, session, role, coordinator.inbox, queryables={
-            keys.coordinator_register(): coordinator.on_register, keys.coordinator_plant_state(): coordinator.on_plant_state})
+        declare_listeners(
+            stack,
+            session,
+            role,
+            coordinator.inbox,
+            queryables={keys.coordinator_register(): coordinator.on_register, keys.coordinator_plant_state(): coordinator.on_plant_state},
+        )
         # last, so that whoever sees this token finds every subscriber above already declared
         declare_tokens(stack, session, role)
         try:

@@ -63,8 +63,9 @@ def fetch_plant_history(session: zenoh.Session, coordinator: Coordinator, since_
     request = PlantHistoryRequest(sender=COORDINATOR_SENDER, incarnation=coordinator.incarnation, step=since_step, iteration=0)
     found: dict[int, bytes] = {}
     # every reply has the same key: the default consolidation would keep only one of them
-    for reply in session.get(coordinator.keys.plant_history(), payload=encode(request), timeout=HISTORY_QUERY_TIMEOUT_S,
-                             consolidation=zenoh.ConsolidationMode.NONE):
+    for reply in session.get(
+        coordinator.keys.plant_history(), payload=encode(request), timeout=HISTORY_QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE
+    ):
         if reply.ok is None:
             continue
         payload = reply.ok.payload.to_bytes()
@@ -98,8 +99,9 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
     record = read_record(out_dir)
     index = RunIndex.of(record)
     run = reconstruct_run(coordinator.scenario, index, plant_steps, record.planned_steps)
-    coordinator.restore(run, plant_steps, previous_rejections(out_dir / "events.jsonl"),
-                        index.measurements[plant_steps - 1].message if plant_steps > 0 else None)
+    coordinator.restore(
+        run, plant_steps, previous_rejections(out_dir / "events.jsonl"), index.measurements[plant_steps - 1].message if plant_steps > 0 else None
+    )
 
     # the zones still alive register again when they see this coordinator's token: wait for them
     live = set()
@@ -110,8 +112,14 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
         log.warning("zones alive but not registered again: %s", ", ".join(sorted(live - coordinator.membership.live_zones())))
 
     alone = [s for s in range(recorded_steps, plant_steps) if applied_alone(index.measurements[s].message)]
-    coordinator.events.emit("coordinator_resumed", plant_steps, incarnation=coordinator.incarnation, recorded_steps=recorded_steps,
-                            steps_applied_by_plant_alone=len(alone), torn_bytes_dropped=recorder.torn_bytes_dropped)
+    coordinator.events.emit(
+        "coordinator_resumed",
+        plant_steps,
+        incarnation=coordinator.incarnation,
+        recorded_steps=recorded_steps,
+        steps_applied_by_plant_alone=len(alone),
+        torn_bytes_dropped=recorder.torn_bytes_dropped,
+    )
     for step in alone:
         rooms = index.measurements[step].message.rooms
         coordinator.events.emit("plant_alone", step, mode=coordinator.scenario.faults.coordinator_loss)

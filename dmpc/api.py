@@ -1,10 +1,10 @@
 """The Python face of dmpc, for notebooks and scripts; the command line is a thin layer over it.
 
-    import dmpc
-    scenario = dmpc.load_scenario("six_rooms")
-    scenario.admm.rho = 50.0
-    result = dmpc.run(scenario, "distributed", days=1, out="runs/rho50")
-    result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
+import dmpc
+scenario = dmpc.load_scenario("six_rooms")
+scenario.admm.rho = 50.0
+result = dmpc.run(scenario, "distributed", days=1, out="runs/rho50")
+result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
 """
 
 from __future__ import annotations
@@ -54,8 +54,14 @@ def default_out_dir(scenario: Scenario, strategy: str) -> Path:
     return Path("runs") / f"{scenario.name}-{strategy}-{stamp}"
 
 
-def run(scenario: Scenario | str | os.PathLike | None = None, strategy: str = "distributed", days: float | None = None,
-        out: str | os.PathLike | None = None, progress: ProgressCallback | None = None, plots: bool = True) -> Run:
+def run(
+    scenario: Scenario | str | os.PathLike | None = None,
+    strategy: str = "distributed",
+    days: float | None = None,
+    out: str | os.PathLike | None = None,
+    progress: ProgressCallback | None = None,
+    plots: bool = True,
+) -> Run:
     """Run one strategy in this process and, if ``out`` is given, write the run directory."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
@@ -79,23 +85,39 @@ PAPER_TABLE_1 = {
 
 def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
     """The paper's Table 1 with our figures beside it, as Markdown."""
-    lines = [f"# Strategy comparison ({days:g} days)", "",
-             "| strategy | energy kJ | discomfort Kh | Kh per zone | closed-loop cost | computation s | time ratio | iterations mean | consensus MAE kg/s | solver failures |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Strategy comparison ({days:g} days)",
+        "",
+        "| strategy | energy kJ | discomfort Kh | Kh per zone | closed-loop cost | computation s | time ratio | iterations mean "
+        "| consensus MAE kg/s | solver failures |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for strategy, k in kpis_by_strategy.items():
         mae = "-" if k.get("consensus_mae") is None else f"{k['consensus_mae']:.4f}"
-        lines.append(f"| {strategy} | {k['energy_kJ']:,.0f} | {k['discomfort_Kh']:.2f} | {k['discomfort_Kh_per_zone']:.2f} | {k['closed_loop_cost']:.2f} | "
-                     f"{k['computation_s']:.1f} | {k['time_ratio']:.4f} | {k['iterations_mean']:.2f} | {mae} | {k['solver_failures']} |")
-    lines += ["", "The paper's Table 1 (5 days, San Francisco, JModelica + IPOPT/ma27 on 8 vCPU):", "",
-              "| strategy | energy kJ | discomfort Kh | computation s | time ratio |", "|---|---|---|---|---|"]
+        lines.append(
+            f"| {strategy} | {k['energy_kJ']:,.0f} | {k['discomfort_Kh']:.2f} | {k['discomfort_Kh_per_zone']:.2f} | {k['closed_loop_cost']:.2f} | "
+            f"{k['computation_s']:.1f} | {k['time_ratio']:.4f} | {k['iterations_mean']:.2f} | {mae} | {k['solver_failures']} |"
+        )
+    lines += [
+        "",
+        "The paper's Table 1 (5 days, San Francisco, JModelica + IPOPT/ma27 on 8 vCPU):",
+        "",
+        "| strategy | energy kJ | discomfort Kh | computation s | time ratio |",
+        "|---|---|---|---|---|",
+    ]
     for strategy, k in PAPER_TABLE_1.items():
         lines.append(f"| {strategy} | {k['energy_kJ']:,} | {k['discomfort_Kh']:.2f} | {k['computation_s']:,} | {k['time_ratio']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
-def compare(scenario: Scenario | str | os.PathLike | None = None, days: float | None = None, out: str | os.PathLike = "runs/compare",
-            strategies: tuple[str, ...] = ("rule-based", "decentralized", "centralized", "distributed"),
-            progress_for=None, plots: bool = True) -> dict[str, Run]:
+def compare(
+    scenario: Scenario | str | os.PathLike | None = None,
+    days: float | None = None,
+    out: str | os.PathLike = "runs/compare",
+    strategies: tuple[str, ...] = ("rule-based", "decentralized", "centralized", "distributed"),
+    progress_for=None,
+    plots: bool = True,
+) -> dict[str, Run]:
     """Run several strategies on one scenario and write comparison.md / comparison.json in ``out``."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)

@@ -108,9 +108,15 @@ def _insert(config: zenoh.Config, key: str, value: Any) -> None:
     config.insert_json5(key, json.dumps(value))
 
 
-def zenoh_config(mode: str | None = "peer", connect: Iterable[str] = (), listen: Iterable[str] = (),
-                 config_file: str | None = None, multicast: bool | None = False,
-                 lease_ms: int | None = None, shared_memory: bool | None = False) -> zenoh.Config:
+def zenoh_config(
+    mode: str | None = "peer",
+    connect: Iterable[str] = (),
+    listen: Iterable[str] = (),
+    config_file: str | None = None,
+    multicast: bool | None = False,
+    lease_ms: int | None = None,
+    shared_memory: bool | None = False,
+) -> zenoh.Config:
     """A Zenoh config: ``config_file`` (or Zenoh's defaults) with the given settings over it.
 
     mode: "peer", "client" or "router"; None keeps the file's (or Zenoh's default) mode.
@@ -184,14 +190,10 @@ def free_local_endpoint() -> str:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the bus options every dmpc process takes: --mode, --connect, --listen, --config."""
     group = parser.add_argument_group("bus (Zenoh)")
-    group.add_argument("--mode", choices=MODES, default=None,
-                       help="Zenoh session mode (default: the --config file's, else peer)")
-    group.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
-                       help="endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)")
-    group.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
-                       help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    group.add_argument("--config", metavar="ZENOH_CONFIG", default=None,
-                       help="Zenoh JSON5 config file; the options above override it")
+    group.add_argument("--mode", choices=MODES, default=None, help="Zenoh session mode (default: the --config file's, else peer)")
+    group.add_argument("--connect", metavar="ENDPOINT", action="append", default=[], help="endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    group.add_argument("--listen", metavar="ENDPOINT", action="append", default=[], help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    group.add_argument("--config", metavar="ZENOH_CONFIG", default=None, help="Zenoh JSON5 config file; the options above override it")
 
 
 def config_from_args(args: argparse.Namespace, lease_ms: int | None = None) -> zenoh.Config:

@@ -41,8 +41,10 @@ class Progress:
         residuals = ""
         if report.primal_residual == report.primal_residual:  # not NaN
             residuals = f" primal {report.primal_residual:.4f} dual {report.dual_residual:.4f} nash {report.nash_residual:.3f}"
-        line = (f"{self.label} step {done}/{steps} [{'#' * filled}{'.' * (width - filled)}] it {report.iterations}{residuals}"
-                f" | {_clock(elapsed)} elapsed, {_clock(remaining)} left")
+        line = (
+            f"{self.label} step {done}/{steps} [{'#' * filled}{'.' * (width - filled)}] it {report.iterations}{residuals}"
+            f" | {_clock(elapsed)} elapsed, {_clock(remaining)} left"
+        )
         if self.tty:
             self.stream.write("\r" + line[:160].ljust(160) + ("\n" if done == steps else ""))
             self.stream.flush()
@@ -65,8 +67,9 @@ def _strategy_list(text: str) -> tuple[str, ...]:
     names = [name.strip() for name in text.split(",") if name.strip()]
     unknown = [name for name in names if name not in STRATEGIES]
     if unknown or not names or len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"{text!r}: give one or more of {', '.join(STRATEGIES)}, comma-separated, each once"
-                                         + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give one or more of {', '.join(STRATEGIES)}, comma-separated, each once" + (f" (unknown: {', '.join(unknown)})" if unknown else "")
+        )
     return tuple(names)
 
 
@@ -91,8 +94,9 @@ def cmd_run(args) -> int:
 
         from .coordinator.process import Settings
 
-        kpis = run_distributed(scenario, steps, out, progress=Progress("distributed"), settings=Settings(iteration_timeout_s=args.iteration_timeout),
-                               plots=not args.no_plots)
+        kpis = run_distributed(
+            scenario, steps, out, progress=Progress("distributed"), settings=Settings(iteration_timeout_s=args.iteration_timeout), plots=not args.no_plots
+        )
     else:
         kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
@@ -110,8 +114,11 @@ def _bus_config(args, lease_ms: int | None = None):
     except Exception as exc:  # zenoh raises its own ZError for a bad config file or key
         raise UserError(f"zenoh configuration: {exc}") from None
     if json.loads(config.get_json("connect/timeout_ms")) == -1:
-        print(f"dmpc: connecting to {', '.join(args.connect) or 'the configured router'} "
-              "(waiting until the router is up; Ctrl-C to give up)", file=sys.stderr, flush=True)
+        print(
+            f"dmpc: connecting to {', '.join(args.connect) or 'the configured router'} (waiting until the router is up; Ctrl-C to give up)",
+            file=sys.stderr,
+            flush=True,
+        )
     return config
 
 
@@ -175,8 +182,9 @@ def cmd_coordinator(args) -> int:
         scenario = api.load_scenario(args.scenario)
         steps, run_id = api.steps_for(scenario, args.days), args.run_id
         out = args.out or api.default_out_dir(scenario, "distributed")
-    kpis = coordinator_main(scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress("distributed"),
-                            resume=bool(args.resume))
+    kpis = coordinator_main(
+        scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress("distributed"), resume=bool(args.resume)
+    )
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -207,8 +215,7 @@ def cmd_security(args) -> int:
     from .security import init
 
     scenario = api.load_scenario(args.scenario)
-    deployment = init(scenario, args.out, tuple(args.router_host), args.run_id, args.listen, args.cert_dir,
-                      scenario_arg=args.scenario, force=args.force)
+    deployment = init(scenario, args.out, tuple(args.router_host), args.run_id, args.listen, args.cert_dir, scenario_arg=args.scenario, force=args.force)
     print(deployment.summary())
     return 0
 
@@ -219,8 +226,7 @@ def cmd_compare(args) -> int:
     scenario = api.load_scenario(args.scenario)
     api.steps_for(scenario, args.days)
     out = args.out or f"runs/{scenario.name}-compare"
-    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=lambda s: Progress(s),
-                plots=not args.no_plots)
+    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=lambda s: Progress(s), plots=not args.no_plots)
     print((api.Path(out) / "comparison.md").read_text())
     print(f"results: {out}")
     return 0
@@ -241,8 +247,10 @@ def cmd_check(args) -> int:
     scenario = load_scenario(args.scenario)
     scenario.resolve_weather_file()
     disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
-    print(f"{scenario.name}: {len(scenario.rooms)} rooms, {len(scenario.couplings)} couplings, "
-          f"{len(scenario.cca_circuits)} CCA circuit(s), {scenario.steps} steps of {scenario.sampling_s:g} s: OK")
+    print(
+        f"{scenario.name}: {len(scenario.rooms)} rooms, {len(scenario.couplings)} couplings, "
+        f"{len(scenario.cca_circuits)} CCA circuit(s), {scenario.steps} steps of {scenario.sampling_s:g} s: OK"
+    )
     return 0
 
 
@@ -287,11 +295,15 @@ def cmd_replay(args) -> int:
     with open_session(_bus_config(args)) as session:
         if args.connect and not (session.info.peers_zid() or session.info.routers_zid()):
             print(f"dmpc: warning: reached none of {', '.join(args.connect)}: the replay goes to no one there", file=sys.stderr)
-        print(f"replaying {record.path} under prefix {prefix}"
-              f" ({'as fast as possible' if speed is None else f'speed x{speed:g}'}); subscribe to {prefix}/**", flush=True)
+        print(
+            f"replaying {record.path} under prefix {prefix} ({'as fast as possible' if speed is None else f'speed x{speed:g}'}); subscribe to {prefix}/**",
+            flush=True,
+        )
         done = republish.republish(record, session, prefix, speed)
-    print(f"replayed {done.messages} messages and {done.liveliness_changes} liveliness changes in {done.elapsed_s:.2f} s "
-          f"(recorded over {done.recorded_span_s:.2f} s)")
+    print(
+        f"replayed {done.messages} messages and {done.liveliness_changes} liveliness changes in {done.elapsed_s:.2f} s "
+        f"(recorded over {done.recorded_span_s:.2f} s)"
+    )
     return 0
 
 
@@ -305,21 +317,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="run rule-based, decentralized, centralized and distributed; write comparison.md/.json")
     _add_run_arguments(p, strategy=False)
-    p.add_argument("--strategies", type=_strategy_list, default=STRATEGIES,
-                   help=f"comma-separated subset to run, in this order (default: {','.join(STRATEGIES)})")
+    p.add_argument(
+        "--strategies", type=_strategy_list, default=STRATEGIES, help=f"comma-separated subset to run, in this order (default: {','.join(STRATEGIES)})"
+    )
     p.set_defaults(func=cmd_compare)
     from .bus import add_bus_arguments
 
-    for role, text in (("zone", "run one zone agent"), ("plant", "run the plant (building simulation and forecasts)"),
-                       ("coordinator", "run the coordinator: it owns the run directory and ends the run")):
+    for role, text in (
+        ("zone", "run one zone agent"),
+        ("plant", "run the plant (building simulation and forecasts)"),
+        ("coordinator", "run the coordinator: it owns the run directory and ends the run"),
+    ):
         p = sub.add_parser(role, help=text)
         p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (or a run's scenario.json)")
         p.add_argument("--run-id", default=None, help="run-specific key prefix chunk; every process of a run must use the same")
         add_bus_arguments(p)
         if role == "zone":
             p.add_argument("--zone", required=True, help="the room this agent controls")
-            p.add_argument("--join", metavar="RUN_DIR", default=None,
-                           help="join a run started by 'dmpc run' on this machine (reads RUN_DIR/bus.json for scenario, endpoint and run id)")
+            p.add_argument(
+                "--join",
+                metavar="RUN_DIR",
+                default=None,
+                help="join a run started by 'dmpc run' on this machine (reads RUN_DIR/bus.json for scenario, endpoint and run id)",
+            )
         if role in ("zone", "plant"):
             p.add_argument("--lease-ms", type=int, default=2000, help="session lease: a hung process is dropped after about this long")
         if role in ("plant", "coordinator"):
@@ -328,8 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--out", default=None, help="run directory")
             p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")
-            p.add_argument("--resume", metavar="RUN_DIR", default=None,
-                           help="continue the run recorded in RUN_DIR after its coordinator died (the plant and the zones kept running)")
+            p.add_argument(
+                "--resume",
+                metavar="RUN_DIR",
+                default=None,
+                help="continue the run recorded in RUN_DIR after its coordinator died (the plant and the zones kept running)",
+            )
         p.set_defaults(func={"zone": cmd_zone, "plant": cmd_plant, "coordinator": cmd_coordinator}[role])
     p = sub.add_parser("router", help="run a Zenoh router (no zenohd needed)")
     add_bus_arguments(p)
@@ -339,8 +363,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = security.add_parser("init", help="write the CA, the keys and certificates, router.json5 and one client config per process")
     p.add_argument("scenario", help="scenario TOML file or packaged name: its zones get certificates and ACL rules")
     p.add_argument("--out", required=True, help="directory to write")
-    p.add_argument("--router-host", action="append", default=[], metavar="HOST",
-                   help="name or address clients reach the router by; in its certificate, the first in the client configs (repeatable; default localhost)")
+    p.add_argument(
+        "--router-host",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="name or address clients reach the router by; in its certificate, the first in the client configs (repeatable; default localhost)",
+    )
     p.add_argument("--run-id", default=None, help="the run id every process will be started with: the ACL names the run's exact key prefix")
     p.add_argument("--listen", default=None, help="the router's endpoint (default tls/0.0.0.0:7447)")
     p.add_argument("--cert-dir", default=None, help="where the files will be on the machines, as the configs name them (default: --out, absolute)")
@@ -365,8 +394,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(p)
     p.add_argument("--check", action="store_true", help="re-run the recorded scenario in this process and compare step by step; exit 1 at a difference")
     p.add_argument("--tolerance", type=float, default=None, help="with --check: largest accepted difference, K and input units (default 1e-4)")
-    p.add_argument("--set", dest="settings", action="append", default=[], metavar="FIELD=VALUE",
-                   help="with --check: change a scenario setting before re-running, e.g. admm.rho=50 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="with --check: change a scenario setting before re-running, e.g. admm.rho=50 (repeatable)",
+    )
     p.add_argument("--steps", type=int, default=None, help="with --check: compare only the first N steps")
     p.add_argument("--zone", default=None, help="re-solve this zone's subproblem of --step J, --iteration K from the recorded inputs")
     p.add_argument("--step", type=int, default=None, metavar="J")

@@ -21,7 +21,7 @@ import sys
 import threading
 import uuid
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 from .bus import free_local_endpoint, zenoh_config
 from .coordinator.process import Settings
@@ -87,11 +87,9 @@ class Children:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
         with open(log_path, "wb") as log_file:
-            process = subprocess.Popen(command, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       preexec_fn=_die_with_parent, env=env)
+            process = subprocess.Popen(command, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent, env=env)
         self.processes[name] = process
-        threading.Thread(target=self._watch, args=(process, role or name, label or name, log_path),
-                         name=f"watch-{name}", daemon=True).start()
+        threading.Thread(target=self._watch, args=(process, role or name, label or name, log_path), name=f"watch-{name}", daemon=True).start()
         return process
 
     def _watch(self, process: subprocess.Popen, role: str, label: str, log_path: Path) -> None:
@@ -133,8 +131,9 @@ class Children:
         self.stop()
 
 
-def run_distributed(scenario: Scenario, steps: int, out_dir: Path, progress=None, settings: Settings | None = None,
-                    zones: list[str] | None = None, plots: bool = True) -> dict:
+def run_distributed(
+    scenario: Scenario, steps: int, out_dir: Path, progress=None, settings: Settings | None = None, zones: list[str] | None = None, plots: bool = True
+) -> dict:
     """Run the distributed strategy as separate processes; return the KPIs (the run directory is written)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -154,7 +153,7 @@ def run_distributed(scenario: Scenario, steps: int, out_dir: Path, progress=None
         config = zenoh_config("peer", listen=[endpoint], multicast=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env, role="plant", label="plant")
         for zone in zones if zones is not None else scenario.agent_rooms:
-            children.start(f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone), env,
-                           role="zone", label=f"zone {zone}")
-        return coordinator_main(scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress,
-                                member_exits=children.report_exits_to, plots=plots)
+            children.start(f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone), env, role="zone", label=f"zone {zone}")
+        return coordinator_main(
+            scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress, member_exits=children.report_exits_to, plots=plots
+        )

@@ -167,8 +167,9 @@ class InboxLoop:
         return True
 
 
-def declare_listeners(stack: ExitStack, session: zenoh.Session, role: Role, inbox: Inbox,
-                      queryables: Mapping[str, Callable[[zenoh.Query], None]] | None = None) -> None:
+def declare_listeners(
+    stack: ExitStack, session: zenoh.Session, role: Role, inbox: Inbox, queryables: Mapping[str, Callable[[zenoh.Query], None]] | None = None
+) -> None:
     """Declare what ``role`` listens to, each undeclared when ``stack`` closes: its subscribers (into
     ``inbox``), its liveliness subscribers (with history, into ``inbox``) and its queryables (each
     answered by ``queryables[key]``; KeyError for a served key without a handler)."""
@@ -191,8 +192,7 @@ STATE_QUERY_TIMEOUT_S = 5.0
 """How long a process asks the coordinator for the last measurement it received."""
 
 
-def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, sender: str, incarnation: str,
-                                 counter: RejectionCounter) -> PlantMeasurement | None:
+def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, sender: str, incarnation: str, counter: RejectionCounter) -> PlantMeasurement | None:
     """The last plant measurement a running coordinator received (``coordinator/plant_state``), or
     None: no coordinator, or none received yet. A restarted plant resumes from it; a zone whose
     measurement got lost catches up with it. An unusable reply is counted in ``counter``."""

@@ -62,6 +62,7 @@ CA_NAME = "ca"
 
 # -- certificates ------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Issued:
     """A private key and its certificate."""
@@ -71,24 +72,40 @@ class Issued:
 
 
 def _name(common_name: str, organisation: str) -> x509.Name:
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, organisation),
-                      x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
+    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, organisation), x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
 
 
 def make_ca(organisation: str, days: int = CA_DAYS) -> Issued:
     """A self-signed certificate authority (EC P-256) for one deployment."""
     key = ec.generate_private_key(ec.SECP256R1())
     name = _name(f"{organisation} CA", organisation)
-    now = _dt.datetime.now(_dt.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - _dt.timedelta(minutes=5)).not_valid_after(now + _dt.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
-                                         key_encipherment=False, data_encipherment=False, key_agreement=False,
-                                         encipher_only=False, decipher_only=False), critical=True)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-            .sign(key, hashes.SHA256()))
+    now = _dt.datetime.now(_dt.UTC)
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - _dt.timedelta(minutes=5))
+        .not_valid_after(now + _dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .sign(key, hashes.SHA256())
+    )
     return Issued(key, cert)
 
 
@@ -104,17 +121,34 @@ def issue(ca: Issued, common_name: str, hosts: tuple[str, ...] = (), days: int =
     router's ACL sees); ``hosts``: the DNS names and IP addresses a server certificate is valid for."""
     key = ec.generate_private_key(ec.SECP256R1())
     organisation = ca.cert.subject.get_attributes_for_oid(NameOID.ORGANIZATION_NAME)[0].value
-    now = _dt.datetime.now(_dt.timezone.utc)
-    builder = (x509.CertificateBuilder().subject_name(_name(common_name, organisation)).issuer_name(ca.cert.subject)
-               .public_key(key.public_key()).serial_number(x509.random_serial_number())
-               .not_valid_before(now - _dt.timedelta(minutes=5)).not_valid_after(now + _dt.timedelta(days=days))
-               .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-               .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=False, crl_sign=False, content_commitment=False,
-                                            key_encipherment=False, data_encipherment=False, key_agreement=False,
-                                            encipher_only=False, decipher_only=False), critical=True)
-               .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-               .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-               .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca.key.public_key()), critical=False))
+    now = _dt.datetime.now(_dt.UTC)
+    builder = (
+        x509.CertificateBuilder()
+        .subject_name(_name(common_name, organisation))
+        .issuer_name(ca.cert.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - _dt.timedelta(minutes=5))
+        .not_valid_after(now + _dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=False,
+                crl_sign=False,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca.key.public_key()), critical=False)
+    )
     if hosts:
         builder = builder.add_extension(x509.SubjectAlternativeName([_san(h) for h in dict.fromkeys(hosts)]), critical=False)
     return Issued(key, builder.sign(ca.key, hashes.SHA256()))
@@ -136,6 +170,7 @@ def write_certificate(path: Path, cert: x509.Certificate) -> None:
 
 
 # -- access control ----------------------------------------------------------------------------
+
 
 def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict:
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
@@ -202,16 +237,23 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
 
 # -- Zenoh configs -----------------------------------------------------------------------------
 
+
 def router_config(scenario: Scenario, keys: BusKeys, cert_dir: str, listen: str = DEFAULT_LISTEN) -> dict:
     return {
         "mode": "router",
         "listen": {"endpoints": [listen]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {
-            "tls": {"listen_certificate": f"{cert_dir}/{ROUTER}.pem", "listen_private_key": f"{cert_dir}/{ROUTER}.key",
-                    "root_ca_certificate": f"{cert_dir}/{CA_NAME}.pem", "enable_mtls": True},
-            "tx": {"lease": 10000, "keep_alive": 4},
-        }},
+        "transport": {
+            "link": {
+                "tls": {
+                    "listen_certificate": f"{cert_dir}/{ROUTER}.pem",
+                    "listen_private_key": f"{cert_dir}/{ROUTER}.key",
+                    "root_ca_certificate": f"{cert_dir}/{CA_NAME}.pem",
+                    "enable_mtls": True,
+                },
+                "tx": {"lease": 10000, "keep_alive": 4},
+            }
+        },
         "access_control": access_control(scenario, keys),
     }
 
@@ -222,9 +264,16 @@ def client_config(identity: str, cert_dir: str, router_endpoint: str) -> dict:
         # -1: a process started before its router waits for it
         "connect": {"endpoints": [router_endpoint], "timeout_ms": -1},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tls": {
-            "root_ca_certificate": f"{cert_dir}/{CA_NAME}.pem", "enable_mtls": True,
-            "connect_certificate": f"{cert_dir}/{identity}.pem", "connect_private_key": f"{cert_dir}/{identity}.key"}}},
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": f"{cert_dir}/{CA_NAME}.pem",
+                    "enable_mtls": True,
+                    "connect_certificate": f"{cert_dir}/{identity}.pem",
+                    "connect_private_key": f"{cert_dir}/{identity}.key",
+                }
+            }
+        },
     }
 
 
@@ -234,6 +283,7 @@ def _write_json5(path: Path, header: str, config: dict) -> None:
 
 
 # -- init --------------------------------------------------------------------------------------
+
 
 @dataclass
 class Deployment:
@@ -253,8 +303,12 @@ class Deployment:
         lines += ["", f"{CA_NAME}.key signs certificates only: no process needs it; keep it off the machines"]
         lines += ["", "start each process with its own config (copy ca.pem and the process's .pem, .key and .json5 to its machine):"]
         lines += [f"  {shlex.join(command)}" for command in self.commands.values()]
-        lines += ["", f"every process must use --run-id {self.run_id}: the ACL names the prefix {self.prefix} exactly"
-                  if self.run_id else f"start no process with --run-id: the ACL names the prefix {self.prefix} exactly"]
+        lines += [
+            "",
+            f"every process must use --run-id {self.run_id}: the ACL names the prefix {self.prefix} exactly"
+            if self.run_id
+            else f"start no process with --run-id: the ACL names the prefix {self.prefix} exactly",
+        ]
         return "\n".join(lines)
 
 
@@ -266,8 +320,16 @@ def identities(scenario: Scenario) -> list[str]:
     return [*ROLES, *scenario.room_ids]
 
 
-def init(scenario: Scenario, out_dir: Path | str, router_hosts: tuple[str, ...] = (), run_id: str | None = None,
-         listen: str | None = None, cert_dir: str | None = None, scenario_arg: str | None = None, force: bool = False) -> Deployment:
+def init(
+    scenario: Scenario,
+    out_dir: Path | str,
+    router_hosts: tuple[str, ...] = (),
+    run_id: str | None = None,
+    listen: str | None = None,
+    cert_dir: str | None = None,
+    scenario_arg: str | None = None,
+    force: bool = False,
+) -> Deployment:
     """Write a CA, a key and certificate per process, ``router.json5`` and ``<identity>.json5`` per client.
 
     router_hosts: names or addresses the clients reach the router by (the router certificate holds
@@ -305,14 +367,15 @@ def init(scenario: Scenario, out_dir: Path | str, router_hosts: tuple[str, ...] 
         write_certificate(out / f"{identity}.pem", issued.cert)
         deployment.files += [out / f"{identity}.key", out / f"{identity}.pem"]
 
-    header = (f"dmpc secure router for {keys.prefix}: mutual TLS with the CA in {CA_NAME}.pem and an access-control\n"
-              f"list generated from scenario {scenario.name!r} (deny by default). Written by 'dmpc security init'.\n"
-              "Start: dmpc router --config router.json5 (--listen overrides the endpoint).")
+    header = (
+        f"dmpc secure router for {keys.prefix}: mutual TLS with the CA in {CA_NAME}.pem and an access-control\n"
+        f"list generated from scenario {scenario.name!r} (deny by default). Written by 'dmpc security init'.\n"
+        "Start: dmpc router --config router.json5 (--listen overrides the endpoint)."
+    )
     _write_json5(out / "router.json5", header, router_config(scenario, keys, cert_dir, listen))
     deployment.files.append(out / "router.json5")
     for identity in names[1:]:
-        header = (f"dmpc client config of {identity!r} for {keys.prefix}: mutual TLS to the router at {router_endpoint}.\n"
-                  "Written by 'dmpc security init'.")
+        header = f"dmpc client config of {identity!r} for {keys.prefix}: mutual TLS to the router at {router_endpoint}.\nWritten by 'dmpc security init'."
         _write_json5(out / f"{identity}.json5", header, client_config(identity, cert_dir, router_endpoint))
         deployment.files.append(out / f"{identity}.json5")
 

@@ -24,18 +24,18 @@ ARRAY_EXT_TYPE = 1
 """msgpack ext type code of a numpy array."""
 
 ReasonKind = Literal[
-    "truncated",       # the payload ends inside a value
-    "not_msgpack",     # not one well-formed msgpack value
-    "not_a_message",   # well-formed msgpack, but not a map
+    "truncated",  # the payload ends inside a value
+    "not_msgpack",  # not one well-formed msgpack value
+    "not_a_message",  # well-formed msgpack, but not a map
     "schema_version",  # missing or another schema version
-    "unknown_kind",    # missing or unknown message kind
-    "wrong_kind",      # a known kind, not the one expected on this key
-    "bad_array",       # a malformed array (ext type, dtype, shape or byte count)
-    "invalid_field",   # a field missing, of the wrong type or out of range
-    "non_finite",      # NaN or infinity in a number or an array
+    "unknown_kind",  # missing or unknown message kind
+    "wrong_kind",  # a known kind, not the one expected on this key
+    "bad_array",  # a malformed array (ext type, dtype, shape or byte count)
+    "invalid_field",  # a field missing, of the wrong type or out of range
+    "non_finite",  # NaN or infinity in a number or an array
     "unknown_sender",  # a sender the receiver does not know
-    "wrong_shape",     # an array whose length does not fit the receiver's scenario
-    "out_of_range",    # a value outside the physical or actuator range the receiver accepts
+    "wrong_shape",  # an array whose length does not fit the receiver's scenario
+    "out_of_range",  # a value outside the physical or actuator range the receiver accepts
 ]
 REASON_KINDS: tuple[str, ...] = get_args(ReasonKind)
 
@@ -81,13 +81,11 @@ def _unpack_array(code: int, data: bytes) -> np.ndarray:
     dtype_str, shape, raw = header
     if not (isinstance(dtype_str, str) and dtype_str in _WIRE_DTYPES):
         raise MessageRejected("bad_array", f"array dtype {_short(dtype_str)}")
-    if not (isinstance(shape, list) and len(shape) <= _MAX_ARRAY_NDIM
-            and all(type(n) is int and n >= 0 for n in shape)):
+    if not (isinstance(shape, list) and len(shape) <= _MAX_ARRAY_NDIM and all(type(n) is int and n >= 0 for n in shape)):
         raise MessageRejected("bad_array", f"array shape {_short(shape)}")
     dtype = np.dtype(dtype_str)
     if not isinstance(raw, bytes) or math.prod(shape) * dtype.itemsize != len(raw):
-        raise MessageRejected("bad_array", f"array of shape {tuple(shape)} {dtype_str} needs "
-                                           f"{math.prod(shape) * dtype.itemsize} bytes")
+        raise MessageRejected("bad_array", f"array of shape {tuple(shape)} {dtype_str} needs {math.prod(shape) * dtype.itemsize} bytes")
     return np.frombuffer(raw, dtype=dtype).reshape(shape)
 
 
@@ -114,9 +112,15 @@ def unpack(payload: Any) -> Any:
     # A container needs at least one byte per element, so its declared length is bounded by the
     # payload size (no huge pre-allocation); str/bin/ext are only built once their bytes are in.
     container_limit = max(size, _MIN_CONTAINER_LIMIT)
-    unpacker = msgpack.Unpacker(ext_hook=_unpack_array, max_buffer_size=max(size, 1),
-                                max_str_len=2**31 - 1, max_bin_len=2**31 - 1, max_ext_len=2**31 - 1,
-                                max_array_len=container_limit, max_map_len=container_limit)
+    unpacker = msgpack.Unpacker(
+        ext_hook=_unpack_array,
+        max_buffer_size=max(size, 1),
+        max_str_len=2**31 - 1,
+        max_bin_len=2**31 - 1,
+        max_ext_len=2**31 - 1,
+        max_array_len=container_limit,
+        max_map_len=container_limit,
+    )
     unpacker.feed(data)
     try:
         value = unpacker.unpack()
@@ -147,8 +151,7 @@ def _rejection_from(error: ValidationError) -> MessageRejected:
     return MessageRejected("non_finite" if non_finite else "invalid_field", f"{location}: {first['msg']}{more}")
 
 
-def decode(payload: Any, expected_kind: str | None = None,
-           known_senders: Collection[str] | None = None) -> BusMessage:
+def decode(payload: Any, expected_kind: str | None = None, known_senders: Collection[str] | None = None) -> BusMessage:
     """The message in ``payload``, validated.
 
     ``expected_kind``: the only kind accepted (the kind of the key it arrived on);

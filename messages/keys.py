@@ -48,9 +48,20 @@ ANY = "*"
 """Wildcard accepted wherever a zone id or incarnation goes, to build subscription patterns."""
 
 KeyKind = Literal[
-    "zone_temperature", "zone_cca", "zone_plan", "zone_alive",
-    "coordinator_iteration", "step_start", "coordinator_register", "coordinator_plant_state", "coordinator_alive",
-    "plant_trigger", "plant_measurement", "plant_forecast", "plant_history", "plant_alive",
+    "zone_temperature",
+    "zone_cca",
+    "zone_plan",
+    "zone_alive",
+    "coordinator_iteration",
+    "step_start",
+    "coordinator_register",
+    "coordinator_plant_state",
+    "coordinator_alive",
+    "plant_trigger",
+    "plant_measurement",
+    "plant_forecast",
+    "plant_history",
+    "plant_alive",
     "run_control",
 ]
 
@@ -188,7 +199,7 @@ class BusKeys:
         head = self.prefix + "/"
         if not key.startswith(head):
             raise ValueError(f"key {key!r} is not under {self.prefix!r}")
-        parts = key[len(head):].split("/")
+        parts = key[len(head) :].split("/")
         match parts:
             case ["zone", zone_id, leaf] if leaf in _ZONE_KEYS and _ID.match(zone_id):
                 return ParsedKey(_ZONE_KEYS[leaf], zone_id)

@@ -17,11 +17,10 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Annotated, Any, Literal, Union, get_args
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
-from pydantic import (BaseModel, ConfigDict, Field, PlainSerializer, PlainValidator, StringConstraints,
-                      WithJsonSchema, model_validator)
+from pydantic import BaseModel, ConfigDict, Field, PlainSerializer, PlainValidator, StringConstraints, WithJsonSchema, model_validator
 from pydantic_core import PydanticCustomError
 
 from .keys import ID_PATTERN, INCARNATION_PATTERN
@@ -36,13 +35,11 @@ PLANT_SENDER = "plant"
 def _float64_array(ndim: int):
     def validate(value: Any) -> np.ndarray:
         if not isinstance(value, np.ndarray):
-            raise PydanticCustomError("array_type", "expected a numpy float64 array, got {type}",
-                                      {"type": type(value).__name__})
+            raise PydanticCustomError("array_type", "expected a numpy float64 array, got {type}", {"type": type(value).__name__})
         if value.dtype.kind != "f" or value.dtype.itemsize != 8:
             raise PydanticCustomError("array_dtype", "expected dtype float64, got {dtype}", {"dtype": str(value.dtype)})
         if value.ndim != ndim:
-            raise PydanticCustomError("array_ndim", "expected {ndim}-D array, got shape {shape}",
-                                      {"ndim": ndim, "shape": value.shape})
+            raise PydanticCustomError("array_ndim", "expected {ndim}-D array, got shape {shape}", {"ndim": ndim, "shape": value.shape})
         if not np.isfinite(value).all():
             raise PydanticCustomError("non_finite", "array holds NaN or infinity")
         if value.flags.writeable:
@@ -88,8 +85,7 @@ class BusMessage(_Strict):
     incarnation: Incarnation = Field(description="uuid4 hex drawn when the sending process started")
     step: int = Field(ge=0, description="MPC step j (sampling interval index since the run start)")
     iteration: int = Field(ge=0, description="ADMM iteration within the step")
-    sent_at: float = Field(default_factory=time.time,
-                           description="Sender's time.time() at sending, s; informational, clocks are not synchronised")
+    sent_at: float = Field(default_factory=time.time, description="Sender's time.time() at sending, s; informational, clocks are not synchronised")
 
 
 class _FromZone(BusMessage):
@@ -130,7 +126,8 @@ class ZonePlan(_FromZone):
     kind: Literal["zone_plan"] = "zone_plan"
     inputs: dict[Name, Array1D] = Field(
         description="Input name (unit as suffix, e.g. 'convector_mass_flow_kg_s', 'blind_position') -> "
-                    "value per planned interval, all of one shape (intervals,)")
+        "value per planned interval, all of one shape (intervals,)"
+    )
 
     @model_validator(mode="after")
     def _one_length(self) -> ZonePlan:
@@ -182,9 +179,11 @@ class StepStart(BusMessage):
     deadline_s: float = Field(gt=0, description="Wall time after receipt by which the step's iterations end, s (relative: clocks are not synchronised)")
     participants: list[ZoneId] = Field(description="Zones expected to take part in this step")
     global_cca_kg_s: dict[CircuitId, Array1D] = Field(
-        default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s")
+        default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s"
+    )
     duals: dict[ZoneId, Array1D] = Field(
-        default_factory=dict, description="Participant -> the dual it starts iteration 1 from (its last one shifted; zeros for a new zone), shape (horizon,)")
+        default_factory=dict, description="Participant -> the dual it starts iteration 1 from (its last one shifted; zeros for a new zone), shape (horizon,)"
+    )
 
 
 class CoordinatorIteration(BusMessage):
@@ -192,14 +191,15 @@ class CoordinatorIteration(BusMessage):
 
     kind: Literal["coordinator_iteration"] = "coordinator_iteration"
     global_cca_kg_s: dict[CircuitId, Array1D] = Field(
-        description="Circuit id -> global CCA mass flow (average of the local copies, Eq. 10), shape (horizon,), kg/s")
-    duals: dict[ZoneId, Array1D] = Field(
-        description="Zone id -> dual variable of its consensus constraint (Eq. 11), shape (horizon,), cost units per kg/s")
+        description="Circuit id -> global CCA mass flow (average of the local copies, Eq. 10), shape (horizon,), kg/s"
+    )
+    duals: dict[ZoneId, Array1D] = Field(description="Zone id -> dual variable of its consensus constraint (Eq. 11), shape (horizon,), cost units per kg/s")
     primal_residual_kg_s: float | None = Field(description="Primal residual (Eq. 12), kg/s; None when not defined yet")
     dual_residual_kg_s: float | None = Field(description="Dual residual (Eq. 13), kg/s; None when not defined yet")
     nash_residual_K: float | None = Field(description="Nash residual (Eq. 1), K; None when not defined yet")
     status: Literal["continue", "converged", "cap_reached"] = Field(
-        description="continue: solve iteration next_iteration; converged / cap_reached: publish plans")
+        description="continue: solve iteration next_iteration; converged / cap_reached: publish plans"
+    )
     next_iteration: int = Field(ge=0, description="Iteration the zones solve next (iteration + 1 when status is continue)")
     missing_zones: list[ZoneId] = Field(default_factory=list, description="Participants whose CCA copy did not arrive in time")
 
@@ -223,8 +223,7 @@ class PlantTrigger(BusMessage):
     """The coordinator asking the plant to simulate step ``step`` with these inputs held constant."""
 
     kind: Literal["plant_trigger"] = "plant_trigger"
-    zone_inputs: dict[ZoneId, dict[Name, float]] = Field(
-        description="Zone id -> input name (unit as suffix) -> value over the step, from the zone's plan")
+    zone_inputs: dict[ZoneId, dict[Name, float]] = Field(description="Zone id -> input name (unit as suffix) -> value over the step, from the zone's plan")
     cca_mass_flow_kg_s: dict[CircuitId, float] = Field(description="Circuit id -> applied global CCA mass flow over the step, kg/s")
     fallback_zones: list[ZoneId] = Field(default_factory=list, description="Rooms without a live agent: the plant runs its local fallback controller")
 
@@ -236,7 +235,9 @@ class RoomMeasurement(_Strict):
     state_K: Array1D = Field(description="Every node temperature of the room in the plant model's state order, shape (n_states,), K")
     applied_inputs: dict[Name, float] = Field(description="Input name (unit as suffix) -> value actually applied over the step")
     disturbances: dict[Name, float] = Field(description="Disturbance name (unit as suffix) -> mean value over the step")
-    heat_flows_W: dict[Name, float] = Field(description="Heat flow name (e.g. 'wall:room2', 'door:room2', 'cca') -> mean heat flow into the room over the step, W")
+    heat_flows_W: dict[Name, float] = Field(
+        description="Heat flow name (e.g. 'wall:room2', 'door:room2', 'cca') -> mean heat flow into the room over the step, W"
+    )
     kpi_increments: dict[Name, float] = Field(description="KPI name (unit as suffix, e.g. 'energy_kJ', 'discomfort_Kh') -> increment over the step")
 
 
@@ -271,19 +272,30 @@ class PlantForecast(BusMessage):
     sampling_s: float = Field(gt=0, description="Interval length, s")
     series: dict[Name, Array1D] = Field(
         description="Disturbance name (unit as suffix, e.g. 'outdoor_temperature_K', 'facade_irradiance_W_m2', "
-                    "'occupants'; a door as 'door_open:<roomA>-<roomB>', its coupling's rooms in the scenario's order) "
-                    "-> value per interval, shape (horizon,)")
+        "'occupants'; a door as 'door_open:<roomA>-<roomB>', its coupling's rooms in the scenario's order) "
+        "-> value per interval, shape (horizon,)"
+    )
 
 
 Message = Annotated[
-    Union[ZoneTemperature, ZoneCca, ZonePlan, RegisterRequest, RegisterReply, StepStart,
-          CoordinatorIteration, RunControl, PlantTrigger, PlantHistoryRequest, PlantStateRequest, PlantMeasurement,
-          PlantForecast],
+    ZoneTemperature
+    | ZoneCca
+    | ZonePlan
+    | RegisterRequest
+    | RegisterReply
+    | StepStart
+    | CoordinatorIteration
+    | RunControl
+    | PlantTrigger
+    | PlantHistoryRequest
+    | PlantStateRequest
+    | PlantMeasurement
+    | PlantForecast,
     Field(discriminator="kind"),
 ]
 """Any bus message, discriminated by ``kind``."""
 
-MESSAGE_TYPES: Mapping[str, type[BusMessage]] = MappingProxyType({
-    get_args(cls.model_fields["kind"].annotation)[0]: cls for cls in get_args(get_args(Message)[0])
-})
+MESSAGE_TYPES: Mapping[str, type[BusMessage]] = MappingProxyType(
+    {get_args(cls.model_fields["kind"].annotation)[0]: cls for cls in get_args(get_args(Message)[0])}
+)
 """Message kind -> its class."""

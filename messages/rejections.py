@@ -31,8 +31,7 @@ class RejectionCounter:
             self._counts[error.reason_kind] += 1
             first = self._counts[error.reason_kind] == 1
         if first:
-            self._log.warning("rejected a payload on %s: %s (further %r rejections are only counted)",
-                              key, error, error.reason_kind)
+            self._log.warning("rejected a payload on %s: %s (further %r rejections are only counted)", key, error, error.reason_kind)
 
     def counts(self) -> dict[str, int]:
         """Rejections so far per reason kind."""
@@ -40,8 +39,9 @@ class RejectionCounter:
             return dict(self._counts)
 
 
-def safe_decode(payload: Any, counter: RejectionCounter, key: str, expected_kind: str | None = None,
-                known_senders: Collection[str] | None = None) -> BusMessage | None:
+def safe_decode(
+    payload: Any, counter: RejectionCounter, key: str, expected_kind: str | None = None, known_senders: Collection[str] | None = None
+) -> BusMessage | None:
     """The message in ``payload``, or None after counting it in ``counter`` if it is rejected."""
     try:
         return decode(payload, expected_kind=expected_kind, known_senders=known_senders)

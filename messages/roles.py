@@ -76,17 +76,23 @@ class Role:
     def __add__(self, other: Role) -> Role:
         """Both roles' declarations under this one's identity (the coordinator and its recorder), each
         key once, in order."""
-        lists = {f.name: tuple(dict.fromkeys(getattr(self, f.name) + getattr(other, f.name)))
-                 for f in fields(self) if f.name not in ("role", "identity")}
+        lists = {f.name: tuple(dict.fromkeys(getattr(self, f.name) + getattr(other, f.name))) for f in fields(self) if f.name not in ("role", "identity")}
         return Role(f"{self.role}+{other.role}", self.identity, **lists)
 
 
 def zone_role(keys: BusKeys, zone_id: str, neighbours: Sequence[str], incarnation: str = ANY) -> Role:
     """A zone agent's declarations; ``neighbours``: the rooms it shares a wall or door with."""
     return Role(
-        ZONE, zone_id,
-        subscribes=(keys.step_start(), keys.coordinator_iteration(), keys.run_control(), keys.plant_forecast(zone_id),
-                    keys.plant_measurement(), *(keys.zone_temperature(nb) for nb in neighbours)),
+        ZONE,
+        zone_id,
+        subscribes=(
+            keys.step_start(),
+            keys.coordinator_iteration(),
+            keys.run_control(),
+            keys.plant_forecast(zone_id),
+            keys.plant_measurement(),
+            *(keys.zone_temperature(nb) for nb in neighbours),
+        ),
         publishes=(keys.zone_temperature(zone_id), keys.zone_cca(zone_id), keys.zone_plan(zone_id)),
         tokens=(keys.zone_alive(zone_id, incarnation),),
         # a zone uses a neighbour's trajectory only from an incarnation whose token it has seen
@@ -101,7 +107,8 @@ def zone_role(keys: BusKeys, zone_id: str, neighbours: Sequence[str], incarnatio
 def plant_role(keys: BusKeys, incarnation: str = ANY) -> Role:
     """The plant's declarations."""
     return Role(
-        PLANT, PLANT,
+        PLANT,
+        PLANT,
         subscribes=(keys.step_start(), keys.plant_trigger(), keys.run_control()),
         publishes=(keys.plant_measurement(), keys.plant_forecast(ANY)),
         tokens=(keys.plant_alive(incarnation),),
@@ -116,7 +123,8 @@ def plant_role(keys: BusKeys, incarnation: str = ANY) -> Role:
 def coordinator_role(keys: BusKeys, incarnation: str = ANY) -> Role:
     """The coordinator's own declarations (its recorder's are :func:`recorder_role`)."""
     return Role(
-        COORDINATOR, COORDINATOR,
+        COORDINATOR,
+        COORDINATOR,
         subscribes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement()),
         publishes=(keys.step_start(), keys.coordinator_iteration(), keys.plant_trigger(), keys.run_control()),
         tokens=(keys.coordinator_alive(incarnation),),
@@ -138,5 +146,4 @@ def recorder_role(keys: BusKeys) -> Role:
 def run_roles(keys: BusKeys, neighbours: Mapping[str, Iterable[str]]) -> list[Role]:
     """One role per identity of a run, as the router's access-control list sees them: the coordinator
     (with its recorder), the plant, each zone of ``neighbours`` (zone id -> its neighbours)."""
-    return [recorder_role(keys) + coordinator_role(keys), plant_role(keys),
-            *(zone_role(keys, zone, list(nbs)) for zone, nbs in neighbours.items())]
+    return [recorder_role(keys) + coordinator_role(keys), plant_role(keys), *(zone_role(keys, zone, list(nbs)) for zone, nbs in neighbours.items())]

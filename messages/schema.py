@@ -16,5 +16,6 @@ def message_json_schema() -> str:
     schema["title"] = "dmpc bus message"
     schema["description"] = (
         f"Schema version {SCHEMA_VERSION}. Payloads are msgpack maps; numpy arrays travel as msgpack ext "
-        f"type {ARRAY_EXT_TYPE} holding msgpack [dtype, shape, raw little-endian bytes].")
+        f"type {ARRAY_EXT_TYPE} holding msgpack [dtype, shape, raw little-endian bytes]."
+    )
     return json.dumps(schema, indent=2)

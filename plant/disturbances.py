@@ -24,6 +24,5 @@ def disturbances_for(scenario: Scenario, steps: int) -> Disturbances:
         raise ValueError(f"steps must be at least 1, got {steps}")
     if scenario.weather.format == "measurements":
         signals = measured_signals(scenario, steps)
-        return assemble_disturbances(scenario, steps, signals.outdoor_temperature_K, signals.facade_irradiance_W_m2,
-                                     signals.occupants, signals.door_open)
+        return assemble_disturbances(scenario, steps, signals.outdoor_temperature_K, signals.facade_irradiance_W_m2, signals.occupants, signals.door_open)
     return weather_disturbances(scenario, steps)

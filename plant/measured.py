@@ -90,8 +90,9 @@ SHOWN = 3
 
 _EPOCH = dt.datetime(1970, 1, 1)
 _ROOM_QUANTITIES = ("facade_irradiance_W_m2", "occupants")
-_KNOWN_COLUMNS = ("timestamp, outdoor_temperature_K or _C, <room>.facade_irradiance_W_m2, ghi_W_m2, dni_W_m2, dhi_W_m2, "
-                  "<room>.occupants, door_open:<roomA>-<roomB>")
+_KNOWN_COLUMNS = (
+    "timestamp, outdoor_temperature_K or _C, <room>.facade_irradiance_W_m2, ghi_W_m2, dni_W_m2, dhi_W_m2, <room>.occupants, door_open:<roomA>-<roomB>"
+)
 
 
 class MeasurementError(ScenarioError):
@@ -178,8 +179,7 @@ def _parse_measurement_table(path: str, data: bytes) -> MeasurementTable:
         seen.add(name)
     short = [(n, len(r)) for n, r in zip(lines, data) if len(r) != len(header)]
     if short:
-        problems.append(f"(file): {_n(len(short), 'row')} without the header's {len(header)} fields: " +
-                        _first([f"line {n} has {k}" for n, k in short]))
+        problems.append(f"(file): {_n(len(short), 'row')} without the header's {len(header)} fields: " + _first([f"line {n} has {k}" for n, k in short]))
         keep = [i for i, r in enumerate(data) if len(r) == len(header)]
         data, lines = [data[i] for i in keep], [lines[i] for i in keep]
     if "timestamp" not in header:
@@ -202,12 +202,17 @@ def _parse_measurement_table(path: str, data: bytes) -> MeasurementTable:
             moment = (moment - moment.utcoffset()).replace(tzinfo=None)
         stamp_s[i] = (moment - _EPOCH).total_seconds()
     if "timestamp" in header and unreadable:
-        problems.append(f"timestamp: {_n(len(unreadable), 'value')} not in ISO 8601 (like 1999-01-04T08:00:00): " +
-                        _first([f"line {lines[i]} {stamps[i]!r}" for i in unreadable]))
+        problems.append(
+            f"timestamp: {_n(len(unreadable), 'value')} not in ISO 8601 (like 1999-01-04T08:00:00): "
+            + _first([f"line {lines[i]} {stamps[i]!r}" for i in unreadable])
+        )
     if aware.any() and not aware[~np.isnan(stamp_s)].all():
         naive = np.flatnonzero(~aware & ~np.isnan(stamp_s))
-        problems.append("timestamp: some times carry a UTC offset and some do not (without: " +
-                        _first([f"line {lines[i]} {stamps[i]!r}" for i in naive]) + "); give all with their offset, or all in local standard time")
+        problems.append(
+            "timestamp: some times carry a UTC offset and some do not (without: "
+            + _first([f"line {lines[i]} {stamps[i]!r}" for i in naive])
+            + "); give all with their offset, or all in local standard time"
+        )
     values, missing, texts = {}, {}, {}
     columns = [name for name in header if name != "timestamp"]
     for name in columns:
@@ -227,8 +232,18 @@ def _parse_measurement_table(path: str, data: bytes) -> MeasurementTable:
         values[name], missing[name], texts[name] = numbers, is_missing, cells
     for a in (stamp_s, aware):
         a.flags.writeable = False
-    return MeasurementTable(path=path, columns=columns, lines=np.array(lines, dtype=int), stamps=stamps, stamp_s=stamp_s,
-                            aware=aware, values=values, missing=missing, texts=texts, problems=problems)
+    return MeasurementTable(
+        path=path,
+        columns=columns,
+        lines=np.array(lines, dtype=int),
+        stamps=stamps,
+        stamp_s=stamp_s,
+        aware=aware,
+        values=values,
+        missing=missing,
+        texts=texts,
+        problems=problems,
+    )
 
 
 @dataclass
@@ -299,16 +314,20 @@ def _plan_columns(table: MeasurementTable, scenario: Scenario, problems: list[st
         absent = [f"{s}_W_m2" for s in ("ghi", "dni", "dhi") if s not in plan.horizontal]
         if absent and not misnamed & {"ghi", "dni", "dhi"}:
             if len(absent) == 3:
-                problems.append(f"{without_facade[0]}.facade_irradiance_W_m2: no irradiance for room(s) {', '.join(without_facade)}: "
-                                "give <room>.facade_irradiance_W_m2, or ghi_W_m2, dni_W_m2 and dhi_W_m2")
+                problems.append(
+                    f"{without_facade[0]}.facade_irradiance_W_m2: no irradiance for room(s) {', '.join(without_facade)}: "
+                    "give <room>.facade_irradiance_W_m2, or ghi_W_m2, dni_W_m2 and dhi_W_m2"
+                )
             else:
                 problems.append(f"{absent[0]}: missing; transposing onto the facades of {', '.join(without_facade)} needs ghi_W_m2, dni_W_m2 and dhi_W_m2")
         if not absent:
             w = scenario.weather
             need = [f for f in ("latitude_deg", "longitude_deg", "utc_offset_h") if getattr(w, f) is None]
             if need:
-                problems.append(f"weather.{need[0]}: transposing {plan.horizontal['ghi']}, {plan.horizontal['dni']} and {plan.horizontal['dhi']} "
-                                f"onto the facades needs weather.{', weather.'.join(need)} in the scenario (the site)")
+                problems.append(
+                    f"weather.{need[0]}: transposing {plan.horizontal['ghi']}, {plan.horizontal['dni']} and {plan.horizontal['dhi']} "
+                    f"onto the facades needs weather.{', weather.'.join(need)} in the scenario (the site)"
+                )
     if not without_facade:
         plan.horizontal = {}  # every facade is measured
     return plan
@@ -321,12 +340,11 @@ def _has_stem(quantity: str, stem: str) -> bool:
 def _unit(name: str, quantity: str, stem: str, units: dict, problems: list[str]):
     """The unit's conversion value of ``quantity`` = ``stem_<unit>``, or None (problem noted if it is ``stem``'s)."""
     if quantity == stem:
-        problems.append(f"{name}: no unit suffix; write {name}_{next(iter(units))}" +
-                        (f" (or _{'/_'.join(list(units)[1:])})" if len(units) > 1 else ""))
+        problems.append(f"{name}: no unit suffix; write {name}_{next(iter(units))}" + (f" (or _{'/_'.join(list(units)[1:])})" if len(units) > 1 else ""))
         return None
     if not quantity.startswith(stem + "_"):
         return None
-    unit = quantity[len(stem) + 1:]
+    unit = quantity[len(stem) + 1 :]
     if unit not in units:
         problems.append(f"{name}: unknown unit {unit!r} (known: {', '.join(units)})")
         return None
@@ -334,9 +352,9 @@ def _unit(name: str, quantity: str, stem: str, units: dict, problems: list[str])
 
 
 def _coupling_of(name: str, scenario: Scenario, problems: list[str]) -> int | None:
-    pair = name[len(DOOR_SERIES_PREFIX):]
+    pair = name[len(DOOR_SERIES_PREFIX) :]
     rooms = set(scenario.room_ids)
-    splits = [(pair[:i], pair[i + 1:]) for i, c in enumerate(pair) if c == "-" and pair[:i] in rooms and pair[i + 1:] in rooms]
+    splits = [(pair[:i], pair[i + 1 :]) for i, c in enumerate(pair) if c == "-" and pair[:i] in rooms and pair[i + 1 :] in rooms]
     if not splits:
         problems.append(f"{name}: not door_open:<roomA>-<roomB> with two rooms of the scenario ({', '.join(scenario.room_ids)})")
         return None
@@ -364,9 +382,11 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
     plan = _plan_columns(table, scenario, problems)
     weather = scenario.weather
     if table.aware.any() and weather.utc_offset_h is None:
-        problems.append("weather.utc_offset_h: the timestamps carry UTC offsets; give the site's standard time offset "
-                        "(local standard time minus UTC, h) to place them on local standard time")
-    if (not np.isfinite(table.stamp_s).all() or any(p.startswith(("timestamp:", "weather.utc_offset_h:")) for p in problems)):
+        problems.append(
+            "weather.utc_offset_h: the timestamps carry UTC offsets; give the site's standard time offset "
+            "(local standard time minus UTC, h) to place them on local standard time"
+        )
+    if not np.isfinite(table.stamp_s).all() or any(p.startswith(("timestamp:", "weather.utc_offset_h:")) for p in problems):
         raise MeasurementError(table.path, problems)
     offset_s = 3600.0 * (weather.utc_offset_h or 0.0)
     local_s = table.stamp_s + np.where(table.aware, offset_s, 0.0)
@@ -393,8 +413,10 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
         ok = True
         if missing.any():
             idx = np.flatnonzero(missing)
-            problems.append(f"{name}: {_n(idx.size, 'missing value')} within the replayed period {_iso(start)} to "
-                            f"{_iso(start + dt.timedelta(seconds=end_s))}, first at " + _first([stamps[i] for i in idx]))
+            problems.append(
+                f"{name}: {_n(idx.size, 'missing value')} within the replayed period {_iso(start)} to "
+                f"{_iso(start + dt.timedelta(seconds=end_s))}, first at " + _first([stamps[i] for i in idx])
+            )
             ok = False
         if bad.any():
             idx = np.flatnonzero(bad)
@@ -405,8 +427,10 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
             outside = np.flatnonzero((values < low) | (values > high))
             if outside.size:
                 allowed = f"below {low:g}" if math.isinf(high) else f"outside {low:g} to {high:g}{unit}"
-                problems.append(f"{name}: {_n(outside.size, 'value')} {allowed}{' (is the unit right?)' if unit_hint else ''}: " +
-                                _first([f"{values[i]:g} at {stamps[i]}" for i in outside]))
+                problems.append(
+                    f"{name}: {_n(outside.size, 'value')} {allowed}{' (is the unit right?)' if unit_hint else ''}: "
+                    + _first([f"{values[i]:g} at {stamps[i]}" for i in outside])
+                )
                 ok = False
         return np.asarray(values, dtype=float) if ok else None
 
@@ -437,9 +461,17 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
         site = pd.Timestamp(start).tz_localize(dt.timezone(dt.timedelta(hours=weather.utc_offset_h)))
         times = pd.DatetimeIndex(site + pd.to_timedelta(points_s, unit="s"))
         irradiance = {stem: at_points(np.clip(v, 0.0, None)) for stem, v in horizontal.items()}
-        on_facades = transpose_to_facades(times, weather.latitude_deg, weather.longitude_deg, weather.altitude_m or 0.0,
-                                          temperature_K - 273.15, irradiance["ghi"], irradiance["dni"], irradiance["dhi"],
-                                          [scenario.room(r).facade_azimuth_deg for r in transposed])
+        on_facades = transpose_to_facades(
+            times,
+            weather.latitude_deg,
+            weather.longitude_deg,
+            weather.altitude_m or 0.0,
+            temperature_K - 273.15,
+            irradiance["ghi"],
+            irradiance["dni"],
+            irradiance["dhi"],
+            [scenario.room(r).facade_azimuth_deg for r in transposed],
+        )
         for k, room in enumerate(transposed):
             facade_W_m2[scenario.room_ids.index(room)] = interval_means(on_facades[k], steps)
     for room, values in facade.items():
@@ -458,13 +490,19 @@ def _order_problems(table: MeasurementTable, local_s: np.ndarray) -> list[str]:
     hint = " (daylight saving time? give local standard time, or every time with its UTC offset)"
     duplicate = np.flatnonzero(step == 0)
     if duplicate.size:
-        out.append(f"timestamp: {_n(duplicate.size, 'duplicate time')}: " +
-                   _first([f"{table.stamps[i + 1]} (lines {table.lines[i]} and {table.lines[i + 1]})" for i in duplicate]) + hint)
+        out.append(
+            f"timestamp: {_n(duplicate.size, 'duplicate time')}: "
+            + _first([f"{table.stamps[i + 1]} (lines {table.lines[i]} and {table.lines[i + 1]})" for i in duplicate])
+            + hint
+        )
     backwards = np.flatnonzero(step < 0)
     if backwards.size:
-        out.append(f"timestamp: not sorted, {_n(backwards.size, 'time')} before the row above: " +
-                   _first([f"{table.stamps[i + 1]} (line {table.lines[i + 1]}) after {table.stamps[i]} (line {table.lines[i]})"
-                           for i in backwards]) + "; sort the rows by time" + hint)
+        out.append(
+            f"timestamp: not sorted, {_n(backwards.size, 'time')} before the row above: "
+            + _first([f"{table.stamps[i + 1]} (line {table.lines[i + 1]}) after {table.stamps[i]} (line {table.lines[i]})" for i in backwards])
+            + "; sort the rows by time"
+            + hint
+        )
     return out
 
 
@@ -473,8 +511,10 @@ def _coverage_problems(table: MeasurementTable, rel_s: np.ndarray, start: dt.dat
     end = start + dt.timedelta(seconds=end_s)
     first = start + dt.timedelta(seconds=float(rel_s[0]))
     last = start + dt.timedelta(seconds=float(rel_s[-1]))
-    need = (f"{steps} sampling intervals of {scenario.sampling_s:g} s from start = {_iso(start)} "
-            f"(a run needs its steps plus the {scenario.horizon_steps}-step prediction horizon) need data from {_iso(start)} to {_iso(end)}")
+    need = (
+        f"{steps} sampling intervals of {scenario.sampling_s:g} s from start = {_iso(start)} "
+        f"(a run needs its steps plus the {scenario.horizon_steps}-step prediction horizon) need data from {_iso(start)} to {_iso(end)}"
+    )
     gaps = []
     if rel_s[0] > 0.0:
         gaps.append(f"{_iso(start)} to {_iso(min(first, end))} (the run's start lies before the first timestamp)")
@@ -482,8 +522,9 @@ def _coverage_problems(table: MeasurementTable, rel_s: np.ndarray, start: dt.dat
         gaps.append(f"{_iso(max(last, start))} to {_iso(end)}")
     if not gaps:
         return []
-    apart = ("; the data and the run do not overlap (measurements are matched by their full date, year included)"
-             if rel_s[-1] <= 0.0 or rel_s[0] >= end_s else "")
+    apart = (
+        "; the data and the run do not overlap (measurements are matched by their full date, year included)" if rel_s[-1] <= 0.0 or rel_s[0] >= end_s else ""
+    )
     return [f"timestamp: the data cover {_iso(first)} to {_iso(last)}, but {need}: missing {' and '.join(gaps)}{apart}"]
 
 
@@ -500,6 +541,7 @@ def _first(items: list[str]) -> str:
 
 
 # -- the generator ----------------------------------------------------------------------------
+
 
 def measurements_from_run(timeseries: pd.DataFrame, scenario: Scenario, celsius: bool = False, doors: bool = False) -> pd.DataFrame:
     """A measurement table (the CSV's columns) that replays the run's disturbances exactly.
@@ -563,12 +605,15 @@ def write_measurements_from_run(run_dir: str | Path, out: str | Path, celsius: b
     replay_days = (steps - scenario.horizon_steps) * scenario.sampling_s / 86400.0
     header = [
         f"# Disturbances of a {steps}-step run of scenario {scenario.name!r}, {_iso(scenario.start)} to {_iso(end)} "
-        "(local standard time), as measurements for [weather] format = \"measurements\".",
+        '(local standard time), as measurements for [weather] format = "measurements".',
         f"# Made by: python -m dmpc.plant.measured --from-run {run_dir}{' --celsius' if celsius else ''}{' --doors' if doors else ''}",
         f"# Each {scenario.sampling_s:g} s interval's mean is held over the interval (written at its start and {HOLD_GAP_S:g} s before its end),",
         "# so a replay gives back the run's interval means. "
-        + (f"A replay from {_iso(scenario.start)} can last up to {replay_days:g} days (the data minus one prediction horizon)."
-           if replay_days > 0 else "The data are shorter than one prediction horizon."),
+        + (
+            f"A replay from {_iso(scenario.start)} can last up to {replay_days:g} days (the data minus one prediction horizon)."
+            if replay_days > 0
+            else "The data are shorter than one prediction horizon."
+        ),
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
     text = "\n".join(header) + "\n" + table.to_csv(index=False, float_format="%.10g", lineterminator="\n")
@@ -577,8 +622,9 @@ def write_measurements_from_run(run_dir: str | Path, out: str | Path, celsius: b
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dmpc.plant.measured",
-                                     description="Write a measurement CSV (for [weather] format = \"measurements\") from a run directory")
+    parser = argparse.ArgumentParser(
+        prog="python -m dmpc.plant.measured", description='Write a measurement CSV (for [weather] format = "measurements") from a run directory'
+    )
     parser.add_argument("--from-run", required=True, metavar="RUN_DIR", help="run directory with timeseries.csv and scenario.json")
     parser.add_argument("--out", required=True, metavar="CSV", help="CSV file to write")
     parser.add_argument("--celsius", action="store_true", help="outdoor temperature in degC (outdoor_temperature_C) instead of K")

@@ -24,9 +24,20 @@ from contextlib import ExitStack
 import numpy as np
 import zenoh
 
-from ..messages import (PLANT_SENDER, BusKeys, MessageRejected, PlantForecast, PlantMeasurement,
-                        PlantTrigger, RoomMeasurement, RunControl, StepStart, decode, encode,
-                        new_incarnation)
+from ..messages import (
+    PLANT_SENDER,
+    BusKeys,
+    MessageRejected,
+    PlantForecast,
+    PlantMeasurement,
+    PlantTrigger,
+    RoomMeasurement,
+    RunControl,
+    StepStart,
+    decode,
+    encode,
+    new_incarnation,
+)
 from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
@@ -40,8 +51,7 @@ from .signals import Disturbances
 log = logging.getLogger("dmpc.plant")
 
 
-FORECAST_SERIES = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "comfort_lower_K", "comfort_upper_K",
-                   "illuminance_setpoint_lux")
+FORECAST_SERIES = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "comfort_lower_K", "comfort_upper_K", "illuminance_setpoint_lux")
 
 
 def forecast_series(scenario: Scenario, disturbances: Disturbances, room_id: str, step: int) -> dict[str, np.ndarray]:
@@ -92,9 +102,15 @@ class Plant:
                 flows = [self.last_applied[r]["cca_mass_flow_kg_s"] for r in circuit.rooms if r in self.last_applied]
                 if flows:
                     cca[circuit.id] = float(np.mean(flows))
-        return PlantTrigger(sender=PLANT_SENDER, incarnation=incarnation, step=self.simulated_steps, iteration=0,
-                            zone_inputs=zone_inputs, cca_mass_flow_kg_s=cca,
-                            fallback_zones=[] if zone_inputs else list(self.physics.room_ids))
+        return PlantTrigger(
+            sender=PLANT_SENDER,
+            incarnation=incarnation,
+            step=self.simulated_steps,
+            iteration=0,
+            zone_inputs=zone_inputs,
+            cca_mass_flow_kg_s=cca,
+            fallback_zones=[] if zone_inputs else list(self.physics.room_ids),
+        )
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
         """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
@@ -108,9 +124,16 @@ class Plant:
                 rows.append([float(plan[name]) for name in INPUT_NAMES])
             else:
                 fallback.add(rid)
-                rows.append(self.fallback.room_inputs(rid, float(self.state[model.index(air_node(rid))]), float(d.outdoor_temperature_K[step]),
-                                                      float(d.facade_irradiance_W_m2[r, step]), float(d.comfort_lower_K[r, step]),
-                                                      float(d.illuminance_setpoint_lux[r, step])))
+                rows.append(
+                    self.fallback.room_inputs(
+                        rid,
+                        float(self.state[model.index(air_node(rid))]),
+                        float(d.outdoor_temperature_K[step]),
+                        float(d.facade_irradiance_W_m2[r, step]),
+                        float(d.comfort_lower_K[r, step]),
+                        float(d.illuminance_setpoint_lux[r, step]),
+                    )
+                )
         inputs = np.array(rows)
         for r, rid in enumerate(self.physics.room_ids):
             circuit = self.scenario.circuit_of(rid)
@@ -137,8 +160,11 @@ class Plant:
                 applied_inputs={name: float(v) for name, v in zip(INPUT_NAMES, inputs[r])},
                 disturbances={name: float(v) for name, v in zip(DISTURBANCE_NAMES, disturbances[r])},
                 heat_flows_W={c: float(outcome.heat_J[r, i] / dt) for i, c in enumerate(HEAT_CATEGORIES)},
-                kpi_increments={"discomfort_Kh": float(outcome.discomfort_Kh[r]), "fallback": float(rid in fallback),
-                                "coordinator_absent": float(coordinator_absent)},
+                kpi_increments={
+                    "discomfort_Kh": float(outcome.discomfort_Kh[r]),
+                    "fallback": float(rid in fallback),
+                    "coordinator_absent": float(coordinator_absent),
+                },
             )
             self.last_applied[rid] = dict(rooms[rid].applied_inputs)
         return rooms, outcome
@@ -213,8 +239,11 @@ class PlantProcess(InboxLoop):
         self.wait_until(lambda: self.finished)
 
     def publish(self, step: int, rooms: dict[str, RoomMeasurement]) -> None:
-        payload = encode(PlantMeasurement(sender=PLANT_SENDER, incarnation=self.incarnation, step=step, iteration=0,
-                                          simulated_time_s=(step + 1) * self.scenario.sampling_s, rooms=rooms))
+        payload = encode(
+            PlantMeasurement(
+                sender=PLANT_SENDER, incarnation=self.incarnation, step=step, iteration=0, simulated_time_s=(step + 1) * self.scenario.sampling_s, rooms=rooms
+            )
+        )
         self.history.add(step, payload)
         self.publisher.put(payload)
 
@@ -255,10 +284,22 @@ class PlantProcess(InboxLoop):
                 return
             for rid in item.participants:
                 if rid in plant.physics.room_ids:
-                    self.session.put(self.keys.plant_forecast(rid), encode(PlantForecast(
-                        sender=PLANT_SENDER, incarnation=self.incarnation, step=item.step, iteration=0, zone_id=rid,
-                        start_time_s=item.step * scenario.sampling_s, sampling_s=scenario.sampling_s,
-                        series=forecast_series(scenario, plant.disturbances, rid, item.step))), **publication("plant_forecast"))
+                    self.session.put(
+                        self.keys.plant_forecast(rid),
+                        encode(
+                            PlantForecast(
+                                sender=PLANT_SENDER,
+                                incarnation=self.incarnation,
+                                step=item.step,
+                                iteration=0,
+                                zone_id=rid,
+                                start_time_s=item.step * scenario.sampling_s,
+                                sampling_s=scenario.sampling_s,
+                                series=forecast_series(scenario, plant.disturbances, rid, item.step),
+                            )
+                        ),
+                        **publication("plant_forecast"),
+                    )
         elif isinstance(item, PlantTrigger):
             if item.step != plant.simulated_steps:
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)

@@ -39,20 +39,33 @@ class RuleBasedController:
         self.integral_K_h[room_id] = integral
         share = np.clip((HEATING_CURVE_BALANCE_K - outdoor_K) / (HEATING_CURVE_BALANCE_K - HEATING_CURVE_DESIGN_K), 0.0, 1.0)
         cca = float(share * circuit.mass_flow_max_kg_s)
-        shade = (self.physics.has_window(room_id) and irradiance > BLIND_IRRADIANCE_W_M2
-                 and air_K > lower_K + SETPOINT_MARGIN_K + BLIND_WARM_MARGIN_K)  # a room without a window has no blinds to move
+        shade = (
+            self.physics.has_window(room_id) and irradiance > BLIND_IRRADIANCE_W_M2 and air_K > lower_K + SETPOINT_MARGIN_K + BLIND_WARM_MARGIN_K
+        )  # a room without a window has no blinds to move
         position, slat = (1.0, BLIND_SLAT_DEG) if shade else (0.0, 0.0)
         daylight = float(self.physics.daylight_illuminance(room_id, position, slat, irradiance))
         light = max(0.0, setpoint_lux - daylight)
-        row = {"convector_mass_flow_kg_s": convector, "cca_mass_flow_kg_s": cca, "blind_position": position, "slat_angle_deg": slat,
-               "artificial_illuminance_lux": light}
+        row = {
+            "convector_mass_flow_kg_s": convector,
+            "cca_mass_flow_kg_s": cca,
+            "blind_position": position,
+            "slat_angle_deg": slat,
+            "artificial_illuminance_lux": light,
+        }
         return np.array([row[name] for name in INPUT_NAMES])
 
     def act(self, air_K: dict[str, float], window, step: int) -> np.ndarray:
         """All rooms' inputs (rooms, len(INPUT_NAMES)) for interval ``step`` of the disturbance ``window``."""
         rows = []
         for r, rid in enumerate(self.physics.room_ids):
-            rows.append(self.room_inputs(rid, air_K[rid], float(window.outdoor_temperature_K[step]),
-                                         float(window.facade_irradiance_W_m2[r, step]), float(window.comfort_lower_K[r, step]),
-                                         float(window.illuminance_setpoint_lux[r, step])))
+            rows.append(
+                self.room_inputs(
+                    rid,
+                    air_K[rid],
+                    float(window.outdoor_temperature_K[step]),
+                    float(window.facade_irradiance_W_m2[r, step]),
+                    float(window.comfort_lower_K[r, step]),
+                    float(window.illuminance_setpoint_lux[r, step]),
+                )
+            )
         return np.array(rows).reshape(len(rows), len(INPUT_NAMES))

@@ -84,13 +84,13 @@ class Disturbances:
     def window(self, step: int, length: int) -> Disturbances:
         """The intervals ``[step, step + length)``; its ``start`` is the start of interval ``step``."""
         if step < 0 or length < 1 or step + length > self.steps:
-            raise ValueError(f"window [{step}, {step + length}) is not inside the {self.steps} intervals computed; "
-                             "compute the disturbances for the run plus one prediction horizon")
+            raise ValueError(
+                f"window [{step}, {step + length}) is not inside the {self.steps} intervals computed; "
+                "compute the disturbances for the run plus one prediction horizon"
+            )
         interval = slice(step, step + length)
-        arrays = {f.name: getattr(self, f.name)[..., interval] for f in fields(self)
-                  if isinstance(getattr(self, f.name), np.ndarray)}
-        return Disturbances(sampling_s=self.sampling_s, start=self.start + dt.timedelta(seconds=step * self.sampling_s),
-                            room_ids=list(self.room_ids), **arrays)
+        arrays = {f.name: getattr(self, f.name)[..., interval] for f in fields(self) if isinstance(getattr(self, f.name), np.ndarray)}
+        return Disturbances(sampling_s=self.sampling_s, start=self.start + dt.timedelta(seconds=step * self.sampling_s), room_ids=list(self.room_ids), **arrays)
 
 
 def quadrature(sampling_s: float) -> tuple[int, float]:
@@ -104,9 +104,14 @@ def interval_means(samples: np.ndarray, steps: int) -> np.ndarray:
     return samples.reshape(*samples.shape[:-1], steps, -1).mean(axis=-1)
 
 
-def assemble_disturbances(scenario: Scenario, steps: int, outdoor_temperature_K: np.ndarray, facade_irradiance_W_m2: np.ndarray,
-                          occupants: dict[str, np.ndarray] | None = None,
-                          door_open: dict[int, np.ndarray] | None = None) -> Disturbances:
+def assemble_disturbances(
+    scenario: Scenario,
+    steps: int,
+    outdoor_temperature_K: np.ndarray,
+    facade_irradiance_W_m2: np.ndarray,
+    occupants: dict[str, np.ndarray] | None = None,
+    door_open: dict[int, np.ndarray] | None = None,
+) -> Disturbances:
     """The disturbances from the interval means of the weather signals, the schedule and the door rules.
 
     ``occupants`` (room -> (steps,) measured people) replace the schedule's for those rooms, and such
@@ -147,16 +152,24 @@ def assemble_disturbances(scenario: Scenario, steps: int, outdoor_temperature_K:
     )
 
 
-def transpose_to_facades(times: pd.DatetimeIndex, latitude_deg: float, longitude_deg: float, altitude_m: float,
-                         temperature_C: np.ndarray, ghi_W_m2: np.ndarray, dni_W_m2: np.ndarray, dhi_W_m2: np.ndarray,
-                         facade_azimuths_deg: list[float]) -> np.ndarray:
+def transpose_to_facades(
+    times: pd.DatetimeIndex,
+    latitude_deg: float,
+    longitude_deg: float,
+    altitude_m: float,
+    temperature_C: np.ndarray,
+    ghi_W_m2: np.ndarray,
+    dni_W_m2: np.ndarray,
+    dhi_W_m2: np.ndarray,
+    facade_azimuths_deg: list[float],
+) -> np.ndarray:
     """(n_facades, n_points) total irradiance on vertical facades from GHI/DNI/DHI at ``times`` (tz-aware), W/m2.
 
     Hay-Davies, albedo GROUND_ALBEDO; DNI is taken as zero while the sun is below the horizon.
     """
-    sun = pvlib.solarposition.get_solarposition(times, latitude_deg, longitude_deg, altitude_m,
-                                                pressure=pvlib.atmosphere.alt2pres(altitude_m),
-                                                temperature=temperature_C)
+    sun = pvlib.solarposition.get_solarposition(
+        times, latitude_deg, longitude_deg, altitude_m, pressure=pvlib.atmosphere.alt2pres(altitude_m), temperature=temperature_C
+    )
     zenith_deg = sun["apparent_zenith"].to_numpy()
     azimuth_deg = sun["azimuth"].to_numpy()
     dni = np.where(zenith_deg < 90.0, dni_W_m2, 0.0)
@@ -166,8 +179,8 @@ def transpose_to_facades(times: pd.DatetimeIndex, latitude_deg: float, longitude
     out = np.empty((len(facade_azimuths_deg), len(times)))
     for i, azimuth in enumerate(facade_azimuths_deg):
         total = pvlib.irradiance.get_total_irradiance(
-            FACADE_TILT_DEG, azimuth, zenith_deg, azimuth_deg, dni, ghi, dhi,
-            dni_extra=dni_extra, albedo=GROUND_ALBEDO, model="haydavies")["poa_global"]
+            FACADE_TILT_DEG, azimuth, zenith_deg, azimuth_deg, dni, ghi, dhi, dni_extra=dni_extra, albedo=GROUND_ALBEDO, model="haydavies"
+        )["poa_global"]
         out[i] = np.clip(np.nan_to_num(np.asarray(total, dtype=float), nan=0.0), 0.0, None)
     return out
 

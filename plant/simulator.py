@@ -14,8 +14,11 @@ def plant_disturbances(disturbances, step: int) -> np.ndarray:
     """(rooms, len(DISTURBANCE)) disturbances of interval ``step`` of a ``signals.Disturbances``, in
     DISTURBANCE_NAMES order: what ``BuildingSimulator.step`` takes."""
     n = len(disturbances.room_ids)
-    columns = {"outdoor_temperature_K": np.full(n, disturbances.outdoor_temperature_K[step]),
-               "facade_irradiance_W_m2": disturbances.facade_irradiance_W_m2[:, step], "occupants": disturbances.occupants[:, step]}
+    columns = {
+        "outdoor_temperature_K": np.full(n, disturbances.outdoor_temperature_K[step]),
+        "facade_irradiance_W_m2": disturbances.facade_irradiance_W_m2[:, step],
+        "occupants": disturbances.occupants[:, step],
+    }
     return np.stack([columns[name] for name in DISTURBANCE_NAMES], axis=1)
 
 

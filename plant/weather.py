@@ -99,8 +99,7 @@ def _read_hourly_weather(path: str, mtime_ns: int, file_format: str) -> HourlyWe
         month, day, hour = data["month"], data["day"], data["hour"]
     else:
         raise ValueError(f"unknown weather file format {file_format!r} (known: tmy3, epw)")
-    hour_end_s = ((_MONTH_START_DAY[month.to_numpy() - 1] + day.to_numpy() - 1) * DAY_S
-                  + hour.to_numpy() * _HOUR_S)
+    hour_end_s = (_MONTH_START_DAY[month.to_numpy() - 1] + day.to_numpy() - 1) * DAY_S + hour.to_numpy() * _HOUR_S
     if len(data) != 8760 or len(np.unique(hour_end_s)) != 8760:
         raise ValueError(f"{path}: expected 8760 distinct hourly records of a 365-day typical year, got {len(data)}")
 
@@ -110,17 +109,25 @@ def _read_hourly_weather(path: str, mtime_ns: int, file_format: str) -> HourlyWe
         return values
 
     hour_end_s.flags.writeable = False
-    return HourlyWeather(latitude_deg=float(meta["latitude"]), longitude_deg=float(meta["longitude"]),
-                         altitude_m=float(meta["altitude"]), utc_offset_h=float(meta["TZ"]),
-                         hour_end_s=hour_end_s, temperature_C=column("temp_air"), ghi_W_m2=column("ghi"),
-                         dni_W_m2=column("dni"), dhi_W_m2=column("dhi"))
+    return HourlyWeather(
+        latitude_deg=float(meta["latitude"]),
+        longitude_deg=float(meta["longitude"]),
+        altitude_m=float(meta["altitude"]),
+        utc_offset_h=float(meta["TZ"]),
+        hour_end_s=hour_end_s,
+        temperature_C=column("temp_air"),
+        ghi_W_m2=column("ghi"),
+        dni_W_m2=column("dni"),
+        dhi_W_m2=column("dhi"),
+    )
 
 
 def seconds_into_typical_year(moment: dt.datetime) -> float:
     """Time of ``moment``'s month, day and time of day on the 365-day typical year, s (29 Feb -> 28 Feb)."""
     day = min(moment.day, 28) if moment.month == 2 else moment.day
-    return float((_MONTH_START_DAY[moment.month - 1] + day - 1) * DAY_S
-                 + moment.hour * _HOUR_S + moment.minute * 60.0 + moment.second + moment.microsecond * 1e-6)
+    return float(
+        (_MONTH_START_DAY[moment.month - 1] + day - 1) * DAY_S + moment.hour * _HOUR_S + moment.minute * 60.0 + moment.second + moment.microsecond * 1e-6
+    )
 
 
 def weather_disturbances(scenario: Scenario, steps: int) -> Disturbances:
@@ -132,16 +139,14 @@ def weather_disturbances(scenario: Scenario, steps: int) -> Disturbances:
         raise ValueError(f"steps must be at least 1, got {steps}")
     weather = read_hourly_weather(scenario.resolve_weather_file(), scenario.weather.format)
     substeps, substep_s = quadrature(scenario.sampling_s)
-    typical_s = (seconds_into_typical_year(scenario.start)
-                 + (np.arange(steps * substeps) + 0.5) * substep_s) % TYPICAL_YEAR_S
+    typical_s = (seconds_into_typical_year(scenario.start) + (np.arange(steps * substeps) + 0.5) * substep_s) % TYPICAL_YEAR_S
 
     temperature_C = np.interp(typical_s, weather.hour_end_s, weather.temperature_C, period=TYPICAL_YEAR_S)
     facade = _facade_irradiance(weather, typical_s, temperature_C, [r.facade_azimuth_deg for r in scenario.rooms])
     return assemble_disturbances(scenario, steps, interval_means(temperature_C, steps) + 273.15, interval_means(facade, steps))
 
 
-def _facade_irradiance(weather: HourlyWeather, typical_s: np.ndarray, temperature_C: np.ndarray,
-                       facade_azimuths_deg: list[float]) -> np.ndarray:
+def _facade_irradiance(weather: HourlyWeather, typical_s: np.ndarray, temperature_C: np.ndarray, facade_azimuths_deg: list[float]) -> np.ndarray:
     """(n_facades, n_points) total irradiance on vertical facades at the typical-year times, W/m2."""
     mid_hour_s = weather.hour_end_s - 0.5 * _HOUR_S
 
@@ -150,6 +155,14 @@ def _facade_irradiance(weather: HourlyWeather, typical_s: np.ndarray, temperatur
 
     year_start = pd.Timestamp(_REFERENCE_YEAR, 1, 1, tz=dt.timezone(dt.timedelta(hours=weather.utc_offset_h)))
     times = pd.DatetimeIndex(year_start + pd.to_timedelta(typical_s, unit="s"))
-    return transpose_to_facades(times, weather.latitude_deg, weather.longitude_deg, weather.altitude_m, temperature_C,
-                                irradiance(weather.ghi_W_m2), irradiance(weather.dni_W_m2), irradiance(weather.dhi_W_m2),
-                                facade_azimuths_deg)
+    return transpose_to_facades(
+        times,
+        weather.latitude_deg,
+        weather.longitude_deg,
+        weather.altitude_m,
+        temperature_C,
+        irradiance(weather.ghi_W_m2),
+        irradiance(weather.dni_W_m2),
+        irradiance(weather.dhi_W_m2),
+        facade_azimuths_deg,
+    )

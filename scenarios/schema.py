@@ -25,8 +25,7 @@ class ScenarioError(ValueError):
     def __init__(self, source: str, problems: list[str]):
         self.source = source
         self.problems = problems
-        super().__init__(f"{source}: " + "; ".join(problems) if len(problems) == 1 else
-                         f"{source}: {len(problems)} problems\n  " + "\n  ".join(problems))
+        super().__init__(f"{source}: " + "; ".join(problems) if len(problems) == 1 else f"{source}: {len(problems)} problems\n  " + "\n  ".join(problems))
 
 
 class _Strict(BaseModel):
@@ -75,14 +74,23 @@ class Room(_Strict):
     id: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$", description="Room (zone) identifier, used in bus keys")
     floor_area_m2: PositiveFloat = Field(description="Floor area, m2")
     height_m: PositiveFloat = Field(default=3.0, description="Clear room height, m")
-    facade_azimuth_deg: float = Field(ge=0, lt=360, description="Facade orientation, degrees from north, clockwise (90 east, 180 south, 270 west); any value for a room with no facade and no window")
+    facade_azimuth_deg: float = Field(
+        ge=0,
+        lt=360,
+        description="Facade orientation, degrees from north, clockwise (90 east, 180 south, 270 west); any value for a room with no facade and no window",
+    )
     external_wall_area_m2: float = Field(ge=0, description="Opaque external wall area (window excluded; 0 for an interior room or a fully glazed facade), m2")
     external_wall_construction: str = Field(default="external_wall", description="Name of a construction")
     window: Window
     slab_construction: str = Field(default="slab", description="Name of the floor/ceiling slab construction")
     occupants: int = Field(ge=0, description="People present during office hours")
     occupant_heat_W: float = Field(default=80.0, ge=0, description="Sensible heat per person, W")
-    illuminance_setpoint_lux: float = Field(default=500.0, ge=0, le=ARTIFICIAL_LIGHT_MAX_LUX, description="Illuminance required when occupied, at most what the artificial light gives alone (a room without a window, or at night), lux")
+    illuminance_setpoint_lux: float = Field(
+        default=500.0,
+        ge=0,
+        le=ARTIFICIAL_LIGHT_MAX_LUX,
+        description="Illuminance required when occupied, at most what the artificial light gives alone (a room without a window, or at night), lux",
+    )
     air_capacity_factor: float = Field(default=5.0, ge=1, description="Multiplier on the air heat capacity for furniture, -")
     infiltration_ach: float = Field(default=0.3, ge=0, description="Outdoor air change rate, 1/h")
     convector: Convector = Field(default_factory=Convector)
@@ -125,12 +133,22 @@ class Weather(_Strict):
     columns are described in ``dmpc.plant.measured``)."""
 
     format: Literal["tmy3", "epw", "measurements"] = Field(
-        description="File format: TMY3 CSV, EnergyPlus EPW, or a CSV of measurements with a timestamp column")
+        description="File format: TMY3 CSV, EnergyPlus EPW, or a CSV of measurements with a timestamp column"
+    )
     file: str = Field(description="File path; relative paths are searched beside the scenario, in $DMPC_WEATHER_DIR, then in pvlib's package data")
-    latitude_deg: float | None = Field(default=None, ge=-90, le=90, description="measurements only: site latitude, deg north (needed to transpose GHI/DNI/DHI onto the facades)")
-    longitude_deg: float | None = Field(default=None, ge=-180, le=180, description="measurements only: site longitude, deg east (needed to transpose GHI/DNI/DHI)")
+    latitude_deg: float | None = Field(
+        default=None, ge=-90, le=90, description="measurements only: site latitude, deg north (needed to transpose GHI/DNI/DHI onto the facades)"
+    )
+    longitude_deg: float | None = Field(
+        default=None, ge=-180, le=180, description="measurements only: site longitude, deg east (needed to transpose GHI/DNI/DHI)"
+    )
     altitude_m: float | None = Field(default=None, ge=-500, le=9000, description="measurements only: site altitude above sea level, m (default 0)")
-    utc_offset_h: float | None = Field(default=None, ge=-12, le=14, description="measurements only: local standard time minus UTC, h (needed for GHI/DNI/DHI, and for timestamps that carry a UTC offset)")
+    utc_offset_h: float | None = Field(
+        default=None,
+        ge=-12,
+        le=14,
+        description="measurements only: local standard time minus UTC, h (needed for GHI/DNI/DHI, and for timestamps that carry a UTC offset)",
+    )
     ignore_columns: list[str] | None = Field(default=None, description="measurements only: CSV columns to skip (other data in the file)")
 
     @model_serializer(mode="wrap")
@@ -184,17 +202,26 @@ class Solver(_Strict):
 
 class Faults(_Strict):
     coordinator_loss: Literal["hold", "fallback"] = Field(
-        default="fallback", description="What the plant applies while no coordinator is alive: 'hold' the last applied inputs, or 'fallback': the local rule-based controller in every room")
+        default="fallback",
+        description="What the plant applies while no coordinator is alive: 'hold' the last applied inputs, "
+        "or 'fallback': the local rule-based controller in every room",
+    )
     plant_autonomous_after_s: PositiveFloat = Field(
-        default=10.0, description="Wall time without a live coordinator after which the simulated plant applies one step on its own, and again every this long, s (a real building keeps its own clock)")
+        default=10.0,
+        description="Wall time without a live coordinator after which the simulated plant applies one step on its own, "
+        "and again every this long, s (a real building keeps its own clock)",
+    )
     coordinator_wait_s: PositiveFloat = Field(
-        default=300.0, description="Wall time the plant and the zones wait for a coordinator to come back (a resumed one) before they stop, s")
+        default=300.0, description="Wall time the plant and the zones wait for a coordinator to come back (a resumed one) before they stop, s"
+    )
 
 
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")
     description: str = Field(default="", description="Free text")
-    start: _dt.datetime = Field(description="Local start time of the run (a weather file's year is ignored; measurements are matched by their full date and time)")
+    start: _dt.datetime = Field(
+        description="Local start time of the run (a weather file's year is ignored; measurements are matched by their full date and time)"
+    )
     duration_days: PositiveFloat = Field(default=5.0, description="Simulated time, days")
     sampling_s: PositiveFloat = Field(default=900.0, description="MPC sampling period, s")
     horizon_steps: int = Field(default=96, ge=2, description="Prediction horizon, sampling intervals")
@@ -211,7 +238,11 @@ class Scenario(_Strict):
     admm: Admm = Field(default_factory=Admm)
     solver: Solver = Field(default_factory=Solver)
     faults: Faults = Field(default_factory=Faults)
-    mpc_rooms: list[str] | None = Field(default=None, description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); the others run the fallback controller until an agent joins")
+    mpc_rooms: list[str] | None = Field(
+        default=None,
+        description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); "
+        "the others run the fallback controller until an agent joins",
+    )
     source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
 
     @field_validator("constructions", mode="after")
@@ -280,8 +311,7 @@ class Scenario(_Strict):
                 if rid not in seen:
                     problems.append(f"couplings[{i}].rooms[{j}]: unknown room {rid!r}")
             if a == b:
-                problems.append(f"couplings[{i}].rooms: a room cannot be coupled to itself ({a!r})" +
-                                (" (its door would lead to itself)" if c.door else ""))
+                problems.append(f"couplings[{i}].rooms: a room cannot be coupled to itself ({a!r})" + (" (its door would lead to itself)" if c.door else ""))
             key = frozenset((a, b))
             if a != b and key in pairs:
                 problems.append(f"couplings[{i}].rooms: rooms {a!r} and {b!r} are coupled twice; merge the walls")
@@ -322,7 +352,7 @@ class Scenario(_Strict):
         if self.weather.format != "measurements":
             for name in MEASUREMENT_ONLY_WEATHER_FIELDS:
                 if getattr(self.weather, name) is not None:
-                    problems.append(f"weather.{name}: only for format = \"measurements\" (a {self.weather.format.upper()} file carries its own site and columns)")
+                    problems.append(f'weather.{name}: only for format = "measurements" (a {self.weather.format.upper()} file carries its own site and columns)')
         elif self.start.tzinfo is not None:
             problems.append("start: give local standard time without a UTC offset (set weather.utc_offset_h for the site)")
         return problems
@@ -344,8 +374,13 @@ class Scenario(_Strict):
         for c in candidates:
             if c.is_file():
                 return c
-        raise ScenarioError(self.name, [f"weather.file: {self.weather.file!r} not found (looked in: {', '.join(str(c) for c in candidates)}); "
-                                        "give a path, or put the file in $DMPC_WEATHER_DIR"])
+        raise ScenarioError(
+            self.name,
+            [
+                f"weather.file: {self.weather.file!r} not found (looked in: {', '.join(str(c) for c in candidates)}); "
+                "give a path, or put the file in $DMPC_WEATHER_DIR"
+            ],
+        )
 
 
 def _door_problems(where: str, coupling: Coupling, a: Room, b: Room) -> list[str]:
@@ -359,8 +394,10 @@ def _door_problems(where: str, coupling: Coupling, a: Room, b: Room) -> list[str
         return [f"{where}.height_m: a {door.height_m:g} m high door does not fit under the {height:g} m ceiling of room {lower.id!r}"]
     strip = door.width_m * (height - door.height_m)
     if coupling.wall_area_m2 < strip - 1e-9:  # (0.9 x 0.9 is 0.8100000000000002)
-        return [f"{where}: a {door.width_m:g} m x {door.height_m:g} m door is larger than its wall: the wall above it alone is "
-                f"{door.width_m:g} m x {height - door.height_m:g} m = {strip:.3g} m2, but wall_area_m2 (door excluded) is {coupling.wall_area_m2:g} m2"]
+        return [
+            f"{where}: a {door.width_m:g} m x {door.height_m:g} m door is larger than its wall: the wall above it alone is "
+            f"{door.width_m:g} m x {height - door.height_m:g} m = {strip:.3g} m2, but wall_area_m2 (door excluded) is {coupling.wall_area_m2:g} m2"
+        ]
     return []
 
 

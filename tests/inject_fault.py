@@ -25,7 +25,7 @@ def main(argv: list[str]) -> int:
         def step_that_fails(self, *a, **k):
             calls["n"] += 1
             if calls["n"] > failing_step:
-                raise RuntimeError(".../casadi/interfaces/sundials/cvodes_interface.cpp:360: CVode returned \"CV_CONV_FAILURE\"")
+                raise RuntimeError('.../casadi/interfaces/sundials/cvodes_interface.cpp:360: CVode returned "CV_CONV_FAILURE"')
             return real_step(self, *a, **k)
 
         BuildingSimulator.step = step_that_fails

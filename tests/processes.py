@@ -45,9 +45,14 @@ class Processes:
         """``dmpc ARGS`` (or ``PROGRAM ARGS``) with its output in ``<name>.log``."""
         with open(self.log_dir / f"{name}.log", "wb") as log:
             # a shell's background job starts with SIGINT ignored; give the child the default, as a terminal would
-            process = subprocess.Popen([*(program or [DMPC]), *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-                                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+            process = subprocess.Popen(
+                [*(program or [DMPC]), *args],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+            )
         self.started[name] = process
         return process
 

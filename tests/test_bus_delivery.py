@@ -63,8 +63,15 @@ def test_every_published_kind_blocks_when_a_queue_is_full_at_one_priority_above_
     assert len(priorities) == 1, "one priority on the control path: Zenoh keeps order only within a priority"
     for kind, qos in CONTROL_QOS.items():
         assert qos.congestion_control == zenoh.CongestionControl.BLOCK, kind
-        order = [zenoh.Priority.REAL_TIME, zenoh.Priority.INTERACTIVE_HIGH, zenoh.Priority.INTERACTIVE_LOW, zenoh.Priority.DATA_HIGH,
-                 zenoh.Priority.DATA, zenoh.Priority.DATA_LOW, zenoh.Priority.BACKGROUND]  # highest first
+        order = [
+            zenoh.Priority.REAL_TIME,
+            zenoh.Priority.INTERACTIVE_HIGH,
+            zenoh.Priority.INTERACTIVE_LOW,
+            zenoh.Priority.DATA_HIGH,
+            zenoh.Priority.DATA,
+            zenoh.Priority.DATA_LOW,
+            zenoh.Priority.BACKGROUND,
+        ]  # highest first
         assert order.index(qos.priority) < order.index(zenoh.Priority.DATA), f"{kind}: not above Zenoh's default priority"
         assert publication(kind) == {"congestion_control": qos.congestion_control, "priority": qos.priority, "express": qos.express}
     with pytest.raises(KeyError):
@@ -78,9 +85,12 @@ def test_shared_memory_is_off_in_every_process_also_over_a_config_file(tmp_path)
 
     file = tmp_path / "zenoh.json5"
     file.write_text('{mode: "client", transport: {shared_memory: {enabled: true}}}')
-    configs = [zenoh_config(), zenoh_config("router"),
-               config_from_args(Namespace(mode=None, connect=[], listen=[], config=None)),
-               config_from_args(Namespace(mode=None, connect=[], listen=[], config=str(file)))]
+    configs = [
+        zenoh_config(),
+        zenoh_config("router"),
+        config_from_args(Namespace(mode=None, connect=[], listen=[], config=None)),
+        config_from_args(Namespace(mode=None, connect=[], listen=[], config=str(file))),
+    ]
     assert [json.loads(c.get_json("transport/shared_memory/enabled")) for c in configs] == [False] * 4
     assert json.loads(zenoh_config(config_file=str(file), shared_memory=None).get_json("transport/shared_memory/enabled")) is True
 
@@ -100,8 +110,7 @@ def _session_calls(path: Path) -> list[ast.Call]:
 
 
 def _passes_the_policy(call: ast.Call) -> bool:
-    return any(kw.arg is None and isinstance(kw.value, ast.Call) and ast.unparse(kw.value.func) == "publication"
-               for kw in call.keywords)
+    return any(kw.arg is None and isinstance(kw.value, ast.Call) and ast.unparse(kw.value.func) == "publication" for kw in call.keywords)
 
 
 @pytest.mark.parametrize("module", PUBLISHING_MODULES)
@@ -118,8 +127,16 @@ def test_no_other_module_publishes_on_the_control_path():
     """A module outside PUBLISHING_MODULES that declares a publisher or puts on a session would
     escape the check above (the replay's republisher is off the control path, and blocks too)."""
     found = []
-    for path in sorted([*ROOT.glob("dmpc/*.py"), *ROOT.glob("dmpc/*/*.py"), *ROOT.glob("agents/*.py"), *ROOT.glob("plant/*.py"),
-                        *ROOT.glob("coordinator/*.py"), *ROOT.glob("messages/*.py")]):
+    for path in sorted(
+        [
+            *ROOT.glob("dmpc/*.py"),
+            *ROOT.glob("dmpc/*/*.py"),
+            *ROOT.glob("agents/*.py"),
+            *ROOT.glob("plant/*.py"),
+            *ROOT.glob("coordinator/*.py"),
+            *ROOT.glob("messages/*.py"),
+        ]
+    ):
         rel = str(path.relative_to(ROOT))
         if rel in PUBLISHING_MODULES or rel == "dmpc/records/republish.py":
             continue
@@ -154,8 +171,10 @@ def test_a_message_published_with_the_policy_arrives_with_it():
         subscriber.undeclare()
         publisher.undeclare()
     qos = CONTROL_QOS["zone_cca"]
-    assert sorted(samples) == [("qos/publisher", zenoh.CongestionControl.BLOCK, qos.priority, qos.express),
-                               ("qos/put", zenoh.CongestionControl.BLOCK, qos.priority, qos.express)]
+    assert sorted(samples) == [
+        ("qos/publisher", zenoh.CongestionControl.BLOCK, qos.priority, qos.express),
+        ("qos/put", zenoh.CongestionControl.BLOCK, qos.priority, qos.express),
+    ]
 
 
 # -- a run under load ----------------------------------------------------------------------------
@@ -241,8 +260,7 @@ def test_every_control_message_of_a_run_arrives_with_the_machine_and_the_bus_loa
         expected |= {("plant_forecast", step, 0, z) for z in AGENTS}
         expected |= {(kind, step, k, z) for kind in ("zone_temperature", "zone_cca") for k in iterations for z in AGENTS}
         expected |= {("zone_plan", step, final, z) for z in AGENTS}
-        assert index.triggers[step].message.fallback_zones == sorted(set(record.scenario().room_ids) - set(AGENTS)), \
-            f"step {step}: an agent's room fell back"
+        assert index.triggers[step].message.fallback_zones == sorted(set(record.scenario().room_ids) - set(AGENTS)), f"step {step}: an agent's room fell back"
     expected.add(("run_control", STEPS, 0, None))
     recorded = {(m.kind, m.step, m.iteration, getattr(m, "zone_id", None)) for m in record.messages()}
     assert expected - recorded == set(), f"not in the record: {sorted(expected - recorded, key=str)[:20]}"
@@ -270,12 +288,18 @@ def test_every_control_message_of_a_run_arrives_with_the_machine_and_the_bus_loa
     # the load was real: both cores busy, a flood through the router, and the router dropping
     # messages published with Zenoh's default quality of service (the canary), not the control ones
     sent = json.loads(procs.log("flood").strip().splitlines()[-1])
-    recorded_at = {(m.kind, m.message.step, m.message.iteration, getattr(m.message, "zone_id", None)): m.t
-                   for m in record.recorded_messages if m.message is not None}
+    recorded_at = {
+        (m.kind, m.message.step, m.message.iteration, getattr(m.message, "zone_id", None)): m.t for m in record.recorded_messages if m.message is not None
+    }
     lag = max(m["t"] - recorded_at[(m["kind"], m["step"], m["iteration"], m["zone"])] for m in messages)
-    report = {"run_s": round(run_s, 1), "flood_offered_MB": sent["flood_bytes"] // 2**20,
-              "flood_received_MB": observed["load_bytes"] // 2**20, "observer_lag_s": round(lag, 2),
-              "canary_sent": sent["canary"], "canary_received": observed["canary"]}
+    report = {
+        "run_s": round(run_s, 1),
+        "flood_offered_MB": sent["flood_bytes"] // 2**20,
+        "flood_received_MB": observed["load_bytes"] // 2**20,
+        "observer_lag_s": round(lag, 2),
+        "canary_sent": sent["canary"],
+        "canary_received": observed["canary"],
+    }
     print("bus load:", json.dumps(report))
     assert observed["load_bytes"] > 100 * 2**20, report
     assert observed["canary"]["control"] == sent["canary"], report
@@ -377,9 +401,16 @@ def observe(endpoint: str, prefix: str, out_file: str) -> None:
         try:
             key = str(sample.key_expr)
             message = decode(sample.payload.to_bytes(), expected_kind=keys.parse(key).kind)
-            entry = {"kind": message.kind, "step": message.step, "iteration": message.iteration, "zone": getattr(message, "zone_id", None),
-                     "congestion_control": str(sample.congestion_control), "priority": str(sample.priority), "express": sample.express,
-                     "t": time.time()}
+            entry = {
+                "kind": message.kind,
+                "step": message.step,
+                "iteration": message.iteration,
+                "zone": getattr(message, "zone_id", None),
+                "congestion_control": str(sample.congestion_control),
+                "priority": str(sample.priority),
+                "express": sample.express,
+                "t": time.time(),
+            }
             with lock:
                 control.append(entry)
                 last_arrival[0] = time.monotonic()
@@ -403,8 +434,17 @@ def observe(endpoint: str, prefix: str, out_file: str) -> None:
         for s in subscribers:
             s.undeclare()
     with lock:
-        Path(out_file).write_text(json.dumps({"control": control, "errors": errors, "load_messages": load["messages"],
-                                              "load_bytes": load["bytes"], "canary": {k: len(v) for k, v in canary.items()}}))
+        Path(out_file).write_text(
+            json.dumps(
+                {
+                    "control": control,
+                    "errors": errors,
+                    "load_messages": load["messages"],
+                    "load_bytes": load["bytes"],
+                    "canary": {k: len(v) for k, v in canary.items()},
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

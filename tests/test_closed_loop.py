@@ -14,22 +14,34 @@ import pytest
 from dmpc.cli import main
 from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
 from dmpc.output.kpis import compute_kpis
-from dmpc.scenarios.schema import load_scenario
 
 STEPS = 3
 MPC = ("distributed", "decentralized", "centralized")
-KPI_KEYS = ("strategy", "zones", "steps", "sampling_s", "simulated_s", "energy_kJ", "energy_kJ_by_source", "discomfort_Kh",
-            "discomfort_Kh_per_zone", "discomfort_Kh_by_zone", "computation_s", "time_ratio", "closed_loop_cost",
-            "iterations_mean", "iterations_max", "steps_at_iteration_cap", "consensus_mae", "consensus_rmse", "solver_failures")
+KPI_KEYS = (
+    "strategy",
+    "zones",
+    "steps",
+    "sampling_s",
+    "simulated_s",
+    "energy_kJ",
+    "energy_kJ_by_source",
+    "discomfort_Kh",
+    "discomfort_Kh_per_zone",
+    "discomfort_Kh_by_zone",
+    "computation_s",
+    "time_ratio",
+    "closed_loop_cost",
+    "iterations_mean",
+    "iterations_max",
+    "steps_at_iteration_cap",
+    "consensus_mae",
+    "consensus_rmse",
+    "solver_failures",
+)
 
 
 def strategy_params(strategies=STRATEGIES):
     return [pytest.param(s, marks=pytest.mark.slow) if s in MPC else s for s in strategies]
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("six_rooms")
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +70,17 @@ def test_timeseries_has_a_row_per_step_and_the_architecture_columns(runs, scenar
     assert ts["step"].tolist() == list(range(STEPS))
     assert ts["time_s"].tolist() == [k * scenario.sampling_s for k in range(STEPS)]
     for rid in scenario.room_ids:
-        for column in ("air_temperature_K", "discomfort_Kh", "cca_mass_flow_kg_s", "convector_mass_flow_kg_s", "heat_cca_W",
-                       "cca_local_mass_flow_kg_s", "comfort_lower_K", "daylight_illuminance_lux", "fallback"):
+        for column in (
+            "air_temperature_K",
+            "discomfort_Kh",
+            "cca_mass_flow_kg_s",
+            "convector_mass_flow_kg_s",
+            "heat_cca_W",
+            "cca_local_mass_flow_kg_s",
+            "comfort_lower_K",
+            "daylight_illuminance_lux",
+            "fallback",
+        ):
             assert f"{rid}.{column}" in ts.columns, f"{rid}.{column}"
     for column in ("floor.cca_global_mass_flow_kg_s", "outdoor_temperature_K", "iterations", "stage_cost", "computation_s"):
         assert column in ts.columns
@@ -147,6 +168,7 @@ def test_centralized_plans_one_cca_flow_and_no_local_copies(runs, scenario):
 
 # -- dmpc run ---------------------------------------------------------------------------------------
 
+
 def test_cli_run_rule_based_writes_kpis_and_plots(tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["run", "--strategy", "rule-based", "--days", "0.02", "--out", str(out)]) == 0
@@ -157,8 +179,9 @@ def test_cli_run_rule_based_writes_kpis_and_plots(tmp_path, capsys):
     assert kpis["strategy"] == "rule-based" and kpis["zones"] == 6
     assert kpis["steps"] == steps and kpis["sampling_s"] == 900.0 and kpis["simulated_s"] == steps * 900.0
     assert set(kpis["energy_kJ_by_source"]) == {"cca", "convector", "light"}
-    assert kpis["energy_kJ"] == pytest.approx(0.5 * kpis["energy_kJ_by_source"]["cca"] + kpis["energy_kJ_by_source"]["convector"]
-                                              + 2.5 * kpis["energy_kJ_by_source"]["light"])
+    assert kpis["energy_kJ"] == pytest.approx(
+        0.5 * kpis["energy_kJ_by_source"]["cca"] + kpis["energy_kJ_by_source"]["convector"] + 2.5 * kpis["energy_kJ_by_source"]["light"]
+    )
     assert kpis["energy_kJ"] > 0
     assert set(kpis["discomfort_Kh_by_zone"]) == {f"room{i}" for i in range(1, 7)}
     assert kpis["discomfort_Kh"] == pytest.approx(sum(kpis["discomfort_Kh_by_zone"].values()))

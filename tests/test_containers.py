@@ -76,8 +76,7 @@ def project_networks(env: dict[str, str], project: str) -> list[str]:
 def tear_down(env: dict[str, str], project: str) -> None:
     """podman-compose down (stops and removes the containers; 1.0.3 leaves the network), then
     whatever is left, by the project's label."""
-    subprocess.run(["podman-compose", "-f", str(COMPOSE), "-p", project, "down"], env=env, cwd=ROOT,
-                   capture_output=True, timeout=300, stdin=subprocess.DEVNULL)
+    subprocess.run(["podman-compose", "-f", str(COMPOSE), "-p", project, "down"], env=env, cwd=ROOT, capture_output=True, timeout=300, stdin=subprocess.DEVNULL)
     for name in project_containers(env, project):
         podman(env, "rm", "-f", "-t", "0", name, check=False)
     for name in project_networks(env, project):
@@ -128,12 +127,24 @@ def test_the_compose_file_runs_under_podman_with_the_kpis_of_the_same_steps_as_p
     project = f"dmpcct{uuid.uuid4().hex[:8]}"
     # The same steps as processes, meanwhile (the README's first command, shortened).
     with open(tmp_path / "processes.log", "wb") as log:
-        local = subprocess.Popen([DMPC, "run", "six_rooms", "--days", DAYS, "--out", str(tmp_path / "processes"), "--no-plots"],
-                                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=tmp_path)
+        local = subprocess.Popen(
+            [DMPC, "run", "six_rooms", "--days", DAYS, "--out", str(tmp_path / "processes"), "--no-plots"],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=tmp_path,
+        )
     start = time.monotonic()
     try:
-        up = subprocess.run(["podman-compose", "-f", str(COMPOSE), "-p", project, "up", "-d"], env=env, cwd=ROOT,
-                            capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+        up = subprocess.run(
+            ["podman-compose", "-f", str(COMPOSE), "-p", project, "up", "-d"],
+            env=env,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=600,
+            stdin=subprocess.DEVNULL,
+        )
         assert up.returncode == 0, f"podman-compose up -> {up.returncode}\n{up.stdout[-3000:]}{up.stderr[-3000:]}"
         started = time.monotonic()
         names = {service: f"{project}_{service}_1" for service in ["router", *AGENTS]}
@@ -170,10 +181,16 @@ def test_the_compose_file_runs_under_podman_with_the_kpis_of_the_same_steps_as_p
     # The same problem, solved by the same wheels (the versions the package index gives both) in
     # the same order, deterministically: the numbers agree to the last bit. Checked to 1e-9 relative
     # (1e-12 absolute near zero): room for a different libm, none for a different solution.
-    mismatches = [f"{key}: {containers[key]!r} in containers, {processes[key]!r} as processes"
-                  for key in ("energy_kJ", "discomfort_Kh", "iterations_mean") if not close(containers[key], processes[key])]
-    mismatches += [f"discomfort of {zone}: {containers['discomfort_Kh_by_zone'][zone]!r} in containers, {value!r} as processes"
-                   for zone, value in processes["discomfort_Kh_by_zone"].items() if not close(containers["discomfort_Kh_by_zone"][zone], value)]
+    mismatches = [
+        f"{key}: {containers[key]!r} in containers, {processes[key]!r} as processes"
+        for key in ("energy_kJ", "discomfort_Kh", "iterations_mean")
+        if not close(containers[key], processes[key])
+    ]
+    mismatches += [
+        f"discomfort of {zone}: {containers['discomfort_Kh_by_zone'][zone]!r} in containers, {value!r} as processes"
+        for zone, value in processes["discomfort_Kh_by_zone"].items()
+        if not close(containers["discomfort_Kh_by_zone"][zone], value)
+    ]
     worst = 0.0
     series = [list(csv.DictReader(open(d / "timeseries.csv", newline=""))) for d in (run_dir, tmp_path / "processes")]
     assert len(series[0]) == len(series[1]) == steps and series[0][0].keys() == series[1][0].keys()
@@ -190,8 +207,10 @@ def test_the_compose_file_runs_under_podman_with_the_kpis_of_the_same_steps_as_p
             if not ok:
                 mismatches.append(f"timeseries row {row} {column}: {value} in containers, {b[column]} as processes")
     assert not mismatches, "\n".join(mismatches[:20] + [versions(engine)])
-    print(f"energy {containers['energy_kJ']!r} kJ in containers, {processes['energy_kJ']!r} kJ as processes; discomfort "
-          f"{containers['discomfort_Kh']!r} and {processes['discomfort_Kh']!r} Kh; timeseries: largest relative difference {worst:.3g}")
+    print(
+        f"energy {containers['energy_kJ']!r} kJ in containers, {processes['energy_kJ']!r} kJ as processes; discomfort "
+        f"{containers['discomfort_Kh']!r} and {processes['discomfort_Kh']!r} Kh; timeseries: largest relative difference {worst:.3g}"
+    )
 
 
 def close(x: float, y: float) -> bool:

@@ -18,9 +18,20 @@ def coordinator(tmp_path):
 
 
 def cca(zone, incarnation, flow, length=96, circuit="floor"):
-    return ZoneCca(sender=zone, incarnation=incarnation, step=0, iteration=1, zone_id=zone, circuit_id=circuit,
-                   mass_flow_kg_s=np.full(length, flow), objective=0.0, solve_time_s=0.1, solver_status="Solve_Succeeded",
-                   solver_success=True, solver_iterations=5)
+    return ZoneCca(
+        sender=zone,
+        incarnation=incarnation,
+        step=0,
+        iteration=1,
+        zone_id=zone,
+        circuit_id=circuit,
+        mass_flow_kg_s=np.full(length, flow),
+        objective=0.0,
+        solve_time_s=0.1,
+        solver_status="Solve_Succeeded",
+        solver_success=True,
+        solver_iterations=5,
+    )
 
 
 def register(c, zone):
@@ -36,21 +47,35 @@ def test_a_registered_zone_in_range_is_accepted(coordinator):
     assert coordinator.inbox.counter.counts() == {}
 
 
-@pytest.mark.parametrize("message, reason", [
-    (lambda inc: cca("room1", inc, 0.5), "out_of_range"),            # above the circuit's 0.1 kg/s
-    (lambda inc: cca("room1", inc, -0.01), "out_of_range"),
-    (lambda inc: cca("room1", inc, 0.05, length=95), "wrong_shape"),  # not the 96-interval horizon
-    (lambda inc: cca("room1", inc, 0.05, circuit="north"), "invalid_field"),
-    (lambda inc: cca("room1", new_incarnation(), 0.05), "unknown_sender"),  # a stale or foreign incarnation
-    (lambda inc: ZoneTemperature(sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1", initial_K=293.0,
-                                 trajectory_K=np.full((96, 2), 400.0)), "out_of_range"),
-    (lambda inc: ZoneTemperature(sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1", initial_K=293.0,
-                                 trajectory_K=np.full((96, 3), 293.0)), "wrong_shape"),
-    (lambda inc: ZonePlan(sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1",
-                          inputs={name: np.full(96, 2.0) for name in INPUT_NAMES}), "out_of_range"),
-    (lambda inc: ZonePlan(sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1",
-                          inputs={"blind_position": np.zeros(96)}), "invalid_field"),
-])
+@pytest.mark.parametrize(
+    "message, reason",
+    [
+        (lambda inc: cca("room1", inc, 0.5), "out_of_range"),  # above the circuit's 0.1 kg/s
+        (lambda inc: cca("room1", inc, -0.01), "out_of_range"),
+        (lambda inc: cca("room1", inc, 0.05, length=95), "wrong_shape"),  # not the 96-interval horizon
+        (lambda inc: cca("room1", inc, 0.05, circuit="north"), "invalid_field"),
+        (lambda inc: cca("room1", new_incarnation(), 0.05), "unknown_sender"),  # a stale or foreign incarnation
+        (
+            lambda inc: ZoneTemperature(
+                sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1", initial_K=293.0, trajectory_K=np.full((96, 2), 400.0)
+            ),
+            "out_of_range",
+        ),
+        (
+            lambda inc: ZoneTemperature(
+                sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1", initial_K=293.0, trajectory_K=np.full((96, 3), 293.0)
+            ),
+            "wrong_shape",
+        ),
+        (
+            lambda inc: ZonePlan(
+                sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1", inputs={name: np.full(96, 2.0) for name in INPUT_NAMES}
+            ),
+            "out_of_range",
+        ),
+        (lambda inc: ZonePlan(sender="room1", incarnation=inc, step=0, iteration=1, zone_id="room1", inputs={"blind_position": np.zeros(96)}), "invalid_field"),
+    ],
+)
 def test_bad_zone_messages_are_counted_and_dropped(coordinator, message, reason):
     inc = register(coordinator, "room1")
     coordinator.absorb(message(inc))

@@ -29,8 +29,6 @@ ROUTER_SERVICE, ROUTER_PORT = "router", 7447
 ROLES = ("router", "coordinator", "plant", "zone")
 
 
-
-
 def check_run_dir(out: Path, steps: int) -> dict:
     kpis = json.loads((out / "kpis.json").read_text())
     assert kpis["steps"] == steps and kpis["zones"] == 6 and kpis["processes"] == "multiprocess"
@@ -54,6 +52,7 @@ def finish(procs: Processes, router: subprocess.Popen, others: list[subprocess.P
 
 
 # -- by hand -------------------------------------------------------------------------------------
+
 
 @pytest.mark.multiprocess
 def test_a_run_through_a_router_started_after_its_clients(tmp_path):
@@ -86,16 +85,21 @@ def test_a_run_through_a_router_started_after_its_clients(tmp_path):
 
 # -- docker-compose.yml ----------------------------------------------------------------------------
 
+
 @pytest.mark.multiprocess
-@pytest.mark.parametrize("role, stop, status", [("zone", signal.SIGINT, 130), ("plant", signal.SIGTERM, 128 + signal.SIGTERM),
-                                                ("coordinator", signal.SIGINT, 130)])
+@pytest.mark.parametrize(
+    "role, stop, status", [("zone", signal.SIGINT, 130), ("plant", signal.SIGTERM, 128 + signal.SIGTERM), ("coordinator", signal.SIGINT, 130)]
+)
 def test_a_client_waiting_for_its_router_stops_on_ctrl_c_or_sigterm(tmp_path, role, stop, status):
     """While a client waits for its router it sits inside Zenoh, where Python's signal handlers do
     not run: the session is opened on a helper thread so that Ctrl-C and SIGTERM still work."""
     endpoint = free_local_endpoint()  # nobody listens there
     procs = Processes(tmp_path / "logs")
-    args = {"zone": ["zone", "six_rooms", "--zone", "room1"], "plant": ["plant", "six_rooms"],
-            "coordinator": ["coordinator", "six_rooms", "--out", str(tmp_path / "run")]}[role]
+    args = {
+        "zone": ["zone", "six_rooms", "--zone", "room1"],
+        "plant": ["plant", "six_rooms"],
+        "coordinator": ["coordinator", "six_rooms", "--out", str(tmp_path / "run")],
+    }[role]
     try:
         process = procs.start(role, [*args, "--mode", "client", "--connect", endpoint, "--run-id", "nobody"])
         procs.wait_for_output(role, "waiting until the router is up", 60)
@@ -192,7 +196,7 @@ def local_command(args: list[str], endpoint: str, days: str, run_root: Path, mou
         else:
             for container, host in mounts.items():
                 if arg.startswith(container.rstrip("/") + "/"):
-                    arg = str(host / arg[len(container.rstrip("/")) + 1:])
+                    arg = str(host / arg[len(container.rstrip("/")) + 1 :])
         out.append(arg)
     return out
 

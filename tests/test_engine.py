@@ -79,9 +79,14 @@ def test_a_recorded_update_fed_back_gives_the_same_step(scenario):
         for k in range(1, live.max_iterations + 1):
             answers = {r: answer(scenario, rng.uniform(0.0, 0.05), rng.uniform(293.0, 295.0)) for r in rooms}
             update = live.iterate(k, answers)
-            published = SimpleNamespace(global_cca_kg_s=update.z, duals=update.duals, status=update.status,
-                                        primal_residual_kg_s=update.primal_max, dual_residual_kg_s=update.dual_max,
-                                        nash_residual_K=update.nash_published)
+            published = SimpleNamespace(
+                global_cca_kg_s=update.z,
+                duals=update.duals,
+                status=update.status,
+                primal_residual_kg_s=update.primal_max,
+                dual_residual_kg_s=update.dual_max,
+                nash_residual_K=update.nash_published,
+            )
             again = replayed.iterate(k, answers, recorded=published)
             assert again.rows == update.rows and again.status == update.status
             if update.status != "continue":
@@ -106,13 +111,16 @@ def test_decentralized_has_one_iteration_and_no_residuals(scenario):
     assert np.isnan(report.primal_residual) and report.fallback == {"room2"} and "room2" in report.cca_local
 
 
-@pytest.mark.parametrize("module, not_loaded", [
-    ("dmpc.coordinator.process", ["dmpc.coordinator.resume", "dmpc.records.reconstruct", "dmpc.records.check"]),
-    ("dmpc.coordinator.resume", ["dmpc.coordinator.process", "dmpc.records.check"]),
-    ("dmpc.records.reconstruct", ["dmpc.coordinator.process", "dmpc.coordinator.resume", "dmpc.records.check"]),
-    ("dmpc.records.check", ["dmpc.coordinator.process", "dmpc.coordinator.resume"]),
-    ("dmpc.coordinator.engine", ["dmpc.coordinator.closed_loop", "dmpc.coordinator.process", "dmpc.records.reconstruct"]),
-])
+@pytest.mark.parametrize(
+    "module, not_loaded",
+    [
+        ("dmpc.coordinator.process", ["dmpc.coordinator.resume", "dmpc.records.reconstruct", "dmpc.records.check"]),
+        ("dmpc.coordinator.resume", ["dmpc.coordinator.process", "dmpc.records.check"]),
+        ("dmpc.records.reconstruct", ["dmpc.coordinator.process", "dmpc.coordinator.resume", "dmpc.records.check"]),
+        ("dmpc.records.check", ["dmpc.coordinator.process", "dmpc.coordinator.resume"]),
+        ("dmpc.coordinator.engine", ["dmpc.coordinator.closed_loop", "dmpc.coordinator.process", "dmpc.records.reconstruct"]),
+    ],
+)
 def test_no_import_cycle_between_the_coordinator_and_the_reconstruction(module, not_loaded):
     code = f"import sys, {module}; print(' '.join(m for m in {not_loaded!r} if m in sys.modules))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -41,13 +41,15 @@ def test_a_child_started_in_a_folder_with_its_own_dmpc_package_runs_the_installe
 
 def test_the_last_error_line_of_a_log_is_the_exception_not_the_traceback(tmp_path):
     log = tmp_path / "zone.log"
-    log.write_text(textwrap.dedent("""\
+    log.write_text(
+        textwrap.dedent("""\
         2026-12-15 10:00:00,000 dmpc.zone INFO room1: registered
         Traceback (most recent call last):
           File "x.py", line 3, in <module>
             raise RuntimeError("boom")
         ModuleNotFoundError: No module named 'dmpc.scenarios'
-        """))
+        """)
+    )
     assert last_error_line(log) == "ModuleNotFoundError: No module named 'dmpc.scenarios'"
     log.write_text("dmpc: error: unknown zone 'attic'; scenario 'six_rooms' has room1\n2026 dmpc INFO attic rejected payloads: {}\n")
     assert last_error_line(log) == "dmpc: error: unknown zone 'attic'; scenario 'six_rooms' has room1"
@@ -57,8 +59,10 @@ def test_the_last_error_line_of_a_log_is_the_exception_not_the_traceback(tmp_pat
 
 
 def test_a_member_exit_says_who_how_and_why():
-    assert MemberExit("zone room3", "zone", 1, "ValueError: bad", "logs/zone-room3.log").describe() == \
-        "zone room3 exited with status 1: ValueError: bad (log: logs/zone-room3.log)"
+    assert (
+        MemberExit("zone room3", "zone", 1, "ValueError: bad", "logs/zone-room3.log").describe()
+        == "zone room3 exited with status 1: ValueError: bad (log: logs/zone-room3.log)"
+    )
     killed = MemberExit("plant", "plant", -9, "", "logs/plant.log")
     assert killed.killed_from_outside and killed.describe() == "plant was killed by SIGKILL (log: logs/plant.log)"
     assert not MemberExit("zone room1", "zone", -11, "", "l").killed_from_outside  # a segfault is a crash
@@ -87,8 +91,13 @@ def run_with_fault(tmp_path: Path, fault: str, role: str, step: int, zone: str =
     the run directory and the wall time from the fault's step being reached to the run's end."""
     out = tmp_path / "run"
     started = time.monotonic()
-    ran = subprocess.run([sys.executable, "-c", RUN_WITH_A_FAULT, fault, role, str(step), zone, repr(days), str(out)],
-                         capture_output=True, text=True, timeout=600, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    ran = subprocess.run(
+        [sys.executable, "-c", RUN_WITH_A_FAULT, fault, role, str(step), zone, repr(days), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     return ran, out, time.monotonic() - started
 
 
@@ -152,12 +161,34 @@ def test_a_coordinator_started_alone_says_whom_it_waits_for_and_ends_in_one_line
 
     endpoint = free_local_endpoint()
     out = tmp_path / "run"
-    ran = subprocess.run([sys.executable, "-P", "-m", "dmpc.cli", "coordinator", "six_rooms", "--listen", endpoint, "--run-id", "alone",
-                          "--days", "0.1", "--out", str(out), "--startup-timeout", "12"],
-                         capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    ran = subprocess.run(
+        [
+            sys.executable,
+            "-P",
+            "-m",
+            "dmpc.cli",
+            "coordinator",
+            "six_rooms",
+            "--listen",
+            endpoint,
+            "--run-id",
+            "alone",
+            "--days",
+            "0.1",
+            "--out",
+            str(out),
+            "--startup-timeout",
+            "12",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     assert ran.returncode == 1, ran.stderr[-3000:]
     assert "waiting for the plant, zone room1, zone room2, zone room3, zone room4, zone room5, zone room6 on dmpc/six_rooms/alone" in ran.stderr
     assert "Traceback" not in ran.stderr
-    assert ran.stderr.strip().splitlines()[-1] == ("dmpc: error: run stopped: no plant appeared under dmpc/six_rooms/alone within 12 s "
-                                                   "(start one: dmpc plant six_rooms ... with the same --run-id)")
+    assert ran.stderr.strip().splitlines()[-1] == (
+        "dmpc: error: run stopped: no plant appeared under dmpc/six_rooms/alone within 12 s (start one: dmpc plant six_rooms ... with the same --run-id)"
+    )
     assert json.loads((out / "kpis.json").read_text())["steps"] == 0

@@ -34,17 +34,19 @@ def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback", agents: li
     from dmpc.scenarios import SCENARIO_DIR
 
     path = tmp_path / "faults.toml"
-    path.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {agents!r}\n'
-                    f'[faults]\ncoordinator_loss = "{coordinator_loss}"\nplant_autonomous_after_s = 2.0\ncoordinator_wait_s = 120.0\n'
-                    .replace("'", '"'))
+    path.write_text(
+        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {agents!r}\n'
+        f'[faults]\ncoordinator_loss = "{coordinator_loss}"\nplant_autonomous_after_s = 2.0\ncoordinator_wait_s = 120.0\n'.replace("'", '"')
+    )
     return path
 
 
 class Run:
     """A router, the plant, the agents and the coordinator, each its own process, on loopback."""
 
-    def __init__(self, tmp_path: Path, scenario: Path, steps: int = STEPS, coordinator_args: tuple[str, ...] = (),
-                 zone_programs: dict[str, list[str]] | None = None):
+    def __init__(
+        self, tmp_path: Path, scenario: Path, steps: int = STEPS, coordinator_args: tuple[str, ...] = (), zone_programs: dict[str, list[str]] | None = None
+    ):
         self.endpoint = free_local_endpoint()
         self.run_id = f"flt{uuid.uuid4().hex[:10]}"
         self.out = tmp_path / "run"
@@ -53,13 +55,15 @@ class Run:
         self.days = str(steps * 900 / 86400)
         self.procs = Processes(tmp_path / "logs")
         self.router = self.procs.start("router", ["router", "--listen", self.endpoint])
-        self.coordinator = self.procs.start("coordinator", ["coordinator", str(scenario), *self.client, "--run-id", self.run_id,
-                                                            "--days", self.days, "--out", str(self.out), *coordinator_args])
+        self.coordinator = self.procs.start(
+            "coordinator", ["coordinator", str(scenario), *self.client, "--run-id", self.run_id, "--days", self.days, "--out", str(self.out), *coordinator_args]
+        )
         self.plant = self.start_plant("plant")
         self.agents = load_scenario(scenario).agent_rooms
         programs = zone_programs or {}
-        self.zones = [self.procs.start(z, ["zone", str(scenario), "--zone", z, *self.client, "--run-id", self.run_id], program=programs.get(z))
-                      for z in self.agents]
+        self.zones = [
+            self.procs.start(z, ["zone", str(scenario), "--zone", z, *self.client, "--run-id", self.run_id], program=programs.get(z)) for z in self.agents
+        ]
 
     def start_plant(self, name: str):
         return self.procs.start(name, ["plant", str(self.scenario), *self.client, "--run-id", self.run_id, "--days", self.days])
@@ -190,7 +194,7 @@ def payloads(draw, valid: dict[str, bytes]) -> bytes:
     if choice == 0:
         return draw(st.binary(max_size=400))
     if choice == 1:
-        leaves = st.none() | st.booleans() | st.integers(-2**63, 2**63 - 1) | st.floats() | st.text(max_size=20) | st.binary(max_size=20)
+        leaves = st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats() | st.text(max_size=20) | st.binary(max_size=20)
         tree = st.recursive(leaves, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=12), inner, max_size=5), max_leaves=20)
         return msgpack.packb(draw(tree), use_bin_type=True)
     base = bytearray(valid[draw(st.sampled_from(sorted(valid)))])
@@ -222,17 +226,23 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     scenario = load_scenario(run.scenario)
     keys = BusKeys(f"dmpc/{scenario.name}/{run.run_id}")
     # key -> (kind, receivers)
-    targets = {keys.step_start(): ("step_start", ["plant", *agents]), keys.coordinator_iteration(): ("coordinator_iteration", agents),
-               keys.run_control(): ("run_control", ["plant", *agents]), keys.plant_trigger(): ("plant_trigger", ["plant"]),
-               keys.plant_measurement(): ("plant_measurement", ["coordinator", *agents])}
+    targets = {
+        keys.step_start(): ("step_start", ["plant", *agents]),
+        keys.coordinator_iteration(): ("coordinator_iteration", agents),
+        keys.run_control(): ("run_control", ["plant", *agents]),
+        keys.plant_trigger(): ("plant_trigger", ["plant"]),
+        keys.plant_measurement(): ("plant_measurement", ["coordinator", *agents]),
+    }
     for z in agents:
         targets[keys.plant_forecast(z)] = ("plant_forecast", [z])
         targets[keys.zone_temperature(z)] = ("zone_temperature", ["coordinator", *scenario.neighbours_of(z)])
         targets[keys.zone_cca(z)] = ("zone_cca", ["coordinator"])
         targets[keys.zone_plan(z)] = ("zone_plan", ["coordinator"])
-    queries = {keys.coordinator_register(): ("register_request", "coordinator"),
-               keys.coordinator_plant_state(): ("plant_state_request", "coordinator"),
-               keys.plant_history(): ("plant_history_request", "plant")}
+    queries = {
+        keys.coordinator_register(): ("register_request", "coordinator"),
+        keys.coordinator_plant_state(): ("plant_state_request", "coordinator"),
+        keys.plant_history(): ("plant_history_request", "plant"),
+    }
     expected: Counter = Counter()
     sent = Counter()
     valid = sample_payloads()
@@ -267,16 +277,40 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
             # well-formed, but from no registered incarnation: the coordinator counts unknown_sender
             stranger = new_incarnation()
             for i in range(200):
-                publishers[keys.zone_cca("room1")].put(encode(ZoneCca(
-                    sender="room1", incarnation=stranger, step=i, iteration=1, zone_id="room1", circuit_id=scenario.cca_circuits[0].id,
-                    mass_flow_kg_s=np.zeros(scenario.horizon_steps), objective=0.0, solve_time_s=0.1, solver_status="Solve_Succeeded",
-                    solver_success=True, solver_iterations=1)))
+                publishers[keys.zone_cca("room1")].put(
+                    encode(
+                        ZoneCca(
+                            sender="room1",
+                            incarnation=stranger,
+                            step=i,
+                            iteration=1,
+                            zone_id="room1",
+                            circuit_id=scenario.cca_circuits[0].id,
+                            mass_flow_kg_s=np.zeros(scenario.horizon_steps),
+                            objective=0.0,
+                            solve_time_s=0.1,
+                            solver_status="Solve_Succeeded",
+                            solver_success=True,
+                            solver_iterations=1,
+                        )
+                    )
+                )
             expected["coordinator"] += 200
             # a well-formed trajectory as room2 from a stranger: the coordinator and room2's neighbours refuse it
             for i in range(100):
-                publishers[keys.zone_temperature("room2")].put(encode(ZoneTemperature(
-                    sender="room2", incarnation=stranger, step=i, iteration=1, zone_id="room2", initial_K=293.0,
-                    trajectory_K=np.full((scenario.horizon_steps, scenario.collocation_points), 293.0))))
+                publishers[keys.zone_temperature("room2")].put(
+                    encode(
+                        ZoneTemperature(
+                            sender="room2",
+                            incarnation=stranger,
+                            step=i,
+                            iteration=1,
+                            zone_id="room2",
+                            initial_K=293.0,
+                            trajectory_K=np.full((scenario.horizon_steps, scenario.collocation_points), 293.0),
+                        )
+                    )
+                )
             expected.update({z: 100 for z in ["coordinator", *scenario.neighbours_of("room2")]})
             for p in publishers.values():
                 p.undeclare()
@@ -297,13 +331,15 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     recorded = inspect_record(read_record(run.out))
     assert sum(recorded.rejected_by_reason.values()) == sent["published"], "the record holds every bad payload published"
     assert processes_mentioning(run.run_id) == []
-    print(f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "
-          f"and 300 well-formed from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
-          + ", ".join(f"{z} {expected[z]}" for z in agents))
+    print(
+        f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "
+        f"and 300 well-formed from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
+        + ", ".join(f"{z} {expected[z]}" for z in agents)
+    )
 
 
 # -- a slow zone ---------------------------------------------------------------------------------
-SLOW_ZONE = r'''
+SLOW_ZONE = r"""
 import sys, time
 from dmpc.agents.zone import ZoneController
 solve = ZoneController.solve
@@ -314,7 +350,7 @@ def slow_solve(self, *args, **kwargs):
 ZoneController.solve = slow_solve
 from dmpc.cli import main
 sys.exit(main(sys.argv[2:]))
-'''
+"""
 
 
 def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_answers_are_not_used(tmp_path):
@@ -327,8 +363,13 @@ def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_ans
     agents = ["room1", "room2", "room3", "room4", "room5", "room6"]
     script = tmp_path / "slow_zone.py"
     script.write_text(SLOW_ZONE)
-    run = Run(tmp_path, scenario_file(tmp_path, agents=agents), steps=steps, coordinator_args=("--iteration-timeout", str(deadline_s)),
-              zone_programs={"room6": [sys.executable, str(script), str(deadline_s + 4)]})
+    run = Run(
+        tmp_path,
+        scenario_file(tmp_path, agents=agents),
+        steps=steps,
+        coordinator_args=("--iteration-timeout", str(deadline_s)),
+        zone_programs={"room6": [sys.executable, str(script), str(deadline_s + 4)]},
+    )
     try:
         run.finish(run.coordinator)
     finally:

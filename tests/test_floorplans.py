@@ -38,11 +38,18 @@ DOOR_AREA = 0.9 * 2.1
 
 # -- building a floor plan in code ---------------------------------------------------------------
 
-def room(room_id: str, floor: float = 20.0, facade: float = 9.0, window: float = 6.0, azimuth: float = 180.0,
-         occupants: int = 2, **extra) -> dict:
+
+def room(room_id: str, floor: float = 20.0, facade: float = 9.0, window: float = 6.0, azimuth: float = 180.0, occupants: int = 2, **extra) -> dict:
     """A room as a scenario table: ``facade`` opaque external wall, ``window`` glazing, m2."""
-    return {"id": room_id, "floor_area_m2": floor, "facade_azimuth_deg": azimuth, "external_wall_area_m2": facade,
-            "window": {"area_m2": window}, "occupants": occupants, **extra}
+    return {
+        "id": room_id,
+        "floor_area_m2": floor,
+        "facade_azimuth_deg": azimuth,
+        "external_wall_area_m2": facade,
+        "window": {"area_m2": window},
+        "occupants": occupants,
+        **extra,
+    }
 
 
 def coupling(a: str, b: str, wall: float, door: str | None = None) -> dict:
@@ -55,10 +62,19 @@ def coupling(a: str, b: str, wall: float, door: str | None = None) -> dict:
 
 def building(name: str, rooms: list[dict], couplings: list[dict], circuits: dict[str, list[str]], **settings) -> Scenario:
     """A complete scenario (a January Monday at 8 a.m., pvlib's TMY3 year) from rooms, walls, circuits."""
-    data = {"name": name, "start": "1999-01-04T08:00:00", "duration_days": 1.0, "sampling_s": 900.0, "horizon_steps": 8,
-            "collocation_points": 2, "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
-            "rooms": rooms, "couplings": couplings,
-            "cca_circuits": [{"id": cid, "rooms": members} for cid, members in circuits.items()], **settings}
+    data = {
+        "name": name,
+        "start": "1999-01-04T08:00:00",
+        "duration_days": 1.0,
+        "sampling_s": 900.0,
+        "horizon_steps": 8,
+        "collocation_points": 2,
+        "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
+        "rooms": rooms,
+        "couplings": couplings,
+        "cca_circuits": [{"id": cid, "rooms": members} for cid, members in circuits.items()],
+        **settings,
+    }
     return scenario_from_dict(data, source=name)
 
 
@@ -77,9 +93,13 @@ def long_corridor(**settings) -> Scenario:
     doors = {"o1": "occupied", "o2": "occupied", "o3": "always", "o4": "occupied", "o5": "never", "o6": "occupied"}
     couplings = [coupling(o, "hall", 9.0 - DOOR_AREA, door) for o, door in doors.items()]
     couplings += [coupling(f"o{k}", f"o{k + 1}", 12.0) for k in range(1, 6)]
-    couplings += [coupling("wc", "hall", 9.0 - DOOR_AREA, "occupied"), coupling("copy", "hall", 9.0 - DOOR_AREA, "always"),
-                  coupling("meeting", "hall", 18.0 - DOOR_AREA, "occupied"), coupling("wc", "copy", 12.0),
-                  coupling("copy", "meeting", 12.0)]
+    couplings += [
+        coupling("wc", "hall", 9.0 - DOOR_AREA, "occupied"),
+        coupling("copy", "hall", 9.0 - DOOR_AREA, "always"),
+        coupling("meeting", "hall", 18.0 - DOOR_AREA, "occupied"),
+        coupling("wc", "copy", 12.0),
+        coupling("copy", "meeting", 12.0),
+    ]
     circuits = {"south": [f"o{k}" for k in range(1, 7)], "north": ["wc", "copy", "meeting", "hall"], "kiosk": ["kiosk"]}
     return building("long_corridor", rooms, couplings, circuits, **settings)
 
@@ -100,6 +120,7 @@ def plan(request) -> Scenario:
 
 
 # -- simulating with admissible inputs -------------------------------------------------------------
+
 
 def admissible_inputs(physics: BuildingPhysics, disturbances, k: int, state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(rooms, 5) inputs within their bounds: a proportional convector with noise, one CCA flow per
@@ -131,8 +152,9 @@ def simulate(scenario: Scenario, steps: int, seed: int = 0):
     states, outcomes = [state], []
     for k in range(steps):
         u = admissible_inputs(physics, disturbances, k, state, rng)
-        outcome = simulator.step(state, u, plant_disturbances(disturbances, k), disturbances.door_open[:, k],
-                                 disturbances.comfort_lower_K[:, k], disturbances.comfort_upper_K[:, k])
+        outcome = simulator.step(
+            state, u, plant_disturbances(disturbances, k), disturbances.door_open[:, k], disturbances.comfort_lower_K[:, k], disturbances.comfort_upper_K[:, k]
+        )
         outcomes.append(outcome)
         state = outcome.state
         states.append(state)
@@ -153,11 +175,16 @@ def balance_errors(simulator: BuildingSimulator, states: np.ndarray, outcomes) -
         room_stored = simulator.capacities[own] @ (states[-1, own] - states[0, own])
         room_error = max(room_error, abs(sum(o.heat_J[r].sum() for o in outcomes) - room_stored))
     door_error = max(abs(o.heat_J[:, CAT["doors"]].sum()) for o in outcomes)
-    return {"building": abs(external.sum() - stored.sum()) / scale, "steps": float(np.max(np.abs(external - stored)) / scale),
-            "room": room_error / scale, "doors": door_error / scale}
+    return {
+        "building": abs(external.sum() - stored.sum()) / scale,
+        "steps": float(np.max(np.abs(external - stored)) / scale),
+        "room": room_error / scale,
+        "doors": door_error / scale,
+    }
 
 
 # -- the example ------------------------------------------------------------------------------------
+
 
 def test_the_corridor_example_passes_dmpc_check(capsys):
     assert main(["check", str(EXAMPLE)]) == 0
@@ -184,6 +211,7 @@ def test_the_corridor_example_has_the_rooms_it_promises():
 
 
 # -- the network --------------------------------------------------------------------------------------
+
 
 def test_a_room_has_a_node_exactly_where_it_has_a_surface(plan):
     physics = BuildingPhysics(plan)
@@ -243,20 +271,21 @@ def assert_zone_models_match(physics: BuildingPhysics, seeds=range(2)):
     for seed in seeds:
         rng = np.random.default_rng(seed)
         x = 293.0 + rng.normal(0.0, 1.0, len(model.nodes))
-        u = np.column_stack([rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 1, n_rooms),
-                             rng.uniform(0, 90, n_rooms), rng.uniform(0, 500, n_rooms)]).ravel()
+        u = np.column_stack(
+            [rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 1, n_rooms), rng.uniform(0, 90, n_rooms), rng.uniform(0, 500, n_rooms)]
+        ).ravel()
         d = np.column_stack([np.full(n_rooms, 275.0), rng.uniform(0, 400, n_rooms), rng.uniform(0, 3, n_rooms)]).ravel()
         doors = rng.integers(0, 2, int(model.doors.numel())).astype(float)
         xdot_b, heat_b = (np.array(v).ravel() for v in f(x, u, d, doors))
         for r, rid in enumerate(physics.room_ids):
             zone = zones[rid]
             idx = [model.index(n) for n in zone.node_names]
-            args = [x[idx], u[r * NU:(r + 1) * NU], d[r * ND:(r + 1) * ND], doors[sc.couplings_of(rid)] if sc.couplings_of(rid) else [0.0]]
+            args = [x[idx], u[r * NU : (r + 1) * NU], d[r * ND : (r + 1) * ND], doors[sc.couplings_of(rid)] if sc.couplings_of(rid) else [0.0]]
             if zone.neighbour_air is not None:
                 args.append([x[model.index(f"{nb}.air")] for nb in sc.neighbours_of(rid)])
             xdot_z, heat_z = (np.array(v).ravel() for v in functions[rid](*args))
             np.testing.assert_allclose(xdot_z, xdot_b[idx], rtol=1e-12, atol=1e-15, err_msg=rid)
-            np.testing.assert_allclose(heat_z, heat_b[r * len(HEAT_CATEGORIES):(r + 1) * len(HEAT_CATEGORIES)], rtol=1e-12, atol=1e-9, err_msg=rid)
+            np.testing.assert_allclose(heat_z, heat_b[r * len(HEAT_CATEGORIES) : (r + 1) * len(HEAT_CATEGORIES)], rtol=1e-12, atol=1e-9, err_msg=rid)
 
 
 # -- every strategy -----------------------------------------------------------------------------------
@@ -323,11 +352,11 @@ def test_every_strategy_runs_a_day_on_the_corridor_example(strategy):
     lit = ts.loc[occupied, "corridor.artificial_illuminance_lux"]
     np.testing.assert_allclose(lit, 100.0, atol=1e-3)
     assert run.kpis["discomfort_Kh_per_zone"] < 1.0
-    print(f"\n{strategy}: energy {run.kpis['energy_kJ']:,.0f} kJ, discomfort {run.kpis['discomfort_Kh']:.3f} Kh, "
-          f"computation {run.kpis['computation_s']:.1f} s")
+    print(f"\n{strategy}: energy {run.kpis['energy_kJ']:,.0f} kJ, discomfort {run.kpis['discomfort_Kh']:.3f} Kh, computation {run.kpis['computation_s']:.1f} s")
 
 
 # -- what makes no physical sense ---------------------------------------------------------------------
+
 
 def example_with(old: str, new: str) -> str:
     text = EXAMPLE.read_text(encoding="utf-8")
@@ -341,20 +370,34 @@ NONSENSE = {
     "no floor area": ("floor_area_m2 = 24.0", "floor_area_m2 = 0.0", "rooms[3].floor_area_m2:", "greater than 0"),
     "negative floor area": ("floor_area_m2 = 24.0", "floor_area_m2 = -24.0", "rooms[3].floor_area_m2:", "greater than 0"),
     "negative facade": ("external_wall_area_m2 = 6.0 ", "external_wall_area_m2 = -6.0 ", "rooms[2].external_wall_area_m2:", "greater than or equal to 0"),
-    "negative window": ('id = "s1"\nfloor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0\nexternal_wall_area_m2 = 9.0\nwindow = { area_m2 = 6.0',
-                        'id = "s1"\nfloor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0\nexternal_wall_area_m2 = 9.0\nwindow = { area_m2 = -6.0',
-                        "rooms[4].window.area_m2:", "greater than or equal to 0"),
+    "negative window": (
+        'id = "s1"\nfloor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0\nexternal_wall_area_m2 = 9.0\nwindow = { area_m2 = 6.0',
+        'id = "s1"\nfloor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0\nexternal_wall_area_m2 = 9.0\nwindow = { area_m2 = -6.0',
+        "rooms[4].window.area_m2:",
+        "greater than or equal to 0",
+    ),
     "no room height": ('id = "annex"\nfloor_area_m2', 'id = "annex"\nheight_m = 0.0\nfloor_area_m2', "rooms[6].height_m:", "greater than 0"),
     "circuit with no rooms": ('rooms = ["annex"]', "rooms = []", "cca_circuits[1].rooms:", "at least 1"),
     "no wall": ("wall_area_m2 = 19.11", "wall_area_m2 = 0.0", "couplings[4].wall_area_m2:", "greater than 0"),
-    "door larger than its wall": (STORE_DOOR, 'wall_area_m2 = 1.0\ndoor = { width_m = 2.0, height_m = 2.1, open = "never" }',
-                                  "couplings[2].door:", "larger than its wall"),
-    "door taller than the rooms": (STORE_DOOR, 'wall_area_m2 = 4.11\ndoor = { width_m = 0.9, height_m = 3.2, open = "never" }',
-                                   "couplings[2].door.height_m:", "ceiling"),
-    "door of no width": (STORE_DOOR, 'wall_area_m2 = 4.11\ndoor = { width_m = 0.0, height_m = 2.1, open = "never" }',
-                         "couplings[2].door.width_m:", "greater than 0"),
-    "more light than the lamps give": ("illuminance_setpoint_lux = 100.0", "illuminance_setpoint_lux = 5000.0",
-                                       "rooms[3].illuminance_setpoint_lux:", "2000"),
+    "door larger than its wall": (
+        STORE_DOOR,
+        'wall_area_m2 = 1.0\ndoor = { width_m = 2.0, height_m = 2.1, open = "never" }',
+        "couplings[2].door:",
+        "larger than its wall",
+    ),
+    "door taller than the rooms": (
+        STORE_DOOR,
+        'wall_area_m2 = 4.11\ndoor = { width_m = 0.9, height_m = 3.2, open = "never" }',
+        "couplings[2].door.height_m:",
+        "ceiling",
+    ),
+    "door of no width": (
+        STORE_DOOR,
+        'wall_area_m2 = 4.11\ndoor = { width_m = 0.0, height_m = 2.1, open = "never" }',
+        "couplings[2].door.width_m:",
+        "greater than 0",
+    ),
+    "more light than the lamps give": ("illuminance_setpoint_lux = 100.0", "illuminance_setpoint_lux = 5000.0", "rooms[3].illuminance_setpoint_lux:", "2000"),
 }
 
 
@@ -410,9 +453,10 @@ def test_nonsense_is_refused_by_dmpc_run(tmp_path, capsys, strategy):
 def test_what_does_make_sense_is_accepted():
     """The edge cases a real building has are valid: a fully glazed facade (no opaque wall), a window
     larger than the opaque wall, a door as tall as the room, a wide opening in a short wall."""
-    rooms = [room("glass", facade=0.0, window=14.0), room("big_window", facade=3.0, window=12.0),
-             room("inner", facade=0.0, window=0.0)]
-    couplings = [{"rooms": ["glass", "inner"], "wall_area_m2": 0.3, "door": {"width_m": 2.0, "height_m": 2.9}},
-                 {"rooms": ["big_window", "inner"], "wall_area_m2": 1.0, "door": {"width_m": 0.9, "height_m": 3.0, "open": "always"}}]
+    rooms = [room("glass", facade=0.0, window=14.0), room("big_window", facade=3.0, window=12.0), room("inner", facade=0.0, window=0.0)]
+    couplings = [
+        {"rooms": ["glass", "inner"], "wall_area_m2": 0.3, "door": {"width_m": 2.0, "height_m": 2.9}},
+        {"rooms": ["big_window", "inner"], "wall_area_m2": 1.0, "door": {"width_m": 0.9, "height_m": 3.0, "open": "always"}},
+    ]
     scenario = building("edge_cases", rooms, couplings, {"one": ["glass", "big_window", "inner"]})
     assert scenario.room_ids == ["glass", "big_window", "inner"]

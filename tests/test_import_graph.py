@@ -47,8 +47,7 @@ def project_modules() -> dict[str, Path]:
 
 
 def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
 def _imports(tree: ast.AST):
@@ -83,7 +82,7 @@ def imported_modules(module: str, path: Path, known: set[str]) -> dict[str, int]
             continue
         if node.level:
             base = package.split(".")
-            base = base[:len(base) - (node.level - 1)]
+            base = base[: len(base) - (node.level - 1)]
             source = ".".join(base + ([node.module] if node.module else []))
         else:
             source = node.module or ""
@@ -113,7 +112,7 @@ def find_cycle(graph: dict[str, dict[str, int]]) -> list[str] | None:
         path.append(node)
         for target in sorted(graph.get(node, {})):
             if state.get(target) == 1:
-                return path[path.index(target):] + [target]
+                return path[path.index(target) :] + [target]
             if target not in state and (cycle := visit(target)):
                 return cycle
         path.pop()
@@ -127,14 +126,23 @@ def find_cycle(graph: dict[str, dict[str, int]]) -> list[str] | None:
 
 
 def describe(cycle: list[str], graph: dict[str, dict[str, int]], modules: dict[str, Path]) -> str:
-    return "\n".join(f"  {a} -> {b}  ({modules[a].relative_to(ROOT) if modules[a].is_relative_to(ROOT) else modules[a]}"
-                     f":{graph[a][b]})" for a, b in zip(cycle, cycle[1:]))
+    return "\n".join(
+        f"  {a} -> {b}  ({modules[a].relative_to(ROOT) if modules[a].is_relative_to(ROOT) else modules[a]}:{graph[a][b]})" for a, b in zip(cycle, cycle[1:])
+    )
 
 
 def test_the_graph_sees_the_project_modules():
     graph = import_graph()
-    assert {"dmpc.cli", "dmpc.model.physics", "dmpc.agents.ocp", "dmpc.plant.process", "dmpc.coordinator.process",
-            "dmpc.records.reconstruct", "dmpc.output.rundir", "dmpc.messages.keys"} <= set(graph)
+    assert {
+        "dmpc.cli",
+        "dmpc.model.physics",
+        "dmpc.agents.ocp",
+        "dmpc.plant.process",
+        "dmpc.coordinator.process",
+        "dmpc.records.reconstruct",
+        "dmpc.output.rundir",
+        "dmpc.messages.keys",
+    } <= set(graph)
     assert "dmpc.model.physics" in graph["dmpc.agents.ocp"] and "dmpc.model.physics" in graph["dmpc.plant.simulator"]
     assert "dmpc.coordinator.resume" in graph["dmpc.coordinator.process"], "function-level imports are edges too"
 
@@ -157,11 +165,13 @@ def test_every_module_imports_in_a_fresh_interpreter(order):
         modules.reverse()
     elif order == "shuffled":
         random.Random(10).shuffle(modules)
-    code = ("import importlib, sys\n"
-            f"for name in {modules!r}:\n"
-            "    try:\n"
-            "        importlib.import_module(name)\n"
-            "    except Exception as error:\n"
-            "        sys.exit(f'{name}: {type(error).__name__}: {error}')\n")
+    code = (
+        "import importlib, sys\n"
+        f"for name in {modules!r}:\n"
+        "    try:\n"
+        "        importlib.import_module(name)\n"
+        "    except Exception as error:\n"
+        "        sys.exit(f'{name}: {type(error).__name__}: {error}')\n"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT.parent)
     assert done.returncode == 0, done.stderr[-3000:] or done.stdout[-3000:]

@@ -17,32 +17,47 @@ from dmpc.output.kpis import compute_kpis
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
 
 ARCHITECTURE_KPI_KEYS = (
-    "strategy", "zones", "steps", "sampling_s", "simulated_s", "energy_kJ", "energy_kJ_by_source",
-    "discomfort_Kh", "discomfort_Kh_per_zone", "discomfort_Kh_by_zone", "computation_s", "time_ratio",
-    "closed_loop_cost", "iterations_mean", "iterations_max", "steps_at_iteration_cap", "consensus_mae",
-    "consensus_rmse", "solver_failures",
+    "strategy",
+    "zones",
+    "steps",
+    "sampling_s",
+    "simulated_s",
+    "energy_kJ",
+    "energy_kJ_by_source",
+    "discomfort_Kh",
+    "discomfort_Kh_per_zone",
+    "discomfort_Kh_by_zone",
+    "computation_s",
+    "time_ratio",
+    "closed_loop_cost",
+    "iterations_mean",
+    "iterations_max",
+    "steps_at_iteration_cap",
+    "consensus_mae",
+    "consensus_rmse",
+    "solver_failures",
 )
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def two_room_scenario():
-    return scenario_from_dict({
-        "name": "two_rooms",
-        "start": "1999-01-04T08:00:00",
-        "duration_days": 3 * 900 / 86400,
-        "sampling_s": 900.0,
-        "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
-        "rooms": [
-            {"id": "north", "floor_area_m2": 20.0, "facade_azimuth_deg": 0.0, "external_wall_area_m2": 9.0,
-             "occupants": 2, "window": {"area_m2": 6.0}},
-            {"id": "south", "floor_area_m2": 30.0, "facade_azimuth_deg": 180.0, "external_wall_area_m2": 9.0,
-             "occupants": 3, "window": {"area_m2": 6.0}},
-        ],
-        "couplings": [{"rooms": ["north", "south"], "wall_area_m2": 12.0, "door": {}}],
-        "cca_circuits": [{"id": "slab", "rooms": ["north", "south"]}],
-        "costs": {"cca_weight": 1.0, "convector_weight": 2.0, "light_weight": 3.0},
-        "admm": {"max_iterations": 3},
-    })
+    return scenario_from_dict(
+        {
+            "name": "two_rooms",
+            "start": "1999-01-04T08:00:00",
+            "duration_days": 3 * 900 / 86400,
+            "sampling_s": 900.0,
+            "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
+            "rooms": [
+                {"id": "north", "floor_area_m2": 20.0, "facade_azimuth_deg": 0.0, "external_wall_area_m2": 9.0, "occupants": 2, "window": {"area_m2": 6.0}},
+                {"id": "south", "floor_area_m2": 30.0, "facade_azimuth_deg": 180.0, "external_wall_area_m2": 9.0, "occupants": 3, "window": {"area_m2": 6.0}},
+            ],
+            "couplings": [{"rooms": ["north", "south"], "wall_area_m2": 12.0, "door": {}}],
+            "cca_circuits": [{"id": "slab", "rooms": ["north", "south"]}],
+            "costs": {"cca_weight": 1.0, "convector_weight": 2.0, "light_weight": 3.0},
+            "admm": {"max_iterations": 3},
+        }
+    )
 
 
 def hand_made_timeseries() -> pd.DataFrame:
@@ -73,16 +88,17 @@ def hand_made_timeseries() -> pd.DataFrame:
 
 
 def hand_made_iterations() -> pd.DataFrame:
-    return pd.DataFrame({
-        "step": [0, 0, 1, 1, 2],
-        "iteration": [1, 1, 1, 1, 1],
-        "zone": ["north", "south", "north", "south", "north"],
-        "solve_s": [0.1] * 5,
-        "ipopt_iterations": [12, 14, 9, 500, 8],
-        "status": ["Solve_Succeeded", "Solve_Succeeded", "Solve_Succeeded", "Maximum_Iterations_Exceeded",
-                   "Restoration_Failed"],
-        "success": [True, True, True, False, False],
-    })
+    return pd.DataFrame(
+        {
+            "step": [0, 0, 1, 1, 2],
+            "iteration": [1, 1, 1, 1, 1],
+            "zone": ["north", "south", "north", "south", "north"],
+            "solve_s": [0.1] * 5,
+            "ipopt_iterations": [12, 14, 9, 500, 8],
+            "status": ["Solve_Succeeded", "Solve_Succeeded", "Solve_Succeeded", "Maximum_Iterations_Exceeded", "Restoration_Failed"],
+            "success": [True, True, True, False, False],
+        }
+    )
 
 
 def assert_plain_json(value):
@@ -125,8 +141,7 @@ def test_kpis_match_hand_computation():
     assert kpis["iterations_max"] == 3
     assert kpis["steps_at_iteration_cap"] == 2
     assert kpis["solver_failures"] == 2
-    assert kpis["solver_status_counts"] == {"Solve_Succeeded": 3, "Maximum_Iterations_Exceeded": 1,
-                                            "Restoration_Failed": 1}
+    assert kpis["solver_status_counts"] == {"Solve_Succeeded": 3, "Maximum_Iterations_Exceeded": 1, "Restoration_Failed": 1}
     assert kpis["fallback_steps_by_zone"] == {"north": 0, "south": 2}
 
     assert kpis["strategy"] == "distributed"
@@ -150,8 +165,9 @@ def test_no_local_copies_gives_null_consensus_and_plain_json():
     timeseries = hand_made_timeseries()
     timeseries["north.cca_local_mass_flow_kg_s"] = math.nan
     timeseries["south.cca_local_mass_flow_kg_s"] = math.nan
-    kpis = compute_kpis(timeseries, pd.DataFrame(), two_room_scenario(), "rule-based", np.float64(2.0),
-                        extra={"days": np.float64(0.03125), "unavailable": math.nan})
+    kpis = compute_kpis(
+        timeseries, pd.DataFrame(), two_room_scenario(), "rule-based", np.float64(2.0), extra={"days": np.float64(0.03125), "unavailable": math.nan}
+    )
     assert kpis["consensus_mae"] is None
     assert kpis["consensus_rmse"] is None
     assert kpis["solver_failures"] == 0
@@ -214,44 +230,61 @@ def synthetic_run(scenario, strategy: str, steps: int, seed: int = 0):
         }
         discomfort = (np.clip(lower - air, 0, None) + np.clip(air - upper, 0, None)) * sampling_s / 3600
         prefix = room.id
-        columns.update({
-            f"{prefix}.air_temperature_K": air,
-            f"{prefix}.comfort_lower_K": lower,
-            f"{prefix}.comfort_upper_K": upper,
-            f"{prefix}.occupants": room.occupants * occupied,
-            f"{prefix}.facade_irradiance_W_m2": irradiance,
-            f"{prefix}.convector_mass_flow_kg_s": convector,
-            f"{prefix}.cca_mass_flow_kg_s": cca_global,
-            f"{prefix}.cca_local_mass_flow_kg_s": cca_global + rng.normal(0, 0.004, steps) if distributed else np.nan,
-            f"{prefix}.blind_position": blind,
-            f"{prefix}.slat_angle_deg": 60 * blind,
-            f"{prefix}.artificial_illuminance_lux": artificial,
-            f"{prefix}.daylight_illuminance_lux": daylight,
-            **{f"{prefix}.heat_{category}_W": values for category, values in heat.items()},
-            f"{prefix}.light_power_W": 0.02 * artificial * room.floor_area_m2,
-            f"{prefix}.discomfort_Kh": discomfort,
-            f"{prefix}.fallback": np.zeros(steps, dtype=int),
-            f"{prefix}.predicted_air_temperature_K": air + rng.normal(0, 0.1, steps) if strategy != "rule-based" else np.nan,
-        })
+        columns.update(
+            {
+                f"{prefix}.air_temperature_K": air,
+                f"{prefix}.comfort_lower_K": lower,
+                f"{prefix}.comfort_upper_K": upper,
+                f"{prefix}.occupants": room.occupants * occupied,
+                f"{prefix}.facade_irradiance_W_m2": irradiance,
+                f"{prefix}.convector_mass_flow_kg_s": convector,
+                f"{prefix}.cca_mass_flow_kg_s": cca_global,
+                f"{prefix}.cca_local_mass_flow_kg_s": cca_global + rng.normal(0, 0.004, steps) if distributed else np.nan,
+                f"{prefix}.blind_position": blind,
+                f"{prefix}.slat_angle_deg": 60 * blind,
+                f"{prefix}.artificial_illuminance_lux": artificial,
+                f"{prefix}.daylight_illuminance_lux": daylight,
+                **{f"{prefix}.heat_{category}_W": values for category, values in heat.items()},
+                f"{prefix}.light_power_W": 0.02 * artificial * room.floor_area_m2,
+                f"{prefix}.discomfort_Kh": discomfort,
+                f"{prefix}.fallback": np.zeros(steps, dtype=int),
+                f"{prefix}.predicted_air_temperature_K": air + rng.normal(0, 0.1, steps) if strategy != "rule-based" else np.nan,
+            }
+        )
     iterations_per_step = rng.integers(1, scenario.admm.max_iterations + 1, steps) if distributed else np.ones(steps, dtype=int)
-    columns.update({
-        "iterations": iterations_per_step,
-        "primal_residual": 0.02 * rng.random(steps) if distributed else np.nan,
-        "dual_residual": 0.3 * rng.random(steps) if distributed else np.nan,
-        "nash_residual": 0.3 * rng.random(steps) if distributed else np.nan,
-        "computation_s": 0.5 * iterations_per_step,
-        "stage_cost": rng.random(steps),
-    })
+    columns.update(
+        {
+            "iterations": iterations_per_step,
+            "primal_residual": 0.02 * rng.random(steps) if distributed else np.nan,
+            "dual_residual": 0.3 * rng.random(steps) if distributed else np.nan,
+            "nash_residual": 0.3 * rng.random(steps) if distributed else np.nan,
+            "computation_s": 0.5 * iterations_per_step,
+            "stage_cost": rng.random(steps),
+        }
+    )
     timeseries = pd.DataFrame(columns)
     iteration_rows = [
-        {"step": step, "iteration": k, "zone": room, "solve_s": 0.1, "ipopt_iterations": 11,
-         "status": "Solve_Succeeded" if (step, k) != (1, 1) else "Restoration_Failed", "success": (step, k) != (1, 1),
-         "primal_residual": 0.01, "nash_residual": 0.1, "dual_residual": 0.1, "converged": k == iterations_per_step[step]}
-        for step in range(steps) for k in range(1, int(iterations_per_step[step]) + 1) for room in scenario.room_ids
+        {
+            "step": step,
+            "iteration": k,
+            "zone": room,
+            "solve_s": 0.1,
+            "ipopt_iterations": 11,
+            "status": "Solve_Succeeded" if (step, k) != (1, 1) else "Restoration_Failed",
+            "success": (step, k) != (1, 1),
+            "primal_residual": 0.01,
+            "nash_residual": 0.1,
+            "dual_residual": 0.1,
+            "converged": k == iterations_per_step[step],
+        }
+        for step in range(steps)
+        for k in range(1, int(iterations_per_step[step]) + 1)
+        for room in scenario.room_ids
     ]
     events = [{"time": 1.0, "step": 0, "event": "zone_joined", "zone": room} for room in scenario.room_ids]
-    events.append({"time": 2.0, "step": 1, "event": "solver_failure", "zone": scenario.room_ids[0],
-                   "status": "Restoration_Failed", "residual": np.float64(0.5)})
+    events.append(
+        {"time": 2.0, "step": 1, "event": "solver_failure", "zone": scenario.room_ids[0], "status": "Restoration_Failed", "residual": np.float64(0.5)}
+    )
     return timeseries, pd.DataFrame(iteration_rows), events
 
 
@@ -306,9 +339,10 @@ def test_event_log_lines_survive_and_are_kept_by_write_run_dir(tmp_path):
     out = tmp_path / "run"
     log = EventLog(out / "events.jsonl")
     log.emit("run_started", step=None, strategy="distributed")
-    threads = [threading.Thread(target=lambda zone=zone: [log.emit("zone_joined", step=step, zone=zone, pid=np.int64(7))
-                                                          for step in range(50)])
-               for zone in scenario.room_ids]
+    threads = [
+        threading.Thread(target=lambda zone=zone: [log.emit("zone_joined", step=step, zone=zone, pid=np.int64(7)) for step in range(50)])
+        for zone in scenario.room_ids
+    ]
     for thread in threads:
         thread.start()
     for thread in threads:
@@ -319,8 +353,7 @@ def test_event_log_lines_survive_and_are_kept_by_write_run_dir(tmp_path):
         record = json.loads(line)
         assert {"time", "step", "event", "zone"} <= set(record)
         assert isinstance(record["time"], float)
-    assert json.loads(lines_while_open[0]) | {"time": 0} == {"time": 0, "step": None, "event": "run_started",
-                                                            "zone": None, "strategy": "distributed"}
+    assert json.loads(lines_while_open[0]) | {"time": 0} == {"time": 0, "step": None, "event": "run_started", "zone": None, "strategy": "distributed"}
     with pytest.raises(TypeError):
         log.emit("bad", step=0, time=5.0)
 

@@ -20,8 +20,16 @@ from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_di
 EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios" / "examples"
 EXAMPLE = EXAMPLES / "six_rooms_measured.toml"
 EXAMPLE_CSV = EXAMPLES / "measured_week.csv"
-ARRAYS = ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "illuminance_setpoint_lux", "comfort_lower_K",
-          "comfort_upper_K", "door_open", "occupied")
+ARRAYS = (
+    "outdoor_temperature_K",
+    "facade_irradiance_W_m2",
+    "occupants",
+    "illuminance_setpoint_lux",
+    "comfort_lower_K",
+    "comfort_upper_K",
+    "door_open",
+    "occupied",
+)
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +57,7 @@ def scenario_with(tmp_path: Path, rows: pd.DataFrame | str, base=None, **changes
     data["weather"] = {"format": "measurements", "file": path.name}
     for name, value in changes.items():
         if name.startswith("weather_"):
-            data["weather"][name[len("weather_"):]] = value
+            data["weather"][name[len("weather_") :]] = value
         else:
             data[name] = value
     return scenario_from_dict(data, source="test", source_dir=str(tmp_path))
@@ -70,6 +78,7 @@ def the_problem(scenario, starts: str, steps: int = 4) -> str:
 
 
 # -- the example -------------------------------------------------------------------------------
+
 
 def test_example_csv_is_small_and_covers_the_run_plus_the_horizon(example):
     assert EXAMPLE_CSV.stat().st_size < 300_000
@@ -112,6 +121,7 @@ def test_weather_file_scenarios_dump_as_before(six_rooms, example):
 
 # -- the generator: a CSV made from a weather-file run gives back that run ----------------------
 
+
 @pytest.fixture(scope="module")
 def weather_run(tmp_path_factory, six_rooms):
     steps = 8
@@ -126,8 +136,9 @@ def test_generator_writes_a_csv_that_replays_the_run(weather_run, tmp_path, six_
     assert measured_main(["--from-run", str(run_dir), "--out", str(csv_path)]) == 0
     assert "wrote" in capsys.readouterr().out
     header = [line for line in csv_path.read_text().splitlines() if not line.startswith("#")][0].split(",")
-    assert header == (["timestamp", "outdoor_temperature_K"] + [f"room{i}.facade_irradiance_W_m2" for i in range(1, 7)]
-                      + [f"room{i}.occupants" for i in range(1, 7)])
+    assert header == (
+        ["timestamp", "outdoor_temperature_K"] + [f"room{i}.facade_irradiance_W_m2" for i in range(1, 7)] + [f"room{i}.occupants" for i in range(1, 7)]
+    )
     replay = scenario_with(tmp_path, csv_path.read_text(), duration_days=steps * 900.0 / 86400.0)
     n = len(timeseries)
     measured = disturbances_for(replay, n)
@@ -163,6 +174,7 @@ def test_generator_refuses_a_directory_without_a_run(tmp_path, capsys):
 
 # -- units, GHI/DNI/DHI, UTC offsets, measured occupants and doors ------------------------------
 
+
 def test_celsius_is_converted(tmp_path, example_rows):
     in_kelvin = example_rows.rename(columns={"outdoor_temperature_C": "outdoor_temperature_K"})
     in_kelvin["outdoor_temperature_K"] = (example_rows["outdoor_temperature_C"].astype(float) + 273.15).map(repr)
@@ -174,9 +186,13 @@ def test_celsius_is_converted(tmp_path, example_rows):
 
 
 def test_samples_of_any_spacing_are_interpolated_linearly(tmp_path, example_rows):
-    rows = pd.DataFrame({"timestamp": ["1999-01-04T08:00:00", "1999-01-04T08:10:00", "1999-01-04T09:00:00"],
-                         "outdoor_temperature_K": ["270", "272", "282"],
-                         **{f"room{i}.facade_irradiance_W_m2": ["0", "0", "0"] for i in range(1, 7)}})
+    rows = pd.DataFrame(
+        {
+            "timestamp": ["1999-01-04T08:00:00", "1999-01-04T08:10:00", "1999-01-04T09:00:00"],
+            "outdoor_temperature_K": ["270", "272", "282"],
+            **{f"room{i}.facade_irradiance_W_m2": ["0", "0", "0"] for i in range(1, 7)},
+        }
+    )
     d = disturbances_for(scenario_with(tmp_path, rows), 4)
     # 08:00-08:10 ramps 270 -> 272, then 0.2 K/min: exact means of the piecewise-linear signal
     expected = [(10 * 271 + 5 * 272.5) / 15, 274.5, 277.5, 280.5]
@@ -191,14 +207,23 @@ def test_ghi_dni_dhi_are_transposed_like_the_weather_path(tmp_path, six_rooms):
     stamps = pd.date_range("2001-01-01 07:00", "2001-01-02 09:00", freq="30min")
     typical_s = np.array([seconds_into_typical_year(t.to_pydatetime()) for t in stamps])
     mid_hour_s = weather.hour_end_s - 1800.0
-    rows = pd.DataFrame({"timestamp": [t.isoformat() for t in stamps],
-                         "outdoor_temperature_C": np.interp(typical_s, weather.hour_end_s, weather.temperature_C, period=TYPICAL_YEAR_S),
-                         **{f"{name}_W_m2": np.interp(typical_s, mid_hour_s, getattr(weather, f"{name}_W_m2"), period=TYPICAL_YEAR_S)
-                            for name in ("ghi", "dni", "dhi")}})
+    rows = pd.DataFrame(
+        {
+            "timestamp": [t.isoformat() for t in stamps],
+            "outdoor_temperature_C": np.interp(typical_s, weather.hour_end_s, weather.temperature_C, period=TYPICAL_YEAR_S),
+            **{f"{name}_W_m2": np.interp(typical_s, mid_hour_s, getattr(weather, f"{name}_W_m2"), period=TYPICAL_YEAR_S) for name in ("ghi", "dni", "dhi")},
+        }
+    )
     rows["room4.facade_irradiance_W_m2"] = 0.0  # a measured facade beside transposed ones
-    replay = scenario_with(tmp_path, rows.to_csv(index=False, float_format="%.17g"), base=scenario, weather_latitude_deg=weather.latitude_deg,
-                           weather_longitude_deg=weather.longitude_deg, weather_altitude_m=weather.altitude_m,
-                           weather_utc_offset_h=weather.utc_offset_h)
+    replay = scenario_with(
+        tmp_path,
+        rows.to_csv(index=False, float_format="%.17g"),
+        base=scenario,
+        weather_latitude_deg=weather.latitude_deg,
+        weather_longitude_deg=weather.longitude_deg,
+        weather_altitude_m=weather.altitude_m,
+        weather_utc_offset_h=weather.utc_offset_h,
+    )
     measured, expected = disturbances_for(replay, 96), disturbances_for(scenario, 96)
     np.testing.assert_allclose(measured.outdoor_temperature_K, expected.outdoor_temperature_K, rtol=1e-12)
     others = [0, 1, 2, 4, 5]
@@ -219,8 +244,9 @@ def test_timestamps_with_utc_offsets_are_placed_on_local_standard_time(tmp_path,
     winter, summer = (dt.timezone(dt.timedelta(hours=h)) for h in (1, 2))
     shifted = example_rows.copy()
     # first half in standard time (+01:00), second half as a summer-time clock would write it (+02:00)
-    shifted["timestamp"] = [(t.replace(tzinfo=winter) if i < 6 else (t + dt.timedelta(hours=1)).replace(tzinfo=summer)).isoformat()
-                            for i, t in enumerate(standard)]
+    shifted["timestamp"] = [
+        (t.replace(tzinfo=winter) if i < 6 else (t + dt.timedelta(hours=1)).replace(tzinfo=summer)).isoformat() for i, t in enumerate(standard)
+    ]
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
     naive = disturbances_for(scenario_with(tmp_path / "a", example_rows), 6)
     aware = disturbances_for(scenario_with(tmp_path / "b", shifted, weather_utc_offset_h=1.0), 6)
@@ -252,11 +278,13 @@ def test_ignore_columns_skips_other_data(tmp_path, example_rows):
     rows["relative_humidity_percent"] = "40"
     assert "weather.ignore_columns" in the_problem(scenario_with(tmp_path, rows), "relative_humidity_percent: unknown column")
     disturbances_for(scenario_with(tmp_path, rows, weather_ignore_columns=["relative_humidity_percent"]), 4)
-    assert "no column 'wind'" in the_problem(scenario_with(tmp_path, rows, weather_ignore_columns=["relative_humidity_percent", "wind"]),
-                                             "weather.ignore_columns")
+    assert "no column 'wind'" in the_problem(
+        scenario_with(tmp_path, rows, weather_ignore_columns=["relative_humidity_percent", "wind"]), "weather.ignore_columns"
+    )
 
 
 # -- bad input: one clear line per problem -------------------------------------------------------
+
 
 def test_missing_values_name_the_column_and_the_first_timestamps(tmp_path, example_rows):
     rows = example_rows.copy()
@@ -297,16 +325,19 @@ def test_unreadable_timestamps_and_values_are_named(tmp_path, example_rows):
     assert "'sunny' at 1999-01-04T08:14:59" in the_problem(scenario_with(tmp_path, rows), "room1.facade_irradiance_W_m2: 1 value not a number")
 
 
-@pytest.mark.parametrize("old, new, expected", [
-    ("outdoor_temperature_C", "outdoor_temperature", "outdoor_temperature: no unit suffix; write outdoor_temperature_K (or _C)"),
-    ("outdoor_temperature_C", "outdoor_temperature_F", "outdoor_temperature_F: unknown unit 'F' (known: K, C)"),
-    ("room2.facade_irradiance_W_m2", "room2.facade_irradiance", "room2.facade_irradiance: no unit suffix; write room2.facade_irradiance_W_m2"),
-    ("room2.facade_irradiance_W_m2", "room2.facade_irradiance_kW_m2", "room2.facade_irradiance_kW_m2: unknown unit 'kW_m2' (known: W_m2)"),
-    ("room2.occupants", "room9.occupants", "room9.occupants: unknown room 'room9' (the scenario has room1, room2, room3, room4, room5, room6)"),
-    ("room2.occupants", "room2.people", "room2.people: unknown quantity 'people' for a room"),
-    ("door_open:room1-room2", "door_open:room3-room5", "door_open:room3-room5: the wall between room3 and room5 has no door"),
-    ("door_open:room1-room2", "door_open:room1-room6", "door_open:room1-room6: rooms 'room1' and 'room6' share no wall"),
-])
+@pytest.mark.parametrize(
+    "old, new, expected",
+    [
+        ("outdoor_temperature_C", "outdoor_temperature", "outdoor_temperature: no unit suffix; write outdoor_temperature_K (or _C)"),
+        ("outdoor_temperature_C", "outdoor_temperature_F", "outdoor_temperature_F: unknown unit 'F' (known: K, C)"),
+        ("room2.facade_irradiance_W_m2", "room2.facade_irradiance", "room2.facade_irradiance: no unit suffix; write room2.facade_irradiance_W_m2"),
+        ("room2.facade_irradiance_W_m2", "room2.facade_irradiance_kW_m2", "room2.facade_irradiance_kW_m2: unknown unit 'kW_m2' (known: W_m2)"),
+        ("room2.occupants", "room9.occupants", "room9.occupants: unknown room 'room9' (the scenario has room1, room2, room3, room4, room5, room6)"),
+        ("room2.occupants", "room2.people", "room2.people: unknown quantity 'people' for a room"),
+        ("door_open:room1-room2", "door_open:room3-room5", "door_open:room3-room5: the wall between room3 and room5 has no door"),
+        ("door_open:room1-room2", "door_open:room1-room6", "door_open:room1-room6: rooms 'room1' and 'room6' share no wall"),
+    ],
+)
 def test_bad_columns_are_named(tmp_path, example_rows, old, new, expected):
     problems = problems_of(scenario_with(tmp_path, example_rows.rename(columns={old: new})))
     assert any(p.startswith(expected) for p in problems), problems
@@ -339,8 +370,9 @@ def test_data_not_covering_the_run_says_which_period_is_missing(tmp_path, exampl
 def test_the_year_is_not_ignored(tmp_path, example_rows):
     next_year = scenario_with(tmp_path, example_rows, start="2000-01-04T08:00:00")
     problem = the_problem(next_year, "timestamp: the data cover 1999-01-04T08:00:00 to 1999-01-04T09:30:00")
-    assert problem.endswith("missing 2000-01-04T08:00:00 to 2000-01-04T09:00:00; the data and the run do not overlap "
-                            "(measurements are matched by their full date, year included)")
+    assert problem.endswith(
+        "missing 2000-01-04T08:00:00 to 2000-01-04T09:00:00; the data and the run do not overlap (measurements are matched by their full date, year included)"
+    )
 
 
 def test_every_problem_is_reported_at_once(tmp_path, example_rows):

@@ -16,13 +16,41 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import array_shapes, arrays
 from pydantic import ValidationError
 
-from dmpc.messages import (ANY, MESSAGE_TYPES, REASON_KINDS, SCHEMA_VERSION, AdmmSettings, BusKeys, BusMessage,
-                           CoordinatorIteration, MessageRejected, PlantForecast, PlantHistoryRequest, PlantMeasurement,
-                           PlantStateRequest, PlantTrigger,
-                           RegisterReply, RegisterRequest, RejectionCounter, RoomMeasurement, RunControl,
-                           StepStart, ZoneCca, ZonePlan, ZoneTemperature, building_prefix, check_length,
-                           check_shape, decode, encode, message_json_schema, new_incarnation, pack,
-                           safe_decode, unpack)
+from dmpc.messages import (
+    ANY,
+    MESSAGE_TYPES,
+    REASON_KINDS,
+    SCHEMA_VERSION,
+    AdmmSettings,
+    BusKeys,
+    BusMessage,
+    CoordinatorIteration,
+    MessageRejected,
+    PlantForecast,
+    PlantHistoryRequest,
+    PlantMeasurement,
+    PlantStateRequest,
+    PlantTrigger,
+    RegisterReply,
+    RegisterRequest,
+    RejectionCounter,
+    RoomMeasurement,
+    RunControl,
+    StepStart,
+    ZoneCca,
+    ZonePlan,
+    ZoneTemperature,
+    building_prefix,
+    check_length,
+    check_shape,
+    decode,
+    encode,
+    message_json_schema,
+    new_incarnation,
+    pack,
+    safe_decode,
+    unpack,
+)
 
 HORIZON = 96
 COLLOCATION = 2
@@ -36,47 +64,91 @@ def _ramp(*shape: int, start: float = 0.0) -> np.ndarray:
 
 
 def zone_temperature(**changes) -> ZoneTemperature:
-    fields = dict(sender="room1", incarnation=ZONE_INCARNATION, step=3, iteration=2, sent_at=1_700_000_000.25,
-                  zone_id="room1", initial_K=293.15, trajectory_K=_ramp(HORIZON, COLLOCATION, start=290.0))
+    fields = dict(
+        sender="room1",
+        incarnation=ZONE_INCARNATION,
+        step=3,
+        iteration=2,
+        sent_at=1_700_000_000.25,
+        zone_id="room1",
+        initial_K=293.15,
+        trajectory_K=_ramp(HORIZON, COLLOCATION, start=290.0),
+    )
     return ZoneTemperature(**(fields | changes))
 
 
 def sample_messages() -> list[BusMessage]:
-    zone = dict(sender="room1", incarnation=ZONE_INCARNATION, step=3, iteration=2, sent_at=1_700_000_000.5,
-                zone_id="room1")
-    coordinator = dict(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=3, iteration=2,
-                       sent_at=1_700_000_001.0)
+    zone = dict(sender="room1", incarnation=ZONE_INCARNATION, step=3, iteration=2, sent_at=1_700_000_000.5, zone_id="room1")
+    coordinator = dict(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=3, iteration=2, sent_at=1_700_000_001.0)
     plant = dict(sender="plant", incarnation=PLANT_INCARNATION, step=3, iteration=0, sent_at=1_700_000_002.0)
     admm = AdmmSettings(rho=100.0, primal_threshold=0.01, dual_threshold=0.2, nash_threshold=0.2, max_iterations=7)
-    room = RoomMeasurement(air_temperature_K=293.4, state_K=_ramp(11, start=291.0),
-                           applied_inputs={"convector_mass_flow_kg_s": 0.02, "blind_position": 0.5},
-                           disturbances={"outdoor_temperature_K": 275.0, "solar_facade_W_m2": 120.0},
-                           heat_flows_W={"wall:room2": -12.5, "door:room2": 3.0, "cca": 150.0},
-                           kpi_increments={"energy_kJ": 540.0, "discomfort_Kh": 0.0})
+    room = RoomMeasurement(
+        air_temperature_K=293.4,
+        state_K=_ramp(11, start=291.0),
+        applied_inputs={"convector_mass_flow_kg_s": 0.02, "blind_position": 0.5},
+        disturbances={"outdoor_temperature_K": 275.0, "solar_facade_W_m2": 120.0},
+        heat_flows_W={"wall:room2": -12.5, "door:room2": 3.0, "cca": 150.0},
+        kpi_increments={"energy_kJ": 540.0, "discomfort_Kh": 0.0},
+    )
     return [
         zone_temperature(),
-        ZoneCca(**zone, circuit_id="cca1", mass_flow_kg_s=_ramp(HORIZON) / 1000, objective=12.75,
-                solve_time_s=0.42, solver_status="Solve_Succeeded", solver_success=True, solver_iterations=31),
-        ZonePlan(**zone, inputs={"convector_mass_flow_kg_s": np.array([0.01]), "cca_mass_flow_kg_s": np.array([0.05]),
-                                 "blind_position": np.array([-0.0]), "slat_angle_deg": np.array([45.0])}),
+        ZoneCca(
+            **zone,
+            circuit_id="cca1",
+            mass_flow_kg_s=_ramp(HORIZON) / 1000,
+            objective=12.75,
+            solve_time_s=0.42,
+            solver_status="Solve_Succeeded",
+            solver_success=True,
+            solver_iterations=31,
+        ),
+        ZonePlan(
+            **zone,
+            inputs={
+                "convector_mass_flow_kg_s": np.array([0.01]),
+                "cca_mass_flow_kg_s": np.array([0.05]),
+                "blind_position": np.array([-0.0]),
+                "slat_angle_deg": np.array([45.0]),
+            },
+        ),
         RegisterRequest(**zone | {"step": 0, "iteration": 0}, scenario_name="six_rooms", scenario_hash="ab12"),
-        RegisterReply(**coordinator, zone_id="room1", accepted=True, scenario_name="six_rooms", scenario_hash="ab12",
-                      horizon_steps=HORIZON, sampling_s=900.0, admm=admm),
-        StepStart(**coordinator, simulated_time_s=2700.0, iteration_budget=7, deadline_s=60.0,
-                  participants=["room1", "room2"], global_cca_kg_s={"cca1": _ramp(HORIZON) / 900},
-                  duals={"room1": _ramp(HORIZON) - 3.0, "room2": np.zeros(HORIZON)}),
-        CoordinatorIteration(**coordinator, global_cca_kg_s={"cca1": _ramp(HORIZON) / 900},
-                             duals={"room1": _ramp(HORIZON) - 3.0, "room2": -_ramp(HORIZON)},
-                             primal_residual_kg_s=0.02, dual_residual_kg_s=None, nash_residual_K=0.4,
-                             status="continue", next_iteration=3, missing_zones=["room3"]),
+        RegisterReply(
+            **coordinator, zone_id="room1", accepted=True, scenario_name="six_rooms", scenario_hash="ab12", horizon_steps=HORIZON, sampling_s=900.0, admm=admm
+        ),
+        StepStart(
+            **coordinator,
+            simulated_time_s=2700.0,
+            iteration_budget=7,
+            deadline_s=60.0,
+            participants=["room1", "room2"],
+            global_cca_kg_s={"cca1": _ramp(HORIZON) / 900},
+            duals={"room1": _ramp(HORIZON) - 3.0, "room2": np.zeros(HORIZON)},
+        ),
+        CoordinatorIteration(
+            **coordinator,
+            global_cca_kg_s={"cca1": _ramp(HORIZON) / 900},
+            duals={"room1": _ramp(HORIZON) - 3.0, "room2": -_ramp(HORIZON)},
+            primal_residual_kg_s=0.02,
+            dual_residual_kg_s=None,
+            nash_residual_K=0.4,
+            status="continue",
+            next_iteration=3,
+            missing_zones=["room3"],
+        ),
         RunControl(**coordinator, command="shutdown", reason="run finished"),
-        PlantTrigger(**coordinator, zone_inputs={"room1": {"convector_mass_flow_kg_s": 0.01}, "room2": {}},
-                     cca_mass_flow_kg_s={"cca1": 0.05}, fallback_zones=["room2"]),
+        PlantTrigger(
+            **coordinator, zone_inputs={"room1": {"convector_mass_flow_kg_s": 0.01}, "room2": {}}, cca_mass_flow_kg_s={"cca1": 0.05}, fallback_zones=["room2"]
+        ),
         PlantMeasurement(**plant, simulated_time_s=3600.0, rooms={"room1": room, "room2": room}),
         PlantHistoryRequest(**coordinator | {"iteration": 0}),
         PlantStateRequest(**plant),
-        PlantForecast(**plant, zone_id="room1", start_time_s=3600.0, sampling_s=900.0,
-                      series={"outdoor_temperature_K": _ramp(HORIZON, start=270.0), "occupancy": np.ones(HORIZON)}),
+        PlantForecast(
+            **plant,
+            zone_id="room1",
+            start_time_s=3600.0,
+            sampling_s=900.0,
+            series={"outdoor_temperature_K": _ramp(HORIZON, start=270.0), "occupancy": np.ones(HORIZON)},
+        ),
     ]
 
 
@@ -160,15 +232,18 @@ def test_trajectory_is_packed_as_raw_bytes():
 
 
 # -- validation at construction ----------------------------------------------------------------
-@pytest.mark.parametrize("trajectory", [
-    np.full((HORIZON, COLLOCATION), np.nan),
-    np.full((HORIZON, COLLOCATION), np.inf),
-    np.ones((HORIZON, COLLOCATION), dtype=np.float32),
-    np.ones((HORIZON, COLLOCATION), dtype=np.int64),
-    np.ones(HORIZON),
-    np.ones((HORIZON, COLLOCATION, 1)),
-    [[1.0, 2.0]],
-])
+@pytest.mark.parametrize(
+    "trajectory",
+    [
+        np.full((HORIZON, COLLOCATION), np.nan),
+        np.full((HORIZON, COLLOCATION), np.inf),
+        np.ones((HORIZON, COLLOCATION), dtype=np.float32),
+        np.ones((HORIZON, COLLOCATION), dtype=np.int64),
+        np.ones(HORIZON),
+        np.ones((HORIZON, COLLOCATION, 1)),
+        [[1.0, 2.0]],
+    ],
+)
 def test_bad_arrays_are_refused_at_construction(trajectory):
     with pytest.raises(ValidationError):
         zone_temperature(trajectory_K=trajectory)
@@ -212,31 +287,42 @@ REJECTED = {
     "truncated": [VALID[: len(VALID) // 2], VALID[:-1], VALID[:1], b""],
     "not_msgpack": [b"\xc1", VALID + b"\x00", b"\x91" * 5000, b"\xa2\xff\xfe"],
     "not_a_message": [pack([1, 2, 3]), pack("zone_temperature"), pack(None)],
-    "schema_version": [_spoiled(schema_version=SCHEMA_VERSION + 1), _spoiled(schema_version=True),
-                       _spoiled(schema_version="1"), _without("schema_version")],
+    "schema_version": [_spoiled(schema_version=SCHEMA_VERSION + 1), _spoiled(schema_version=True), _spoiled(schema_version="1"), _without("schema_version")],
     "unknown_kind": [_spoiled(kind="zone_humidity"), _spoiled(kind=3), _without("kind")],
-    "bad_array": [_spoiled(trajectory_K=msgpack.ExtType(9, b"")),
-                  _spoiled(trajectory_K=_bad_array_ext("<f8", [2, 2], b"\x00" * 31)),
-                  _spoiled(trajectory_K=_bad_array_ext("<c16", [1], b"\x00" * 16)),
-                  _spoiled(trajectory_K=_bad_array_ext("O", [1], b"\x00" * 8)),
-                  _spoiled(trajectory_K=_bad_array_ext("<f8", [-1], b"")),
-                  _spoiled(trajectory_K=msgpack.ExtType(1, b"\xc1"))],
-    "invalid_field": [_spoiled(trajectory_K=np.ones((HORIZON, COLLOCATION), dtype=np.int64)),
-                      _spoiled(trajectory_K=np.ones((HORIZON, COLLOCATION), dtype=np.float32)),
-                      _spoiled(trajectory_K=np.ones(HORIZON)),
-                      _spoiled(trajectory_K=np.ones((HORIZON, COLLOCATION)).tolist()),
-                      _spoiled(initial_K="293.15"), _spoiled(step=-1), _spoiled(step=1.0), _spoiled(step=True),
-                      _spoiled(sender="room2"), _spoiled(zone_id="room/1"), _spoiled(incarnation="xyz"),
-                      _spoiled(surprise=1), _without("trajectory_K"),
-                      _spoiled("coordinator_iteration", status="maybe")],
-    "non_finite": [_spoiled(trajectory_K=np.full((HORIZON, COLLOCATION), np.nan)),
-                   _spoiled(initial_K=float("inf")), _spoiled(sent_at=float("nan")),
-                   _spoiled("coordinator_iteration", duals={"room1": np.array([0.0, np.inf])})],
+    "bad_array": [
+        _spoiled(trajectory_K=msgpack.ExtType(9, b"")),
+        _spoiled(trajectory_K=_bad_array_ext("<f8", [2, 2], b"\x00" * 31)),
+        _spoiled(trajectory_K=_bad_array_ext("<c16", [1], b"\x00" * 16)),
+        _spoiled(trajectory_K=_bad_array_ext("O", [1], b"\x00" * 8)),
+        _spoiled(trajectory_K=_bad_array_ext("<f8", [-1], b"")),
+        _spoiled(trajectory_K=msgpack.ExtType(1, b"\xc1")),
+    ],
+    "invalid_field": [
+        _spoiled(trajectory_K=np.ones((HORIZON, COLLOCATION), dtype=np.int64)),
+        _spoiled(trajectory_K=np.ones((HORIZON, COLLOCATION), dtype=np.float32)),
+        _spoiled(trajectory_K=np.ones(HORIZON)),
+        _spoiled(trajectory_K=np.ones((HORIZON, COLLOCATION)).tolist()),
+        _spoiled(initial_K="293.15"),
+        _spoiled(step=-1),
+        _spoiled(step=1.0),
+        _spoiled(step=True),
+        _spoiled(sender="room2"),
+        _spoiled(zone_id="room/1"),
+        _spoiled(incarnation="xyz"),
+        _spoiled(surprise=1),
+        _without("trajectory_K"),
+        _spoiled("coordinator_iteration", status="maybe"),
+    ],
+    "non_finite": [
+        _spoiled(trajectory_K=np.full((HORIZON, COLLOCATION), np.nan)),
+        _spoiled(initial_K=float("inf")),
+        _spoiled(sent_at=float("nan")),
+        _spoiled("coordinator_iteration", duals={"room1": np.array([0.0, np.inf])}),
+    ],
 }
 
 
-@pytest.mark.parametrize("reason_kind, payload",
-                         [(reason, payload) for reason, payloads in REJECTED.items() for payload in payloads])
+@pytest.mark.parametrize("reason_kind, payload", [(reason, payload) for reason, payloads in REJECTED.items() for payload in payloads])
 def test_each_foreign_payload_is_rejected_with_its_reason(reason_kind, payload):
     with pytest.raises(MessageRejected) as rejected:
         decode(payload)
@@ -344,7 +430,11 @@ def test_cut_and_spliced_payloads_never_raise(payload, start, end, insert):
 
 
 MSGPACK_VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers(-(1 << 63), (1 << 64) - 1) | st.floats() | st.text(max_size=20)
+    st.none()
+    | st.booleans()
+    | st.integers(-(1 << 63), (1 << 64) - 1)
+    | st.floats()
+    | st.text(max_size=20)
     | st.binary(max_size=20)
     | arrays(st.sampled_from([np.float64, np.float32, np.int64, np.bool_]), array_shapes(min_dims=0, max_dims=3, max_side=4))
     | st.builds(msgpack.ExtType, st.integers(0, 127), st.binary(max_size=20)),
@@ -423,11 +513,19 @@ def test_bad_zone_id_is_refused(bad):
         KEYS.zone_cca(bad)
 
 
-@pytest.mark.parametrize("foreign", [
-    "dmpc/other/zone/room1/temperature", "dmpc/six_rooms/zone/room1/humidity", "dmpc/six_rooms/zone/room1",
-    "dmpc/six_rooms/zone/room1/alive/not-a-uuid", "dmpc/six_rooms/coordinator/alive",
-    "dmpc/six_rooms/plant/forecast", "dmpc/six_rooms/run/control/extra", "dmpc/six_rooms",
-])
+@pytest.mark.parametrize(
+    "foreign",
+    [
+        "dmpc/other/zone/room1/temperature",
+        "dmpc/six_rooms/zone/room1/humidity",
+        "dmpc/six_rooms/zone/room1",
+        "dmpc/six_rooms/zone/room1/alive/not-a-uuid",
+        "dmpc/six_rooms/coordinator/alive",
+        "dmpc/six_rooms/plant/forecast",
+        "dmpc/six_rooms/run/control/extra",
+        "dmpc/six_rooms",
+    ],
+)
 def test_foreign_keys_do_not_parse(foreign):
     with pytest.raises(ValueError):
         KEYS.parse(foreign)
@@ -439,10 +537,8 @@ def test_incarnation_of_needs_a_liveliness_key():
 
 
 def test_the_contract_imports_no_other_part_of_dmpc_nor_zenoh():
-    program = ("import sys, dmpc; before = set(sys.modules); import dmpc.messages; "
-               "print(' '.join(set(sys.modules) - before))")
-    loaded = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, check=True,
-                            timeout=60).stdout.split()
+    program = "import sys, dmpc; before = set(sys.modules); import dmpc.messages; print(' '.join(set(sys.modules) - before))"
+    loaded = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, check=True, timeout=60).stdout.split()
     assert "dmpc.messages.codec" in loaded
     assert [name for name in loaded if name.startswith(("dmpc.", "zenoh")) and not name.startswith("dmpc.messages")] == []
 
@@ -457,6 +553,5 @@ def test_json_schema_describes_every_kind_with_units():
 
 
 def test_schema_command_prints_it():
-    printed = subprocess.run([sys.executable, "-m", "dmpc.messages", "--schema"],
-                             capture_output=True, text=True, check=True, timeout=60).stdout
+    printed = subprocess.run([sys.executable, "-m", "dmpc.messages", "--schema"], capture_output=True, text=True, check=True, timeout=60).stdout
     assert json.loads(printed) == json.loads(message_json_schema())

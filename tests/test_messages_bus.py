@@ -22,8 +22,7 @@ import numpy as np
 import pytest
 
 from dmpc.bus import add_bus_arguments, config_from_args, free_local_endpoint, zenoh_config
-from dmpc.messages import (ANY, AdmmSettings, BusKeys, RegisterReply, RegisterRequest, RejectionCounter,
-                           ZoneTemperature, decode, encode, pack, safe_decode)
+from dmpc.messages import ANY, AdmmSettings, BusKeys, RegisterReply, RegisterRequest, RejectionCounter, ZoneTemperature, decode, encode, pack, safe_decode
 
 PREFIX = "dmpc/bus_test"
 ZONE_INCARNATION = "0123456789abcdef0123456789abcdef"
@@ -33,8 +32,9 @@ CHILD_TIMEOUT_S = 30.0
 
 def temperature_message(iteration: int) -> ZoneTemperature:
     trajectory = 290.0 + np.arange(96 * 2, dtype=np.float64).reshape(96, 2) / 7.0
-    return ZoneTemperature(sender="room1", incarnation=ZONE_INCARNATION, step=5, iteration=iteration,
-                           zone_id="room1", initial_K=293.15, trajectory_K=trajectory)
+    return ZoneTemperature(
+        sender="room1", incarnation=ZONE_INCARNATION, step=5, iteration=iteration, zone_id="room1", initial_K=293.15, trajectory_K=trajectory
+    )
 
 
 # -- the two child programs --------------------------------------------------------------------
@@ -50,8 +50,7 @@ def zone_listener(listen: str, expected_messages: int) -> None:
 
     def on_temperature(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        message = safe_decode(sample.payload.to_bytes(), counter, key, expected_kind=keys.parse(key).kind,
-                              known_senders={"room1", "room2"})
+        message = safe_decode(sample.payload.to_bytes(), counter, key, expected_kind=keys.parse(key).kind, known_senders={"room1", "room2"})
         if message is not None:
             received.append({"key": key, "iteration": message.iteration, "payload": encode(message).hex()})
             if len(received) == expected_messages:
@@ -62,11 +61,19 @@ def zone_listener(listen: str, expected_messages: int) -> None:
         if request is None:
             query.reply_err(b"rejected")
             return
-        reply = RegisterReply(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=5, iteration=0,
-                              zone_id=request.zone_id, accepted=True, scenario_name=request.scenario_name,
-                              scenario_hash=request.scenario_hash, horizon_steps=96, sampling_s=900.0,
-                              admm=AdmmSettings(rho=100.0, primal_threshold=0.01, dual_threshold=0.2,
-                                                nash_threshold=0.2, max_iterations=7))
+        reply = RegisterReply(
+            sender="coordinator",
+            incarnation=COORDINATOR_INCARNATION,
+            step=5,
+            iteration=0,
+            zone_id=request.zone_id,
+            accepted=True,
+            scenario_name=request.scenario_name,
+            scenario_hash=request.scenario_hash,
+            horizon_steps=96,
+            sampling_s=900.0,
+            admm=AdmmSettings(rho=100.0, primal_threshold=0.01, dual_threshold=0.2, nash_threshold=0.2, max_iterations=7),
+        )
         query.reply(keys.coordinator_register(), encode(reply))
         registered.set()
 
@@ -92,13 +99,14 @@ def zone_talker(connect: str, listen: str, payload_files: list[str]) -> None:
             time.sleep(0.01)
         for path in payload_files:
             publisher.put(Path(path).read_bytes())
-        request = RegisterRequest(sender="room1", incarnation=ZONE_INCARNATION, step=0, iteration=0,
-                                  zone_id="room1", scenario_name="six_rooms", scenario_hash="ab12")
+        request = RegisterRequest(
+            sender="room1", incarnation=ZONE_INCARNATION, step=0, iteration=0, zone_id="room1", scenario_name="six_rooms", scenario_hash="ab12"
+        )
         replies: list[bytes] = []
         while not replies and time.monotonic() < deadline:  # no queryable known yet: no reply, ask again
-            replies = [reply.ok.payload.to_bytes() for reply in
-                       session.get(keys.coordinator_register(), payload=encode(request), timeout=5.0)
-                       if reply.ok is not None]
+            replies = [
+                reply.ok.payload.to_bytes() for reply in session.get(keys.coordinator_register(), payload=encode(request), timeout=5.0) if reply.ok is not None
+            ]
         print(json.dumps({"replies": [payload.hex() for payload in replies]}), flush=True)
         sys.stdin.read()  # stay connected until the test has the listener's report
 
@@ -108,8 +116,7 @@ class Child:
     """A child running this file as a program; its stdout lines arrive on a queue."""
 
     def __init__(self, *args: str):
-        self.process = subprocess.Popen([sys.executable, __file__, *args], stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, text=True)
+        self.process = subprocess.Popen([sys.executable, __file__, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
 
@@ -142,11 +149,15 @@ def endpoints(transport: str, tmp_path: Path) -> tuple[str, str]:
 @pytest.mark.parametrize("transport", ["tcp", "unixsock"])
 def test_messages_cross_the_bus_and_foreign_payloads_are_counted(transport, tmp_path):
     first, second = temperature_message(iteration=1), temperature_message(iteration=2)
-    payloads = {"first": encode(first), "random": bytes(range(256))[::-3],
-                "foreign_map": pack({"temperature": [20.5, 21.0]}), "wrong_kind": encode(
-                    RegisterRequest(sender="room1", incarnation=ZONE_INCARNATION, step=0, iteration=0,
-                                    zone_id="room1", scenario_name="x", scenario_hash="y")),
-                "second": encode(second)}
+    payloads = {
+        "first": encode(first),
+        "random": bytes(range(256))[::-3],
+        "foreign_map": pack({"temperature": [20.5, 21.0]}),
+        "wrong_kind": encode(
+            RegisterRequest(sender="room1", incarnation=ZONE_INCARNATION, step=0, iteration=0, zone_id="room1", scenario_name="x", scenario_hash="y")
+        ),
+        "second": encode(second),
+    }
     files = []
     for name, payload in payloads.items():
         files.append(tmp_path / f"{name}.msgpack")

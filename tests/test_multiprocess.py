@@ -17,17 +17,38 @@ from processes import processes_mentioning, wait_for_event, wait_for_steps
 
 pytestmark = pytest.mark.multiprocess
 
-ARCHITECTURE_KPIS = {"strategy", "zones", "steps", "sampling_s", "simulated_s", "energy_kJ", "energy_kJ_by_source", "discomfort_Kh",
-                     "discomfort_Kh_per_zone", "discomfort_Kh_by_zone", "computation_s", "time_ratio", "closed_loop_cost",
-                     "iterations_mean", "iterations_max", "steps_at_iteration_cap", "consensus_mae", "consensus_rmse", "solver_failures"}
-
-
+ARCHITECTURE_KPIS = {
+    "strategy",
+    "zones",
+    "steps",
+    "sampling_s",
+    "simulated_s",
+    "energy_kJ",
+    "energy_kJ_by_source",
+    "discomfort_Kh",
+    "discomfort_Kh_per_zone",
+    "discomfort_Kh_by_zone",
+    "computation_s",
+    "time_ratio",
+    "closed_loop_cost",
+    "iterations_mean",
+    "iterations_max",
+    "steps_at_iteration_cap",
+    "consensus_mae",
+    "consensus_rmse",
+    "solver_failures",
+}
 
 
 def dmpc(*args: str) -> subprocess.Popen:
     # A shell's background job starts with SIGINT ignored; give the child the default, as a terminal would.
-    return subprocess.Popen([sys.executable, "-m", "dmpc.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    return subprocess.Popen(
+        [sys.executable, "-m", "dmpc.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
 
 
 def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directory(tmp_path):
@@ -116,8 +137,7 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
         joiners.append(dmpc("zone", "--join", str(out), "--zone", "room6"))
         joined = wait_for_event(events_path, lambda e: e["event"] == "zone_joined" and e["zone"] == "room6", 120)
         time.sleep(4)
-        victim = [pid for pid in processes_mentioning(str(out))
-                  if "--zone room3" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
+        victim = [pid for pid in processes_mentioning(str(out)) if "--zone room3" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
         assert len(victim) == 1
         os.kill(victim[0], signal.SIGKILL)
         left = wait_for_event(events_path, lambda e: e["event"] == "zone_left" and e["zone"] == "room3", 30)
@@ -136,11 +156,11 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     ts = pd.read_csv(out / "timeseries.csv")
     assert len(ts) == steps
     room6 = ts["room6.fallback"].to_numpy()
-    assert room6[: joined["step"]].all() and not room6[joined["step"]:].any(), "room6 under fallback exactly until it was admitted"
+    assert room6[: joined["step"]].all() and not room6[joined["step"] :].any(), "room6 under fallback exactly until it was admitted"
     room3 = ts["room3.fallback"].to_numpy()
     assert not room3[: left["step"]].any(), "room3 had its agent before the kill"
-    assert room3[left["step"]:rejoined["step"]].any(), "room3 fell back while its agent was gone"
-    assert not room3[rejoined["step"]:].any(), "room3 back under MPC after the rejoin"
+    assert room3[left["step"] : rejoined["step"]].any(), "room3 fell back while its agent was gone"
+    assert not room3[rejoined["step"] :].any(), "room3 back under MPC after the rejoin"
     assert (ts[[f"room{i}.fallback" for i in (1, 2, 4, 5)]] == 0).all().all()
     kpis = json.loads((out / "kpis.json").read_text())
     assert kpis["fallback_steps_by_zone"]["room6"] == joined["step"]

@@ -7,8 +7,18 @@ import pytest
 
 from dmpc.agents.process import ForecastWindow
 from dmpc.messages import PLANT_SENDER, PlantForecast, new_incarnation
-from dmpc.model.physics import (DISTURBANCE, DISTURBANCE_NAMES, HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node,
-                                door_series_name, door_series_of)
+from dmpc.model.physics import (
+    DISTURBANCE,
+    DISTURBANCE_NAMES,
+    HEAT,
+    HEAT_CATEGORIES,
+    INPUT,
+    INPUT_NAMES,
+    BuildingPhysics,
+    air_node,
+    door_series_name,
+    door_series_of,
+)
 from dmpc.plant.disturbances import disturbances_for
 from dmpc.plant.process import forecast_series
 from dmpc.scenarios import SCENARIO_DIR, load_scenario
@@ -20,7 +30,7 @@ def test_named_indices_give_the_positions_of_the_name_lists():
         assert [getattr(index, n) for n in names] == [index[n] for n in names] == list(range(len(names)))
     assert INPUT.cca_mass_flow_kg_s == 1 and DISTURBANCE.occupants == 2 and HEAT.doors == 7
     with pytest.raises(AttributeError, match="cca_flow"):
-        INPUT.cca_flow
+        INPUT.cca_flow  # noqa: B018 (the attribute lookup is what raises)
     with pytest.raises(KeyError, match="cca_flow"):
         INPUT["cca_flow"]
     with pytest.raises(AttributeError):
@@ -42,8 +52,16 @@ def test_forecasts_name_doors_by_their_rooms_as_measured_files_do_and_zones_read
         series = forecast_series(scenario, disturbances, rid, 1)
         doors = sorted(name for name in series if name.startswith("door_open:"))
         assert doors == sorted(door_series_name(scenario.couplings[i].rooms) for i in scenario.couplings_of(rid))
-        forecast = PlantForecast(sender=PLANT_SENDER, incarnation=new_incarnation(), step=1, iteration=0, zone_id=rid,
-                                 start_time_s=scenario.sampling_s, sampling_s=scenario.sampling_s, series=series)
+        forecast = PlantForecast(
+            sender=PLANT_SENDER,
+            incarnation=new_incarnation(),
+            step=1,
+            iteration=0,
+            zone_id=rid,
+            start_time_s=scenario.sampling_s,
+            sampling_s=scenario.sampling_s,
+            series=series,
+        )
         window = ForecastWindow.from_forecast(scenario, rid, forecast)
         for i in scenario.couplings_of(rid):
             np.testing.assert_array_equal(window.door_open[i], disturbances.window(1, N).door_open[i])

@@ -100,8 +100,8 @@ def sweep_stale_namespaces() -> None:
     """Delete ``dmpct<pid>-*`` namespaces whose test process is gone (a killed earlier run)."""
     for name in existing_namespaces():
         head = name.split("-", 1)[0]
-        if head.startswith(NS_PREFIX) and head[len(NS_PREFIX):].isdigit():
-            pid = int(head[len(NS_PREFIX):])
+        if head.startswith(NS_PREFIX) and head[len(NS_PREFIX) :].isdigit():
+            pid = int(head[len(NS_PREFIX) :])
             if pid != os.getpid() and not Path(f"/proc/{pid}").exists():
                 ip("netns", "delete", name, check=False)
 
@@ -159,8 +159,9 @@ class Hosts:
         # ip netns exec execs the command: the pid is the dmpc process's own. The venv's python as it is.
         command = ["ip", "netns", "exec", self.network.namespace(host), sys.executable, "-m", "dmpc.cli", *args]
         with open(self.log_dir / f"{name}.log", "wb") as log:
-            process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       preexec_fn=_child_setup, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            process = subprocess.Popen(
+                command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_child_setup, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+            )
         self.processes[name] = process
         return process
 
@@ -173,8 +174,6 @@ class Hosts:
                 process.kill()
         for process in self.processes.values():
             process.wait(timeout=30)
-
-
 
 
 def read_events(path: Path) -> list[dict]:
@@ -218,8 +217,9 @@ def test_each_process_on_its_own_host_and_a_cut_link_drops_and_readmits_the_zone
     client = ["--mode", "client", "--connect", ROUTER_ENDPOINT, "--run-id", run_id]
     try:
         # the clients first: each waits for the router with a message instead of failing
-        coordinator = hosts.start("coordinator", "coordinator", "coordinator", "six_rooms", *client, "--days", days, "--out", str(out),
-                                  "--startup-timeout", "150")
+        coordinator = hosts.start(
+            "coordinator", "coordinator", "coordinator", "six_rooms", *client, "--days", days, "--out", str(out), "--startup-timeout", "150"
+        )
         plant = hosts.start("plant", "plant", "plant", "six_rooms", *client, "--days", days)
         zones = [hosts.start(zone, zone, "zone", "six_rooms", "--zone", zone, *client) for zone in ZONES]
         time.sleep(1.0)
@@ -251,8 +251,10 @@ def test_each_process_on_its_own_host_and_a_cut_link_drops_and_readmits_the_zone
         router.wait(timeout=30)
     finally:
         hosts.stop()
-    print(f"link cut -> zone_left {detection_s:.2f} s; restore -> zone_rejoined "
-          f"{(rejoined['time'] - restored_at) if rejoined else float('nan'):.2f} s (next step boundary)")
+    print(
+        f"link cut -> zone_left {detection_s:.2f} s; restore -> zone_rejoined "
+        f"{(rejoined['time'] - restored_at) if rejoined else float('nan'):.2f} s (next step boundary)"
+    )
     assert coordinator.returncode == 0, hosts.log("coordinator")[-3000:]
     assert router_still_up, "the router keeps running until it is stopped"
     assert processes_mentioning(run_id) == [], "no process of the run outlives it"
@@ -266,14 +268,16 @@ def test_each_process_on_its_own_host_and_a_cut_link_drops_and_readmits_the_zone
     assert len(ts) == steps
     fallback = ts[f"{victim}.fallback"].to_numpy()
     assert not fallback[: left["step"]].any(), "under MPC until the cut"
-    assert fallback[left["step"]:left["step"] + 2].any(), "under the fallback controller once dropped"  # this step, or the next if its plan was in
+    assert fallback[left["step"] : left["step"] + 2].any(), "under the fallback controller once dropped"  # this step, or the next if its plan was in
     if rejoined is None and "coordinator gone, stopping" in hosts.log(victim):
-        pytest.xfail("known bug: the zone agent stops when it loses its router (it sees the coordinator's token go), "
-                     "so a zone whose link was cut cannot be re-admitted; a grace period in agents/process.py fixes it")
+        pytest.xfail(
+            "known bug: the zone agent stops when it loses its router (it sees the coordinator's token go), "
+            "so a zone whose link was cut cannot be re-admitted; a grace period in agents/process.py fixes it"
+        )
     assert rejoined is not None, f"{victim} was not re-admitted after its link came back"
     assert rejoined["zone"] == victim and rejoined["incarnation"] == left["incarnation"], "the same zone process came back"
     assert left["step"] < rejoined["step"] < steps
-    assert not fallback[rejoined["step"]:].any(), "back under MPC from its re-admission on"
+    assert not fallback[rejoined["step"] :].any(), "back under MPC from its re-admission on"
     assert zones[ZONES.index(victim)].returncode == 0
     events_seen = read_events(events)
     assert [e["zone"] for e in events_seen if e["event"] == "zone_left"] == [victim]

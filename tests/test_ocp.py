@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from dmpc.agents.ocp import ZoneProblem, radau_coefficients
-from dmpc.coordinator.admm import (ConsensusState, dual_residual, global_cca, nash_residuals, primal_residuals,
-                                   update_duals)
+from dmpc.coordinator.admm import ConsensusState, dual_residual, global_cca, nash_residuals, primal_residuals, update_duals
 from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import load_scenario
@@ -35,7 +34,7 @@ def test_radau_1_weight_is_backward_euler():
 
 def test_radau_2_differentiates_and_integrates_a_quadratic_exactly():
     tau, C, B = radau_coefficients(2)  # tau = 0, 1/3, 1
-    x = tau ** 2  # x(t) = t^2 at the points
+    x = tau**2  # x(t) = t^2 at the points
     # C[j, r] = l_j'(tau_r): the slope at tau_r is sum_j C[j, r] x_j; x' = 2t
     np.testing.assert_allclose(C.T @ x, 2 * tau, atol=1e-12)
     # slopes of a constant vanish: columns of C sum to zero
@@ -45,7 +44,7 @@ def test_radau_2_differentiates_and_integrates_a_quadratic_exactly():
     assert B @ tau == pytest.approx(1 / 2, abs=1e-12)
     # ... and the 2-point Radau IIA quadrature (weights 3/4, 1/4 at 1/3, 1) is exact up to degree 2*2-2 = 2 only
     np.testing.assert_allclose(B[1:], [0.75, 0.25], atol=1e-12)
-    assert B @ tau ** 3 != pytest.approx(1 / 4, abs=1e-6)
+    assert B @ tau**3 != pytest.approx(1 / 4, abs=1e-6)
 
 
 # -- the zone problem ------------------------------------------------------------------------------
@@ -166,8 +165,7 @@ def test_inputs_within_their_bounds(solution, setup):
     scenario = setup[0]
     room, circuit = scenario.room(ROOM), scenario.circuit_of(ROOM)
     u = solution.inputs[:, 0, :]
-    upper = [room.convector.mass_flow_max_kg_s, circuit.mass_flow_max_kg_s, scenario.blinds.position_max,
-             scenario.blinds.slat_angle_max_deg, 2000.0]
+    upper = [room.convector.mass_flow_max_kg_s, circuit.mass_flow_max_kg_s, scenario.blinds.position_max, scenario.blinds.slat_angle_max_deg, 2000.0]
     scale = np.array([0.1, 0.1, 1.0, 90.0, 500.0])
     assert np.all(u >= -1e-6 * scale)
     assert np.all(u <= np.array(upper) + 1e-6 * scale)
@@ -211,8 +209,7 @@ def test_residuals_by_hand():
     assert primal["a"] == pytest.approx((0 + 0.01 + 0.01 + 0) / 4)
     assert primal["b"] == pytest.approx(0.04 / 4)
     assert dual_residual(np.array([0.1, 0.0, 0.05]), np.array([0.0, 0.0, 0.02])) == pytest.approx((0.1 + 0 + 0.03) / 3)
-    nash = nash_residuals({"a": np.array([293.0, 294.0]), "b": np.array([292.0, 292.0])},
-                          {"a": np.array([293.5, 293.0])})
+    nash = nash_residuals({"a": np.array([293.0, 294.0]), "b": np.array([292.0, 292.0])}, {"a": np.array([293.5, 293.0])})
     assert nash["a"] == pytest.approx((0.5 + 1.0) / 2)
     assert nash["b"] == float("inf")  # no previous trajectory: not at an equilibrium yet
 

@@ -34,6 +34,8 @@ def test_centralized_optimum_is_no_worse_than_the_distributed_consensus_plan():
     central.reset()
     distributed_cost = central.solve(p, central.cold_guess(state, window), bounds=central.bounds_with_inputs_fixed(plan))
     assert optimum.success and distributed_cost.success
-    print(f"coupled-model cost: centralized optimum {optimum.objective:.4f}, distributed plan {distributed_cost.objective:.4f}, "
-          f"distributed iterations {report.iterations}")
+    print(
+        f"coupled-model cost: centralized optimum {optimum.objective:.4f}, distributed plan {distributed_cost.objective:.4f}, "
+        f"distributed iterations {report.iterations}"
+    )
     assert optimum.objective <= distributed_cost.objective + 1e-6

@@ -12,18 +12,13 @@ from dmpc.plant.simulator import plant_disturbances
 from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, door_heat_flow_W
 from dmpc.plant.simulator import BuildingSimulator
 from dmpc.plant.disturbances import disturbances_for
-from dmpc.scenarios.schema import Door, load_scenario
+from dmpc.scenarios.schema import Door
 
 EXTERNAL = ("convector", "cca", "solar", "people", "light", "outdoor")
 INTERNAL = ("walls", "doors")
 CAT = {c: i for i, c in enumerate(HEAT_CATEGORIES)}
 NU, ND = len(INPUT_NAMES), len(DISTURBANCE_NAMES)
 DAY_STEPS = 96
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("six_rooms")
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +67,9 @@ def one_day(scenario, physics):
     states, outcomes, inputs = [state], [], []
     for k in range(DAY_STEPS):
         u = varied_inputs(physics, disturbances, k, state)
-        outcome = simulator.step(state, u, plant_disturbances(disturbances, k), disturbances.door_open[:, k],
-                                 disturbances.comfort_lower_K[:, k], disturbances.comfort_upper_K[:, k])
+        outcome = simulator.step(
+            state, u, plant_disturbances(disturbances, k), disturbances.door_open[:, k], disturbances.comfort_lower_K[:, k], disturbances.comfort_upper_K[:, k]
+        )
         outcomes.append(outcome)
         inputs.append(u)
         state = outcome.state
@@ -102,8 +98,10 @@ def test_energy_balance_closes_over_a_day(one_day):
     heat_input = sum(np.clip(o.heat_J[:, [CAT[c] for c in EXTERNAL]], 0, None).sum() for o in outcomes)
     error = abs(external.sum() - stored.sum())
     relative = error / heat_input
-    print(f"\nenergy balance over one day: heat in {heat_input / 3.6e6:.3f} kWh, net external {external.sum() / 3.6e6:.4f} kWh, "
-          f"stored {stored.sum() / 3.6e6:.4f} kWh, |error| {error:.3e} J, relative {relative:.3e}")
+    print(
+        f"\nenergy balance over one day: heat in {heat_input / 3.6e6:.3f} kWh, net external {external.sum() / 3.6e6:.4f} kWh, "
+        f"stored {stored.sum() / 3.6e6:.4f} kWh, |error| {error:.3e} J, relative {relative:.3e}"
+    )
     assert relative < 5e-3
     # step by step as well
     step_input = np.array([np.clip(o.heat_J[:, [CAT[c] for c in EXTERNAL]], 0, None).sum() for o in outcomes])
@@ -147,8 +145,9 @@ def building_point(model, physics, seed=0):
     rng = np.random.default_rng(seed)
     n_rooms = len(physics.room_ids)
     x = 293.0 + rng.normal(0.0, 1.0, len(model.nodes))
-    u = np.column_stack([rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 1, n_rooms),
-                         rng.uniform(0, 90, n_rooms), rng.uniform(0, 500, n_rooms)]).ravel()
+    u = np.column_stack(
+        [rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 1, n_rooms), rng.uniform(0, 90, n_rooms), rng.uniform(0, 500, n_rooms)]
+    ).ravel()
     d = np.column_stack([np.full(n_rooms, 275.0), rng.uniform(0, 400, n_rooms), rng.uniform(0, 3, n_rooms)]).ravel()
     doors = np.ones(int(model.doors.numel()))
     return x, u, d, doors
@@ -196,11 +195,12 @@ def test_coupled_zone_model_is_the_building_model(building, physics, room_id):
         xdot_b, heat_b = (np.array(v).ravel() for v in f(x, u, d, doors))
         idx = [model.index(n) for n in zone.node_names]
         neighbour_air = [x[model.index(f"{nb}.air")] for nb in sc.neighbours_of(room_id)]
-        xdot_z, heat_z = (np.array(v).ravel() for v in g(x[idx], u[r * NU:(r + 1) * NU], d[r * ND:(r + 1) * ND],
-                                                            doors[sc.couplings_of(room_id)], neighbour_air))
+        xdot_z, heat_z = (
+            np.array(v).ravel() for v in g(x[idx], u[r * NU : (r + 1) * NU], d[r * ND : (r + 1) * ND], doors[sc.couplings_of(room_id)], neighbour_air)
+        )
         assert np.abs(xdot_b[idx]).max() > 1e-4  # not a trivial equilibrium
         np.testing.assert_allclose(xdot_z, xdot_b[idx], rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(heat_z, heat_b[r * len(HEAT_CATEGORIES):(r + 1) * len(HEAT_CATEGORIES)], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(heat_z, heat_b[r * len(HEAT_CATEGORIES) : (r + 1) * len(HEAT_CATEGORIES)], rtol=1e-12, atol=1e-9)
 
 
 def test_isolated_zone_model_ignores_the_neighbours(building, physics):
@@ -213,14 +213,13 @@ def test_isolated_zone_model_ignores_the_neighbours(building, physics):
     idx = [model.index(n) for n in zone.node_names]
     r = physics.room_ids.index("room3")
     doors_open = np.ones(int(zone.doors.numel()))
-    xdot, heat = (np.array(v).ravel() for v in g(x[idx], u[r * NU:(r + 1) * NU], d[r * ND:(r + 1) * ND], doors_open))
+    xdot, heat = (np.array(v).ravel() for v in g(x[idx], u[r * NU : (r + 1) * NU], d[r * ND : (r + 1) * ND], doors_open))
     assert heat[CAT["doors"]] == 0.0  # the neighbour is taken at the room's own temperature: no door exchange
     # wall faces see the room's own air on both sides: moving the neighbours' air in the building
     # changes the coupled zone's wall dynamics, but the isolated model has no way to see it
     coupled = physics.zone_model("room3", coupled=True)
     own_air = x[model.index("room3.air")]
-    xdot_c, _ = (np.array(v).ravel() for v in coupled.function()(x[idx], u[r * NU:(r + 1) * NU], d[r * ND:(r + 1) * ND],
-                                                                  doors_open, [own_air] * 3))
+    xdot_c, _ = (np.array(v).ravel() for v in coupled.function()(x[idx], u[r * NU : (r + 1) * NU], d[r * ND : (r + 1) * ND], doors_open, [own_air] * 3))
     np.testing.assert_allclose(xdot, xdot_c, rtol=1e-12, atol=1e-15)
 
 

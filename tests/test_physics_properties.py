@@ -16,10 +16,9 @@ from __future__ import annotations
 import datetime as dt
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_floorplans import admissible_inputs, assert_zone_models_match, balance_errors, simulate
+from test_floorplans import assert_zone_models_match, balance_errors, simulate
 
 from dmpc.coordinator.closed_loop import RuleBasedStrategy, ZoneStrategy
 from dmpc.model.physics import HEAT_CATEGORIES, BuildingPhysics
@@ -41,18 +40,20 @@ def buildings(draw, max_rooms: int = 12) -> dict:
     rooms = []
     for i in range(n):
         kind = draw(st.sampled_from(KINDS))
-        rooms.append({
-            "id": f"r{i}",
-            "floor_area_m2": area(draw, 2.0, 80.0),
-            "height_m": area(draw, 2.4, 4.5),
-            "facade_azimuth_deg": float(draw(st.integers(0, 359))),
-            "external_wall_area_m2": area(draw, 0.05, 40.0) if kind in KINDS[:2] else 0.0,
-            "window": {"area_m2": area(draw, 0.05, 20.0) if kind in (KINDS[0], KINDS[2]) else 0.0},
-            "occupants": draw(st.integers(0, 5)),
-            "illuminance_setpoint_lux": draw(st.sampled_from([0.0, 100.0, 300.0, 500.0, 750.0])),
-            "infiltration_ach": draw(st.sampled_from([0.0, 0.2, 0.5, 1.0])),
-            "initial_temperature_K": draw(st.floats(292.0, 295.0)),
-        })
+        rooms.append(
+            {
+                "id": f"r{i}",
+                "floor_area_m2": area(draw, 2.0, 80.0),
+                "height_m": area(draw, 2.4, 4.5),
+                "facade_azimuth_deg": float(draw(st.integers(0, 359))),
+                "external_wall_area_m2": area(draw, 0.05, 40.0) if kind in KINDS[:2] else 0.0,
+                "window": {"area_m2": area(draw, 0.05, 20.0) if kind in (KINDS[0], KINDS[2]) else 0.0},
+                "occupants": draw(st.integers(0, 5)),
+                "illuminance_setpoint_lux": draw(st.sampled_from([0.0, 100.0, 300.0, 500.0, 750.0])),
+                "infiltration_ach": draw(st.sampled_from([0.0, 0.2, 0.5, 1.0])),
+                "initial_temperature_K": draw(st.floats(292.0, 295.0)),
+            }
+        )
     pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
     density = draw(st.sampled_from([0.0, 15, 35, 70]))  # percent of the pairs of rooms that share a wall
     chosen = [pair for pair in pairs if draw(st.integers(0, 99)) < density]
@@ -69,14 +70,24 @@ def buildings(draw, max_rooms: int = 12) -> dict:
         couplings.append(coupling)
     n_circuits = draw(st.integers(1, n))
     member_of = draw(st.lists(st.integers(0, n_circuits - 1), min_size=n, max_size=n))
-    circuits = [{"id": f"c{c}", "rooms": [f"r{i}" for i in range(n) if member_of[i] == c],
-                 "mass_flow_max_kg_s": draw(st.sampled_from([0.05, 0.1, 0.2]))}
-                for c in range(n_circuits) if c in member_of]
+    circuits = [
+        {"id": f"c{c}", "rooms": [f"r{i}" for i in range(n) if member_of[i] == c], "mass_flow_max_kg_s": draw(st.sampled_from([0.05, 0.1, 0.2]))}
+        for c in range(n_circuits)
+        if c in member_of
+    ]
     start = dt.datetime(1999, draw(st.integers(1, 12)), draw(st.integers(1, 28)), draw(st.integers(0, 23)))
-    return {"name": "generated", "start": start, "duration_days": 1.0, "sampling_s": 900.0,
-            "horizon_steps": draw(st.integers(2, 4)), "collocation_points": draw(st.integers(1, 2)),
-            "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
-            "rooms": rooms, "couplings": couplings, "cca_circuits": circuits}
+    return {
+        "name": "generated",
+        "start": start,
+        "duration_days": 1.0,
+        "sampling_s": 900.0,
+        "horizon_steps": draw(st.integers(2, 4)),
+        "collocation_points": draw(st.integers(1, 2)),
+        "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
+        "rooms": rooms,
+        "couplings": couplings,
+        "cca_circuits": circuits,
+    }
 
 
 def scenario_of(data: dict) -> Scenario:
@@ -84,6 +95,7 @@ def scenario_of(data: dict) -> Scenario:
 
 
 # -- the properties --------------------------------------------------------------------------------
+
 
 def check_energy_balance(scenario: Scenario, steps: int = 3):
     """The network conserves heat by construction: at any state, the heat stored per second (the
@@ -100,8 +112,9 @@ def check_energy_balance(scenario: Scenario, steps: int = 3):
     f = model.function()
     for _ in range(3):
         x = 293.0 + rng.normal(0.0, 3.0, len(model.nodes))
-        u = np.column_stack([rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 0.05, n_rooms), rng.uniform(0, 1, n_rooms),
-                             rng.uniform(0, 90, n_rooms), rng.uniform(0, 500, n_rooms)]).ravel()
+        u = np.column_stack(
+            [rng.uniform(0, 0.1, n_rooms), rng.uniform(0, 0.05, n_rooms), rng.uniform(0, 1, n_rooms), rng.uniform(0, 90, n_rooms), rng.uniform(0, 500, n_rooms)]
+        ).ravel()
         d = np.column_stack([rng.uniform(260, 305, n_rooms), rng.uniform(0, 800, n_rooms), rng.uniform(0, 5, n_rooms)]).ravel()
         doors = rng.uniform(0, 1, int(model.doors.numel()))
         xdot, heat = (np.array(v).ravel() for v in f(x, u, d, doors))
@@ -127,8 +140,13 @@ def check_mpc_and_rule_based_steps(scenario: Scenario):
         assert inputs.shape == (len(physics.room_ids), 5) and np.all(np.isfinite(inputs)), inputs
         for r, rid in enumerate(physics.room_ids):
             # within the bounds, up to IPOPT's relaxation of them (1e-8 of the input's scale)
-            upper = [scenario.room(rid).convector.mass_flow_max_kg_s, scenario.circuit_of(rid).mass_flow_max_kg_s,
-                     scenario.blinds.position_max, scenario.blinds.slat_angle_max_deg, ARTIFICIAL_LIGHT_MAX_LUX]
+            upper = [
+                scenario.room(rid).convector.mass_flow_max_kg_s,
+                scenario.circuit_of(rid).mass_flow_max_kg_s,
+                scenario.blinds.position_max,
+                scenario.blinds.slat_angle_max_deg,
+                ARTIFICIAL_LIGHT_MAX_LUX,
+            ]
             scale = [upper[0], upper[1], 1.0, 90.0, 500.0]
             for i in range(5):
                 assert -1e-7 * scale[i] <= inputs[r, i] <= upper[i] + 1e-7 * scale[i], (rid, i, inputs[r])
@@ -178,23 +196,52 @@ def test_generated_buildings_cover_what_they_promise():
             seen.add("12 rooms")
 
     collect()
-    assert seen >= {*KINDS, "isolated room", "four or more neighbours", "door occupied", "door always", "door never",
-                    "circuit of one room", "circuit of four or more rooms"}, seen
+    assert seen >= {
+        *KINDS,
+        "isolated room",
+        "four or more neighbours",
+        "door occupied",
+        "door always",
+        "door never",
+        "circuit of one room",
+        "circuit of four or more rooms",
+    }, seen
 
 
 # -- counterexamples hypothesis found, written out ---------------------------------------------------
 
+
 def generated(rooms: list[dict], couplings: list[dict], start: dt.datetime = dt.datetime(1999, 1, 1)) -> Scenario:
     """A scenario like the generator's (2-interval horizon, one collocation point, one circuit)."""
-    return scenario_of({"name": "generated", "start": start, "duration_days": 1.0, "sampling_s": 900.0, "horizon_steps": 2,
-                        "collocation_points": 1, "weather": {"format": "tmy3", "file": "723170TYA.CSV"}, "rooms": rooms,
-                        "couplings": couplings, "cca_circuits": [{"id": "c0", "rooms": [r["id"] for r in rooms], "mass_flow_max_kg_s": 0.05}]})
+    return scenario_of(
+        {
+            "name": "generated",
+            "start": start,
+            "duration_days": 1.0,
+            "sampling_s": 900.0,
+            "horizon_steps": 2,
+            "collocation_points": 1,
+            "weather": {"format": "tmy3", "file": "723170TYA.CSV"},
+            "rooms": rooms,
+            "couplings": couplings,
+            "cca_circuits": [{"id": "c0", "rooms": [r["id"] for r in rooms], "mass_flow_max_kg_s": 0.05}],
+        }
+    )
 
 
 def small_room(room_id: str, floor: float = 2.0, facade: float = 0.0, window: float = 0.0, height: float = 2.4) -> dict:
-    return {"id": room_id, "floor_area_m2": floor, "height_m": height, "facade_azimuth_deg": 0.0, "external_wall_area_m2": facade,
-            "window": {"area_m2": window}, "occupants": 0, "illuminance_setpoint_lux": 0.0, "infiltration_ach": 0.0,
-            "initial_temperature_K": 292.0}
+    return {
+        "id": room_id,
+        "floor_area_m2": floor,
+        "height_m": height,
+        "facade_azimuth_deg": 0.0,
+        "external_wall_area_m2": facade,
+        "window": {"area_m2": window},
+        "occupants": 0,
+        "illuminance_setpoint_lux": 0.0,
+        "infiltration_ach": 0.0,
+        "initial_temperature_K": 292.0,
+    }
 
 
 def test_found_a_small_heated_room_behind_an_always_open_door():
@@ -203,8 +250,10 @@ def test_found_a_small_heated_room_behind_an_always_open_door():
     door to an interior room. Past the door polynomial's 3 K fit range its exchange fell with the
     difference, pumping heat into the warmer room: the plant ran away (CVODES CV_TOO_MUCH_WORK).
     The closed form now continues the polynomial there (physics.door_heat_flow_W)."""
-    scenario = generated([small_room("r4", facade=0.05, window=0.05), small_room("r7", floor=16.66)],
-                         [{"rooms": ["r4", "r7"], "wall_area_m2": 0.5, "door": {"width_m": 0.6, "height_m": 1.8, "open": "always"}}])
+    scenario = generated(
+        [small_room("r4", facade=0.05, window=0.05), small_room("r7", floor=16.66)],
+        [{"rooms": ["r4", "r7"], "wall_area_m2": 0.5, "door": {"width_m": 0.6, "height_m": 1.8, "open": "always"}}],
+    )
     check_energy_balance(scenario)
     simulator, states, _ = simulate(scenario, 3)
     model = simulator.model

@@ -9,29 +9,28 @@ import pytest
 from dmpc.messages import PLANT_SENDER, PlantMeasurement, PlantTrigger, new_incarnation
 from dmpc.model.physics import INPUT_NAMES
 from dmpc.plant.process import Plant
-from dmpc.scenarios import SCENARIO_DIR, load_scenario
 
 INCARNATION = new_incarnation()
 STEPS = 4
 
 
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(SCENARIO_DIR / "six_rooms.toml")
-
-
 def planned(scenario, step: int) -> PlantTrigger:
     """Every room under its agent, with inputs no fallback controller would choose."""
-    inputs = {"convector_mass_flow_kg_s": 0.013, "cca_mass_flow_kg_s": 0.04, "blind_position": 0.3, "slat_angle_deg": 20.0,
-              "artificial_illuminance_lux": 150.0}
-    return PlantTrigger(sender="coordinator", incarnation=INCARNATION, step=step, iteration=0,
-                        zone_inputs={r: dict(inputs) for r in scenario.room_ids},
-                        cca_mass_flow_kg_s={c.id: 0.04 for c in scenario.cca_circuits})
+    inputs = {"convector_mass_flow_kg_s": 0.013, "cca_mass_flow_kg_s": 0.04, "blind_position": 0.3, "slat_angle_deg": 20.0, "artificial_illuminance_lux": 150.0}
+    return PlantTrigger(
+        sender="coordinator",
+        incarnation=INCARNATION,
+        step=step,
+        iteration=0,
+        zone_inputs={r: dict(inputs) for r in scenario.room_ids},
+        cca_mass_flow_kg_s={c.id: 0.04 for c in scenario.cca_circuits},
+    )
 
 
 def measurement(plant: Plant, step: int, rooms) -> PlantMeasurement:
-    return PlantMeasurement(sender=PLANT_SENDER, incarnation=INCARNATION, step=step, iteration=0,
-                            simulated_time_s=(step + 1) * plant.scenario.sampling_s, rooms=rooms)
+    return PlantMeasurement(
+        sender=PLANT_SENDER, incarnation=INCARNATION, step=step, iteration=0, simulated_time_s=(step + 1) * plant.scenario.sampling_s, rooms=rooms
+    )
 
 
 def test_hold_applies_the_last_applied_inputs_and_says_the_coordinator_was_absent(scenario):

@@ -52,7 +52,7 @@ def assert_declares_its_role(log: list[tuple[str, str]], role: Role, who: str) -
     assert set(made["queries"]) <= set(role.queries), f"{who}: queries"
     assert set(made["liveliness_queries"]) <= set(role.liveliness_queries), f"{who}: liveliness queries"
     declarations = [what for what, _ in log if what in DECLARATIONS]
-    assert declarations[-len(role.tokens):] == ["tokens"] * len(role.tokens), f"{who}: the token is declared last"
+    assert declarations[-len(role.tokens) :] == ["tokens"] * len(role.tokens), f"{who}: the token is declared last"
 
 
 @pytest.mark.multiprocess
@@ -70,8 +70,7 @@ def test_each_process_declares_exactly_its_roles_lists(tmp_path):
     procs = Processes(tmp_path / "logs")
 
     def start(name: str, *args: str):
-        return procs.start(name, [str(TESTS / "record_declarations.py"), str(logs / f"{name}.jsonl"), "--", *args],
-                           program=[sys.executable])
+        return procs.start(name, [str(TESTS / "record_declarations.py"), str(logs / f"{name}.jsonl"), "--", *args], program=[sys.executable])
 
     try:
         with zenoh.open(zenoh_config("router", listen=[endpoint])):
@@ -93,8 +92,9 @@ def test_each_process_declares_exactly_its_roles_lists(tmp_path):
 
     recorder = recorder_role(keys)
     assert_declares_its_role(declared["coordinator"], recorder + coordinator_role(keys, incarnation("coordinator")), "coordinator")
-    assert declared["coordinator"][:2] == [("subscribes", s) for s in recorder.subscribes] + [("watches", w) for w in recorder.watches], \
+    assert declared["coordinator"][:2] == [("subscribes", s) for s in recorder.subscribes] + [("watches", w) for w in recorder.watches], (
         "the recorder declares first: the record holds every message of the run"
+    )
     assert_declares_its_role(declared["plant"], plant_role(keys, incarnation("plant")), "plant")
     for zone in AGENTS:
         assert_declares_its_role(declared[zone], zone_role(keys, zone, scenario.neighbours_of(zone), incarnation(zone)), zone)
@@ -103,10 +103,20 @@ def test_each_process_declares_exactly_its_roles_lists(tmp_path):
 
 def test_key_of_is_the_key_a_message_kind_goes_on():
     keys = BusKeys("dmpc/six_rooms/r1")
-    for kind, zone in [("zone_temperature", "room1"), ("zone_cca", "room2"), ("zone_plan", "room3"), ("plant_forecast", "room4"),
-                       ("step_start", None), ("coordinator_iteration", None), ("coordinator_register", None),
-                       ("coordinator_plant_state", None), ("plant_trigger", None), ("plant_measurement", None),
-                       ("plant_history", None), ("run_control", None)]:
+    for kind, zone in [
+        ("zone_temperature", "room1"),
+        ("zone_cca", "room2"),
+        ("zone_plan", "room3"),
+        ("plant_forecast", "room4"),
+        ("step_start", None),
+        ("coordinator_iteration", None),
+        ("coordinator_register", None),
+        ("coordinator_plant_state", None),
+        ("plant_trigger", None),
+        ("plant_measurement", None),
+        ("plant_history", None),
+        ("run_control", None),
+    ]:
         assert keys.parse(keys.key_of(kind, zone)) == (kind, zone)
     assert keys.key_of("zone_cca", "room1") == "dmpc/six_rooms/r1/zone/room1/cca", "not .../zone/room1/zone_cca"
     with pytest.raises(ValueError):

@@ -10,34 +10,48 @@ import pytest
 import zenoh
 
 from dmpc.bus import free_local_endpoint, zenoh_config
-from dmpc.records.record import (RECORD_FILE, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame,
-                                     read_record, record_path)
+from dmpc.records.record import RECORD_FILE, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame, read_record, record_path
 from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
-from dmpc.scenarios.schema import load_scenario
 
 PREFIX = "dmpc/record_test/0123abcd"
 PLANT_INCARNATION = "00112233445566778899aabbccddeeff"
 COORDINATOR_INCARNATION = "fedcba9876543210fedcba9876543210"
 
 
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("six_rooms")
-
-
 def header(scenario, **changes) -> dict:
-    return {"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": PREFIX, "run_id": "0123abcd",
-            "scenario": scenario.model_dump(mode="json"), "started_at": 1_700_000_000.0, "steps": 4} | changes
+    return {
+        "format": RECORD_FORMAT,
+        "version": RECORD_VERSION,
+        "prefix": PREFIX,
+        "run_id": "0123abcd",
+        "scenario": scenario.model_dump(mode="json"),
+        "started_at": 1_700_000_000.0,
+        "steps": 4,
+    } | changes
 
 
 def measurement(step: int) -> bytes:
-    return encode(PlantMeasurement(sender="plant", incarnation=PLANT_INCARNATION, step=step, iteration=0,
-                                   simulated_time_s=900.0 * (step + 1), rooms={}, sent_at=1_700_000_000.5))
+    return encode(
+        PlantMeasurement(
+            sender="plant", incarnation=PLANT_INCARNATION, step=step, iteration=0, simulated_time_s=900.0 * (step + 1), rooms={}, sent_at=1_700_000_000.5
+        )
+    )
 
 
 def step_start(step: int) -> bytes:
-    return encode(StepStart(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=step, iteration=0,
-                            simulated_time_s=900.0 * step, iteration_budget=7, deadline_s=60.0, participants=["room1"], sent_at=1_700_000_000.5))
+    return encode(
+        StepStart(
+            sender="coordinator",
+            incarnation=COORDINATOR_INCARNATION,
+            step=step,
+            iteration=0,
+            simulated_time_s=900.0 * step,
+            iteration_budget=7,
+            deadline_s=60.0,
+            participants=["room1"],
+            sent_at=1_700_000_000.5,
+        )
+    )
 
 
 def message_frame(key: str, payload: bytes, m: float, sender: str | None = "plant") -> dict:
@@ -51,14 +65,16 @@ def write_frames(path, frames: list[dict]) -> list[bytes]:
 
 
 def a_run(scenario) -> list[dict]:
-    return [header(scenario),
-            {"t": 1_700_000_000.1, "m": 0.1, "key": f"{PREFIX}/plant/alive/{PLANT_INCARNATION}", "alive": True},
-            message_frame("coordinator/step", step_start(0), 0.2, sender="coordinator"),
-            message_frame("plant/measurement", measurement(0), 0.3),
-            {"t": 1_700_000_000.4, "m": 0.4, "sync": 0},
-            message_frame("coordinator/step", step_start(1), 0.5, sender="coordinator"),
-            message_frame("plant/measurement", measurement(1), 0.6),
-            {"t": 1_700_000_000.7, "m": 0.7, "sync": 1}]
+    return [
+        header(scenario),
+        {"t": 1_700_000_000.1, "m": 0.1, "key": f"{PREFIX}/plant/alive/{PLANT_INCARNATION}", "alive": True},
+        message_frame("coordinator/step", step_start(0), 0.2, sender="coordinator"),
+        message_frame("plant/measurement", measurement(0), 0.3),
+        {"t": 1_700_000_000.4, "m": 0.4, "sync": 0},
+        message_frame("coordinator/step", step_start(1), 0.5, sender="coordinator"),
+        message_frame("plant/measurement", measurement(1), 0.6),
+        {"t": 1_700_000_000.7, "m": 0.7, "sync": 1},
+    ]
 
 
 def test_frames_written_back_to_back_are_read_in_order(tmp_path, scenario):
@@ -87,11 +103,11 @@ def test_a_record_with_its_last_37_bytes_cut_off_is_read_up_to_the_last_whole_fr
     packed = write_frames(path, frames)
     data = path.read_bytes()
     path.write_bytes(data[:-37])
-    ends = [sum(len(p) for p in packed[:i + 1]) for i in range(len(packed))]
+    ends = [sum(len(p) for p in packed[: i + 1]) for i in range(len(packed))]
     whole = [i for i, end in enumerate(ends) if end <= len(data) - 37]
     assert len(whole) < len(frames) - 1, "the cut reaches into the frame before the last sync marker"
     record = read_record(path)
-    assert record.frames == frames[1:whole[-1] + 1], "every whole frame, the cut one left out"
+    assert record.frames == frames[1 : whole[-1] + 1], "every whole frame, the cut one left out"
     assert record.torn_tail_bytes == len(data) - 37 - ends[whole[-1]]
     assert record.size_bytes == len(data) - 37
     assert record.last_sync == 0 and record.complete_steps == 1
@@ -101,7 +117,7 @@ def test_a_cut_payload_is_a_torn_tail_not_a_rejected_message(tmp_path, scenario)
     path = tmp_path / RECORD_FILE
     frames = a_run(scenario)[:4]
     packed = write_frames(path, frames)
-    path.write_bytes(path.read_bytes()[:-(len(packed[-1]) // 2)])
+    path.write_bytes(path.read_bytes()[: -(len(packed[-1]) // 2)])
     record = read_record(path)
     assert record.frames == frames[1:3]
     assert record.complete_steps == 0, "the measurement of step 0 was cut off"
@@ -120,9 +136,12 @@ def test_bytes_that_are_not_frames_end_the_record_there(tmp_path, scenario):
 
 
 def test_messages_that_do_not_decode_are_kept_with_their_rejection(tmp_path, scenario):
-    frames = [header(scenario), message_frame("plant/measurement", b"\x93\x01\x02\x03", 0.1, sender=None),
-              message_frame("plant/measurement", step_start(0), 0.2, sender=None),
-              message_frame("not/a/dmpc/key", measurement(0), 0.3, sender=None)]
+    frames = [
+        header(scenario),
+        message_frame("plant/measurement", b"\x93\x01\x02\x03", 0.1, sender=None),
+        message_frame("plant/measurement", step_start(0), 0.2, sender=None),
+        message_frame("not/a/dmpc/key", measurement(0), 0.3, sender=None),
+    ]
     write_frames(tmp_path / RECORD_FILE, frames)
     recorded = read_record(tmp_path).recorded_messages
     assert [r.rejection.reason_kind if r.rejection else None for r in recorded] == ["not_a_message", "wrong_kind", None]
@@ -130,13 +149,16 @@ def test_messages_that_do_not_decode_are_kept_with_their_rejection(tmp_path, sce
     assert [r.payload for r in recorded] == [f["payload"] for f in frames[1:]]
 
 
-@pytest.mark.parametrize("content, problem", [
-    (b"", "no whole header"),
-    (pack_frame({"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": PREFIX})[:-3], "no whole header"),
-    (pack_frame({"format": "something-else", "version": 1}), "not a dmpc run record"),
-    (pack_frame({"format": RECORD_FORMAT, "version": 99}), "record version 99"),
-    (b"\xc1\xc1\xc1", "no whole header"),
-])
+@pytest.mark.parametrize(
+    "content, problem",
+    [
+        (b"", "no whole header"),
+        (pack_frame({"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": PREFIX})[:-3], "no whole header"),
+        (pack_frame({"format": "something-else", "version": 1}), "not a dmpc run record"),
+        (pack_frame({"format": RECORD_FORMAT, "version": 99}), "record version 99"),
+        (b"\xc1\xc1\xc1", "no whole header"),
+    ],
+)
 def test_a_file_without_a_whole_dmpc_header_is_not_a_record(tmp_path, content, problem):
     path = tmp_path / RECORD_FILE
     path.write_bytes(content)
@@ -190,8 +212,9 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
     liveliness = [(f["key"], f["alive"]) for f in record.frames if "alive" in f]
     assert liveliness == [(keys.plant_alive(PLANT_INCARNATION), True), (keys.plant_alive(PLANT_INCARNATION), False)]
     order = [("sync" if "sync" in f else f["key"]) for f in record.frames if "alive" not in f]
-    assert order == [keys.step_start(), keys.zone_cca("room1"), keys.plant_measurement(), "sync",
-                     keys.step_start(), keys.plant_measurement(), "sync"], "each marker follows its step's measurement"
+    assert order == [keys.step_start(), keys.zone_cca("room1"), keys.plant_measurement(), "sync", keys.step_start(), keys.plant_measurement(), "sync"], (
+        "each marker follows its step's measurement"
+    )
     times = [f["m"] for f in record.frames]
     assert times == sorted(times) and all(f["t"] > record.header["started_at"] - 1 for f in record.frames)
     assert record.sync_steps == [0, 1] and record.complete_steps == 2 and recorder.callback_errors == 0

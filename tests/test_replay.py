@@ -36,8 +36,6 @@ def dmpc(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "dmpc.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-
-
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory) -> Path:
     """A real distributed run of the six-room reference case, STEPS steps, as separate processes."""
@@ -57,8 +55,17 @@ def test_a_real_run_leaves_a_whole_record_of_every_step(recorded_run):
     assert record.header["prefix"].startswith("dmpc/six_rooms/") and record.header["run_id"]
     assert record.complete_steps == STEPS and record.sync_steps == list(range(STEPS))
     kinds = {r.kind for r in record.recorded_messages}
-    assert kinds == {"step_start", "plant_forecast", "zone_temperature", "zone_cca", "coordinator_iteration", "zone_plan",
-                     "plant_trigger", "plant_measurement", "run_control"}
+    assert kinds == {
+        "step_start",
+        "plant_forecast",
+        "zone_temperature",
+        "zone_cca",
+        "coordinator_iteration",
+        "zone_plan",
+        "plant_trigger",
+        "plant_measurement",
+        "run_control",
+    }
     assert all(r.message is not None for r in record.recorded_messages), "every recorded payload decodes"
     assert all(f["sender"] == r.message.sender for f, r in zip((f for f in record.frames if "payload" in f), record.recorded_messages))
     alive = [f for f in record.liveliness_frames() if f["alive"]]
@@ -78,8 +85,18 @@ def test_inspect_recomputes_the_kpis_and_exports_the_run_directory(recorded_run,
     kpis = json.loads((exported / "kpis.json").read_text())
     for name in ("energy_kJ", "discomfort_Kh"):
         assert kpis[name] == pytest.approx(run_kpis[name], rel=1e-9, abs=1e-12), name
-    for name in ("energy_kJ_by_source", "discomfort_Kh_by_zone", "closed_loop_cost", "consensus_mae", "consensus_rmse",
-                 "iterations_mean", "iterations_max", "steps_at_iteration_cap", "solver_failures", "fallback_steps_by_zone"):
+    for name in (
+        "energy_kJ_by_source",
+        "discomfort_Kh_by_zone",
+        "closed_loop_cost",
+        "consensus_mae",
+        "consensus_rmse",
+        "iterations_mean",
+        "iterations_max",
+        "steps_at_iteration_cap",
+        "solver_failures",
+        "fallback_steps_by_zone",
+    ):
         assert kpis[name] == run_kpis[name], name
     # A zone's ZoneTemperature can reach the coordinator after its ZoneCca (another subscriber): the
     # coordinator then leaves that trajectory out (NaN in iterations.csv) and keeps the older one,
@@ -94,8 +111,7 @@ def test_inspect_recomputes_the_kpis_and_exports_the_run_directory(recorded_run,
         pd.testing.assert_frame_equal(recomputed[columns], run_table[columns], check_exact=False, rtol=1e-12)
         before_miss = run_table.step < first_miss if first_miss == first_miss else slice(None)
         columns = [c for c in run_table.columns if c in trajectory_columns]
-        pd.testing.assert_frame_equal(recomputed.loc[before_miss, columns], run_table.loc[before_miss, columns],
-                                      check_exact=False, rtol=1e-12)
+        pd.testing.assert_frame_equal(recomputed.loc[before_miss, columns], run_table.loc[before_miss, columns], check_exact=False, rtol=1e-12)
     assert (exported / "plots" / "overview.png").stat().st_size > 0
     events = [json.loads(line) for line in (exported / "events.jsonl").read_text().splitlines()]
     assert {e["zone"] for e in events if e["event"] == "zone_joined"} == {f"room{i}" for i in range(1, 7)}
@@ -143,8 +159,11 @@ def a_changed_setting_and_the_first_step_it_changes(recorded_run: Path) -> tuple
     updates = {step: [r.message for _, r in sorted(by_iteration.items())] for step, by_iteration in RunIndex.of(record).iterations.items()}
     keeps_steps_so_far = float("inf")
     for step in sorted(updates):
-        converging = [u.nash_residual_K for u in updates[step][:-1] if u.nash_residual_K is not None
-                      and u.primal_residual_kg_s < admm.primal_threshold and u.dual_residual_kg_s < admm.dual_threshold]
+        converging = [
+            u.nash_residual_K
+            for u in updates[step][:-1]
+            if u.nash_residual_K is not None and u.primal_residual_kg_s < admm.primal_threshold and u.dual_residual_kg_s < admm.dual_threshold
+        ]
         if step > 0 and converging and min(converging) < keeps_steps_so_far:
             return f"admm.nash_threshold={min(keeps_steps_so_far, 1.5 * min(converging))!r}", step
         keeps_steps_so_far = min([keeps_steps_so_far, *converging])
@@ -189,7 +208,7 @@ def test_a_recorded_zone_subproblem_is_solved_again_from_its_recorded_inputs(rec
 def test_a_replay_under_a_new_prefix_reaches_a_subscriber_in_order(recorded_run):
     record = read_record(recorded_run)
     old = record.header["prefix"]
-    recorded = [(f["key"][len(old):], f["payload"]) for f in record.frames if "payload" in f]
+    recorded = [(f["key"][len(old) :], f["payload"]) for f in record.frames if "payload" in f]
     tokens = sum(1 for f in record.liveliness_frames() if f["alive"])
     endpoint = free_local_endpoint()
     new = f"dmpc/replay_test/{uuid.uuid4().hex[:8]}"
@@ -200,17 +219,19 @@ def test_a_replay_under_a_new_prefix_reaches_a_subscriber_in_order(recorded_run)
     def collect(name: str, prefix_of):
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            received[name].append((key[len(prefix_of(key)):], sample.payload.to_bytes()))
+            received[name].append((key[len(prefix_of(key)) :], sample.payload.to_bytes()))
             if len(received[name]) == len(recorded):
                 everything.set()
+
         return on_sample
 
-    replay_prefix_of = lambda key: key[:key.index("/", len(old) + 1)]  # noqa: E731  (<old>/replay-<id>)
+    replay_prefix_of = lambda key: key[: key.index("/", len(old) + 1)]  # noqa: E731  (<old>/replay-<id>)
     with zenoh.open(zenoh_config("peer", listen=[endpoint], multicast=False)) as session:
-        watchers = [session.declare_subscriber(f"{new}/**", collect("new", lambda key: new)),
-                    session.declare_subscriber(f"{old}/**", collect("default", replay_prefix_of)),
-                    session.liveliness().declare_subscriber(f"{new}/**", lambda s: token_puts.append(str(s.key_expr))
-                                                            if s.kind == zenoh.SampleKind.PUT else None)]
+        watchers = [
+            session.declare_subscriber(f"{new}/**", collect("new", lambda key: new)),
+            session.declare_subscriber(f"{old}/**", collect("default", replay_prefix_of)),
+            session.liveliness().declare_subscriber(f"{new}/**", lambda s: token_puts.append(str(s.key_expr)) if s.kind == zenoh.SampleKind.PUT else None),
+        ]
         speed = 40.0
         started = time.monotonic()
         paced = dmpc("replay", str(recorded_run), "--speed", repr(speed), "--connect", endpoint, "--prefix", new, timeout=120)
@@ -242,8 +263,9 @@ def test_a_killed_coordinator_leaves_every_synced_step_readable(tmp_path):
     scenario_file.write_text(json.dumps(data))
     out = tmp_path / "run"
     with open(tmp_path / "run.log", "wb") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--days", "1", "--out", str(out),
-                                 "--no-plots"], stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--days", "1", "--out", str(out), "--no-plots"], stdout=log, stderr=subprocess.STDOUT
+        )
     try:
         deadline = time.monotonic() + 300
         synced: list[int] = []
@@ -301,12 +323,15 @@ def test_settings_change_a_copy_of_the_scenario():
     assert data["admm"]["rho"] == 100.0, "the recorded scenario is left as it was"
 
 
-@pytest.mark.parametrize("setting, problem", [
-    ("admm.rhoo=50", "admm has no field 'rhoo'"),
-    ("rooms.3.occupants=1", "rooms is a list of 1"),
-    ("admm.rho.value=1", "admm.rho is a value"),
-    ("admm.rho", "expected FIELD=VALUE"),
-])
+@pytest.mark.parametrize(
+    "setting, problem",
+    [
+        ("admm.rhoo=50", "admm has no field 'rhoo'"),
+        ("rooms.3.occupants=1", "rooms is a list of 1"),
+        ("admm.rho.value=1", "admm.rho is a value"),
+        ("admm.rho", "expected FIELD=VALUE"),
+    ],
+)
 def test_a_setting_the_scenario_does_not_have_is_an_error(setting, problem):
     with pytest.raises(ValueError, match=re.escape(problem)):
         apply_settings({"admm": {"rho": 100.0}, "rooms": [{"occupants": 2}]}, [setting])

@@ -80,6 +80,7 @@ def problems_of(path: Path) -> list[str]:
 
 # -- the packaged building ---------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def six_rooms() -> Scenario:
     return load_scenario("six_rooms")
@@ -143,6 +144,7 @@ def test_six_rooms_weather_is_found_in_pvlib_data(six_rooms):
 
 # -- extends --------------------------------------------------------------------------------
 
+
 def test_san_francisco_extends_six_rooms(six_rooms):
     sf = load_scenario(SCENARIO_DIR / "six_rooms_san_francisco.toml")
     assert sf.name == "six_rooms_san_francisco"
@@ -186,6 +188,7 @@ def test_extends_merges_tables_and_replaces_lists(tmp_path):
 
 # -- broken files: every problem named, one line each, all at once -------------------------------
 
+
 def test_unknown_room_in_a_coupling(tmp_path):
     problems = problems_of(write(tmp_path, replaced('rooms = ["a", "b"]\nwall_area_m2', 'rooms = ["a", "zz"]\nwall_area_m2')))
     assert len(problems) == 1
@@ -194,8 +197,7 @@ def test_unknown_room_in_a_coupling(tmp_path):
 
 
 def test_negative_area(tmp_path):
-    problems = problems_of(write(tmp_path, replaced("floor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0",
-                                                    "floor_area_m2 = -20.0\nfacade_azimuth_deg = 180.0")))
+    problems = problems_of(write(tmp_path, replaced("floor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0", "floor_area_m2 = -20.0\nfacade_azimuth_deg = 180.0")))
     assert len(problems) == 1
     assert problems[0].startswith("rooms[0].floor_area_m2:")
     assert "greater than 0" in problems[0]
@@ -228,10 +230,12 @@ def test_door_taller_than_the_rooms(tmp_path):
 
 
 def test_rooms_without_facade_or_window_are_valid(tmp_path):
-    text = replaced("external_wall_area_m2 = 9.0\noccupants = 1\nwindow = { area_m2 = 6.0 }",
-                    "external_wall_area_m2 = 0.0\noccupants = 1\nwindow = { area_m2 = 0.0 }")
-    text = replaced("external_wall_area_m2 = 9.0\noccupants = 2\nwindow = { area_m2 = 6.0 }",
-                    "external_wall_area_m2 = 9.0\noccupants = 2\nwindow = { area_m2 = 0.0 }", text)
+    text = replaced(
+        "external_wall_area_m2 = 9.0\noccupants = 1\nwindow = { area_m2 = 6.0 }", "external_wall_area_m2 = 0.0\noccupants = 1\nwindow = { area_m2 = 0.0 }"
+    )
+    text = replaced(
+        "external_wall_area_m2 = 9.0\noccupants = 2\nwindow = { area_m2 = 6.0 }", "external_wall_area_m2 = 9.0\noccupants = 2\nwindow = { area_m2 = 0.0 }", text
+    )
     scenario = load_scenario(write(tmp_path, text))
     assert [(r.external_wall_area_m2, r.window.area_m2) for r in scenario.rooms] == [(9.0, 0.0), (0.0, 0.0)]
 
@@ -338,6 +342,7 @@ def test_a_failed_load_leaves_nothing_behind(tmp_path):
 
 # -- JSON schema --------------------------------------------------------------------------------
 
+
 def test_json_schema_has_descriptions_with_units():
     schema = json.loads(scenario_json_schema())
     defs = schema["$defs"]
@@ -358,6 +363,7 @@ def test_json_schema_has_descriptions_with_units():
 
 
 # -- dmpc check ---------------------------------------------------------------------------------
+
 
 def test_cli_check_bad_file_exits_2_one_line_per_problem(tmp_path, capsys):
     text = replaced("floor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0", "floor_area_m2 = -20.0\nfacade_azimuth_deg = 180.0")

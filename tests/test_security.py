@@ -43,14 +43,17 @@ DELIVERY_S = 5.0
 INCARNATION = new_incarnation()
 
 
-
-
 def start(log: Path, args: list[str]) -> subprocess.Popen:
     with open(log, "wb") as out:
         # a shell's background job starts with SIGINT ignored; give the child the default, as a terminal would
-        return subprocess.Popen([DMPC, *args], stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        return subprocess.Popen(
+            [DMPC, *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
 
 
 def kill(processes: list[subprocess.Popen]) -> None:
@@ -69,8 +72,7 @@ class Deployment:
     def config(self, identity: str, **tls) -> zenoh.Config:
         """``<identity>.json5`` as written, with a positive connect timeout (a refused client fails
         instead of waiting) and ``tls`` settings replaced (None removes one)."""
-        text = json.loads("".join(line for line in (self.out / f"{identity}.json5").read_text().splitlines(True)
-                                  if not line.startswith("//")))
+        text = json.loads("".join(line for line in (self.out / f"{identity}.json5").read_text().splitlines(True) if not line.startswith("//")))
         text["connect"]["timeout_ms"] = CONNECT_TIMEOUT_MS
         link = text["transport"]["link"]["tls"]
         for key, value in tls.items():
@@ -140,10 +142,15 @@ def delivered(sender: zenoh.Session, receiver: Received, key: str, payload: byte
 
 # -- the files -----------------------------------------------------------------------------------
 
+
 def test_init_writes_a_ca_a_certificate_per_process_private_keys_0600_and_the_configs(tmp_path):
     out = tmp_path / "secure"
-    result = subprocess.run([DMPC, "security", "init", SCENARIO, "--out", str(out), "--router-host", "10.0.0.5",
-                             "--router-host", "bms.local", "--run-id", "b1"], capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [DMPC, "security", "init", SCENARIO, "--out", str(out), "--router-host", "10.0.0.5", "--router-host", "bms.local", "--run-id", "b1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
     for identity in ["router", "coordinator", "plant", *ZONES]:
@@ -203,14 +210,21 @@ def test_the_acl_is_generated_from_the_role_lists_the_processes_declare_from():
             for flow in rule["flows"]:
                 for message in rule["messages"]:
                     granted[(flow, message)] |= set(rule["key_exprs"])
-        needs = {("ingress", "put"): role.publishes, ("ingress", "declare_subscriber"): role.subscribes,
-                 ("egress", "put"): role.subscribes, ("ingress", "liveliness_token"): role.tokens,
-                 ("ingress", "declare_liveliness_subscriber"): role.watches,
-                 ("ingress", "liveliness_query"): role.liveliness_queries,
-                 ("egress", "liveliness_token"): role.watches + role.liveliness_queries,
-                 ("ingress", "declare_queryable"): role.serves, ("ingress", "reply"): role.serves, ("egress", "query"): role.serves,
-                 ("ingress", "query"): role.queries, ("egress", "reply"): role.queries,
-                 ("egress", "declare_subscriber"): (keys.everything(),)}
+        needs = {
+            ("ingress", "put"): role.publishes,
+            ("ingress", "declare_subscriber"): role.subscribes,
+            ("egress", "put"): role.subscribes,
+            ("ingress", "liveliness_token"): role.tokens,
+            ("ingress", "declare_liveliness_subscriber"): role.watches,
+            ("ingress", "liveliness_query"): role.liveliness_queries,
+            ("egress", "liveliness_token"): role.watches + role.liveliness_queries,
+            ("ingress", "declare_queryable"): role.serves,
+            ("ingress", "reply"): role.serves,
+            ("egress", "query"): role.serves,
+            ("ingress", "query"): role.queries,
+            ("egress", "reply"): role.queries,
+            ("egress", "declare_subscriber"): (keys.everything(),),
+        }
         assert {need: set(exprs) for need, exprs in needs.items() if exprs} == dict(granted), role.identity
     # a zone's token pattern covers its incarnations only
     assert rules["room1-token"]["key_exprs"] == [keys.zone_alive("room1", "*")]
@@ -218,18 +232,27 @@ def test_the_acl_is_generated_from_the_role_lists_the_processes_declare_from():
 
 # -- who may connect -----------------------------------------------------------------------------
 
+
 @pytest.mark.multiprocess
 def test_no_certificate_another_ca_or_plain_tcp_is_refused(deployment, tmp_path):
     other_ca = security.make_ca("intruder")
     forged = security.issue(other_ca, "room1")  # the right common name, the wrong issuer
     security.write_private_key(tmp_path / "forged.key", forged.key)
     security.write_certificate(tmp_path / "forged.pem", forged.cert)
-    plain = zenoh.Config.from_json5(json.dumps({"mode": "client", "scouting": {"multicast": {"enabled": False}},
-                                                "connect": {"endpoints": [f"tcp/127.0.0.1:{deployment.port}"], "timeout_ms": CONNECT_TIMEOUT_MS}}))
+    plain = zenoh.Config.from_json5(
+        json.dumps(
+            {
+                "mode": "client",
+                "scouting": {"multicast": {"enabled": False}},
+                "connect": {"endpoints": [f"tcp/127.0.0.1:{deployment.port}"], "timeout_ms": CONNECT_TIMEOUT_MS},
+            }
+        )
+    )
     refused = {
         "no certificate": deployment.config("room1", enable_mtls=False, connect_certificate=None, connect_private_key=None),
-        "certificate of another CA": deployment.config("room1", connect_certificate=str(tmp_path / "forged.pem"),
-                                                       connect_private_key=str(tmp_path / "forged.key")),
+        "certificate of another CA": deployment.config(
+            "room1", connect_certificate=str(tmp_path / "forged.pem"), connect_private_key=str(tmp_path / "forged.key")
+        ),
         "plain tcp": plain,
     }
     for what, config in refused.items():
@@ -242,6 +265,7 @@ def test_no_certificate_another_ca_or_plain_tcp_is_refused(deployment, tmp_path)
 
 
 # -- what the ACL lets through -------------------------------------------------------------------
+
 
 @pytest.mark.multiprocess
 def test_a_zone_cannot_publish_as_another_zone_nor_a_global_cca(deployment):
@@ -258,10 +282,16 @@ def test_a_zone_cannot_publish_as_another_zone_nor_a_global_cca(deployment):
         assert delivered(coordinator, room2_sees, k.coordinator_iteration(), b"real global cca")
         assert delivered(room1, room2_sees, k.zone_temperature("room1"), b"room1 trajectory"), "a neighbour's trajectory gets through"
 
-        forged = {k.zone_cca("room2"): b"room1 as room2", k.zone_temperature("room2"): b"room1 as room2",
-                  k.zone_plan("room2"): b"room1 as room2", k.coordinator_iteration(): b"fake global cca",
-                  k.step_start(): b"fake step", k.plant_trigger(): b"fake trigger", k.plant_measurement(): b"fake measurement",
-                  k.run_control(): b"fake shutdown"}
+        forged = {
+            k.zone_cca("room2"): b"room1 as room2",
+            k.zone_temperature("room2"): b"room1 as room2",
+            k.zone_plan("room2"): b"room1 as room2",
+            k.coordinator_iteration(): b"fake global cca",
+            k.step_start(): b"fake step",
+            k.plant_trigger(): b"fake trigger",
+            k.plant_measurement(): b"fake measurement",
+            k.run_control(): b"fake shutdown",
+        }
         for key, payload in forged.items():
             room1.put(key, payload)  # no error: the router drops a denied put silently
         assert delivered(room1, coordinator_sees, k.zone_cca("room1"), b"marker")
@@ -305,8 +335,7 @@ def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_o
         neighbour, stranger = Received(), Received()
         room1.liveliness().declare_subscriber(k.zone_alive("room2", "*"), neighbour, history=True)
         room1.liveliness().declare_subscriber(k.zone_alive("room4", "*"), stranger, history=True)
-        tokens = [room2.liveliness().declare_token(k.zone_alive("room2", INCARNATION)),
-                  room4.liveliness().declare_token(k.zone_alive("room4", INCARNATION))]
+        tokens = [room2.liveliness().declare_token(k.zone_alive("room2", INCARNATION)), room4.liveliness().declare_token(k.zone_alive("room4", INCARNATION))]
         assert neighbour.wait_for(k.zone_alive("room2", INCARNATION), b"")
         assert not stranger.wait_for(k.zone_alive("room4", INCARNATION), b"", 2.0)
         for token in tokens:
@@ -343,6 +372,7 @@ def test_a_zone_cannot_subscribe_to_everything(deployment):
 
 # -- a whole run ---------------------------------------------------------------------------------
 
+
 @pytest.mark.multiprocess
 def test_a_distributed_run_completes_with_the_acl_on(deployment, tmp_path):
     steps = 3
@@ -372,6 +402,7 @@ def test_a_distributed_run_completes_with_the_acl_on(deployment, tmp_path):
 
 
 # -- docker-compose.secure.yml ---------------------------------------------------------------------
+
 
 def test_the_secure_compose_file_runs_each_process_with_its_own_files_only(tmp_path):
     yaml = pytest.importorskip("yaml", reason="PyYAML (the test extra) reads docker-compose.secure.yml")

@@ -53,7 +53,7 @@ def test_daily_temperature_integral_equals_the_integral_of_the_hourly_points(jan
     for day in (0, 9, 30):
         hours = slice(24 * day, 24 * day + 25)
         hourly_integral_Ks = np.trapezoid(temperature_C[hours], labels_s[hours])
-        interval_integral_Ks = (disturbances.outdoor_temperature_K[day * per_day:(day + 1) * per_day] - 273.15).sum() * scenario.sampling_s
+        interval_integral_Ks = (disturbances.outdoor_temperature_K[day * per_day : (day + 1) * per_day] - 273.15).sum() * scenario.sampling_s
         assert interval_integral_Ks == pytest.approx(hourly_integral_Ks, rel=1e-9, abs=1e-3)
 
 
@@ -71,9 +71,17 @@ def hourly_facade_irradiance(weather, facade_azimuth_deg: float, hours: int) -> 
     sun = pvlib.solarposition.get_solarposition(times, weather.latitude_deg, weather.longitude_deg, weather.altitude_m)
     zenith_deg = sun["apparent_zenith"].to_numpy()
     total = pvlib.irradiance.get_total_irradiance(
-        90.0, facade_azimuth_deg, zenith_deg, sun["azimuth"].to_numpy(),
-        np.where(zenith_deg < 90.0, weather.dni_W_m2[order], 0.0), weather.ghi_W_m2[order], weather.dhi_W_m2[order],
-        dni_extra=pvlib.irradiance.get_extra_radiation(times).to_numpy(), albedo=0.2, model="haydavies")["poa_global"]
+        90.0,
+        facade_azimuth_deg,
+        zenith_deg,
+        sun["azimuth"].to_numpy(),
+        np.where(zenith_deg < 90.0, weather.dni_W_m2[order], 0.0),
+        weather.ghi_W_m2[order],
+        weather.dhi_W_m2[order],
+        dni_extra=pvlib.irradiance.get_extra_radiation(times).to_numpy(),
+        albedo=0.2,
+        model="haydavies",
+    )["poa_global"]
     return np.clip(np.nan_to_num(np.asarray(total, dtype=float)), 0.0, None)
 
 
@@ -159,7 +167,7 @@ def test_doors_follow_their_rule():
     assert np.all(disturbances.door_open[4] == 0.0)
     night = slice(0, intervals(scenario, 8))
     assert np.all(disturbances.door_open[2, night] == 0.0)
-    assert np.all(disturbances.door_open[2, intervals(scenario, 9):intervals(scenario, 10)] == 1.0)
+    assert np.all(disturbances.door_open[2, intervals(scenario, 9) : intervals(scenario, 10)] == 1.0)
 
 
 def test_window_slices_every_signal_and_moves_the_start():
@@ -168,8 +176,16 @@ def test_window_slices_every_signal_and_moves_the_start():
     window = disturbances.window(10, 96)
     assert window.steps == 96 and window.room_ids == disturbances.room_ids
     assert window.start == scenario.start + dt.timedelta(seconds=10 * scenario.sampling_s)
-    for name in ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "illuminance_setpoint_lux",
-                 "comfort_lower_K", "comfort_upper_K", "door_open", "occupied"):
+    for name in (
+        "outdoor_temperature_K",
+        "facade_irradiance_W_m2",
+        "occupants",
+        "illuminance_setpoint_lux",
+        "comfort_lower_K",
+        "comfort_upper_K",
+        "door_open",
+        "occupied",
+    ):
         np.testing.assert_array_equal(getattr(window, name), getattr(disturbances, name)[..., 10:106], err_msg=name)
     np.testing.assert_array_equal(window.window(5, 3).outdoor_temperature_K, disturbances.outdoor_temperature_K[15:18])
     with pytest.raises(ValueError, match="not inside"):

@@ -45,7 +45,9 @@ def test_with_no_plan_yet_a_failed_zone_plans_no_heating(setting, monkeypatch):
     zone = ZoneController(physics, "room2", "decentralized")
     state = physics.initial_state(zone.problem.model.nodes)
     real_solve = zone.problem.solve
-    monkeypatch.setattr(zone.problem, "solve", lambda p, cold_guess=None: dataclasses.replace(real_solve(p, cold_guess), success=False, status="Restoration_Failed"))
+    monkeypatch.setattr(
+        zone.problem, "solve", lambda p, cold_guess=None: dataclasses.replace(real_solve(p, cold_guess), success=False, status="Restoration_Failed")
+    )
     outcome = zone.solve(0, state, disturbances.window(0, scenario.horizon_steps))
     assert outcome.failed
     assert np.all(outcome.inputs == 0.0)

@@ -85,8 +85,7 @@ def _even_quartic(c0: float, c2: float, c4: float, dT):
 
 def closed_form_volume_flow(door: Door, dT):
     """Volume flow each way through the open ``door``, m3/s, for a temperature difference dT, K (float or array)."""
-    return (door.discharge_coefficient * door.width_m * door.height_m / 3.0
-            * np.sqrt(GRAVITY_M_S2 * door.height_m * np.abs(dT) / REFERENCE_TEMPERATURE_K))
+    return door.discharge_coefficient * door.width_m * door.height_m / 3.0 * np.sqrt(GRAVITY_M_S2 * door.height_m * np.abs(dT) / REFERENCE_TEMPERATURE_K)
 
 
 def closed_form_heat_flow_W(door: Door, dT):
@@ -110,10 +109,17 @@ def _fit(discharge_coefficient: float, width_m: float, height_m: float, fit_rang
     c0, c2, c4 = (float(c) for c in solution)
     error_W = _heat_flow_error_W((c0, c2, c4), door, fit_range_K)
     error_2K_W = _heat_flow_error_W((c0, c2, c4), door, ERROR_RANGE_K)
-    return DoorFit(c0=c0, c2=c2, c4=c4, fit_range_K=fit_range_K,
-                   mae_W=float(np.mean(np.abs(error_W))), rmse_W=float(np.sqrt(np.mean(error_W**2))),
-                   mae_W_2K=float(np.mean(np.abs(error_2K_W))), rmse_W_2K=float(np.sqrt(np.mean(error_2K_W**2))),
-                   max_error_W=float(np.max(np.abs(error_W))))
+    return DoorFit(
+        c0=c0,
+        c2=c2,
+        c4=c4,
+        fit_range_K=fit_range_K,
+        mae_W=float(np.mean(np.abs(error_W))),
+        rmse_W=float(np.sqrt(np.mean(error_W**2))),
+        mae_W_2K=float(np.mean(np.abs(error_2K_W))),
+        rmse_W_2K=float(np.sqrt(np.mean(error_2K_W**2))),
+        max_error_W=float(np.max(np.abs(error_W))),
+    )
 
 
 def _heat_flow_error_W(coefficients: tuple[float, float, float], door: Door, range_K: float) -> np.ndarray:
@@ -134,8 +140,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     door = Door(width_m=args.width, height_m=args.height, discharge_coefficient=args.cd)
     fit = fit_door(door, args.fit_range_K)
-    print(f"Open door {door.width_m} m x {door.height_m} m, Cd = {door.discharge_coefficient}, "
-          f"T0 = {REFERENCE_TEMPERATURE_K} K, rho = {AIR_DENSITY_KG_M3} kg/m3, cp = {AIR_HEAT_CAPACITY_J_KGK} J/(kg K)")
+    print(
+        f"Open door {door.width_m} m x {door.height_m} m, Cd = {door.discharge_coefficient}, "
+        f"T0 = {REFERENCE_TEMPERATURE_K} K, rho = {AIR_DENSITY_KG_M3} kg/m3, cp = {AIR_HEAT_CAPACITY_J_KGK} J/(kg K)"
+    )
     print(f"V(dT) = c0 + c2 dT^2 + c4 dT^4 fitted over |dT| <= {fit.fit_range_K} K:")
     print(f"  c0 = {fit.c0:.6e} m3/s   c2 = {fit.c2:.6e} m3/(s K2)   c4 = {fit.c4:.6e} m3/(s K4)")
     print("Heat flow error against the closed form:")
@@ -143,8 +151,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  |dT| <= {ERROR_RANGE_K} K: MAE {fit.mae_W_2K:.1f} W, RMSE {fit.rmse_W_2K:.1f} W (paper: MAE 8.4 W, RMSE 10.9 W)")
     print(f"{'dT K':>6} {'V closed m3/h':>14} {'V fit m3/h':>11} {'Q closed W':>11} {'Q fit W':>9}")
     for dT in np.linspace(0.0, fit.fit_range_K, 7):
-        print(f"{dT:6.2f} {closed_form_volume_flow(door, dT) * 3600:14.1f} {fit.volume_flow(dT) * 3600:11.1f} "
-              f"{closed_form_heat_flow_W(door, dT):11.1f} {fit.heat_flow_W(dT):9.1f}")
+        print(
+            f"{dT:6.2f} {closed_form_volume_flow(door, dT) * 3600:14.1f} {fit.volume_flow(dT) * 3600:11.1f} "
+            f"{closed_form_heat_flow_W(door, dT):11.1f} {fit.heat_flow_W(dT):9.1f}"
+        )
 
 
 if __name__ == "__main__":

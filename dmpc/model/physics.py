@@ -304,8 +304,11 @@ class BuildingPhysics:
             a, b = f"{room_id}.slab_{k}", f"{room_id}.slab_{k + 1}"
             net.flow(a, b, slab.u_value_W_m2K * (slab.nodes - 1) * A_floor * (T[a] - T[b]))
         # the room's own surfaces: the facade and the window where it has them, always floor and ceiling
-        surfaces = [(node, area, coefficient) for node, area, coefficient in
-                    ((ew_in, A_ew, 1.31), (window, A_win, 1.31), (floor, A_floor, 1.52), (ceiling, A_floor, 0.76)) if node is not None]
+        surfaces = [
+            (node, area, coefficient)
+            for node, area, coefficient in ((ew_in, A_ew, 1.31), (window, A_win, 1.31), (floor, A_floor, 1.52), (ceiling, A_floor, 0.76))
+            if node is not None
+        ]
         # convection from the room's surfaces to its air
         for surface, area, coefficient in surfaces:
             dT = T[surface] - T[air]
@@ -368,8 +371,15 @@ class BuildingPhysics:
     def daylight_illuminance(self, room_id: str, position, slat_angle_deg, irradiance):
         """Daylight on the work plane, lux (blinds, glazing, window-to-floor ratio)."""
         room = self.scenario.room(room_id)
-        return (LUMINOUS_EFFICACY * DAYLIGHT_UTILISATION * room.window.visible_transmittance * irradiance
-                * room.window.area_m2 / room.floor_area_m2 * visible_blind_factor(position, slat_angle_deg))
+        return (
+            LUMINOUS_EFFICACY
+            * DAYLIGHT_UTILISATION
+            * room.window.visible_transmittance
+            * irradiance
+            * room.window.area_m2
+            / room.floor_area_m2
+            * visible_blind_factor(position, slat_angle_deg)
+        )
 
     # -- models ------------------------------------------------------------------------------
     @cached_property
@@ -385,7 +395,7 @@ class BuildingPhysics:
         net = Network()
         nu, nd = len(INPUT_NAMES), len(DISTURBANCE_NAMES)
         for r, rid in enumerate(self.room_ids):
-            self.room_flows(net, rid, T, u[r * nu:(r + 1) * nu], d[r * nd:(r + 1) * nd])
+            self.room_flows(net, rid, T, u[r * nu : (r + 1) * nu], d[r * nd : (r + 1) * nd])
         for i in range(len(sc.couplings)):
             self.coupling_flows(net, i, T, doors[i], book_rooms=tuple(self.room_ids))
         return Model.from_network(net, nodes, self.room_ids, x, u, d, doors, neighbour_air=None)

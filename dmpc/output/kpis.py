@@ -21,8 +21,9 @@ ENERGY_SOURCES = ("cca", "convector", "light")
 """The consumers counted in ``energy_kJ``, in the paper's order."""
 
 
-def compute_kpis(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: Scenario, strategy: str,
-                 computation_s: float, extra: dict | None = None) -> dict:
+def compute_kpis(
+    timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: Scenario, strategy: str, computation_s: float, extra: dict | None = None
+) -> dict:
     """The run's KPIs (the architecture's ``kpis.json`` keys), with ``extra`` merged in last.
 
     Energy: per room and step, the step-mean CCA heat, convector heat and lighting electric power
@@ -50,15 +51,13 @@ def compute_kpis(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: S
     sampling_s = float(scenario.sampling_s)
     simulated_s = steps * sampling_s
 
-    energy_kJ_by_source = {source: _consumed_energy_kJ(timeseries, room_ids, source, sampling_s)
-                           for source in ENERGY_SOURCES}
+    energy_kJ_by_source = {source: _consumed_energy_kJ(timeseries, room_ids, source, sampling_s) for source in ENERGY_SOURCES}
     costs = scenario.costs
     source_weights = {"cca": costs.cca_weight, "convector": costs.convector_weight, "light": costs.light_weight}
     energy_kJ = sum(source_weights[s] * energy_kJ_by_source[s] for s in ENERGY_SOURCES)
     floor_area_m2 = sum(room.floor_area_m2 for room in scenario.rooms)
 
-    discomfort_Kh_by_zone = {room: float(np.nansum(_column(timeseries, f"{room}.discomfort_Kh")))
-                             for room in room_ids}
+    discomfort_Kh_by_zone = {room: float(np.nansum(_column(timeseries, f"{room}.discomfort_Kh"))) for room in room_ids}
     discomfort_Kh = sum(discomfort_Kh_by_zone.values())
 
     iterations_per_step = _column(timeseries, "iterations")
@@ -70,7 +69,7 @@ def compute_kpis(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: S
     consensus_errors = _consensus_errors(timeseries, scenario)
     if consensus_errors.size:
         consensus_mae = float(np.mean(np.abs(consensus_errors)))
-        consensus_rmse = float(np.sqrt(np.mean(consensus_errors ** 2)))
+        consensus_rmse = float(np.sqrt(np.mean(consensus_errors**2)))
     else:
         consensus_mae = consensus_rmse = None
 
@@ -79,8 +78,7 @@ def compute_kpis(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: S
     else:
         solver_failures = 0
     if "status" in iterations.columns:
-        solver_status_counts = {str(status): int(count)
-                                for status, count in iterations["status"].value_counts().items()}
+        solver_status_counts = {str(status): int(count) for status, count in iterations["status"].value_counts().items()}
     else:
         solver_status_counts = {}
 
@@ -107,8 +105,7 @@ def compute_kpis(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: S
         "consensus_rmse": consensus_rmse,
         "solver_failures": solver_failures,
         "solver_status_counts": solver_status_counts,
-        "fallback_steps_by_zone": {room: int(np.nansum(_column(timeseries, f"{room}.fallback")))
-                                   for room in room_ids},
+        "fallback_steps_by_zone": {room: int(np.nansum(_column(timeseries, f"{room}.fallback"))) for room in room_ids},
     }
     kpis.update(extra or {})
     return to_json_value(kpis)

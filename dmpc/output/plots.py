@@ -24,13 +24,11 @@ from dmpc.scenarios.schema import Scenario
 from .atomic import write_bytes_atomic
 
 KELVIN_OFFSET = 273.15
-PLOT_FILES = ("temperatures.png", "mass_flows.png", "cca_consensus.png", "power.png", "blinds.png",
-              "interzone_heat.png", "admm_residuals.png", "overview.png")
+PLOT_FILES = ("temperatures.png", "mass_flows.png", "cca_consensus.png", "power.png", "blinds.png", "interzone_heat.png", "admm_residuals.png", "overview.png")
 """Every file :func:`write_plots` writes."""
 
 
-def write_plots(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: Scenario,
-                out_dir: str | os.PathLike, strategy: str) -> list[Path]:
+def write_plots(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: Scenario, out_dir: str | os.PathLike, strategy: str) -> list[Path]:
     """Draw every figure of :data:`PLOT_FILES` into ``out_dir`` (created); return their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -115,7 +113,7 @@ def _room_grid(run: _RunSeries, subject: str) -> tuple[Figure, list]:
         above_unused = axes[row - 1, col]
         above_unused.xaxis.set_tick_params(labelbottom=True)
         above_unused.set_xlabel("time since start, h")
-    return figure, list(axes.flat[:len(run.rooms)])
+    return figure, list(axes.flat[: len(run.rooms)])
 
 
 def _stairs(ax, run: _RunSeries, values: np.ndarray, **style) -> None:
@@ -128,8 +126,9 @@ def _comfort_band(ax, run: _RunSeries, room: str, label: str | None = "comfort b
     lower = run.values(f"{room}.comfort_lower_K") - KELVIN_OFFSET
     upper = run.values(f"{room}.comfort_upper_K") - KELVIN_OFFSET
     if np.isfinite(lower).any() or np.isfinite(upper).any():
-        ax.fill_between(run.edges_h, np.append(lower, lower[-1]), np.append(upper, upper[-1]), step="post",
-                        color="tab:green", alpha=0.15, linewidth=0, label=label)
+        ax.fill_between(
+            run.edges_h, np.append(lower, lower[-1]), np.append(upper, upper[-1]), step="post", color="tab:green", alpha=0.15, linewidth=0, label=label
+        )
 
 
 def _air_temperature(ax, run: _RunSeries, room: str, **style) -> None:
@@ -181,8 +180,7 @@ def _temperatures(run: _RunSeries) -> Figure:
 def _cca_flows(ax, run: _RunSeries, local_copies: bool) -> bool:
     """Applied global CCA flow per circuit and, if asked, the rooms' local copies; True if any local copy."""
     for circuit in run.circuits:
-        _stairs(ax, run, run.values(f"{circuit}.cca_global_mass_flow_kg_s"), color="black", linewidth=2.0, zorder=3,
-                label=f"{circuit} global (applied)")
+        _stairs(ax, run, run.values(f"{circuit}.cca_global_mass_flow_kg_s"), color="black", linewidth=2.0, zorder=3, label=f"{circuit} global (applied)")
     any_local = False
     for room in run.rooms:
         local = run.values(f"{room}.cca_local_mass_flow_kg_s")
@@ -230,8 +228,11 @@ def _cca_consensus(run: _RunSeries) -> Figure:
 def _heating_power(ax, run: _RunSeries) -> None:
     """Heating power of all rooms stacked by source: CCA, convectors, lighting (kW)."""
     baseline = np.zeros(run.steps)
-    for suffix, label, colour in (("heat_cca_W", "CCA", "tab:orange"), ("heat_convector_W", "convectors", "tab:red"),
-                                  ("light_power_W", "lighting (electric)", "gold")):
+    for suffix, label, colour in (
+        ("heat_cca_W", "CCA", "tab:orange"),
+        ("heat_convector_W", "convectors", "tab:red"),
+        ("light_power_W", "lighting (electric)", "gold"),
+    ):
         power = run.summed_positive_heat_kW(suffix)
         ax.stairs(baseline + power, run.edges_h, baseline=baseline, fill=True, color=colour, alpha=0.8, label=label)
         baseline = baseline + power
@@ -295,8 +296,7 @@ def _mean_magnitude(values: np.ndarray) -> float:
 def _admm_residuals(run: _RunSeries, iterations: pd.DataFrame) -> Figure:
     residual_columns = ("primal_residual", "dual_residual", "nash_residual")
     if run.strategy != "distributed" or not any(run.has(column) for column in residual_columns):
-        return _note_figure(run, "admm_residuals.png",
-                            f"no ADMM residuals: strategy {run.strategy} does not iterate on a consensus")
+        return _note_figure(run, "admm_residuals.png", f"no ADMM residuals: strategy {run.strategy} does not iterate on a consensus")
     admm = run.scenario.admm
     figure, axes = _new_figure(4)
     figure.suptitle(run.title("ADMM iterations and residuals per step (last iteration)"))
@@ -307,15 +307,15 @@ def _admm_residuals(run: _RunSeries, iterations: pd.DataFrame) -> Figure:
     if failed_steps.size:
         failed = np.isin(run.values("step"), failed_steps)
         step_middle_h = (run.edges_h[:-1] + run.edges_h[1:]) / 2.0
-        iterations_ax.plot(step_middle_h[failed], run.values("iterations")[failed],
-                           linestyle="none", marker="x", color="tab:red", label="a zone solve failed")
+        iterations_ax.plot(step_middle_h[failed], run.values("iterations")[failed], linestyle="none", marker="x", color="tab:red", label="a zone solve failed")
     iterations_ax.set_ylabel("iterations, -")
     iterations_ax.set_ylim(0, admm.max_iterations + 1)
     _legend(iterations_ax, loc="upper right")
     for ax, column, threshold, label, unit in (
-            (axes[1, 0], "primal_residual", admm.primal_threshold, "primal residual (Eq. 12)", "kg/s"),
-            (axes[2, 0], "dual_residual", admm.dual_threshold, "dual residual (Eq. 13)", "kg/s"),
-            (axes[3, 0], "nash_residual", admm.nash_threshold, "Nash residual (Eq. 1)", "K")):
+        (axes[1, 0], "primal_residual", admm.primal_threshold, "primal residual (Eq. 12)", "kg/s"),
+        (axes[2, 0], "dual_residual", admm.dual_threshold, "dual residual (Eq. 13)", "kg/s"),
+        (axes[3, 0], "nash_residual", admm.nash_threshold, "Nash residual (Eq. 1)", "K"),
+    ):
         values = run.values(column)
         _stairs(ax, run, values, color="tab:blue", label=label)
         ax.axhline(threshold, color="tab:red", linestyle="--", label=f"threshold {threshold:g} {unit}")
@@ -341,16 +341,14 @@ def _overview(run: _RunSeries) -> Figure:
     _outdoor_temperature(weather_ax, run)
     irradiance_ax = weather_ax.twinx()
     for room in run.rooms:
-        _stairs(irradiance_ax, run, run.values(f"{room}.facade_irradiance_W_m2"), color=run.colour(room),
-                linewidth=0.7, alpha=0.7)
+        _stairs(irradiance_ax, run, run.values(f"{room}.facade_irradiance_W_m2"), color=run.colour(room), linewidth=0.7, alpha=0.7)
     irradiance_ax.set_ylabel("facade irradiance, W/m²")
     weather_ax.set_title("weather (irradiance per facade in the room colours)", fontsize="medium")
 
     shaded_bands: list[tuple[np.ndarray, np.ndarray]] = []
     for room in run.rooms:
         band = (run.values(f"{room}.comfort_lower_K"), run.values(f"{room}.comfort_upper_K"))
-        if not any(np.array_equal(band[0], lower, equal_nan=True) and np.array_equal(band[1], upper, equal_nan=True)
-                   for lower, upper in shaded_bands):
+        if not any(np.array_equal(band[0], lower, equal_nan=True) and np.array_equal(band[1], upper, equal_nan=True) for lower, upper in shaded_bands):
             _comfort_band(temperature_ax, run, room, label="comfort band" if not shaded_bands else None)
             shaded_bands.append(band)
         _air_temperature(temperature_ax, run, room, color=run.colour(room), linewidth=1.0, label=room)
@@ -359,8 +357,7 @@ def _overview(run: _RunSeries) -> Figure:
 
     _cca_flows(flow_ax, run, local_copies=False)
     for room in run.rooms:
-        _stairs(flow_ax, run, run.values(f"{room}.convector_mass_flow_kg_s"), color=run.colour(room), linewidth=0.9,
-                label=f"{room} convector")
+        _stairs(flow_ax, run, run.values(f"{room}.convector_mass_flow_kg_s"), color=run.colour(room), linewidth=0.9, label=f"{room} convector")
     flow_ax.set_ylabel("mass flow, kg/s")
     flow_ax.set_title("CCA supply (black) and convectors", fontsize="medium")
     _legend(flow_ax, ncol=4, loc="upper right")

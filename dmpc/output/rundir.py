@@ -63,8 +63,16 @@ class EventLog:
         self.close()
 
 
-def write_run_dir(out_dir: str | os.PathLike, scenario: Scenario, strategy: str, timeseries: pd.DataFrame,
-                  iterations: pd.DataFrame, events: Iterable[dict] | None, kpis: dict, plots: bool = True) -> Path:
+def write_run_dir(
+    out_dir: str | os.PathLike,
+    scenario: Scenario,
+    strategy: str,
+    timeseries: pd.DataFrame,
+    iterations: pd.DataFrame,
+    events: Iterable[dict] | None,
+    kpis: dict,
+    plots: bool = True,
+) -> Path:
     """Write the whole run directory and return its path.
 
     ``events``: the run's event dicts, written as ``events.jsonl`` (replacing any file there); or
@@ -93,18 +101,16 @@ def write_run_dir(out_dir: str | os.PathLike, scenario: Scenario, strategy: str,
 
 def format_kpi_summary(kpis: dict) -> str:
     """A few terminal lines: energy, discomfort, computation time, iterations, consensus."""
-    return "\n".join([
-        f"{kpis.get('strategy')}: {kpis.get('steps')} steps of {_number(kpis.get('sampling_s'), '.0f')} s, "
-        f"{kpis.get('zones')} zones",
-        f"  energy          {_number(kpis.get('energy_kJ'), ',.0f')} kJ (weighted)",
-        f"  discomfort      {_number(kpis.get('discomfort_Kh'), '.2f')} Kh total, "
-        f"{_number(kpis.get('discomfort_Kh_per_zone'), '.2f')} Kh per zone",
-        f"  computation     {_number(kpis.get('computation_s'), '.1f')} s, "
-        f"time ratio {_number(kpis.get('time_ratio'), '.4f')}",
-        f"  iterations      mean {_number(kpis.get('iterations_mean'), '.2f')}, "
-        f"max {_number(kpis.get('iterations_max'), '.0f')}",
-        f"  consensus MAE   {_number(kpis.get('consensus_mae'), '.2e')} kg/s",
-    ])
+    return "\n".join(
+        [
+            f"{kpis.get('strategy')}: {kpis.get('steps')} steps of {_number(kpis.get('sampling_s'), '.0f')} s, {kpis.get('zones')} zones",
+            f"  energy          {_number(kpis.get('energy_kJ'), ',.0f')} kJ (weighted)",
+            f"  discomfort      {_number(kpis.get('discomfort_Kh'), '.2f')} Kh total, {_number(kpis.get('discomfort_Kh_per_zone'), '.2f')} Kh per zone",
+            f"  computation     {_number(kpis.get('computation_s'), '.1f')} s, time ratio {_number(kpis.get('time_ratio'), '.4f')}",
+            f"  iterations      mean {_number(kpis.get('iterations_mean'), '.2f')}, max {_number(kpis.get('iterations_max'), '.0f')}",
+            f"  consensus MAE   {_number(kpis.get('consensus_mae'), '.2e')} kg/s",
+        ]
+    )
 
 
 def _event_line(event: dict) -> str:
@@ -154,8 +160,7 @@ def _summary_markdown(kpis: dict, scenario: Scenario) -> str:
     fallback_by_zone = kpis.get("fallback_steps_by_zone", {})
     lines += ["", "| zone | discomfort, K h | steps under fallback |", "|---|---:|---:|"]
     for zone in scenario.room_ids:
-        lines.append(f"| {zone} | {_number(discomfort_by_zone.get(zone), '.3f')} | "
-                     f"{_number(fallback_by_zone.get(zone), '.0f')} |")
+        lines.append(f"| {zone} | {_number(discomfort_by_zone.get(zone), '.3f')} | {_number(fallback_by_zone.get(zone), '.0f')} |")
     status_counts = kpis.get("solver_status_counts", {})
     if status_counts:
         lines += ["", "| solver status | solves |", "|---|---:|"]

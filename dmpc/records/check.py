@@ -100,8 +100,7 @@ class CheckResult:
         return next((s for s in self.steps if s.largest().delta > self.tolerance), None)
 
 
-def check_record(record: Record, tolerance: float = DEFAULT_TOLERANCE, settings: Iterable[str] = (),
-                 steps: int | None = None, progress=None) -> CheckResult:
+def check_record(record: Record, tolerance: float = DEFAULT_TOLERANCE, settings: Iterable[str] = (), steps: int | None = None, progress=None) -> CheckResult:
     """Re-run the recorded scenario (with ``settings`` applied) in this process for the record's
     complete steps (or the first ``steps``) and compare every step's applied inputs and measured air
     temperatures with the record's plant measurements."""
@@ -114,9 +113,11 @@ def check_record(record: Record, tolerance: float = DEFAULT_TOLERANCE, settings:
     if steps is not None and not 1 <= steps <= complete:
         raise ValueError(f"--steps {steps}: the record has {complete} complete steps")
     steps = complete if steps is None else steps
-    scenario = scenario_from_dict(apply_settings(record.header["scenario"], settings),
-                                  source=f"{record.path} (recorded scenario{' with --set' if settings else ''})",
-                                  source_dir=str(record.path.parent))
+    scenario = scenario_from_dict(
+        apply_settings(record.header["scenario"], settings),
+        source=f"{record.path} (recorded scenario{' with --set' if settings else ''})",
+        source_dir=str(record.path.parent),
+    )
     index = RunIndex.of(record)
     result = run_closed_loop(scenario, "distributed", steps, progress=progress)
     ts = result.timeseries
@@ -129,17 +130,22 @@ def check_record(record: Record, tolerance: float = DEFAULT_TOLERANCE, settings:
             air.append(Difference(rid, "air_temperature_K", room.air_temperature_K, float(ts.at[step, f"{rid}.air_temperature_K"])))
             inputs += [Difference(rid, name, room.applied_inputs[name], float(ts.at[step, f"{rid}.{name}"])) for name in INPUT_NAMES]
         comparisons.append(StepComparison(step, max(inputs, key=lambda d: d.delta), max(air, key=lambda d: d.delta)))
-    fallback_steps = sorted(step for step in range(steps)
-                            if (step in index.triggers and index.triggers[step].message.fallback_zones)
-                            or any(room.kpi_increments.get("fallback", 0.0) > 0.5 for room in index.measurements[step].message.rooms.values()))
+    fallback_steps = sorted(
+        step
+        for step in range(steps)
+        if (step in index.triggers and index.triggers[step].message.fallback_zones)
+        or any(room.kpi_increments.get("fallback", 0.0) > 0.5 for room in index.measurements[step].message.rooms.values())
+    )
     recorded = reconstruct_run(record.scenario(), index, steps, record.planned_steps)
     return CheckResult(scenario.name, settings, tolerance, comparisons, fallback_steps, recorded.nash_mismatches)
 
 
 def format_check(result: CheckResult) -> str:
     changed = f" with {', '.join(result.settings)}" if result.settings else " with the recorded settings"
-    lines = [f"re-ran {len(result.steps)} steps of {result.scenario} in this process (distributed){changed}; tolerance {result.tolerance:g}",
-             f"{'step':>4}  {'max |d input|':>13}  {'zone':<8} {'input':<26}  {'max |d air| K':>13}  zone"]
+    lines = [
+        f"re-ran {len(result.steps)} steps of {result.scenario} in this process (distributed){changed}; tolerance {result.tolerance:g}",
+        f"{'step':>4}  {'max |d input|':>13}  {'zone':<8} {'input':<26}  {'max |d air| K':>13}  zone",
+    ]
     for s in result.steps:
         inputs_where = (s.inputs.zone, s.inputs.quantity) if s.inputs.delta > 0 else ("-", "-")
         air_where = s.air.zone if s.air.delta > 0 else "-"
@@ -149,11 +155,15 @@ def format_check(result: CheckResult) -> str:
         lines.append(f"every step matches the record within {result.tolerance:g}")
     else:
         worst = first.largest()
-        lines.append(f"first difference at step {first.step}: {worst.zone} {worst.quantity} recorded {worst.recorded:.9g}, "
-                     f"re-run {worst.rerun:.9g} (|d| {worst.delta:.3e} > {result.tolerance:g})")
+        lines.append(
+            f"first difference at step {first.step}: {worst.zone} {worst.quantity} recorded {worst.recorded:.9g}, "
+            f"re-run {worst.rerun:.9g} (|d| {worst.delta:.3e} > {result.tolerance:g})"
+        )
     for mismatch in result.nash_mismatches:
         lines.append(f"note: the recorded coordinator decided {mismatch.describe()}; the in-process run has every trajectory")
     if result.recorded_fallback_steps:
-        lines.append(f"note: rooms of the recorded run ran the fallback controller in steps {result.recorded_fallback_steps}; "
-                     "the in-process run loses no zone, so it differs from there on")
+        lines.append(
+            f"note: rooms of the recorded run ran the fallback controller in steps {result.recorded_fallback_steps}; "
+            "the in-process run loses no zone, so it differs from there on"
+        )
     return "\n".join(lines)

@@ -58,18 +58,36 @@ def inspect_record(record: Record) -> Inspection:
             kinds[recorded.kind] += 1
             sizes[recorded.kind] += len(recorded.payload)
     run = reconstruct_run(scenario, index, complete, record.planned_steps)
-    kpis = compute_kpis(run.timeseries, run.iterations, scenario, "distributed", run.computation_s,
-                        extra={"processes": "multiprocess", "messages_rejected": dict(rejected),
-                               "recomputed_from": str(record.path)})
-    return Inspection(record, scenario, complete, dict(kinds.most_common()), dict(sizes), dict(rejected), foreign,
-                      reconstruct_events(record), run.timeseries, run.iterations, kpis, run.nash_mismatches)
+    kpis = compute_kpis(
+        run.timeseries,
+        run.iterations,
+        scenario,
+        "distributed",
+        run.computation_s,
+        extra={"processes": "multiprocess", "messages_rejected": dict(rejected), "recomputed_from": str(record.path)},
+    )
+    return Inspection(
+        record,
+        scenario,
+        complete,
+        dict(kinds.most_common()),
+        dict(sizes),
+        dict(rejected),
+        foreign,
+        reconstruct_events(record),
+        run.timeseries,
+        run.iterations,
+        kpis,
+        run.nash_mismatches,
+    )
 
 
 def export_run_dir(inspection: Inspection, out_dir: str | Path, plots: bool = True) -> Path:
     """The run directory files (timeseries.csv, iterations.csv, events.jsonl, kpis.json, plots/)
     recomputed from the record."""
-    return write_run_dir(out_dir, inspection.scenario, "distributed", inspection.timeseries, inspection.iterations,
-                         inspection.events, inspection.kpis, plots=plots)
+    return write_run_dir(
+        out_dir, inspection.scenario, "distributed", inspection.timeseries, inspection.iterations, inspection.events, inspection.kpis, plots=plots
+    )
 
 
 def _kilobytes(size: int) -> str:
@@ -85,8 +103,7 @@ def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
     per_step = record.size_bytes / inspection.complete_steps if inspection.complete_steps else float("nan")
     lines = [
         f"record    {record.path}: {record.size_bytes:,} bytes, {len(record.frames) + 1} frames, {tail}",
-        f"scenario  {sc.name}: {len(sc.rooms)} zones ({', '.join(sc.room_ids)}), {sc.sampling_s:g} s sampling, "
-        f"horizon {sc.horizon_steps} intervals",
+        f"scenario  {sc.name}: {len(sc.rooms)} zones ({', '.join(sc.room_ids)}), {sc.sampling_s:g} s sampling, horizon {sc.horizon_steps} intervals",
         f"run       prefix {header['prefix']}, run id {header['run_id']}, recording started {started}",
         f"steps     {inspection.complete_steps} of {record.planned_steps} completed"
         + (f", synced to disk after step {last_sync}" if last_sync is not None else ", never synced")
@@ -104,8 +121,7 @@ def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
     for event in inspection.events[:max_events]:
         details = {k: v for k, v in event.items() if k not in ("time", "step", "event", "zone")}
         detail_text = " ".join(f"{k}={v}" for k, v in details.items())
-        lines.append(f"  +{event['time'] - origin:8.3f} s  step {event['step']:>4}  {event['event']:<20} "
-                     f"{event['zone'] or '':<10} {detail_text}".rstrip())
+        lines.append(f"  +{event['time'] - origin:8.3f} s  step {event['step']:>4}  {event['event']:<20} {event['zone'] or '':<10} {detail_text}".rstrip())
     if len(inspection.events) > max_events:
         lines.append(f"  ... {len(inspection.events) - max_events} more (all of them: inspect --export DIR, events.jsonl)")
     if inspection.nash_mismatches:

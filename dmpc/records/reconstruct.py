@@ -90,9 +90,18 @@ def recorded_disturbances(scenario: Scenario, index: RunIndex, steps: int, plann
     forecasts' first interval). So the recomputed rows do not depend on how today's code reads the
     weather; the computed values remain only where the record has none (a room without a forecast)."""
     computed = disturbances_for(scenario, planned_steps + scenario.horizon_steps)
-    arrays = {name: np.array(getattr(computed, name)) for name in
-              ("outdoor_temperature_K", "facade_irradiance_W_m2", "occupants", "illuminance_setpoint_lux",
-               "comfort_lower_K", "comfort_upper_K", "door_open")}
+    arrays = {
+        name: np.array(getattr(computed, name))
+        for name in (
+            "outdoor_temperature_K",
+            "facade_irradiance_W_m2",
+            "occupants",
+            "illuminance_setpoint_lux",
+            "comfort_lower_K",
+            "comfort_upper_K",
+            "door_open",
+        )
+    }
     for step in range(steps):
         for r, rid in enumerate(scenario.room_ids):
             applied = index.measurements[step].message.rooms[rid].disturbances
@@ -130,8 +139,10 @@ class NashMismatch:
     def describe(self) -> str:
         decision = "; with them it would have decided otherwise" if self.changed_decision else ""
         zones = f" ({', '.join(self.zones)} above it)" if self.zones else ""
-        return (f"step {self.step} iteration {self.iteration}: published Nash residual {self.published_K:.6g} K, "
-                f"the recorded trajectories give {self.recorded_K:.6g} K{zones}{decision}")
+        return (
+            f"step {self.step} iteration {self.iteration}: published Nash residual {self.published_K:.6g} K, "
+            f"the recorded trajectories give {self.recorded_K:.6g} K{zones}{decision}"
+        )
 
 
 @dataclass
@@ -202,16 +213,17 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
             update = recorded_update.message
             cca = {z: index.cca[(step, k, z)] for z in update.duals}  # the coordinator sends a dual to exactly the zones that answered
             answered_at = max((c.m for c in cca.values()), default=iteration_started)
-            answers = {z: ZoneAnswer.from_messages(c.message, index.temperatures[(step, k, z)].message if (step, k, z) in index.temperatures else None)
-                       for z, c in cca.items()}
+            answers = {
+                z: ZoneAnswer.from_messages(c.message, index.temperatures[(step, k, z)].message if (step, k, z) in index.temperatures else None)
+                for z, c in cca.items()
+            }
             result = engine.iterate(k, answers, wall_s=answered_at - iteration_started, recorded=update)
             mismatch = nash_mismatch(scenario, step, k, result.per_zone, bool(result.answered), update)
             if mismatch is not None:
                 mismatches.append(mismatch)
             iteration_started = recorded_update.m
         trigger = index.triggers[step].message
-        report = engine.finish({rid: ZonePlanned.from_message(index.plans[(step, rid)].message)
-                                for rid in physics.room_ids if rid in trigger.zone_inputs})
+        report = engine.finish({rid: ZonePlanned.from_message(index.plans[(step, rid)].message) for rid in physics.room_ids if rid in trigger.zone_inputs})
         report.cca_global = dict(trigger.cca_mass_flow_kg_s)  # as the plant was sent them
         iteration_rows += report.iteration_rows
         outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
@@ -222,12 +234,14 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
         computation_s += report.computation_s
         rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
     columns = timeseries_columns(scenario, physics, disturbances, state)
-    return Reconstruction(pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s,
-                          mismatches, state, engine, admitted)
+    return Reconstruction(
+        pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s, mismatches, state, engine, admitted
+    )
 
 
-def nash_mismatch(scenario: Scenario, step: int, iteration: int, per_zone: dict[str, tuple[float, float, float]], answered: bool,
-                  update) -> NashMismatch | None:
+def nash_mismatch(
+    scenario: Scenario, step: int, iteration: int, per_zone: dict[str, tuple[float, float, float]], answered: bool, update
+) -> NashMismatch | None:
     """The NashMismatch of one recorded iteration, if the recorded trajectories give another Nash
     residual than the coordinator published (``update``)."""
     # the coordinator publishes None for an infinite Nash residual (a zone without a previous trajectory)
@@ -237,10 +251,20 @@ def nash_mismatch(scenario: Scenario, step: int, iteration: int, per_zone: dict[
     if np.isclose(recorded_max, nash_max, rtol=1e-9, atol=1e-12) or (np.isinf(recorded_max) and np.isinf(nash_max)):
         return None
     admm = scenario.admm
-    would_converge = (answered and update.primal_residual_kg_s < admm.primal_threshold
-                      and update.dual_residual_kg_s < admm.dual_threshold and recorded_max < admm.nash_threshold)
-    return NashMismatch(step, iteration, nash_max, recorded_max, sorted(z for z, value in recorded_nash.items() if value > nash_max * (1 + 1e-9)),
-                        would_converge != (update.status == "converged"))
+    would_converge = (
+        answered
+        and update.primal_residual_kg_s < admm.primal_threshold
+        and update.dual_residual_kg_s < admm.dual_threshold
+        and recorded_max < admm.nash_threshold
+    )
+    return NashMismatch(
+        step,
+        iteration,
+        nash_max,
+        recorded_max,
+        sorted(z for z, value in recorded_nash.items() if value > nash_max * (1 + 1e-9)),
+        would_converge != (update.status == "converged"),
+    )
 
 
 def reconstruct_events(record: Record) -> list[dict]:
@@ -272,16 +296,22 @@ def reconstruct_events(record: Record) -> list[dict]:
                 event = f"{role}_left"
             events.append({"time": frame["t"], "step": step, "event": event, "zone": parsed.zone_id, "incarnation": incarnation})
         elif "resumed" in frame:
-            events.append({"time": frame["t"], "step": frame["resumed"], "event": "coordinator_resumed", "zone": None,
-                           "incarnation": frame["incarnation"]})
+            events.append({"time": frame["t"], "step": frame["resumed"], "event": "coordinator_resumed", "zone": None, "incarnation": frame["incarnation"]})
         elif "payload" in frame:
             recorded = next(recorded_messages)
             m = recorded.message
             if recorded.rejection is not None:
                 reason = recorded.rejection.reason_kind
                 if (step, reason) not in rejections:
-                    rejections[(step, reason)] = {"time": frame["t"], "step": step, "event": "message_rejected", "zone": None,
-                                                  "reason": reason, "count": 0, "first_key": frame["key"]}
+                    rejections[(step, reason)] = {
+                        "time": frame["t"],
+                        "step": step,
+                        "event": "message_rejected",
+                        "zone": None,
+                        "reason": reason,
+                        "count": 0,
+                        "first_key": frame["key"],
+                    }
                     events.append(rejections[(step, reason)])
                 rejections[(step, reason)]["count"] += 1
             elif m is None:
@@ -290,18 +320,20 @@ def reconstruct_events(record: Record) -> list[dict]:
                 step = m.step + 1
                 if applied_alone(m):
                     events.append({"time": frame["t"], "step": m.step, "event": "plant_alone", "zone": None})
-                    events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone}
-                               for zone, room in sorted(m.rooms.items()) if room.kpi_increments.get("fallback", 0.0) > 0.5]
+                    events += [
+                        {"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone}
+                        for zone, room in sorted(m.rooms.items())
+                        if room.kpi_increments.get("fallback", 0.0) > 0.5
+                    ]
             elif m.kind == "zone_cca" and not m.solver_success:
-                events.append({"time": frame["t"], "step": m.step, "event": "solver_failure", "zone": m.zone_id,
-                               "iteration": m.iteration, "status": m.solver_status})
+                events.append(
+                    {"time": frame["t"], "step": m.step, "event": "solver_failure", "zone": m.zone_id, "iteration": m.iteration, "status": m.solver_status}
+                )
             elif m.kind == "coordinator_iteration":
                 for zone in m.missing_zones:
                     if (m.step, zone) not in timed_out:
                         timed_out.add((m.step, zone))
-                        events.append({"time": frame["t"], "step": m.step, "event": "zone_timed_out", "zone": zone,
-                                       "iteration": m.iteration})
+                        events.append({"time": frame["t"], "step": m.step, "event": "zone_timed_out", "zone": zone, "iteration": m.iteration})
             elif m.kind == "plant_trigger":
                 events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone} for zone in m.fallback_zones]
     return events
-

@@ -86,8 +86,17 @@ class Recorder:
     one lock. ``sync(step)`` at every MPC step boundary makes the record durable up to there.
     """
 
-    def __init__(self, session: zenoh.Session, keys: BusKeys, scenario: Scenario, run_id: str | None, steps: int,
-                 out_dir: str | os.PathLike, measurement_wait_s: float = MEASUREMENT_WAIT_S, resume: bool = False):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: BusKeys,
+        scenario: Scenario,
+        run_id: str | None,
+        steps: int,
+        out_dir: str | os.PathLike,
+        measurement_wait_s: float = MEASUREMENT_WAIT_S,
+        resume: bool = False,
+    ):
         self.keys = keys
         self.path = Path(out_dir) / RECORD_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -103,10 +112,21 @@ class Recorder:
             self._continue_record()
         else:
             self._file = open(self.path, "wb")  # a new run, a new record
-            self._write({"format": RECORD_FORMAT, "version": RECORD_VERSION, "prefix": keys.prefix, "run_id": run_id,
-                         "scenario": scenario.model_dump(mode="json"), "started_at": time.time(), "steps": steps})
-        self._subscribers = [session.declare_subscriber(keys.everything(), self.on_sample),
-                             session.liveliness().declare_subscriber(keys.everything(), self.on_liveliness, history=True)]
+            self._write(
+                {
+                    "format": RECORD_FORMAT,
+                    "version": RECORD_VERSION,
+                    "prefix": keys.prefix,
+                    "run_id": run_id,
+                    "scenario": scenario.model_dump(mode="json"),
+                    "started_at": time.time(),
+                    "steps": steps,
+                }
+            )
+        self._subscribers = [
+            session.declare_subscriber(keys.everything(), self.on_sample),
+            session.liveliness().declare_subscriber(keys.everything(), self.on_liveliness, history=True),
+        ]
 
     def _continue_record(self) -> None:
         """Append to the record of the run being resumed: a torn last frame (the predecessor died
@@ -247,8 +267,7 @@ class Record:
 
     def scenario(self) -> Scenario:
         """The recorded scenario, validated again."""
-        return scenario_from_dict(self.header["scenario"], source=f"{self.path} (recorded scenario)",
-                                  source_dir=str(self.path.parent))
+        return scenario_from_dict(self.header["scenario"], source=f"{self.path} (recorded scenario)", source_dir=str(self.path.parent))
 
     @cached_property
     def recorded_messages(self) -> list[RecordedMessage]:

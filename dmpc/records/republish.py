@@ -46,7 +46,7 @@ def republish(record: Record, session: zenoh.Session, prefix: str, speed: float 
                 delay = started + (frame["m"] - origin) / speed - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)  # the recorded spacing, scaled
-            key = new + frame["key"][len(old):]  # the recorder records keys under its prefix only
+            key = new + frame["key"][len(old) :]  # the recorder records keys under its prefix only
             if "payload" in frame:
                 session.put(key, frame["payload"], congestion_control=zenoh.CongestionControl.BLOCK)
                 messages += 1

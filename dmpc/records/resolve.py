@@ -91,8 +91,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         trajectory = np.asarray(index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K, float)
         shift = min(step - msg_step, N - 1)
         columns.append(shift_horizon(trajectory, shift))
-        sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}"
-                       + (f", shifted {shift} interval(s)" if shift else ""))
+        sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}" + (f", shifted {shift} interval(s)" if shift else ""))
     neighbour_air = np.stack(columns, axis=2) if columns else None
 
     circuit = scenario.circuit_of(zone).id
@@ -110,22 +109,29 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         if origin is None:
             sources.append(f"{name}: zeros (no coordinator update before)")
         else:
-            sources.append(f"{name}: coordinator update of step {origin[0]}, iteration {origin[1]}"
-                           + (", shifted one interval" if origin[0] < step else ""))
+            sources.append(f"{name}: coordinator update of step {origin[0]}, iteration {origin[1]}" + (", shifted one interval" if origin[0] < step else ""))
 
     outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, scenario.admm.rho)
     cca_message, temperature_message = recorded_cca.message, recorded_temperature.message
     first_solve = min(key for key in index.cca if key[2] == zone) == (step, iteration, zone)
     return ZoneResolve(
-        zone=zone, step=step, iteration=iteration, status=outcome.status, success=not outcome.failed,
-        ipopt_iterations=outcome.ipopt_iterations, solve_s=outcome.solve_s,
+        zone=zone,
+        step=step,
+        iteration=iteration,
+        status=outcome.status,
+        success=not outcome.failed,
+        ipopt_iterations=outcome.ipopt_iterations,
+        solve_s=outcome.solve_s,
         objective=float(outcome.solution.objective) if outcome.solution else float("nan"),
-        recorded_status=cca_message.solver_status, recorded_ipopt_iterations=cca_message.solver_iterations,
-        recorded_solve_s=cca_message.solve_time_s, recorded_objective=cca_message.objective,
+        recorded_status=cca_message.solver_status,
+        recorded_ipopt_iterations=cca_message.solver_iterations,
+        recorded_solve_s=cca_message.solve_time_s,
+        recorded_objective=cca_message.objective,
         recorded_warm_start=scenario.solver.warm_start and not first_solve,
         cca_max_abs_diff_kg_s=float(np.max(np.abs(outcome.cca_local - cca_message.mass_flow_kg_s))),
         temperature_max_abs_diff_K=float(np.max(np.abs(outcome.air_trajectory - temperature_message.trajectory_K))),
-        inputs_from=sources)
+        inputs_from=sources,
+    )
 
 
 def format_resolve(result: ZoneResolve) -> str:
