@@ -11,6 +11,9 @@ interval between MPC steps).
 Layout: the decision vector is interval-major, each block holding the Radau collocation states
 (deviations from T_REF, K), the scaled inputs and the two comfort slacks per room; constraints are
 interval-major too, so a warm start shifts by whole blocks.
+
+Over 400 lines because the collocation builder and the zone problem share one decision layout, and
+splitting them would put the layout's index arithmetic in two places.
 """
 
 from __future__ import annotations

@@ -9,6 +9,9 @@ Everything arrives through one inbox; the agent blocks on it and acts when what 
 When its coordinator dies the zone waits for another (``faults.coordinator_wait_s``): a coordinator
 resumed with ``--resume`` shows a new liveliness token, the zone registers with it again and
 answers its steps; a step the old one left unfinished is solved again.
+
+Over 400 lines because the zone's whole life on the bus (registration, the step, chasing a lost
+input, a replaced coordinator) is one state machine, read top to bottom here.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ zones' local CCA copies (and their air trajectories, for the Nash residual), com
 converged or at K, gather the plans, trigger the plant and wait for its measurement. A zone that
 misses an iteration's deadline, or whose liveliness token goes away, is left out for the rest of
 the step and its room runs the fallback controller; zones are admitted at step boundaries only.
+
+Over 400 lines because the coordinator's step is read here top to bottom: membership, the waiting,
+the engine's iterations (``coordinator/engine.py``) and the plant trigger; the mathematics is elsewhere.
 """
 
 from __future__ import annotations

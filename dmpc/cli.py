@@ -1,7 +1,11 @@
 """The ``dmpc`` command line: a thin layer over ``dmpc.api`` and the process entry points.
 
 User errors (a bad scenario file, an unknown zone, an endpoint in use) print one line per problem
-and exit with status 2, never a traceback.
+and exit with status 2, never a traceback. A run that started and cannot go on (a process of it
+failed, the plant fell silent) ends with one line and exit status 1.
+
+Over 400 lines because every subcommand's arguments and its thin handler sit together, one screen
+each; the work is done in the modules they call.
 """
 
 from __future__ import annotations

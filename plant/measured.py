@@ -52,6 +52,9 @@ disturbances are interval means, constant over each interval, so each interval's
 at the interval's start and ``HOLD_GAP_S`` before its end (and the last one again at the run's end):
 replaying the CSV then gives back the run's interval means exactly. The CSV covers the run only;
 a replay of it can last the run's duration minus one prediction horizon.
+
+Over 400 lines because reading a measured CSV (columns by unit suffix, gaps, time zones, doors by
+room pair) and writing one from a run must agree field by field; they are kept side by side.
 """
 
 from __future__ import annotations

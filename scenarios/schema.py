@@ -2,6 +2,9 @@
 
 Every physical quantity is SI unless its field name says otherwise (``_deg``, ``_lux``, ``_h``);
 the unit is in the field description, which also lands in the exported JSON schema.
+
+Over 400 lines because the whole format is one validated model: every table, its units and the
+cross-field checks that print one line per problem.
 """
 
 from __future__ import annotations

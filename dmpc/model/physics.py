@@ -20,6 +20,9 @@ exchange between the room's surfaces, effectiveness-form convector and CCA heat 
 blinds (position x slat angle) on solar and visible transmission, the door's buoyancy-driven air
 exchange (an even polynomial in the temperature difference, fitted in ``dmpc.model.door``, continued by
 the closed form beyond its fit range: ``door_heat_flow_W``).
+
+Over 400 lines because the thermal network is written once for the plant, the zone models and the
+centralized model (the point of the module); the door model is in ``door.py``.
 """
 
 from __future__ import annotations
