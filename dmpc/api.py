@@ -83,6 +83,31 @@ PAPER_TABLE_1 = {
 }
 
 
+def _ratio(kpis_by_strategy: dict[str, dict], key: str, numerator: str, denominator: str) -> float | None:
+    """``key`` of one strategy over another's; None when either is missing or the denominator is 0."""
+    top, bottom = kpis_by_strategy.get(numerator, {}).get(key), kpis_by_strategy.get(denominator, {}).get(key)
+    if top is None or bottom is None or bottom == 0:
+        return None
+    return float(top) / float(bottom)
+
+
+def comparison_ratios(kpis_by_strategy: dict[str, dict]) -> dict[str, float | None]:
+    """Ratios that carry across building models, where absolute kJ and K h do not: each MPC's energy
+    against the rule-based baseline, decentralized discomfort against distributed, distributed
+    against centralized (closed-loop cost and energy), and each strategy's computation against the
+    simulated time. None where a strategy was not run (or the paper has no such figure)."""
+    ratios: dict[str, float | None] = {}
+    for mpc in ("distributed", "decentralized", "centralized"):
+        ratios[f"energy {mpc} / rule-based"] = _ratio(kpis_by_strategy, "energy_kJ", mpc, "rule-based")
+    ratios["discomfort decentralized / distributed"] = _ratio(kpis_by_strategy, "discomfort_Kh", "decentralized", "distributed")
+    ratios["closed-loop cost distributed / centralized"] = _ratio(kpis_by_strategy, "closed_loop_cost", "distributed", "centralized")
+    ratios["energy distributed / centralized"] = _ratio(kpis_by_strategy, "energy_kJ", "distributed", "centralized")
+    for strategy in ("distributed", "decentralized", "centralized", "rule-based"):
+        k = kpis_by_strategy.get(strategy)
+        ratios[f"computation / simulated time, {strategy}"] = None if k is None else k.get("time_ratio")
+    return ratios
+
+
 def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
     """The paper's Table 1 with our figures beside it, as Markdown."""
     lines = [
@@ -107,7 +132,21 @@ def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
     ]
     for strategy, k in PAPER_TABLE_1.items():
         lines.append(f"| {strategy} | {k['energy_kJ']:,} | {k['discomfort_Kh']:.2f} | {k['computation_s']:,} | {k['time_ratio']:.3f} |")
+    ours, paper = comparison_ratios(kpis_by_strategy), comparison_ratios(PAPER_TABLE_1)
+    lines += [
+        "",
+        "Ratios that carry across models (ours against the paper's; '-': a strategy not run, or a figure the paper has no counterpart of):",
+        "",
+        "| ratio | ours | paper |",
+        "|---|---|---|",
+    ]
+    for name, value in ours.items():
+        lines.append(f"| {name} | {_format_ratio(value)} | {_format_ratio(paper.get(name))} |")
     return "\n".join(lines) + "\n"
+
+
+def _format_ratio(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3g}"
 
 
 def compare(
@@ -129,5 +168,11 @@ def compare(
     out.mkdir(parents=True, exist_ok=True)
     simulated_days = next(iter(kpis.values()))["simulated_s"] / 86400.0
     (out / "comparison.md").write_text(comparison_table(kpis, simulated_days), encoding="utf-8")
-    (out / "comparison.json").write_text(json.dumps({"ours": kpis, "paper_table_1": PAPER_TABLE_1}, indent=2), encoding="utf-8")
+    (out / "comparison.json").write_text(
+        json.dumps(
+            {"ours": kpis, "paper_table_1": PAPER_TABLE_1, "ratios": {"ours": comparison_ratios(kpis), "paper": comparison_ratios(PAPER_TABLE_1)}},
+            indent=2,
+        ),
+        encoding="utf-8",
+    )
     return runs

@@ -408,3 +408,29 @@ def test_a_run_killed_before_its_first_step_still_gets_kpis_and_plots(tmp_path):
     assert kpis["time_ratio"] is None and kpis["iterations_mean"] is None and kpis["consensus_mae"] is None
     write_plots(no_steps, iterations.iloc[:0], scenario, tmp_path, "distributed")
     assert all((tmp_path / name).read_bytes().startswith(PNG_SIGNATURE) for name in PLOT_FILES)
+
+
+def test_comparison_ratios_are_computed_by_hand_on_a_tiny_case():
+    from dmpc.api import PAPER_TABLE_1, comparison_ratios, comparison_table
+
+    kpis = {
+        "rule-based": {"energy_kJ": 400.0, "discomfort_Kh": 0.5, "closed_loop_cost": 9.0, "time_ratio": 1e-6},
+        "distributed": {"energy_kJ": 300.0, "discomfort_Kh": 0.25, "closed_loop_cost": 6.0, "time_ratio": 0.01},
+        "decentralized": {"energy_kJ": 320.0, "discomfort_Kh": 1.0, "closed_loop_cost": 7.0, "time_ratio": 0.005},
+    }
+    ratios = comparison_ratios(kpis)
+    assert ratios["energy distributed / rule-based"] == 0.75
+    assert ratios["energy decentralized / rule-based"] == 0.8
+    assert ratios["discomfort decentralized / distributed"] == 4.0
+    assert ratios["computation / simulated time, decentralized"] == 0.005
+    # no centralized run: its ratios are unknown, not zero
+    assert ratios["energy centralized / rule-based"] is None and ratios["closed-loop cost distributed / centralized"] is None
+    paper = comparison_ratios(PAPER_TABLE_1)
+    assert abs(paper["discomfort decentralized / distributed"] - 7.15 / 3.03) < 1e-12
+    assert abs(paper["energy distributed / centralized"] - 683668 / 818130) < 1e-12
+    assert paper["energy distributed / rule-based"] is None  # the paper has no rule-based baseline
+    table = comparison_table(
+        {s: {**k, "discomfort_Kh_per_zone": 0.0, "computation_s": 1.0, "iterations_mean": 1.0, "solver_failures": 0} for s, k in kpis.items()}, 1.0
+    )
+    assert "| discomfort decentralized / distributed | 4 | 2.36 |" in table
+    assert "| energy centralized / rule-based | - | - |" in table
