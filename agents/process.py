@@ -140,21 +140,10 @@ class ZoneAgent(InboxLoop):
         self.step_start_received = 0.0
         self.inputs_chased: tuple[str, int] | None = None  # the step whose missing inputs were chased
         self.consecutive_failures = 0
-        self._declared = ExitStack()
         self.publishers = {}  # kind -> publisher: zone_temperature, zone_cca, zone_plan
         for key in self.role.publishes:
             kind = keys.parse(key).kind
-            self.publishers[kind] = self._declared.enter_context(session.declare_publisher(key, **publication(kind)))
-
-    def close(self) -> None:
-        """Undeclare the publishers."""
-        self._declared.close()
-
-    def __enter__(self) -> "ZoneAgent":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+            self.publishers[kind] = self.own(session.declare_publisher(key, **publication(kind)))
 
     # -- inbox -------------------------------------------------------------------------------
     def absorb(self, item) -> None:

@@ -136,6 +136,24 @@ class InboxLoop:
 
     inbox: Inbox
     finished: bool = False
+    _declared: ExitStack | None = None
+
+    def own(self, declaration):
+        """Keep ``declaration`` (a declared publisher, any context manager) until :meth:`close`."""
+        if self._declared is None:
+            self._declared = ExitStack()
+        return self._declared.enter_context(declaration)
+
+    def close(self) -> None:
+        """Undeclare what :meth:`own` keeps."""
+        if self._declared is not None:
+            self._declared.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def absorb(self, item: Any) -> None:
         """Fold one inbox item (a decoded message, a :class:`Liveliness` change, ...) into what the

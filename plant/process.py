@@ -211,19 +211,8 @@ class PlantProcess(InboxLoop):
         self.seen_coordinator = False
         self.lost_at: float | None = None  # when the last coordinator went away
         self.next_autonomous: float | None = None  # when the plant applies a step on its own
-        self._declared = ExitStack()
         # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
-        self.publisher = self._declared.enter_context(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
-
-    def close(self) -> None:
-        """Undeclare the publisher."""
-        self._declared.close()
-
-    def __enter__(self) -> "PlantProcess":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        self.publisher = self.own(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
 
     def resume_if_running(self) -> None:
         """A plant started while a coordinator runs (a restart after a crash) continues from the last

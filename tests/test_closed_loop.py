@@ -14,30 +14,10 @@ import pytest
 from dmpc.cli import main
 from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
 from dmpc.output.kpis import compute_kpis
+from contracts import ARCHITECTURE_KPI_KEYS as KPI_KEYS
 
 STEPS = 3
 MPC = ("distributed", "decentralized", "centralized")
-KPI_KEYS = (
-    "strategy",
-    "zones",
-    "steps",
-    "sampling_s",
-    "simulated_s",
-    "energy_kJ",
-    "energy_kJ_by_source",
-    "discomfort_Kh",
-    "discomfort_Kh_per_zone",
-    "discomfort_Kh_by_zone",
-    "computation_s",
-    "time_ratio",
-    "closed_loop_cost",
-    "iterations_mean",
-    "iterations_max",
-    "steps_at_iteration_cap",
-    "consensus_mae",
-    "consensus_rmse",
-    "solver_failures",
-)
 
 
 def strategy_params(strategies=STRATEGIES):

@@ -15,28 +15,8 @@ from dmpc.output.plots import PLOT_FILES, write_plots
 from dmpc.output.rundir import EventLog, format_kpi_summary, write_run_dir, write_text_atomic
 from dmpc.output.kpis import compute_kpis
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
+from contracts import ARCHITECTURE_KPI_KEYS
 
-ARCHITECTURE_KPI_KEYS = (
-    "strategy",
-    "zones",
-    "steps",
-    "sampling_s",
-    "simulated_s",
-    "energy_kJ",
-    "energy_kJ_by_source",
-    "discomfort_Kh",
-    "discomfort_Kh_per_zone",
-    "discomfort_Kh_by_zone",
-    "computation_s",
-    "time_ratio",
-    "closed_loop_cost",
-    "iterations_mean",
-    "iterations_max",
-    "steps_at_iteration_cap",
-    "consensus_mae",
-    "consensus_rmse",
-    "solver_failures",
-)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

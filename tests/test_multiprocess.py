@@ -14,30 +14,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from processes import processes_mentioning, wait_for_event, wait_for_steps
+from contracts import ARCHITECTURE_KPI_KEYS
 
 pytestmark = pytest.mark.multiprocess
 
-ARCHITECTURE_KPIS = {
-    "strategy",
-    "zones",
-    "steps",
-    "sampling_s",
-    "simulated_s",
-    "energy_kJ",
-    "energy_kJ_by_source",
-    "discomfort_Kh",
-    "discomfort_Kh_per_zone",
-    "discomfort_Kh_by_zone",
-    "computation_s",
-    "time_ratio",
-    "closed_loop_cost",
-    "iterations_mean",
-    "iterations_max",
-    "steps_at_iteration_cap",
-    "consensus_mae",
-    "consensus_rmse",
-    "solver_failures",
-}
+ARCHITECTURE_KPIS = set(ARCHITECTURE_KPI_KEYS)
 
 
 def dmpc(*args: str) -> subprocess.Popen:
