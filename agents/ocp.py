@@ -9,8 +9,14 @@ re-solved with new parameters, warm-started from the previous primal-dual point 
 interval between MPC steps).
 
 Layout: the decision vector is interval-major, each block holding the Radau collocation states
-(deviations from T_REF, K), the scaled inputs and the two comfort slacks per room; constraints are
-interval-major too, so a warm start shifts by whole blocks.
+(deviations from T_REF, K), the scaled inputs and two comfort slacks (below, above the band) per room
+at every collocation point; constraints are interval-major too, so a warm start shifts by whole blocks.
+
+The comfort penalty is exact in the sense of the KPI: the band is imposed at every collocation
+point, and the slacks are integrated over the interval with the Radau quadrature weights, so the
+linear term (``costs.discomfort_linear_weight``, per K h) prices the same time integral of
+max(0, lower - T) + max(0, T - upper) that the plant's discomfort KPI measures; the quadratic term
+(``costs.discomfort_weight``, per K2 per interval) keeps large violations dear.
 
 Over 400 lines because the collocation builder and the zone problem share one decision layout, and
 splitting them would put the layout's index arithmetic in two places.
@@ -91,7 +97,7 @@ class Solution:
     inputs: np.ndarray  # (N, rooms, 5) per INPUT_NAMES
     air_temperature_K: np.ndarray  # (N, collocation points, rooms) at the collocation points
     states_K: np.ndarray  # (N, nx) node temperatures at interval ends
-    slack_K: np.ndarray  # (N, rooms, 2) lower, upper comfort slack
+    slack_K: np.ndarray  # (N, collocation points, rooms, 2) comfort slack below, above the band
     energy_kWh: np.ndarray  # (N, rooms) weighted heat + light energy
     objective: float
     status: str
@@ -160,8 +166,9 @@ class CollocationProblem:
         nu_room = len(INPUT)
         per_room_inputs = len(self.decision)
         self.n_udec = nr * per_room_inputs + len(self.circuits)
-        self.block = dc * nx + self.n_udec + 2 * nr
-        self.g_block = dc * nx + 4 * nr
+        self.n_slack = 2 * nr * dc  # (point, room, below/above)
+        self.block = dc * nx + self.n_udec + self.n_slack
+        self.g_block = dc * nx + (2 * dc + 2) * nr
         scales = self._input_scales()
         self.input_scales = scales
         nd = len(DISTURBANCE)
@@ -197,7 +204,7 @@ class CollocationProblem:
         for k in range(N):
             Xc = ca.SX.sym(f"X_{k}", nx, dc)
             Ud = ca.SX.sym(f"U_{k}", self.n_udec)
-            S = ca.SX.sym(f"S_{k}", 2 * nr)
+            S = ca.SX.sym(f"S_{k}", self.n_slack)
             w += [ca.vec(Xc), Ud, S]
             lbw += [-60.0] * (nx * dc)
             ubw += [60.0] * (nx * dc)
@@ -224,8 +231,8 @@ class CollocationProblem:
             if self.shared_cca:
                 lbw += [0.0] * len(self.circuits)
                 ubw += [1.0] * len(self.circuits)
-            lbw += [0.0] * (2 * nr)
-            ubw += [ca.inf] * (2 * nr)
+            lbw += [0.0] * self.n_slack
+            ubw += [ca.inf] * self.n_slack
             u_k = ca.vertcat(*u_rows)
             X = [x_start] + [Xc[:, j] for j in range(dc)]
             energy_k = ca.SX.zeros(nr)
@@ -242,9 +249,18 @@ class CollocationProblem:
                 energy_k += B[j] * ca.mtimes(heat.T, weights) * (self.dt / 3.6e6)
             x_end = Xc[:, dc - 1]
             for r in range(nr):
-                t_air = x_end[self.air_index[r]] + T_REF
-                g.append(t_air + S[2 * r] - lower[r, k])
-                g.append(upper[r, k] + S[2 * r + 1] - t_air)
+                discomfort_cost = 0
+                for j in range(dc):
+                    t_air = Xc[self.air_index[r], j] + T_REF
+                    below, above = S[2 * (j * nr + r)], S[2 * (j * nr + r) + 1]
+                    g.append(t_air + below - lower[r, k])
+                    g.append(upper[r, k] + above - t_air)
+                    lbg += [0.0, 0.0]
+                    ubg += [ca.inf, ca.inf]
+                    # B[j + 1]: the quadrature weight of point j; B sums to 1 over the interval
+                    discomfort_cost += B[j + 1] * (
+                        costs.discomfort_weight * (below**2 + above**2) + costs.discomfort_linear_weight * (self.dt / 3600.0) * (below + above)
+                    )
                 light = u_rows[r][INPUT.artificial_illuminance_lux]
                 daylight = self.physics.daylight_illuminance(
                     self.rooms[r], u_rows[r][INPUT.blind_position], u_rows[r][INPUT.slat_angle_deg], D[r * nd + DISTURBANCE.facade_irradiance_W_m2, k]
@@ -252,9 +268,9 @@ class CollocationProblem:
                 g.append((daylight + light - eset[r, k]) / LIGHT_SCALE_LUX)
                 # artificial light serves the set-point, never more: lamps are not heaters
                 g.append((light - eset[r, k]) / LIGHT_SCALE_LUX)
-                lbg += [0.0, 0.0, 0.0, -ca.inf]
-                ubg += [ca.inf, ca.inf, ca.inf, 0.0]
-                objective += energy_k[r] + costs.discomfort_weight * (S[2 * r] ** 2 + S[2 * r + 1] ** 2)
+                lbg += [0.0, -ca.inf]
+                ubg += [ca.inf, 0.0]
+                objective += energy_k[r] + discomfort_cost
             if self.admm:
                 deviation = u_rows[0][INPUT.cca_mass_flow_kg_s] - z[k]
                 objective += lam[k] * deviation + 0.5 * rho * deviation**2
@@ -401,7 +417,7 @@ class CollocationProblem:
         blocks = w.reshape(N, self.block)
         Xc = blocks[:, : dc * nx].reshape(N, dc, nx) + T_REF
         Ud = blocks[:, dc * nx : dc * nx + self.n_udec]
-        S = blocks[:, dc * nx + self.n_udec :].reshape(N, nr, 2)
+        S = blocks[:, dc * nx + self.n_udec :].reshape(N, dc, nr, 2)
         inputs = np.zeros((N, nr, len(INPUT_NAMES)))
         per_room = len(self.decision)
         for r, rid in enumerate(self.rooms):

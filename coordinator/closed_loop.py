@@ -29,8 +29,9 @@ STRATEGIES = ("distributed", "decentralized", "centralized", "rule-based")
 
 
 def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcome, state_end: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
-    """The paper's objective (Eq. 2 without ADMM terms) for one step, from what the plant measured:
-    weighted energy in kWh + theta * sum of squared end-of-step comfort violations."""
+    """The controllers' objective (Eq. 2 without ADMM terms) for one step, from what the plant measured:
+    weighted energy in kWh + theta * sum of squared end-of-step comfort violations + the linear
+    weight * the step's discomfort integral (K h, the KPI's own measure)."""
     costs = scenario.costs
     heat = np.clip(outcome.heat_J, 0.0, None)
     energy_kWh = (
@@ -39,7 +40,7 @@ def stage_cost(scenario: Scenario, physics: BuildingPhysics, outcome: StepOutcom
     model = physics.building_model
     air = np.array([state_end[model.index(air_node(r))] for r in physics.room_ids])
     violation = np.maximum(0.0, lower - air) + np.maximum(0.0, air - upper)
-    return float(energy_kWh + costs.discomfort_weight * np.sum(violation**2))
+    return float(energy_kWh + costs.discomfort_weight * np.sum(violation**2) + costs.discomfort_linear_weight * np.sum(outcome.discomfort_Kh))
 
 
 def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, disturbances: Disturbances, report: StepReport, outcome: StepOutcome) -> dict:

@@ -186,7 +186,15 @@ class Costs(_Strict):
     cca_weight: float = Field(default=1.0, ge=0, description="Weight on CCA heat, per kWh")
     light_weight: float = Field(default=1.0, ge=0, description="Weight on artificial light electricity, per kWh")
     light_power_W_m2_lux: float = Field(default=0.02, ge=0, description="Lighting power per lux and m2 of floor, W/(m2 lux)")
-    discomfort_weight: float = Field(default=20.0, ge=0, description="theta: weight on squared comfort slack per interval, per K2")
+    discomfort_weight: float = Field(
+        default=20.0, ge=0, description="theta: weight on the squared comfort violation, averaged over each interval's collocation points, per K2 per interval"
+    )
+    discomfort_linear_weight: float = Field(
+        default=10.0,
+        ge=0,
+        description="Weight on the comfort violation's time integral (the discomfort KPI's own measure), per K h; "
+        "above the marginal energy cost of a kelvin it makes the penalty exact: the band is held wherever it can be",
+    )
 
 
 class Admm(_Strict):

@@ -137,12 +137,12 @@ def test_comfort_constraints_hold_with_the_slacks(solution, setup):
     _, _, problem, _, window, _ = setup
     r = window.room_ids.index(ROOM)
     N = problem.N
-    air = solution.air_at_interval_ends()[:, 0]
-    lower, upper = window.comfort_lower_K[r, :N], window.comfort_upper_K[r, :N]
-    slack = solution.slack_K[:, 0, :]
+    air = solution.air_temperature_K[:, :, 0]  # (N, collocation points): the band holds at every point
+    lower, upper = window.comfort_lower_K[r, :N, None], window.comfort_upper_K[r, :N, None]
+    slack = solution.slack_K[:, :, 0, :]
     assert np.all(slack >= -1e-8)
-    assert np.all(air >= lower - slack[:, 0] - 1e-4)
-    assert np.all(air <= upper + slack[:, 1] + 1e-4)
+    assert np.all(air >= lower - slack[..., 0] - 1e-4)
+    assert np.all(air <= upper + slack[..., 1] + 1e-4)
     # the slacks are not free: they are small next to the comfort band
     assert slack.max() < 1.0
 
