@@ -258,6 +258,27 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_scenario(args) -> int:
+    from pathlib import Path
+
+    from .scenarios.generate import generate_office, validate
+
+    text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise UserError(f"--out {out}: the file exists (edited?); give --force to replace it")
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot write: {exc.strerror}") from None
+    sc = validate(text)
+    print(f"{out}: {sc.name}, {len(sc.rooms)} rooms, {len(sc.couplings)} couplings, {len(sc.cca_circuits)} CCA circuit(s); dmpc check {out} validates it")
+    return 0
+
+
 def cmd_inspect(args) -> int:
     from .records.record import read_record
     from .records.inspection import export_run_dir, format_inspection, inspect_record
@@ -384,6 +405,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate a scenario file and find its weather file")
     p.add_argument("scenario", nargs="?", default=None)
     p.set_defaults(func=cmd_check)
+    p = sub.add_parser("scenario", help="write the scenario file of a generated building, to be edited (dmpc scenario office --floors 4 --rooms-per-floor 24)")
+    p.add_argument("kind", choices=["office"], help="the kind of building: offices on all four facades around corridors and a core")
+    p.add_argument("--floors", type=int, default=1, help="storeys, all with the same plan (default 1)")
+    p.add_argument("--rooms-per-floor", type=int, default=24, help="rooms (zones) per storey, corridors and core included; at least 4 (default 24)")
+    p.add_argument("--cca", choices=["floor", "facade"], default="floor", help="one CCA circuit per floor, or per facade zone and one for the interior")
+    p.add_argument("--seed", type=int, default=0, help="occupancy and office doors vary room by room with it; the same arguments give the same file")
+    p.add_argument("--name", default=None, help="scenario name (default office_<floors>x<rooms per floor>)")
+    p.add_argument("--out", default=None, help="file to write (default: standard output)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
+    p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("inspect", help="summarise a run record: scenario, steps, messages, events, KPIs recomputed")
     p.add_argument("record", help="record.msgpack, or the run directory that holds it")
     p.add_argument("--export", metavar="DIR", default=None, help="write the run directory files recomputed from the record to DIR")
