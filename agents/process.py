@@ -112,11 +112,13 @@ class ZoneAgent(InboxLoop):
     """One zone's controller on the bus. Its publishers are declared here (after its solvers are
     built) and undeclared by :meth:`close`, or at the end of a ``with`` block."""
 
-    def __init__(self, scenario: Scenario, zone_id: str, session: zenoh.Session, keys: BusKeys, incarnation: str, inbox: Inbox):
+    def __init__(self, scenario: Scenario, zone_id: str, session: zenoh.Session, keys: BusKeys, incarnation: str, inbox: Inbox, strategy: str = "distributed"):
         self.scenario, self.zone_id, self.session, self.keys, self.incarnation, self.inbox = scenario, zone_id, session, keys, incarnation, inbox
         self.role = zone_role(keys, zone_id, scenario.neighbours_of(zone_id), incarnation)
         physics = BuildingPhysics(scenario)
-        self.controller = ZoneController(physics, zone_id, "distributed")
+        # decentralized: the same agent, step and messages, on the problem that ignores the coupling
+        # (its neighbours' trajectories and the ADMM terms are then not parameters of its solve)
+        self.controller = ZoneController(physics, zone_id, strategy)
         self.controller.problem.build_solvers()
         self.circuit = scenario.circuit_of(zone_id).id
         self.N, self.degree = scenario.horizon_steps, scenario.collocation_points
@@ -400,11 +402,20 @@ def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> N
     raise TimeoutError(f"no plant seen under {keys.prefix} within {timeout_s:.0f} s")
 
 
-def register(session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float) -> RegisterReply:
+def register(
+    session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float, strategy: str = "distributed"
+) -> RegisterReply:
     """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet)."""
     request = encode(
         RegisterRequest(
-            sender=zone_id, incarnation=incarnation, step=0, iteration=0, zone_id=zone_id, scenario_name=scenario.name, scenario_hash=scenario_hash(scenario)
+            sender=zone_id,
+            incarnation=incarnation,
+            step=0,
+            iteration=0,
+            zone_id=zone_id,
+            scenario_name=scenario.name,
+            scenario_hash=scenario_hash(scenario),
+            strategy=strategy,
         )
     )
     deadline = time.monotonic() + timeout_s
@@ -416,8 +427,10 @@ def register(session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id:
     raise TimeoutError(f"no coordinator answered on {keys.coordinator_register()} within {timeout_s:.0f} s")
 
 
-def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | None = None, register_timeout_s: float = 120.0) -> int:
-    """Run one zone agent until the coordinator ends the run or goes away."""
+def main(
+    scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | None = None, register_timeout_s: float = 120.0, strategy: str = "distributed"
+) -> int:
+    """Run one zone agent (``strategy`` 'distributed' or 'decentralized') until the coordinator ends the run or goes away."""
     scenario.room(zone_id)
     keys = BusKeys(run_prefix(scenario, run_id))
     incarnation = new_incarnation()
@@ -426,12 +439,12 @@ def main(scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | N
     with open_session(config) as session, ExitStack() as stack:
         declare_listeners(stack, session, role, inbox)
         # ready to solve before it registers: a zone admitted at a step boundary answers that step
-        agent = stack.enter_context(ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox))
+        agent = stack.enter_context(ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox, strategy))
         # last, so that whoever sees this token finds every subscriber above already declared
         declare_tokens(stack, session, role)
         stack.callback(inbox.report_rejections, zone_id)
         wait_for_plant(session, keys, register_timeout_s)
-        reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s)
+        reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s, strategy)
         if not reply.accepted:
             log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
             return 2

@@ -72,6 +72,7 @@ class Settings:
     iteration_timeout_s: float = 120.0
     plant_timeout_s: float = 120.0
     startup_timeout_s: float = 180.0
+    strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM
 
 
 @dataclass
@@ -99,7 +100,7 @@ class Coordinator(InboxLoop):
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.events = EventLog(self.out_dir / "events.jsonl")
-        self.engine = StepEngine(scenario)  # the ADMM state: consensus per circuit, last trajectories
+        self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
         self.measurements: dict[int, PlantMeasurement] = {}
@@ -131,6 +132,9 @@ class Coordinator(InboxLoop):
             accepted, reason = False, f"zone {request.zone_id!r} is not a room of scenario {self.scenario.name!r}"
         elif request.scenario_hash != self.hash:
             accepted, reason = False, f"scenario differs from the coordinator's (hash {request.scenario_hash} != {self.hash})"
+        elif request.strategy != self.settings.strategy:
+            run = self.settings.strategy
+            accepted, reason = False, f"the zone solves the {request.strategy} problem, the run is {run} (start the zone with --strategy {run})"
         if accepted:
             with self.membership.lock:
                 self.membership.registered[request.zone_id] = request.incarnation
@@ -354,9 +358,10 @@ class Coordinator(InboxLoop):
             step=step,
             iteration=0,
             simulated_time_s=step * sc.sampling_s,
-            iteration_budget=sc.admm.max_iterations,
-            deadline_s=self.settings.iteration_timeout_s * sc.admm.max_iterations,
+            iteration_budget=self.engine.max_iterations,
+            deadline_s=self.settings.iteration_timeout_s * self.engine.max_iterations,
             participants=participants,
+            strategy=self.settings.strategy,
             global_cca_kg_s=begun.z,
             duals=begun.duals,
         )
@@ -471,10 +476,15 @@ class Coordinator(InboxLoop):
         for reason, count in self.inbox.counter.counts().items():
             rejected[reason] = rejected.get(reason, 0) + count
         kpis = compute_kpis(
-            timeseries, iterations, self.scenario, "distributed", self.computation_s, extra={"processes": "multiprocess", "messages_rejected": rejected}
+            timeseries,
+            iterations,
+            self.scenario,
+            self.settings.strategy,
+            self.computation_s,
+            extra={"processes": "multiprocess", "messages_rejected": rejected},
         )
         self.events.close()
-        write_run_dir(self.out_dir, self.scenario, "distributed", timeseries, iterations, None, kpis, plots=plots)
+        write_run_dir(self.out_dir, self.scenario, self.settings.strategy, timeseries, iterations, None, kpis, plots=plots)
         return kpis
 
 
@@ -505,7 +515,7 @@ def main(
     with open_session(config) as session, ExitStack() as stack:
         # first, so that the record holds every message of the run and the tokens already there
         # (messages.roles.recorder_role); closed last, after the token below is withdrawn
-        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume)
+        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=(settings or Settings()).strategy)
         stack.callback(recorder.close)
 
         def step_completed(step: int, steps: int, report: StepReport) -> None:

@@ -64,6 +64,8 @@ def _clock(seconds: float) -> str:
 
 
 STRATEGIES = ("rule-based", "decentralized", "centralized", "distributed")
+ZONE_STRATEGIES = ("distributed", "decentralized")
+"""The strategies whose zones run as agents on the bus (``dmpc run`` starts one process per zone)."""
 
 
 def _strategy_list(text: str) -> tuple[str, ...]:
@@ -93,14 +95,13 @@ def cmd_run(args) -> int:
     scenario = api.load_scenario(args.scenario)
     steps = api.steps_for(scenario, args.days)
     out = args.out or api.default_out_dir(scenario, args.strategy)
-    if args.strategy == "distributed" and not args.in_process:
+    if args.strategy in ZONE_STRATEGIES and not args.in_process:
         from .launcher import run_distributed
 
         from .coordinator.process import Settings
 
-        kpis = run_distributed(
-            scenario, steps, out, progress=Progress("distributed"), settings=Settings(iteration_timeout_s=args.iteration_timeout), plots=not args.no_plots
-        )
+        settings = Settings(iteration_timeout_s=args.iteration_timeout, strategy=args.strategy)
+        kpis = run_distributed(scenario, steps, out, progress=Progress(args.strategy), settings=settings, plots=not args.no_plots)
     else:
         kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
@@ -134,13 +135,14 @@ def cmd_zone(args) -> int:
         bus = _read_bus_file(args.join)
         args.scenario, args.run_id = args.scenario or bus["scenario"], args.run_id or bus["run_id"]
         args.connect = args.connect or [bus["endpoint"]]
+        args.strategy = args.strategy or bus.get("strategy", "distributed")
     scenario = load_scenario(args.scenario)
     if args.zone not in scenario.room_ids:
         raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
     config = _bus_config(args, lease_ms=args.lease_ms)
     _terminate_at_once()
     try:
-        return zone_main(scenario, args.zone, config, run_id=args.run_id)
+        return zone_main(scenario, args.zone, config, run_id=args.run_id, strategy=args.strategy or "distributed")
     except TimeoutError as exc:
         raise UserError(str(exc)) from None
 
@@ -171,7 +173,7 @@ def cmd_coordinator(args) -> int:
     from .coordinator.process import main as coordinator_main
     from .output.rundir import format_kpi_summary
 
-    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout)
+    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy)
     if args.resume:
         from .records.record import RecordError, read_record
 
@@ -182,12 +184,13 @@ def cmd_coordinator(args) -> int:
         except RecordError as exc:
             raise UserError(f"--resume {args.resume}: {exc}") from None
         scenario, steps, run_id, out = record.scenario(), record.planned_steps, record.header["run_id"], args.resume
+        settings.strategy = record.strategy
     else:
         scenario = api.load_scenario(args.scenario)
         steps, run_id = api.steps_for(scenario, args.days), args.run_id
-        out = args.out or api.default_out_dir(scenario, "distributed")
+        out = args.out or api.default_out_dir(scenario, settings.strategy)
     kpis = coordinator_main(
-        scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress("distributed"), resume=bool(args.resume)
+        scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
     )
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
@@ -337,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run one strategy end to end and write a run directory")
     _add_run_arguments(p)
-    p.add_argument("--in-process", action="store_true", help="distributed strategy in one process (no bus)")
+    p.add_argument("--in-process", action="store_true", help="distributed or decentralized in one process (no bus); the other strategies always are")
     p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="run rule-based, decentralized, centralized and distributed; write comparison.md/.json")
@@ -363,13 +366,17 @@ def build_parser() -> argparse.ArgumentParser:
                 "--join",
                 metavar="RUN_DIR",
                 default=None,
-                help="join a run started by 'dmpc run' on this machine (reads RUN_DIR/bus.json for scenario, endpoint and run id)",
+                help="join a run started by 'dmpc run' on this machine (reads RUN_DIR/bus.json for scenario, endpoint, run id and strategy)",
+            )
+            p.add_argument(
+                "--strategy", choices=ZONE_STRATEGIES, default=None, help="the problem this zone solves, the coordinator's (default: distributed, or --join's)"
             )
         if role in ("zone", "plant"):
             p.add_argument("--lease-ms", type=int, default=2000, help="session lease: a hung process is dropped after about this long")
         if role in ("plant", "coordinator"):
             p.add_argument("--days", type=float, default=None, help="simulated days (default: the scenario's duration)")
         if role == "coordinator":
+            p.add_argument("--strategy", choices=ZONE_STRATEGIES, default="distributed", help="distributed (Nash + ADMM) or decentralized (one solve per step)")
             p.add_argument("--out", default=None, help="run directory")
             p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")

@@ -38,14 +38,14 @@ def _die_with_parent() -> None:
     libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def child_command(role: str, scenario_file: Path, endpoint: str, run_id: str, days: float, zone: str | None = None) -> list[str]:
+def child_command(role: str, scenario_file: Path, endpoint: str, run_id: str, days: float, zone: str | None = None, strategy: str = "distributed") -> list[str]:
     """The child runs the program this process runs: this interpreter and the installed ``dmpc``.
     ``-P`` keeps the working directory off ``sys.path``: started from a checkout's root, the
     checkout's own ``dmpc/`` folder (which lacks the subpackages the install maps in from
     ``agents/``, ``plant/``, ...) would otherwise shadow the installed package."""
     cmd = [sys.executable, "-P", "-m", "dmpc.cli", role, str(scenario_file), "--connect", endpoint, "--run-id", run_id]
     if role == "zone":
-        cmd += ["--zone", zone]
+        cmd += ["--zone", zone, "--strategy", strategy]
     if role == "plant":
         cmd += ["--days", repr(days)]
     return cmd
@@ -134,7 +134,9 @@ class Children:
 def run_distributed(
     scenario: Scenario, steps: int, out_dir: Path, progress=None, settings: Settings | None = None, zones: list[str] | None = None, plots: bool = True
 ) -> dict:
-    """Run the distributed strategy as separate processes; return the KPIs (the run directory is written)."""
+    """Run a strategy of zone agents (``settings.strategy``: distributed, or decentralized) as separate
+    processes; return the KPIs (the run directory is written)."""
+    settings = settings or Settings()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     # Every process loads this one file, the weather file by its absolute path: same problem, same hash.
@@ -148,12 +150,16 @@ def run_distributed(
     days = steps * scenario.sampling_s / 86400.0
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     # How to reach this run, for a zone added by hand: dmpc zone --join RUN_DIR --zone ID
-    (out_dir / "bus.json").write_text(json.dumps({"endpoint": endpoint, "run_id": run_id, "scenario": str(scenario_file)}, indent=2), encoding="utf-8")
+    (out_dir / "bus.json").write_text(
+        json.dumps({"endpoint": endpoint, "run_id": run_id, "scenario": str(scenario_file), "strategy": settings.strategy}, indent=2), encoding="utf-8"
+    )
     with Children(out_dir / "logs") as children:
         config = zenoh_config("peer", listen=[endpoint], multicast=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env, role="plant", label="plant")
         for zone in zones if zones is not None else scenario.agent_rooms:
-            children.start(f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone), env, role="zone", label=f"zone {zone}")
+            children.start(
+                f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone, settings.strategy), env, role="zone", label=f"zone {zone}"
+            )
         return coordinator_main(
             scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress, member_exits=children.report_exits_to, plots=plots
         )

@@ -137,12 +137,19 @@ class ZonePlan(_FromZone):
         return self
 
 
+ZoneStrategyName = Literal["distributed", "decentralized"]
+"""The strategies run by zone agents over the bus (centralized and rule-based MPC need none)."""
+
+
 class RegisterRequest(_FromZone):
     """A zone asking the coordinator to take part (the payload of a get on coordinator/register)."""
 
     kind: Literal["register_request"] = "register_request"
     scenario_name: ShortText = Field(description="Name of the scenario the zone loaded")
     scenario_hash: ShortText = Field(description="Hash of the scenario the zone loaded")
+    strategy: ZoneStrategyName = Field(
+        default="distributed", description="The problem the zone solves: 'distributed' (Nash + ADMM), 'decentralized' (coupling ignored)"
+    )
 
 
 # -- coordinator -------------------------------------------------------------------------------
@@ -178,6 +185,7 @@ class StepStart(BusMessage):
     iteration_budget: int = Field(ge=1, description="At most this many ADMM iterations in this step")
     deadline_s: float = Field(gt=0, description="Wall time after receipt by which the step's iterations end, s (relative: clocks are not synchronised)")
     participants: list[ZoneId] = Field(description="Zones expected to take part in this step")
+    strategy: ZoneStrategyName = Field(default="distributed", description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step)")
     global_cca_kg_s: dict[CircuitId, Array1D] = Field(
         default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s"
     )

@@ -84,3 +84,51 @@ def test_bad_zone_messages_are_counted_and_dropped(coordinator, message, reason)
     coordinator.report_rejections(0)
     events = [line for line in (coordinator.out_dir / "events.jsonl").read_text().splitlines() if "message_rejected" in line]
     assert len(events) == 1 and reason in events[0]
+
+
+class FakeQuery:
+    """What ``Coordinator.on_register`` reads of a zenoh query and the reply it sends."""
+
+    def __init__(self, payload: bytes):
+        self.payload = type("Payload", (), {"to_bytes": lambda _self: payload})()
+        self.key_expr = "dmpc/test/coordinator/register"
+        self.replies: list[bytes] = []
+
+    def reply(self, key, payload: bytes):
+        self.replies.append(payload)
+
+    def reply_err(self, payload: bytes):
+        raise AssertionError(f"unexpected error reply {payload!r}")
+
+
+@pytest.mark.parametrize(
+    "zone_strategy, run_strategy, accepted",
+    [("distributed", "distributed", True), ("decentralized", "distributed", False), ("distributed", "decentralized", False)],
+)
+def test_a_zone_solving_another_strategy_is_refused_at_registration(tmp_path, zone_strategy, run_strategy, accepted):
+    from dmpc.agents.process import RegisterRequest
+    from dmpc.messages import decode, encode
+    from dmpc.runtime import scenario_hash
+
+    scenario = load_scenario()
+    c = Coordinator(scenario, session=None, keys=BusKeys("dmpc/test"), steps=1, out_dir=tmp_path, settings=Settings(strategy=run_strategy))
+    try:
+        request = RegisterRequest(
+            sender="room1",
+            incarnation=new_incarnation(),
+            step=0,
+            iteration=0,
+            zone_id="room1",
+            scenario_name=scenario.name,
+            scenario_hash=scenario_hash(scenario),
+            strategy=zone_strategy,
+        )
+        query = FakeQuery(encode(request))
+        c.on_register(query)
+        reply = decode(query.replies[0], expected_kind="register_reply")
+        assert reply.accepted is accepted
+        assert ("room1" in c.membership.registered) is accepted
+        if not accepted:
+            assert f"the zone solves the {zone_strategy} problem, the run is {run_strategy} (start the zone with --strategy {run_strategy})" == reply.reason
+    finally:
+        c.events.close()

@@ -146,3 +146,24 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     kpis = json.loads((out / "kpis.json").read_text())
     assert kpis["fallback_steps_by_zone"]["room6"] == joined["step"]
     assert processes_mentioning(str(out)) == []
+
+
+def test_a_decentralized_run_goes_over_the_bus_and_replays_exactly(tmp_path):
+    """Decentralized MPC on the distributed path: one agent process per zone, one solve each per
+    step (no Nash exchange, no ADMM iterations), the run directory labelled decentralized, and its
+    record re-run in one process by the in-process decentralized strategy step for step."""
+    out = tmp_path / "run"
+    proc = dmpc("run", "--strategy", "decentralized", "--days", str(3 * 900 / 86400), "--out", str(out), "--no-plots")
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["strategy"] == "decentralized" and kpis["processes"] == "multiprocess"
+    assert kpis["steps"] == 3 and kpis["solver_failures"] == 0
+    iterations = pd.read_csv(out / "iterations.csv")
+    assert set(iterations.zone) == {f"room{i}" for i in range(1, 7)}
+    assert (iterations.iteration == 1).all(), "one solve per zone and step"
+    assert json.loads((out / "bus.json").read_text())["strategy"] == "decentralized"  # what --join gives a zone added by hand
+    checked = subprocess.run([sys.executable, "-m", "dmpc.cli", "replay", str(out), "--check"], capture_output=True, text=True, timeout=600)
+    assert checked.returncode == 0, checked.stdout + checked.stderr[-3000:]
+    assert "every step matches the record within 0.0001" in checked.stdout
+    assert processes_mentioning(str(out)) == []

@@ -119,7 +119,7 @@ def check_record(record: Record, tolerance: float = DEFAULT_TOLERANCE, settings:
         source_dir=str(record.path.parent),
     )
     index = RunIndex.of(record)
-    result = run_closed_loop(scenario, "distributed", steps, progress=progress)
+    result = run_closed_loop(scenario, record.strategy, steps, progress=progress)
     ts = result.timeseries
     comparisons = []
     for step in range(steps):

@@ -62,7 +62,7 @@ def inspect_record(record: Record) -> Inspection:
         run.timeseries,
         run.iterations,
         scenario,
-        "distributed",
+        record.strategy,
         run.computation_s,
         extra={"processes": "multiprocess", "messages_rejected": dict(rejected), "recomputed_from": str(record.path)},
     )
@@ -86,7 +86,7 @@ def export_run_dir(inspection: Inspection, out_dir: str | Path, plots: bool = Tr
     """The run directory files (timeseries.csv, iterations.csv, events.jsonl, kpis.json, plots/)
     recomputed from the record."""
     return write_run_dir(
-        out_dir, inspection.scenario, "distributed", inspection.timeseries, inspection.iterations, inspection.events, inspection.kpis, plots=plots
+        out_dir, inspection.scenario, inspection.record.strategy, inspection.timeseries, inspection.iterations, inspection.events, inspection.kpis, plots=plots
     )
 
 

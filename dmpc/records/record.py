@@ -15,7 +15,10 @@ msgpack bin. Times: ``t`` is the recording process's ``time.time()`` when the fr
 
        {"format": "dmpc-record", "version": 1, "prefix": "dmpc/six_rooms/<run id>", "run_id": str | None,
         "scenario": <the scenario, scenario.model_dump(mode="json")>, "started_at": <time.time()>,
-        "steps": <MPC steps the run was asked for>}
+        "steps": <MPC steps the run was asked for>, "strategy": "distributed" | "decentralized"}
+
+   (``strategy`` is absent from records made before decentralized runs went over the bus: those
+   are distributed.)
 
 2. Then, in the order they were written (``m`` never decreases along the file), any of:
 
@@ -96,6 +99,7 @@ class Recorder:
         out_dir: str | os.PathLike,
         measurement_wait_s: float = MEASUREMENT_WAIT_S,
         resume: bool = False,
+        strategy: str = "distributed",
     ):
         self.keys = keys
         self.path = Path(out_dir) / RECORD_FILE
@@ -121,6 +125,7 @@ class Recorder:
                     "scenario": scenario.model_dump(mode="json"),
                     "started_at": time.time(),
                     "steps": steps,
+                    "strategy": strategy,
                 }
             )
         self._subscribers = [
@@ -264,6 +269,11 @@ class Record:
     @property
     def planned_steps(self) -> int:
         return int(self.header["steps"])
+
+    @property
+    def strategy(self) -> str:
+        """The strategy the run's zones solved ('distributed' in records made before the header said)."""
+        return str(self.header.get("strategy", "distributed"))
 
     def scenario(self) -> Scenario:
         """The recorded scenario, validated again."""

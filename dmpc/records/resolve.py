@@ -56,7 +56,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         span = f"from (step {solved[0][0]}, iteration {solved[0][1]}) to (step {solved[-1][0]}, iteration {solved[-1][1]})" if solved else "none"
         raise ValueError(f"the record has no answer of {zone} for step {step}, iteration {iteration} (its solves: {span})")
     physics = BuildingPhysics(scenario)
-    controller = ZoneController(physics, zone, "distributed")
+    controller = ZoneController(physics, zone, record.strategy)
     N, degree = scenario.horizon_steps, scenario.collocation_points
     sources = []
 
