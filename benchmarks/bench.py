@@ -3,6 +3,8 @@
     python benchmarks/bench.py                 # zone solves + a 1-day distributed run over Zenoh
     python benchmarks/bench.py --days 1 5      # also the 5-day run (the target: under 600 s here)
     python benchmarks/bench.py --centralized   # the same days for the centralized MPC (slow)
+    python benchmarks/bench.py --compare 5     # only `dmpc compare` over 5 days: its wall time, and each
+                                               # strategy's controller time per MPC step (median, p90)
 
 Figures: per-zone solve time cold and warm (IPOPT iterations too), wall time per ADMM iteration
 minus the slowest zone's solve (the framework's own overhead: bus, codec, coordinator), iterations
@@ -133,15 +135,62 @@ def centralized_run(scenario, days: float) -> dict:
     }
 
 
+def comparison(scenario, days: float) -> dict:
+    """`dmpc compare` (all four strategies, in this process, one after the other): its wall time,
+    and per strategy the controller's time per MPC step, median and p90, with the KPIs beside."""
+    from dmpc.api import compare
+
+    with tempfile.TemporaryDirectory() as tmp:
+        started = time.perf_counter()
+        runs = compare(scenario, days, out=Path(tmp) / "compare", plots=False)
+        wall = time.perf_counter() - started
+    table = {}
+    for strategy, run in runs.items():
+        k = run.kpis
+        table[strategy] = {
+            key: k[key]
+            for key in (
+                "computation_s_per_step_median",
+                "computation_s_per_step_p90",
+                "computation_s",
+                "time_ratio",
+                "iterations_mean",
+                "energy_kJ",
+                "discomfort_Kh",
+                "closed_loop_cost",
+                "cca_heat_share",
+                "cca_peak_mass_flow_kg_s",
+                "solver_failures",
+            )
+        }
+        table[strategy]["ipopt_iterations_median"] = float(run.iterations["ipopt_iterations"].median()) if len(run.iterations) else None
+    return {"days": days, "wall_s": wall, "strategies": table}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", nargs="?", default=None)
     parser.add_argument("--days", type=float, nargs="*", default=[1.0])
     parser.add_argument("--centralized", action="store_true")
+    parser.add_argument("--compare", type=float, default=None, metavar="DAYS", help="only time `dmpc compare` over DAYS")
     parser.add_argument("--out", default="benchmarks/results.json")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
     results = {"machine": {"python": platform.python_version(), "cpu_count": __import__("os").cpu_count(), "platform": platform.platform()}}
+    if args.compare is not None:
+        results["compare"] = comparison(scenario, args.compare)
+        print(f"dmpc compare, {args.compare:g} days of {scenario.name}: {results['compare']['wall_s']:.0f} s wall")
+        print(f"{'strategy':<14} {'s/step median':>14} {'p90':>8} {'IPOPT it median':>16} {'energy kJ':>11} {'Kh':>7} {'CCA share':>10}")
+        for strategy, row in results["compare"]["strategies"].items():
+            share = "-" if row["cca_heat_share"] is None else f"{row['cca_heat_share']:.0%}"
+            ipopt = "-" if row["ipopt_iterations_median"] is None else f"{row['ipopt_iterations_median']:.0f}"
+            print(
+                f"{strategy:<14} {row['computation_s_per_step_median']:>14.3f} {row['computation_s_per_step_p90']:>8.3f} {ipopt:>16} "
+                f"{row['energy_kJ']:>11,.0f} {row['discomfort_Kh']:>7.2f} {share:>10}"
+            )
+        Path(args.out).write_text(json.dumps(results, indent=2))
+        print(f"written: {args.out}")
+        return
     results["zone_solve"] = zone_solve_times(scenario)
     print(json.dumps(results["zone_solve"], indent=2), flush=True)
     results["distributed"] = []

@@ -113,15 +113,20 @@ def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
     lines = [
         f"# Strategy comparison ({days:g} days)",
         "",
-        "| strategy | energy kJ | discomfort Kh | Kh per zone | closed-loop cost | computation s | time ratio | iterations mean "
-        "| consensus MAE kg/s | solver failures |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| strategy | energy kJ | discomfort Kh | Kh per zone | closed-loop cost | CCA share of heat | CCA peak kg/s | computation s "
+        "| s per step, median / p90 | time ratio | iterations mean | consensus MAE kg/s | solver failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for strategy, k in kpis_by_strategy.items():
         mae = "-" if k.get("consensus_mae") is None else f"{k['consensus_mae']:.4f}"
+        share = "-" if k.get("cca_heat_share") is None else f"{k['cca_heat_share']:.0%}"
+        peak = "-" if k.get("cca_peak_mass_flow_kg_s") is None else f"{k['cca_peak_mass_flow_kg_s']:.3f}"
+        per_step = (
+            "-" if k.get("computation_s_per_step_median") is None else f"{k['computation_s_per_step_median']:.2f} / {k['computation_s_per_step_p90']:.2f}"
+        )
         lines.append(
             f"| {strategy} | {k['energy_kJ']:,.0f} | {k['discomfort_Kh']:.2f} | {k['discomfort_Kh_per_zone']:.2f} | {k['closed_loop_cost']:.2f} | "
-            f"{k['computation_s']:.1f} | {k['time_ratio']:.4f} | {k['iterations_mean']:.2f} | {mae} | {k['solver_failures']} |"
+            f"{share} | {peak} | {k['computation_s']:.1f} | {per_step} | {k['time_ratio']:.4f} | {k['iterations_mean']:.2f} | {mae} | {k['solver_failures']} |"
         )
     lines += [
         "",

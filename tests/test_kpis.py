@@ -136,6 +136,18 @@ def test_kpis_match_hand_computation():
     assert_plain_json(kpis)
 
 
+def test_cca_share_peak_flow_and_per_step_computation_by_hand():
+    timeseries = hand_made_timeseries()
+    for room in ("north", "south"):
+        timeseries[f"{room}.cca_mass_flow_kg_s"] = [0.05, 0.08, 0.02]  # the applied flow: the circuit's, in every room of it
+    timeseries["computation_s"] = [10.0, 20.0, 15.0]
+    kpis = compute_kpis(timeseries, hand_made_iterations(), two_room_scenario(), "distributed", computation_s=45.0)
+    assert kpis["cca_heat_share"] == pytest.approx(600 / (600 + 800))  # unweighted heat, clipped at 0 as in the energy test above
+    assert kpis["cca_peak_mass_flow_kg_s"] == pytest.approx(0.08)
+    assert kpis["computation_s_per_step_median"] == pytest.approx(15.0)
+    assert kpis["computation_s_per_step_p90"] == pytest.approx(15.0 + 0.8 * 5.0)  # linear between the 2nd and 3rd of 3 sorted values
+
+
 def test_iteration_cap_counts_only_for_distributed():
     kpis = compute_kpis(hand_made_timeseries(), hand_made_iterations(), two_room_scenario(), "centralized", 1.0)
     assert kpis["steps_at_iteration_cap"] == 0

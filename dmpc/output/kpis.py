@@ -42,6 +42,10 @@ def compute_kpis(
     circuit, pooled over every step and room where both are known; ``None`` when the strategy
     produced no local copies.
 
+    ``cca_heat_share``: the CCA's share of the (unweighted, clipped) heat from CCA and convectors;
+    ``cca_peak_mass_flow_kg_s``: the largest applied CCA flow of any room; ``computation_s_per_step_median``
+    and ``_p90``: the controller's time per MPC step (``computation_s`` column).
+
     ``time_ratio`` is ``computation_s`` over the simulated time; ``steps_at_iteration_cap`` counts
     steps that used ``scenario.admm.max_iterations`` ADMM iterations (distributed only, else 0).
     Missing numbers (NaN) in a step count as nothing in the sums.
@@ -82,6 +86,11 @@ def compute_kpis(
     else:
         solver_status_counts = {}
 
+    heat_kJ = energy_kJ_by_source["cca"] + energy_kJ_by_source["convector"]
+    # read where present: every run directory has them, a table a user builds by hand may not
+    cca_flows = [_column(timeseries, f"{room}.cca_mass_flow_kg_s") for room in room_ids if f"{room}.cca_mass_flow_kg_s" in timeseries.columns]
+    step_computation = _column(timeseries, "computation_s").dropna() if "computation_s" in timeseries.columns else pd.Series(dtype=float)
+
     kpis = {
         "strategy": strategy,
         "zones": len(room_ids),
@@ -92,11 +101,15 @@ def compute_kpis(
         "energy_kJ_by_source": energy_kJ_by_source,
         "energy_kWh": energy_kJ / 3600.0,
         "energy_kWh_per_m2": energy_kJ / 3600.0 / floor_area_m2,
+        "cca_heat_share": energy_kJ_by_source["cca"] / heat_kJ if heat_kJ > 0 else None,
+        "cca_peak_mass_flow_kg_s": float(max(np.nanmax(flow) for flow in cca_flows)) if steps and cca_flows else None,
         "discomfort_Kh": discomfort_Kh,
         "discomfort_Kh_per_zone": discomfort_Kh / len(room_ids),
         "discomfort_Kh_by_zone": discomfort_Kh_by_zone,
         "computation_s": float(computation_s),
         "time_ratio": computation_s / simulated_s if simulated_s > 0 else None,
+        "computation_s_per_step_median": float(step_computation.median()) if len(step_computation) else None,
+        "computation_s_per_step_p90": float(step_computation.quantile(0.9)) if len(step_computation) else None,
         "closed_loop_cost": float(np.nansum(_column(timeseries, "stage_cost"))),
         "iterations_mean": iterations_per_step.mean() if steps else None,
         "iterations_max": iterations_per_step.max() if steps else None,
