@@ -1,0 +1,125 @@
+"""Where distributed MPC's closed-loop cost differs from centralized MPC's: a script that prints
+figures (issue 11, item 7), not a test.
+
+    python benchmarks/closed_loop_gap.py six_rooms_san_francisco --days 5 --every 8
+
+Runs the distributed MPC in this process over the scenario's plant and, every ``--every`` steps,
+from that very plant state:
+- solves the centralized problem (the optimum of the coupled building, same model and cost);
+- prices the distributed step's plan (each room's inputs, the shared CCA at the rooms' mean) on the
+  same coupled problem, with its inputs fixed: the open-loop suboptimality of the distributed step;
+- repeats the distributed step with tight ADMM settings (25 iterations, thresholds 1e-4 kg/s and
+  1e-3 K) from a fresh start and prices that plan too: how much of the gap the thresholds and the
+  iteration cap leave, and how much the Nash exchange's fixed point itself.
+The gaps are open-loop costs over the whole horizon (kWh-weighted energy + comfort penalty), so
+they add up to more than the closed-loop difference, which only pays for the applied first steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dmpc.coordinator.centralized import CentralizedProblem
+from dmpc.coordinator.closed_loop import ZoneStrategy
+from dmpc.model.physics import BuildingPhysics
+from dmpc.plant.disturbances import disturbances_for
+from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
+from dmpc.scenarios.schema import load_scenario, scenario_from_dict
+
+TIGHT_ADMM = {"max_iterations": 25, "primal_threshold": 1e-4, "dual_threshold": 1e-4, "nash_threshold": 1e-3}
+
+
+def plan_of(strategy: ZoneStrategy, physics: BuildingPhysics) -> np.ndarray:
+    """(N, rooms, inputs): each room's planned inputs of the step just decided."""
+    return np.stack([strategy.last_outcomes[r].inputs for r in physics.room_ids], axis=1)
+
+
+def priced(central: CentralizedProblem, p: np.ndarray, state, window, plan: np.ndarray) -> float:
+    central.reset()
+    solution = central.solve(p, central.cold_guess(state, window), bounds=central.bounds_with_inputs_fixed(plan))
+    return solution.objective if solution.success else float("nan")
+
+
+def gaps(scenario, steps: int, every: int) -> list[dict]:
+    physics = BuildingPhysics(scenario)
+    N = scenario.horizon_steps
+    simulator = BuildingSimulator(physics, scenario.sampling_s)
+    disturbances = disturbances_for(scenario, steps + N)
+    distributed = ZoneStrategy(physics, "distributed")
+    tight_scenario = scenario_from_dict({**scenario.model_dump(mode="json"), "admm": {**scenario.admm.model_dump(), **TIGHT_ADMM}})
+    tight_physics = BuildingPhysics(tight_scenario)
+    central = CentralizedProblem(physics)
+    state = simulator.initial_state
+    rows = []
+    for step in range(steps):
+        report = distributed.decide(step, state, disturbances)
+        if step % every == 0:
+            window = disturbances.window(step, N)
+            p = central.parameters(state, window)
+            central.reset()
+            optimum = central.solve(p, central.cold_guess(state, window))
+            distributed_cost = priced(central, p, state, window, plan_of(distributed, physics))
+            tight = ZoneStrategy(tight_physics, "distributed")
+            tight_report = tight.decide(step, state, disturbances)
+            tight_cost = priced(central, p, state, window, plan_of(tight, tight_physics))
+            rows.append(
+                {
+                    "step": step,
+                    "centralized_optimum": optimum.objective if optimum.success else float("nan"),
+                    "distributed_plan": distributed_cost,
+                    "tight_admm_plan": tight_cost,
+                    "iterations": report.iterations,
+                    "tight_iterations": tight_report.iterations,
+                    "primal_residual": report.primal_residual,
+                    "nash_residual": report.nash_residual,
+                    "tight_primal_residual": tight_report.primal_residual,
+                    "tight_nash_residual": tight_report.nash_residual,
+                }
+            )
+            r = rows[-1]
+            print(
+                f"step {step:4d}: centralized {r['centralized_optimum']:9.4f}  distributed {r['distributed_plan']:9.4f} "
+                f"(+{r['distributed_plan'] - r['centralized_optimum']:.4f}, {report.iterations} it)  "
+                f"tight ADMM {r['tight_admm_plan']:9.4f} (+{r['tight_admm_plan'] - r['centralized_optimum']:.4f}, {tight_report.iterations} it)",
+                flush=True,
+            )
+        outcome = simulator.step(
+            state,
+            report.inputs,
+            plant_disturbances(disturbances, step),
+            disturbances.door_open[:, step],
+            disturbances.comfort_lower_K[:, step],
+            disturbances.comfort_upper_K[:, step],
+        )
+        state = outcome.state
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario", nargs="?", default=None)
+    parser.add_argument("--days", type=float, default=1.0)
+    parser.add_argument("--every", type=int, default=8, help="compare every this many MPC steps")
+    parser.add_argument("--out", default=None, help="write the rows as JSON here")
+    args = parser.parse_args()
+    scenario = load_scenario(args.scenario)
+    steps = int(round(args.days * 86400.0 / scenario.sampling_s))
+    started = time.perf_counter()
+    rows = gaps(scenario, steps, args.every)
+    relative = [(r["distributed_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
+    relative_tight = [(r["tight_admm_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
+    print(f"{len(rows)} steps compared in {time.perf_counter() - started:.0f} s")
+    print(f"open-loop gap of the distributed plan: median {statistics.median(relative):.2%}, max {max(relative):.2%}")
+    print(f"open-loop gap with tight ADMM:        median {statistics.median(relative_tight):.2%}, max {max(relative_tight):.2%}")
+    if args.out:
+        Path(args.out).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
