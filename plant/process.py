@@ -130,8 +130,9 @@ class Plant:
                         float(self.state[model.index(air_node(rid))]),
                         float(d.outdoor_temperature_K[step]),
                         float(d.facade_irradiance_W_m2[r, step]),
-                        float(d.comfort_lower_K[r, step]),
+                        self.fallback.setpoint_bound(d.comfort_lower_K[r], step),
                         float(d.illuminance_setpoint_lux[r, step]),
+                        self.fallback.cca_charging(d.occupied, step),
                     )
                 )
         inputs = np.array(rows)

@@ -227,6 +227,41 @@ class Faults(_Strict):
     )
 
 
+class Baseline(_Strict):
+    """The rule-based baseline (``dmpc.plant.rule_based``), also what a room falls back to without its
+    agent: a heating curve with night setback on each CCA circuit, a PI loop per room on its convector.
+    The defaults are textbook starting values, not tuned to any building; tune them per building
+    (README, "The rule-based baseline")."""
+
+    heating_curve_balance_K: float = Field(
+        default=288.15,
+        gt=200,
+        lt=330,
+        description="Heating curve: damped outdoor temperature at and above which the CCA carries no flow (the heating limit temperature), K",
+    )
+    heating_curve_design_K: float = Field(
+        default=263.15, gt=200, lt=330, description="Heating curve: damped outdoor temperature at which the CCA runs at its full flow, K"
+    )
+    cca_night_setback_K: float = Field(
+        default=3.0,
+        ge=0,
+        description="Night setback of the heating curve: outside occupied periods the curve is shifted down by this much (its balance temperature lowered), K",
+    )
+    outdoor_filter_h: float = Field(
+        default=24.0, ge=0, description="Time constant of the damped (first-order filtered) outdoor temperature the heating curve reads, h (0: undamped)"
+    )
+    setpoint_margin_K: float = Field(default=0.5, ge=0, description="Room PI set-point above the lower comfort bound, K")
+    preheat_h: float = Field(default=1.0, ge=0, description="Early start: the PI set-point rises to the occupied bound this long before occupancy begins, h")
+    proportional_gain_per_K: float = Field(
+        default=0.5, gt=0, description="Room PI proportional gain: share of the convector's full heat output per K of control error, 1/K"
+    )
+    integral_time_h: float = Field(default=1.0, gt=0, description="Room PI integral (reset) time, h")
+    blinds_irradiance_W_m2: float = Field(
+        default=250.0, ge=0, description="Blinds: lowered (slats at 45 deg) when the facade irradiance is above this and the room is warm, W/m2"
+    )
+    blinds_margin_K: float = Field(default=1.0, ge=0, description="Blinds: the room counts as warm this far above the PI set-point, K")
+
+
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")
     description: str = Field(default="", description="Free text")
@@ -249,6 +284,7 @@ class Scenario(_Strict):
     admm: Admm = Field(default_factory=Admm)
     solver: Solver = Field(default_factory=Solver)
     faults: Faults = Field(default_factory=Faults)
+    baseline: Baseline = Field(default_factory=Baseline)
     mpc_rooms: list[str] | None = Field(
         default=None,
         description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); "
@@ -360,6 +396,8 @@ class Scenario(_Strict):
                 problems.append(f"schedule.office_hours[{i}]: need 0 <= start < end <= 24, got [{h0}, {h1}]")
         if self.steps < 1:
             problems.append("duration_days: shorter than one sampling period")
+        if self.baseline.heating_curve_design_K >= self.baseline.heating_curve_balance_K:
+            problems.append("baseline.heating_curve_design_K: must be below heating_curve_balance_K")
         if self.weather.format != "measurements":
             for name in MEASUREMENT_ONLY_WEATHER_FIELDS:
                 if getattr(self.weather, name) is not None:
