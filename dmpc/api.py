@@ -9,8 +9,10 @@ result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
 
 from __future__ import annotations
 
+import concurrent.futures
 import datetime as dt
 import json
+import multiprocessing
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,6 +75,23 @@ def run(
     if out is not None:
         out_dir = write_run_dir(out, scenario, strategy, result.timeseries, result.iterations, result.events, kpis, plots=plots)
     return Run(result, kpis, out_dir)
+
+
+LONGEST_FIRST = ("centralized", "distributed", "decentralized", "rule-based")
+"""The strategies by their time per step, slowest first: the order parallel comparison runs start in."""
+
+
+def _run_one(scenario: Scenario, strategy: str, days: float | None, out: Path, progress_for, plots: bool) -> Run:
+    return run(scenario, strategy, days, out / strategy, progress=progress_for(strategy) if progress_for else None, plots=plots)
+
+
+def _run_in_parallel(scenario: Scenario, strategies, days, out: Path, progress_for, plots: bool, jobs: int) -> dict[str, Run]:
+    # spawn, not fork: a child starts from a clean interpreter, whatever threads this process runs
+    context = multiprocessing.get_context("spawn")
+    order = sorted(strategies, key=LONGEST_FIRST.index)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(order)), mp_context=context) as pool:
+        futures = {s: pool.submit(_run_one, scenario, s, days, out, progress_for, plots) for s in order}
+        return {s: futures[s].result() for s in strategies}
 
 
 PAPER_TABLE_1 = {
@@ -161,14 +180,20 @@ def compare(
     strategies: tuple[str, ...] = ("rule-based", "decentralized", "centralized", "distributed"),
     progress_for=None,
     plots: bool = True,
+    jobs: int = 1,
 ) -> dict[str, Run]:
-    """Run several strategies on one scenario and write comparison.md / comparison.json in ``out``."""
+    """Run several strategies on one scenario and write comparison.md / comparison.json in ``out``.
+
+    ``jobs`` > 1 runs that many strategies at once, each in its own process (single-threaded solvers:
+    one core each), the slowest (centralized) first; the figures are each run's own, as with
+    ``jobs=1``. ``progress_for`` must then be picklable (a class or ``functools.partial``, no lambda)."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     out = Path(out)
-    runs = {}
-    for strategy in strategies:
-        runs[strategy] = run(scenario, strategy, days, out / strategy, progress=progress_for(strategy) if progress_for else None, plots=plots)
+    if jobs > 1 and len(strategies) > 1:
+        runs = _run_in_parallel(scenario, strategies, days, out, progress_for, plots, jobs)
+    else:
+        runs = {s: run(scenario, s, days, out / s, progress=progress_for(s) if progress_for else None, plots=plots) for s in strategies}
     kpis = {s: r.kpis for s, r in runs.items()}
     out.mkdir(parents=True, exist_ok=True)
     simulated_days = next(iter(kpis.values()))["simulated_s"] / 86400.0

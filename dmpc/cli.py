@@ -11,6 +11,8 @@ each; the work is done in the modules they call.
 from __future__ import annotations
 
 import argparse
+import functools
+import os
 import sys
 import time
 
@@ -30,10 +32,11 @@ class UserError(Exception):
 class Progress:
     """One status line: MPC step, iterations and residuals of the last step, elapsed and remaining time."""
 
-    def __init__(self, label: str, stream=sys.stderr):
-        self.label, self.stream = label, stream
+    def __init__(self, label: str, stream=None, lines: bool = False):
+        """``lines``: a new line every 10 s even on a terminal (runs side by side share it)."""
+        self.label, self.stream = label, stream if stream is not None else sys.stderr
         self.started = time.monotonic()
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty() and not lines
         self._last_line = -1.0
 
     def __call__(self, step: int, steps: int, report) -> None:
@@ -77,6 +80,16 @@ def _strategy_list(text: str) -> tuple[str, ...]:
             f"{text!r}: give one or more of {', '.join(STRATEGIES)}, comma-separated, each once" + (f" (unknown: {', '.join(unknown)})" if unknown else "")
         )
     return tuple(names)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return value
 
 
 def _add_run_arguments(p: argparse.ArgumentParser, strategy: bool = True):
@@ -233,7 +246,9 @@ def cmd_compare(args) -> int:
     scenario = api.load_scenario(args.scenario)
     api.steps_for(scenario, args.days)
     out = args.out or f"runs/{scenario.name}-compare"
-    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=lambda s: Progress(s), plots=not args.no_plots)
+    jobs = args.jobs if args.jobs is not None else min(os.cpu_count() or 1, len(args.strategies))
+    progress = functools.partial(Progress, lines=jobs > 1)
+    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=progress, plots=not args.no_plots, jobs=jobs)
     print((api.Path(out) / "comparison.md").read_text())
     print(f"results: {out}")
     return 0
@@ -347,6 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_arguments(p, strategy=False)
     p.add_argument(
         "--strategies", type=_strategy_list, default=STRATEGIES, help=f"comma-separated subset to run, in this order (default: {','.join(STRATEGIES)})"
+    )
+    p.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=None,
+        help="strategies run at once, one process and core each, slowest first (default: the cores, at most one per strategy)",
     )
     p.set_defaults(func=cmd_compare)
     from .bus import add_bus_arguments

@@ -37,12 +37,23 @@ def test_resume_needs_a_run_record_and_takes_nothing_the_record_says(tmp_path, c
 
 
 def test_compare_runs_the_chosen_strategies_only_in_the_order_given(tmp_path, capsys):
+    """Also side by side (--jobs 2: each strategy in its own process, started slowest first): the
+    table keeps the order asked for, and a run's figures are those it has when run alone."""
+    import json
+
+    from dmpc import api
+
     out = tmp_path / "cmp"
-    assert main(["compare", "--days", str(900 / 86400), "--strategies", "distributed,rule-based", "--out", str(out), "--no-plots"]) == 0
+    days = 900 / 86400
+    assert main(["compare", "--days", str(days), "--strategies", "distributed,rule-based", "--out", str(out), "--no-plots", "--jobs", "2"]) == 0
     table = (out / "comparison.md").read_text()
     rows = [line.split("|")[1].strip() for line in table.split("The paper's")[0].splitlines() if line.startswith("| ") and "strategy" not in line]
     assert rows == ["distributed", "rule-based"]
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["distributed", "rule-based"]
+    alone = api.run("six_rooms", "rule-based", days).kpis
+    side_by_side = json.loads((out / "comparison.json").read_text())["ours"]["rule-based"]
+    for key in ("energy_kJ", "discomfort_Kh", "closed_loop_cost", "energy_kJ_by_source"):
+        assert side_by_side[key] == alone[key], key
 
 
 def test_compare_refuses_an_unknown_or_repeated_strategy(capsys):
