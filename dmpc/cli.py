@@ -114,8 +114,16 @@ def cmd_run(args) -> int:
         from .coordinator.process import Settings
 
         settings = Settings(iteration_timeout_s=args.iteration_timeout, strategy=args.strategy)
-        kpis = run_distributed(scenario, steps, out, progress=Progress(args.strategy), settings=settings, plots=not args.no_plots)
+        observer = None
+        if args.dashboard:
+            from .dashboard.launch import beside_run
+
+            observer, url = beside_run(args.dashboard, steps * scenario.sampling_s / 86400.0)
+            print(f"dmpc: dashboard at {url} (it stops with the run; afterwards: dmpc dashboard {out})", file=sys.stderr, flush=True)
+        kpis = run_distributed(scenario, steps, out, progress=Progress(args.strategy), settings=settings, plots=not args.no_plots, observer=observer)
     else:
+        if args.dashboard:
+            raise UserError("--dashboard watches a run's bus: the distributed or decentralized strategy without --in-process")
         kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
@@ -228,6 +236,42 @@ def cmd_router(args) -> int:
         except KeyboardInterrupt:
             pass
     return 0
+
+
+DASHBOARD_LEASE_MS = 2000
+"""The dashboard's session lease: a hung dashboard's links are closed after about this long."""
+
+
+def cmd_dashboard(args) -> int:
+    from pathlib import Path
+
+    from . import api
+    from .dashboard.launch import check_installed
+
+    check_installed()
+    from .dashboard import server
+    from .dashboard.sources import NotARun
+    from .records.record import RecordError
+    from .scenarios.schema import load_scenario
+
+    source = Path(args.source) if args.source else None
+    try:
+        if source is not None and not args.join and (source.is_dir() or source.suffix == ".msgpack"):
+            if args.run_id or args.days is not None:
+                raise UserError(f"{source} is a finished run: --run-id and --days are for a live one")
+            return server.main_finished(str(source), args.host, args.port)
+        if args.join:
+            bus = _read_bus_file(args.join)
+            args.source, args.run_id = args.source or bus["scenario"], args.run_id or bus["run_id"]
+            args.connect = args.connect or [bus["endpoint"]]
+        scenario = load_scenario(args.source)
+        steps = api.steps_for(scenario, args.days) if args.days is not None else None
+        # a dashboard that hangs is dropped by the run's processes after its lease, as a hung zone is
+        return server.main(scenario, _bus_config(args, lease_ms=DASHBOARD_LEASE_MS), args.run_id, steps, args.host, args.port, args.backlog)
+    except (NotARun, RecordError) as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:  # the web server's address
+        raise UserError(f"cannot serve on {args.host}:{args.port}: {exc.strerror or exc}") from None
 
 
 def cmd_security(args) -> int:
@@ -357,6 +401,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_arguments(p)
     p.add_argument("--in-process", action="store_true", help="distributed or decentralized in one process (no bus); the other strategies always are")
     p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
+    p.add_argument(
+        "--dashboard",
+        nargs="?",
+        const="127.0.0.1:8765",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the live dashboard beside the run (default 127.0.0.1:8765; port 0 or a taken one: a free one); needs dmpc[dashboard]",
+    )
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="run rule-based, decentralized, centralized and distributed; write comparison.md/.json")
     _add_run_arguments(p, strategy=False)
@@ -408,6 +460,21 @@ def build_parser() -> argparse.ArgumentParser:
                 help="continue the run recorded in RUN_DIR after its coordinator died (the plant and the zones kept running)",
             )
         p.set_defaults(func={"zone": cmd_zone, "plant": cmd_plant, "coordinator": cmd_coordinator}[role])
+    p = sub.add_parser("dashboard", help="a web page of a running building (live, from its bus), a finished run directory or a record")
+    p.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        help="a run directory or record.msgpack (a finished run, with a time slider), else the scenario of a live run (default: six_rooms)",
+    )
+    p.add_argument("--join", metavar="RUN_DIR", default=None, help="the live run started by 'dmpc run' in RUN_DIR (its bus.json: scenario, endpoint, run id)")
+    p.add_argument("--run-id", default=None, help="the live run's run id")
+    p.add_argument("--days", type=float, default=None, help="the live run's simulated days, for the step counter (default: not shown)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1; 0.0.0.0 for every interface)")
+    p.add_argument("--port", type=int, default=8765, help="port to serve the page on (default 8765; 0: a free one)")
+    p.add_argument("--backlog", type=int, default=256, help="updates queued per page before its oldest is dropped (a slow browser never holds up the run)")
+    add_bus_arguments(p)
+    p.set_defaults(func=cmd_dashboard)
     p = sub.add_parser("router", help="run a Zenoh router (no zenohd needed)")
     add_bus_arguments(p)
     p.set_defaults(func=cmd_router)

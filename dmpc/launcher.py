@@ -83,12 +83,16 @@ class Children:
         self._report: Callable[[MemberExit], None] | None = None
         self._unreported: list[MemberExit] = []
 
-    def start(self, name: str, command: list[str], env: dict | None = None, role: str = "", label: str = "") -> subprocess.Popen:
+    def start(self, name: str, command: list[str], env: dict | None = None, role: str = "", label: str = "", watched: bool = True) -> subprocess.Popen:
+        """Start a child, its output in ``<log_dir>/<name>.log``. ``watched`` False: an observer (the
+        dashboard), stopped with the others but whose exit is never reported: it takes no part in the run."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
         with open(log_path, "wb") as log_file:
             process = subprocess.Popen(command, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent, env=env)
         self.processes[name] = process
+        if not watched:
+            return process
         threading.Thread(target=self._watch, args=(process, role or name, label or name, log_path), name=f"watch-{name}", daemon=True).start()
         return process
 
@@ -132,10 +136,19 @@ class Children:
 
 
 def run_distributed(
-    scenario: Scenario, steps: int, out_dir: Path, progress=None, settings: Settings | None = None, zones: list[str] | None = None, plots: bool = True
+    scenario: Scenario,
+    steps: int,
+    out_dir: Path,
+    progress=None,
+    settings: Settings | None = None,
+    zones: list[str] | None = None,
+    plots: bool = True,
+    observer: Callable[[Path], list[str]] | None = None,
 ) -> dict:
     """Run a strategy of zone agents (``settings.strategy``: distributed, or decentralized) as separate
-    processes; return the KPIs (the run directory is written)."""
+    processes; return the KPIs (the run directory is written). ``observer``: the command line of a
+    process that watches the run (``dmpc run --dashboard``), given the run directory once its
+    bus.json is written; it is started first, stopped with the run, and its exit is nobody's concern."""
     settings = settings or Settings()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -155,6 +168,8 @@ def run_distributed(
     )
     with Children(out_dir / "logs") as children:
         config = zenoh_config("peer", listen=[endpoint], multicast=False)
+        if observer is not None:
+            children.start("dashboard", observer(out_dir), env, role="observer", watched=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env, role="plant", label="plant")
         for zone in zones if zones is not None else scenario.agent_rooms:
             children.start(

@@ -19,7 +19,9 @@ rules are generated from the very lists the processes declare from (:mod:`dmpc.m
   answers ``coordinator/register`` and ``coordinator/plant_state``, queries ``plant/history``, and
   may receive everything under the run's prefix (its recorder does);
 - only the plant puts ``plant/measurement`` and ``plant/forecast/*``; it answers ``plant/history``
-  and queries ``coordinator/plant_state`` (to resume after a restart).
+  and queries ``coordinator/plant_state`` (to resume after a restart);
+- the dashboard (``dmpc dashboard``) only receives: what its page shows and the processes' tokens;
+  it may put, query and declare nothing.
 
 The ACL names the run's exact key prefix, ``dmpc/<scenario>/<run id>``: every process must be
 started with the ``--run-id`` given to ``init`` (none given: the prefix is ``dmpc/<scenario>``).
@@ -51,8 +53,8 @@ from .messages.roles import Role, run_roles
 from .runtime import run_prefix
 from .scenarios.schema import Scenario
 
-ROUTER, COORDINATOR, PLANT = "router", "coordinator", "plant"
-ROLES = (ROUTER, COORDINATOR, PLANT)
+ROUTER, COORDINATOR, PLANT, DASHBOARD = "router", "coordinator", "plant", "dashboard"
+ROLES = (ROUTER, COORDINATOR, PLANT, DASHBOARD)
 DEFAULT_PORT = 7447
 DEFAULT_LISTEN = f"tls/0.0.0.0:{DEFAULT_PORT}"
 CA_DAYS = 3650
@@ -296,6 +298,8 @@ class Deployment:
     files: list[Path] = field(default_factory=list)
     commands: dict[str, list[str]] = field(default_factory=dict)
     """identity -> the command line that starts its process"""
+    observers: dict[str, list[str]] = field(default_factory=dict)
+    """identity -> the command line of a process that watches the run and takes no part in it (the dashboard)"""
 
     def summary(self) -> str:
         lines = [f"secure deployment of {self.prefix} in {self.out_dir}:"]
@@ -303,6 +307,8 @@ class Deployment:
         lines += ["", f"{CA_NAME}.key signs certificates only: no process needs it; keep it off the machines"]
         lines += ["", "start each process with its own config (copy ca.pem and the process's .pem, .key and .json5 to its machine):"]
         lines += [f"  {shlex.join(command)}" for command in self.commands.values()]
+        lines += ["", "to watch the run in a browser (needs dmpc[dashboard]; its identity may only subscribe):"]
+        lines += [f"  {shlex.join(command)}" for command in self.observers.values()]
         lines += [
             "",
             f"every process must use --run-id {self.run_id}: the ACL names the prefix {self.prefix} exactly"
@@ -313,7 +319,7 @@ class Deployment:
 
 
 def identities(scenario: Scenario) -> list[str]:
-    """The certificate common names of a scenario's processes: router, coordinator, plant, each zone."""
+    """The certificate common names of a scenario's processes: router, coordinator, plant, dashboard, each zone."""
     clashes = sorted(set(ROLES) & set(scenario.room_ids))
     if clashes:
         raise ValueError(f"room id(s) {', '.join(clashes)} clash with the process identities {', '.join(ROLES)}; rename the room(s)")
@@ -390,4 +396,5 @@ def init(
     deployment.commands[PLANT] = ["dmpc", "plant", scenario_word, *config(PLANT), *run]
     for zone in scenario.room_ids:
         deployment.commands[zone] = ["dmpc", "zone", scenario_word, "--zone", zone, *config(zone), *run]
+    deployment.observers[DASHBOARD] = ["dmpc", "dashboard", scenario_word, *config(DASHBOARD), *run]
     return deployment

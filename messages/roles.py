@@ -28,6 +28,10 @@ coordinator   subscribes ``P/zone/*/{cca,temperature,plan}``, ``P/plant/measurem
               serves ``P/coordinator/register``, ``P/coordinator/plant_state``; queries
               ``P/plant/history`` (on ``--resume``)
 recorder      (in the coordinator's process and under its identity) subscribes and watches ``P/**``
+dashboard     (``dmpc dashboard``, an observer) subscribes ``P/coordinator/{step,iteration}``,
+              ``P/zone/*/{temperature,cca}``, ``P/plant/{trigger,measurement}``, ``P/plant/forecast/*``,
+              ``P/run/control``; watches ``P/zone/*/alive/*``, ``P/coordinator/alive/*``,
+              ``P/plant/alive/*``; declares nothing else: no publisher, token, queryable or query
 ============  ====================================================================================
 
 The router declares nothing of its own: it forwards, and holds the access-control list. Lists keep
@@ -44,7 +48,7 @@ from dataclasses import dataclass, fields
 
 from .keys import ANY, BusKeys
 
-ZONE, PLANT, COORDINATOR, RECORDER = "zone", "plant", "coordinator", "recorder"
+ZONE, PLANT, COORDINATOR, RECORDER, DASHBOARD = "zone", "plant", "coordinator", "recorder", "dashboard"
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,35 @@ def recorder_role(keys: BusKeys) -> Role:
     return Role(RECORDER, COORDINATOR, subscribes=(keys.everything(),), watches=(keys.everything(),))
 
 
+def dashboard_role(keys: BusKeys) -> Role:
+    """The dashboard (``dmpc.dashboard``): an observer of the run. It receives what its page shows and
+    sees every process come and go, and lists nothing it could send: under the secure router its
+    identity may only subscribe (no put, no token, no query), so a dashboard can never steer a run."""
+    return Role(
+        DASHBOARD,
+        DASHBOARD,
+        subscribes=(
+            keys.step_start(),
+            keys.coordinator_iteration(),
+            keys.zone_temperature(ANY),
+            keys.zone_cca(ANY),
+            keys.plant_trigger(),
+            keys.plant_measurement(),
+            # the comfort band of each room under MPC (its forecast's bounds)
+            keys.plant_forecast(ANY),
+            keys.run_control(),
+        ),
+        watches=(keys.zone_alive(ANY, ANY), keys.coordinator_alive(ANY), keys.plant_alive(ANY)),
+    )
+
+
 def run_roles(keys: BusKeys, neighbours: Mapping[str, Iterable[str]]) -> list[Role]:
     """One role per identity of a run, as the router's access-control list sees them: the coordinator
-    (with its recorder), the plant, each zone of ``neighbours`` (zone id -> its neighbours)."""
-    return [recorder_role(keys) + coordinator_role(keys), plant_role(keys), *(zone_role(keys, zone, list(nbs)) for zone, nbs in neighbours.items())]
+    (with its recorder), the plant, each zone of ``neighbours`` (zone id -> its neighbours), and the
+    dashboard, which only observes."""
+    return [
+        recorder_role(keys) + coordinator_role(keys),
+        plant_role(keys),
+        *(zone_role(keys, zone, list(nbs)) for zone, nbs in neighbours.items()),
+        dashboard_role(keys),
+    ]

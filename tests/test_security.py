@@ -40,6 +40,8 @@ ZONES = [f"room{i}" for i in range(1, 7)]
 DMPC = str(Path(sys.executable).parent / "dmpc")
 CONNECT_TIMEOUT_MS = 3000
 DELIVERY_S = 5.0
+DECLARE_TO_RECEIVE = {"declare_subscriber", "declare_liveliness_subscriber"}
+"""What an identity that only receives may send the router (its subscriptions)."""
 INCARNATION = new_incarnation()
 
 
@@ -153,7 +155,7 @@ def test_init_writes_a_ca_a_certificate_per_process_private_keys_0600_and_the_co
     )
     assert result.returncode == 0, result.stderr
     ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
-    for identity in ["router", "coordinator", "plant", *ZONES]:
+    for identity in ["router", "coordinator", "plant", "dashboard", *ZONES]:
         cert = x509.load_pem_x509_certificate((out / f"{identity}.pem").read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == identity
         cert.verify_directly_issued_by(ca)
@@ -165,7 +167,7 @@ def test_init_writes_a_ca_a_certificate_per_process_private_keys_0600_and_the_co
     assert set(sans.get_values_for_type(x509.DNSName)) == {"localhost", "bms.local"}
     assert {str(a) for a in sans.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "10.0.0.5"}
 
-    for name in ["router", "coordinator", "plant", *ZONES]:
+    for name in ["router", "coordinator", "plant", "dashboard", *ZONES]:
         zenoh.Config.from_file(str(out / f"{name}.json5"))  # zenoh accepts every file
     router = json.loads("".join(line for line in (out / "router.json5").read_text().splitlines(True) if not line.startswith("//")))
     assert router["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
@@ -173,7 +175,7 @@ def test_init_writes_a_ca_a_certificate_per_process_private_keys_0600_and_the_co
     assert router["scouting"]["multicast"]["enabled"] is False
     acl = router["access_control"]
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
-    assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]} == {i: [i] for i in ["coordinator", "plant", *ZONES]}
+    assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]} == {i: [i] for i in ["coordinator", "plant", *ZONES, "dashboard"]}
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["room1-put"]["key_exprs"] == [f"dmpc/{SCENARIO}/b1/zone/room1/{leaf}" for leaf in ("temperature", "cca", "plan")]
     assert f"dmpc/{SCENARIO}/b1/zone/room2/temperature" in rules["room1-subscribe"]["key_exprs"]
@@ -182,6 +184,10 @@ def test_init_writes_a_ca_a_certificate_per_process_private_keys_0600_and_the_co
     assert room1["mode"] == "client" and room1["connect"]["endpoints"] == ["tls/10.0.0.5:7447"]
     assert room1["transport"]["link"]["tls"]["connect_private_key"] == str((out / "room1.key").resolve())
     assert f"dmpc zone {SCENARIO} --zone room3 --config {(out / 'room3.json5').resolve()} --run-id b1" in result.stdout
+    assert f"dmpc dashboard {SCENARIO} --config {(out / 'dashboard.json5').resolve()} --run-id b1" in result.stdout
+    assert not [r for r in acl["rules"] if r["id"].startswith("dashboard-") and r["flows"] == ["ingress"] and set(r["messages"]) - DECLARE_TO_RECEIVE], (
+        "the dashboard may only subscribe"
+    )
 
     again = subprocess.run([DMPC, "security", "init", SCENARIO, "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert again.returncode == 2 and "already holds a deployment" in again.stderr, "an existing CA is never replaced silently"
@@ -199,7 +205,7 @@ def test_the_acl_is_generated_from_the_role_lists_the_processes_declare_from():
     keys = BusKeys(run_prefix(scenario, "b1"))
     acl = security.access_control(scenario, keys)
     roles = run_roles(keys, {zone: scenario.neighbours_of(zone) for zone in scenario.room_ids})
-    assert [r.identity for r in roles] == ["coordinator", "plant", *scenario.room_ids]
+    assert [r.identity for r in roles] == ["coordinator", "plant", *scenario.room_ids, "dashboard"]
     assert acl["rules"] == [rule for role in roles for rule in security.role_rules(role, keys)]
     rules = {r["id"]: r for r in acl["rules"]}
     for role in roles:
@@ -223,7 +229,8 @@ def test_the_acl_is_generated_from_the_role_lists_the_processes_declare_from():
             ("egress", "query"): role.serves,
             ("ingress", "query"): role.queries,
             ("egress", "reply"): role.queries,
-            ("egress", "declare_subscriber"): (keys.everything(),),
+            # a publisher learns of the subscriptions it may send to; the dashboard publishes nothing
+            ("egress", "declare_subscriber"): (keys.everything(),) if role.publishes else (),
         }
         assert {need: set(exprs) for need, exprs in needs.items() if exprs} == dict(granted), role.identity
     # a zone's token pattern covers its incarnations only
@@ -300,6 +307,55 @@ def test_a_zone_cannot_publish_as_another_zone_nor_a_global_cca(deployment):
 
     assert not set(forged.items()) & set(coordinator_sees.seen), f"forged messages reached the coordinator: {coordinator_sees.seen}"
     assert not set(forged.items()) & set(room2_sees.seen), f"forged messages reached room2: {room2_sees.seen}"
+
+
+@pytest.mark.multiprocess
+def test_the_dashboard_receives_the_run_but_its_publishes_and_tokens_never_arrive(deployment):
+    """The dashboard's identity may subscribe to what its page shows and watch the tokens; every
+    put it tries (on a zone's, the coordinator's or the plant's keys) and any token or query of its
+    own is dropped by the router."""
+    k = deployment.keys
+    dashboard_sees, dashboard_tokens, coordinator_sees, coordinator_tokens, room1_sees = Received(), Received(), Received(), Received(), Received()
+    with ExitStack() as stack:
+        coordinator = stack.enter_context(zenoh.open(deployment.config("coordinator")))
+        room1 = stack.enter_context(zenoh.open(deployment.config("room1")))
+        dashboard = stack.enter_context(zenoh.open(deployment.config("dashboard")))
+        coordinator.declare_subscriber(k.everything(), coordinator_sees)
+        coordinator.liveliness().declare_subscriber(k.everything(), coordinator_tokens, history=True)
+        room1.declare_subscriber(k.coordinator_iteration(), room1_sees)
+        dashboard.declare_subscriber(k.zone_cca("*"), dashboard_sees)
+        dashboard.declare_subscriber(k.coordinator_iteration(), dashboard_sees)
+        dashboard.liveliness().declare_subscriber(k.zone_alive("*", "*"), dashboard_tokens, history=True)
+        assert delivered(room1, dashboard_sees, k.zone_cca("room1"), b"room1 cca"), "the dashboard receives a zone's CCA copy"
+        assert delivered(coordinator, dashboard_sees, k.coordinator_iteration(), b"global cca"), "and the coordinator's update"
+        token = room1.liveliness().declare_token(k.zone_alive("room1", INCARNATION))
+        assert dashboard_tokens.wait_for(k.zone_alive("room1", INCARNATION), b""), "and sees the zones come and go"
+
+        forged = {
+            k.zone_cca("room1"): b"dashboard as room1",
+            k.coordinator_iteration(): b"dashboard as the coordinator",
+            k.step_start(): b"dashboard step",
+            k.plant_trigger(): b"dashboard trigger",
+            k.plant_measurement(): b"dashboard measurement",
+            k.run_control(): b"dashboard shutdown",
+        }
+        for key, payload in forged.items():
+            dashboard.put(key, payload)  # no error: the router drops a denied put silently
+        publisher = dashboard.declare_publisher(k.coordinator_iteration())
+        publisher.put(b"dashboard publisher")
+        dashboard_token = k.coordinator_alive(new_incarnation())
+        dashboard.liveliness().declare_token(dashboard_token)
+        assert [r for r in dashboard.get(k.coordinator_register(), timeout=1.0) if r.ok is not None] == [], "nor may it query"
+        # markers sent after the forgeries by those who may: everything before them has arrived
+        assert delivered(room1, coordinator_sees, k.zone_cca("room1"), b"marker")
+        assert delivered(coordinator, room1_sees, k.coordinator_iteration(), b"marker")
+        time.sleep(0.5)  # a token the router let through would be seen by now
+        publisher.undeclare()
+        token.undeclare()
+    forged_items = set(forged.items()) | {(k.coordinator_iteration(), b"dashboard publisher")}
+    assert not forged_items & set(coordinator_sees.drain()), f"the dashboard's puts reached the coordinator: {coordinator_sees.seen}"
+    assert not forged_items & set(room1_sees.drain()), f"the dashboard's puts reached room1: {room1_sees.seen}"
+    assert dashboard_token not in {key for key, _ in coordinator_tokens.drain()}, "the dashboard's token was seen"
 
 
 def answered(session: zenoh.Session, key: str, timeout_s: float = DELIVERY_S) -> list[bytes]:
