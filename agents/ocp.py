@@ -120,8 +120,21 @@ class CollocationProblem:
 
     warm_start_duals = True
     """Re-solve from the previous primal-dual point with IPOPT's warm-start options; when False,
-    only the primal point is reused (the centralized problem: measured here, its shifted
-    multipliers cost more IPOPT iterations than a plain start from the shifted primal)."""
+    only the primal point is reused. (The centralized problem's shifted multipliers once cost more
+    iterations than a plain start from the shifted primal: the copied last interval left the lights
+    off where the new one needs them, and IPOPT, started at a small barrier parameter, went into
+    restoration; ``periodic_tail_s`` and ``dual_warm_fallback`` are the cure.)"""
+    periodic_tail_s: float | None = None
+    """When set (a period of the schedules, s: a day), the interval a shift brings in at the end of
+    the horizon starts from the inputs and slacks the previous solution planned one period before
+    it (the same time of day: the same occupancy, set-points and comfort band), not from a copy of
+    the last interval's, whose lights and slacks suit the time of day the horizon ended at before;
+    its states and every multiplier still come from the copy. Used when the horizon holds at least
+    one whole period."""
+    dual_warm_fallback = False
+    """When a primal-dual warm-started solve does not converge (within its own ``max_iter``, see
+    :meth:`solver_options`), solve the step again from the shifted primal point alone: that solve's
+    result is the step's, and the two solves' iterations and times add up."""
 
     def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
         sc = physics.scenario
@@ -140,6 +153,10 @@ class CollocationProblem:
         self._solvers: dict[bool, ca.Function] = {}
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._shift_pending = False
+        self.last_stats: dict = {}
+        """The IPOPT statistics of the last solve (``nlpsol.stats()``: iterations, t_wall_* timings)."""
+        self.last_attempts: list[str] = []
+        """The IPOPT return status of each solve the last step took (two when a warm start fell back)."""
 
     # -- construction ------------------------------------------------------------------------
     def _input_scales(self) -> np.ndarray:
@@ -295,9 +312,13 @@ class CollocationProblem:
     def solver(self, warm: bool) -> ca.Function:
         """The IPOPT solver, built on first use and kept for the life of the problem."""
         if warm not in self._solvers:
-            sc = self.physics.scenario
-            self._solvers[warm] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, ipopt_options(sc.solver.tol, sc.solver.max_iter, warm))
+            self._solvers[warm] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, self.solver_options(warm))
         return self._solvers[warm]
+
+    def solver_options(self, warm: bool) -> dict:
+        """The nlpsol options of the cold (``warm=False``) or the primal-dual warm-started solver."""
+        sc = self.physics.scenario
+        return ipopt_options(sc.solver.tol, sc.solver.max_iter, warm)
 
     # -- parameters and guesses --------------------------------------------------------------
     def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0) -> np.ndarray:
@@ -361,10 +382,19 @@ class CollocationProblem:
         self._last = None
         self._shift_pending = False
 
-    @staticmethod
-    def _shift(vector: np.ndarray, block: int) -> np.ndarray:
+    def _shift(self, vector: np.ndarray, block: int, primal: bool = False) -> np.ndarray:
+        """``vector`` (decisions, or multipliers of decisions or of constraints: interval-major blocks
+        of ``block`` entries) one interval on; the new last interval a copy of the last one (for the
+        primal point, see ``periodic_tail_s``: the inputs and slacks of one period before)."""
         blocks = vector.reshape(-1, block)
-        return np.vstack([blocks[1:], blocks[-1:]]).ravel()
+        shifted = np.vstack([blocks[1:], blocks[-1:]])
+        if primal and self.periodic_tail_s:
+            period = self.periodic_tail_s / self.dt
+            source = self.N - round(period)  # the previous solution's interval one period before the new last one
+            if abs(period - round(period)) < 1e-9 and 0 <= source < self.N:
+                states = self.degree * self.nx  # a block opens with its collocation states
+                shifted[-1, states:] = blocks[source, states:]
+        return shifted.ravel()
 
     # -- solve -------------------------------------------------------------------------------
     def bounds_with_inputs_fixed(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -393,24 +423,35 @@ class CollocationProblem:
         if warm:
             w0, lam_x, lam_g = self._last
             if self._shift_pending:
-                w0, lam_x, lam_g = self._shift(w0, self.block), self._shift(lam_x, self.block), self._shift(lam_g, self.g_block)
+                w0, lam_x, lam_g = self._shift(w0, self.block, primal=True), self._shift(lam_x, self.block), self._shift(lam_g, self.g_block)
             args["x0"] = w0
             if dual_warm:
                 args.update(lam_x0=lam_x, lam_g0=lam_g)
         else:
             args["x0"] = cold_guess if cold_guess is not None else np.zeros(self.n_w)
         self._shift_pending = False
-        solver = self.solver(dual_warm)
-        started = time.perf_counter()
-        res = solver(**args)
-        elapsed = time.perf_counter() - started
-        stats = solver.stats()
+        res, stats, elapsed = self._run(self.solver(dual_warm), args)
+        iterations = int(stats.get("iter_count", -1))
+        self.last_attempts = [stats.get("return_status", "unknown")]
+        if dual_warm and self.dual_warm_fallback and not stats.get("success", False):
+            args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
+            res, stats, retry_s = self._run(self.solver(False), args)
+            elapsed += retry_s
+            iterations += int(stats.get("iter_count", -1))
+            self.last_attempts.append(stats.get("return_status", "unknown"))
+        self.last_stats = stats
         w = np.array(res["x"]).ravel()
         finite = bool(np.all(np.isfinite(w)))
         success = bool(stats.get("success", False)) and finite
         if finite:
             self._last = (w, np.array(res["lam_x"]).ravel(), np.array(res["lam_g"]).ravel())
-        return self._decode(w, p, float(res["f"]), stats.get("return_status", "unknown"), success, int(stats.get("iter_count", -1)), elapsed, warm)
+        return self._decode(w, p, float(res["f"]), stats.get("return_status", "unknown"), success, iterations, elapsed, warm)
+
+    @staticmethod
+    def _run(solver: ca.Function, args: dict) -> tuple[dict, dict, float]:
+        started = time.perf_counter()
+        res = solver(**args)
+        return res, solver.stats(), time.perf_counter() - started
 
     def _decode(self, w, p, objective, status, success, iterations, elapsed, warm) -> Solution:
         N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms

@@ -1,6 +1,13 @@
 """The centralized MPC problem: the coupled building in one NLP, the benchmark the distributed
 method is compared with (``closed_loop.CentralizedStrategy``, the optimality test). No agent solves
 it, so it lives here rather than in ``agents/ocp.py``, whose collocation builder it uses.
+
+Its speed comes from the warm start (``benchmarks/centralized.py`` measures it): each step starts
+from the previous step's primal-dual point shifted one interval, the interval it brings in at the
+horizon's end from the inputs planned one day before it, and IPOPT's warm-start options (a small
+initial barrier parameter and bound pushes). A step whose warm start does not converge within
+``dual_warm_max_iter`` iterations is solved again from the shifted primal point alone, so every
+step ends at a converged optimum of the same problem.
 """
 
 from __future__ import annotations
@@ -12,7 +19,17 @@ from ..model.physics import BuildingPhysics
 class CentralizedProblem(CollocationProblem):
     """The coupled building in one NLP, one shared CCA mass flow per circuit."""
 
-    warm_start_duals = False
+    warm_start_duals = True
+    periodic_tail_s = 86400.0
+    dual_warm_fallback = True
+    dual_warm_max_iter = 30
+    """Iterations the primal-dual warm-started solve gets before the step falls back to a start from the primal point alone."""
 
     def __init__(self, physics: BuildingPhysics):
         super().__init__(physics, physics.building_model, list(physics.room_ids), shared_cca=True, admm=False)
+
+    def solver_options(self, warm: bool) -> dict:
+        opts = super().solver_options(warm)
+        if warm:
+            opts["ipopt.max_iter"] = min(opts["ipopt.max_iter"], self.dual_warm_max_iter)
+        return opts

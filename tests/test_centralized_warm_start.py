@@ -1,0 +1,81 @@
+"""The fast centralized solve (the primal-dual warm start ``CentralizedProblem`` adopts, over a few
+closed-loop steps) reaches the same optimum as a cold, tight (tol 1e-8) solve from the same state,
+on the six-room building with a two-hour horizon: with the interval a shift brings in started from
+one period before (``periodic_tail_s``, here the horizon, in the scenario a day), and when every warm
+start falls back to the primal point alone (``dual_warm_max_iter`` 1). How fast it is:
+``benchmarks/centralized.py``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dmpc.coordinator.centralized import CentralizedProblem
+from dmpc.coordinator.closed_loop import CentralizedStrategy
+from dmpc.model.physics import INPUT, BuildingPhysics
+from dmpc.plant.disturbances import disturbances_for
+from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
+from dmpc.scenarios.schema import load_scenario, scenario_from_dict
+
+HORIZON = 8
+STEPS = 3
+OBJECTIVE_ATOL = 1e-4
+"""What IPOPT's tol 1e-6 leaves in the objective (its complementarity, summed over a few hundred bounds):
+measured 4e-5 here, for the cold solve as for the warm ones."""
+
+
+@pytest.fixture(scope="module")
+def physics():
+    data = load_scenario("six_rooms").model_dump(mode="json")
+    data.update(horizon_steps=HORIZON, duration_days=(STEPS + HORIZON) * 900.0 / 86400.0)
+    return BuildingPhysics(scenario_from_dict(data))
+
+
+def tight_cold(physics: BuildingPhysics, state, window):
+    problem = CentralizedProblem(physics)
+    problem.solver_options = lambda warm: {**CentralizedProblem.solver_options(problem, warm), "ipopt.tol": 1e-8}
+    return problem.solve(problem.parameters(state, window), problem.cold_guess(state, window))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{"periodic_tail_s": HORIZON * 900.0}, {"dual_warm_max_iter": 1}],
+    ids=["warm-start", "fallback"],
+)
+def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physics, overrides):
+    scenario = physics.scenario
+    disturbances = disturbances_for(scenario, STEPS + HORIZON)
+    strategy = CentralizedStrategy(physics)
+    problem = strategy.problem
+    for name, value in overrides.items():
+        setattr(problem, name, value)
+    assert problem.warm_start_duals and problem.dual_warm_fallback
+    solutions = []
+    solve = problem.solve
+    problem.solve = lambda *a, **k: solutions.append(solve(*a, **k)) or solutions[-1]
+    simulator = BuildingSimulator(physics, scenario.sampling_s)
+    state = simulator.initial_state
+    for step in range(STEPS):
+        report = strategy.decide(step, state, disturbances)
+        fast = solutions[-1]
+        assert fast.success, fast.status
+        assert step == 0 or fast.warm
+        if overrides.get("dual_warm_max_iter") == 1 and step > 0:
+            assert problem.last_attempts == ["Maximum_Iterations_Exceeded", "Solve_Succeeded"]
+        reference = tight_cold(physics, state, disturbances.window(step, HORIZON))
+        assert reference.success, reference.status
+        assert fast.objective == pytest.approx(reference.objective, abs=OBJECTIVE_ATOL)
+        scaled_fast, scaled_reference = fast.inputs[0] / problem.input_scales, reference.inputs[0] / problem.input_scales
+        heat_and_light = [INPUT.convector_mass_flow_kg_s, INPUT.cca_mass_flow_kg_s, INPUT.artificial_illuminance_lux]
+        np.testing.assert_allclose(scaled_fast[:, heat_and_light], scaled_reference[:, heat_and_light], atol=1e-3)
+        # the blinds barely move the cost (no sun on the facade at 8 a.m. in January): loosely determined at any tol
+        np.testing.assert_allclose(scaled_fast, scaled_reference, atol=0.05)
+        outcome = simulator.step(
+            state,
+            report.inputs,
+            plant_disturbances(disturbances, step),
+            disturbances.door_open[:, step],
+            disturbances.comfort_lower_K[:, step],
+            disturbances.comfort_upper_K[:, step],
+        )
+        state = outcome.state
