@@ -131,10 +131,13 @@ class CollocationProblem:
     the last interval's, whose lights and slacks suit the time of day the horizon ended at before;
     its states and every multiplier still come from the copy. Used when the horizon holds at least
     one whole period."""
+    dual_warm_retry: dict | None = None
+    """IPOPT options (on top of the warm solver's) for a second primal-dual warm-started attempt at a
+    step whose first one did not converge within its ``max_iter`` (see :meth:`solver_options`)."""
     dual_warm_fallback = False
-    """When a primal-dual warm-started solve does not converge (within its own ``max_iter``, see
-    :meth:`solver_options`), solve the step again from the shifted primal point alone: that solve's
-    result is the step's, and the two solves' iterations and times add up."""
+    """When the primal-dual warm-started attempts do not converge, solve the step again from the
+    shifted primal point alone: the last solve's result is the step's, and the solves' iterations
+    and times add up."""
 
     def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
         sc = physics.scenario
@@ -150,7 +153,7 @@ class CollocationProblem:
         self.decision = NamedIndex(tuple(n for n in INPUT_NAMES if not (shared_cca and n == "cca_mass_flow_kg_s")))
         """A room's own input decisions, in the order of its block (the shared CCA flows follow the rooms')."""
         self._build()
-        self._solvers: dict[bool, ca.Function] = {}
+        self._solvers: dict[tuple[bool, bool], ca.Function] = {}
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._shift_pending = False
         self.last_stats: dict = {}
@@ -309,11 +312,15 @@ class CollocationProblem:
         if self.physics.scenario.solver.warm_start and self.warm_start_duals:
             self.solver(True)
 
-    def solver(self, warm: bool) -> ca.Function:
-        """The IPOPT solver, built on first use and kept for the life of the problem."""
-        if warm not in self._solvers:
-            self._solvers[warm] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, self.solver_options(warm))
-        return self._solvers[warm]
+    def solver(self, warm: bool, retry: bool = False) -> ca.Function:
+        """The IPOPT solver (``retry``: with ``dual_warm_retry``'s options), built on first use and kept for the life of the problem."""
+        key = (warm, retry)
+        if key not in self._solvers:
+            opts = self.solver_options(warm)
+            if retry:
+                opts = {**opts, **(self.dual_warm_retry or {})}
+            self._solvers[key] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, opts)
+        return self._solvers[key]
 
     def solver_options(self, warm: bool) -> dict:
         """The nlpsol options of the cold (``warm=False``) or the primal-dual warm-started solver."""
@@ -430,15 +437,19 @@ class CollocationProblem:
         else:
             args["x0"] = cold_guess if cold_guess is not None else np.zeros(self.n_w)
         self._shift_pending = False
-        res, stats, elapsed = self._run(self.solver(dual_warm), args)
-        iterations = int(stats.get("iter_count", -1))
-        self.last_attempts = [stats.get("return_status", "unknown")]
-        if dual_warm and self.dual_warm_fallback and not stats.get("success", False):
-            args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
-            res, stats, retry_s = self._run(self.solver(False), args)
-            elapsed += retry_s
+        attempts = [((dual_warm, False), args)]  # (solver, its arguments), the next tried only when one does not converge
+        if dual_warm and self.dual_warm_retry:
+            attempts.append(((True, True), args))
+        if dual_warm and self.dual_warm_fallback:
+            attempts.append(((False, False), {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}))
+        elapsed, iterations, self.last_attempts = 0.0, 0, []
+        for (solver_warm, retry), attempt_args in attempts:
+            res, stats, attempt_s = self._run(self.solver(solver_warm, retry=retry), attempt_args)
+            elapsed += attempt_s
             iterations += int(stats.get("iter_count", -1))
             self.last_attempts.append(stats.get("return_status", "unknown"))
+            if stats.get("success", False):
+                break
         self.last_stats = stats
         w = np.array(res["x"]).ravel()
         finite = bool(np.all(np.isfinite(w)))

@@ -6,8 +6,8 @@ Its speed comes from the warm start (``benchmarks/centralized.py`` measures it):
 from the previous step's primal-dual point shifted one interval, the interval it brings in at the
 horizon's end from the inputs planned one day before it, and IPOPT's warm-start options (a small
 initial barrier parameter and bound pushes). A step whose warm start does not converge within
-``dual_warm_max_iter`` iterations is solved again from the shifted primal point alone, so every
-step ends at a converged optimum of the same problem.
+``dual_warm_max_iter`` iterations tries again with a larger barrier parameter, then from the
+shifted primal point alone, so every step ends at a converged optimum of the same problem.
 """
 
 from __future__ import annotations
@@ -23,7 +23,17 @@ class CentralizedProblem(CollocationProblem):
     periodic_tail_s = 86400.0
     dual_warm_fallback = True
     dual_warm_max_iter = 30
-    """Iterations the primal-dual warm-started solve gets before the step falls back to a start from the primal point alone."""
+    """Iterations the primal-dual warm-started solve gets before the step tries again (``dual_warm_retry``)."""
+    dual_warm_retry = {
+        "ipopt.max_iter": 60,
+        "ipopt.mu_init": 1e-4,
+        "ipopt.warm_start_bound_push": 1e-4,
+        "ipopt.warm_start_slack_bound_push": 1e-4,
+        "ipopt.warm_start_mult_bound_push": 1e-4,
+    }
+    """The second attempt: the same primal-dual point, a larger barrier parameter and bound pushes
+    (measured at 13:00, where the first attempt did not converge in 30 iterations: 36 iterations,
+    against 154 from the primal point alone); if it too fails, the primal point alone."""
 
     def __init__(self, physics: BuildingPhysics):
         super().__init__(physics, physics.building_model, list(physics.room_ids), shared_cca=True, admm=False)

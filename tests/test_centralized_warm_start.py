@@ -2,7 +2,7 @@
 closed-loop steps) reaches the same optimum as a cold, tight (tol 1e-8) solve from the same state,
 on the six-room building with a two-hour horizon: with the interval a shift brings in started from
 one period before (``periodic_tail_s``, here the horizon, in the scenario a day), and when every warm
-start falls back to the primal point alone (``dual_warm_max_iter`` 1). How fast it is:
+start and its retry fall back to the primal point alone (both capped at one iteration). How fast it is:
 ``benchmarks/centralized.py``."""
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def tight_cold(physics: BuildingPhysics, state, window):
 
 @pytest.mark.parametrize(
     "overrides",
-    [{"periodic_tail_s": HORIZON * 900.0}, {"dual_warm_max_iter": 1}],
+    [{"periodic_tail_s": HORIZON * 900.0}, {"dual_warm_max_iter": 1, "dual_warm_retry": {"ipopt.max_iter": 1}}],
     ids=["warm-start", "fallback"],
 )
 def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physics, overrides):
@@ -61,7 +61,7 @@ def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physi
         assert fast.success, fast.status
         assert step == 0 or fast.warm
         if overrides.get("dual_warm_max_iter") == 1 and step > 0:
-            assert problem.last_attempts == ["Maximum_Iterations_Exceeded", "Solve_Succeeded"]
+            assert problem.last_attempts == ["Maximum_Iterations_Exceeded", "Maximum_Iterations_Exceeded", "Solve_Succeeded"]
         reference = tight_cold(physics, state, disturbances.window(step, HORIZON))
         assert reference.success, reference.status
         assert fast.objective == pytest.approx(reference.objective, abs=OBJECTIVE_ATOL)
