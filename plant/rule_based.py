@@ -1,6 +1,6 @@
 """What buildings run today, and what a room falls back to when its agent is missing: a heating
 curve with night setback on the CCA, a PI loop per room on its convector, blinds by a solar
-threshold when the room is warm, light by daylight. The settings are the scenario's ``[baseline]`` table.
+threshold when the room is warm (slats closed when it is hot), light by daylight. The settings are the scenario's ``[baseline]`` table.
 
 - **CCA**: a heating curve on the damped outdoor temperature (first-order filtered, time constant
   ``outdoor_filter_h``), as TABS are run: the flow share falls linearly from 1 at
@@ -16,7 +16,15 @@ threshold when the room is warm, light by daylight. The settings are the scenari
   output is the share of the convector's full heat output; the valve turns it into a mass flow
   through the convector's own effectiveness (what an equal-percentage valve does for a real
   emitter), so the loop gain does not change with the flow. Conditional integration: the integral
-  holds while the output is saturated and the error would drive it further (no wind-up).
+  holds while the output is saturated and the error would drive it further (no wind-up). While the
+  room's blinds are lowered (the sun is keeping it warm) the set-point is the bound itself, without
+  the margin: the convector does not heat a room the sun is overheating.
+- **Blinds** (sun protection, :meth:`RuleBasedController.blinds`): lowered, slats at BLIND_SLAT_DEG,
+  when the facade irradiance exceeds ``blinds_irradiance_W_m2`` and the room is ``blinds_margin_K``
+  above the PI set-point; raised when the irradiance falls below the threshold or the room below the
+  lower bound (temperature hysteresis). Slats close (``slat_angle_max_deg``) when the room is
+  ``blinds_closed_margin_K`` above the set-point (overheating protection, the lamps make up the
+  light) or no light is wanted. **Light** makes up the daylight to the set-point.
 """
 
 from __future__ import annotations
@@ -77,6 +85,7 @@ class RuleBasedController:
     sampling_s: float
     integral_K_h: dict[str, float] = field(default_factory=dict)
     damped_outdoor_K: dict[str, float] = field(default_factory=dict)
+    blinds_down: dict[str, bool] = field(default_factory=dict)
 
     @property
     def settings(self):
@@ -101,8 +110,9 @@ class RuleBasedController:
         s = self.settings
         room = self.physics.scenario.room(room_id)
         circuit = self.physics.scenario.circuit_of(room_id)
-        # convector: PI on the heat share, conditional integration
-        error = lower_K + s.setpoint_margin_K - air_K
+        position, slat = self.blinds(room_id, air_K, irradiance, lower_K, setpoint_lux)
+        # convector: PI on the heat share, conditional integration; no margin while the sun is shaded off
+        error = lower_K + (0.0 if position > 0.0 else s.setpoint_margin_K) - air_K
         integral = self.integral_K_h.get(room_id, 0.0)
         unclipped = s.proportional_gain_per_K * (error + integral / s.integral_time_h)
         share = float(np.clip(unclipped, 0.0, 1.0))
@@ -119,10 +129,6 @@ class RuleBasedController:
         setback = 0.0 if charging else s.cca_night_setback_K
         curve = heating_curve_share(damped, s.heating_curve_balance_K, s.heating_curve_design_K, setback)
         cca = valve_mass_flow(curve, circuit.mass_flow_max_kg_s, circuit.ua_W_m2K * room.floor_area_m2)
-        shade = (
-            self.physics.has_window(room_id) and irradiance > s.blinds_irradiance_W_m2 and air_K > lower_K + s.setpoint_margin_K + s.blinds_margin_K
-        )  # a room without a window has no blinds to move
-        position, slat = (1.0, BLIND_SLAT_DEG) if shade else (0.0, 0.0)
         daylight = float(self.physics.daylight_illuminance(room_id, position, slat, irradiance))
         light = max(0.0, setpoint_lux - daylight)
         row = {
@@ -133,6 +139,28 @@ class RuleBasedController:
             "artificial_illuminance_lux": light,
         }
         return np.array([row[name] for name in INPUT_NAMES])
+
+    def blinds(self, room_id: str, air_K: float, irradiance: float, lower_K: float, setpoint_lux: float) -> tuple[float, float]:
+        """(blind position, slat angle) of one room for the next period; updates its blinds state.
+
+        Lowered when the facade ``irradiance`` exceeds ``blinds_irradiance_W_m2`` and the room is
+        ``blinds_margin_K`` above the PI set-point (``lower_K + setpoint_margin_K``); once lowered,
+        raised only when the irradiance falls to the threshold or the room below ``lower_K``. Lowered
+        slats stand at BLIND_SLAT_DEG, closed (the blinds' ``slat_angle_max_deg``) when the room is
+        ``blinds_closed_margin_K`` above the set-point or ``setpoint_lux`` is 0. A room without a
+        window has no blinds to move."""
+        s = self.settings
+        if not self.physics.has_window(room_id):
+            return 0.0, 0.0
+        setpoint_K = lower_K + s.setpoint_margin_K
+        sunny = irradiance > s.blinds_irradiance_W_m2
+        down = sunny and (air_K >= lower_K if self.blinds_down.get(room_id, False) else air_K > setpoint_K + s.blinds_margin_K)
+        self.blinds_down[room_id] = down
+        if not down:
+            return 0.0, 0.0
+        if setpoint_lux <= 0.0 or air_K > setpoint_K + s.blinds_closed_margin_K:
+            return 1.0, self.physics.scenario.blinds.slat_angle_max_deg
+        return 1.0, BLIND_SLAT_DEG
 
     def act(self, air_K: dict[str, float], window, step: int) -> np.ndarray:
         """All rooms' inputs (rooms, len(INPUT_NAMES)) for interval ``step`` of the disturbance ``window``."""

@@ -257,9 +257,16 @@ class Baseline(_Strict):
     )
     integral_time_h: float = Field(default=1.0, gt=0, description="Room PI integral (reset) time, h")
     blinds_irradiance_W_m2: float = Field(
-        default=250.0, ge=0, description="Blinds: lowered (slats at 45 deg) when the facade irradiance is above this and the room is warm, W/m2"
+        default=250.0, ge=0, description="Blinds: lowered (slats at 45 deg) while the facade irradiance is above this and the room is warm, W/m2"
     )
-    blinds_margin_K: float = Field(default=1.0, ge=0, description="Blinds: the room counts as warm this far above the PI set-point, K")
+    blinds_margin_K: float = Field(
+        default=1.0,
+        ge=0,
+        description="Blinds: lowered when the room is this far above the PI set-point (raised again below the lower comfort bound), K",
+    )
+    blinds_closed_margin_K: float = Field(
+        default=2.0, ge=0, description="Blinds: lowered slats close fully (overheating protection) when the room is this far above the PI set-point, K"
+    )
 
 
 class Scenario(_Strict):

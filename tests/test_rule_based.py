@@ -83,6 +83,35 @@ def test_night_setback_lowers_the_cca_flow():
     assert day[INPUT.cca_mass_flow_kg_s] > night[INPUT.cca_mass_flow_kg_s] > 0.0
 
 
+def test_blinds_by_hand():
+    """Threshold 100 W/m2, set-point 0.5 K above the 293 K bound, lowered 0.5 K above it (294 K),
+    closed 1 K above it (294.5 K); once lowered they stay down until the room falls below 293 K."""
+    scenario = load_scenario("six_rooms")
+    b = scenario.baseline
+    b.blinds_irradiance_W_m2, b.setpoint_margin_K, b.blinds_margin_K, b.blinds_closed_margin_K = 100.0, 0.5, 0.5, 1.0
+    physics = BuildingPhysics(scenario)
+    rb = RuleBasedController(physics, 900.0)
+    closed = scenario.blinds.slat_angle_max_deg
+    assert rb.blinds("room1", 293.9, 300.0, 293.0, 500.0) == (0.0, 0.0)  # sunny, not warm enough
+    assert rb.blinds("room1", 294.1, 90.0, 293.0, 500.0) == (0.0, 0.0)  # warm, too little sun
+    assert rb.blinds("room1", 294.1, 300.0, 293.0, 500.0) == (1.0, 45.0)  # warm and sunny: lowered
+    assert rb.blinds("room1", 293.2, 300.0, 293.0, 500.0) == (1.0, 45.0)  # hysteresis: down to the bound
+    assert rb.blinds("room1", 294.6, 300.0, 293.0, 500.0) == (1.0, closed)  # hot: slats closed
+    assert rb.blinds("room1", 294.1, 300.0, 293.0, 0.0) == (1.0, closed)  # no light wanted: closed
+    assert rb.blinds("room1", 292.9, 300.0, 293.0, 500.0) == (0.0, 0.0)  # below the bound: raised
+    assert rb.blinds("room2", 294.6, 300.0, 293.0, 500.0) == (1.0, closed)
+    assert rb.blinds("room2", 294.6, 100.0, 293.0, 500.0) == (0.0, 0.0)  # sun down to the threshold: raised
+    # lowered, the PI holds the bound itself: at 293.2 K no heat; raised (no sun), 0.5 /K x 0.3 K = 0.15 of the output
+    cv = scenario.room("room1").convector
+    shaded = RuleBasedController(physics, 900.0)
+    shaded.blinds_down["room1"] = True
+    u = shaded.room_inputs("room1", 293.2, 280.0, 300.0, 293.0, 500.0)
+    assert u[INPUT.blind_position] == 1.0 and u[INPUT.convector_mass_flow_kg_s] == 0.0
+    u = RuleBasedController(physics, 900.0).room_inputs("room1", 293.2, 280.0, 0.0, 293.0, 500.0)
+    assert u[INPUT.blind_position] == 0.0
+    assert effectiveness_share(u[INPUT.convector_mass_flow_kg_s], cv.mass_flow_max_kg_s, cv.ua_W_K) == pytest.approx(0.5 * 0.3, abs=1e-9)
+
+
 def _san_francisco_or_skip():
     for folder in (os.environ.get("DMPC_WEATHER_DIR"), SHARED_WEATHER):
         if folder and (Path(folder) / SAN_FRANCISCO_EPW).is_file():
