@@ -20,7 +20,7 @@ import threading
 from collections import deque
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from ..messages import (
     BusMessage,
@@ -51,14 +51,18 @@ def rounded(value: float | None, digits: int = 4) -> float | None:
 
 
 # -- what the page receives ---------------------------------------------------------------------
-class RoomInfo(BaseModel):
+class _Page(BaseModel):
+    model_config = ConfigDict(extra="forbid")  # a misspelt field is an error here, not a value the page never gets
+
+
+class RoomInfo(_Page):
     id: str
     circuit: str | None = Field(description="Its CCA circuit, None for a room on none")
     neighbours: list[str]
     agent: bool = Field(description="Whether an agent controls it from the start (the scenario's mpc_rooms)")
 
 
-class RunInfo(BaseModel):
+class RunInfo(_Page):
     """The run the page shows."""
 
     source: Literal["live", "record", "run directory"]
@@ -74,7 +78,7 @@ class RunInfo(BaseModel):
     inputs: list[str] = Field(default=list(INPUT_NAMES), description="Input names, the keys of StepSummary.inputs")
 
 
-class StepSummary(BaseModel):
+class StepSummary(_Page):
     """One finished MPC step: the values of its timeseries.csv row that the page draws. Room lists
     are in RunInfo.rooms order; None where the source does not say (no band for a room without a forecast)."""
 
@@ -94,7 +98,7 @@ class StepSummary(BaseModel):
     nash_residual: float | None
 
 
-class IterationResiduals(BaseModel):
+class IterationResiduals(_Page):
     iteration: int
     primal_residual: float | None
     dual_residual: float | None
@@ -103,7 +107,7 @@ class IterationResiduals(BaseModel):
     missing: list[str]
 
 
-class StepDetail(BaseModel):
+class StepDetail(_Page):
     """What the zones and the coordinator said in one step, as of its latest iteration: the page's
     predicted trajectories and CCA consensus. Per interval of the horizon from the step's start."""
 
@@ -120,12 +124,12 @@ class StepDetail(BaseModel):
     residuals: list[IterationResiduals] = Field(default_factory=list)
 
 
-class ZoneState(BaseModel):
+class ZoneState(_Page):
     status: ZoneStatusName
     since_step: int
 
 
-class DashEvent(BaseModel):
+class DashEvent(_Page):
     """An event as events.jsonl has it (zone_joined, zone_left, zone_rejoined, zone_timed_out,
     fallback, solver_failure, ...), numbered in the order seen."""
 
@@ -137,7 +141,7 @@ class DashEvent(BaseModel):
     detail: str = ""
 
 
-class Tally(BaseModel):
+class Tally(_Page):
     """The KPIs so far, added up from the finished steps (a finished run's kpis.json is sent beside)."""
 
     steps: int = 0
@@ -150,7 +154,7 @@ class Tally(BaseModel):
     messages_rejected: int = 0
 
 
-class Update(BaseModel):
+class Update(_Page):
     """What changed since the last update: the page applies it to what it has (steps by their index,
     events by ``seq``, the rest replaced), so an update seen twice does no harm."""
 
@@ -161,9 +165,12 @@ class Update(BaseModel):
     events: list[DashEvent] = Field(default_factory=list)
     tally: Tally | None = None
     ended: bool = False
+    finished: list[StepDetail] = Field(
+        default_factory=list, description="The final detail of each step that ended since the last update (the live one is sent at a bounded rate)"
+    )
 
 
-class Snapshot(BaseModel):
+class Snapshot(_Page):
     """Everything the page shows: the first message of every event stream."""
 
     type: Literal["snapshot"] = "snapshot"
@@ -213,7 +220,7 @@ class RunView:
         self.zones: dict[str, ZoneState] = {rid: ZoneState(status="waiting", since_step=0) for rid in self.room_ids}
         self.events: deque[DashEvent] = deque(maxlen=MAX_EVENTS)
         self.ended = False
-        self._bands: dict[int, dict[str, tuple[float, float]]] = {}  # step -> zone -> its forecast's band over the step
+        self._forecasts: dict[str, tuple[int, list[float], list[float]]] = {}  # zone -> its latest forecast: step, band over the horizon
         self._triggers: dict[int, PlantTrigger] = {}
         self._incarnations: dict[str, set[str]] = {}  # zone, "coordinator", "plant" -> incarnations seen
         self._timed_out: set[tuple[int, str]] = set()
@@ -258,7 +265,8 @@ class RunView:
             case PlantTrigger():
                 self._triggers[message.step] = message
                 for zone in message.fallback_zones:
-                    self._event(time, message.step, "fallback", zone)
+                    if zone in self.zones and self.zones[zone].status != "fallback":  # news when a room falls back, not every step it stays
+                        self._event(time, message.step, "fallback", zone)
                     self._set_zone(zone, "fallback", message.step)
             case PlantMeasurement():
                 self._measured(message, time)
@@ -320,27 +328,34 @@ class RunView:
             cca_global_kg_s={c: [rounded(v, 6) for v in z] for c, z in message.global_cca_kg_s.items()},
         )
         self.details[message.step] = self.live
-        band = self._bands.get(message.step, {})
-        for zone, (lower, upper) in band.items():
-            self.live.lower_K[zone], self.live.upper_K[zone] = [lower], [upper]
-        for rid in self.room_ids:
-            status = self.zones[rid].status
-            if rid in message.participants and status != "left":
+        # the rooms left out fall back: the step's trigger says so (PlantTrigger.fallback_zones)
+        for rid in message.participants:
+            if rid in self.zones and self.zones[rid].status != "left":
                 self._set_zone(rid, "mpc", message.step)
-            elif rid not in message.participants and status in ("mpc", "timed_out", "rejoined"):
-                self._set_zone(rid, "fallback", message.step)
         self._live_changed = True
 
     def _forecast(self, message: PlantForecast) -> None:
         lower, upper = message.series.get("comfort_lower_K"), message.series.get("comfort_upper_K")
         if lower is None or upper is None or not len(lower):
             return
-        self._bands.setdefault(message.step, {})[message.zone_id] = (rounded(lower[0]), rounded(upper[0]))
+        band = [rounded(v) for v in lower], [rounded(v) for v in upper]
+        known = self._forecasts.get(message.zone_id)
+        if known is None or known[0] <= message.step:
+            self._forecasts[message.zone_id] = (message.step, *band)
         detail = self._detail_of(message.step)
         if detail is not None:
-            detail.lower_K[message.zone_id] = [rounded(v) for v in lower]
-            detail.upper_K[message.zone_id] = [rounded(v) for v in upper]
+            detail.lower_K[message.zone_id], detail.upper_K[message.zone_id] = band
             self._live_changed = True
+
+    def _band(self, zone: str, step: int) -> tuple[float | None, float | None]:
+        """The room's comfort band over ``step``, from its latest forecast whose horizon covers the step
+        (a room that fell back keeps its band). A room with none (no agent) takes another room's: the
+        band is the building's, one occupancy schedule for every room (``plant/signals.py``).
+        (None, None) when no forecast covers the step."""
+        for known in (self._forecasts.get(zone), *self._forecasts.values()):
+            if known is not None and 0 <= step - known[0] < len(known[1]):
+                return known[1][step - known[0]], known[2][step - known[0]]
+        return None, None
 
     def _iteration(self, message: CoordinatorIteration, time: float | None) -> None:
         detail = self._detail_of(message.step)
@@ -368,7 +383,7 @@ class RunView:
 
     def _measured(self, message: PlantMeasurement, time: float | None) -> None:
         step = message.step
-        band = self._bands.get(step, {})
+        band = {rid: self._band(rid, step) for rid in self.room_ids}
         detail = self.details.get(step)
         trigger = self._triggers.get(step)
         rooms = [message.rooms.get(rid) for rid in self.room_ids]
@@ -379,8 +394,8 @@ class RunView:
             time_s=step * self.info.sampling_s,
             outdoor_K=rounded(outdoor),
             air_K=[rounded(room.air_temperature_K) if room else None for room in rooms],
-            lower_K=[band.get(rid, (None, None))[0] for rid in self.room_ids],
-            upper_K=[band.get(rid, (None, None))[1] for rid in self.room_ids],
+            lower_K=[band[rid][0] for rid in self.room_ids],
+            upper_K=[band[rid][1] for rid in self.room_ids],
             fallback=[bool(room and room.kpi_increments.get("fallback", 0.0) > 0.5) for room in rooms],
             discomfort_Kh=[rounded(room.kpi_increments.get("discomfort_Kh"), 6) if room else None for room in rooms],
             inputs={name: [rounded(room.applied_inputs.get(name), 6) if room else None for room in rooms] for name in self.info.inputs},
@@ -448,6 +463,7 @@ class RunView:
             return None
         update = Update(
             steps=[self.steps[j] for j in sorted(set(self._changed_steps))],
+            finished=[self.details[j] for j in sorted(set(self._changed_steps)) if j in self.details],
             live=self.live if include_live and self._live_changed else None,
             zones=dict(self.zones) if self._zones_changed else None,
             events=list(self._new_events),

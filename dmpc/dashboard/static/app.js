@@ -4,6 +4,7 @@
 "use strict";
 
 const K0 = 273.15;
+const COMPACT_ABOVE = 24;  // rooms: more, and the grid's tiles shrink to a name and a number
 const state = {
   run: null, steps: [], details: {}, live: null, zones: {}, events: [], lastSeq: 0,
   tally: null, kpis: null, ended: false, selected: null, cursor: null, connected: false, reconnects: 0,
@@ -42,6 +43,10 @@ function applyUpdate(u) {
     }
     state.steps[step.step] = step;
   }
+  for (const detail of u.finished || []) {  // a step's last word, which the rate-bounded live detail may have missed
+    state.details[detail.step] = detail;
+    if (state.live && state.live.step === detail.step) state.live = detail;
+  }
   if (u.live) { state.live = u.live; state.details[u.live.step] = u.live; }
   if (u.zones) state.zones = u.zones;
   for (const ev of u.events) if (ev.seq > state.lastSeq) { state.events.push(ev); state.lastSeq = ev.seq; }
@@ -67,7 +72,12 @@ function shownStep() {  // the finished step the page shows: the slider's, or th
 }
 
 function shownDetail() {  // the step whose predictions are drawn: the live one when following
-  if (state.cursor === null) return state.live;
+  if (state.cursor === null) {
+    // a step that has only started has no prediction yet: the last step's stays until it has
+    const live = state.live;
+    if (live && !Object.keys(live.predicted_K).length && state.details[live.step - 1]) return state.details[live.step - 1];
+    return live;
+  }
   const j = shownStep();
   if (state.details[j]) return state.details[j];
   fetchDetail(j);
@@ -93,6 +103,14 @@ function clock(stepIndex) {  // the building's local date and time at the start 
 
 // a flow scale from 0 (an all-zero series would otherwise get uPlot's 0-100)
 const flowRange = (u, min, max) => [0, Math.max((max || 0) * 1.1, 1e-3)];
+// an x axis of one point (the first step) spans a step: uPlot would widen it to 0-100 before asking,
+// so the range is read off the data
+const spanRange = (width) => (u) => {
+  const xs = u.data[0];
+  if (!xs || !xs.length) return [0, width()];
+  return [xs[0], Math.max(xs[xs.length - 1], xs[0] + width())];
+};
+const stepHours = () => (state.run ? state.run.sampling_s / 3600 : 0.25);
 const expValues = (u, vals) => vals.map((v) => (v === null ? "" : v.toExponential(0)));
 const flowValues = (u, vals) => vals.map((v) => (v === null ? "" : Number(v.toPrecision(3)).toString()));
 
@@ -115,7 +133,7 @@ function buildGrid() {
   }
   for (const [circuit, rooms] of groups) {
     const box = document.createElement("div");
-    box.className = "circuit" + (state.run.rooms.length > 24 ? " compact" : "");
+    box.className = "circuit" + (state.run.rooms.length > COMPACT_ABOVE ? " compact" : "");
     box.innerHTML = `<h4>${groups.size > 1 ? "circuit " : ""}${circuit} · ${rooms.length} rooms</h4>`;
     const tiles = document.createElement("div");
     tiles.className = "tiles";
@@ -135,6 +153,7 @@ function buildGrid() {
 
 function renderGrid(j) {
   const step = j === null ? null : state.steps[j];
+  const compact = state.run.rooms.length > COMPACT_ABOVE;
   const counts = {};
   for (const tile of document.querySelectorAll(".room")) {
     const id = tile.dataset.room, r = roomIndex(id);
@@ -148,7 +167,8 @@ function renderGrid(j) {
     tile.className = `room ${comfortClass(air, step && step.lower_K[r], step && step.upper_K[r])} ${status}${id === state.selected ? " selected" : ""}`;
     tile.dataset.airK = air === null ? "" : String(air);
     tile.dataset.status = status;
-    tile.querySelector(".temp").textContent = air === null ? "–" : `${fmt(celsius(air), 2)} °C`;
+    // a large building's tiles are small: one decimal, no unit
+    tile.querySelector(".temp").textContent = air === null ? "–" : compact ? fmt(celsius(air), 1) : `${fmt(celsius(air), 2)} °C`;
     tile.querySelector(".status").textContent = status.replace("_", " ");
   }
   $("rooms-summary").textContent = Object.entries(counts).map(([s, n]) => `${n} ${s.replace("_", " ")}`).join(" · ");
@@ -165,7 +185,7 @@ function makeChart(id, opts, data) {
 
 function rebuildRoomCharts() {
   if (!state.run) return;
-  const hours = { x: { time: false } };
+  const hours = { x: { time: false, range: spanRange(stepHours) } };
   makeChart("chart-temperature", {
     scales: hours,
     axes: [{ label: "h since start" }, { label: "°C" }],
@@ -179,6 +199,7 @@ function rebuildRoomCharts() {
   $("cca-circuit").textContent = circuit || "– (the room is on no circuit)";
   const palette = ["#3b82c4", "#e67e22", "#16a085", "#8e44ad", "#c0392b", "#7f8c8d", "#2c3e50", "#d35400"];
   makeChart("chart-cca", {
+    legend: { live: false, show: members.length <= 8 },  // 24 copies need no legend: the selected room's is the thicker line
     scales: { ...hours, y: { range: flowRange } },
     axes: [{ label: "h since start" }, { label: "kg/s", values: flowValues, size: 60 }],
     series: [{}, { label: "global", stroke: "#1d232a", width: 3 },
@@ -195,7 +216,7 @@ function rebuildRoomCharts() {
 
 function buildAdmmChart() {
   makeChart("chart-admm", {
-    scales: { x: { time: false }, res: { distr: 3 }, it: { range: [0, Math.max(2, (state.tally && state.tally.iterations_max) || 1) + 1] } },
+    scales: { x: { time: false, range: spanRange(() => 1) }, res: { distr: 3 }, it: { range: [0, Math.max(2, (state.tally && state.tally.iterations_max) || 1) + 1] } },
     axes: [{ label: "step" }, { scale: "res", label: "residual (log)", values: expValues, size: 60 },
       { side: 1, scale: "it", label: "iterations", grid: { show: false } }],
     series: [{}, { label: "iterations", scale: "it", stroke: "#1d232a", width: 0, points: { show: true, size: 6, fill: "#1d232a" } },
