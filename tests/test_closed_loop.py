@@ -1,7 +1,10 @@
 """The closed loop of every strategy on the six-room building, and `dmpc run` end to end.
 
-The three MPC strategies solve 96-interval problems (centralized: one NLP of the whole building), so
-their runs are marked slow; each is run once per module and shared by the tests that read it.
+The three MPC strategies solve 6-hour problems here (24 intervals, a quarter of the scenario's
+horizon: what these tests check does not depend on the horizon's length, and the full 96 intervals
+are run by tests/test_optimality.py, the multi-process and the fault tests), so that the centralized
+NLP of the whole building stays quick; the runs are marked slow, each is run once per module and
+shared by the tests that read it.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import pytest
 from dmpc.cli import main
 from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
 from dmpc.output.kpis import compute_kpis
+from dmpc.scenarios.schema import scenario_from_dict
 from contracts import ARCHITECTURE_KPI_KEYS as KPI_KEYS
 
 STEPS = 3
@@ -24,8 +28,12 @@ def strategy_params(strategies=STRATEGIES):
     return [pytest.param(s, marks=pytest.mark.slow) if s in MPC else s for s in strategies]
 
 
+HORIZON_STEPS = 24
+
+
 @pytest.fixture(scope="module")
 def runs(scenario):
+    scenario = scenario_from_dict({**scenario.model_dump(mode="json"), "horizon_steps": HORIZON_STEPS})
     cache = {}
 
     def get(strategy):
