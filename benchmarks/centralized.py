@@ -28,7 +28,7 @@ from dmpc.coordinator.closed_loop import CentralizedStrategy
 from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
-from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
+from dmpc.plant.simulator import BuildingSimulator
 from dmpc.scenarios.schema import load_scenario
 
 FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
@@ -128,14 +128,7 @@ def main() -> None:
                 flush=True,
             )
         if replay is None:
-            outcome = simulator.step(
-                state,
-                report.inputs,
-                plant_disturbances(disturbances, step),
-                disturbances.door_open[:, step],
-                disturbances.comfort_lower_K[:, step],
-                disturbances.comfort_upper_K[:, step],
-            )
+            outcome = simulator.step_through(state, report.inputs, disturbances, step)
             state = outcome.state
     wall = time.perf_counter() - started_all
     solve = np.array([r["solve_s"] for r in rows])

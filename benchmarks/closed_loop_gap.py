@@ -29,7 +29,7 @@ from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import ZoneStrategy
 from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
-from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
+from dmpc.plant.simulator import BuildingSimulator
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
 
 TIGHT_ADMM = {"max_iterations": 25, "primal_threshold": 1e-4, "dual_threshold": 1e-4, "nash_threshold": 1e-3}
@@ -89,14 +89,7 @@ def gaps(scenario, steps: int, every: int) -> list[dict]:
                 f"tight ADMM {r['tight_admm_plan']:9.4f} (+{r['tight_admm_plan'] - r['centralized_optimum']:.4f}, {tight_report.iterations} it)",
                 flush=True,
             )
-        outcome = simulator.step(
-            state,
-            report.inputs,
-            plant_disturbances(disturbances, step),
-            disturbances.door_open[:, step],
-            disturbances.comfort_lower_K[:, step],
-            disturbances.comfort_upper_K[:, step],
-        )
+        outcome = simulator.step_through(state, report.inputs, disturbances, step)
         state = outcome.state
     return rows
 

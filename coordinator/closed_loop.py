@@ -19,7 +19,7 @@ from .centralized import CentralizedProblem
 from ..agents.zone import ZoneController, ZoneOutcome
 from ..model.physics import HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.rule_based import RuleBasedController
-from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
+from ..plant.simulator import BuildingSimulator, StepOutcome
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
@@ -233,14 +233,7 @@ def run_closed_loop(
         report = controller.decide(step, state, disturbances)
         report.computation_s = time.perf_counter() - started
         computation += report.computation_s
-        outcome = simulator.step(
-            state,
-            report.inputs,
-            plant_disturbances(disturbances, step),
-            disturbances.door_open[:, step],
-            disturbances.comfort_lower_K[:, step],
-            disturbances.comfort_upper_K[:, step],
-        )
+        outcome = simulator.step_through(state, report.inputs, disturbances, step)
         rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
         iteration_rows += report.iteration_rows
         events += [{"time": time.time(), **e} for e in report.events]

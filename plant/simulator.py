@@ -70,3 +70,16 @@ class BuildingSimulator:
         heat = q[:n_heat].reshape(self.n_rooms, len(HEAT_CATEGORIES))
         stored = float(self.capacities @ (x_end - np.asarray(state, float)))
         return StepOutcome(state=x_end, heat_J=heat, discomfort_Kh=q[n_heat:], stored_J=stored)
+
+    def step_through(self, state, inputs, forecast, step: int) -> StepOutcome:
+        """Advance one period under interval ``step`` of ``forecast`` (a :class:`~.signals.Disturbances`
+        whose weather, occupancy, doors and comfort band the plant takes as they come: the in-process
+        closed loop's perfect forecast)."""
+        return self.step(
+            state,
+            inputs,
+            plant_disturbances(forecast, step),
+            forecast.door_open[:, step],
+            forecast.comfort_lower_K[:, step],
+            forecast.comfort_upper_K[:, step],
+        )

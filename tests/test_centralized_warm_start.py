@@ -14,7 +14,7 @@ from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import CentralizedStrategy
 from dmpc.model.physics import INPUT, BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
-from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
+from dmpc.plant.simulator import BuildingSimulator
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
 
 HORIZON = 8
@@ -70,12 +70,5 @@ def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physi
         np.testing.assert_allclose(scaled_fast[:, heat_and_light], scaled_reference[:, heat_and_light], atol=1e-3)
         # the blinds barely move the cost (no sun on the facade at 8 a.m. in January): loosely determined at any tol
         np.testing.assert_allclose(scaled_fast, scaled_reference, atol=0.05)
-        outcome = simulator.step(
-            state,
-            report.inputs,
-            plant_disturbances(disturbances, step),
-            disturbances.door_open[:, step],
-            disturbances.comfort_lower_K[:, step],
-            disturbances.comfort_upper_K[:, step],
-        )
+        outcome = simulator.step_through(state, report.inputs, disturbances, step)
         state = outcome.state
