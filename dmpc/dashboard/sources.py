@@ -20,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..model.physics import INPUT_NAMES
-from ..records.record import RECORD_FILE, Record, read_record
+from ..records.record import RECORD_FILE, LivelinessChange, Record, RecordedMessage, read_record
 from ..scenarios.schema import scenario_from_dict
 from .view import RunView, StepSummary, rounded, run_info
 
@@ -54,22 +54,14 @@ def _read_kpis(run_dir: Path) -> dict | None:
 
 def view_of_record(record: Record, kpis: dict | None = None) -> RunView:
     """Every frame of ``record`` folded, as the live feed would have (the record's receive times as the events' times)."""
-    keys = record.keys
     view = RunView(run_info(record.scenario(), "record", str(record.path), record.strategy, record.planned_steps), kpis)
-    recorded_messages = iter(record.recorded_messages)  # the message frames, decoded, in frame order
-    for frame in record.frames:
-        if "alive" in frame:
-            try:
-                parsed = keys.parse(frame["key"])
-                incarnation = keys.incarnation_of(frame["key"])
-            except ValueError:
-                continue
-            view.liveliness(parsed.kind, parsed.zone_id, incarnation, bool(frame["alive"]), frame["t"])
-        elif "payload" in frame:
-            recorded = next(recorded_messages)
-            if recorded.message is not None:
-                view.absorb(recorded.message, recorded.t)
-            elif recorded.rejection is not None:
+    for item in record.timeline():
+        if isinstance(item, LivelinessChange):
+            view.liveliness(item.kind, item.zone_id, item.incarnation, item.alive, item.t)
+        elif isinstance(item, RecordedMessage):
+            if item.message is not None:
+                view.absorb(item.message, item.t)
+            elif item.rejection is not None:
                 view.rejected()
     if record.torn_tail_bytes:
         view.add_event({"time": None, "step": view.step_now, "event": "record_torn_tail", "bytes": record.torn_tail_bytes})

@@ -22,7 +22,7 @@ from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
 from ..coordinator.closed_loop import timeseries_columns, timeseries_row
 from ..coordinator.engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
-from .record import Record, RecordedMessage
+from .record import LivelinessChange, Record, RecordedMessage
 
 
 def applied_alone(measurement) -> bool:
@@ -273,44 +273,37 @@ def reconstruct_events(record: Record) -> list[dict]:
     the steps the plant applied alone, and per step and reason
     one ``message_rejected`` with its count. ``step`` is the MPC step under way when the frame
     arrived (plant measurements recorded before it)."""
-    keys = record.keys
     events: list[dict] = []
     incarnations: dict[str, set[str]] = {}
     timed_out: set[tuple[int, str]] = set()
     rejections: dict[tuple[int, str], dict] = {}
-    recorded_messages = iter(record.recorded_messages)
     step = 0
-    for frame in record.frames:
-        if "alive" in frame:
-            try:
-                parsed = keys.parse(frame["key"])
-                incarnation = keys.incarnation_of(frame["key"])
-            except ValueError:
-                continue
-            role = parsed.kind.removesuffix("_alive")
-            subject = parsed.zone_id or role
-            if frame["alive"]:
+    for item in record.timeline():
+        if isinstance(item, LivelinessChange):
+            role = item.kind.removesuffix("_alive")
+            subject = item.zone_id or role
+            if item.alive:
                 event = f"{role}_rejoined" if incarnations.get(subject) else f"{role}_joined"
-                incarnations.setdefault(subject, set()).add(incarnation)
+                incarnations.setdefault(subject, set()).add(item.incarnation)
             else:
                 event = f"{role}_left"
-            events.append({"time": frame["t"], "step": step, "event": event, "zone": parsed.zone_id, "incarnation": incarnation})
-        elif "resumed" in frame:
-            events.append({"time": frame["t"], "step": frame["resumed"], "event": "coordinator_resumed", "zone": None, "incarnation": frame["incarnation"]})
-        elif "payload" in frame:
-            recorded = next(recorded_messages)
+            events.append({"time": item.t, "step": step, "event": event, "zone": item.zone_id, "incarnation": item.incarnation})
+        elif isinstance(item, dict) and "resumed" in item:
+            events.append({"time": item["t"], "step": item["resumed"], "event": "coordinator_resumed", "zone": None, "incarnation": item["incarnation"]})
+        elif isinstance(item, RecordedMessage):
+            recorded = item
             m = recorded.message
             if recorded.rejection is not None:
                 reason = recorded.rejection.reason_kind
                 if (step, reason) not in rejections:
                     rejections[(step, reason)] = {
-                        "time": frame["t"],
+                        "time": recorded.t,
                         "step": step,
                         "event": "message_rejected",
                         "zone": None,
                         "reason": reason,
                         "count": 0,
-                        "first_key": frame["key"],
+                        "first_key": recorded.key,
                     }
                     events.append(rejections[(step, reason)])
                 rejections[(step, reason)]["count"] += 1
@@ -319,21 +312,21 @@ def reconstruct_events(record: Record) -> list[dict]:
             elif m.kind == "plant_measurement":
                 step = m.step + 1
                 if applied_alone(m):
-                    events.append({"time": frame["t"], "step": m.step, "event": "plant_alone", "zone": None})
+                    events.append({"time": recorded.t, "step": m.step, "event": "plant_alone", "zone": None})
                     events += [
-                        {"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone}
+                        {"time": recorded.t, "step": m.step, "event": "fallback", "zone": zone}
                         for zone, room in sorted(m.rooms.items())
                         if room.kpi_increments.get("fallback", 0.0) > 0.5
                     ]
             elif m.kind == "zone_cca" and not m.solver_success:
                 events.append(
-                    {"time": frame["t"], "step": m.step, "event": "solver_failure", "zone": m.zone_id, "iteration": m.iteration, "status": m.solver_status}
+                    {"time": recorded.t, "step": m.step, "event": "solver_failure", "zone": m.zone_id, "iteration": m.iteration, "status": m.solver_status}
                 )
             elif m.kind == "coordinator_iteration":
                 for zone in m.missing_zones:
                     if (m.step, zone) not in timed_out:
                         timed_out.add((m.step, zone))
-                        events.append({"time": frame["t"], "step": m.step, "event": "zone_timed_out", "zone": zone, "iteration": m.iteration})
+                        events.append({"time": recorded.t, "step": m.step, "event": "zone_timed_out", "zone": zone, "iteration": m.iteration})
             elif m.kind == "plant_trigger":
-                events += [{"time": frame["t"], "step": m.step, "event": "fallback", "zone": zone} for zone in m.fallback_zones]
+                events += [{"time": recorded.t, "step": m.step, "event": "fallback", "zone": zone} for zone in m.fallback_zones]
     return events

@@ -251,6 +251,18 @@ class RecordedMessage:
     rejection: MessageRejected | None
 
 
+@dataclass(frozen=True)
+class LivelinessChange:
+    """A recorded liveliness token that appeared (``alive``) or went, its key read."""
+
+    t: float
+    key: str
+    kind: str
+    zone_id: str | None
+    incarnation: str
+    alive: bool
+
+
 @dataclass
 class Record:
     """A run record read back: its header, every whole frame after it, and what a torn tail cut off."""
@@ -298,6 +310,25 @@ class Record:
                 message, rejection = None, exc
             out.append(RecordedMessage(frame["t"], frame["m"], frame["key"], frame["payload"], kind, message, rejection))
         return out
+
+    def timeline(self):
+        """Every frame in record order, read: a :class:`LivelinessChange` for a token (one whose key
+        does not parse is left out), the :class:`RecordedMessage` of a message frame, and any other
+        frame (a resume marker) as the dict it is."""
+        keys = self.keys
+        messages = iter(self.recorded_messages)  # the message frames, decoded, in frame order
+        for frame in self.frames:
+            if "alive" in frame:
+                try:
+                    parsed = keys.parse(frame["key"])
+                    incarnation = keys.incarnation_of(frame["key"])
+                except ValueError:
+                    continue
+                yield LivelinessChange(frame["t"], frame["key"], parsed.kind, parsed.zone_id, incarnation, bool(frame["alive"]))
+            elif "payload" in frame:
+                yield next(messages)
+            else:
+                yield frame
 
     def messages(self) -> list[BusMessage]:
         """Every message that decodes, in record order."""
