@@ -19,6 +19,7 @@ from .centralized import CentralizedProblem
 from ..agents.zone import ZoneController, ZoneOutcome
 from ..model.physics import HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.rule_based import RuleBasedController
+from ..plant.mismatch import plant_physics
 from ..plant.simulator import BuildingSimulator, StepOutcome
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
@@ -222,7 +223,7 @@ def run_closed_loop(
     """Run ``strategy`` on the scenario's plant for ``steps`` sampling periods (default: its duration)."""
     steps = scenario.steps if steps is None else steps
     physics = physics or BuildingPhysics(scenario)
-    simulator = BuildingSimulator(physics, scenario.sampling_s)
+    simulator = BuildingSimulator(plant_physics(scenario, physics), scenario.sampling_s)  # [plant.multipliers] apply to the plant only
     disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
     controller = make_strategy(physics, strategy)
     state = simulator.initial_state

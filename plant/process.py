@@ -44,6 +44,7 @@ from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_t
 from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node, door_series_name
 from .rule_based import RuleBasedController
+from .mismatch import plant_physics
 from .simulator import BuildingSimulator, plant_disturbances
 from .disturbances import disturbances_for
 from .signals import Disturbances
@@ -71,8 +72,8 @@ def forecast_series(scenario: Scenario, disturbances: Disturbances, room_id: str
 class Plant:
     def __init__(self, scenario: Scenario, steps: int):
         self.scenario = scenario
-        self.physics = BuildingPhysics(scenario)
-        self.simulator = BuildingSimulator(self.physics, scenario.sampling_s)
+        self.physics = BuildingPhysics(scenario)  # the controllers' model: the fallback's, and the node order of measured states
+        self.simulator = BuildingSimulator(plant_physics(scenario, self.physics), scenario.sampling_s)  # [plant.multipliers] applied
         self.disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
         self.fallback = RuleBasedController(self.physics, scenario.sampling_s)
         self.state = self.simulator.initial_state

@@ -269,6 +269,110 @@ class Baseline(_Strict):
     )
 
 
+Multiplier = Annotated[float, Field(gt=0)]
+
+
+class PlantMultipliers(_Strict):
+    """Model mismatch: factors on the scenario's nominal values that only the plant simulates (the
+    controllers keep the nominal model). Each is dimensionless; 1 is the nominal building."""
+
+    air_heat_capacity: Multiplier = Field(default=1.0, description="Factor on every room's air heat capacity (air and furniture, air_capacity_factor), -")
+    construction_heat_capacity: dict[str, Multiplier] = Field(
+        default_factory=dict, description="Construction name -> factor on its areal heat capacity (heat_capacity_J_m2K), -"
+    )
+    construction_u_value: dict[str, Multiplier] = Field(
+        default_factory=dict, description="Construction name -> factor on its thermal transmittance (u_value_W_m2K), -"
+    )
+    window_heat_capacity: Multiplier = Field(default=1.0, description="Factor on every window's areal heat capacity, -")
+    window_u_value: Multiplier = Field(default=1.0, description="Factor on every window's thermal transmittance, -")
+    infiltration: Multiplier = Field(default=1.0, description="Factor on every room's infiltration air change rate, -")
+    door_discharge_coefficient: Multiplier = Field(
+        default=1.0,
+        description="Factor on every door's discharge coefficient, so on its buoyancy-driven air flow and heat exchange (the result must stay at most 1), -",
+    )
+    convector_ua: Multiplier = Field(default=1.0, description="Factor on every convector's UA, -")
+    cca_ua: Multiplier = Field(default=1.0, description="Factor on every CCA circuit's water-to-core heat transfer, -")
+
+    @property
+    def nominal(self) -> bool:
+        """Whether every factor is 1 (the plant is the controllers' model)."""
+        factors = [value for _, value in self if isinstance(value, float)]
+        factors += [*self.construction_heat_capacity.values(), *self.construction_u_value.values()]
+        return all(value == 1.0 for value in factors)
+
+
+class FmuRoomInputs(_Strict):
+    """FMU input variables (causality input, Real) that receive a room's control inputs, one per
+    input of the controllers (dmpc.model.physics.INPUT_NAMES). An input left out is an actuator the
+    FMU does not have: nothing is applied and the measurement reports 0 for it."""
+
+    convector_mass_flow_kg_s: str | None = Field(default=None, description="FMU input: convector water mass flow, kg/s")
+    cca_mass_flow_kg_s: str | None = Field(default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s")
+    blind_position: str | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
+    slat_angle_deg: str | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
+    artificial_illuminance_lux: str | None = Field(default=None, description="FMU input: artificial light on the work plane, lux")
+
+
+class FmuRoomDisturbances(_Strict):
+    """FMU input variables that receive the room's disturbances from the scenario's weather and
+    schedules (leave them out when the FMU has its own)."""
+
+    facade_irradiance_W_m2: str | None = Field(default=None, description="FMU input: irradiance on the room's facade, W/m2")
+    occupants: str | None = Field(default=None, description="FMU input: people present, -")
+
+
+class FmuHeatOutputs(_Strict):
+    """FMU output variables giving the heat into the room by source, W (the categories of
+    dmpc.model.physics.HEAT_CATEGORIES). A category left out is computed where it can be (convector
+    and CCA from the scenario's emitter model at the measured air temperature, light from its input)
+    and otherwise not reported."""
+
+    convector: str | None = Field(default=None, description="FMU output: convector heat into the room, W")
+    cca: str | None = Field(default=None, description="FMU output: CCA heat into the slab, W")
+    solar: str | None = Field(default=None, description="FMU output: solar gains, W")
+    people: str | None = Field(default=None, description="FMU output: gains from people, W")
+    light: str | None = Field(default=None, description="FMU output: gains from artificial light, W")
+    outdoor: str | None = Field(default=None, description="FMU output: heat from outdoors (facade, window, infiltration; negative when losing), W")
+    walls: str | None = Field(default=None, description="FMU output: heat from the inner walls, W")
+    doors: str | None = Field(default=None, description="FMU output: heat through open doors, W")
+
+
+class FmuRoom(_Strict):
+    air_temperature_K: str = Field(description="FMU output: the room's air temperature (in temperature_unit)")
+    inputs: FmuRoomInputs = Field(default_factory=FmuRoomInputs)
+    disturbances: FmuRoomDisturbances = Field(default_factory=FmuRoomDisturbances)
+    heat_outputs: FmuHeatOutputs = Field(default_factory=FmuHeatOutputs)
+
+
+class FmuPlant(_Strict):
+    """An FMI 2.0 co-simulation FMU simulated through FMPy as the plant (``dmpc.plant.fmu``), and
+    which of its variables are which room's."""
+
+    file: str = Field(description="The .fmu file; a relative path is relative to the scenario file's directory")
+    rooms: dict[str, FmuRoom] = Field(description="Room id -> its FMU variables; every room of the scenario needs one")
+    outdoor_temperature_K: str | None = Field(
+        default=None, description="FMU input receiving the scenario's outdoor temperature (in temperature_unit); leave out when the FMU has its own weather"
+    )
+    doors: dict[str, str] = Field(
+        default_factory=dict, description="Door series 'door_open:<roomA>-<roomB>' -> FMU input receiving its open fraction (0 closed, 1 open), -"
+    )
+    temperature_unit: Literal["K", "degC"] = Field(default="K", description="Unit of the FMU's temperature variables (Modelica: K; EnergyPlus: degC)")
+    start_time_s: float = Field(default=0.0, description="FMU time at the run's start, s (an EnergyPlus FMU counts seconds from 1 January)")
+    communication_step_s: PositiveFloat | None = Field(
+        default=None,
+        description="FMU communication step, s, a divisor of sampling_s (default sampling_s); discomfort and mean heat flows are integrated over these points",
+    )
+
+
+class PlantSettings(_Strict):
+    """What the plant simulates: the scenario's own building (``model``), optionally with a model
+    mismatch (``multipliers``), or an FMU (``fmu``)."""
+
+    kind: Literal["model", "fmu"] = Field(default="model", description="'model': the scenario's building (dmpc.model.physics); 'fmu': the FMU of [plant.fmu]")
+    multipliers: PlantMultipliers = Field(default_factory=PlantMultipliers, description="Model mismatch of the 'model' plant")
+    fmu: FmuPlant | None = Field(default=None, description="The FMU and its mapping (kind = 'fmu')")
+
+
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")
     description: str = Field(default="", description="Free text")
@@ -297,7 +401,18 @@ class Scenario(_Strict):
         description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); "
         "the others run the fallback controller until an agent joins",
     )
+    plant: PlantSettings = Field(
+        default_factory=PlantSettings, description="What the plant simulates: the nominal building, one with a model mismatch, or an FMU"
+    )
     source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
+
+    @model_serializer(mode="wrap")
+    def _drop_nominal_plant(self, handler):
+        # a scenario without a [plant] table dumps exactly as before the table existed (same scenario.json, same hash)
+        data = handler(self)
+        if self.plant == PlantSettings():
+            data.pop("plant", None)
+        return data
 
     @field_validator("constructions", mode="after")
     @classmethod
@@ -405,12 +520,50 @@ class Scenario(_Strict):
             problems.append("duration_days: shorter than one sampling period")
         if self.baseline.heating_curve_design_K >= self.baseline.heating_curve_balance_K:
             problems.append("baseline.heating_curve_design_K: must be below heating_curve_balance_K")
+        problems += self._plant_problems()
         if self.weather.format != "measurements":
             for name in MEASUREMENT_ONLY_WEATHER_FIELDS:
                 if getattr(self.weather, name) is not None:
                     problems.append(f'weather.{name}: only for format = "measurements" (a {self.weather.format.upper()} file carries its own site and columns)')
         elif self.start.tzinfo is not None:
             problems.append("start: give local standard time without a UTC offset (set weather.utc_offset_h for the site)")
+        return problems
+
+    def _plant_problems(self) -> list[str]:
+        """The [plant] table against the rest: known constructions and rooms, factors that leave
+        the building physical, the FMU table exactly when kind = 'fmu'."""
+        plant, problems = self.plant, []
+        factors = plant.multipliers
+        for field in ("construction_heat_capacity", "construction_u_value"):
+            for name in getattr(factors, field):
+                if name not in self.constructions:
+                    problems.append(f"plant.multipliers.{field}.{name}: unknown construction (known: {', '.join(self.constructions)})")
+        for i, r in enumerate(self.rooms):
+            if r.air_capacity_factor * factors.air_heat_capacity < 1.0:
+                problems.append(
+                    f"plant.multipliers.air_heat_capacity: {factors.air_heat_capacity:g} leaves room {r.id!r} less air heat capacity than its air alone "
+                    f"(rooms[{i}].air_capacity_factor {r.air_capacity_factor:g} x {factors.air_heat_capacity:g} < 1)"
+                )
+        for i, c in enumerate(self.couplings):
+            if c.door is not None and c.door.discharge_coefficient * factors.door_discharge_coefficient > 1.0:
+                problems.append(
+                    f"plant.multipliers.door_discharge_coefficient: {factors.door_discharge_coefficient:g} takes couplings[{i}].door's discharge coefficient "
+                    f"{c.door.discharge_coefficient:g} above 1"
+                )
+        if plant.kind == "fmu":
+            if plant.fmu is None:
+                problems.append('plant.fmu: kind = "fmu" needs a [plant.fmu] table (the file and its variables per room)')
+            else:
+                problems += [f"plant.fmu.rooms: room {rid!r} has no FMU variables" for rid in self.room_ids if rid not in plant.fmu.rooms]
+                known = ", ".join(self.room_ids)
+                problems += [f"plant.fmu.rooms.{rid}: unknown room (the scenario has {known})" for rid in plant.fmu.rooms if rid not in self.room_ids]
+                step = plant.fmu.communication_step_s
+                if step is not None and abs(self.sampling_s / step - round(self.sampling_s / step)) > 1e-9:
+                    problems.append(f"plant.fmu.communication_step_s: {step:g} s does not divide sampling_s ({self.sampling_s:g} s)")
+            if not factors.nominal:
+                problems.append('plant.multipliers: only for kind = "model" (an FMU is its own building; change its parameters in the FMU)')
+        elif plant.fmu is not None:
+            problems.append('plant.fmu: only read with kind = "fmu" (set plant.kind, or remove the table)')
         return problems
 
     def resolve_weather_file(self) -> Path:
