@@ -92,6 +92,7 @@ CONTROL_QOS: dict[KeyKind, Qos] = {
     "zone_plan": CONTROL,
     # the plant's: to the coordinator and the zones
     "plant_measurement": CONTROL,
+    "plant_signals": CONTROL,
     "plant_forecast": CONTROL,
 }
 """The quality of service of every published kind (queryables and liveliness tokens are not

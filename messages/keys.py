@@ -13,7 +13,9 @@ is read back with :meth:`BusKeys.parse`. The key layout under the prefix::
     coordinator/plant_state             queryable: PlantStateRequest -> the last PlantMeasurement it received
     coordinator/alive/<incarnation>     liveliness token
     plant/trigger                       PlantTrigger
-    plant/measurement                   PlantMeasurement
+    plant/measurement                   PlantMeasurement   the truth: states, heat flows, KPIs (coordinator, record)
+    plant/signals                       PlantSignals       what the building measured (the zones)
+    plant/signals_history               queryable: PlantHistoryRequest -> PlantSignals per step since
     plant/forecast/<zone_id>            PlantForecast      one zone's disturbance forecast
     plant/history                       queryable: PlantHistoryRequest -> PlantMeasurement per step since
     plant/alive/<incarnation>           liveliness token
@@ -59,8 +61,10 @@ KeyKind = Literal[
     "coordinator_alive",
     "plant_trigger",
     "plant_measurement",
+    "plant_signals",
     "plant_forecast",
     "plant_history",
+    "plant_signals_history",
     "plant_alive",
     "run_control",
 ]
@@ -77,7 +81,9 @@ _FIXED_KEYS: dict[tuple[str, str], KeyKind] = {
     ("coordinator", "plant_state"): "coordinator_plant_state",
     ("plant", "trigger"): "plant_trigger",
     ("plant", "measurement"): "plant_measurement",
+    ("plant", "signals"): "plant_signals",
     ("plant", "history"): "plant_history",
+    ("plant", "signals_history"): "plant_signals_history",
     ("run", "control"): "run_control",
 }
 _ALIVE_KEYS: dict[str, KeyKind] = {"coordinator": "coordinator_alive", "plant": "plant_alive"}
@@ -164,6 +170,12 @@ class BusKeys:
 
     def plant_measurement(self) -> str:
         return f"{self.prefix}/plant/measurement"
+
+    def plant_signals(self) -> str:
+        return f"{self.prefix}/plant/signals"
+
+    def plant_signals_history(self) -> str:
+        return f"{self.prefix}/plant/signals_history"
 
     def plant_forecast(self, zone_id: str) -> str:
         return f"{self.prefix}/plant/forecast/{_zone(zone_id)}"

@@ -103,8 +103,13 @@ class ZoneTemperature(_FromZone):
     """A zone's predicted room-air temperature for one iteration; neighbours subscribe to it."""
 
     kind: Literal["zone_temperature"] = "zone_temperature"
-    initial_K: float = Field(description="Room-air temperature at the start of the horizon (measured), K")
+    initial_K: float = Field(description="Room-air temperature at the start of the horizon (the zone's estimate, or the measured state under full_state), K")
     trajectory_K: Array2D = Field(description="Room-air temperature at the collocation points, shape (horizon, collocation_points), K")
+    initial_state_K: Array1D | None = Field(
+        default=None,
+        description="The zone's state at the start of the horizon that it solved from, in its model's node order, shape (n_states,), K: "
+        "its estimator's estimate, or the measured state under full_state (None in records from before estimators)",
+    )
 
 
 class ZoneCca(_FromZone):
@@ -237,10 +242,15 @@ class PlantTrigger(BusMessage):
 
 
 class RoomMeasurement(_Strict):
-    """One room's measured state at the end of a step and what happened during it."""
+    """One room's true state at the end of a step and what happened during it: the truth the coordinator,
+    the record and the KPIs read (zones do not receive it; they get :class:`RoomSignals`)."""
 
-    air_temperature_K: float = Field(description="Room-air temperature at the end of the step, K")
-    state_K: Array1D = Field(description="Every node temperature of the room in the plant model's state order, shape (n_states,), K")
+    air_temperature_K: float = Field(description="True room-air temperature at the end of the step (no measurement noise), K")
+    state_K: Array1D | None = Field(
+        default=None,
+        description="Every node temperature of the room in the plant model's state order, shape (n_states,), K; "
+        "None from a plant without the controllers' node states (an external plant that only has outputs)",
+    )
     applied_inputs: dict[Name, float] = Field(description="Input name (unit as suffix) -> value actually applied over the step")
     disturbances: dict[Name, float] = Field(description="Disturbance name (unit as suffix) -> mean value over the step")
     heat_flows_W: dict[Name, float] = Field(
@@ -249,9 +259,37 @@ class RoomMeasurement(_Strict):
     kpi_increments: dict[Name, float] = Field(description="KPI name (unit as suffix, e.g. 'energy_kJ', 'discomfort_Kh') -> increment over the step")
 
 
+class RoomSignals(_Strict):
+    """What the building measured in one room at the end of a step, and what acted on it during the step:
+    all a zone's estimator needs (the scenario's [measurement] table says which signals)."""
+
+    measured: dict[Name, float] = Field(
+        description="Signal name (e.g. 'air_temperature_K', 'slab_surface_temperature_K', 'operative_temperature_K') -> measured value "
+        "at the end of the step, noise included, K"
+    )
+    applied_inputs: dict[Name, float] = Field(description="Input name (unit as suffix) -> value actually applied over the step")
+    disturbances: dict[Name, float] = Field(
+        description="Disturbance name (unit as suffix; the room's doors as 'door_open:<roomA>-<roomB>', open share 0-1) -> mean value over the step"
+    )
+    state_K: Array1D | None = Field(
+        default=None,
+        description="Only under [measurement] full_state: every node temperature of the room in the plant model's state order, shape (n_states,), K",
+    )
+
+
+class PlantSignals(BusMessage):
+    """The building's measurements after step ``step``, for the zones (``plant/signals``): measured
+    signals, applied inputs and disturbances per room, no states unless the scenario asks for full_state."""
+
+    kind: Literal["plant_signals"] = "plant_signals"
+    simulated_time_s: float = Field(ge=0, description="Simulated time at the end of the step, s since the run start")
+    rooms: dict[ZoneId, RoomSignals] = Field(description="Zone id -> what was measured in it")
+
+
 class PlantHistoryRequest(BusMessage):
     """A resumed coordinator asking the plant for its measurements from step ``step`` on (the payload
-    of a get on plant/history); the plant replies with one PlantMeasurement per step it simulated."""
+    of a get on plant/history; the plant replies with one PlantMeasurement per step it simulated), or a
+    zone asking for the signals from step ``step`` on (a get on plant/signals_history; one PlantSignals per step)."""
 
     kind: Literal["plant_history_request"] = "plant_history_request"
 
@@ -298,6 +336,7 @@ Message = Annotated[
     | PlantHistoryRequest
     | PlantStateRequest
     | PlantMeasurement
+    | PlantSignals
     | PlantForecast,
     Field(discriminator="kind"),
 ]

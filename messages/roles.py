@@ -12,15 +12,17 @@ from :class:`~.keys.BusKeys`; ``*`` (:data:`~.keys.ANY`) marks a pattern.
 role          lists (``P`` is the run's prefix, ``Z`` the zone, ``N`` each of its neighbours)
 ============  ====================================================================================
 zone ``Z``    subscribes ``P/coordinator/{step,iteration}``, ``P/run/control``, ``P/plant/forecast/Z``,
-              ``P/plant/measurement``, ``P/zone/N/temperature``; publishes
-              ``P/zone/Z/{temperature,cca,plan}``; token ``P/zone/Z/alive/<incarnation>``; watches
-              ``P/coordinator/alive/*``, ``P/zone/N/alive/*``; asks the liveliness of
-              ``P/plant/alive/*`` (before it registers); queries ``P/coordinator/register``,
-              ``P/coordinator/plant_state`` (a measurement it missed)
+              ``P/plant/signals`` (what the building measures, never the plant's states),
+              ``P/zone/N/temperature``; publishes ``P/zone/Z/{temperature,cca,plan}``; token
+              ``P/zone/Z/alive/<incarnation>``; watches ``P/coordinator/alive/*``, ``P/zone/N/alive/*``;
+              asks the liveliness of ``P/plant/alive/*`` (before it registers); queries
+              ``P/coordinator/register``, ``P/plant/signals_history`` (signals it missed: a late join, a
+              restart, a lost message)
 plant         subscribes ``P/coordinator/step``, ``P/plant/trigger``, ``P/run/control``; publishes
-              ``P/plant/measurement``, ``P/plant/forecast/*``; token ``P/plant/alive/<incarnation>``;
-              watches ``P/coordinator/alive/*``; serves ``P/plant/history``; queries
-              ``P/coordinator/plant_state`` (to continue after a restart)
+              ``P/plant/measurement``, ``P/plant/signals``, ``P/plant/forecast/*``; token
+              ``P/plant/alive/<incarnation>``; watches ``P/coordinator/alive/*``; serves
+              ``P/plant/history``, ``P/plant/signals_history``; queries ``P/coordinator/plant_state``
+              (to continue after a restart)
 coordinator   subscribes ``P/zone/*/{cca,temperature,plan}``, ``P/plant/measurement``; publishes
               ``P/coordinator/{step,iteration}``, ``P/plant/trigger``, ``P/run/control``; token
               ``P/coordinator/alive/<incarnation>``; watches ``P/zone/*/alive/*``,
@@ -114,11 +116,11 @@ def plant_role(keys: BusKeys, incarnation: str = ANY) -> Role:
         PLANT,
         PLANT,
         subscribes=(keys.step_start(), keys.plant_trigger(), keys.run_control()),
-        publishes=(keys.plant_measurement(), keys.plant_forecast(ANY)),
+        publishes=(keys.plant_measurement(), keys.plant_signals(), keys.plant_forecast(ANY)),
         tokens=(keys.plant_alive(incarnation),),
         watches=(keys.coordinator_alive(ANY),),
-        # a resumed coordinator fetches what the plant applied while none was alive
-        serves=(keys.plant_history(),),
+        # a resumed coordinator fetches what the plant applied while none was alive; a zone, the signals it missed
+        serves=(keys.plant_history(), keys.plant_signals_history()),
         # a restarted plant asks the coordinator for the state to continue from
         queries=(keys.coordinator_plant_state(),),
     )

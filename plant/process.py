@@ -32,6 +32,7 @@ from ..messages import (
     PlantMeasurement,
     PlantTrigger,
     RoomMeasurement,
+    RoomSignals,
     RunControl,
     StepStart,
     decode,
@@ -44,6 +45,7 @@ from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_t
 from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node, door_series_name
 from .rule_based import RuleBasedController
+from .sensors import Sensors
 from .mismatch import plant_physics
 from .simulator import BuildingSimulator, plant_disturbances
 from .disturbances import disturbances_for
@@ -82,6 +84,7 @@ class Plant:
         names = [n.name for n in self.physics.building_nodes]
         self.zone_state_index = {r: np.array([names.index(n.name) for n in self.physics.zone_nodes(r)]) for r in self.physics.room_ids}
         self.last_applied: dict[str, dict[str, float]] = {}
+        self.sensors = Sensors(self.physics)  # what the zones get: the [measurement] signals, not the states
 
     def resume_from(self, measurement: PlantMeasurement) -> None:
         """Continue after ``measurement``'s step, from the building state it reports (every node
@@ -144,7 +147,9 @@ class Plant:
                 inputs[r, INPUT.cca_mass_flow_kg_s] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))
         return inputs, fallback
 
-    def simulate(self, trigger: PlantTrigger, coordinator_absent: bool = False) -> tuple[dict[str, RoomMeasurement], object]:
+    def simulate(self, trigger: PlantTrigger, coordinator_absent: bool = False) -> tuple[dict[str, RoomMeasurement], dict[str, RoomSignals]]:
+        """Simulate ``trigger``'s step: room -> the truth (for the coordinator and the record) and room ->
+        what the sensors read (for the zones)."""
         d = self.disturbances
         step = trigger.step
         inputs, fallback = self.inputs_for(trigger)
@@ -169,12 +174,12 @@ class Plant:
                 },
             )
             self.last_applied[rid] = dict(rooms[rid].applied_inputs)
-        return rooms, outcome
+        return rooms, self.sensors.read(step, outcome.state, inputs, disturbances, d.door_open[:, step])
 
 
 class History:
-    """Every measurement this plant published, encoded, for the ``plant/history`` queryable (served
-    on a zenoh thread)."""
+    """Every message of one kind this plant published, encoded: its measurements for the
+    ``plant/history`` queryable, its signals for ``plant/signals_history`` (served on a zenoh thread)."""
 
     def __init__(self, inbox: Inbox):
         self.inbox = inbox
@@ -209,12 +214,14 @@ class PlantProcess(InboxLoop):
         self.faults = plant.scenario.faults
         self.role = plant_role(keys, incarnation)
         self.history = History(inbox)
+        self.signals_history = History(inbox)
         self.coordinators: set[str] = set()
         self.seen_coordinator = False
         self.lost_at: float | None = None  # when the last coordinator went away
         self.next_autonomous: float | None = None  # when the plant applies a step on its own
         # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
         self.publisher = self.own(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
+        self.signals_publisher = self.own(session.declare_publisher(keys.plant_signals(), **publication("plant_signals")))
 
     def resume_if_running(self) -> None:
         """A plant started while a coordinator runs (a restart after a crash) continues from the last
@@ -229,7 +236,8 @@ class PlantProcess(InboxLoop):
         """Until the coordinator ends the run, or stays away longer than the scenario allows."""
         self.wait_until(lambda: self.finished)
 
-    def publish(self, step: int, rooms: dict[str, RoomMeasurement]) -> None:
+    def publish(self, step: int, rooms: dict[str, RoomMeasurement], signals: dict[str, RoomSignals]) -> None:
+        """The truth first (the coordinator ends the step on it), then the signals the zones estimate from."""
         payload = encode(
             PlantMeasurement(
                 sender=PLANT_SENDER, incarnation=self.incarnation, step=step, iteration=0, simulated_time_s=(step + 1) * self.scenario.sampling_s, rooms=rooms
@@ -237,6 +245,9 @@ class PlantProcess(InboxLoop):
         )
         self.history.add(step, payload)
         self.publisher.put(payload)
+        signals_payload = encode(self.plant.sensors.message(step, signals, self.incarnation))
+        self.signals_history.add(step, signals_payload)
+        self.signals_publisher.put(signals_payload)
 
     def tend(self) -> float | None:
         """No coordinator: stop after ``coordinator_wait_s``; until then a step on its own every
@@ -251,8 +262,8 @@ class PlantProcess(InboxLoop):
             if plant.simulated_steps < plant.steps:
                 step = plant.simulated_steps
                 log.warning("no coordinator: step %d applied by the plant alone (%s)", step, faults.coordinator_loss)
-                rooms, _ = plant.simulate(plant.autonomous_trigger(faults.coordinator_loss, self.incarnation), coordinator_absent=True)
-                self.publish(step, rooms)
+                rooms, signals = plant.simulate(plant.autonomous_trigger(faults.coordinator_loss, self.incarnation), coordinator_absent=True)
+                self.publish(step, rooms, signals)
             self.next_autonomous = now + faults.plant_autonomous_after_s
         wakes = [t for t in (self.next_autonomous, None if self.lost_at is None else self.lost_at + faults.coordinator_wait_s) if t is not None]
         return min(wakes) if wakes else None
@@ -295,8 +306,8 @@ class PlantProcess(InboxLoop):
             if item.step != plant.simulated_steps:
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
                 return
-            rooms, _ = plant.simulate(item)
-            self.publish(item.step, rooms)
+            rooms, signals = plant.simulate(item)
+            self.publish(item.step, rooms, signals)
 
 
 def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | None = None) -> int:
@@ -308,7 +319,8 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
     inbox = Inbox(keys)
     with open_session(config) as session, ExitStack() as stack:
         process = stack.enter_context(PlantProcess(plant, session, keys, incarnation, inbox))
-        declare_listeners(stack, session, role, inbox, queryables={keys.plant_history(): process.history.on_query})
+        queryables = {keys.plant_history(): process.history.on_query, keys.plant_signals_history(): process.signals_history.on_query}
+        declare_listeners(stack, session, role, inbox, queryables=queryables)
         process.resume_if_running()
         # last, so that whoever sees this token finds every subscriber above already declared
         declare_tokens(stack, session, role)

@@ -269,6 +269,68 @@ class Baseline(_Strict):
     )
 
 
+MEASURED_SIGNALS = ("air_temperature_K", "slab_surface_temperature_K", "operative_temperature_K")
+"""What a building can measure per room (``dmpc.model.sensors`` defines each on the thermal network)."""
+
+
+class Measurement(_Strict):
+    """What the building measures in each room: the plant publishes these signals to the zones
+    (``plant/signals``), never its states; the true states stay with the coordinator and the record.
+    Every signal is a linear combination of node temperatures (``dmpc.model.sensors``). A CCA return
+    temperature is not offered: it is undefined while the circuit carries no flow, and nonlinear
+    in the flow otherwise."""
+
+    signals: list[Literal[MEASURED_SIGNALS]] = Field(
+        default=["air_temperature_K"],
+        min_length=1,
+        description="Signals measured in every room, each at the end of every sampling period, K: 'air_temperature_K' (room air), "
+        "'slab_surface_temperature_K' (floor surface of the slab), 'operative_temperature_K' (mean of the air and the area-weighted "
+        "mean radiant temperature of the room's surfaces)",
+    )
+    noise_std_K: float = Field(default=0.0, ge=0, le=5, description="Standard deviation of the Gaussian noise added to every measured signal, K")
+    noise_seed: int = Field(
+        default=0, ge=0, description="Seed of the measurement noise; the noise of step j is drawn from (seed, j), so runs and restarts repeat it"
+    )
+    full_state: bool = Field(
+        default=False,
+        description="Perfect information: the zones also receive every node temperature of their room and use it instead of an "
+        "estimate (the comparison case, and the controllers' behaviour before measurements existed)",
+    )
+
+    @field_validator("signals")
+    @classmethod
+    def _each_once_with_air(cls, value: list[str]) -> list[str]:
+        if len(set(value)) != len(value):
+            raise ValueError(f"each signal at most once, got {value}")
+        if "air_temperature_K" not in value:
+            # the comfort band is on the air, and a zone holds an unknown neighbour at its measured air
+            raise ValueError(f"must include 'air_temperature_K' (every room measures its air), got {value}")
+        return value
+
+
+class Estimator(_Strict):
+    """The extended Kalman filter each zone runs on its own model (``dmpc.agents.estimator``). Noise
+    levels are standard deviations; the filter squares them."""
+
+    process_noise_air_K: float = Field(default=0.1, gt=0, description="Process noise of a room-air node per sampling period (model error), K")
+    process_noise_envelope_K: float = Field(default=0.05, gt=0, description="Process noise of a facade, window or inner-wall node per sampling period, K")
+    process_noise_slab_K: float = Field(
+        default=0.02, gt=0, description="Process noise of a slab node (floor surface, CCA core, ceiling) per sampling period, K"
+    )
+    measurement_noise_K: float = Field(
+        default=0.05, gt=0, description="Standard deviation the filter assumes for every measured signal, K (at least the [measurement] noise_std_K)"
+    )
+    initial_std_K: float = Field(
+        default=3.0, gt=0, description="Standard deviation of every node's initial estimate at a cold start (run start, late join, restart), K"
+    )
+    catch_up_steps: int = Field(
+        default=96,
+        ge=0,
+        description="A zone that joins late or restarts runs its filter over up to this many past steps of the plant's signals "
+        "(plant/signals_history) before its first solve, sampling periods (0: start from the last measurement alone)",
+    )
+
+
 Multiplier = Annotated[float, Field(gt=0)]
 
 
@@ -396,6 +458,8 @@ class Scenario(_Strict):
     solver: Solver = Field(default_factory=Solver)
     faults: Faults = Field(default_factory=Faults)
     baseline: Baseline = Field(default_factory=Baseline)
+    measurement: Measurement = Field(default_factory=Measurement, description="What the building measures per room, and the noise on it")
+    estimator: Estimator = Field(default_factory=Estimator, description="Each zone's state estimator (extended Kalman filter)")
     mpc_rooms: list[str] | None = Field(
         default=None,
         description="Rooms whose agents are started with the run and awaited by the coordinator (default: every room); "
@@ -520,6 +584,11 @@ class Scenario(_Strict):
             problems.append("duration_days: shorter than one sampling period")
         if self.baseline.heating_curve_design_K >= self.baseline.heating_curve_balance_K:
             problems.append("baseline.heating_curve_design_K: must be below heating_curve_balance_K")
+        if not self.measurement.full_state and self.estimator.measurement_noise_K < self.measurement.noise_std_K:
+            problems.append(
+                f"estimator.measurement_noise_K: {self.estimator.measurement_noise_K:g} K is below the measurement noise it filters "
+                f"(measurement.noise_std_K = {self.measurement.noise_std_K:g} K); set it at least that high"
+            )
         problems += self._plant_problems()
         if self.weather.format != "measurements":
             for name in MEASUREMENT_ONLY_WEATHER_FIELDS:

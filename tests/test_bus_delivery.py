@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PUBLISHING_MODULES = ["agents/process.py", "plant/process.py", "coordinator/process.py"]
 """Every module that publishes on the control path (the replay's republisher is not on it)."""
 
-NOT_PUBLISHED = {"coordinator_register", "coordinator_plant_state", "plant_history"}
+NOT_PUBLISHED = {"coordinator_register", "coordinator_plant_state", "plant_history", "plant_signals_history"}
 """Key kinds that are never put: the queryables (their replies block by default). Liveliness
 tokens (``*_alive``) are not put either."""
 
@@ -255,7 +255,7 @@ def test_every_control_message_of_a_run_arrives_with_the_machine_and_the_bus_loa
         for k, update in iterations.items():
             assert update.message.missing_zones == [], f"step {step} iteration {k}: {update.message.missing_zones} did not answer in time"
             assert (update.message.status == "continue") == (k < final)
-        expected |= {("step_start", step, 0, None), ("plant_trigger", step, 0, None), ("plant_measurement", step, 0, None)}
+        expected |= {("step_start", step, 0, None), ("plant_trigger", step, 0, None), ("plant_measurement", step, 0, None), ("plant_signals", step, 0, None)}
         expected |= {("coordinator_iteration", step, k, None) for k in iterations}
         expected |= {("plant_forecast", step, 0, z) for z in AGENTS}
         expected |= {(kind, step, k, z) for kind in ("zone_temperature", "zone_cca") for k in iterations for z in AGENTS}

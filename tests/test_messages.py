@@ -29,12 +29,14 @@ from dmpc.messages import (
     PlantForecast,
     PlantHistoryRequest,
     PlantMeasurement,
+    PlantSignals,
     PlantStateRequest,
     PlantTrigger,
     RegisterReply,
     RegisterRequest,
     RejectionCounter,
     RoomMeasurement,
+    RoomSignals,
     RunControl,
     StepStart,
     ZoneCca,
@@ -140,6 +142,18 @@ def sample_messages() -> list[BusMessage]:
             **coordinator, zone_inputs={"room1": {"convector_mass_flow_kg_s": 0.01}, "room2": {}}, cca_mass_flow_kg_s={"cca1": 0.05}, fallback_zones=["room2"]
         ),
         PlantMeasurement(**plant, simulated_time_s=3600.0, rooms={"room1": room, "room2": room}),
+        PlantSignals(
+            **plant,
+            simulated_time_s=3600.0,
+            rooms={
+                "room1": RoomSignals(
+                    measured={"air_temperature_K": 293.41},
+                    applied_inputs={"convector_mass_flow_kg_s": 0.02},
+                    disturbances={"outdoor_temperature_K": 275.0, "door_open:room1-room2": 1.0},
+                ),
+                "room2": RoomSignals(measured={"air_temperature_K": 292.0}, applied_inputs={}, disturbances={}, state_K=_ramp(11, start=291.0)),
+            },
+        ),
         PlantHistoryRequest(**coordinator | {"iteration": 0}),
         PlantStateRequest(**plant),
         PlantForecast(
@@ -469,9 +483,11 @@ KEY_CASES = [
     (KEYS.coordinator_register(), "coordinator_register", None),
     (KEYS.coordinator_plant_state(), "coordinator_plant_state", None),
     (KEYS.plant_history(), "plant_history", None),
+    (KEYS.plant_signals_history(), "plant_signals_history", None),
     (KEYS.coordinator_alive(INCARNATION), "coordinator_alive", None),
     (KEYS.plant_trigger(), "plant_trigger", None),
     (KEYS.plant_measurement(), "plant_measurement", None),
+    (KEYS.plant_signals(), "plant_signals", None),
     (KEYS.plant_forecast("room4"), "plant_forecast", "room4"),
     (KEYS.plant_alive(INCARNATION), "plant_alive", None),
     (KEYS.run_control(), "run_control", None),
@@ -485,7 +501,7 @@ def test_keys_round_trip(key, kind, zone_id):
 
 
 def test_published_keys_are_named_after_their_message_kind():
-    queryables = {"coordinator_register", "coordinator_plant_state", "plant_history"}
+    queryables = {"coordinator_register", "coordinator_plant_state", "plant_history", "plant_signals_history"}
     published = {kind for _, kind, _ in KEY_CASES if not kind.endswith("_alive") and kind not in queryables}
     assert published <= set(MESSAGE_TYPES)
     assert set(MESSAGE_TYPES) - published == {"register_request", "register_reply", "plant_history_request", "plant_state_request"}
