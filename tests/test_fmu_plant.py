@@ -1,0 +1,178 @@
+"""An FMU as the plant (plant/fmu.py): a test FMU built here with pythonfmu from the project's own
+BuildingSimulator (tests/fmu_building_slave.py) for three rooms of the reference building, simulated
+through FMPy."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dmpc.model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node, door_series_name
+from dmpc.plant.simulator import BuildingSimulator
+from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_dict
+
+THREE_ROOMS = ("room1", "room2", "room3")
+
+
+def three_rooms(reference) -> dict:
+    """Three rooms of the reference building, two doors, one CCA circuit, short horizons."""
+    data = reference.model_dump(mode="json")
+    data["name"] = "three_rooms"
+    data["rooms"] = [r for r in data["rooms"] if r["id"] in THREE_ROOMS]
+    data["couplings"] = [c for c in data["couplings"] if set(c["rooms"]) <= set(THREE_ROOMS)]
+    data["cca_circuits"] = [{**data["cca_circuits"][0], "rooms": list(THREE_ROOMS)}]
+    data["horizon_steps"] = 8
+    return data
+
+
+def fmu_table(nominal: dict, **settings) -> dict:
+    """The [plant] table mapping the test FMU's variables (fmu_building_slave's names) to the rooms."""
+    rooms = {}
+    for room in nominal["rooms"]:
+        rid = room["id"]
+        rooms[rid] = {
+            "air_temperature_K": f"{rid}_T_air",
+            "inputs": {name: f"{rid}_{name}" for name in INPUT_NAMES},
+            "disturbances": {"facade_irradiance_W_m2": f"{rid}_irradiance", "occupants": f"{rid}_occupants"},
+            "heat_outputs": {category: f"{rid}_Q_{category}" for category in HEAT_CATEGORIES},
+        }
+    doors = {door_series_name(c["rooms"]): f"door_{i}" for i, c in enumerate(nominal["couplings"]) if c.get("door")}
+    return {"kind": "fmu", "fmu": {"file": "building.fmu", "rooms": rooms, "outdoor_temperature_K": "T_out", "doors": doors, **settings}}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """(directory, nominal scenario data): the test FMU built in a fresh directory beside a scenario.json."""
+    fmu_builder = pytest.importorskip("pythonfmu.builder", reason="pythonfmu is not installed (pip install '.[fmu]'): the test FMU cannot be built")
+    pytest.importorskip("fmpy", reason="FMPy is not installed (pip install '.[fmu]')")
+    from pathlib import Path
+
+    directory = tmp_path_factory.mktemp("fmu")
+    nominal = three_rooms(load_scenario("six_rooms"))
+    resources = directory / "resources"
+    resources.mkdir()
+    (resources / "scenario.json").write_text(json.dumps(nominal))
+    slave = Path(__file__).parent / "fmu_building_slave.py"
+    try:
+        fmu_builder.FmuBuilder.build_FMU(slave, dest=directory / "building.fmu", project_files=[resources / "scenario.json"])
+    except Exception as exc:  # pythonfmu without its linux64 binary, or without an importable dmpc
+        pytest.skip(f"the test FMU cannot be built with pythonfmu: {exc}")
+    return directory, nominal
+
+
+def fmu_scenario(built, **settings):
+    directory, nominal = built
+    return scenario_from_dict({**nominal, "plant": fmu_table(nominal, **settings)}, source="three_rooms.json", source_dir=str(directory))
+
+
+def a_cold_period(scenario):
+    """Inputs and disturbances of one period: convectors and CCA on, blinds half down, light, people, a low sun."""
+    rooms = len(scenario.rooms)
+    inputs = np.zeros((rooms, len(INPUT_NAMES)))
+    inputs[:, INPUT.convector_mass_flow_kg_s] = [0.02, 0.05, 0.0]
+    inputs[:, INPUT.cca_mass_flow_kg_s] = 0.04
+    inputs[:, INPUT.blind_position] = 0.5
+    inputs[:, INPUT.slat_angle_deg] = 30.0
+    inputs[:, INPUT.artificial_illuminance_lux] = [300.0, 0.0, 500.0]
+    disturbances = np.zeros((rooms, len(DISTURBANCE_NAMES)))
+    disturbances[:, DISTURBANCE.outdoor_temperature_K] = 270.0
+    disturbances[:, DISTURBANCE.facade_irradiance_W_m2] = 120.0
+    disturbances[:, DISTURBANCE.occupants] = [2, 0, 1]
+    doors = np.array([1.0 if c.door is not None else 0.0 for c in scenario.couplings])
+    return inputs, disturbances, doors, np.full(rooms, 293.0), np.full(rooms, 295.5)
+
+
+def test_the_fmu_plant_reproduces_the_builtin_plant(built):
+    from dmpc.plant.fmu import FmuBuilding
+
+    scenario = fmu_scenario(built)
+    physics = BuildingPhysics(scenario)
+    simulator = BuildingSimulator(physics, scenario.sampling_s)
+    fmu = FmuBuilding(scenario, physics)
+    try:
+        state = simulator.initial_state
+        np.testing.assert_array_equal(fmu.air_temperature_K, [state[physics.building_model.index(air_node(r))] for r in scenario.room_ids])
+        inputs, disturbances, doors, lower, upper = a_cold_period(scenario)
+        for step in range(2):
+            truth = simulator.step(state, inputs, disturbances, doors, lower, upper)
+            outcome = fmu.step(step, inputs, disturbances, doors, lower, upper)
+            previous_air = np.array([state[physics.building_model.index(air_node(r))] for r in scenario.room_ids])
+            state = truth.state
+            air = np.array([state[physics.building_model.index(air_node(r))] for r in scenario.room_ids])
+            np.testing.assert_allclose(outcome.air_temperature_K, air, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(outcome.heat_J, truth.heat_J, rtol=1e-9, atol=1e-6)
+            np.testing.assert_array_equal(outcome.applied_inputs, inputs)
+        # one communication step: the trapezoid over the period's two ends
+        violation = np.maximum(0.0, lower - np.array([previous_air, air])).sum(axis=0) + np.maximum(0.0, np.array([previous_air, air]) - upper).sum(axis=0)
+        np.testing.assert_allclose(outcome.discomfort_Kh, 0.5 * violation * scenario.sampling_s / 3600.0, rtol=1e-12)
+        with pytest.raises(RuntimeError, match="is at step 2 and cannot simulate step 0"):
+            fmu.step(0, inputs, disturbances, doors, lower, upper)
+    finally:
+        fmu.close()
+    # 60 s communication steps: the trapezoid over 16 points a period approaches the exact integral of the violation
+    assert (truth.discomfort_Kh > 1e-4).any(), "a room leaves the band in the second period: the discomfort is tested on something"
+    fine = FmuBuilding(fmu_scenario(built, communication_step_s=60.0), physics)
+    try:
+        fine.step(0, inputs, disturbances, doors, lower, upper)
+        outcome = fine.step(1, inputs, disturbances, doors, lower, upper)
+    finally:
+        fine.close()
+    np.testing.assert_allclose(outcome.discomfort_Kh, truth.discomfort_Kh, rtol=0.05, atol=1e-6)
+
+
+def test_heat_the_fmu_does_not_report_comes_from_the_emitter_model_or_is_left_out(built):
+    from dmpc.plant.fmu import FmuBuilding
+
+    full = fmu_scenario(built)
+    directory, nominal = built
+    table = fmu_table(nominal, communication_step_s=300.0)
+    for room in table["fmu"]["rooms"].values():
+        del room["heat_outputs"]
+    del table["fmu"]["rooms"]["room3"]["inputs"]["blind_position"]  # an FMU without room3's blinds
+    bare = scenario_from_dict({**nominal, "plant": table}, source="three_rooms.json", source_dir=str(directory))
+    inputs, disturbances, doors, lower, upper = a_cold_period(full)
+    reported = FmuBuilding(full, BuildingPhysics(full))
+    try:
+        truth = reported.step(0, inputs, disturbances, doors, lower, upper)
+    finally:
+        reported.close()
+    computed = FmuBuilding(bare, BuildingPhysics(bare))
+    try:
+        assert computed.communication_steps == 3
+        outcome = computed.step(0, inputs, disturbances, doors, lower, upper)
+    finally:
+        computed.close()
+    assert outcome.applied_inputs[2, INPUT.blind_position] == 0.0 and outcome.applied_inputs[0, INPUT.blind_position] == 0.5
+    light, convector, cca = (HEAT_CATEGORIES.index(c) for c in ("light", "convector", "cca"))
+    np.testing.assert_allclose(outcome.heat_J[:, light], truth.heat_J[:, light], rtol=1e-12)
+    np.testing.assert_allclose(outcome.heat_J[:, convector], truth.heat_J[:, convector], rtol=0.02)
+    # at the air temperature instead of the core's (which the FMU does not give): an approximation, within 10 % here
+    np.testing.assert_allclose(outcome.heat_J[:, cca], truth.heat_J[:, cca], rtol=0.1)
+    assert not np.allclose(outcome.heat_J[:, cca], truth.heat_J[:, cca], rtol=1e-3), "computed, not read from the FMU"
+    assert np.isnan(outcome.heat_J[:, HEAT_CATEGORIES.index("solar")]).all()
+
+
+def test_an_fmu_whose_variables_do_not_match_the_mapping_is_refused_naming_the_variable(built):
+    from dmpc.plant.fmu import check_fmu
+
+    directory, nominal = built
+    table = fmu_table(nominal)
+    table["fmu"]["rooms"]["room2"]["inputs"]["cca_mass_flow_kg_s"] = "room2_cca_flow"
+    table["fmu"]["rooms"]["room1"]["heat_outputs"]["convector"] = "room1_T_out"
+    with pytest.raises(ScenarioError) as error:
+        check_fmu(scenario_from_dict({**nominal, "plant": table}, source="three_rooms.json", source_dir=str(directory)))
+    problems = error.value.problems
+    assert any(
+        line.startswith("plant.fmu.rooms.room2.inputs.cca_mass_flow_kg_s: building.fmu has no variable 'room2_cca_flow' (its inputs: ") for line in problems
+    ), problems
+    assert any(line.startswith("plant.fmu.rooms.room1.heat_outputs.convector: building.fmu has no variable 'room1_T_out'") for line in problems), problems
+    table = fmu_table(nominal)
+    table["fmu"]["rooms"]["room1"]["air_temperature_K"] = "room1_convector_mass_flow_kg_s"
+    with pytest.raises(ScenarioError, match="air_temperature_K: building.fmu's variable 'room1_convector_mass_flow_kg_s' is a Real input; the mapping needs"):
+        check_fmu(scenario_from_dict({**nominal, "plant": table}, source="three_rooms.json", source_dir=str(directory)))
+    missing = fmu_table(nominal)
+    missing["fmu"]["file"] = "elsewhere.fmu"
+    with pytest.raises(ScenarioError, match="plant.fmu.file: .*elsewhere.fmu' not found"):
+        check_fmu(scenario_from_dict({**nominal, "plant": missing}, source="three_rooms.json", source_dir=str(directory)))
