@@ -66,8 +66,20 @@ def radau_coefficients(degree: int):
     return tau, C, B
 
 
+DERIVATIVE_FUNCTIONS = (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))
+"""(nlpsol option, the function it replaces): the objective's gradient, the constraints' Jacobian and
+the exact Hessian of the Lagrangian, which every solver of one problem shares (see
+:meth:`CollocationProblem.solver`)."""
+
+
 def ipopt_options(tol: float, max_iter: int, warm: bool) -> dict:
     opts = {
+        # no "nlp_grad": CasADi builds it (f, g and the Lagrangian's gradient in x and in p) only to
+        # fill in lam_p, the parameters' multipliers, which nothing reads. For a zone it is the
+        # largest SX function of all (218k instructions): 11 MB and 0.3 s of build per solver, and
+        # an evaluation after every solve. x, lam_x, lam_g and f are IPOPT's and unchanged.
+        "calc_lam_p": False,
+        "no_nlp_grad": True,
         "ipopt.tol": tol,
         "ipopt.max_iter": max_iter,
         "ipopt.acceptable_iter": 0,  # never stop at "Solved To Acceptable Level"
@@ -319,6 +331,12 @@ class CollocationProblem:
             opts = self.solver_options(warm)
             if retry:
                 opts = {**opts, **(self.dual_warm_retry or {})}
+            if self._solvers:
+                # One NLP, so one set of derivative functions: the first solver's serve the others,
+                # which differ only in IPOPT's options (warm start, barrier). Each would otherwise
+                # build its own, identical ones: for a zone 400k SX instructions, 20 MB and 0.5 s.
+                built = next(iter(self._solvers.values()))
+                opts.update({option: built.get_function(name) for option, name in DERIVATIVE_FUNCTIONS})
             self._solvers[key] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, opts)
         return self._solvers[key]
 

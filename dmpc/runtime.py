@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import queue
 import signal
 import time
@@ -235,3 +236,27 @@ def run_prefix(scenario: Scenario, run_id: str | None) -> str:
     """The bus prefix of a run: ``dmpc/<scenario>`` or ``dmpc/<scenario>/<run id>``."""
     base = f"dmpc/{scenario.name}"
     return f"{base}/{run_id}" if run_id else base
+
+
+def peak_resident_MB() -> float:
+    """This process's peak resident set so far (VmHWM of /proc/self/status), MB; 0.0 without /proc."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def process_age_s() -> float:
+    """Seconds since this process started, from /proc (its start time against the uptime), so that
+    the interpreter's start-up and imports count, which a clock read in ``main`` would miss; 0.0 without /proc."""
+    try:
+        with open("/proc/self/stat") as stat:
+            started_ticks = int(stat.read().rpartition(")")[2].split()[19])  # field 22, after the command name
+        with open("/proc/uptime") as uptime:
+            return float(uptime.read().split()[0]) - started_ticks / os.sysconf("SC_CLK_TCK")
+    except OSError:
+        return 0.0
