@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan, ZoneTemperature
-from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
+from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
 from .admm import ConsensusState, shift_horizon
@@ -325,10 +325,13 @@ def outcome_from_measurement(physics: BuildingPhysics, measurement: PlantMeasure
     fallback = set()
     for r, rid in enumerate(physics.room_ids):
         room = measurement.rooms[rid]
-        heat[r] = [room.heat_flows_W[c] * dt for c in HEAT_CATEGORIES]
+        heat[r] = [room.heat_flows_W.get(c, np.nan) * dt for c in HEAT_CATEGORIES]  # an FMU plant may not report every category
         discomfort[r] = room.kpi_increments["discomfort_Kh"]
-        for node, value in zip(physics.zone_nodes(rid), room.state_K):
-            state[names.index(node.name)] = value
+        if room.state_K is None:  # a plant without node states (an FMU): its air temperature alone
+            state[names.index(air_node(rid))] = room.air_temperature_K
+        else:
+            for node, value in zip(physics.zone_nodes(rid), room.state_K):
+                state[names.index(node.name)] = value
         applied[r] = [room.applied_inputs[name] for name in INPUT_NAMES]
         if room.kpi_increments.get("fallback", 0.0) > 0.5:
             fallback.add(rid)

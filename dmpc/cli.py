@@ -313,6 +313,10 @@ def cmd_check(args) -> int:
     scenario = load_scenario(args.scenario)
     scenario.resolve_weather_file()
     disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
+    if scenario.plant.kind == "fmu":
+        from .plant.fmu import check_fmu
+
+        check_fmu(scenario)  # the FMU's variables against the mapping
     print(
         f"{scenario.name}: {len(scenario.rooms)} rooms, {len(scenario.couplings)} couplings, "
         f"{len(scenario.cca_circuits)} CCA circuit(s), {scenario.steps} steps of {scenario.sampling_s:g} s: OK"

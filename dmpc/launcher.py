@@ -152,9 +152,14 @@ def run_distributed(
     settings = settings or Settings()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    # Every process loads this one file, the weather file by its absolute path: same problem, same hash.
+    # Every process loads this one file, the weather file (and an FMU) by its absolute path: same problem, same hash.
     data = scenario.model_dump(mode="json")
     data["weather"]["file"] = str(scenario.resolve_weather_file())
+    if scenario.plant.kind == "fmu":  # and the plant's FMU by its absolute path, its variables checked against the mapping before anything starts
+        from .plant.fmu import check_fmu, fmu_path
+
+        check_fmu(scenario)
+        data["plant"]["fmu"]["file"] = str(fmu_path(scenario))
     scenario = scenario_from_dict(data, source=str(out_dir / "scenario.json"), source_dir=str(out_dir))
     scenario_file = out_dir / "scenario.json"
     scenario_file.write_text(json.dumps(data, indent=2), encoding="utf-8")

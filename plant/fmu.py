@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.physics import DISTURBANCE, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name, effectiveness_heat
+from .building import BuildingStep
 from ..scenarios.schema import FmuHeatOutputs, FmuPlant, FmuRoomInputs, Scenario, ScenarioError
 
 log = logging.getLogger("dmpc.plant.fmu")
@@ -125,20 +126,13 @@ def check_fmu(scenario: Scenario):
     return description
 
 
-@dataclass(frozen=True)
-class FmuStepOutcome:
-    """What one sampling period of the FMU gave."""
-
-    air_temperature_K: np.ndarray  # (rooms,) at the end of the period, K
-    applied_inputs: np.ndarray  # (rooms, len(INPUT)) what reached the FMU (0 for an input it does not have)
-    heat_J: np.ndarray  # (rooms, len(HEAT_CATEGORIES)) heat into each room by source over the period, J; NaN: not reported
-    discomfort_Kh: np.ndarray  # (rooms,) trapezoidal integral of the comfort-band violation, K h
-
-
 class FmuBuilding:
     """The FMU of the scenario's ``[plant.fmu]``, instantiated and initialised at the run's start
     time, stepped one sampling period per :meth:`step`. ``physics`` is the scenario's nominal model:
     only its emitter and light data are read (heat of unmapped categories)."""
+
+    state = None
+    """An FMU has no controller-shaped state: the plant reports its outputs only."""
 
     def __init__(self, scenario: Scenario, physics: BuildingPhysics):
         from fmpy import extract
@@ -186,7 +180,7 @@ class FmuBuilding:
     def _read_air(self) -> np.ndarray:
         return np.array(self._fmu.getReal(self._air_refs), float) + self._offset_K
 
-    def step(self, step: int, inputs, disturbances, door_open, comfort_lower, comfort_upper) -> FmuStepOutcome:
+    def step(self, step: int, inputs, disturbances, door_open, comfort_lower, comfort_upper) -> BuildingStep:
         """Advance one sampling period with ``inputs`` (rooms, len(INPUT)) and ``disturbances``
         (rooms, len(DISTURBANCE)) held, ``door_open`` (couplings,) the doors' open share."""
         if step != self.steps_done:
@@ -225,7 +219,7 @@ class FmuBuilding:
         self._model_heat(heat_J, applied, air)
         self.air_temperature_K = air[-1]
         self.steps_done += 1
-        return FmuStepOutcome(air_temperature_K=air[-1].copy(), applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
+        return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
 
     def _model_heat(self, heat_J: np.ndarray, applied: np.ndarray, air: np.ndarray) -> None:
         """Fill the convector, CCA and light heat of rooms whose FMU does not report them (see the module docstring)."""

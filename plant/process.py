@@ -43,11 +43,11 @@ from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..scenarios.schema import Scenario
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node, door_series_name
+from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
 from .sensors import Sensors
-from .mismatch import plant_physics
-from .simulator import BuildingSimulator, plant_disturbances
+from .building import ModelBuilding
+from .simulator import plant_disturbances
 from .disturbances import disturbances_for
 from .signals import Disturbances
 
@@ -75,10 +75,14 @@ class Plant:
     def __init__(self, scenario: Scenario, steps: int):
         self.scenario = scenario
         self.physics = BuildingPhysics(scenario)  # the controllers' model: the fallback's, and the node order of measured states
-        self.simulator = BuildingSimulator(plant_physics(scenario, self.physics), scenario.sampling_s)  # [plant.multipliers] applied
+        if scenario.plant.kind == "fmu":
+            from .fmu import FmuBuilding  # FMPy only where an FMU is simulated
+
+            self.building = FmuBuilding(scenario, self.physics)
+        else:
+            self.building = ModelBuilding(scenario, self.physics)  # [plant.multipliers] applied
         self.disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
         self.fallback = RuleBasedController(self.physics, scenario.sampling_s)
-        self.state = self.simulator.initial_state
         self.steps = steps
         self.simulated_steps = 0
         names = [n.name for n in self.physics.building_nodes]
@@ -86,14 +90,27 @@ class Plant:
         self.last_applied: dict[str, dict[str, float]] = {}
         self.sensors = Sensors(self.physics)  # what the zones get: the [measurement] signals, not the states
 
+    @property
+    def state(self) -> np.ndarray | None:
+        """Every node temperature of the building now (building_nodes order); None for an FMU."""
+        return self.building.state
+
+    def close(self) -> None:
+        """Free what the building holds (an FMU instance)."""
+        self.building.close()
+
     def resume_from(self, measurement: PlantMeasurement) -> None:
         """Continue after ``measurement``'s step, from the building state it reports (every node
         belongs to some room, so the rooms' states make the whole building's)."""
+        if self.state is None:
+            raise RuntimeError(
+                f"the FMU plant cannot join run step {measurement.step + 1}: an FMI 2.0 co-simulation FMU has no state to resume from; start the run again"
+            )
         state = np.array(self.state, float)
         for rid, room in measurement.rooms.items():
             state[self.zone_state_index[rid]] = room.state_K
             self.last_applied[rid] = dict(room.applied_inputs)
-        self.state = state
+        self.building.state = state
         self.simulated_steps = measurement.step + 1
 
     def autonomous_trigger(self, mode: str, incarnation: str) -> PlantTrigger:
@@ -118,9 +135,9 @@ class Plant:
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
         """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
-        model = self.physics.building_model
         d = self.disturbances
         step = trigger.step
+        air_K = self.building.air_temperature_K
         rows, fallback = [], set()
         for r, rid in enumerate(self.physics.room_ids):
             plan = trigger.zone_inputs.get(rid)
@@ -131,7 +148,7 @@ class Plant:
                 rows.append(
                     self.fallback.room_inputs(
                         rid,
-                        float(self.state[model.index(air_node(rid))]),
+                        float(air_K[r]),
                         float(d.outdoor_temperature_K[step]),
                         float(d.facade_irradiance_W_m2[r, step]),
                         self.fallback.setpoint_bound(d.comfort_lower_K[r], step),
@@ -154,19 +171,18 @@ class Plant:
         step = trigger.step
         inputs, fallback = self.inputs_for(trigger)
         disturbances = plant_disturbances(d, step)
-        outcome = self.simulator.step(self.state, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
-        self.state = outcome.state
+        outcome = self.building.step(step, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
         self.simulated_steps = step + 1
-        model = self.physics.building_model
         dt = self.scenario.sampling_s
         rooms = {}
         for r, rid in enumerate(self.physics.room_ids):
             rooms[rid] = RoomMeasurement(
-                air_temperature_K=float(outcome.state[model.index(air_node(rid))]),
-                state_K=outcome.state[self.zone_state_index[rid]].astype(float),
-                applied_inputs={name: float(v) for name, v in zip(INPUT_NAMES, inputs[r])},
+                air_temperature_K=float(outcome.air_temperature_K[r]),
+                state_K=None if outcome.state is None else outcome.state[self.zone_state_index[rid]].astype(float),
+                applied_inputs={name: float(v) for name, v in zip(INPUT_NAMES, outcome.applied_inputs[r])},
                 disturbances={name: float(v) for name, v in zip(DISTURBANCE_NAMES, disturbances[r])},
-                heat_flows_W={c: float(outcome.heat_J[r, i] / dt) for i, c in enumerate(HEAT_CATEGORIES)},
+                # an FMU may not report every category: those are left out
+                heat_flows_W={c: float(outcome.heat_J[r, i] / dt) for i, c in enumerate(HEAT_CATEGORIES) if np.isfinite(outcome.heat_J[r, i])},
                 kpi_increments={
                     "discomfort_Kh": float(outcome.discomfort_Kh[r]),
                     "fallback": float(rid in fallback),
@@ -174,7 +190,7 @@ class Plant:
                 },
             )
             self.last_applied[rid] = dict(rooms[rid].applied_inputs)
-        return rooms, self.sensors.read(step, outcome.state, inputs, disturbances, d.door_open[:, step])
+        return rooms, self.sensors.read(step, outcome.state, outcome.applied_inputs, disturbances, d.door_open[:, step], outcome.air_temperature_K)
 
 
 class History:
@@ -318,6 +334,7 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
     plant = Plant(scenario, steps)
     inbox = Inbox(keys)
     with open_session(config) as session, ExitStack() as stack:
+        stack.callback(plant.close)
         process = stack.enter_context(PlantProcess(plant, session, keys, incarnation, inbox))
         queryables = {keys.plant_history(): process.history.on_query, keys.plant_signals_history(): process.signals_history.on_query}
         declare_listeners(stack, session, role, inbox, queryables=queryables)

@@ -34,12 +34,22 @@ class Sensors:
             return np.zeros(self.H.shape[0])
         return np.random.default_rng([self.settings.noise_seed, step]).normal(0.0, self.settings.noise_std_K, self.H.shape[0])
 
-    def read(self, step: int, state: np.ndarray, inputs: np.ndarray, disturbances: np.ndarray, door_open: np.ndarray) -> dict[str, RoomSignals]:
+    def read(
+        self,
+        step: int,
+        state: np.ndarray | None,
+        inputs: np.ndarray,
+        disturbances: np.ndarray,
+        door_open: np.ndarray,
+        air_temperature_K: np.ndarray | None = None,
+    ) -> dict[str, RoomSignals]:
         """Room -> what was measured at the end of step ``step`` (``state``: the building's, building_nodes
-        order) and what acted over it: ``inputs`` (rooms, len(INPUT)), ``disturbances`` (rooms,
+        order; None for a plant without node states, an FMU, which measures the rooms' ``air_temperature_K``
+        alone) and what acted over it: ``inputs`` (rooms, len(INPUT)), ``disturbances`` (rooms,
         len(DISTURBANCE)), ``door_open`` (couplings,) open share of each coupling's door."""
         sc = self.physics.scenario
-        values = (self.H @ np.asarray(state, float) + self.noise(step)).reshape(len(self.physics.room_ids), len(self.signals))
+        truth = self.H @ np.asarray(state, float) if state is not None else np.asarray(air_temperature_K, float)
+        values = (truth + self.noise(step)).reshape(len(self.physics.room_ids), len(self.signals))
         rooms = {}
         for r, rid in enumerate(self.physics.room_ids):
             room_disturbances = {name: float(v) for name, v in zip(DISTURBANCE_NAMES, disturbances[r])}

@@ -631,6 +631,10 @@ class Scenario(_Strict):
                     problems.append(f"plant.fmu.communication_step_s: {step:g} s does not divide sampling_s ({self.sampling_s:g} s)")
             if not factors.nominal:
                 problems.append('plant.multipliers: only for kind = "model" (an FMU is its own building; change its parameters in the FMU)')
+            if self.measurement.signals != ["air_temperature_K"]:
+                problems.append('measurement.signals: an FMU plant measures each room\'s air temperature only; set signals = ["air_temperature_K"]')
+            if self.measurement.full_state:
+                problems.append("measurement.full_state: an FMU plant has no node states to give the zones; the zones estimate them (set full_state = false)")
         elif plant.fmu is not None:
             problems.append('plant.fmu: only read with kind = "fmu" (set plant.kind, or remove the table)')
         return problems

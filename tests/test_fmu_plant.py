@@ -5,6 +5,8 @@ through FMPy."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -176,3 +178,15 @@ def test_an_fmu_whose_variables_do_not_match_the_mapping_is_refused_naming_the_v
     missing["fmu"]["file"] = "elsewhere.fmu"
     with pytest.raises(ScenarioError, match="plant.fmu.file: .*elsewhere.fmu' not found"):
         check_fmu(scenario_from_dict({**nominal, "plant": missing}, source="three_rooms.json", source_dir=str(directory)))
+
+
+def test_a_mapping_that_does_not_match_is_refused_by_dmpc_check_in_one_line(built, tmp_path):
+    directory, nominal = built
+    table = fmu_table(nominal)
+    table["fmu"]["rooms"]["room3"]["air_temperature_K"] = "room3_air"
+    scenario_file = directory / "mismatched.json"
+    scenario_file.write_text(json.dumps({**nominal, "plant": table}))
+    checked = subprocess.run([sys.executable, "-m", "dmpc.cli", "check", str(scenario_file)], capture_output=True, text=True, timeout=120)
+    assert checked.returncode == 2, checked.stderr
+    lines = checked.stderr.strip().splitlines()
+    assert len(lines) == 1 and "plant.fmu.rooms.room3.air_temperature_K: building.fmu has no variable 'room3_air' (its outputs: " in lines[0], lines

@@ -66,7 +66,7 @@ def test_the_plant_process_and_the_closed_loop_simulate_the_mismatched_building(
 
     heavier = with_plant(scenario, {"multipliers": {"cca_ua": 0.5}})
     plant = Plant(heavier, steps=1)
-    assert plant.simulator.physics.scenario.cca_circuits[0].ua_W_m2K == 0.5 * scenario.cca_circuits[0].ua_W_m2K
+    assert plant.building.simulator.physics.scenario.cca_circuits[0].ua_W_m2K == 0.5 * scenario.cca_circuits[0].ua_W_m2K
     assert plant.physics.scenario.cca_circuits[0].ua_W_m2K == scenario.cca_circuits[0].ua_W_m2K, "the fallback controller keeps the nominal model"
     nominal = closed_loop.run_closed_loop(scenario, "rule-based", steps=2)
     mismatched = closed_loop.run_closed_loop(heavier, "rule-based", steps=2)
