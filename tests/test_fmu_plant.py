@@ -190,3 +190,10 @@ def test_a_mapping_that_does_not_match_is_refused_by_dmpc_check_in_one_line(buil
     assert checked.returncode == 2, checked.stderr
     lines = checked.stderr.strip().splitlines()
     assert len(lines) == 1 and "plant.fmu.rooms.room3.air_temperature_K: building.fmu has no variable 'room3_air' (its outputs: " in lines[0], lines
+
+
+def test_the_in_process_closed_loop_refuses_an_fmu_plant(built):
+    from dmpc.coordinator.closed_loop import run_closed_loop
+
+    with pytest.raises(ValueError, match="plant.kind: the in-process closed loop simulates the scenario's own model; run an FMU plant on the bus"):
+        run_closed_loop(fmu_scenario(built), "rule-based", steps=1)
