@@ -434,6 +434,17 @@ class PlantSettings(_Strict):
     multipliers: PlantMultipliers = Field(default_factory=PlantMultipliers, description="Model mismatch of the 'model' plant")
     fmu: FmuPlant | None = Field(default=None, description="The FMU and its mapping (kind = 'fmu')")
 
+    @property
+    def summary(self) -> str:
+        """One line on what the plant simulates (``dmpc inspect``)."""
+        if self.kind == "fmu":
+            return f"the FMU {Path(self.fmu.file).name}" if self.fmu is not None else "an FMU"
+        factors = self.multipliers
+        changed = [f"{name} x{value:g}" for name, value in factors if isinstance(value, float) and value != 1.0]
+        for field in ("construction_heat_capacity", "construction_u_value"):
+            changed += [f"{field}.{name} x{value:g}" for name, value in getattr(factors, field).items() if value != 1.0]
+        return "the scenario's model, with " + ", ".join(changed) if changed else "the scenario's model (the controllers' own)"
+
 
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")

@@ -58,6 +58,8 @@ def test_a_larger_air_capacity_slows_the_plant_and_leaves_the_controllers_model_
     np.testing.assert_array_equal(controller.capacities, BuildingPhysics(scenario).zone_model("room1").capacities)
     assert heavier.model_dump(mode="json")["plant"]["multipliers"]["air_heat_capacity"] == 3.0, "the table travels with the scenario (record header)"
     assert "plant" not in scenario.model_dump(mode="json"), "a scenario without the table dumps as before it existed"
+    assert heavier.plant.summary == "the scenario's model, with air_heat_capacity x3, construction_u_value.external_wall x2"  # dmpc inspect's line
+    assert scenario.plant.summary == "the scenario's model (the controllers' own)"
 
 
 def test_the_plant_process_and_the_closed_loop_simulate_the_mismatched_building(scenario):

@@ -104,6 +104,7 @@ def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
     lines = [
         f"record    {record.path}: {record.size_bytes:,} bytes, {len(record.frames) + 1} frames, {tail}",
         f"scenario  {sc.name}: {len(sc.rooms)} zones ({', '.join(sc.room_ids)}), {sc.sampling_s:g} s sampling, horizon {sc.horizon_steps} intervals",
+        f"plant     {sc.plant.summary}",
         f"run       prefix {header['prefix']}, run id {header['run_id']}, recording started {started}",
         f"steps     {inspection.complete_steps} of {record.planned_steps} completed"
         + (f", synced to disk after step {last_sync}" if last_sync is not None else ", never synced")
