@@ -1,9 +1,10 @@
 """The zone agent process: one room's controller on the bus.
 
 It registers with the coordinator, then for every MPC step it takes part in: waits for its forecast
-and measured state, solves its local problem (neighbours' air trajectories and the ADMM terms as
-parameters), publishes its air trajectory (neighbours subscribe to it directly) and its local CCA
-copy, and reacts to the coordinator's iteration status: solve again, or publish its plan.
+and the building's signals of the step before (``plant/signals``: what is measured, never the
+plant's states), brings its state estimate up to the step's start (``agents.estimator``), solves
+its local problem (neighbours' air trajectories and the ADMM terms as parameters), publishes its
+air trajectory (neighbours subscribe to it directly) and its local CCA copy, and reacts to the coordinator's iteration status: solve again, or publish its plan.
 Everything arrives through one inbox; the agent blocks on it and acts when what it needs is there.
 
 When its coordinator dies the zone waits for another (``faults.coordinator_wait_s``): a coordinator
@@ -30,7 +31,8 @@ from ..messages import (
     CoordinatorIteration,
     MessageRejected,
     PlantForecast,
-    PlantMeasurement,
+    PlantHistoryRequest,
+    PlantSignals,
     RegisterReply,
     RegisterRequest,
     RunControl,
@@ -46,8 +48,7 @@ from ..messages import (
 from ..messages.roles import zone_role
 from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node, door_series_of
 from ..bus import open_session, publication
-from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix, scenario_hash
-from ..runtime import peak_resident_MB, process_age_s
+from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
 
@@ -68,9 +69,12 @@ REREGISTER_TIMEOUT_S = 30.0
 """How long a zone tries to register with a coordinator that replaced its own."""
 
 INPUTS_GRACE_S = 2.0
-"""How long after a step's start a zone waits for that step's forecast and previous measurement
-before it says which is missing and asks the coordinator for the measurement (a message lost on
-the way, seen once in many runs, would otherwise leave it idle until the iteration deadline)."""
+"""How long after a step's start a zone waits for that step's forecast and previous signals
+before it says which is missing and asks the plant for the signals (a message lost on the way,
+seen once in many runs, would otherwise leave it idle until the iteration deadline)."""
+
+SIGNALS_QUERY_TIMEOUT_S = 5.0
+"""How long a zone asks the plant for the signals of steps it missed (``plant/signals_history``)."""
 
 
 @dataclass
@@ -123,10 +127,12 @@ class ZoneAgent(InboxLoop):
         self.controller.problem.build_solvers()
         self.circuit = scenario.circuit_of(zone_id).id
         self.N, self.degree = scenario.horizon_steps, scenario.collocation_points
-        self.initial_state = physics.initial_state(self.controller.problem.model.nodes)
         self.step_start: StepStart | None = None
         self.forecasts: dict[int, PlantForecast] = {}
-        self.measurements: dict[int, PlantMeasurement] = {}
+        self.signals: dict[int, PlantSignals] = {}  # the building's signals the estimator has not folded in yet, and the last it has
+        self.estimator = self.controller.estimator
+        self.catch_up_steps = scenario.estimator.catch_up_steps
+        self.estimator_s = 0.0  # wall time of the last step's estimation (its updates and any history query)
         self.coordinator_update: CoordinatorIteration | None = None
         self.neighbour_trajectories: dict[str, list[ZoneTemperature]] = {}  # the latest few per neighbour
         self.neighbour_incarnations: dict[str, set[str]] = {}  # every incarnation of a neighbour seen alive
@@ -180,10 +186,10 @@ class ZoneAgent(InboxLoop):
             if item.zone_id == self.zone_id:
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
                 self.forecasts[item.step] = item
-        elif isinstance(item, PlantMeasurement):
+        elif isinstance(item, PlantSignals):
             if self.zone_id in item.rooms:
-                self.measurements = {s: m for s, m in self.measurements.items() if s >= item.step - 1}
-                self.measurements[item.step] = item
+                self.signals[item.step] = item
+                self._forget_signals()
         elif isinstance(item, CoordinatorIteration):
             if item.incarnation != self.registered_with:
                 return
@@ -217,7 +223,7 @@ class ZoneAgent(InboxLoop):
     # -- one MPC step ------------------------------------------------------------------------
     def _step_ready(self) -> bool:
         s = self._awaited_step()
-        return s is not None and s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.measurements)
+        return s is not None and s.step in self.forecasts and (s.step == 0 or (s.step - 1) in self.signals)
 
     def neighbour_trajectory(self, neighbour: str, step: int, iteration: int) -> ZoneTemperature | None:
         """Jacobi: the neighbour's latest trajectory from before (step, iteration), so a fast
@@ -245,19 +251,51 @@ class ZoneAgent(InboxLoop):
 
     def measured_air(self, room_id: str, step: int) -> float:
         """A room's air temperature at the start of ``step``: measured, or the scenario's initial one."""
-        measurement = self.measurements.get(step - 1)
-        if measurement is not None and room_id in measurement.rooms:
-            return float(measurement.rooms[room_id].air_temperature_K)
+        signals = self.signals.get(step - 1)
+        if signals is not None and room_id in signals.rooms:
+            return float(signals.rooms[room_id].measured["air_temperature_K"])
         return float(self.scenario.room(room_id).initial_temperature_K)
+
+    # -- the state estimate ------------------------------------------------------------------
+    def _forget_signals(self) -> None:
+        """Keep the signals the estimator has yet to fold in and the last it folded in (its neighbours'
+        air at the step's start), at most the last ``catch_up_steps + 1``."""
+        if self.signals:
+            keep_from = max(self.estimator.step if self.estimator.step is not None else -1, max(self.signals) - self.catch_up_steps)
+            self.signals = {s: m for s, m in self.signals.items() if s >= keep_from}
+
+    def estimate_to(self, step: int) -> np.ndarray:
+        """The zone's state at the start of ``step``: its estimator brought up to date with the signals
+        of every step before it (before step 0: the scenario's initial state). A zone further behind
+        than ``catch_up_steps`` (one that joins late or restarts) starts its estimator anew from the
+        signals of that many steps back and runs it forward through them. Signals it has not got (a
+        late join, a lost message) it asks the plant for (``plant/signals_history``); a step the
+        plant cannot serve either is skipped, and the estimator starts anew from the next one."""
+        started = time.perf_counter()
+        estimator = self.estimator
+        last = step - 1
+        done = estimator.step if estimator.step is not None else -1
+        if last > done:
+            first = done + 1
+            if last - done > self.catch_up_steps:
+                first = last - self.catch_up_steps
+                estimator.forget()
+            missing = [s for s in range(first, step) if s not in self.signals]
+            if missing:
+                fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, missing[0], self.inbox)
+                self.signals.update({s: m for s, m in fetched.items() if s < step})
+            for s in range(first, step):
+                if s in self.signals:
+                    estimator.observe(s, self.signals[s].rooms)
+            self._forget_signals()
+        self.estimator_s = time.perf_counter() - started
+        return estimator.estimate
 
     def run_step(self) -> None:
         start = self.step_start
         step = start.step
         self.solved = (start.incarnation, step)
-        if step == 0 or (step - 1) not in self.measurements:
-            zone_state = self.initial_state
-        else:
-            zone_state = np.asarray(self.measurements[step - 1].rooms[self.zone_id].state_K, float)
+        zone_state = self.estimate_to(step)
         window = ForecastWindow.from_forecast(self.scenario, self.zone_id, self.forecasts[step])
         self.own_air = float(zone_state[self.controller.state_names.index(air_node(self.zone_id))])
         self.controller.begin_step()
@@ -276,7 +314,14 @@ class ZoneAgent(InboxLoop):
                 status = f"{DEGRADED_PREFIX}{status}"
             common = dict(sender=self.zone_id, incarnation=self.incarnation, step=step, iteration=iteration, zone_id=self.zone_id)
             self.publishers["zone_temperature"].put(
-                encode(ZoneTemperature(**common, initial_K=self.own_air, trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float)))
+                encode(
+                    ZoneTemperature(
+                        **common,
+                        initial_K=self.own_air,
+                        trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float),
+                        initial_state_K=np.ascontiguousarray(zone_state, float),
+                    )
+                )
             )
             self.publishers["zone_cca"].put(
                 encode(
@@ -359,20 +404,20 @@ class ZoneAgent(InboxLoop):
 
     def chase_missing_inputs(self) -> None:
         """A step started INPUTS_GRACE_S ago and its inputs are not all here: say which, and ask the
-        coordinator for the last measurement it received (once per step)."""
+        plant for the signals it missed (once per step)."""
         s = self._awaited_step()
         if s is None:
             return
         self.inputs_chased = (s.incarnation, s.step)
         missing = [] if s.step in self.forecasts else [f"forecast of step {s.step}"]
-        if s.step > 0 and (s.step - 1) not in self.measurements:
-            missing.append(f"measurement of step {s.step - 1}")
+        if s.step > 0 and (s.step - 1) not in self.signals:
+            missing.append(f"signals of step {s.step - 1}")
         log.warning("%s: step %d started %.1f s ago without its %s", self.zone_id, s.step, INPUTS_GRACE_S, " and ".join(missing) or "inputs")
-        if s.step > 0 and (s.step - 1) not in self.measurements:
-            measurement = last_coordinator_measurement(self.session, self.keys, self.zone_id, self.incarnation, self.inbox.counter)
-            if measurement is not None:
-                self.absorb(measurement)
-                log.warning("%s: got the measurement of step %d from the coordinator", self.zone_id, measurement.step)
+        if s.step > 0 and (s.step - 1) not in self.signals:
+            fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, s.step - 1, self.inbox)
+            if s.step - 1 in fetched:
+                self.absorb(fetched[s.step - 1])
+                log.warning("%s: got the signals of step %d from the plant", self.zone_id, s.step - 1)
 
     def register_again(self) -> None:
         """A coordinator replaced the one this zone registered with (``dmpc coordinator --resume``)."""
@@ -388,6 +433,25 @@ class ZoneAgent(InboxLoop):
             return
         log.info("%s: registered with coordinator %s", self.zone_id, reply.incarnation)
         self.registered_with = reply.incarnation
+
+
+def fetch_signals(session: zenoh.Session, keys: BusKeys, zone_id: str, incarnation: str, since_step: int, inbox: Inbox) -> dict[int, PlantSignals]:
+    """Step -> the building's signals, for every step from ``since_step`` the plant still serves
+    (``plant/signals_history``); an unusable reply is counted as rejected."""
+    request = encode(PlantHistoryRequest(sender=zone_id, incarnation=incarnation, step=since_step, iteration=0))
+    found: dict[int, PlantSignals] = {}
+    # every reply has the same key: the default consolidation would keep only one of them
+    for reply in session.get(keys.plant_signals_history(), payload=request, timeout=SIGNALS_QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE):
+        if reply.ok is None:
+            continue
+        try:
+            signals = decode(reply.ok.payload.to_bytes(), expected_kind="plant_signals")
+        except MessageRejected as exc:
+            inbox.counter.reject(keys.plant_signals_history(), exc)
+            continue
+        if signals.step >= since_step and zone_id in signals.rooms:
+            found[signals.step] = signals
+    return found
 
 
 def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> None:
@@ -441,7 +505,6 @@ def main(
         declare_listeners(stack, session, role, inbox)
         # ready to solve before it registers: a zone admitted at a step boundary answers that step
         agent = stack.enter_context(ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox, strategy))
-        ready_after_s = process_age_s()
         # last, so that whoever sees this token finds every subscriber above already declared
         declare_tokens(stack, session, role)
         stack.callback(inbox.report_rejections, zone_id)
@@ -451,9 +514,5 @@ def main(
             log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
             return 2
         agent.registered_with = reply.incarnation
-        registered_after_s = process_age_s()
-        log.info("%s: solvers built %.2f s after its start, registered %.2f s after its start", zone_id, ready_after_s, registered_after_s)
-        # at exit: what benchmarks/memory.py reads from a run's logs
-        stack.callback(lambda: log.info("%s: peak resident memory %.1f MB, registered %.2f s after its start", zone_id, peak_resident_MB(), registered_after_s))
         agent.run()
         return 0

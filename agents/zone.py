@@ -1,5 +1,5 @@
 """A zone's controller, independent of how it is carried (in-process or as a Zenoh agent): it builds
-its problem once, maps measured building states onto its own, solves, and keeps a plan to fall back
+its problem and its state estimator once, solves from the estimate, and keeps a plan to fall back
 on when a solve fails."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model.physics import INPUT, BuildingPhysics, air_node
+from .estimator import zone_estimator
 from .ocp import Solution, ZoneProblem
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
@@ -43,11 +44,15 @@ class ZoneController:
         self.state_names = self.problem.model.node_names
         building_names = [n.name for n in physics.building_nodes]
         self._state_index = np.array([building_names.index(n) for n in self.state_names])
+        # what the zone knows of its state: an EKF on its own model, fed the building's signals
+        self.estimator = zone_estimator(physics, room_id, self.problem.model)
+        self.estimator.start_of_run()
         self._plan: tuple[int, Solution] | None = None  # (step it was made at, solution)
         self.horizon = self.problem.N
         self.degree = self.problem.degree
 
     def state_from_building(self, building_state: np.ndarray) -> np.ndarray:
+        """The zone's nodes of a building state (a what-if decision from a given state)."""
         return np.asarray(building_state, float)[self._state_index]
 
     def begin_step(self):

@@ -10,17 +10,20 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import pandas as pd
 
 from .centralized import CentralizedProblem
+from ..agents.estimator import building_estimator
 from ..agents.zone import ZoneController, ZoneOutcome
+from ..messages import RoomSignals
 from ..model.physics import HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.rule_based import RuleBasedController
 from ..plant.mismatch import plant_physics
-from ..plant.simulator import BuildingSimulator, StepOutcome
+from ..plant.sensors import Sensors
+from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
@@ -98,14 +101,32 @@ def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, 
     return out
 
 
+def air_of(physics: BuildingPhysics, state: np.ndarray) -> dict[str, float]:
+    """Room -> its air temperature in a building state."""
+    model = physics.building_model
+    return {r: float(state[model.index(air_node(r))]) for r in physics.room_ids}
+
+
 class RuleBasedStrategy:
+    """Thermostats and a heating curve: they read each room's measured air.
+
+    Every strategy's ``observe(step, rooms)`` takes what the building measured at the end of a step
+    (``PlantSignals.rooms``, as the zone agents get it) and ``decide(step, state, disturbances)``
+    decides the next one; ``state`` None decides from what the strategy observed (the closed loop),
+    a building state decides from that state as if measured in full (what-if calls: tests, benchmarks)."""
+
     def __init__(self, physics: BuildingPhysics):
         self.physics = physics
         self.controller = RuleBasedController(physics, physics.scenario.sampling_s)
+        self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
 
-    def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
-        model = self.physics.building_model
-        air = {r: float(state[model.index(air_node(r))]) for r in self.physics.room_ids}
+    def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
+        self.measured_air.update({rid: float(room.measured["air_temperature_K"]) for rid, room in rooms.items()})
+
+    def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
+        return self.decide_from_air(step, self.measured_air if state is None else air_of(self.physics, state), disturbances)
+
+    def decide_from_air(self, step: int, air: dict[str, float], disturbances: Disturbances) -> StepReport:
         inputs = self.controller.act(air, disturbances, step)
         sc = self.physics.scenario
         cca = {c.id: float(np.mean([inputs[self.physics.room_ids.index(r), INPUT.cca_mass_flow_kg_s] for r in c.rooms])) for c in sc.cca_circuits}
@@ -113,13 +134,22 @@ class RuleBasedStrategy:
 
 
 class CentralizedStrategy:
+    """One NLP for the building, from one building-wide state estimator (``agents.estimator``)."""
+
     def __init__(self, physics: BuildingPhysics):
         self.physics = physics
         self.problem = CentralizedProblem(physics)
         self.rule_based = RuleBasedController(physics, physics.scenario.sampling_s)
+        self.estimator = building_estimator(physics)
+        self.estimator.start_of_run()
 
-    def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
+    def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
+        self.estimator.observe(step, rooms)
+
+    def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
         sc = self.physics.scenario
+        if state is None:
+            state = self.estimator.estimate
         window = disturbances.window(step, sc.horizon_steps)
         self.problem.begin_step()
         solution = self.problem.solve(self.problem.parameters(state, window), self.problem.cold_guess(state, window))
@@ -138,7 +168,7 @@ class CentralizedStrategy:
         }
         if not solution.success:
             self.problem.reset()
-            report = RuleBasedStrategy(self.physics).decide(step, state, disturbances)
+            report = RuleBasedStrategy(self.physics).decide_from_air(step, air_of(self.physics, state), disturbances)
             report.fallback = set(self.physics.room_ids)
             report.events.append({"step": step, "event": "solver_failure", "zone": "building", "status": solution.status})
             report.iteration_rows.append(row)
@@ -159,17 +189,26 @@ class ZoneStrategy:
         self.zones = {r: ZoneController(physics, r, mode) for r in physics.room_ids}
         self.engine = StepEngine(physics.scenario, admm=mode == "distributed")
         self.last_outcomes: dict[str, ZoneOutcome] = {}  # room -> its outcome in the last iteration of the last step
+        self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
+        self.estimator_s = 0.0  # the zones' estimator time of the last observation, summed
 
-    def decide(self, step: int, state: np.ndarray, disturbances: Disturbances) -> StepReport:
+    def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
+        """Each zone's estimator folds in the step's signals, as its agent does before its next solve."""
+        for zone in self.zones.values():
+            zone.estimator.observe(step, rooms)
+        self.estimator_s = sum(zone.estimator.update_s for zone in self.zones.values())
+        self.measured_air.update({rid: float(room.measured["air_temperature_K"]) for rid, room in rooms.items()})
+
+    def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
         sc = self.physics.scenario
         N = sc.horizon_steps
         window = disturbances.window(step, N)
-        model = self.physics.building_model
         for zone in self.zones.values():
             zone.begin_step()
         engine = self.engine
         engine.begin_step(step, self.physics.room_ids)
-        measured_air = {r: float(state[model.index(air_node(r))]) for r in self.physics.room_ids}
+        measured_air = self.measured_air if state is None else air_of(self.physics, state)
+        zone_states = {r: z.estimator.estimate if state is None else z.state_from_building(state) for r, z in self.zones.items()}
         events: list[dict] = []
         outcomes: dict[str, ZoneOutcome] = {}
         for k in range(1, engine.max_iterations + 1):
@@ -179,7 +218,7 @@ class ZoneStrategy:
             for rid, zone in self.zones.items():
                 neighbour_air = np.stack([shared[n] for n in zone.neighbours], axis=2) if zone.neighbours else None
                 z, dual = engine.targets(rid)
-                outcomes[rid] = zone.solve(step, zone.state_from_building(state), window, neighbour_air, z, dual, sc.admm.rho)
+                outcomes[rid] = zone.solve(step, zone_states[rid], window, neighbour_air, z, dual, sc.admm.rho)
             update = engine.iterate(
                 k, {r: ZoneAnswer(o.cca_local, o.air_trajectory, o.solve_s, o.ipopt_iterations, o.status, not o.failed) for r, o in outcomes.items()}
             )
@@ -230,15 +269,17 @@ def run_closed_loop(
     simulator = BuildingSimulator(plant_physics(scenario, physics), scenario.sampling_s)  # [plant.multipliers] apply to the plant only
     disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
     controller = make_strategy(physics, strategy)
+    sensors = Sensors(physics)  # the controllers see what the plant process would publish on plant/signals
     state = simulator.initial_state
     rows, iteration_rows, events = [], [], []
     computation = 0.0
     for step in range(steps):
         started = time.perf_counter()
-        report = controller.decide(step, state, disturbances)
+        report = controller.decide(step, None, disturbances)
         report.computation_s = time.perf_counter() - started
         computation += report.computation_s
         outcome = simulator.step_through(state, report.inputs, disturbances, step)
+        controller.observe(step, sensors.read(step, outcome.state, report.inputs, plant_disturbances(disturbances, step), disturbances.door_open[:, step]))
         rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
         iteration_rows += report.iteration_rows
         events += [{"time": time.time(), **e} for e in report.events]

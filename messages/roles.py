@@ -96,7 +96,8 @@ def zone_role(keys: BusKeys, zone_id: str, neighbours: Sequence[str], incarnatio
             keys.coordinator_iteration(),
             keys.run_control(),
             keys.plant_forecast(zone_id),
-            keys.plant_measurement(),
+            # the measured signals only: the plant's true states (plant/measurement) stay with the coordinator
+            keys.plant_signals(),
             *(keys.zone_temperature(nb) for nb in neighbours),
         ),
         publishes=(keys.zone_temperature(zone_id), keys.zone_cca(zone_id), keys.zone_plan(zone_id)),
@@ -105,8 +106,8 @@ def zone_role(keys: BusKeys, zone_id: str, neighbours: Sequence[str], incarnatio
         watches=(keys.coordinator_alive(ANY), *(keys.zone_alive(nb, ANY) for nb in neighbours)),
         # it sees the plant's token before it registers (agents.process.wait_for_plant)
         liveliness_queries=(keys.plant_alive(ANY),),
-        # registration, and the last measurement when the plant's did not arrive
-        queries=(keys.coordinator_register(), keys.coordinator_plant_state()),
+        # registration, and the signals of steps it missed (a late join, a restart, a lost message)
+        queries=(keys.coordinator_register(), keys.plant_signals_history()),
     )
 
 

@@ -231,7 +231,8 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         keys.coordinator_iteration(): ("coordinator_iteration", agents),
         keys.run_control(): ("run_control", ["plant", *agents]),
         keys.plant_trigger(): ("plant_trigger", ["plant"]),
-        keys.plant_measurement(): ("plant_measurement", ["coordinator", *agents]),
+        keys.plant_measurement(): ("plant_measurement", ["coordinator"]),
+        keys.plant_signals(): ("plant_signals", agents),
     }
     for z in agents:
         targets[keys.plant_forecast(z)] = ("plant_forecast", [z])
@@ -242,6 +243,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         keys.coordinator_register(): ("register_request", "coordinator"),
         keys.coordinator_plant_state(): ("plant_state_request", "coordinator"),
         keys.plant_history(): ("plant_history_request", "plant"),
+        keys.plant_signals_history(): ("plant_history_request", "plant"),
     }
     expected: Counter = Counter()
     sent = Counter()

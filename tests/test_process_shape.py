@@ -114,7 +114,9 @@ def test_key_of_is_the_key_a_message_kind_goes_on():
         ("coordinator_plant_state", None),
         ("plant_trigger", None),
         ("plant_measurement", None),
+        ("plant_signals", None),
         ("plant_history", None),
+        ("plant_signals_history", None),
         ("run_control", None),
     ]:
         assert keys.parse(keys.key_of(kind, zone)) == (kind, zone)

@@ -64,6 +64,7 @@ def test_a_real_run_leaves_a_whole_record_of_every_step(recorded_run):
         "zone_plan",
         "plant_trigger",
         "plant_measurement",
+        "plant_signals",
         "run_control",
     }
     assert all(r.message is not None for r in record.recorded_messages), "every recorded payload decodes"

@@ -44,6 +44,7 @@ class RunIndex:
     forecasts: dict[tuple[int, str], RecordedMessage] = field(default_factory=dict)
     triggers: dict[int, RecordedMessage] = field(default_factory=dict)
     measurements: dict[int, RecordedMessage] = field(default_factory=dict)
+    signals: dict[int, RecordedMessage] = field(default_factory=dict)  # what the zones were told was measured
 
     @classmethod
     def of(cls, record: Record) -> RunIndex:
@@ -71,6 +72,8 @@ class RunIndex:
                     index.triggers[m.step] = recorded
                 case "plant_measurement":
                     index.measurements[m.step] = recorded
+                case "plant_signals":
+                    index.signals[m.step] = recorded
         return index
 
     def _forget_unfinished(self, step: int) -> None:

@@ -39,7 +39,8 @@ class ZoneResolve:
 
 def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneResolve:
     """Solve zone ``zone``'s subproblem of (``step``, ``iteration``) again, cold, from the inputs the
-    zone agent had (``agents/process.py``): its measured state (the plant measurement of step-1, or the
+    zone agent had (``agents/process.py``): the state it solved from (its estimate, which it published
+    with its trajectory; in records from before estimators the plant measurement of step-1, or the
     scenario's initial state at step 0), its forecast of the step, its neighbours' trajectories of
     the iteration before (for iteration 1 the last ones of the step before, shifted one interval; a
     neighbour not taking part, or never heard of, at its measured air temperature) and the global CCA
@@ -61,14 +62,22 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
     sources = []
 
     previous_measurement = index.measurements.get(step - 1)
-    if previous_measurement is None:
+    if recorded_temperature.message.initial_state_K is not None:
+        zone_state = np.asarray(recorded_temperature.message.initial_state_K, float)
+        sources.append("state: the zone's own estimate, as it published it with its trajectory")
+    elif previous_measurement is None:  # a record from before the zones estimated their state
         zone_state = physics.initial_state(controller.problem.model.nodes)
         sources.append("state: the scenario's initial state")
     else:
         zone_state = np.asarray(previous_measurement.message.rooms[zone].state_K, float)
         sources.append(f"state: plant measurement of step {step - 1}")
 
+    previous_signals = index.signals.get(step - 1)
+
     def measured_air(room: str) -> float:
+        """What the zone was told (the plant's signals), or in a record from before them the plant's air."""
+        if previous_signals is not None and room in previous_signals.message.rooms:
+            return float(previous_signals.message.rooms[room].measured["air_temperature_K"])
         if previous_measurement is not None and room in previous_measurement.message.rooms:
             return float(previous_measurement.message.rooms[room].air_temperature_K)
         return float(scenario.room(room).initial_temperature_K)
