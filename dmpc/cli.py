@@ -218,9 +218,20 @@ def cmd_coordinator(args) -> int:
     return 0
 
 
+ROUTER_RX_WORKER_THREADS = 64
+"""Worker threads of the router's receiving runtime (Zenoh's default: 2). A control message
+(CongestionControl.BLOCK) forwarded towards a link that went dead holds the thread that forwards
+it until the link's queue drains or ``wait_before_close`` (5 s) passes; with 2 threads, two dead
+zones of a host whose cable was pulled stall the router, the lease expiry of the others with it:
+measured (tests/test_netns.py, 6 zones behind one cut link) they were dropped two by two, 2, 12
+and 22 s after the cut, with the whole building waiting. Idle threads cost next to nothing."""
+
+
 def cmd_router(args) -> int:
     import threading
 
+    # read by Zenoh when its first session starts: before open_session; a user's own setting wins
+    os.environ.setdefault("ZENOH_RUNTIME", f"(rx: (worker_threads: {ROUTER_RX_WORKER_THREADS}))")
     import zenoh
 
     from .bus import open_session

@@ -15,6 +15,7 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -195,89 +196,115 @@ def wait_for_event(path: Path, predicate, timeout_s: float, alive: list[subproce
     raise AssertionError(f"no matching event in {path} within {timeout_s} s")
 
 
-ZONES = [f"room{i}" for i in range(1, 7)]
 LEASE_S = 2.0  # dmpc zone --lease-ms default
+ZONE_HOSTS = 4
+HORIZON_STEPS = 16
+"""The generated building's horizon, shortened (a user's edit of the file) so 24 zones step quickly on two cores."""
 
 
-def test_each_process_on_its_own_host_and_a_cut_link_drops_and_readmits_the_zone(network, tmp_path):
-    """Nine hosts (router, coordinator, plant, six zones), clients of the router, started before it.
-    room3's cable is pulled mid-run: the coordinator drops it after about its lease; the cable goes
-    back: the same zone process reconnects and is re-admitted at a step boundary; the run completes."""
+def progress_step(coordinator_log: str) -> int:
+    """The last step the coordinator's progress line shows ("distributed step 16/72 ..."), 0 before any."""
+    steps = re.findall(r"distributed step (\d+)/", coordinator_log)
+    return int(steps[-1]) if steps else 0
+
+
+def generated_building(tmp_path: Path) -> tuple[Path, list[str]]:
+    """``dmpc scenario office`` with 24 rooms (offices on four facades, corridors, a core), written
+    to a file as a user would, with a shorter horizon; the path and its room ids."""
+    from dmpc.scenarios.schema import load_scenario
+
+    path = tmp_path / "office.toml"
+    subprocess.run([sys.executable, "-m", "dmpc.cli", "scenario", "office", "--rooms-per-floor", "24", "--out", str(path)], check=True, timeout=120)
+    text = path.read_text()
+    assert "\nhorizon_steps = 96" in text
+    path.write_text(text.replace("\nhorizon_steps = 96", f"\nhorizon_steps = {HORIZON_STEPS}", 1))
+    return path, [room.id for room in load_scenario(path).rooms]
+
+
+def test_four_hosts_share_a_generated_building_and_a_cut_host_is_readmitted(network, tmp_path):
+    """Seven hosts: the router, the coordinator, the plant, and four hosts that each run a quarter of
+    the zones of a generated 24-room building, every process a client of the router and started
+    before it. One zone host's cable is pulled mid-run: the coordinator drops its six zones after
+    about their lease, the others go on; the cable goes back: the same six zone processes reconnect
+    and are re-admitted at a step boundary; no step is lost and the run completes."""
     import pandas as pd
 
-    steps, victim, cut_s = 30, "room3", 5.0
+    scenario, zones = generated_building(tmp_path)
+    assert len(zones) == 24
+    share = len(zones) // ZONE_HOSTS
+    zones_of = {f"host{h + 1}": zones[h * share : (h + 1) * share] for h in range(ZONE_HOSTS)}
+    victim_host = "host3"
+    victims = zones_of[victim_host]
+    steps, cut_after_step, cut_s = 72, 6, 5.0
     days = repr(steps * 900 / 86400)
     run_id = f"netns{uuid.uuid4().hex[:10]}"
     out = tmp_path / "run"
     events = out / "events.jsonl"
     network.create_router()
-    for host in ["coordinator", "plant", *ZONES]:
+    for host in ["coordinator", "plant", *zones_of]:
         network.add_host(host)
     hosts = Hosts(network, tmp_path / "logs")
     client = ["--mode", "client", "--connect", ROUTER_ENDPOINT, "--run-id", run_id]
     try:
         # the clients first: each waits for the router with a message instead of failing
         coordinator = hosts.start(
-            "coordinator", "coordinator", "coordinator", "six_rooms", *client, "--days", days, "--out", str(out), "--startup-timeout", "150"
+            "coordinator", "coordinator", "coordinator", str(scenario), *client, "--days", days, "--out", str(out), "--startup-timeout", "240"
         )
-        plant = hosts.start("plant", "plant", "plant", "six_rooms", *client, "--days", days)
-        zones = [hosts.start(zone, zone, "zone", "six_rooms", "--zone", zone, *client) for zone in ZONES]
+        plant = hosts.start("plant", "plant", "plant", str(scenario), *client, "--days", days)
+        agents = {zone: hosts.start(zone, host, "zone", str(scenario), "--zone", zone, *client) for host, names in zones_of.items() for zone in names}
         time.sleep(1.0)
         router = hosts.start("router", "router", "router", "--listen", ROUTER_ENDPOINT)
-        wait_for_event(events, lambda e: e["event"] == "zone_joined" and e["zone"] == "room6", 150, alive=[coordinator, router])
-        assert "waiting until the router is up" in hosts.log(victim)
-        # past the first step (its solves are the slow, cold ones): the coordinator's progress line
-        deadline = time.monotonic() + 180
-        while "distributed step " not in hosts.log("coordinator") and time.monotonic() < deadline and coordinator.poll() is None:
+        wait_for_event(events, lambda e: e["event"] == "zone_joined" and e["zone"] == zones[-1], 240, alive=[coordinator, router])
+        assert "waiting until the router is up" in hosts.log(victims[0])
+        # past the first steps (their solves are the slow, cold ones): the coordinator's progress line
+        deadline = time.monotonic() + 240
+        while progress_step(hosts.log("coordinator")) < cut_after_step and time.monotonic() < deadline and coordinator.poll() is None:
             time.sleep(0.1)  # the test reads a log another process writes
-        assert "distributed step " in hosts.log("coordinator"), hosts.log("coordinator")[-2000:]
-        time.sleep(1.0)
+        assert progress_step(hosts.log("coordinator")) >= cut_after_step, hosts.log("coordinator")[-2000:]
         cut_at = time.time()
-        network.cut(victim)
-        left = wait_for_event(events, lambda e: e["event"] == "zone_left", 10 * LEASE_S, alive=[coordinator])
-        detection_s = left["time"] - cut_at
+        network.cut(victim_host)
+        wait_for_event(events, lambda e: len([x for x in read_events(events) if x["event"] == "zone_left"]) >= len(victims), 10 * LEASE_S, alive=[coordinator])
+        time.sleep(1.0)  # a zone of another host wrongly dropped would show here
+        left = [e for e in read_events(events) if e["event"] == "zone_left"]
         time.sleep(max(0.0, cut_at + cut_s - time.time()))
-        restored_at = time.time()
-        network.restore(victim)
-        try:
-            rejoined = wait_for_event(events, lambda e: e["event"] == "zone_rejoined", 180, alive=[coordinator])
-        except AssertionError:
-            rejoined = None
-        coordinator.wait(timeout=300)
-        for p in [plant, *zones]:
-            p.wait(timeout=30)  # zones and plant end with the run, by themselves
+        network.restore(victim_host)
+        rejoined = wait_for_event(
+            events, lambda e: {x["zone"] for x in read_events(events) if x["event"] == "zone_rejoined"} >= set(victims), 240, alive=[coordinator]
+        )
+        coordinator.wait(timeout=600)
+        for p in [plant, *agents.values()]:
+            p.wait(timeout=60)  # zones and plant end with the run, by themselves
         router_still_up = router.poll() is None
         router.send_signal(signal.SIGINT)
         router.wait(timeout=30)
     finally:
         hosts.stop()
-    print(
-        f"link cut -> zone_left {detection_s:.2f} s; restore -> zone_rejoined "
-        f"{(rejoined['time'] - restored_at) if rejoined else float('nan'):.2f} s (next step boundary)"
-    )
+    assert rejoined
+    events_seen = read_events(events)
+    rejoins = {e["zone"]: e for e in events_seen if e["event"] == "zone_rejoined"}
+    leaves = {e["zone"]: e for e in left}
+    detection_s = [e["time"] - cut_at for e in left]
+    readmitted_at = sorted({e["step"] for e in rejoins.values()})
+    print(f"link cut -> {len(left)} zones left after {min(detection_s):.2f}-{max(detection_s):.2f} s; re-admitted at steps {readmitted_at}")
     assert coordinator.returncode == 0, hosts.log("coordinator")[-3000:]
     assert router_still_up, "the router keeps running until it is stopped"
     assert processes_mentioning(run_id) == [], "no process of the run outlives it"
-    assert left["zone"] == victim and left["step"] < steps - 1
-    assert 0.5 * LEASE_S < detection_s < 3 * LEASE_S, f"dropped {detection_s:.2f} s after the cut, lease {LEASE_S} s"
+    dropped = [(e["zone"], e["step"], round(e["time"] - cut_at, 2)) for e in left]
+    assert sorted(leaves) == sorted(victims), f"exactly the cut host's zones were dropped: {dropped}"
+    assert all(0.5 * LEASE_S < d < 3 * LEASE_S for d in detection_s), f"dropped {detection_s} s after the cut, lease {LEASE_S} s"
+    assert sorted(rejoins) == sorted(victims), "every dropped zone was re-admitted, no other"
+    for zone in victims:
+        assert rejoins[zone]["incarnation"] == leaves[zone]["incarnation"], f"{zone}: the same zone process came back"
+        assert leaves[zone]["step"] < rejoins[zone]["step"] < steps
+        assert agents[zone].returncode == 0, hosts.log(zone)[-2000:]
     kpis = json.loads((out / "kpis.json").read_text())
-    assert kpis["steps"] == steps and kpis["zones"] == 6
+    assert kpis["steps"] == steps and kpis["zones"] == len(zones), "no step lost"
     assert kpis["consensus_mae"] < 0.005
-    assert all(kpis["fallback_steps_by_zone"][z] == 0 for z in ZONES if z != victim), "only the cut zone fell back"
+    assert all(kpis["fallback_steps_by_zone"][z] == 0 for z in zones if z not in victims), "only the cut host's zones fell back"
     ts = pd.read_csv(out / "timeseries.csv")
-    assert len(ts) == steps
-    fallback = ts[f"{victim}.fallback"].to_numpy()
-    assert not fallback[: left["step"]].any(), "under MPC until the cut"
-    assert fallback[left["step"] : left["step"] + 2].any(), "under the fallback controller once dropped"  # this step, or the next if its plan was in
-    if rejoined is None and "coordinator gone, stopping" in hosts.log(victim):
-        pytest.xfail(
-            "known bug: the zone agent stops when it loses its router (it sees the coordinator's token go), "
-            "so a zone whose link was cut cannot be re-admitted; a grace period in agents/process.py fixes it"
-        )
-    assert rejoined is not None, f"{victim} was not re-admitted after its link came back"
-    assert rejoined["zone"] == victim and rejoined["incarnation"] == left["incarnation"], "the same zone process came back"
-    assert left["step"] < rejoined["step"] < steps
-    assert not fallback[rejoined["step"] :].any(), "back under MPC from its re-admission on"
-    assert zones[ZONES.index(victim)].returncode == 0
-    events_seen = read_events(events)
-    assert [e["zone"] for e in events_seen if e["event"] == "zone_left"] == [victim]
+    assert len(ts) == steps and ts["step"].tolist() == list(range(steps)), "every step recorded once, in order"
+    for zone in victims:
+        fallback = ts[f"{zone}.fallback"].to_numpy()
+        assert not fallback[: leaves[zone]["step"]].any(), f"{zone}: under MPC until the cut"
+        assert fallback[leaves[zone]["step"] : leaves[zone]["step"] + 2].any(), f"{zone}: under the fallback controller once dropped"
+        assert not fallback[rejoins[zone]["step"] :].any(), f"{zone}: back under MPC from its re-admission on"
