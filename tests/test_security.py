@@ -370,9 +370,10 @@ def answered(session: zenoh.Session, key: str, timeout_s: float = DELIVERY_S) ->
 
 @pytest.mark.multiprocess
 def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_only(deployment):
-    """A resumed coordinator asks the plant's history, a restarted plant (or a zone that missed a
-    measurement) the coordinator's last measurement, a zone watches its neighbours' tokens; a zone
-    may not read the plant's history, nor watch a room that is not its neighbour."""
+    """A resumed coordinator asks the plant's history, a restarted plant the coordinator's last
+    measurement, a zone (late, or having missed a step) the plant's signals history, a zone watches
+    its neighbours' tokens; a zone may read neither the plant's history nor the coordinator's last
+    measurement (both carry the plant's true states), nor watch a room that is not its neighbour."""
     k = deployment.keys
     with ExitStack() as stack:
         coordinator = stack.enter_context(zenoh.open(deployment.config("coordinator")))
@@ -384,8 +385,10 @@ def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_o
         stack.callback(plant.declare_queryable(k.plant_history(), lambda q: q.reply(k.plant_history(), b"history")).undeclare)
         assert answered(plant, k.coordinator_plant_state()) == [b"state"]
         assert answered(coordinator, k.plant_history()) == [b"history"]
+        stack.callback(plant.declare_queryable(k.plant_signals_history(), lambda q: q.reply(k.plant_signals_history(), b"signals")).undeclare)
+        assert answered(room1, k.plant_signals_history()) == [b"signals"], "a zone may ask for the signals it missed"
         assert answered(room1, k.plant_history(), 2.0) == [], "a zone cannot read the plant's history"
-        assert answered(room1, k.coordinator_plant_state()) == [b"state"], "a zone may ask for a measurement it missed"
+        assert answered(room1, k.coordinator_plant_state(), 2.0) == [], "nor the coordinator's last measurement"
         scenario = load_scenario(SCENARIO)
         assert "room2" in scenario.neighbours_of("room1") and "room4" not in scenario.neighbours_of("room1")
         neighbour, stranger = Received(), Received()
@@ -396,6 +399,25 @@ def test_the_fault_handling_queryables_and_tokens_pass_the_acl_for_their_roles_o
         assert not stranger.wait_for(k.zone_alive("room4", INCARNATION), b"", 2.0)
         for token in tokens:
             token.undeclare()
+
+
+@pytest.mark.multiprocess
+def test_a_zone_receives_the_buildings_signals_and_never_the_plants_states(deployment):
+    """The measurement contract at the router: the plant's signals (plant/signals) reach a zone, its
+    truth (plant/measurement: every node temperature) reaches the coordinator and not the zone."""
+    k = deployment.keys
+    room1_sees, coordinator_sees = Received(), Received()
+    with ExitStack() as stack:
+        coordinator = stack.enter_context(zenoh.open(deployment.config("coordinator")))
+        plant = stack.enter_context(zenoh.open(deployment.config("plant")))
+        room1 = stack.enter_context(zenoh.open(deployment.config("room1")))
+        for key in (k.plant_signals(), k.plant_measurement()):
+            room1.declare_subscriber(key, room1_sees)
+            coordinator.declare_subscriber(key, coordinator_sees)
+        assert delivered(plant, room1_sees, k.plant_signals(), b"signals"), "the zone gets what the building measures"
+        assert delivered(plant, coordinator_sees, k.plant_measurement(), b"truth"), "the coordinator gets the truth"
+        assert delivered(plant, room1_sees, k.plant_signals(), b"marker"), "sent after the truth: what was to arrive has arrived"
+    assert (k.plant_measurement(), b"truth") not in room1_sees.drain(), "the plant's states reached a zone"
 
 
 @pytest.mark.multiprocess
