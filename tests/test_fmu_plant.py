@@ -9,7 +9,11 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 import pytest
+from processes import processes_mentioning
+
+from dmpc.records.record import read_record
 
 from dmpc.model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, air_node, door_series_name
 from dmpc.plant.simulator import BuildingSimulator
@@ -197,3 +201,35 @@ def test_the_in_process_closed_loop_refuses_an_fmu_plant(built):
 
     with pytest.raises(ValueError, match="plant.kind: the in-process closed loop simulates the scenario's own model; run an FMU plant on the bus"):
         run_closed_loop(fmu_scenario(built), "rule-based", steps=1)
+
+
+@pytest.mark.multiprocess
+def test_distributed_mpc_runs_on_the_fmu_plant_over_the_bus(built, tmp_path):
+    """Three zone agents, the coordinator and a plant process simulating the FMU, over a real Zenoh
+    bus: the zones estimate their states from the measured air alone, the KPIs come from the FMU's outputs."""
+    directory, nominal = built
+    scenario_file = directory / "three_rooms.json"
+    scenario_file.write_text(json.dumps({**nominal, "plant": fmu_table(nominal, communication_step_s=300.0)}))
+    out = tmp_path / "run"
+    steps = 3
+    proc = subprocess.run(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    logs = "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted((out / "logs").glob("*.log")))
+    assert proc.returncode == 0, proc.stderr[-3000:] + logs
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["zones"] == 3 and kpis["solver_failures"] == 0
+    assert kpis["energy_kJ"] > 0 and np.isfinite(kpis["discomfort_Kh"])
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries[[f"{r}.fallback" for r in THREE_ROOMS]] == 0).all().all(), "every room under its agent"
+    record = read_record(out / "record.msgpack")
+    measurements = [m for m in record.messages() if m.kind == "plant_measurement"]
+    assert len(measurements) == steps and all(room.state_K is None for m in measurements for room in m.rooms.values()), "an FMU has no node states"
+    for m in measurements:
+        for rid, room in m.rooms.items():
+            assert timeseries.at[m.step, f"{rid}.air_temperature_K"] == room.air_temperature_K
+            assert timeseries.at[m.step, f"{rid}.heat_convector_W"] == pytest.approx(room.heat_flows_W["convector"])
+    assert processes_mentioning(str(out)) == []
