@@ -6,7 +6,8 @@
     python benchmarks/bench.py --compare 5     # only `dmpc compare` over 5 days: its wall time, and each
                                                # strategy's controller time per MPC step (median, p90)
 
-Figures: per-zone solve time cold and warm (IPOPT iterations too), wall time per ADMM iteration
+Figures: per-zone solve time cold and warm (IPOPT iterations too) and, beside it, the state
+estimator's time per step (the zone's EKF, and the centralized building-wide one), wall time per ADMM iteration
 minus the slowest zone's solve (the framework's own overhead: bus, codec, coordinator), iterations
 per step, wall time and time ratio of whole runs.
 """
@@ -27,14 +28,14 @@ import pandas as pd
 
 from dmpc.agents.ocp import ZoneProblem
 from dmpc.launcher import run_distributed
-from dmpc.model.physics import BuildingPhysics
+from dmpc.model.physics import INPUT_NAMES, BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import load_scenario
 
 
 def zone_solve_times(scenario, room_id: str = "room3", repeats: int = 5) -> dict:
     physics = BuildingPhysics(scenario)
-    disturbances = disturbances_for(scenario, scenario.horizon_steps + repeats + 1)
+    disturbances = disturbances_for(scenario, scenario.horizon_steps + max(repeats, 12) + 1)
     problem = ZoneProblem(physics, room_id)
     x0 = physics.initial_state(problem.model.nodes)
     neighbours = np.full((scenario.horizon_steps, scenario.collocation_points, len(problem.neighbours)), 293.0)
@@ -66,6 +67,40 @@ def zone_solve_times(scenario, room_id: str = "room3", repeats: int = 5) -> dict
         "warm_shifted_median_s": statistics.median(t for t, _, _ in warm_shift),
         "warm_shifted_iterations": [i for _, i, _ in warm_shift],
         "statuses": sorted({s for _, _, s in warm_admm + warm_shift} | {cold.status}),
+        **estimator_update_times(scenario, physics, problem, room_id, disturbances),
+    }
+
+
+def estimator_update_times(scenario, physics, problem, room_id: str, disturbances, steps: int = 12) -> dict:
+    """The state estimators' time per MPC step, beside the solve: the zone's EKF (on the problem's own
+    model) and the centralized building-wide one, each update folding in one step's signals of the
+    plant run under zero inputs."""
+    from dmpc.agents.estimator import building_estimator, zone_estimator
+    from dmpc.plant.sensors import Sensors
+    from dmpc.plant.simulator import BuildingSimulator, plant_disturbances
+
+    built = time.perf_counter()
+    zone = zone_estimator(physics, room_id, problem.model)
+    zone_build_s = time.perf_counter() - built
+    building = building_estimator(physics)
+    sensors, simulator = Sensors(physics), BuildingSimulator(physics, scenario.sampling_s)
+    zone.start_of_run()
+    building.start_of_run()
+    state = simulator.initial_state
+    inputs = np.zeros((len(physics.room_ids), len(INPUT_NAMES)))
+    zone_s, building_s = [], []
+    for step in range(steps):
+        state = simulator.step_through(state, inputs, disturbances, step).state
+        rooms = sensors.read(step, state, inputs, plant_disturbances(disturbances, step), disturbances.door_open[:, step])
+        zone.observe(step, rooms)
+        building.observe(step, rooms)
+        zone_s.append(zone.update_s)
+        building_s.append(building.update_s)
+    return {
+        "estimator_build_s": zone_build_s,
+        "estimator_update_median_s": statistics.median(zone_s),
+        "building_estimator_states": len(building.node_names),
+        "building_estimator_update_median_s": statistics.median(building_s),
     }
 
 
