@@ -132,7 +132,6 @@ class ZoneAgent(InboxLoop):
         self.signals: dict[int, PlantSignals] = {}  # the building's signals the estimator has not folded in yet, and the last it has
         self.estimator = self.controller.estimator
         self.catch_up_steps = scenario.estimator.catch_up_steps
-        self.estimator_s = 0.0  # wall time of the last step's estimation (its updates and any history query)
         self.coordinator_update: CoordinatorIteration | None = None
         self.neighbour_trajectories: dict[str, list[ZoneTemperature]] = {}  # the latest few per neighbour
         self.neighbour_incarnations: dict[str, set[str]] = {}  # every incarnation of a neighbour seen alive
@@ -288,7 +287,7 @@ class ZoneAgent(InboxLoop):
                 if s in self.signals:
                     estimator.observe(s, self.signals[s].rooms)
             self._forget_signals()
-        self.estimator_s = time.perf_counter() - started
+        log.debug("%s: state at the start of step %d estimated in %.2f ms", self.zone_id, step, 1e3 * (time.perf_counter() - started))
         return estimator.estimate
 
     def run_step(self) -> None:

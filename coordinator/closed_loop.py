@@ -190,13 +190,11 @@ class ZoneStrategy:
         self.engine = StepEngine(physics.scenario, admm=mode == "distributed")
         self.last_outcomes: dict[str, ZoneOutcome] = {}  # room -> its outcome in the last iteration of the last step
         self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
-        self.estimator_s = 0.0  # the zones' estimator time of the last observation, summed
 
     def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
         """Each zone's estimator folds in the step's signals, as its agent does before its next solve."""
         for zone in self.zones.values():
             zone.estimator.observe(step, rooms)
-        self.estimator_s = sum(zone.estimator.update_s for zone in self.zones.values())
         self.measured_air.update({rid: float(room.measured["air_temperature_K"]) for rid, room in rooms.items()})
 
     def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
