@@ -92,7 +92,10 @@ class Inbox:
     def __init__(self, keys: BusKeys, counter: RejectionCounter | None = None):
         self.keys = keys
         self.counter = counter or RejectionCounter(log)
-        self._queue: queue.Queue = queue.Queue()
+        # SimpleQueue: its put and get are C code under one lock, where Queue's go through a Python
+        # Condition; a hand-off from a Zenoh callback thread to the process's thread and back
+        # measured 6 us against 21 us (benchmarks/bus_path.py measures the whole path)
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

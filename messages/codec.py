@@ -11,12 +11,13 @@ Everything a receiver can get wrong about a payload is reported as one exception
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Collection
 from typing import Any, Literal, get_args
 
 import msgpack
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from .models import MESSAGE_TYPES, SCHEMA_VERSION, BusMessage
 
@@ -59,6 +60,21 @@ def _short(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+_packers = threading.local()
+"""Each thread's msgpack packers, made once and reused (a packer is not thread-safe). Measured with
+msgpack 1.2.4: a zone message's encode took 19 us with a new packer per message (``packb``), 6 us
+with a reused one (benchmarks/bus_path.py). A packer resets itself after every ``pack``, also after
+one that raised; the bytes are the same."""
+
+
+def _packer(name: str, **options) -> msgpack.Packer:
+    packer = getattr(_packers, name, None)
+    if packer is None:
+        packer = msgpack.Packer(**options)
+        setattr(_packers, name, packer)
+    return packer
+
+
 def _pack_array(obj: Any) -> msgpack.ExtType:
     if not isinstance(obj, np.ndarray):
         raise TypeError(f"cannot pack a {type(obj).__name__}")
@@ -66,7 +82,7 @@ def _pack_array(obj: Any) -> msgpack.ExtType:
     if dtype.str not in _WIRE_DTYPES:
         raise TypeError(f"cannot pack an array of dtype {obj.dtype}")
     raw = np.ascontiguousarray(obj, dtype=dtype).tobytes()
-    return msgpack.ExtType(ARRAY_EXT_TYPE, msgpack.packb([dtype.str, list(obj.shape), raw]))
+    return msgpack.ExtType(ARRAY_EXT_TYPE, _packer("array_header").pack([dtype.str, list(obj.shape), raw]))
 
 
 def _unpack_array(code: int, data: bytes) -> np.ndarray:
@@ -89,6 +105,14 @@ def _unpack_array(code: int, data: bytes) -> np.ndarray:
     return np.frombuffer(raw, dtype=dtype).reshape(shape)
 
 
+def _pack_message_value(obj: Any) -> Any:
+    """msgpack's hook in :func:`encode`: an array as its ext type, a nested model (a room's
+    measurement, the ADMM settings) as the map of its fields."""
+    if isinstance(obj, BaseModel):
+        return obj.__dict__
+    return _pack_array(obj)
+
+
 def _as_bytes(payload: Any) -> bytes | bytearray | memoryview:
     if isinstance(payload, (bytes, bytearray, memoryview)):
         return payload
@@ -99,7 +123,7 @@ def _as_bytes(payload: Any) -> bytes | bytearray | memoryview:
 
 def pack(obj: Any) -> bytes:
     """msgpack of ``obj`` (maps, lists, str, bytes, numbers, None and numpy arrays)."""
-    return msgpack.packb(obj, default=_pack_array)
+    return _packer("message", default=_pack_array).pack(obj)
 
 
 def unpack(payload: Any) -> Any:
@@ -139,7 +163,10 @@ def encode(message: BusMessage) -> bytes:
     """The wire payload of ``message``."""
     if not isinstance(message, BusMessage):
         raise TypeError(f"encode takes a bus message, not a {type(message).__name__}")
-    return pack(message.model_dump())
+    # The validated fields as they are, not model_dump()'s copy of them: the same map, in field
+    # order (the bytes are the same), without the copy's 11 us (six zones) to 130 us (96 zones)
+    # for the coordinator's iteration message (benchmarks/bus_path.py).
+    return _packer("message_fields", default=_pack_message_value).pack(message.__dict__)
 
 
 def _rejection_from(error: ValidationError) -> MessageRejected:
