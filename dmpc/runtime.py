@@ -216,8 +216,9 @@ STATE_QUERY_TIMEOUT_S = 5.0
 
 def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, sender: str, incarnation: str, counter: RejectionCounter) -> PlantMeasurement | None:
     """The last plant measurement a running coordinator received (``coordinator/plant_state``), or
-    None: no coordinator, or none received yet. A restarted plant resumes from it; a zone whose
-    measurement got lost catches up with it. An unusable reply is counted in ``counter``."""
+    None: no coordinator, or none received yet. A restarted plant resumes from it (zones never ask:
+    it carries the plant's true states; they ask the plant's ``plant/signals_history``). An
+    unusable reply is counted in ``counter``."""
     request = PlantStateRequest(sender=sender, incarnation=incarnation, step=0, iteration=0)
     for reply in session.get(keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
         if reply.ok is None:
