@@ -13,6 +13,12 @@ publish back.
 
 The zones are patched by a ``sitecustomize`` module put on the children's PYTHONPATH; the
 coordinator, in this process, is not patched.
+
+It also prints the CPU time each process spends per iteration from the end of step 0 to the end
+of the run (every thread: Zenoh's, zenoh-python's callback threads, the inbox, the agent, and each
+step's own work shared out over its iterations): each zone process's, and this process's (the
+coordinator with its recorder and the launcher's threads). Where the processes outnumber the
+cores, that CPU, not waiting, is what an iteration's time is made of.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import platform
 import statistics
 import tempfile
 import textwrap
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -49,6 +56,24 @@ INSTANT_SOLVES = textwrap.dedent('''
             return dataclasses.replace(first[self.room_id], solve_s=0.0)
 
         ZoneController.solve = solve_once
+
+        import os
+        import time
+
+        from dmpc.agents.process import ZoneAgent
+
+        real_run_step = ZoneAgent.run_step
+        cpu_at_step_1 = []
+
+        def run_step(self):
+            if not cpu_at_step_1 and self.step_start.step >= 1:
+                cpu_at_step_1.append(time.process_time())
+            real_run_step(self)
+            if cpu_at_step_1:  # after every step: the launcher stops the zones with SIGTERM, no atexit
+                with open(os.path.join(os.environ["OVERHEAD_CPU_DIR"], f"zone-{os.getpid()}.txt"), "w") as f:
+                    f.write(repr(time.process_time() - cpu_at_step_1[0]))
+
+        ZoneAgent.run_step = run_step
 ''')
 
 
@@ -69,7 +94,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "sitecustomize.py").write_text(INSTANT_SOLVES)
         os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (tmp, os.environ.get("PYTHONPATH")) if p)
-        kpis = run_distributed(scenario, args.steps, Path(tmp) / "run")
+        os.environ["OVERHEAD_CPU_DIR"] = tmp
+        cpu_after_step_0: list[float] = []
+
+        def progress(step: int, steps: int, report) -> None:
+            if step == 0:
+                cpu_after_step_0.append(time.process_time())
+
+        kpis = run_distributed(scenario, args.steps, Path(tmp) / "run", progress=progress, plots=False)
+        coordinator_cpu_s = time.process_time() - cpu_after_step_0[0]
+        zone_cpu_s = [float(path.read_text()) for path in Path(tmp).glob("zone-*.txt")]
         iterations = pd.read_csv(Path(tmp) / "run" / "iterations.csv")
     per_iteration = iterations.groupby(["step", "iteration"]).agg(wall=("iteration_wall_s", "first"), solve=("solve_s", "max")).reset_index()
     per_iteration = per_iteration[per_iteration["step"] >= 1]  # step 0: the real cold solves
@@ -91,10 +125,19 @@ def main() -> None:
         "iterations_2_on": figures(later),
         "all": figures(overhead_ms),
     }
+    counted = len(per_iteration)  # the iterations of steps 1 on
+    result["cpu_ms_per_iteration"] = {
+        "coordinator_process": coordinator_cpu_s / counted * 1000,
+        "zone_processes": sorted(cpu / counted * 1000 for cpu in zone_cpu_s),
+    }
     print(f"framework overhead per ADMM iteration, {result['zones']} zones, solves taken out, steps 1-{args.steps - 1}:")
     for name in ("iteration_1", "iterations_2_on", "all"):
         f = result[name]
         print(f"  {name:16s} n={f['count']:4d}  median {f['median_ms']:.2f} ms  p90 {f['p90_ms']:.2f} ms  max {f['max_ms']:.2f} ms")
+    cpu = result["cpu_ms_per_iteration"]
+    zones_cpu = cpu["zone_processes"]
+    print(f"  CPU per iteration: coordinator process {cpu['coordinator_process']:.2f} ms", end="")
+    print(f", zone processes {zones_cpu[0]:.2f}-{zones_cpu[-1]:.2f} ms (median {statistics.median(zones_cpu):.2f})" if zones_cpu else "")
     Path(args.out).write_text(json.dumps(result, indent=2))
     print(f"written: {args.out}")
 
