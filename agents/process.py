@@ -49,6 +49,7 @@ from ..messages.roles import zone_role
 from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node, door_series_of
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, run_prefix, scenario_hash
+from ..runtime import peak_resident_MB, process_age_s
 from ..scenarios.schema import Scenario
 from .zone import ZoneController
 
@@ -504,6 +505,7 @@ def main(
         declare_listeners(stack, session, role, inbox)
         # ready to solve before it registers: a zone admitted at a step boundary answers that step
         agent = stack.enter_context(ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox, strategy))
+        ready_after_s = process_age_s()
         # last, so that whoever sees this token finds every subscriber above already declared
         declare_tokens(stack, session, role)
         stack.callback(inbox.report_rejections, zone_id)
@@ -513,5 +515,9 @@ def main(
             log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
             return 2
         agent.registered_with = reply.incarnation
+        registered_after_s = process_age_s()
+        log.info("%s: solvers built %.2f s after its start, registered %.2f s after its start", zone_id, ready_after_s, registered_after_s)
+        # at exit: what benchmarks/memory.py reads from a run's logs
+        stack.callback(lambda: log.info("%s: peak resident memory %.1f MB, registered %.2f s after its start", zone_id, peak_resident_MB(), registered_after_s))
         agent.run()
         return 0
