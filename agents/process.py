@@ -484,8 +484,13 @@ def register(
         )
     )
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for reply in session.get(keys.coordinator_register(), payload=request, timeout=5.0):
+    while (left_s := deadline - time.monotonic()) > 0:
+        # One request waits as long as the deadline allows: a coordinator that is there answers it,
+        # however loaded (96 zones building their solvers on two cores kept one busy for minutes),
+        # and a request asked again after a short timeout only adds to its queue: with 5 s, each
+        # zone's retries were answered too, late, and zones gave up. No coordinator yet: get()
+        # returns at once with no reply, and the request is asked again.
+        for reply in session.get(keys.coordinator_register(), payload=request, timeout=max(left_s, 1.0)):
             if reply.ok is not None:
                 return decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
         time.sleep(0.5)  # registration only, before the run: the coordinator is not there yet

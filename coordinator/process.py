@@ -291,11 +291,17 @@ class Coordinator(InboxLoop):
         return ([] if self.plant_alive else ["the plant"]) + [f"zone {z}" for z in self.scenario.agent_rooms if z not in live]
 
     def wait_for_members(self) -> None:
-        """Wait for the plant and every agent room; say every WAITING_LOG_S who is still missing. Zones
-        still missing at the start deadline join later; without a plant there is no run."""
+        """Wait for the plant and every agent room; say every WAITING_LOG_S who is still missing. The
+        deadline is ``startup_timeout_s`` after the last arrival, not after the start: a large building
+        on a small machine (96 zones on two cores) takes minutes to start, and arrives all the while.
+        Zones still missing at the deadline join later; without a plant there is no run."""
         deadline = time.monotonic() + self.settings.startup_timeout_s
-        while self.missing_members() and time.monotonic() < deadline:
-            if not self.wait_until(lambda: not self.missing_members(), min(WAITING_LOG_S, deadline - time.monotonic())):
+        missing = len(self.missing_members())
+        while missing and time.monotonic() < deadline:
+            if len(self.missing_members()) < missing:
+                missing = len(self.missing_members())
+                deadline = time.monotonic() + self.settings.startup_timeout_s
+            if not self.wait_until(lambda: len(self.missing_members()) < missing, min(WAITING_LOG_S, deadline - time.monotonic())):
                 log.info(
                     "waiting for %s on %s (%.0f s left of %.0f s)",
                     ", ".join(self.missing_members()),
