@@ -126,6 +126,7 @@ def main() -> None:
     parser.add_argument("--zones", type=int, nargs="*", default=[6, 24, 48, 96], help="building sizes (rooms)")
     parser.add_argument("--steps", type=int, default=8, help="MPC steps per building (96 = one simulated day)")
     parser.add_argument("--out", default="benchmarks/results-scale.json")
+    parser.add_argument("--work", default=None, help="keep the scenarios and run directories here (default: a temporary directory)")
     args = parser.parse_args()
     results = {
         "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "platform": platform.platform(), "load_before": os.getloadavg()},
@@ -137,8 +138,10 @@ def main() -> None:
     )
     print(header, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.work or tmp)
+        work.mkdir(parents=True, exist_ok=True)
         for zones in args.zones:
-            row = scale_run(zones, args.steps, Path(tmp))
+            row = scale_run(zones, args.steps, work)
             results["runs"].append(row)
             print(
                 f"{zones:>5} {row['step_s_median']:>7.2f} {row['iterations_per_step_mean']:>12.2f} "
