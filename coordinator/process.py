@@ -89,9 +89,12 @@ class Membership:
 
 
 class Coordinator(InboxLoop):
-    def __init__(self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path, settings: Settings, progress=None):
+    def __init__(
+        self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path, settings: Settings, progress=None, member_registered=None
+    ):
         self.scenario, self.session, self.keys, self.steps = scenario, session, keys, steps
         self.out_dir, self.settings, self.progress = Path(out_dir), settings, progress
+        self.member_registered = member_registered  # told the zone id of every registration answered (a launcher's staggered start)
         self.incarnation = new_incarnation()
         self.physics = BuildingPhysics(scenario)
         self.disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
@@ -210,6 +213,8 @@ class Coordinator(InboxLoop):
         elif isinstance(item, tuple) and item[0] == "registered":
             _, zone, incarnation, accepted, reason = item
             self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
+            if self.member_registered is not None:
+                self.member_registered(zone)
         elif isinstance(item, (ZoneCca, ZoneTemperature, ZonePlan)):
             key = self.keys.key_of(item.kind, item.zone_id)
             if self.membership.registered.get(item.zone_id) != item.incarnation:
@@ -505,11 +510,13 @@ def main(
     resume: bool = False,
     member_exits=None,
     plots: bool = True,
+    member_registered=None,
 ) -> dict:
     """Coordinate a distributed run of ``steps`` MPC steps and write its run directory; with
     ``resume``, continue the run recorded in ``out_dir`` (see :mod:`dmpc.coordinator.resume`).
     ``member_exits``, from a launcher of child processes, is given the callback that tells this
-    coordinator of a child that ended (:class:`~dmpc.runtime.MemberExit`). A run stopped by
+    coordinator of a child that ended (:class:`~dmpc.runtime.MemberExit`); ``member_registered`` is
+    called with the zone id of every registration the coordinator answered. A run stopped by
     :class:`~dmpc.runtime.RunAborted` gets no plots, so that it ends within seconds (``dmpc inspect
     RUN --export DIR`` draws them from the record)."""
     from ..messages.roles import coordinator_role
@@ -529,7 +536,7 @@ def main(
             if progress:
                 progress(step, steps, report)
 
-        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed)
+        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed, member_registered)
         role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
             member_exits(coordinator.inbox.put)

@@ -590,7 +590,12 @@ def main(argv: list[str] | None = None) -> int:
     except (UserError, ValueError) as exc:
         print(f"dmpc: error: {exc}", file=sys.stderr)
     except ZError as exc:  # the bus could not be opened: endpoint in use, unreachable, bad certificate
-        print(f"dmpc: error: cannot open the Zenoh session: {_zenoh_reason(exc)}", file=sys.stderr)
+        if isinstance(exc.__context__, Exception) and not isinstance(exc.__context__, ZError):
+            # closing the session failed ("close operation timed out") while another error ended the
+            # process: that one is what to fix, and it would be lost behind this one
+            print(f"dmpc: error: {exc.__context__} (closing the Zenoh session then failed too: {_zenoh_reason(exc)})", file=sys.stderr)
+        else:
+            print(f"dmpc: error: cannot open the Zenoh session: {_zenoh_reason(exc)}", file=sys.stderr)
     except RunAborted as exc:  # a member of the run is gone and nothing covers for it; the run directory is written
         print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED

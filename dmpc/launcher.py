@@ -135,6 +135,13 @@ class Children:
         self.stop()
 
 
+ZONE_STARTS_IN_FLIGHT = max(4, 2 * (os.cpu_count() or 1))
+"""Zone processes ``run_distributed`` starts at once; each further one when the coordinator has
+answered an earlier one's registration. Started all together, 96 zones building their solvers on
+two cores left the coordinator's process so little CPU that registrations went unanswered for
+minutes and zones gave up; in turn, the machine never holds more than this many start-ups."""
+
+
 def run_distributed(
     scenario: Scenario,
     steps: int,
@@ -176,10 +183,29 @@ def run_distributed(
         if observer is not None:
             children.start("dashboard", observer(out_dir), env, role="observer", watched=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env, role="plant", label="plant")
-        for zone in zones if zones is not None else scenario.agent_rooms:
+        waiting = list(zones if zones is not None else scenario.agent_rooms)  # zones not started yet, in order
+        lock = threading.Lock()
+
+        def start_next_zone(_registered: str | None = None) -> None:
+            with lock:
+                if not waiting:
+                    return
+                zone = waiting.pop(0)
             children.start(
                 f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone, settings.strategy), env, role="zone", label=f"zone {zone}"
             )
+
+        for _ in range(ZONE_STARTS_IN_FLIGHT):
+            start_next_zone()
         return coordinator_main(
-            scenario, config, steps, out_dir, run_id=run_id, settings=settings, progress=progress, member_exits=children.report_exits_to, plots=plots
+            scenario,
+            config,
+            steps,
+            out_dir,
+            run_id=run_id,
+            settings=settings,
+            progress=progress,
+            member_exits=children.report_exits_to,
+            plots=plots,
+            member_registered=start_next_zone,
         )

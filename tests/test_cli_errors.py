@@ -65,3 +65,23 @@ def test_compare_refuses_an_unknown_or_repeated_strategy(capsys):
         assert exited.value.code == 2
         err = capsys.readouterr().err
         assert "--strategies" in err and "rule-based, decentralized, centralized, distributed" in err and "Traceback" not in err
+
+
+def test_a_failed_session_close_does_not_hide_the_error_that_ended_the_process(monkeypatch, capsys):
+    """A zone that gave up ("no coordinator answered ...") and whose session close then timed out
+    reports why it gave up, not "cannot open the Zenoh session"."""
+    from zenoh import ZError
+
+    from dmpc import cli
+
+    def gives_up_then_close_fails(args):
+        try:
+            raise cli.UserError("no coordinator answered on dmpc/x/coordinator/register within 120 s")
+        finally:
+            raise ZError("close operation timed out!")
+
+    monkeypatch.setattr(cli, "cmd_check", gives_up_then_close_fails)
+    assert cli.main(["check", "six_rooms"]) == cli.EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "no coordinator answered on dmpc/x/coordinator/register within 120 s" in err
+    assert "close operation timed out" in err and "cannot open" not in err
