@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import threading
 from collections.abc import Iterable
@@ -178,6 +179,22 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
     if "error" in opened:
         raise opened["error"]
     return opened["session"]
+
+
+ROUTER_RX_WORKER_THREADS = 64
+"""Worker threads of the router's receiving runtime (Zenoh's default: 2). A control message
+(CongestionControl.BLOCK) forwarded towards a link that went dead holds the thread that forwards
+it until the link's queue drains or ``wait_before_close`` (5 s) passes; with 2 threads, two dead
+zones of a host whose cable was pulled stall the router, the lease expiry of the others with it:
+measured (tests/test_netns.py, 6 zones behind one cut link) they were dropped two by two, 2, 12
+and 22 s after the cut, with the whole building waiting. Idle threads cost next to nothing."""
+
+
+def use_router_runtime() -> None:
+    """Give this process's Zenoh the router's receiving runtime (ROUTER_RX_WORKER_THREADS); Zenoh
+    reads it when the process's first session opens, so call it before. A user's own
+    ``ZENOH_RUNTIME`` wins."""
+    os.environ.setdefault("ZENOH_RUNTIME", f"(rx: (worker_threads: {ROUTER_RX_WORKER_THREADS}))")
 
 
 def free_local_endpoint() -> str:

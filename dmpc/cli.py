@@ -157,6 +157,8 @@ def cmd_zone(args) -> int:
         args.scenario, args.run_id = args.scenario or bus["scenario"], args.run_id or bus["run_id"]
         args.connect = args.connect or [bus["endpoint"]]
         args.strategy = args.strategy or bus.get("strategy", "distributed")
+        if bus.get("topology") == "hub":  # the run's launcher is its router: join as a client of it, as its zones are
+            args.mode = args.mode or "client"
     scenario = load_scenario(args.scenario)
     if args.zone not in scenario.room_ids:
         raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
@@ -218,23 +220,13 @@ def cmd_coordinator(args) -> int:
     return 0
 
 
-ROUTER_RX_WORKER_THREADS = 64
-"""Worker threads of the router's receiving runtime (Zenoh's default: 2). A control message
-(CongestionControl.BLOCK) forwarded towards a link that went dead holds the thread that forwards
-it until the link's queue drains or ``wait_before_close`` (5 s) passes; with 2 threads, two dead
-zones of a host whose cable was pulled stall the router, the lease expiry of the others with it:
-measured (tests/test_netns.py, 6 zones behind one cut link) they were dropped two by two, 2, 12
-and 22 s after the cut, with the whole building waiting. Idle threads cost next to nothing."""
-
-
 def cmd_router(args) -> int:
     import threading
 
-    # read by Zenoh when its first session starts: before open_session; a user's own setting wins
-    os.environ.setdefault("ZENOH_RUNTIME", f"(rx: (worker_threads: {ROUTER_RX_WORKER_THREADS}))")
-    import zenoh
+    from .bus import open_session, use_router_runtime
 
-    from .bus import open_session
+    use_router_runtime()
+    import zenoh
 
     zenoh.try_init_log_from_env()  # RUST_LOG=zenoh::net::routing::interceptor=trace shows what an ACL drops
     args.mode = args.mode or "router"
@@ -275,6 +267,8 @@ def cmd_dashboard(args) -> int:
             bus = _read_bus_file(args.join)
             args.source, args.run_id = args.source or bus["scenario"], args.run_id or bus["run_id"]
             args.connect = args.connect or [bus["endpoint"]]
+            if bus.get("topology") == "hub":
+                args.mode = args.mode or "client"
         scenario = load_scenario(args.source)
         steps = api.steps_for(scenario, args.days) if args.days is not None else None
         # a dashboard that hangs is dropped by the run's processes after its lease, as a hung zone is

@@ -23,7 +23,7 @@ import uuid
 from pathlib import Path
 from collections.abc import Callable
 
-from .bus import free_local_endpoint, zenoh_config
+from .bus import free_local_endpoint, use_router_runtime, zenoh_config
 from .coordinator.process import Settings
 from .coordinator.process import main as coordinator_main
 from .runtime import MemberExit
@@ -38,12 +38,16 @@ def _die_with_parent() -> None:
     libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def child_command(role: str, scenario_file: Path, endpoint: str, run_id: str, days: float, zone: str | None = None, strategy: str = "distributed") -> list[str]:
+def child_command(
+    role: str, scenario_file: Path, endpoint: str, run_id: str, days: float, zone: str | None = None, strategy: str = "distributed", client: bool = False
+) -> list[str]:
     """The child runs the program this process runs: this interpreter and the installed ``dmpc``.
     ``-P`` keeps the working directory off ``sys.path``: started from a checkout's root, the
     checkout's own ``dmpc/`` folder (which lacks the subpackages the install maps in from
     ``agents/``, ``plant/``, ...) would otherwise shadow the installed package."""
     cmd = [sys.executable, "-P", "-m", "dmpc.cli", role, str(scenario_file), "--connect", endpoint, "--run-id", run_id]
+    if client:
+        cmd += ["--mode", "client"]
     if role == "zone":
         cmd += ["--zone", zone, "--strategy", strategy]
     if role == "plant":
@@ -135,6 +139,13 @@ class Children:
         self.stop()
 
 
+HUB_ABOVE_ZONES = 12
+"""Above this many zones ``run_distributed`` makes its own session the run's router (a star of
+links) instead of a mesh of peers. Peers link every pair: with 96 zones, 98 processes held 4,753
+links (13,833 established TCP connections on the machine, with their keep-alives every half
+second each way); the load average passed 300, zones lost their 2-s lease while the first step's
+solves ran, and after 11 minutes that step had not ended. Up to this many, the mesh saves each
+neighbour message the hop through the coordinator's process."""
 ZONE_STARTS_IN_FLIGHT = max(4, 2 * (os.cpu_count() or 1))
 """Zone processes ``run_distributed`` starts at once; each further one when the coordinator has
 answered an earlier one's registration. Started all together, 96 zones building their solvers on
@@ -151,11 +162,14 @@ def run_distributed(
     zones: list[str] | None = None,
     plots: bool = True,
     observer: Callable[[Path], list[str]] | None = None,
+    hub: bool | None = None,
 ) -> dict:
     """Run a strategy of zone agents (``settings.strategy``: distributed, or decentralized) as separate
     processes; return the KPIs (the run directory is written). ``observer``: the command line of a
     process that watches the run (``dmpc run --dashboard``), given the run directory once its
-    bus.json is written; it is started first, stopped with the run, and its exit is nobody's concern."""
+    bus.json is written; it is started first, stopped with the run, and its exit is nobody's concern.
+    ``hub``: the launcher's session is the run's router and every child a client of it (one link
+    each), instead of peers that link every pair; None: for more than HUB_ABOVE_ZONES zones."""
     settings = settings or Settings()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -174,16 +188,24 @@ def run_distributed(
     run_id = uuid.uuid4().hex[:12]
     days = steps * scenario.sampling_s / 86400.0
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    zone_ids = list(zones if zones is not None else scenario.agent_rooms)
+    hub = len(zone_ids) > HUB_ABOVE_ZONES if hub is None else hub
+    if hub:
+        use_router_runtime()
     # How to reach this run, for a zone added by hand: dmpc zone --join RUN_DIR --zone ID
     (out_dir / "bus.json").write_text(
-        json.dumps({"endpoint": endpoint, "run_id": run_id, "scenario": str(scenario_file), "strategy": settings.strategy}, indent=2), encoding="utf-8"
+        json.dumps(
+            {"endpoint": endpoint, "run_id": run_id, "scenario": str(scenario_file), "strategy": settings.strategy, "topology": "hub" if hub else "mesh"},
+            indent=2,
+        ),
+        encoding="utf-8",
     )
     with Children(out_dir / "logs") as children:
-        config = zenoh_config("peer", listen=[endpoint], multicast=False)
+        config = zenoh_config("router" if hub else "peer", listen=[endpoint], multicast=False)
         if observer is not None:
             children.start("dashboard", observer(out_dir), env, role="observer", watched=False)
-        children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days), env, role="plant", label="plant")
-        waiting = list(zones if zones is not None else scenario.agent_rooms)  # zones not started yet, in order
+        children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days, client=hub), env, role="plant", label="plant")
+        waiting = list(zone_ids)  # zones not started yet, in order
         lock = threading.Lock()
 
         def start_next_zone(_registered: str | None = None) -> None:
@@ -192,7 +214,11 @@ def run_distributed(
                     return
                 zone = waiting.pop(0)
             children.start(
-                f"zone-{zone}", child_command("zone", scenario_file, endpoint, run_id, days, zone, settings.strategy), env, role="zone", label=f"zone {zone}"
+                f"zone-{zone}",
+                child_command("zone", scenario_file, endpoint, run_id, days, zone, settings.strategy, client=hub),
+                env,
+                role="zone",
+                label=f"zone {zone}",
             )
 
         for _ in range(ZONE_STARTS_IN_FLIGHT):
