@@ -4,9 +4,11 @@
     .venv/bin/python benchmarks/centralized.py --steps 40 --check 8        # and every 8th step a cold tol-1e-8 solve
     .venv/bin/python benchmarks/centralized.py --steps 40 --save-states s.npz
     .venv/bin/python benchmarks/centralized.py --replay s.npz --options '{"ipopt.mu_init": 1e-8}'
+    .venv/bin/python benchmarks/centralized.py --replay s.npz --start 56 --steps 12   # the evening steps alone
 
 It steps ``CentralizedStrategy`` on the scenario's plant (or, with ``--replay``, from the states a
-previous run recorded, so variants solve the same sequence of problems) and prints, per step, the
+previous run recorded, so variants solve the same sequence of problems; ``--start S`` replays from
+the S-th of them, the first solve cold, so a stretch of slow steps can be compared alone) and prints, per step, the
 solve's wall time, IPOPT iterations and status, and where the time went (IPOPT's own linear algebra
 against function evaluations, from ``nlpsol.stats()``); then median and p90 of the solve time, the
 iterations, and the status counts. ``--check K`` re-solves every K-th step cold with tol 1e-8 from
@@ -60,6 +62,7 @@ def main() -> None:
     parser.add_argument("--scenario", default="six_rooms")
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--replay", help="states recorded by --save-states: solve from these instead of simulating")
+    parser.add_argument("--start", type=int, default=0, help="with --replay: the first recorded step to solve (cold), the others warm-started")
     parser.add_argument("--save-states", help="write the states the closed loop met (npz)")
     parser.add_argument("--options", default=None, help="JSON: IPOPT options added to the warm-started solver")
     parser.add_argument("--cold-options", default=None, help="JSON: IPOPT options added to the cold solver")
@@ -72,8 +75,9 @@ def main() -> None:
     scenario = load_scenario(args.scenario)
     physics = BuildingPhysics(scenario)
     replay = np.load(args.replay) if args.replay else None
-    steps = args.steps if replay is None else min(args.steps, len(replay["states"]))
-    disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
+    start = args.start if replay is not None else 0
+    steps = args.steps if replay is None else min(args.steps, len(replay["states"]) - start)
+    disturbances = disturbances_for(scenario, start + steps + scenario.horizon_steps)
     strategy = CentralizedStrategy(physics)
     problem = strategy.problem
     extra = json.loads(args.options) if args.options else {}
@@ -91,21 +95,31 @@ def main() -> None:
         return solutions[-1]
 
     problem.solve = keep
+    attempt_stats = []
+    run = problem._run
+
+    def run_and_keep(solver, solver_args):
+        res, stats, attempt_s = run(solver, solver_args)
+        attempt_stats.append((stats, attempt_s))
+        return res, stats, attempt_s
+
+    problem._run = run_and_keep
     simulator = BuildingSimulator(physics, scenario.sampling_s)
     state = simulator.initial_state
     states, rows = [], []
     started_all = time.perf_counter()
-    for step in range(steps):
+    for step in range(start, start + steps):
         if replay is not None:
             state = replay["states"][step]
         states.append(np.array(state))
         cpu_started = time.process_time()
+        attempt_stats.clear()
         report = strategy.decide(step, state, disturbances)
         row = dict(report.iteration_rows[-1])
         row["cpu_s"] = time.process_time() - cpu_started
-        row["attempts"] = list(getattr(problem, "last_attempts", []) or [row["status"]])
-        stats = getattr(problem, "last_stats", None) or problem._solvers[False].stats()  # (older trees kept no last_stats)
-        evaluations, linear_algebra = timings(stats, row["solve_s"])
+        row["attempts"] = [f"{stats.get('return_status')} ({stats.get('iter_count')} it, {attempt_s:.1f} s)" for stats, attempt_s in attempt_stats]
+        evaluations = sum(timings(stats, attempt_s)[0] for stats, attempt_s in attempt_stats)
+        linear_algebra = row["solve_s"] - evaluations
         row.update(evaluation_s=evaluations, ipopt_s=linear_algebra, objective=np.nan)
         hour = (8 + step * scenario.sampling_s / 3600.0) % 24
         if args.check and step % args.check == 0 and row["success"]:

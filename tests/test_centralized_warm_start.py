@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dmpc.agents.ocp import ipopt_options
 from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import CentralizedStrategy
 from dmpc.model.physics import INPUT, BuildingPhysics
@@ -72,3 +73,11 @@ def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physi
         np.testing.assert_allclose(scaled_fast, scaled_reference, atol=0.05)
         outcome = simulator.step_through(state, report.inputs, disturbances, step)
         state = outcome.state
+
+
+def test_the_centralized_solvers_pivot_mumps_at_1e_4_and_the_zones_keep_ipopts_default(physics):
+    # at 1e-6 (IPOPT's default) MUMPS misjudged the inertia of the night steps' warm starts, and IPOPT
+    # regularized the Hessian in almost every iteration (benchmarks/centralized.py --replay, 22:30)
+    problem = CentralizedProblem(physics)
+    assert all(problem.solver_options(warm)["ipopt.mumps_pivtol"] == 1e-4 for warm in (False, True))
+    assert all("ipopt.mumps_pivtol" not in ipopt_options(1e-6, 100, warm) for warm in (False, True))
