@@ -31,6 +31,7 @@ from pathlib import Path
 import pandas as pd
 
 from dmpc.launcher import run_distributed
+from dmpc.runtime import peak_resident_MB
 from dmpc.scenarios.generate import generate_office
 from dmpc.scenarios.schema import load_scenario
 
@@ -75,10 +76,6 @@ class PeakMemory(threading.Thread):
             self.sample()
 
 
-def own_peak_kB() -> int:
-    return next(int(line.split()[1]) for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("VmHWM"))
-
-
 def scale_run(zones: int, steps: int, work: Path) -> dict:
     path = work / f"office_{zones}.toml"
     path.write_text(building_text(zones))
@@ -97,7 +94,7 @@ def scale_run(zones: int, steps: int, work: Path) -> dict:
     overhead_ms = (warm.wall - warm.slowest) * 1000.0
     step_s = pd.read_csv(run_dir / "timeseries.csv")["computation_s"]  # the coordinator's wall time per MPC step
     zone_peaks_MB = [kB / 1024 for kB in memory.zone_peak_kB.values()]
-    total_MB = (sum(memory.zone_peak_kB.values()) + sum(memory.other_peak_kB.values()) + own_peak_kB()) / 1024
+    total_MB = (sum(memory.zone_peak_kB.values()) + sum(memory.other_peak_kB.values())) / 1024 + peak_resident_MB()
     return {
         "zones": zones,
         "steps": steps,

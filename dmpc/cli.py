@@ -157,8 +157,7 @@ def cmd_zone(args) -> int:
         args.scenario, args.run_id = args.scenario or bus["scenario"], args.run_id or bus["run_id"]
         args.connect = args.connect or [bus["endpoint"]]
         args.strategy = args.strategy or bus.get("strategy", "distributed")
-        if bus.get("topology") == "hub":  # the run's launcher is its router: join as a client of it, as its zones are
-            args.mode = args.mode or "client"
+        _join_as_its_zones_do(args, bus)
     scenario = load_scenario(args.scenario)
     if args.zone not in scenario.room_ids:
         raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
@@ -179,6 +178,12 @@ def _read_bus_file(run_dir: str) -> dict:
         return json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise UserError(f"--join {run_dir}: cannot read {path} ({exc}); is it the directory of a run started by 'dmpc run'?") from None
+
+
+def _join_as_its_zones_do(args, bus: dict) -> None:
+    """A run whose launcher is its router (bus.json topology "hub") is joined as a client of it."""
+    if bus.get("topology") == "hub":
+        args.mode = args.mode or "client"
 
 
 def cmd_plant(args) -> int:
@@ -267,8 +272,7 @@ def cmd_dashboard(args) -> int:
             bus = _read_bus_file(args.join)
             args.source, args.run_id = args.source or bus["scenario"], args.run_id or bus["run_id"]
             args.connect = args.connect or [bus["endpoint"]]
-            if bus.get("topology") == "hub":
-                args.mode = args.mode or "client"
+            _join_as_its_zones_do(args, bus)
         scenario = load_scenario(args.source)
         steps = api.steps_for(scenario, args.days) if args.days is not None else None
         # a dashboard that hangs is dropped by the run's processes after its lease, as a hung zone is
