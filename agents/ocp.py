@@ -72,7 +72,7 @@ the exact Hessian of the Lagrangian, which every solver of one problem shares (s
 :meth:`CollocationProblem.solver`)."""
 
 
-def ipopt_options(tol: float, max_iter: int, warm: bool) -> dict:
+def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float) -> dict:
     opts = {
         # no "nlp_grad": CasADi builds it (f, g and the Lagrangian's gradient in x and in p) only to
         # fill in lam_p, the parameters' multipliers, which nothing reads. For a zone it is the
@@ -87,6 +87,7 @@ def ipopt_options(tol: float, max_iter: int, warm: bool) -> dict:
         "ipopt.sb": "yes",
         "print_time": False,
         "ipopt.linear_solver": "mumps",
+        "ipopt.mumps_pivtol": mumps_pivtol,
     }
     if warm:
         opts.update(
@@ -150,6 +151,10 @@ class CollocationProblem:
     """When the primal-dual warm-started attempts do not converge, solve the step again from the
     shifted primal point alone: the last solve's result is the step's, and the solves' iterations
     and times add up."""
+    dual_warm_max_iter: int | None = None
+    """When set, the iterations the primal-dual warm-started solve gets (at most the scenario's
+    ``max_iter``) before the step tries again: a warm start that has not converged by then rarely
+    does, and the fallback from the primal point converges in far fewer iterations."""
 
     def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
         sc = physics.scenario
@@ -343,7 +348,8 @@ class CollocationProblem:
     def solver_options(self, warm: bool) -> dict:
         """The nlpsol options of the cold (``warm=False``) or the primal-dual warm-started solver."""
         sc = self.physics.scenario
-        return ipopt_options(sc.solver.tol, sc.solver.max_iter, warm)
+        max_iter = min(sc.solver.max_iter, self.dual_warm_max_iter) if warm and self.dual_warm_max_iter else sc.solver.max_iter
+        return ipopt_options(sc.solver.tol, max_iter, warm, sc.solver.mumps_pivtol)
 
     # -- parameters and guesses --------------------------------------------------------------
     def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0) -> np.ndarray:
@@ -503,6 +509,14 @@ class CollocationProblem:
 
 class ZoneProblem(CollocationProblem):
     """A room's local problem (Eq. 2-9): coupled to neighbours by parameters; ADMM terms optional."""
+
+    dual_warm_fallback = True
+    dual_warm_max_iter = 100
+    """Room 3's warm-started solves take 4-55 iterations; the ones that ran on to IPOPT's cap (500,
+    about a minute for a corridor of the generated offices, the ADMM iteration waiting for it) were
+    solved in 40-49 from a fresh start. So a warm start gets 100, then the step is solved again
+    from the shifted primal point alone (twelve steps of the generated 24-room office: 1 fallback in 360
+    solves, each then `Solve_Succeeded`)."""
 
     def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True):
         self.room_id = room_id

@@ -8,9 +8,10 @@ horizon's end from the inputs planned one day before it, and IPOPT's warm-start 
 initial barrier parameter and bound pushes). A step whose warm start does not converge within
 ``dual_warm_max_iter`` iterations tries again with a larger barrier parameter, then from the
 shifted primal point alone, so every step ends at a converged optimum of the same problem. MUMPS
-runs with a pivot tolerance of 1e-4 (``mumps_pivtol``): with IPOPT's 1e-6 the evening and night
-steps, whose warm starts sit at a small barrier parameter, spent most of their iterations on
-spurious Hessian regularization.
+runs with the scenario's pivot tolerance (``[solver] mumps_pivtol``, 1e-4 by default): with IPOPT's
+1e-6 the evening and night steps, whose warm starts sit at a small barrier parameter, spent most of
+their iterations on spurious Hessian regularization (at 22:30: 26 iterations with 1e-4 against 200
+without converging at 1e-6).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ class CentralizedProblem(CollocationProblem):
     periodic_tail_s = 86400.0
     dual_warm_fallback = True
     dual_warm_max_iter = 30
-    """Iterations the primal-dual warm-started solve gets before the step tries again (``dual_warm_retry``)."""
+    """Before the step tries again with ``dual_warm_retry``."""
     dual_warm_retry = {
         "ipopt.max_iter": 60,
         "ipopt.mu_init": 1e-4,
@@ -38,19 +39,5 @@ class CentralizedProblem(CollocationProblem):
     (measured at 13:00, where the first attempt did not converge in 30 iterations: 36 iterations,
     against 154 from the primal point alone); if it too fails, the primal point alone."""
 
-    mumps_pivtol = 1e-4
-    """MUMPS's pivot tolerance (IPOPT's default 1e-6). At the small barrier parameters of a warm start
-    (mu 1e-6) the KKT matrix is badly scaled, and with 1e-6 MUMPS misjudges its inertia: IPOPT then
-    regularizes the Hessian (by up to 25 at 22:30) in almost every iteration, refactorizing each time,
-    and its steps stall at a dual infeasibility of 6e-5. With 1e-4 the same warm start needs no
-    regularization at all (measured at 22:30: 26 iterations against 200 without converging)."""
-
     def __init__(self, physics: BuildingPhysics):
         super().__init__(physics, physics.building_model, list(physics.room_ids), shared_cca=True, admm=False)
-
-    def solver_options(self, warm: bool) -> dict:
-        opts = super().solver_options(warm)
-        opts["ipopt.mumps_pivtol"] = self.mumps_pivtol
-        if warm:
-            opts["ipopt.max_iter"] = min(opts["ipopt.max_iter"], self.dual_warm_max_iter)
-        return opts

@@ -209,6 +209,14 @@ class Solver(_Strict):
     tol: PositiveFloat = Field(default=1e-6, description="IPOPT tol")
     max_iter: int = Field(default=500, ge=1, description="IPOPT max_iter")
     warm_start: bool = Field(default=True, description="Warm-start IPOPT from the previous primal-dual solution")
+    mumps_pivtol: float = Field(
+        default=1e-4,
+        gt=0.0,
+        lt=1.0,
+        description="MUMPS's pivot tolerance in every IPOPT solve (IPOPT's own default is 1e-6). At a warm start's small "
+        "barrier parameter the KKT matrix is badly scaled and, at 1e-6, MUMPS misjudges its inertia: IPOPT then "
+        "regularizes the Hessian in nearly every iteration and can stall at its iteration cap",
+    )
 
 
 class Faults(_Strict):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmpc.agents.ocp import ipopt_options
+from dmpc.agents.ocp import ZoneProblem
 from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import CentralizedStrategy
 from dmpc.model.physics import INPUT, BuildingPhysics
@@ -75,9 +75,16 @@ def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physi
         state = outcome.state
 
 
-def test_the_centralized_solvers_pivot_mumps_at_1e_4_and_the_zones_keep_ipopts_default(physics):
+def test_every_solver_pivots_mumps_at_the_scenarios_tolerance(physics):
     # at 1e-6 (IPOPT's default) MUMPS misjudged the inertia of the night steps' warm starts, and IPOPT
     # regularized the Hessian in almost every iteration (benchmarks/centralized.py --replay, 22:30)
-    problem = CentralizedProblem(physics)
-    assert all(problem.solver_options(warm)["ipopt.mumps_pivtol"] == 1e-4 for warm in (False, True))
-    assert all("ipopt.mumps_pivtol" not in ipopt_options(1e-6, 100, warm) for warm in (False, True))
+    assert physics.scenario.solver.mumps_pivtol == 1e-4
+    data = physics.scenario.model_dump(mode="json")
+    data["solver"]["mumps_pivtol"] = 1e-3
+    other = BuildingPhysics(scenario_from_dict(data))
+    for phys, pivtol in ((physics, 1e-4), (other, 1e-3)):
+        for problem in (CentralizedProblem(phys), ZoneProblem(phys, "room3")):
+            assert all(problem.solver_options(warm)["ipopt.mumps_pivtol"] == pivtol for warm in (False, True))
+    with pytest.raises(ValueError, match="mumps_pivtol"):
+        data["solver"]["mumps_pivtol"] = 0.0
+        scenario_from_dict(data)

@@ -114,6 +114,23 @@ def test_warm_resolve_answers_the_new_parameters(cold_and_warm):
     assert np.mean(np.abs(u_warm - z)) < np.mean(np.abs(u_cold - z))
 
 
+def test_a_warm_start_that_does_not_converge_is_solved_again_from_the_primal_point(cold_and_warm, setup):
+    """The zone's fallback (``dual_warm_max_iter``, ``dual_warm_fallback``): with the warm start cut at
+    one iteration, the step is solved again from the primal point alone and reaches the warm solve's optimum."""
+    _, warm, (z, lam, rho) = cold_and_warm
+    scenario, physics, _, x0, window, neighbour_air = setup
+    problem = ZoneProblem(physics, ROOM)
+    problem.dual_warm_max_iter = 1
+    N = scenario.horizon_steps
+    first = problem.solve(problem.parameters(x0, window, neighbour_air, np.zeros(N), np.zeros(N), rho), problem.cold_guess(x0, window))
+    assert first.success and problem.last_attempts == ["Solve_Succeeded"]
+    again = problem.solve(problem.parameters(x0, window, neighbour_air, z, lam, rho))
+    assert problem.last_attempts == ["Maximum_Iterations_Exceeded", "Solve_Succeeded"]
+    assert again.success and again.warm and again.iterations > 1
+    assert again.objective == pytest.approx(warm.objective, rel=1e-5)
+    np.testing.assert_allclose(again.cca_mass_flow, warm.cca_mass_flow, atol=1e-4)
+
+
 def test_large_rho_pulls_the_local_cca_copy_to_z(setup):
     N = setup[0].horizon_steps
     z = np.full(N, 0.05)
