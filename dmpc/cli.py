@@ -68,7 +68,7 @@ def _clock(seconds: float) -> str:
 
 STRATEGIES = ("rule-based", "decentralized", "centralized", "distributed")
 ZONE_STRATEGIES = ("distributed", "decentralized")
-"""The strategies whose zones run as agents on the bus (``dmpc run`` starts one process per zone)."""
+"""The strategies whose zones run as agents on the bus (``dmpc run`` starts one process per zone, or per ``--zones-per-process``)."""
 
 
 def _strategy_list(text: str) -> tuple[str, ...]:
@@ -120,10 +120,21 @@ def cmd_run(args) -> int:
 
             observer, url = beside_run(args.dashboard, steps * scenario.sampling_s / 86400.0)
             print(f"dmpc: dashboard at {url} (it stops with the run; afterwards: dmpc dashboard {out})", file=sys.stderr, flush=True)
-        kpis = run_distributed(scenario, steps, out, progress=Progress(args.strategy), settings=settings, plots=not args.no_plots, observer=observer)
+        kpis = run_distributed(
+            scenario,
+            steps,
+            out,
+            progress=Progress(args.strategy),
+            settings=settings,
+            plots=not args.no_plots,
+            observer=observer,
+            zones_per_process=args.zones_per_process,
+        )
     else:
         if args.dashboard:
             raise UserError("--dashboard watches a run's bus: the distributed or decentralized strategy without --in-process")
+        if args.zones_per_process != 1:
+            raise UserError("--zones-per-process groups zone processes: the distributed or decentralized strategy without --in-process")
         kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
@@ -149,7 +160,7 @@ def _bus_config(args, lease_ms: int | None = None):
 
 
 def cmd_zone(args) -> int:
-    from .agents.process import main as zone_main
+    from .agents.process import check_zone_ids, main_host
     from .scenarios.schema import load_scenario
 
     if args.join:
@@ -159,12 +170,14 @@ def cmd_zone(args) -> int:
         args.strategy = args.strategy or bus.get("strategy", "distributed")
         _join_as_its_zones_do(args, bus)
     scenario = load_scenario(args.scenario)
-    if args.zone not in scenario.room_ids:
-        raise UserError(f"unknown zone {args.zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
+    try:
+        check_zone_ids(scenario, args.zone)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     config = _bus_config(args, lease_ms=args.lease_ms)
     _terminate_at_once()
     try:
-        return zone_main(scenario, args.zone, config, run_id=args.run_id, strategy=args.strategy or "distributed")
+        return main_host(scenario, args.zone, config, run_id=args.run_id, strategy=args.strategy or "distributed")
     except TimeoutError as exc:
         raise UserError(str(exc)) from None
 
@@ -415,6 +428,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--in-process", action="store_true", help="distributed or decentralized in one process (no bus); the other strategies always are")
     p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.add_argument(
+        "--zones-per-process",
+        type=_positive_int,
+        default=1,
+        metavar="K",
+        help="zone agents per process (zone hosts of at most K zones, neighbours in the scenario's order together; default 1: a process per zone)",
+    )
+    p.add_argument(
         "--dashboard",
         nargs="?",
         const="127.0.0.1:8765",
@@ -438,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .bus import add_bus_arguments
 
     for role, text in (
-        ("zone", "run one zone agent"),
+        ("zone", "run a zone agent, or several in one process (a zone host: --zone A --zone B ...)"),
         ("plant", "run the plant (building simulation and forecasts)"),
         ("coordinator", "run the coordinator: it owns the run directory and ends the run"),
     ):
@@ -447,7 +467,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--run-id", default=None, help="run-specific key prefix chunk; every process of a run must use the same")
         add_bus_arguments(p)
         if role == "zone":
-            p.add_argument("--zone", required=True, help="the room this agent controls")
+            p.add_argument(
+                "--zone",
+                action="append",
+                required=True,
+                metavar="ID",
+                help="the room this agent controls; repeated, one process (a zone host) runs an agent for each, on one session",
+            )
             p.add_argument(
                 "--join",
                 metavar="RUN_DIR",

@@ -1,5 +1,5 @@
-"""Start a whole distributed run on this machine: one process per zone, the plant, and the
-coordinator (this process), on a private peer network (multicast off, a fresh loopback endpoint and
+"""Start a whole distributed run on this machine: one process per zone (or per zone host of several
+zones, ``zones_per_process``), the plant, and the coordinator (this process), on a private peer network (multicast off, a fresh loopback endpoint and
 a run-specific key prefix, so two runs on one machine never see each other).
 
 Children die with this process (PR_SET_PDEATHSIG) and are stopped in ``finally``. A child that ends
@@ -21,7 +21,7 @@ import sys
 import threading
 import uuid
 from pathlib import Path
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from .bus import free_local_endpoint, use_router_runtime, zenoh_config
 from .coordinator.process import Settings
@@ -39,17 +39,27 @@ def _die_with_parent() -> None:
 
 
 def child_command(
-    role: str, scenario_file: Path, endpoint: str, run_id: str, days: float, zone: str | None = None, strategy: str = "distributed", client: bool = False
+    role: str,
+    scenario_file: Path,
+    endpoint: str,
+    run_id: str,
+    days: float,
+    zone: str | Sequence[str] | None = None,
+    strategy: str = "distributed",
+    client: bool = False,
 ) -> list[str]:
     """The child runs the program this process runs: this interpreter and the installed ``dmpc``.
     ``-P`` keeps the working directory off ``sys.path``: started from a checkout's root, the
     checkout's own ``dmpc/`` folder (which lacks the subpackages the install maps in from
-    ``agents/``, ``plant/``, ...) would otherwise shadow the installed package."""
+    ``agents/``, ``plant/``, ...) would otherwise shadow the installed package. A zone child is
+    given its zone, or a zone host's zones in order (``--zone A --zone B ...``)."""
     cmd = [sys.executable, "-P", "-m", "dmpc.cli", role, str(scenario_file), "--connect", endpoint, "--run-id", run_id]
     if client:
         cmd += ["--mode", "client"]
     if role == "zone":
-        cmd += ["--zone", zone, "--strategy", strategy]
+        for z in [zone] if isinstance(zone, str) else zone:
+            cmd += ["--zone", z]
+        cmd += ["--strategy", strategy]
     if role == "plant":
         cmd += ["--days", repr(days)]
     return cmd
@@ -148,9 +158,27 @@ solves ran, and after 11 minutes that step had not ended. Up to this many, the m
 neighbour message the hop through the coordinator's process."""
 ZONE_STARTS_IN_FLIGHT = max(4, 2 * (os.cpu_count() or 1))
 """Zone processes ``run_distributed`` starts at once; each further one when the coordinator has
-answered an earlier one's registration. Started all together, 96 zones building their solvers on
-two cores left the coordinator's process so little CPU that registrations went unanswered for
-minutes and zones gave up; in turn, the machine never holds more than this many start-ups."""
+answered the registrations of every zone of an earlier one. Started all together, 96 zones building
+their solvers on two cores left the coordinator's process so little CPU that registrations went
+unanswered for minutes and zones gave up; in turn, the machine never holds more than this many
+start-ups (a zone host builds its zones' solvers one after another)."""
+
+
+def zone_hosts(zone_ids: list[str], zones_per_process: int) -> list[list[str]]:
+    """The zones of each zone process: runs of at most ``zones_per_process`` in the order given (the
+    scenario's, so neighbours tend to share a process)."""
+    if zones_per_process < 1:
+        raise ValueError(f"zones_per_process must be at least 1, got {zones_per_process}")
+    return [zone_ids[i : i + zones_per_process] for i in range(0, len(zone_ids), zones_per_process)]
+
+
+def zone_process_names(zones: list[str]) -> tuple[str, str]:
+    """(log name, label) of a zone process: ``zone-room3``, "zone room3" for one zone; for a zone host
+    ``zone-room1..room3``, "zone host room1..room3" (its log's first lines name every zone)."""
+    if len(zones) == 1:
+        return f"zone-{zones[0]}", f"zone {zones[0]}"
+    span = f"{zones[0]}..{zones[-1]}"
+    return f"zone-{span}", f"zone host {span}"
 
 
 def run_distributed(
@@ -163,9 +191,15 @@ def run_distributed(
     plots: bool = True,
     observer: Callable[[Path], list[str]] | None = None,
     hub: bool | None = None,
+    zones_per_process: int = 1,
 ) -> dict:
     """Run a strategy of zone agents (``settings.strategy``: distributed, or decentralized) as separate
-    processes; return the KPIs (the run directory is written). ``observer``: the command line of a
+    processes; return the KPIs (the run directory is written). ``zones_per_process``: at most this
+    many zone agents per process (zone hosts, :func:`zone_hosts`); 1, a process per zone. A zone host
+    killed from outside loses all its agents: each of its zones is dropped and its room falls back. A
+    zone host that exits with an error (it cannot start, a zone is refused) ends the run, as a zone
+    process does; but an agent of a host of several that raises mid-run ends alone, as a lost agent
+    (its room falls back, the run goes on; the host's log says why). ``observer``: the command line of a
     process that watches the run (``dmpc run --dashboard``), given the run directory once its
     bus.json is written; it is started first, stopped with the run, and its exit is nobody's concern.
     ``hub``: the launcher's session is the run's router and every child a client of it (one link
@@ -189,6 +223,7 @@ def run_distributed(
     days = steps * scenario.sampling_s / 86400.0
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     zone_ids = list(zones if zones is not None else scenario.agent_rooms)
+    hosts = zone_hosts(zone_ids, zones_per_process)
     hub = len(zone_ids) > HUB_ABOVE_ZONES if hub is None else hub
     if hub:
         use_router_runtime()
@@ -205,24 +240,34 @@ def run_distributed(
         if observer is not None:
             children.start("dashboard", observer(out_dir), env, role="observer", watched=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days, client=hub), env, role="plant", label="plant")
-        waiting = list(zone_ids)  # zones not started yet, in order
+        waiting = list(hosts)  # zone processes not started yet, in order
+        unregistered: dict[str, set[str]] = {}  # zone -> the zones of its process the coordinator has not answered yet
         lock = threading.Lock()
 
-        def start_next_zone(_registered: str | None = None) -> None:
+        def start_next_process() -> None:
             with lock:
                 if not waiting:
                     return
-                zone = waiting.pop(0)
-            children.start(
-                f"zone-{zone}",
-                child_command("zone", scenario_file, endpoint, run_id, days, zone, settings.strategy, client=hub),
-                env,
-                role="zone",
-                label=f"zone {zone}",
-            )
+                host_zones = waiting.pop(0)
+                pending = set(host_zones)  # one set, shared by the process's zones
+                unregistered.update(dict.fromkeys(host_zones, pending))
+            name, label = zone_process_names(host_zones)
+            command = child_command("zone", scenario_file, endpoint, run_id, days, host_zones, settings.strategy, client=hub)
+            children.start(name, command, env, role="zone", label=label)
+
+        def registered(zone: str) -> None:
+            """The coordinator answered ``zone``: once it has answered every zone of a process, the next one starts."""
+            with lock:
+                pending = unregistered.pop(zone, None)
+                if pending is None:  # a zone registering again, or one started by hand
+                    return
+                pending.discard(zone)
+                started_up = not pending
+            if started_up:
+                start_next_process()
 
         for _ in range(ZONE_STARTS_IN_FLIGHT):
-            start_next_zone()
+            start_next_process()
         return coordinator_main(
             scenario,
             config,
@@ -233,5 +278,5 @@ def run_distributed(
             progress=progress,
             member_exits=children.report_exits_to,
             plots=plots,
-            member_registered=start_next_zone,
+            member_registered=registered,
         )

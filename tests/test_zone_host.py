@@ -1,0 +1,137 @@
+"""Zone hosts: one process running several zone agents, each still its own agent on the bus
+(``dmpc zone --zone A --zone B ...``, ``dmpc run --zones-per-process K``). Real runs of six rooms on
+a 24-step horizon, with real solves."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from processes import cmdline_of, processes_mentioning, read_events, wait_for_event, wait_for_steps
+
+pytestmark = pytest.mark.multiprocess
+
+ROOMS = [f"room{i}" for i in range(1, 7)]
+TIMING_COLUMNS = {"solve_s", "iteration_wall_s", "computation_s"}
+"""Wall and CPU times: the only figures a run's processes may change."""
+
+
+@pytest.fixture(scope="module")
+def short_six_rooms(tmp_path_factory) -> Path:
+    from dmpc.scenarios import SCENARIO_DIR
+
+    path = tmp_path_factory.mktemp("scenario") / "six_rooms_short.toml"
+    path.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = 24\n')
+    return path
+
+
+def dmpc_run(scenario: Path, steps: int, out: Path, *more: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots", *more],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def zone_processes(run_dir: Path) -> dict[int, list[str]]:
+    """pid -> the zones of each live zone process of the run, from its command line."""
+    found = {}
+    for pid in processes_mentioning(str(run_dir)):
+        words = cmdline_of(pid).split()
+        if "dmpc.cli" in words and words[words.index("dmpc.cli") + 1] == "zone":
+            found[pid] = [words[i + 1] for i, w in enumerate(words) if w == "--zone"]
+    return found
+
+
+def all_registered(run_dir: Path) -> None:
+    for room in ROOMS:
+        wait_for_event(run_dir / "events.jsonl", lambda e, room=room: e["event"] == "zone_registered" and e["zone"] == room, 120)
+
+
+def finished(proc: subprocess.Popen) -> str:
+    try:
+        _, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    return stderr
+
+
+def test_zone_hosts_of_three_give_the_figures_of_a_process_per_zone(tmp_path, short_six_rooms):
+    steps = 3
+    hosted, alone = tmp_path / "hosted", tmp_path / "alone"
+    proc = dmpc_run(short_six_rooms, steps, hosted, "--zones-per-process", "3")
+    try:
+        all_registered(hosted)
+        assert sorted(zone_processes(hosted).values()) == [ROOMS[:3], ROOMS[3:]], "two zone processes, neighbours in the scenario's order together"
+    finally:
+        finished(proc)
+    assert sorted(p.name for p in (hosted / "logs").glob("zone-*.log")) == ["zone-room1..room3.log", "zone-room4..room6.log"]
+    finished(dmpc_run(short_six_rooms, steps, alone))
+    assert len(list((alone / "logs").glob("zone-*.log"))) == 6
+
+    for name in ("iterations.csv", "timeseries.csv"):
+        a, b = pd.read_csv(alone / name), pd.read_csv(hosted / name)
+        assert list(a.columns) == list(b.columns) and len(a) == len(b), name
+        for column in a.columns:
+            if column in TIMING_COLUMNS:
+                continue
+            if a[column].dtype.kind == "f":
+                np.testing.assert_allclose(b[column], a[column], rtol=1e-9, atol=1e-12, err_msg=f"{name} {column}")
+            else:
+                assert (a[column] == b[column]).all(), f"{name} {column}"
+    iterations = pd.read_csv(hosted / "iterations.csv")
+    assert set(iterations.zone) == set(ROOMS) and iterations.success.all()
+    kpis_alone, kpis_hosted = json.loads((alone / "kpis.json").read_text()), json.loads((hosted / "kpis.json").read_text())
+    timing = {k for k in kpis_alone if k.startswith("computation_s") or k == "time_ratio"}
+    assert timing and {k: v for k, v in kpis_hosted.items() if k not in timing} == {k: v for k, v in kpis_alone.items() if k not in timing}
+    assert kpis_hosted["steps"] == steps and sum(kpis_hosted["fallback_steps_by_zone"].values()) == 0
+    assert processes_mentioning(str(hosted)) == [] and processes_mentioning(str(alone)) == []
+
+
+def test_a_zone_host_killed_mid_run_takes_its_zones_and_nothing_else(tmp_path, short_six_rooms):
+    steps = 5
+    out = tmp_path / "run"
+    proc = dmpc_run(short_six_rooms, steps, out, "--zones-per-process", "3")
+    try:
+        all_registered(out)
+        victims = [pid for pid, zones in zone_processes(out).items() if zones == ROOMS[:3]]
+        assert len(victims) == 1
+        wait_for_steps(out, 2, 120)  # its zones took part in the first steps
+        os.kill(victims[0], signal.SIGKILL)
+    finally:
+        finished(proc)
+    events = read_events(out / "events.jsonl")
+    assert {e["zone"] for e in events if e["event"] == "zone_left"} == set(ROOMS[:3])
+    exited = [e for e in events if e["event"] == "process_exited"]
+    assert [(e["process"], e["returncode"]) for e in exited] == [("zone host room1..room3", -signal.SIGKILL)], "the other host lived to the end"
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps
+    assert all(kpis["fallback_steps_by_zone"][z] >= 1 for z in ROOMS[:3]), "their rooms fell back"
+    assert all(kpis["fallback_steps_by_zone"][z] == 0 for z in ROOMS[3:])
+    survivor = (out / "logs" / "zone-room4..room6.log").read_text()
+    assert "room4,room5,room6: peak resident memory" in survivor and "failed" not in survivor, "the other host ended with the run"
+    assert processes_mentioning(str(out)) == []
+
+
+@pytest.mark.parametrize(
+    "zones, message",
+    [
+        (["room1", "room1"], "dmpc: error: zone 'room1' given more than once: each zone has one agent (give each --zone once)"),
+        (["room1", "attic"], "dmpc: error: unknown zone 'attic'; scenario 'six_rooms' has room1, room2, room3, room4, room5, room6"),
+    ],
+)
+def test_a_zone_host_given_a_zone_twice_or_an_unknown_one_is_a_user_error(zones, message):
+    args = [arg for zone in zones for arg in ("--zone", zone)]
+    ran = subprocess.run([sys.executable, "-m", "dmpc.cli", "zone", *args, "--connect", "tcp/127.0.0.1:9"], capture_output=True, text=True, timeout=120)
+    assert ran.returncode == 2
+    assert ran.stderr.strip().splitlines() == [message]
