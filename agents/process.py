@@ -520,7 +520,8 @@ def check_zone_ids(scenario: Scenario, zone_ids: list[str]) -> None:
         raise ValueError(f"unknown zone{'s' if len(set(unknown)) > 1 else ''} {listed}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
     repeated = [z for z in dict.fromkeys(zone_ids) if zone_ids.count(z) > 1]
     if repeated:
-        raise ValueError(f"zone {', '.join(repr(z) for z in repeated)} given more than once: each zone has one agent (give each --zone once)")
+        listed = ", ".join(repr(z) for z in repeated)
+        raise ValueError(f"zone{'s' if len(repeated) > 1 else ''} {listed} given more than once: each zone has one agent (give each --zone once)")
 
 
 class HostedAgent:

@@ -2,6 +2,7 @@
 
     python benchmarks/memory.py                    # room3 of six_rooms: stages, then a real 3-step run
     python benchmarks/memory.py --zone room1 --solves 12 --run-steps 0
+    python benchmarks/memory.py --run-steps 3 --zones-per-process 6   # the real run's six zones in one zone host
 
 Stages. A child process (``python -P``, as ``dmpc run`` starts a zone) goes through a zone's
 start-up one stage at a time and prints, after each, its peak resident set (VmHWM of
@@ -28,8 +29,10 @@ RssAnon is the process's own memory; RssFile its mapped files, mostly the shared
 (casadi, zenoh, numpy), which the processes of one machine share.
 
 Real run (``--run-steps``, 0 for none): ``dmpc run``'s own launcher runs the scenario for a few
-steps with real solves; every zone process logs, at exit, its peak resident set and how long after
-its start it registered with the coordinator. The script prints both per zone from the run's logs.
+steps with real solves, a process per zone or (``--zones-per-process K``) zone hosts of at most K
+zones; every zone process logs, at exit, its peak resident set, and each zone how long after the
+process's start its solvers were built and it registered with the coordinator. The script prints,
+from the run's logs, each zone process's peak and its peak over the zones it runs.
 """
 
 from __future__ import annotations
@@ -174,24 +177,31 @@ def forecasts(scenario_path: str, zone_id: str, steps: int) -> bytes:
     )
 
 
-ZONE_READY_LINE = re.compile(r"(?P<zone>\S+): solvers built (?P<built>[\d.]+) s after its start")
-ZONE_EXIT_LINE = re.compile(r"(?P<zone>\S+): peak resident memory (?P<peak>[\d.]+) MB, registered (?P<registered>[\d.]+) s after its start")
+ZONE_READY_LINE = re.compile(r"(?P<zone>\S+): solvers built (?P<built>[\d.]+) s after its start, registered (?P<registered>[\d.]+) s after its start")
+PROCESS_EXIT_LINE = re.compile(r"(?P<zones>\S+): peak resident memory (?P<peak>[\d.]+) MB, (?P<count>\d+) zone\(s\) in this process")
 
 
-def real_run(scenario_path: str, steps: int, out: Path) -> list[dict]:
-    """A distributed run of ``steps`` steps through dmpc run's launcher; each zone's exit line from its log."""
+def real_run(scenario_path: str, steps: int, out: Path, zones_per_process: int = 1) -> list[dict]:
+    """A distributed run of ``steps`` steps through dmpc run's launcher; one row per zone process,
+    from its log: its zones' start-up lines and its exit line."""
     from dmpc.launcher import run_distributed
     from dmpc.scenarios.schema import load_scenario
 
-    run_distributed(load_scenario(scenario_path), steps, out, plots=False)
+    run_distributed(load_scenario(scenario_path), steps, out, plots=False, zones_per_process=zones_per_process)
     rows = []
     for log_file in sorted((out / "logs").glob("zone-*.log")):
         text = log_file.read_text(errors="replace")
-        ready, ended = ZONE_READY_LINE.search(text), ZONE_EXIT_LINE.search(text)
-        if ready is None or ended is None:
-            raise RuntimeError(f"{log_file}: no 'solvers built' or 'peak resident memory' line (did the zone end normally?)")
+        ready, ended = list(ZONE_READY_LINE.finditer(text)), PROCESS_EXIT_LINE.search(text)
+        if not ready or ended is None:
+            raise RuntimeError(f"{log_file}: no 'solvers built' or 'peak resident memory' line (did the zone process end normally?)")
         rows.append(
-            {"zone": ended["zone"], "peak_MB": float(ended["peak"]), "built_after_s": float(ready["built"]), "registered_after_s": float(ended["registered"])}
+            {
+                "zones": ended["zones"].split(","),
+                "peak_MB": float(ended["peak"]),
+                "MB_per_zone": float(ended["peak"]) / int(ended["count"]),
+                "built_after_s": {m["zone"]: float(m["built"]) for m in ready},
+                "registered_after_s": {m["zone"]: float(m["registered"]) for m in ready},
+            }
         )
     return rows
 
@@ -202,6 +212,7 @@ def main() -> None:
     parser.add_argument("--zone", default="room3")
     parser.add_argument("--solves", type=int, default=12, help="warm solves after the first, three per MPC step (default 12)")
     parser.add_argument("--run-steps", type=int, default=3, help="steps of the real run (0: none; default 3)")
+    parser.add_argument("--zones-per-process", type=int, default=1, metavar="K", help="the real run's zone agents per process (default 1)")
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
     args = parser.parse_args()
 
@@ -227,17 +238,16 @@ def main() -> None:
                 f" {s['Threads']:7d} {s['elapsed_s']:6.2f}s  {json.dumps(notes) if notes else ''}"
             )
             previous = s["VmHWM"]
-        zones = []
+        processes = []
         if args.run_steps > 0:
-            zones = real_run(args.scenario, args.run_steps, Path(tmp) / "run")
-            print(f"real run, {args.run_steps} steps, every zone process (dmpc run's launcher):")
-            for z in zones:
-                print(
-                    f"  {z['zone']:10s} peak {z['peak_MB']:6.1f} MB   after its start: solvers built {z['built_after_s']:5.2f} s,"
-                    f" registered {z['registered_after_s']:5.2f} s"
-                )
+            processes = real_run(args.scenario, args.run_steps, Path(tmp) / "run", args.zones_per_process)
+            print(f"real run, {args.run_steps} steps, every zone process (dmpc run's launcher, at most {args.zones_per_process} zone(s) a process):")
+            for p in processes:
+                print(f"  {','.join(p['zones'])}: peak {p['peak_MB']:6.1f} MB, {p['MB_per_zone']:6.1f} MB a zone")
+                for zone, built in p["built_after_s"].items():
+                    print(f"    {zone:10s} after the process's start: solvers built {built:5.2f} s, registered {p['registered_after_s'][zone]:5.2f} s")
     if args.out:
-        Path(args.out).write_text(json.dumps({"stages": stages, "run_zones": zones}, indent=2))
+        Path(args.out).write_text(json.dumps({"stages": stages, "run_processes": processes}, indent=2))
         print(f"written: {args.out}")
 
 

@@ -123,6 +123,75 @@ def test_a_zone_host_killed_mid_run_takes_its_zones_and_nothing_else(tmp_path, s
     assert processes_mentioning(str(out)) == []
 
 
+AGENT_RAISES = """\
+import sys
+
+from dmpc.agents.process import ZoneAgent
+from dmpc.cli import main
+
+zone, failing_step = sys.argv[1], int(sys.argv[2])
+real_run_step = ZoneAgent.run_step
+
+
+def run_step(self):
+    if self.zone_id == zone and self.step_start.step >= failing_step:
+        raise FloatingPointError(f"{zone}: NaN in the NLP's constraint Jacobian at step {self.step_start.step}")
+    return real_run_step(self)
+
+
+ZoneAgent.run_step = run_step
+sys.exit(main(sys.argv[3:]))
+"""
+RUN_WITH_ONE_AGENT_RAISING = """\
+import sys
+
+import dmpc.launcher as launcher
+from dmpc.cli import main
+
+agent_raises, zone, failing_step, *run_args = sys.argv[1:]
+real = launcher.child_command
+
+
+def child_command(role, *args, **kwargs):
+    command = real(role, *args, **kwargs)
+    if role == "zone" and zone in command:  # [python, -P, -m, dmpc.cli, zone, ...]: the same zone command, one agent patched
+        return [command[0], "-P", agent_raises, zone, failing_step, *command[4:]]
+    return command
+
+
+launcher.child_command = child_command
+sys.exit(main(["run", *run_args]))
+"""
+
+
+def test_an_agent_of_a_zone_host_that_raises_ends_alone_and_its_host_says_so(tmp_path, short_six_rooms):
+    steps, failing_step = 4, 2
+    out = tmp_path / "run"
+    (tmp_path / "agent_raises.py").write_text(AGENT_RAISES)
+    (tmp_path / "run_with_one_agent_raising.py").write_text(RUN_WITH_ONE_AGENT_RAISING)
+    run_args = [str(short_six_rooms), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots", "--zones-per-process", "3"]
+    ran = subprocess.run(
+        [sys.executable, str(tmp_path / "run_with_one_agent_raising.py"), str(tmp_path / "agent_raises.py"), "room5", str(failing_step), *run_args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert ran.returncode == 0, ran.stderr[-3000:]
+    events = read_events(out / "events.jsonl")
+    assert [e["zone"] for e in events if e["event"] == "zone_left"] == ["room5"]
+    assert not [e for e in events if e["event"] == "process_exited"], "no process ended before the run"
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps
+    assert kpis["fallback_steps_by_zone"]["room5"] == steps - failing_step
+    assert all(kpis["fallback_steps_by_zone"][z] == 0 for z in ROOMS if z != "room5")
+    iterations = pd.read_csv(out / "iterations.csv")
+    assert set(iterations[iterations.step == steps - 1].zone) == set(ROOMS) - {"room5"}, "room5's host mates answered to the end"
+    host_log = (out / "logs" / "zone-room4..room6.log").read_text()
+    assert "room5: the zone agent failed" in host_log and "FloatingPointError: room5: NaN" in host_log
+    assert "1 of 3 zone agent(s) failed: room5: FloatingPointError: room5: NaN in the NLP's constraint Jacobian at step 2" in host_log
+    assert processes_mentioning(str(out)) == []
+
+
 @pytest.mark.parametrize(
     "zones, message",
     [
