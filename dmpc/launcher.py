@@ -1,6 +1,7 @@
 """Start a whole distributed run on this machine: one process per zone (or per zone host of several
-zones, ``zones_per_process``), the plant, and the coordinator (this process), on a private peer network (multicast off, a fresh loopback endpoint and
-a run-specific key prefix, so two runs on one machine never see each other).
+zones, ``zones_per_process``), the plant, and the coordinator (this process), on a private peer
+network (multicast off, a fresh loopback endpoint and a run-specific key prefix, so two runs on one
+machine never see each other).
 
 Children die with this process (PR_SET_PDEATHSIG) and are stopped in ``finally``. A child that ends
 while the run goes on is reported to the coordinator at once (:class:`~dmpc.runtime.MemberExit`,
@@ -174,7 +175,7 @@ def zone_hosts(zone_ids: list[str], zones_per_process: int) -> list[list[str]]:
 
 def zone_process_names(zones: list[str]) -> tuple[str, str]:
     """(log name, label) of a zone process: ``zone-room3``, "zone room3" for one zone; for a zone host
-    ``zone-room1..room3``, "zone host room1..room3" (its log's first lines name every zone)."""
+    ``zone-room1..room3``, "zone host room1..room3" (its log names every zone)."""
     if len(zones) == 1:
         return f"zone-{zones[0]}", f"zone {zones[0]}"
     span = f"{zones[0]}..{zones[-1]}"

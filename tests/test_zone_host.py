@@ -56,14 +56,14 @@ def all_registered(run_dir: Path) -> None:
         wait_for_event(run_dir / "events.jsonl", lambda e, room=room: e["event"] == "zone_registered" and e["zone"] == room, 120)
 
 
-def finished(proc: subprocess.Popen) -> str:
+def finished(proc: subprocess.Popen) -> None:
+    """Until the run ends (killed after 300 s), which it must with status 0."""
     try:
         _, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr[-3000:]
-    return stderr
 
 
 def test_zone_hosts_of_three_give_the_figures_of_a_process_per_zone(tmp_path, short_six_rooms):
@@ -72,9 +72,10 @@ def test_zone_hosts_of_three_give_the_figures_of_a_process_per_zone(tmp_path, sh
     proc = dmpc_run(short_six_rooms, steps, hosted, "--zones-per-process", "3")
     try:
         all_registered(hosted)
-        assert sorted(zone_processes(hosted).values()) == [ROOMS[:3], ROOMS[3:]], "two zone processes, neighbours in the scenario's order together"
+        running = zone_processes(hosted)
     finally:
         finished(proc)
+    assert sorted(running.values()) == [ROOMS[:3], ROOMS[3:]], "two zone processes, neighbours in the scenario's order together"
     assert sorted(p.name for p in (hosted / "logs").glob("zone-*.log")) == ["zone-room1..room3.log", "zone-room4..room6.log"]
     finished(dmpc_run(short_six_rooms, steps, alone))
     assert len(list((alone / "logs").glob("zone-*.log"))) == 6
@@ -105,11 +106,12 @@ def test_a_zone_host_killed_mid_run_takes_its_zones_and_nothing_else(tmp_path, s
     try:
         all_registered(out)
         victims = [pid for pid, zones in zone_processes(out).items() if zones == ROOMS[:3]]
-        assert len(victims) == 1
         wait_for_steps(out, 2, 120)  # its zones took part in the first steps
-        os.kill(victims[0], signal.SIGKILL)
+        for pid in victims:
+            os.kill(pid, signal.SIGKILL)
     finally:
         finished(proc)
+    assert len(victims) == 1
     events = read_events(out / "events.jsonl")
     assert {e["zone"] for e in events if e["event"] == "zone_left"} == set(ROOMS[:3])
     exited = [e for e in events if e["event"] == "process_exited"]
