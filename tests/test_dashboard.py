@@ -455,6 +455,7 @@ def test_the_live_page_updates_without_a_reload_and_shows_the_runs_own_figures(r
     assert live["health"]["pages"]["pages"] >= 1 and live["health"]["bus"]["received"] > 0
 
 
+@needs_chromium  # its runs fixture watches one run with a browser page
 @pytest.mark.multiprocess
 def test_a_run_with_dashboards_attached_takes_the_same_iterations_and_figures_as_one_without(runs):
     assert runs.returncodes[:2] == [0, 0], (runs.root / "alone.log").read_text()[-3000:]

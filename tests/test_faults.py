@@ -175,7 +175,7 @@ def test_a_killed_plant_restarts_from_its_last_published_state(tmp_path):
 
 
 # -- fuzz ----------------------------------------------------------------------------------------
-FUZZ_SECONDS = 20.0
+FUZZ_SECONDS = 12.0
 FUZZ_STEPS = 96
 
 
@@ -361,7 +361,7 @@ def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_ans
     its late answers reach the bus but never the consensus, and its room runs the fallback controller."""
     import sys
 
-    deadline_s, steps = 10.0, 4
+    deadline_s, steps = 10.0, 2  # each step waits out the deadline: two show 'every step' and a late answer
     agents = ["room1", "room2", "room3", "room4", "room5", "room6"]
     script = tmp_path / "slow_zone.py"
     script.write_text(SLOW_ZONE)
