@@ -2,6 +2,7 @@
 
     python benchmarks/overhead.py              # six zones, 20 steps of 7 iterations each
     python benchmarks/overhead.py --agents 2   # two zones (the other rooms under the fallback controller)
+    python benchmarks/overhead.py --zones-per-process 3   # the six zones in two zone hosts
 
 ``benchmarks/bench.py`` measures the overhead of real runs: an iteration's wall time minus its
 slowest solve. With six zones on two cores that figure also holds the time a zone waits for a core
@@ -16,7 +17,7 @@ coordinator, in this process, is not patched.
 
 It also prints the CPU time each process spends per iteration from the end of step 0 to the end
 of the run (every thread: Zenoh's, zenoh-python's callback threads, the inbox, the agent, and each
-step's own work shared out over its iterations): each zone process's, and this process's (the
+step's own work shared out over its iterations): each zone process's (a zone host's: all its agents'), and this process's (the
 coordinator with its recorder and the launcher's threads). Where the processes outnumber the
 cores, that CPU, not waiting, is what an iteration's time is made of.
 """
@@ -82,6 +83,7 @@ def main() -> None:
     parser.add_argument("scenario", nargs="?", default=None)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--agents", type=int, default=None, help="only the first N rooms get an agent (default: every room)")
+    parser.add_argument("--zones-per-process", type=int, default=1, help="zone agents per process (dmpc run --zones-per-process; default 1)")
     parser.add_argument("--out", default="benchmarks/results-overhead.json")
     args = parser.parse_args()
     base = load_scenario(args.scenario)
@@ -101,7 +103,7 @@ def main() -> None:
             if step == 0:
                 cpu_after_step_0.append(time.process_time())
 
-        kpis = run_distributed(scenario, args.steps, Path(tmp) / "run", progress=progress, plots=False)
+        kpis = run_distributed(scenario, args.steps, Path(tmp) / "run", progress=progress, plots=False, zones_per_process=args.zones_per_process)
         coordinator_cpu_s = time.process_time() - cpu_after_step_0[0]
         zone_cpu_s = [float(path.read_text()) for path in Path(tmp).glob("zone-*.txt")]
         iterations = pd.read_csv(Path(tmp) / "run" / "iterations.csv")
@@ -119,6 +121,7 @@ def main() -> None:
         "machine": platform.platform(),
         "cpus": os.cpu_count(),
         "zones": len(scenario.agent_rooms),
+        "zones_per_process": args.zones_per_process,
         "steps": args.steps,
         "iterations_mean": kpis["iterations_mean"],
         "iteration_1": figures(first),
