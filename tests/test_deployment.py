@@ -158,7 +158,9 @@ def test_every_zone_of_the_scenario_has_a_service_and_the_endpoints_and_run_ids_
     scenarios = {args.scenario for _, args in agents.values()}
     assert len(scenarios) == 1, f"one scenario for every process, not {scenarios}"
     scenario = load_scenario(scenarios.pop())
-    zones = {args.zone: name for name, (_, args) in agents.items() if args.command == "zone"}
+    zone_services = {name: args.zone for name, (_, args) in agents.items() if args.command == "zone"}
+    assert all(len(zones) == 1 for zones in zone_services.values()), f"one zone agent per container, not {zone_services}"
+    zones = {zones[0]: name for name, zones in zone_services.items()}
     assert sorted(zones) == sorted(scenario.agent_rooms), "one zone service per room under MPC"
     assert all(name == zone for zone, name in zones.items()), "zone services are named after their rooms"
     for name, (spec, args) in agents.items():
