@@ -33,7 +33,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from dmpc.launcher import run_distributed
+from dmpc.launcher import run_distributed, zones_of_command
 from dmpc.runtime import peak_resident_MB
 from dmpc.scenarios.generate import generate_office
 from dmpc.scenarios.schema import load_scenario
@@ -73,12 +73,11 @@ class PeakMemory(threading.Thread):
                 peak = next(int(line.split()[1]) for line in (entry / "status").read_text().splitlines() if line.startswith("VmHWM"))
             except (OSError, ValueError, StopIteration):
                 continue
-            words = cmdline.split()
-            zone_process = "dmpc.cli" in words[:-1] and words[words.index("dmpc.cli") + 1] == "zone"
-            table = self.zone_peak_kB if zone_process else self.other_peak_kB
+            zones = zones_of_command(cmdline.split())
+            table = self.zone_peak_kB if zones is not None else self.other_peak_kB
             table[int(entry.name)] = max(table.get(int(entry.name), 0), peak)
-            if zone_process:
-                self.zones_of[int(entry.name)] = words.count("--zone")
+            if zones is not None:
+                self.zones_of[int(entry.name)] = len(zones)
 
     def zone_process_peaks_MB(self) -> list[float]:
         return [kB / 1024 for kB in self.zone_peak_kB.values()]

@@ -165,6 +165,15 @@ unanswered for minutes and zones gave up; in turn, the machine never holds more 
 start-ups (a zone host builds its zones' solvers one after another)."""
 
 
+def zones_of_command(words: Sequence[str]) -> list[str] | None:
+    """The zones a process runs, read back from its command line as :func:`child_command` (or a user's
+    ``dmpc zone``) wrote it: the ``--zone`` arguments of a ``dmpc.cli zone`` command; None for any
+    other process."""
+    if "dmpc.cli" not in words[:-1] or words[list(words).index("dmpc.cli") + 1] != "zone":
+        return None
+    return [words[i + 1] for i, word in enumerate(words[:-1]) if word == "--zone"]
+
+
 def zone_hosts(zone_ids: list[str], zones_per_process: int) -> list[list[str]]:
     """The zones of each zone process: runs of at most ``zones_per_process`` in the order given (the
     scenario's, so neighbours tend to share a process)."""

@@ -43,12 +43,10 @@ def dmpc_run(scenario: Path, steps: int, out: Path, *more: str) -> subprocess.Po
 
 def zone_processes(run_dir: Path) -> dict[int, list[str]]:
     """pid -> the zones of each live zone process of the run, from its command line."""
-    found = {}
-    for pid in processes_mentioning(str(run_dir)):
-        words = cmdline_of(pid).split()
-        if "dmpc.cli" in words and words[words.index("dmpc.cli") + 1] == "zone":
-            found[pid] = [words[i + 1] for i, w in enumerate(words) if w == "--zone"]
-    return found
+    from dmpc.launcher import zones_of_command
+
+    found = {pid: zones_of_command(cmdline_of(pid).split()) for pid in processes_mentioning(str(run_dir))}
+    return {pid: zones for pid, zones in found.items() if zones is not None}
 
 
 def all_registered(run_dir: Path) -> None:
