@@ -20,6 +20,14 @@ of the run (every thread: Zenoh's, zenoh-python's callback threads, the inbox, t
 step's own work shared out over its iterations): each zone process's (a zone host's: all its agents'), and this process's (the
 coordinator with its recorder and the launcher's threads). Where the processes outnumber the
 cores, that CPU, not waiting, is what an iteration's time is made of.
+
+And it splits each iteration's wall time along the path of its messages, read from the run's record
+(every process runs on this machine, so their ``time.time()`` clocks agree): from the coordinator
+building its iteration message (its ``sent_at``) to a zone building its CCA copy for the next
+iteration (the zone's ``sent_at``: routing, decode, hand-off to the agent's thread, its neighbours'
+trajectories, the answer built), from there to the recorder's receipt in the coordinator's process
+(encode, publish, routing, the callback), and from the last zone's receipt to the coordinator's
+next iteration message (the coordinator's decodes, Eq. 10-13 and Eq. 1, the message built).
 """
 
 from __future__ import annotations
@@ -37,6 +45,8 @@ from pathlib import Path
 import pandas as pd
 
 from dmpc.launcher import run_distributed
+from dmpc.messages import CoordinatorIteration, ZoneCca
+from dmpc.records.record import read_record
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
 
 INSTANT_SOLVES = textwrap.dedent('''
@@ -78,6 +88,32 @@ INSTANT_SOLVES = textwrap.dedent('''
 ''')
 
 
+def message_path_ms(record) -> dict[str, float]:
+    """Medians, over the iterations k >= 2 of steps >= 1, of the legs of an iteration's message path (ms)."""
+    iteration_sent: dict[tuple[int, int], float] = {}
+    answers: dict[tuple[int, int], list[tuple[float, float]]] = {}  # (step, k) -> (zone's sent_at, recorder's receipt)
+    for recorded in record.recorded_messages:
+        message = recorded.message
+        if isinstance(message, CoordinatorIteration):
+            iteration_sent[(message.step, message.iteration)] = message.sent_at
+        elif isinstance(message, ZoneCca):
+            answers.setdefault((message.step, message.iteration), []).append((message.sent_at, recorded.t))
+    legs: dict[str, list[float]] = {"coordinator message built -> zone answer built (median zone)": [], "zone answer built -> recorded (median zone)": []}
+    legs["last answer recorded -> next coordinator message built"] = []
+    legs["coordinator message built -> last answer recorded"] = []
+    for (step, k), sent in iteration_sent.items():
+        if step < 1 or k < 1 or (step, k + 1) not in answers:
+            continue
+        built = [zone_sent for zone_sent, _ in answers[(step, k + 1)]]
+        received = [receipt for _, receipt in answers[(step, k + 1)]]
+        legs["coordinator message built -> zone answer built (median zone)"].append(statistics.median(built) - sent)
+        legs["zone answer built -> recorded (median zone)"].append(statistics.median(r - b for b, r in answers[(step, k + 1)]))
+        legs["coordinator message built -> last answer recorded"].append(max(received) - sent)
+        if (step, k + 1) in iteration_sent:
+            legs["last answer recorded -> next coordinator message built"].append(iteration_sent[(step, k + 1)] - max(received))
+    return {name: 1000 * statistics.median(values) for name, values in legs.items() if values}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", nargs="?", default=None)
@@ -85,6 +121,7 @@ def main() -> None:
     parser.add_argument("--agents", type=int, default=None, help="only the first N rooms get an agent (default: every room)")
     parser.add_argument("--zones-per-process", type=int, default=1, help="zone agents per process (dmpc run --zones-per-process; default 1)")
     parser.add_argument("--out", default="benchmarks/results-overhead.json")
+    parser.add_argument("--run-dir", default=None, help="keep the run directory here (default: a temporary one, deleted)")
     args = parser.parse_args()
     base = load_scenario(args.scenario)
     data = base.model_dump(mode="json")
@@ -103,10 +140,12 @@ def main() -> None:
             if step == 0:
                 cpu_after_step_0.append(time.process_time())
 
-        kpis = run_distributed(scenario, args.steps, Path(tmp) / "run", progress=progress, plots=False, zones_per_process=args.zones_per_process)
+        run_dir = Path(args.run_dir) if args.run_dir else Path(tmp) / "run"
+        kpis = run_distributed(scenario, args.steps, run_dir, progress=progress, plots=False, zones_per_process=args.zones_per_process)
         coordinator_cpu_s = time.process_time() - cpu_after_step_0[0]
         zone_cpu_s = [float(path.read_text()) for path in Path(tmp).glob("zone-*.txt")]
-        iterations = pd.read_csv(Path(tmp) / "run" / "iterations.csv")
+        iterations = pd.read_csv(run_dir / "iterations.csv")
+        path_ms = message_path_ms(read_record(run_dir))
     per_iteration = iterations.groupby(["step", "iteration"]).agg(wall=("iteration_wall_s", "first"), solve=("solve_s", "max")).reset_index()
     per_iteration = per_iteration[per_iteration["step"] >= 1]  # step 0: the real cold solves
     overhead_ms = (per_iteration["wall"] - per_iteration["solve"]) * 1000
@@ -141,6 +180,10 @@ def main() -> None:
     zones_cpu = cpu["zone_processes"]
     print(f"  CPU per iteration: coordinator process {cpu['coordinator_process']:.2f} ms", end="")
     print(f", zone processes {zones_cpu[0]:.2f}-{zones_cpu[-1]:.2f} ms (median {statistics.median(zones_cpu):.2f})" if zones_cpu else "")
+    result["message_path_ms"] = path_ms
+    print("  where an iteration's time goes (medians over iterations 2 on of steps 1 on, ms):")
+    for name, value in path_ms.items():
+        print(f"    {name:58s} {value:.2f}")
     Path(args.out).write_text(json.dumps(result, indent=2))
     print(f"written: {args.out}")
 

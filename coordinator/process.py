@@ -540,6 +540,7 @@ def main(
         role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
             member_exits(coordinator.inbox.put)
+        recorder.hand_on(role.takes, coordinator.inbox.take)
         declare_listeners(
             stack,
             session,

@@ -34,7 +34,7 @@ from typing import Any
 
 import zenoh
 
-from .messages import BusKeys, MessageRejected, PlantMeasurement, PlantStateRequest, RejectionCounter, decode, encode, safe_decode
+from .messages import BusKeys, BusMessage, MessageRejected, PlantMeasurement, PlantStateRequest, RejectionCounter, decode, encode, safe_decode
 from .messages.roles import Role
 from .scenarios.schema import Scenario
 
@@ -106,6 +106,14 @@ class Inbox:
         message = safe_decode(sample.payload.to_bytes(), self.counter, key, expected_kind=parsed.kind)
         if message is not None:
             self._queue.put(message)
+
+    def take(self, key: str, message: BusMessage | None, rejection: MessageRejected | None) -> None:
+        """A message another subscriber of this process decoded (the coordinator's, from its recorder):
+        queued, or its rejection counted; a foreign key's (neither) is dropped."""
+        if message is not None:
+            self._queue.put(message)
+        elif rejection is not None:
+            self.counter.reject(key, rejection)
 
     def on_liveliness(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

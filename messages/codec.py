@@ -40,7 +40,8 @@ ReasonKind = Literal[
 ]
 REASON_KINDS: tuple[str, ...] = get_args(ReasonKind)
 
-_WIRE_DTYPES = frozenset(np.dtype(code).newbyteorder("<").str for code in "?bBhHiIqQefd")
+_WIRE_DTYPES = {np.dtype(code).newbyteorder("<").str: np.dtype(code).newbyteorder("<") for code in "?bBhHiIqQefd"}
+"""dtype string on the wire -> its dtype, made once: np.dtype(str) costs a microsecond per array."""
 _MAX_ARRAY_NDIM = 32
 _MIN_CONTAINER_LIMIT = 4096
 _DETAIL_CHARS = 200
@@ -95,14 +96,15 @@ def _unpack_array(code: int, data: bytes) -> np.ndarray:
     if not (isinstance(header, list) and len(header) == 3):
         raise MessageRejected("bad_array", "array ext is not [dtype, shape, bytes]")
     dtype_str, shape, raw = header
-    if not (isinstance(dtype_str, str) and dtype_str in _WIRE_DTYPES):
+    dtype = _WIRE_DTYPES.get(dtype_str) if isinstance(dtype_str, str) else None
+    if dtype is None:
         raise MessageRejected("bad_array", f"array dtype {_short(dtype_str)}")
     if not (isinstance(shape, list) and len(shape) <= _MAX_ARRAY_NDIM and all(type(n) is int and n >= 0 for n in shape)):
         raise MessageRejected("bad_array", f"array shape {_short(shape)}")
-    dtype = np.dtype(dtype_str)
     if not isinstance(raw, bytes) or math.prod(shape) * dtype.itemsize != len(raw):
         raise MessageRejected("bad_array", f"array of shape {tuple(shape)} {dtype_str} needs {math.prod(shape) * dtype.itemsize} bytes")
-    return np.frombuffer(raw, dtype=dtype).reshape(shape)
+    array = np.frombuffer(raw, dtype=dtype)
+    return array if len(shape) == 1 else array.reshape(shape)
 
 
 def _pack_message_value(obj: Any) -> Any:

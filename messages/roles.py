@@ -23,7 +23,8 @@ plant         subscribes ``P/coordinator/step``, ``P/plant/trigger``, ``P/run/co
               ``P/plant/alive/<incarnation>``; watches ``P/coordinator/alive/*``; serves
               ``P/plant/history``, ``P/plant/signals_history``; queries ``P/coordinator/plant_state``
               (to continue after a restart)
-coordinator   subscribes ``P/zone/*/{cca,temperature,plan}``, ``P/plant/measurement``; publishes
+coordinator   takes ``P/zone/*/{cca,temperature,plan}``, ``P/plant/measurement`` from its recorder's
+              subscriber (decoded once in the process, for the record and for it); publishes
               ``P/coordinator/{step,iteration}``, ``P/plant/trigger``, ``P/run/control``; token
               ``P/coordinator/alive/<incarnation>``; watches ``P/zone/*/alive/*``,
               ``P/plant/alive/*``; asks the liveliness of ``P/zone/*/alive/*`` (on ``--resume``);
@@ -66,6 +67,9 @@ class Role:
     identity: str
     subscribes: tuple[str, ...] = ()
     """Data subscribers (``declare_subscriber``), each into the process's inbox."""
+    takes: tuple[str, ...] = ()
+    """Keys whose messages it takes from another role's subscriber in its process, declaring none of
+    its own: the coordinator from its recorder's ``P/**`` (``Recorder.hand_on``)."""
     publishes: tuple[str, ...] = ()
     """Keys it puts on (a declared publisher, or ``session.put`` on a key the pattern includes)."""
     tokens: tuple[str, ...] = ()
@@ -132,7 +136,9 @@ def coordinator_role(keys: BusKeys, incarnation: str = ANY) -> Role:
     return Role(
         COORDINATOR,
         COORDINATOR,
-        subscribes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement()),
+        # through the recorder, which decodes every message anyway: a second subscriber on these
+        # keys decoded each again, 12 of a six-zone iteration's 25 decodes in this process
+        takes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement()),
         publishes=(keys.step_start(), keys.coordinator_iteration(), keys.plant_trigger(), keys.run_control()),
         tokens=(keys.coordinator_alive(incarnation),),
         watches=(keys.zone_alive(ANY, ANY), keys.plant_alive(ANY)),

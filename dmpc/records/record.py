@@ -53,6 +53,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -112,6 +113,8 @@ class Recorder:
         self._lock = threading.Lock()
         self._measured = threading.Condition(self._lock)
         self._measured_steps: set[int] = set()
+        self._handed_on: tuple[zenoh.KeyExpr, ...] = ()  # hand_on: patterns whose messages go on to _take
+        self._take: Callable[[str, BusMessage | None, MessageRejected | None], None] | None = None
         if resume:
             self._continue_record()
         else:
@@ -146,14 +149,25 @@ class Recorder:
             stream.truncate(existing.size_bytes - existing.torn_tail_bytes)
         self._file = open(self.path, "ab")
 
-    def record_message(self, key: str, payload: bytes) -> None:
-        """One message: from the subscriber, or one that reached this process otherwise (a query's reply)."""
-        message = decode_payload(self.keys, key, payload)
+    def hand_on(self, patterns: tuple[str, ...], take: Callable[[str, BusMessage | None, MessageRejected | None], None]) -> None:
+        """After recording it, give every message on a key that one of ``patterns`` (key expressions)
+        includes to ``take(key, message, rejection)``: the message as decoded for the record (None and
+        why for a rejected payload). The coordinator takes its messages so, decoded once in its
+        process, not once for it and again for the record."""
+        self._take = take  # before the patterns: a callback that sees them finds it
+        self._handed_on = tuple(zenoh.KeyExpr(pattern) for pattern in patterns)
+
+    def record_message(self, key: str, payload: bytes, key_expr: zenoh.KeyExpr | None = None) -> None:
+        """One message: from the subscriber, or one that reached this process otherwise (a query's
+        reply, given without ``key_expr``: it is recorded, not handed on)."""
+        message, rejection = decode_payload(self.keys, key, payload)
         with self._lock:
             self._write({**self._stamp(), "key": key, "sender": message.sender if message else None, "payload": payload})
             if message is not None and message.kind == "plant_measurement":
                 self._measured_steps.add(message.step)
                 self._measured.notify_all()
+        if key_expr is not None and any(pattern.includes(key_expr) for pattern in self._handed_on):
+            self._take(key, message, rejection)
 
     def mark_resumed(self, step: int, incarnation: str) -> None:
         with self._lock:
@@ -172,7 +186,7 @@ class Recorder:
     # -- zenoh callbacks ---------------------------------------------------------------------
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
-            self.record_message(str(sample.key_expr), sample.payload.to_bytes())
+            self.record_message(str(sample.key_expr), sample.payload.to_bytes(), sample.key_expr)
         except Exception:  # zenoh prints and swallows callback errors: count them instead
             with self._lock:
                 self.callback_errors += 1
@@ -227,12 +241,17 @@ class Recorder:
         self.close()
 
 
-def decode_payload(keys: BusKeys, key: str, payload: bytes) -> BusMessage | None:
-    """The message ``payload`` carries on ``key``, or None for a foreign key or a rejected payload."""
+def decode_payload(keys: BusKeys, key: str, payload: bytes) -> tuple[BusMessage | None, MessageRejected | None]:
+    """The message ``payload`` carries on ``key`` and None, or None and why it was rejected; (None,
+    None) for a key outside the bus contract."""
     try:
-        return decode(payload, expected_kind=keys.parse(key).kind)
-    except (MessageRejected, ValueError):
-        return None
+        kind = keys.parse(key).kind
+    except ValueError:
+        return None, None
+    try:
+        return decode(payload, expected_kind=kind), None
+    except MessageRejected as rejection:
+        return None, rejection
 
 
 # -- reading -----------------------------------------------------------------------------------
