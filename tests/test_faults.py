@@ -28,6 +28,9 @@ pytestmark = pytest.mark.multiprocess
 
 STEPS = 10
 AGENTS = ["room1", "room2", "room3"]
+HORIZON_STEPS = 24
+"""The reference building with a 6 h horizon: what these tests check (deadlines, restarts, counts)
+does not depend on the horizon, and each step solves about three times faster than with 24 h."""
 
 
 def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback", agents: list[str] = AGENTS) -> Path:
@@ -35,7 +38,7 @@ def scenario_file(tmp_path: Path, coordinator_loss: str = "fallback", agents: li
 
     path = tmp_path / "faults.toml"
     path.write_text(
-        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {agents!r}\n'
+        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {agents!r}\nhorizon_steps = {HORIZON_STEPS}\n'
         f'[faults]\ncoordinator_loss = "{coordinator_loss}"\nplant_autonomous_after_s = 2.0\ncoordinator_wait_s = 120.0\n'.replace("'", '"')
     )
     return path
@@ -361,7 +364,7 @@ def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_ans
     its late answers reach the bus but never the consensus, and its room runs the fallback controller."""
     import sys
 
-    deadline_s, steps = 10.0, 2  # each step waits out the deadline: two show 'every step' and a late answer
+    deadline_s, steps = 6.0, 2  # each step waits out the deadline: two show "every step" and a late answer (6 s: five cold 6 h solves fit many times)
     agents = ["room1", "room2", "room3", "room4", "room5", "room6"]
     script = tmp_path / "slow_zone.py"
     script.write_text(SLOW_ZONE)
