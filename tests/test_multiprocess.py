@@ -107,10 +107,12 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     from dmpc.scenarios import SCENARIO_DIR
 
     scenario = tmp_path / "five_of_six.toml"
-    scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\n')
+    # a 6 h horizon: the joins do not depend on it, and each step solves about three times faster
+    scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\nhorizon_steps = 24\n')
     out = tmp_path / "run"
-    steps = 96  # long enough for a restarted agent (imports, solver builds) to rejoin under load
-    proc = dmpc("run", str(scenario), "--days", str(steps * 900 / 86400), "--out", str(out))
+    # planned far longer than the joins take on any machine; stopped with Ctrl-C a few steps after the rejoin
+    planned_steps = 2000
+    proc = dmpc("run", str(scenario), "--days", str(planned_steps * 900 / 86400), "--out", str(out), "--no-plots")
     events_path = out / "events.jsonl"
     joiners = []
     try:
@@ -125,17 +127,19 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
         wait_for_event(events_path, lambda e: e["event"] == "fallback" and e["zone"] == "room3", 60)
         joiners.append(dmpc("zone", "--join", str(out), "--zone", "room3"))
         rejoined = wait_for_event(events_path, lambda e: e["event"] == "zone_rejoined" and e["zone"] == "room3", 120)
-        stdout, stderr = proc.communicate(timeout=600)
+        wait_for_steps(out, rejoined["step"] + 3, 120)  # room3's agent plans again
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=300)
     finally:
         for p in [proc, *joiners]:
             if p.poll() is None:
                 p.kill()
-    assert proc.returncode == 0, stderr[-3000:]
+    assert proc.returncode == 130, stderr[-3000:]
     for p in joiners:
         p.wait(timeout=60)
         assert p.returncode == 0, "a joined zone ends with the run"
     ts = pd.read_csv(out / "timeseries.csv")
-    assert len(ts) == steps
+    assert rejoined["step"] + 3 <= len(ts) < planned_steps
     room6 = ts["room6.fallback"].to_numpy()
     assert room6[: joined["step"]].all() and not room6[joined["step"] :].any(), "room6 under fallback exactly until it was admitted"
     room3 = ts["room3.fallback"].to_numpy()
