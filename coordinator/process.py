@@ -106,6 +106,10 @@ class Coordinator(InboxLoop):
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
+        # (kind, step, iteration) -> the zones whose message of that kind is in self.messages: what the
+        # waits test after every message, as set operations (a scan of self.messages per message is
+        # O(Z) each, O(Z^2) an iteration)
+        self.senders: dict[tuple, set[str]] = {}
         self.measurements: dict[int, PlantMeasurement] = {}
         self.departed: set[str] = set()
         self.rows: list[dict] = []
@@ -225,7 +229,9 @@ class Coordinator(InboxLoop):
             except MessageRejected as exc:
                 self.inbox.counter.reject(key, exc)
                 return
-            self.messages[(item.kind, item.step, item.iteration if not isinstance(item, ZonePlan) else 0, item.zone_id)] = item
+            iteration = item.iteration if not isinstance(item, ZonePlan) else 0
+            self.messages[(item.kind, item.step, iteration, item.zone_id)] = item
+            self.senders.setdefault((item.kind, item.step, iteration), set()).add(item.zone_id)
         elif isinstance(item, PlantMeasurement):
             self.measurements[item.step] = item
             if self.last_measurement is None or item.step >= self.last_measurement.step:
@@ -276,6 +282,11 @@ class Coordinator(InboxLoop):
                     raise MessageRejected("out_of_range", f"plan {name} outside [0, {bound}]")
 
     # wait_until(ready, timeout_s): dmpc.runtime.InboxLoop's, absorbing into absorb() above
+
+    def all_sent(self, zones, *messages: tuple) -> bool:
+        """Whether every zone of ``zones`` not departed has sent each of ``messages`` ((kind, step, iteration))."""
+        expected = set(zones) - self.departed
+        return all(expected <= self.senders.get(message, set()) for message in messages)
 
     def brief_restarted_plant(self) -> None:
         """A new plant incarnation (the old one crashed): the step under way again, for its
@@ -336,6 +347,7 @@ class Coordinator(InboxLoop):
             self.rows.append(timeseries_row(self.scenario, self.physics, step, self.disturbances, report, outcome))
             self.iteration_rows += report.iteration_rows
             self.messages = {k: v for k, v in self.messages.items() if k[1] >= step}
+            self.senders = {k: v for k, v in self.senders.items() if k[1] >= step}
             self.report_rejections(step)
             if self.progress:
                 self.progress(step, self.steps, report)
@@ -380,13 +392,8 @@ class Coordinator(InboxLoop):
         iteration_started = time.perf_counter()
         for k in range(1, self.engine.max_iterations + 1):
             active = self.engine.active
-            # both: a zone's trajectory and its CCA copy come through different subscribers, in either order
-            self.wait_until(
-                lambda: all(
-                    (("zone_cca", step, k, z) in self.messages and ("zone_temperature", step, k, z) in self.messages) or z in self.departed for z in active
-                ),
-                self.settings.iteration_timeout_s,
-            )
+            # both: a zone's trajectory and its CCA copy come as two messages, in either order
+            self.wait_until(lambda: self.all_sent(active, ("zone_cca", step, k), ("zone_temperature", step, k)), self.settings.iteration_timeout_s)
             iteration_wall = time.perf_counter() - iteration_started
             answers = {
                 z: ZoneAnswer.from_messages(self.messages[("zone_cca", step, k, z)], self.messages.get(("zone_temperature", step, k, z)))
@@ -420,7 +427,7 @@ class Coordinator(InboxLoop):
             if update.status != "continue":
                 break
         active = self.engine.active
-        self.wait_until(lambda: all(("zone_plan", step, 0, z) in self.messages or z in self.departed for z in active), self.settings.iteration_timeout_s)
+        self.wait_until(lambda: self.all_sent(active, ("zone_plan", step, 0)), self.settings.iteration_timeout_s)
         report = self.engine.finish(
             {z: ZonePlanned.from_message(self.messages[("zone_plan", step, 0, z)]) for z in active if ("zone_plan", step, 0, z) in self.messages}
         )

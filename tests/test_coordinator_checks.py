@@ -132,3 +132,27 @@ def test_a_zone_solving_another_strategy_is_refused_at_registration(tmp_path, zo
             assert f"the zone solves the {zone_strategy} problem, the run is {run_strategy} (start the zone with --strategy {run_strategy})" == reply.reason
     finally:
         c.events.close()
+
+
+def test_an_iteration_waits_for_both_messages_of_every_zone_not_departed(coordinator):
+    """A zone's CCA copy alone does not answer an iteration: its trajectory must be in too; a rejected
+    message answers nothing; a departed zone is not waited for."""
+    scenario = coordinator.scenario
+    trajectory = np.full((scenario.horizon_steps, scenario.collocation_points), 293.0)
+    incarnations = {zone: register(coordinator, zone) for zone in ("room1", "room2")}
+    expected = (("zone_cca", 0, 1), ("zone_temperature", 0, 1))
+    for zone, inc in incarnations.items():
+        coordinator.absorb(cca(zone, inc, 0.05))
+    assert not coordinator.all_sent(["room1", "room2"], *expected), "no trajectory in yet"
+    coordinator.absorb(
+        ZoneTemperature(sender="room1", incarnation=incarnations["room1"], step=0, iteration=1, zone_id="room1", initial_K=293.0, trajectory_K=trajectory)
+    )
+    coordinator.absorb(
+        ZoneTemperature(sender="room2", incarnation=new_incarnation(), step=0, iteration=1, zone_id="room2", initial_K=293.0, trajectory_K=trajectory)
+    )
+    assert coordinator.inbox.counter.counts() == {"unknown_sender": 1}
+    assert coordinator.all_sent(["room1"], *expected)
+    assert not coordinator.all_sent(["room1", "room2"], *expected), "room2's trajectory came from a stranger"
+    assert not coordinator.all_sent(["room1", "room2"], ("zone_cca", 0, 2)), "another iteration's"
+    coordinator.departed.add("room2")
+    assert coordinator.all_sent(["room1", "room2"], *expected)
