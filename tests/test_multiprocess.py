@@ -107,8 +107,12 @@ def test_zones_join_leave_and_rejoin_at_runtime(tmp_path):
     from dmpc.scenarios import SCENARIO_DIR
 
     scenario = tmp_path / "five_of_six.toml"
-    # a 6 h horizon: the joins do not depend on it, and each step solves about three times faster
-    scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\nhorizon_steps = 24\n')
+    # a 6 h horizon: the joins do not depend on it, and each step solves about three times faster;
+    # a joined zone that misses the Ctrl-C run's shutdown message stops 15 s after the coordinator went
+    scenario.write_text(
+        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = ["room1", "room2", "room3", "room4", "room5"]\nhorizon_steps = 24\n'
+        "[faults]\ncoordinator_wait_s = 15.0\n"
+    )
     out = tmp_path / "run"
     # planned far longer than the joins take on any machine; stopped with Ctrl-C a few steps after the rejoin
     planned_steps = 2000
