@@ -317,7 +317,8 @@ class Coordinator(InboxLoop):
             if len(self.missing_members()) < missing:
                 missing = len(self.missing_members())
                 deadline = time.monotonic() + self.settings.startup_timeout_s
-            if not self.wait_until(lambda: len(self.missing_members()) < missing, min(WAITING_LOG_S, deadline - time.monotonic())):
+            waited = self.wait_until(lambda: len(self.missing_members()) < missing, min(WAITING_LOG_S, deadline - time.monotonic()))
+            if not waited and self.missing_members():  # (the last of them may have come as the wait ended)
                 log.info(
                     "waiting for %s on %s (%.0f s left of %.0f s)",
                     ", ".join(self.missing_members()),
