@@ -4,9 +4,11 @@
     python benchmarks/bus_path.py --zones 6 --round-trips 2000
 
 1. The codec, in this process, per message of the ADMM loop: building it (pydantic validation of
-   its fields and arrays), ``encode`` (model_dump + msgpack with the array ext type), ``decode``
+   its fields and arrays), ``encode`` (msgpack of its fields with the array ext type), ``decode``
    (msgpack + array ext + validation) and, for the coordinator's iteration message (every zone's
-   dual, one global CCA per circuit of 24 zones), the same with Z zones. With Z zones every
+   dual, one global CCA per circuit of 24 zones), the same with Z zones; each in a hot loop, and
+   right after the thread slept 3 ms, as every call in the ADMM loop is made (the process wakes up
+   to a message among seven others on two cores: its caches hold what the others ran). With Z zones every
    iteration the coordinator builds and encodes one iteration message, which each of the Z zones
    decodes, and decodes 2 Z zone messages.
 2. The round trip through Zenoh between this process and a child (``python -P``, peers on a
@@ -106,22 +108,35 @@ def _per_call_us(function, repeats: int) -> float:
     return (time.perf_counter() - started) / repeats * 1e6
 
 
-def codec_figures(zones: int, repeats: int) -> list[dict]:
+COLD_SLEEP_S = 0.003
+"""How long the thread sleeps before each call of a cold codec figure: about a zone's wait for the
+next iteration message with the solves taken out."""
+
+
+def _after_sleep_us(function, repeats: int) -> float:
+    """Median time of one call made right after the thread slept COLD_SLEEP_S, as every call in the
+    loop is: a process wakes up to one message, handles it and sleeps again while the others run."""
+    times = []
+    for _ in range(repeats):
+        time.sleep(COLD_SLEEP_S)
+        started = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - started)
+    return statistics.median(times) * 1e6
+
+
+def codec_figures(zones: int, repeats: int, cold_repeats: int) -> list[dict]:
     from dmpc.messages import decode, encode, new_incarnation
 
     rows = []
     for name, kind, build in messages(zones, new_incarnation()):
         message = build()
         payload = encode(message)
-        rows.append(
-            {
-                "message": name,
-                "bytes": len(payload),
-                "build_us": _per_call_us(build, repeats),
-                "encode_us": _per_call_us(lambda: encode(message), repeats),
-                "decode_us": _per_call_us(lambda: decode(payload, expected_kind=kind), repeats),
-            }
-        )
+        row = {"message": name, "bytes": len(payload)}
+        for step, function in (("build", build), ("encode", lambda: encode(message)), ("decode", lambda: decode(payload, expected_kind=kind))):
+            row[f"{step}_us"] = _per_call_us(function, repeats)
+            row[f"{step}_after_sleep_us"] = _after_sleep_us(function, cold_repeats)
+        rows.append(row)
     return rows
 
 
@@ -250,19 +265,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--zones", type=int, action="append", help="zones of the coordinator's message (repeatable; default 1, 6, 24, 48, 96)")
     parser.add_argument("--round-trips", type=int, default=1000)
-    parser.add_argument("--repeats", type=int, default=500, help="calls per codec figure")
+    parser.add_argument("--repeats", type=int, default=500, help="calls per codec figure (those after a sleep: a fifth of it)")
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
     args = parser.parse_args()
     zone_counts = args.zones or [1, 6, 24, 48, 96]
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} on {os.cpu_count()} cores")
     result = {"codec": {}, "round_trip": {}}
-    print("codec, per message (us):")
-    print(f"  {'message':36s} {'bytes':>7s} {'build':>8s} {'encode':>8s} {'decode':>8s}")
+    print(f"codec, per message (us): in a hot loop / right after a {COLD_SLEEP_S * 1e3:.0f} ms sleep, as in the ADMM loop")
+    print(f"  {'message':36s} {'bytes':>7s} {'build':>15s} {'encode':>15s} {'decode':>15s}")
     for zones in zone_counts:
-        rows = codec_figures(zones, args.repeats)
+        rows = codec_figures(zones, args.repeats, max(args.repeats // 5, 1))
         result["codec"][zones] = rows
         for row in rows if zones == zone_counts[0] else rows[2:]:
-            print(f"  {row['message']:36s} {row['bytes']:7d} {row['build_us']:8.1f} {row['encode_us']:8.1f} {row['decode_us']:8.1f}")
+            figures = "".join(f" {row[f'{step}_us']:6.1f} / {row[f'{step}_after_sleep_us']:6.1f}" for step in ("build", "encode", "decode"))
+            print(f"  {row['message']:36s} {row['bytes']:7d}{figures}")
     print("round trip through Zenoh, median / p90 (us):")
     for zones in zone_counts:
         for mode in MODES if zones == zone_counts[0] else ("dmpc",):
