@@ -5,8 +5,8 @@ neighbours' air temperature trajectories and the ADMM terms as parameters), the 
 variant (same, coupling ignored, no ADMM terms), and the centralized problem (the coupled building,
 one shared CCA mass flow per circuit: ``coordinator/centralized.py``, since no agent solves it).
 Each is built once as an ``nlpsol`` with parameters and
-re-solved with new parameters, warm-started from the previous primal-dual point (shifted by one
-interval between MPC steps).
+re-solved with new parameters, warm-started from the previous primal-dual point (between MPC steps
+shifted by one interval, its states then simulated from the new initial state).
 
 Layout: the decision vector is interval-major, each block holding the Radau collocation states
 (deviations from T_REF, K), the scaled inputs and two comfort slacks (below, above the band) per room
@@ -144,6 +144,9 @@ class CollocationProblem:
     the last interval's, whose lights and slacks suit the time of day the horizon ended at before;
     its states and every multiplier still come from the copy. Used when the horizon holds at least
     one whole period."""
+    resimulate_warm_start = True
+    """A shifted warm start's states are simulated from the new initial state under its inputs (see
+    :meth:`_resimulated`); the multipliers stay the shifted ones."""
     dual_warm_retry: dict | None = None
     """IPOPT options (on top of the warm solver's) for a second primal-dual warm-started attempt at a
     step whose first one did not converge within its ``max_iter`` (see :meth:`solver_options`)."""
@@ -216,23 +219,51 @@ class CollocationProblem:
         lower = ca.SX.sym("comfort_lower", nr, N)
         upper = ca.SX.sym("comfort_upper", nr, N)
         eset = ca.SX.sym("illuminance_setpoint", nr, N)
-        params = [x0, D, doors, lower, upper, eset]
+        named = {"x0": x0, "disturbances": D, "door_open": doors, "comfort_lower": lower, "comfort_upper": upper, "illuminance_setpoint": eset}
         nb = None
         if self.n_neighbours:
-            nb = ca.SX.sym("neighbour_air", self.n_neighbours * dc, N)
-            params.append(nb)
+            nb = named["neighbour_air"] = ca.SX.sym("neighbour_air", self.n_neighbours * dc, N)
         if self.admm:
-            z = ca.SX.sym("cca_global", N)
-            lam = ca.SX.sym("cca_dual", N)
-            rho = ca.SX.sym("rho")
-            params += [z, lam, rho]
+            z = named["cca_global"] = ca.SX.sym("cca_global", N)
+            lam = named["cca_dual"] = ca.SX.sym("cca_dual", N)
+            rho = named["rho"] = ca.SX.sym("rho")
+        params = list(named.values())
         self.n_params = sum(int(p.numel()) for p in params)
+        offsets = np.cumsum([0] + [int(p.numel()) for p in params])
+        self._param_layout = {name: (int(offset), symbol.shape) for (name, symbol), offset in zip(named.items(), offsets)}
+        """Parameter name -> (its offset in the parameter vector, the shape it is the column-major vector of)."""
 
         costs = sc.costs
         weights = np.zeros(len(HEAT_CATEGORIES))
         weights[HEAT.convector] = costs.convector_weight
         weights[HEAT.cca] = costs.cca_weight
         weights[HEAT.light] = costs.light_weight
+
+        def room_inputs(Ud):
+            """Each room's inputs (INPUT_NAMES order, physical units) from an interval's scaled decisions."""
+            rows = []
+            for r, rid in enumerate(self.rooms):
+                scaled = [Ud[r * per_room_inputs + i] for i in range(per_room_inputs)]
+                if self.shared_cca:
+                    circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
+                    scaled.insert(INPUT.cca_mass_flow_kg_s, Ud[nr * per_room_inputs + circuit_pos])
+                rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
+            return rows
+
+        def collocation(x_first, Xc, u_k, D_k, doors_k, nb_k):
+            """One interval's collocation equations (one nx-vector per point) and its rooms' weighted energy, kWh."""
+            X = [x_first] + [Xc[:, j] for j in range(dc)]
+            residuals, energy_k = [], ca.SX.zeros(nr)
+            for j in range(1, dc + 1):
+                args = [X[j] + T_REF, u_k, D_k, doors_k]
+                if nb_k is not None:
+                    args.append(nb_k[(j - 1) * self.n_neighbours : j * self.n_neighbours])
+                xdot, heat = f(*args)
+                slope = sum(C[r, j] * X[r] for r in range(dc + 1))
+                residuals.append(self.dt * xdot - slope)
+                heat = ca.reshape(heat, len(HEAT_CATEGORIES), nr)
+                energy_k += B[j] * ca.mtimes(heat.T, weights) * (self.dt / 3.6e6)
+            return residuals, energy_k
 
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         objective = 0
@@ -245,14 +276,8 @@ class CollocationProblem:
             w += [ca.vec(Xc), Ud, S]
             lbw += [-60.0] * (nx * dc)
             ubw += [60.0] * (nx * dc)
-            u_rows = []
-            for r, rid in enumerate(self.rooms):
-                base = r * per_room_inputs
-                scaled = [Ud[base + i] for i in range(per_room_inputs)]
-                if self.shared_cca:
-                    circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
-                    scaled.insert(INPUT.cca_mass_flow_kg_s, Ud[nr * per_room_inputs + circuit_pos])
-                u_rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
+            u_rows = room_inputs(Ud)
+            for rid in self.rooms:
                 upper_scaled = {
                     "convector_mass_flow_kg_s": 1.0,
                     "cca_mass_flow_kg_s": 1.0,
@@ -270,20 +295,10 @@ class CollocationProblem:
                 ubw += [1.0] * len(self.circuits)
             lbw += [0.0] * self.n_slack
             ubw += [ca.inf] * self.n_slack
-            u_k = ca.vertcat(*u_rows)
-            X = [x_start] + [Xc[:, j] for j in range(dc)]
-            energy_k = ca.SX.zeros(nr)
-            for j in range(1, dc + 1):
-                args = [X[j] + T_REF, u_k, D[:, k], doors[:, k]]
-                if nb is not None:
-                    args.append(nb[(j - 1) * self.n_neighbours : j * self.n_neighbours, k])
-                xdot, heat = f(*args)
-                slope = sum(C[r, j] * X[r] for r in range(dc + 1))
-                g.append(self.dt * xdot - slope)
-                lbg += [0.0] * nx
-                ubg += [0.0] * nx
-                heat = ca.reshape(heat, len(HEAT_CATEGORIES), nr)
-                energy_k += B[j] * ca.mtimes(heat.T, weights) * (self.dt / 3.6e6)
+            dynamics, energy_k = collocation(x_start, Xc, ca.vertcat(*u_rows), D[:, k], doors[:, k], nb[:, k] if nb is not None else None)
+            g += dynamics
+            lbg += [0.0] * (nx * dc)
+            ubg += [0.0] * (nx * dc)
             x_end = Xc[:, dc - 1]
             for r in range(nr):
                 discomfort_cost = 0
@@ -313,6 +328,22 @@ class CollocationProblem:
                 objective += lam[k] * deviation + 0.5 * rho * deviation**2
             energy_terms.append(energy_k)
             x_start = x_end
+
+        # the warm start's states: one interval's collocation equations solved for its states, from its
+        # first state, decisions and parameters (Newton; the model is nearly linear in the states), then
+        # chained over the horizon
+        first, states, decisions = ca.SX.sym("x_first", nx), ca.SX.sym("X", nx, dc), ca.SX.sym("U", self.n_udec)
+        D_k, doors_k = ca.SX.sym("disturbances", nr * nd), ca.SX.sym("door_open", self.n_doors)
+        nb_k = ca.SX.sym("neighbour_air", self.n_neighbours * dc) if nb is not None else None
+        interval_params = [D_k, doors_k] + ([nb_k] if nb_k is not None else [])
+        dynamics, _ = collocation(first, states, ca.vertcat(*room_inputs(decisions)), D_k, doors_k, nb_k)
+        interval = ca.Function("interval_dynamics", [ca.vec(states), first, decisions, *interval_params], [ca.vertcat(*dynamics)])
+        solve_interval = ca.rootfinder("interval_states", "newton", interval, {"abstol": 1e-10, "max_iter": 10, "error_on_fail": False})
+        guess, start = ca.MX.sym("X_guess", nx * dc), ca.MX.sym("x_first", nx)
+        rest = [ca.MX.sym(solve_interval.name_in(i), solve_interval.sparsity_in(i)) for i in range(2, solve_interval.n_in())]
+        solved = solve_interval(guess, start, *rest)
+        step = ca.Function("interval_simulation", [start, guess, *rest], [solved[(dc - 1) * nx :], solved])
+        self._simulate_horizon = step.mapaccum("horizon_simulation", N)
 
         self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
         self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
@@ -427,6 +458,32 @@ class CollocationProblem:
                 shifted[-1, states:] = blocks[source, states:]
         return shifted.ravel()
 
+    def _parameter(self, p: np.ndarray, name: str) -> np.ndarray:
+        """One parameter of the vector ``p``, in its symbol's shape (a (rows, N) matrix: a column per interval)."""
+        offset, (rows, cols) = self._param_layout[name]
+        return p[offset : offset + rows * cols].reshape(cols, rows).T
+
+    def _resimulated(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``w`` with its states simulated from ``p``'s initial state under ``w``'s inputs (each interval's
+        collocation equations solved) and its slacks the comfort band's violations by those states, so
+        a shifted warm start satisfies the dynamics from the state actually measured: the shift alone
+        leaves the first interval starting from the state the last solve predicted (in decentralized
+        MPC, which ignores the coupling, 0.2-0.4 K from the estimate) and the copied last interval
+        off its own dynamics (0.2-0.6 K), and IPOPT spends its first iterations on that infeasibility."""
+        N, dc, nx = self.N, self.degree, self.nx
+        states = dc * nx
+        blocks = w.reshape(N, self.block).copy()
+        args = [self._parameter(p, "x0").ravel() - T_REF, blocks[:, :states].T, blocks[:, states : states + self.n_udec].T]
+        args += [self._parameter(p, name) for name in ("disturbances", "door_open", "neighbour_air") if name in self._param_layout]
+        simulated = np.array(self._simulate_horizon(*args)[1]).T
+        if not np.all(np.isfinite(simulated)):
+            return w
+        blocks[:, :states] = simulated
+        air = simulated.reshape(N, dc, nx)[:, :, self.air_index] + T_REF  # (N, points, rooms)
+        lower, upper = self._parameter(p, "comfort_lower").T[:, None, :], self._parameter(p, "comfort_upper").T[:, None, :]
+        blocks[:, states + self.n_udec :] = np.stack([np.maximum(0.0, lower - air), np.maximum(0.0, air - upper)], axis=-1).reshape(N, -1)
+        return blocks.ravel()
+
     # -- solve -------------------------------------------------------------------------------
     def bounds_with_inputs_fixed(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Decision bounds that pin every input to ``inputs`` (N, rooms, 5) (the shared CCA to the
@@ -455,6 +512,8 @@ class CollocationProblem:
             w0, lam_x, lam_g = self._last
             if self._shift_pending:
                 w0, lam_x, lam_g = self._shift(w0, self.block, primal=True), self._shift(lam_x, self.block), self._shift(lam_g, self.g_block)
+                if self.resimulate_warm_start:
+                    w0 = self._resimulated(w0, p)
             args["x0"] = w0
             if dual_warm:
                 args.update(lam_x0=lam_x, lam_g0=lam_g)

@@ -14,7 +14,8 @@ against function evaluations, from ``nlpsol.stats()``); then median and p90 of t
 iterations, and the status counts. ``--check K`` re-solves every K-th step cold with tol 1e-8 from
 the same state and prints the objective's and the first step's inputs' differences. ``--options``
 (JSON) adds IPOPT options to the warm-started solver, ``--duals on|off`` switches the primal-dual
-warm start; without them the benchmark measures ``CentralizedProblem`` as it is.
+warm start, ``--resimulate on|off`` the simulation of its states from the new state; without them
+the benchmark measures ``CentralizedProblem`` as it is.
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ def main() -> None:
     parser.add_argument("--options", default=None, help="JSON: IPOPT options added to the warm-started solver")
     parser.add_argument("--cold-options", default=None, help="JSON: IPOPT options added to the cold solver")
     parser.add_argument("--duals", choices=("on", "off"), default=None, help="primal-dual warm start on or off (default: as configured)")
+    parser.add_argument(
+        "--resimulate", choices=("on", "off"), default=None, help="warm start: states simulated from the new state, or the shift alone (default: as configured)"
+    )
     parser.add_argument("--check", type=int, default=0, help="every K-th step, compare with a cold tol-1e-8 solve from the same state")
     parser.add_argument("--json", help="write the per-step figures here")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
@@ -84,6 +88,8 @@ def main() -> None:
     cold_extra = json.loads(args.cold_options) if args.cold_options else {}
     if args.duals is not None:
         problem.warm_start_duals = args.duals == "on"
+    if args.resimulate is not None:
+        problem.resimulate_warm_start = args.resimulate == "on"
     if extra or cold_extra:
         base = problem.solver_options
         problem.solver_options = lambda warm: {**base(warm), **(extra if warm or not problem.warm_start_duals else {}), **(cold_extra if not warm else {})}

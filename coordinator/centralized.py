@@ -4,7 +4,8 @@ it, so it lives here rather than in ``agents/ocp.py``, whose collocation builder
 
 Its speed comes from the warm start (``benchmarks/centralized.py`` measures it): each step starts
 from the previous step's primal-dual point shifted one interval, the interval it brings in at the
-horizon's end from the inputs planned one day before it, and IPOPT's warm-start options (a small
+horizon's end from the inputs planned one day before it, its states simulated from the new state
+under those inputs (40 steps from Monday 8 a.m.: 699 -> 585 IPOPT iterations), and IPOPT's warm-start options (a small
 initial barrier parameter and bound pushes). A step whose warm start does not converge within
 ``dual_warm_max_iter`` iterations tries again with a larger barrier parameter, then from the
 shifted primal point alone, so every step ends at a converged optimum of the same problem. MUMPS

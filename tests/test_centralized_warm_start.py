@@ -33,8 +33,11 @@ def physics():
 
 
 def tight_cold(physics: BuildingPhysics, state, window):
+    """The reference: a cold solve to tol 1e-8, MUMPS pivoting at IPOPT's own tolerance (1e-6): at the
+    scenario's 1e-4 the tight cold solve from the fallback case's third state ended Restoration_Failed,
+    though it converged from a state 5e-8 K away (to the same objective as with 1e-6)."""
     problem = CentralizedProblem(physics)
-    problem.solver_options = lambda warm: {**CentralizedProblem.solver_options(problem, warm), "ipopt.tol": 1e-8}
+    problem.solver_options = lambda warm: {**CentralizedProblem.solver_options(problem, warm), "ipopt.tol": 1e-8, "ipopt.mumps_pivtol": 1e-6}
     return problem.solve(problem.parameters(state, window), problem.cold_guess(state, window))
 
 

@@ -3,6 +3,7 @@ coordinator's arithmetic, checked by hand."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -99,11 +100,16 @@ def test_cold_solve_succeeds_on_the_real_disturbances(cold_and_warm, setup):
     assert cold.states_K.shape == (N, 14)
 
 
-def test_warm_resolve_after_new_admm_parameters_takes_fewer_iterations(cold_and_warm):
-    cold, warm, _ = cold_and_warm
-    print(f"\nroom3 IPOPT iterations: cold {cold.iterations}, warm after a z/lambda update {warm.iterations}")
-    assert warm.status == "Solve_Succeeded" and warm.warm
+def test_warm_resolve_after_new_admm_parameters_takes_fewer_iterations(cold_and_warm, setup):
+    """The updated problem warm-started from the first one's optimum, against the same problem solved cold."""
+    _, warm, (z, lam, rho) = cold_and_warm
+    _, physics, _, x0, window, neighbour_air = setup
+    problem = ZoneProblem(physics, ROOM)
+    cold = problem.solve(problem.parameters(x0, window, neighbour_air, z, lam, rho), problem.cold_guess(x0, window))
+    print(f"\nroom3 IPOPT iterations after a z/lambda update: cold {cold.iterations}, warm {warm.iterations}")
+    assert warm.status == "Solve_Succeeded" and warm.warm and cold.success and not cold.warm
     assert warm.iterations < cold.iterations
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
 
 
 def test_warm_resolve_answers_the_new_parameters(cold_and_warm):
@@ -129,6 +135,31 @@ def test_a_warm_start_that_does_not_converge_is_solved_again_from_the_primal_poi
     assert again.success and again.warm and again.iterations > 1
     assert again.objective == pytest.approx(warm.objective, rel=1e-5)
     np.testing.assert_allclose(again.cca_mass_flow, warm.cca_mass_flow, atol=1e-4)
+
+
+def test_a_shifted_warm_start_is_simulated_from_the_new_state(setup):
+    """A step's warm start: the last plan shifted one interval, then its states simulated from the new
+    initial state (here 0.3 K warmer than the plan assumed) under its inputs, its slacks the band's
+    violations. The shift alone is off the collocation equations; the simulated point meets them and
+    the comfort rows, with the shifted inputs unchanged."""
+    scenario, physics, _, x0, window, neighbour_air = setup
+    problem = ZoneProblem(physics, ROOM)
+    N, states = problem.N, problem.degree * problem.nx
+    first = problem.solve(problem.parameters(x0, window, neighbour_air, np.zeros(N), np.zeros(N), 0.0), problem.cold_guess(x0, window))
+    assert first.success
+    p = problem.parameters(np.asarray(x0) + 0.3, window, neighbour_air, np.zeros(N), np.zeros(N), 0.0)
+    shifted = problem._shift(problem._last[0], problem.block, primal=True)
+    simulated = problem._resimulated(shifted, p)
+    constraints = ca.Function("g", [problem._nlp["x"], problem._nlp["p"]], [problem._nlp["g"]])
+    rows = np.arange(problem.n_g).reshape(N, problem.g_block)
+    dynamics, comfort = rows[:, :states].ravel(), rows[:, states : states + 2 * problem.degree].ravel()  # one room: its band rows follow the dynamics
+    g_shifted, g_simulated = (np.array(constraints(w, p)).ravel() for w in (shifted, simulated))
+    assert np.abs(g_shifted[dynamics]).max() > 0.1
+    assert np.abs(g_simulated[dynamics]).max() < 1e-8
+    assert np.all(g_simulated[comfort] >= -1e-9)
+    decisions = slice(states, states + problem.n_udec)
+    np.testing.assert_array_equal(simulated.reshape(N, -1)[:, decisions], shifted.reshape(N, -1)[:, decisions])
+    assert np.all(simulated.reshape(N, -1)[:, states + problem.n_udec :] >= 0.0)
 
 
 def test_large_rho_pulls_the_local_cca_copy_to_z(setup):
