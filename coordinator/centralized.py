@@ -27,8 +27,10 @@ class CentralizedProblem(CollocationProblem):
     warm_start_duals = True
     periodic_tail_s = 86400.0
     dual_warm_fallback = True
-    dual_warm_max_iter = 30
-    """Before the step tries again with ``dual_warm_retry``."""
+    dual_warm_max_iter = 60
+    """Before the step tries again with ``dual_warm_retry``. Since the warm start's states are simulated
+    from the new state, its slowest steps converge in 26-51 iterations (one replayed day from Monday
+    8 a.m.: 0 retries, 1,267 iterations in the 95 warm steps, against 6 retries and 1,404 at 30)."""
     dual_warm_retry = {
         "ipopt.max_iter": 60,
         "ipopt.mu_init": 1e-4,
