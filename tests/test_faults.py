@@ -179,7 +179,7 @@ def test_a_killed_plant_restarts_from_its_last_published_state(tmp_path):
 
 # -- fuzz ----------------------------------------------------------------------------------------
 FUZZ_SECONDS = 12.0
-FUZZ_STEPS = 96
+FUZZ_STEPS = 400  # 6 h horizon steps: the run must outlast the fuzzing (and absorb the strangers' messages) on a quiet machine
 
 
 def sample_payloads() -> dict[str, bytes]:
@@ -320,6 +320,8 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
             for p in publishers.values():
                 p.undeclare()
         assert run.coordinator.poll() is None, "the run ended before the fuzzing did: raise FUZZ_STEPS"
+        # messages still queued when the run ends are never absorbed, so never counted: the run has steps to go
+        assert read_record(run.out).complete_steps < FUZZ_STEPS - 20, "the run nearly ended before the fuzzing did: raise FUZZ_STEPS"
         assert sent["payloads"] >= 500, f"only {sent['payloads']} payloads in {FUZZ_SECONDS} s"
         run.finish(run.coordinator)
     finally:
