@@ -91,7 +91,8 @@ def steps_by_kind(record) -> dict[str, Counter]:
 
 def assert_every_step_once(run: Run, resent_trigger: int | None = None) -> tuple[pd.DataFrame, dict]:
     """The run directory and the record agree: every step 0..STEPS-1 measured exactly once, and
-    triggered once (``resent_trigger``: the step whose trigger went again to a restarted plant)."""
+    triggered once (``resent_trigger``: the step whose trigger went again to a restarted plant, or
+    None)."""
     import json
 
     kpis = json.loads((run.out / "kpis.json").read_text())
@@ -160,9 +161,14 @@ def test_a_killed_plant_restarts_from_its_last_published_state(tmp_path):
     first_of_new = min(m.step for m in measurements if m.incarnation == incarnations[1])
     last_of_old = max(m.step for m in measurements if m.incarnation == incarnations[0])
     assert first_of_new == last_of_old + 1, "the new plant continued right after the old one's last step"
-    ts, kpis = assert_every_step_once(run, resent_trigger=first_of_new)
     events = read_events(run.out / "events.jsonl")
-    assert any(e["event"] == "plant_left" for e in events) and any(e["event"] == "plant_rejoined" for e in events)
+    assert any(e["event"] == "plant_left" for e in events)
+    rejoined = next(e for e in events if e["event"] == "plant_rejoined")
+    # The coordinator sends the trigger under way again when a new plant arrives while it waits for
+    # that step's measurement; a plant back before the trigger went out gets it once. Both times come
+    # from the coordinator's clock, and both happen on its main thread, so the order is exact.
+    first_trigger = min(m.sent_at for m in record.messages() if m.kind == "plant_trigger" and m.step == first_of_new)
+    ts, kpis = assert_every_step_once(run, resent_trigger=first_of_new if first_trigger < rejoined["time"] else None)
     # the new plant's first step, simulated here from the old one's last measured state, is what it measured
     from dmpc.plant.process import Plant
 
