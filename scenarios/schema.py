@@ -198,7 +198,12 @@ class Costs(_Strict):
 
 
 class Admm(_Strict):
-    rho: PositiveFloat = Field(default=100.0, description="Penalty parameter, per (kg/s)2 per interval")
+    rho: PositiveFloat = Field(
+        default=1.0,
+        description="Penalty parameter, in the objective's units (weighted kWh) per (kg/s)2 per interval. Not the paper's 100: "
+        "its objective had other units, and at 100 here the zones' copies barely leave z, the ADMM meets its thresholds after one "
+        "iteration and the global CCA climbs too slowly to follow the building's optimum (README: 'The ADMM penalty')",
+    )
     primal_threshold: PositiveFloat = Field(default=0.01, description="Eq. 12 threshold, kg/s")
     dual_threshold: PositiveFloat = Field(default=0.2, description="Eq. 13 threshold, kg/s")
     nash_threshold: PositiveFloat = Field(default=0.2, description="Eq. 1 threshold, K")

@@ -78,7 +78,9 @@ def solve(setup, z, lam, rho, cold: bool):
 def cold_and_warm(setup):
     """A cold solve with z = 0, lambda = 0, then the next ADMM iteration's problem solved warm."""
     scenario = setup[0]
-    N, rho = scenario.horizon_steps, scenario.admm.rho
+    # rho 100 (the paper's number, 100 times the default): a pull on the copy strong enough that the
+    # warm solve's answer to the raised z shows in every interval, which is what these tests look at
+    N, rho = scenario.horizon_steps, 100.0
     cold = solve(setup, np.zeros(N), np.zeros(N), rho, cold=True)
     u = cold.cca_mass_flow[:, 0]
     # the other rooms want more CCA: the coordinator's z rises by 0.01 kg/s, lambda follows Eq. 11
