@@ -72,7 +72,18 @@ the exact Hessian of the Lagrangian, which every solver of one problem shares (s
 :meth:`CollocationProblem.solver`)."""
 
 
-def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float) -> dict:
+WARM_MU_INIT = 1e-7
+"""IPOPT's initial barrier parameter for a warm-started solve. Below ``tol`` (1e-6), so a warm start
+near the optimum ends without a barrier reduction: at 1e-6 each solve spent its last two iterations
+on the reduction to 1e-7 (replayed half days, iterations per solve: six_rooms zones 9.18 -> 6.32
+distributed and 10.26 -> 7.58 decentralized, corridor_offices 6.26 -> 1.77, a generated 12-room
+office 8.03 -> 2.96 and 8.49 -> 4.13, the centralized six_rooms 13.09 -> 10.66; 1e-8 was worse,
+9.18 -> 7.09). A few warm starts far from their optimum do not converge at it (1 of 312 decentralized
+solves of the 12-room office within 100 iterations): zones try again at the former 1e-6
+(``ZoneProblem.dual_warm_retry``)."""
+
+
+def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float, mumps_scaling: bool = True) -> dict:
     opts = {
         # no "nlp_grad": CasADi builds it (f, g and the Lagrangian's gradient in x and in p) only to
         # fill in lam_p, the parameters' multipliers, which nothing reads. For a zone it is the
@@ -89,11 +100,13 @@ def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float) ->
         "ipopt.linear_solver": "mumps",
         "ipopt.mumps_pivtol": mumps_pivtol,
     }
+    if not mumps_scaling:
+        opts.update({"ipopt.mumps_scaling": 0, "ipopt.mumps_permuting_scaling": 0})
     if warm:
         opts.update(
             {
                 "ipopt.warm_start_init_point": "yes",
-                "ipopt.mu_init": 1e-6,
+                "ipopt.mu_init": WARM_MU_INIT,
                 "ipopt.warm_start_bound_push": 1e-6,
                 "ipopt.warm_start_slack_bound_push": 1e-6,
                 "ipopt.warm_start_mult_bound_push": 1e-6,
@@ -158,6 +171,10 @@ class CollocationProblem:
     """When set, the iterations the primal-dual warm-started solve gets (at most the scenario's
     ``max_iter``) before the step tries again: a warm start that has not converged by then rarely
     does, and the fallback from the primal point converges in far fewer iterations."""
+
+    mumps_scaling = True
+    """Whether MUMPS scales (and permutes for) the KKT matrix before each factorization (its defaults).
+    The zones' problems do without (see ``ZoneProblem.mumps_scaling``); the centralized one does not."""
 
     def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
         sc = physics.scenario
@@ -380,7 +397,7 @@ class CollocationProblem:
         """The nlpsol options of the cold (``warm=False``) or the primal-dual warm-started solver."""
         sc = self.physics.scenario
         max_iter = min(sc.solver.max_iter, self.dual_warm_max_iter) if warm and self.dual_warm_max_iter else sc.solver.max_iter
-        return ipopt_options(sc.solver.tol, max_iter, warm, sc.solver.mumps_pivtol)
+        return ipopt_options(sc.solver.tol, max_iter, warm, sc.solver.mumps_pivtol, self.mumps_scaling)
 
     # -- parameters and guesses --------------------------------------------------------------
     def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0) -> np.ndarray:
@@ -570,12 +587,23 @@ class ZoneProblem(CollocationProblem):
     """A room's local problem (Eq. 2-9): coupled to neighbours by parameters; ADMM terms optional."""
 
     dual_warm_fallback = True
-    dual_warm_max_iter = 100
-    """Room 3's warm-started solves take 4-55 iterations; the ones that ran on to IPOPT's cap (500,
-    about a minute for a corridor of the generated offices, the ADMM iteration waiting for it) were
-    solved in 40-49 from a fresh start. So a warm start gets 100, then the step is solved again
-    from the shifted primal point alone (twelve steps of the generated 24-room office: 1 fallback in 360
-    solves, each then `Solve_Succeeded`)."""
+    dual_warm_max_iter = 40
+    """Warm-started zone solves at ``WARM_MU_INIT`` mostly take 1-30 iterations (replayed half days:
+    six_rooms, 1 of 294 distributed and none of 282 decentralized solves over 30); a
+    few do not converge at that barrier parameter at all (2 of 312 decentralized solves of a
+    generated 12-room office). So the warm start gets 40, then ``dual_warm_retry``."""
+    dual_warm_retry = {"ipopt.max_iter": 100, "ipopt.mu_init": 1e-6}
+    """The second attempt: the same primal-dual point at the former initial barrier parameter (the
+    12-room office's two solves converged in it, with the first attempt cut at 30 or at 50). Before
+    these, warm starts that ran on to IPOPT's cap (500, about a minute for a corridor of the
+    generated offices, the ADMM iteration waiting for it) were solved in 40-49 from a fresh start; so
+    after 100 here the step is solved again from the shifted primal point alone
+    (``dual_warm_fallback``)."""
+    mumps_scaling = False
+    """MUMPS's scaling costs a zone more than it gains: without it the same iterations (to the digit of
+    the objective) took 8.75 against 11.94 ms each (six_rooms, decentralized, replayed half day),
+    4.38 against 5.79 (corridor_offices); the centralized problem's took longer without (1.40 against
+    1.17 s a solve), so it keeps it."""
 
     def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True):
         self.room_id = room_id

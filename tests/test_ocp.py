@@ -122,19 +122,25 @@ def test_warm_resolve_answers_the_new_parameters(cold_and_warm):
     assert np.mean(np.abs(u_warm - z)) < np.mean(np.abs(u_cold - z))
 
 
-def test_a_warm_start_that_does_not_converge_is_solved_again_from_the_primal_point(cold_and_warm, setup):
-    """The zone's fallback (``dual_warm_max_iter``, ``dual_warm_fallback``): with the warm start cut at
-    one iteration, the step is solved again from the primal point alone and reaches the warm solve's optimum."""
+@pytest.mark.parametrize("retry_converges", [True, False], ids=["retried-at-1e-6", "then-from-the-primal-point"])
+def test_a_warm_start_that_does_not_converge_is_solved_again(cold_and_warm, setup, retry_converges):
+    """The zone's retries (``dual_warm_max_iter``, ``dual_warm_retry``, ``dual_warm_fallback``): with
+    the warm start cut at one iteration, the step tries again from the same primal-dual point at the
+    larger barrier parameter; with that cut too, from the primal point alone. Either way it reaches
+    the warm solve's optimum."""
     _, warm, (z, lam, rho) = cold_and_warm
     scenario, physics, _, x0, window, neighbour_air = setup
     problem = ZoneProblem(physics, ROOM)
     problem.dual_warm_max_iter = 1
+    if not retry_converges:
+        problem.dual_warm_retry = {**ZoneProblem.dual_warm_retry, "ipopt.max_iter": 1}
     N = scenario.horizon_steps
     first = problem.solve(problem.parameters(x0, window, neighbour_air, np.zeros(N), np.zeros(N), rho), problem.cold_guess(x0, window))
     assert first.success and problem.last_attempts == ["Solve_Succeeded"]
     again = problem.solve(problem.parameters(x0, window, neighbour_air, z, lam, rho))
-    assert problem.last_attempts == ["Maximum_Iterations_Exceeded", "Solve_Succeeded"]
-    assert again.success and again.warm and again.iterations > 1
+    expected = ["Maximum_Iterations_Exceeded"] + (["Solve_Succeeded"] if retry_converges else ["Maximum_Iterations_Exceeded", "Solve_Succeeded"])
+    assert problem.last_attempts == expected
+    assert again.success and again.warm and again.iterations > len(expected) - 1
     assert again.objective == pytest.approx(warm.objective, rel=1e-5)
     np.testing.assert_allclose(again.cca_mass_flow, warm.cca_mass_flow, atol=1e-4)
 
