@@ -376,6 +376,8 @@ class CollocationProblem:
         self.solver(False)
         if self.physics.scenario.solver.warm_start and self.warm_start_duals:
             self.solver(True)
+            if self.dual_warm_retry:
+                self.solver(True, retry=True)
 
     def solver(self, warm: bool, retry: bool = False) -> ca.Function:
         """The IPOPT solver (``retry``: with ``dual_warm_retry``'s options), built on first use and kept for the life of the problem."""
