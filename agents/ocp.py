@@ -591,9 +591,9 @@ class ZoneProblem(CollocationProblem):
     dual_warm_fallback = True
     dual_warm_max_iter = 40
     """Warm-started zone solves at ``WARM_MU_INIT`` mostly take 1-30 iterations (replayed half days:
-    six_rooms, 1 of 294 distributed and none of 282 decentralized solves over 30); a
-    few do not converge at that barrier parameter at all (2 of 312 decentralized solves of a
-    generated 12-room office). So the warm start gets 40, then ``dual_warm_retry``."""
+    six_rooms, 1 of 294 distributed and none of 282 decentralized solves over 30); a few take far
+    longer at that barrier parameter (2 of 312 decentralized solves of a generated 12-room office
+    over 50, one of them not converged in 100). So the warm start gets 40, then ``dual_warm_retry``."""
     dual_warm_retry = {"ipopt.max_iter": 100, "ipopt.mu_init": 1e-6}
     """The second attempt: the same primal-dual point at the former initial barrier parameter (the
     12-room office's two solves converged in it, with the first attempt cut at 30 or at 50). Before

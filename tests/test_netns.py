@@ -235,7 +235,7 @@ def test_four_hosts_share_a_generated_building_and_a_cut_host_is_readmitted(netw
     zones_of = {f"host{h + 1}": zones[h * share : (h + 1) * share] for h in range(ZONE_HOSTS)}
     victim_host = "host3"
     victims = zones_of[victim_host]
-    steps, cut_after_step, cut_s = 72, 6, 5.0
+    steps, cut_after_step, cut_s = 192, 6, 5.0  # enough steps left after the cut for the rejoin (72 ended first once solves got faster)
     days = repr(steps * 900 / 86400)
     run_id = f"netns{uuid.uuid4().hex[:10]}"
     out = tmp_path / "run"
