@@ -78,9 +78,8 @@ near the optimum ends without a barrier reduction: at 1e-6 each solve spent its 
 on the reduction to 1e-7 (replayed half days, iterations per solve: six_rooms zones 9.18 -> 6.32
 distributed and 10.26 -> 7.58 decentralized, corridor_offices 6.26 -> 1.77, a generated 12-room
 office 8.03 -> 2.96 and 8.49 -> 4.13, the centralized six_rooms 13.09 -> 10.66; 1e-8 was worse,
-9.18 -> 7.09). A few warm starts far from their optimum do not converge at it (1 of 312 decentralized
-solves of the 12-room office within 100 iterations): zones try again at the former 1e-6
-(``ZoneProblem.dual_warm_retry``)."""
+9.18 -> 7.09). The few warm starts that converge slowly at it try again at the former 1e-6
+(``ZoneProblem.dual_warm_max_iter``, ``ZoneProblem.dual_warm_retry``)."""
 
 
 def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float, mumps_scaling: bool = True) -> dict:
