@@ -7,14 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
-def shift_horizon(values: np.ndarray, by: int = 1) -> np.ndarray:
-    """The horizon moved on ``by`` intervals along the first axis: the first ``by`` rows dropped, the
-    last one repeated in their place (``by`` at or past the horizon: the last row throughout). Used
-    between MPC steps for the global CCA, the duals, the air trajectories and warm starts."""
-    values = np.asarray(values)
-    n = len(values)
-    return values[np.minimum(np.arange(n) + by, n - 1)] if n else values.copy()
+from ..model.horizon import shift_horizon
 
 
 def global_cca(local_copies: dict[str, np.ndarray], duals: dict[str, np.ndarray], rho: float, upper_bound: float) -> np.ndarray:

@@ -30,7 +30,8 @@ from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan
 from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState, shift_horizon
+from .admm import ConsensusState
+from ..model.horizon import shift_horizon
 
 ITERATION_COLUMNS = [
     "step",

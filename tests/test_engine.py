@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dmpc.coordinator.admm import shift_horizon
+from dmpc.model.horizon import shift_horizon
 from dmpc.coordinator.engine import ITERATION_COLUMNS, StepEngine, ZoneAnswer, ZonePlanned
 from dmpc.scenarios import load_scenario
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..agents.process import ForecastWindow
 from ..agents.zone import ZoneController
-from ..coordinator.admm import shift_horizon
+from ..model.horizon import shift_horizon
 from ..model.physics import BuildingPhysics
 from .reconstruct import RunIndex
 from .record import Record
