@@ -1,32 +1,22 @@
-"""The zone agent process: one room's controller on the bus.
+"""The zone agent: one room's controller on the bus, a state machine driven by its inbox.
 
 It registers with the coordinator, then for every MPC step it takes part in: waits for its forecast
 and the building's signals of the step before (``plant/signals``: what is measured, never the
 plant's states), brings its state estimate up to the step's start (``agents.estimator``), solves
-its local problem (neighbours' air trajectories and the ADMM terms as parameters), publishes its
-air trajectory (neighbours subscribe to it directly) and its local CCA copy, and reacts to the coordinator's iteration status: solve again, or publish its plan.
-Everything arrives through one inbox; the agent blocks on it and acts when what it needs is there.
+its local problem (``agents.zone``: neighbours' air trajectories and the ADMM terms as parameters),
+publishes its air trajectory (neighbours subscribe to it directly) and its local CCA copy, and
+reacts to the coordinator's iteration status: solve again, or publish its plan.
 
 When its coordinator dies the zone waits for another (``faults.coordinator_wait_s``): a coordinator
 resumed with ``--resume`` shows a new liveliness token, the zone registers with it again and
-answers its steps; a step the old one left unfinished is solved again.
-
-A zone host (:func:`main_host`, ``dmpc zone --zone A --zone B ...``) runs several zone agents in one
-process, each in its own thread and still its own agent on the bus (its incarnation, liveliness
-token, subscribers, publishers, inbox and registration), on the process's one Zenoh session: the
-imports and the session are paid once per host. One zone is a host of one (:func:`main`).
-
-Over 400 lines because the zone's whole life on the bus (registration, the step, chasing a lost
-input, a replaced coordinator) is one state machine, read top to bottom here.
+answers its steps; a step the old one left unfinished is solved again. The process that carries
+agents, one or several on one session, is ``agents.host``.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 import time
-from contextlib import ExitStack
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -46,24 +36,18 @@ from ..messages import (
     ZoneCca,
     ZonePlan,
     ZoneTemperature,
-    check_length,
     decode,
     encode,
-    new_incarnation,
 )
 from ..messages.roles import zone_role
-from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node, door_series_of
-from ..bus import open_session, publication
-from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, run_prefix, scenario_hash
-from ..runtime import peak_resident_MB, process_age_s
+from ..model.physics import INPUT_NAMES, BuildingPhysics, air_node
+from ..bus import publication
+from ..runtime import Inbox, InboxLoop, Liveliness, scenario_hash
 from ..scenarios.schema import Scenario
+from .forecast import ForecastWindow
 from .zone import ZoneController
 
 log = logging.getLogger("dmpc.zone")
-
-DEGRADED_AFTER_FAILURES = 3
-DEGRADED_PREFIX = "degraded: "
-"""After this many failed solves in a row a zone reports itself degraded (its status starts so)."""
 
 NEIGHBOUR_HISTORY = 16
 """Trajectories kept per neighbour: enough to pick the one of the previous iteration."""
@@ -82,42 +66,6 @@ seen once in many runs, would otherwise leave it idle until the iteration deadli
 
 SIGNALS_QUERY_TIMEOUT_S = 5.0
 """How long a zone asks the plant for the signals of steps it missed (``plant/signals_history``)."""
-
-
-@dataclass
-class ForecastWindow:
-    """The disturbances of one zone over its horizon, in the shape the zone problem reads."""
-
-    room_ids: list[str]
-    outdoor_temperature_K: np.ndarray
-    facade_irradiance_W_m2: np.ndarray
-    occupants: np.ndarray
-    comfort_lower_K: np.ndarray
-    comfort_upper_K: np.ndarray
-    illuminance_setpoint_lux: np.ndarray
-    door_open: np.ndarray
-
-    @classmethod
-    def from_forecast(cls, scenario: Scenario, room_id: str, forecast: PlantForecast) -> "ForecastWindow":
-        N = scenario.horizon_steps
-        series = forecast.series
-        for name, values in series.items():
-            check_length(values, N, name)
-        doors = np.zeros((max(len(scenario.couplings), 1), N))
-        for i in scenario.couplings_of(room_id):
-            values = door_series_of(series, scenario.couplings[i].rooms, i)
-            doors[i] = np.zeros(N) if values is None else values
-        row = lambda name: np.asarray(series[name], float)[None, :]  # noqa: E731  (one room's row)
-        return cls(
-            [room_id],
-            np.asarray(series["outdoor_temperature_K"], float),
-            row("facade_irradiance_W_m2"),
-            row("occupants"),
-            row("comfort_lower_K"),
-            row("comfort_upper_K"),
-            row("illuminance_setpoint_lux"),
-            doors,
-        )
 
 
 class HostStopping:
@@ -158,7 +106,6 @@ class ZoneAgent(InboxLoop):
         self.wait_for_coordinator_s = scenario.faults.coordinator_wait_s
         self.step_start_received = 0.0
         self.inputs_chased: tuple[str, int] | None = None  # the step whose missing inputs were chased
-        self.consecutive_failures = 0
         self.publishers = {}  # kind -> publisher: zone_temperature, zone_cca, zone_plan
         for key in self.role.publishes:
             kind = keys.parse(key).kind
@@ -245,22 +192,16 @@ class ZoneAgent(InboxLoop):
         return max(earlier, key=lambda m: (m.step, m.iteration), default=None)
 
     def neighbour_air(self, step: int, iteration: int) -> np.ndarray | None:
-        """(N, collocation points, neighbours): each neighbour's latest trajectory, shifted to ``step``;
-        a neighbour never heard of, or without an agent in this step, is held at its measured air
-        temperature (as the in-process run does)."""
-        if not self.controller.neighbours:
-            return None
-        columns = []
+        """The neighbour air of this zone's solve (``ZoneController.neighbour_air``): each neighbour's
+        latest trajectory from before (step, iteration); a neighbour never heard of, or without an
+        agent in this step, held at its measured air temperature (as the in-process run does)."""
         participants = self.step_start.participants if self.step_start else []
+        latest = {}
         for nb in self.controller.neighbours:
             msg = self.neighbour_trajectory(nb, step, iteration)
-            if msg is None or nb not in participants:
-                columns.append(np.full((self.N, self.degree), self.measured_air(nb, step)))
-                continue
-            shift = min(max(step - msg.step, 0), self.N - 1)
-            idx = np.minimum(np.arange(self.N) + shift, self.N - 1)
-            columns.append(np.asarray(msg.trajectory_K, float)[idx])
-        return np.stack(columns, axis=2)
+            if msg is not None and nb in participants:
+                latest[nb] = (msg.step, msg.trajectory_K)
+        return self.controller.neighbour_air(step, latest, lambda nb: self.measured_air(nb, step))
 
     def measured_air(self, room_id: str, step: int) -> float:
         """A room's air temperature at the start of ``step``: measured, or the scenario's initial one."""
@@ -319,12 +260,9 @@ class ZoneAgent(InboxLoop):
         iteration = 1
         while True:
             outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.scenario.admm.rho)
-            self.consecutive_failures = self.consecutive_failures + 1 if outcome.failed else 0
-            status = str(outcome.status)
+            status = outcome.reported_status
             if outcome.failed:
-                log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, status, step, iteration)
-            if self.consecutive_failures >= DEGRADED_AFTER_FAILURES:
-                status = f"{DEGRADED_PREFIX}{status}"
+                log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, outcome.status, step, iteration)
             common = dict(sender=self.zone_id, incarnation=self.incarnation, step=step, iteration=iteration, zone_id=self.zone_id)
             self.publishers["zone_temperature"].put(
                 encode(
@@ -508,126 +446,3 @@ def register(
                 return decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
         time.sleep(0.5)  # registration only, before the run: the coordinator is not there yet
     raise TimeoutError(f"no coordinator answered on {keys.coordinator_register()} within {timeout_s:.0f} s")
-
-
-def check_zone_ids(scenario: Scenario, zone_ids: list[str]) -> None:
-    """ValueError, one line saying what to fix, unless ``zone_ids`` are rooms of ``scenario``, each once."""
-    if not zone_ids:
-        raise ValueError("no zone given: name at least one room (--zone ID)")
-    unknown = [z for z in zone_ids if z not in scenario.room_ids]
-    if unknown:
-        listed = ", ".join(repr(z) for z in dict.fromkeys(unknown))
-        raise ValueError(f"unknown zone{'s' if len(set(unknown)) > 1 else ''} {listed}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
-    repeated = [z for z in dict.fromkeys(zone_ids) if zone_ids.count(z) > 1]
-    if repeated:
-        listed = ", ".join(repr(z) for z in repeated)
-        raise ValueError(f"zone{'s' if len(repeated) > 1 else ''} {listed} given more than once: each zone has one agent (give each --zone once)")
-
-
-class HostedAgent:
-    """One zone agent of a zone host, run in its own thread. The thread owns what the agent declared
-    (subscribers, publishers, tokens) and undeclares it as the agent ends, however it ends: a zone
-    whose agent raised leaves the bus at once, so the coordinator drops it and its room falls back,
-    while the host's other agents go on."""
-
-    def __init__(self, agent: ZoneAgent, declared: ExitStack):
-        self.agent, self.zone_id = agent, agent.zone_id
-        self.error: Exception | None = None
-        self.thread = threading.Thread(target=self._run, args=(declared,), name=f"zone-{agent.zone_id}")
-        self.thread.start()
-
-    def _run(self, declared: ExitStack) -> None:
-        with declared:
-            try:
-                self.agent.run()
-            except Exception as exc:
-                self.error = exc
-                log.exception("%s: the zone agent failed; it leaves the bus (its room falls back), the host's other zones go on", self.zone_id)
-        log.info("%s: agent ended", self.zone_id)
-
-    def stop(self) -> None:
-        """From the host's thread: end the agent at its next wait (a solve under way finishes first)."""
-        self.agent.inbox.put(HostStopping())
-
-
-def start_zone(
-    stack: ExitStack, session: zenoh.Session, scenario: Scenario, keys: BusKeys, zone_id: str, register_timeout_s: float, strategy: str
-) -> ZoneAgent | None:
-    """One zone agent on ``session``, ready and registered; its declarations owned by ``stack``. None
-    when the coordinator refused it (logged)."""
-    incarnation = new_incarnation()
-    role = zone_role(keys, zone_id, scenario.neighbours_of(zone_id), incarnation)
-    inbox = Inbox(keys)
-    declare_listeners(stack, session, role, inbox)
-    # ready to solve before it registers: a zone admitted at a step boundary answers that step
-    agent = stack.enter_context(ZoneAgent(scenario, zone_id, session, keys, incarnation, inbox, strategy))
-    ready_after_s = process_age_s()
-    # last, so that whoever sees this token finds every subscriber above already declared
-    declare_tokens(stack, session, role)
-    stack.callback(inbox.report_rejections, zone_id)
-    wait_for_plant(session, keys, register_timeout_s)
-    reply = register(session, keys, scenario, zone_id, incarnation, register_timeout_s, strategy)
-    if not reply.accepted:
-        log.error("%s: the coordinator refused this zone: %s", zone_id, reply.reason)
-        return None
-    agent.registered_with = reply.incarnation
-    # what benchmarks/memory.py reads from a run's logs
-    log.info("%s: solvers built %.2f s after its start, registered %.2f s after its start", zone_id, ready_after_s, process_age_s())
-    return agent
-
-
-def stop_agents(hosted: list[HostedAgent]) -> None:
-    """End every agent still running and wait for each (each finishes a solve under way first)."""
-    for h in hosted:
-        h.stop()
-    for h in hosted:
-        h.thread.join()
-
-
-def main_host(
-    scenario: Scenario,
-    zone_ids: list[str],
-    config: zenoh.Config,
-    run_id: str | None = None,
-    register_timeout_s: float = 120.0,
-    strategy: str = "distributed",
-) -> int:
-    """A zone host: the agents of ``zone_ids`` (``strategy`` 'distributed' or 'decentralized') in this
-    process, on its one Zenoh session, until the coordinator ends the run or goes away. Each is its
-    own agent on the bus (its incarnation, tokens, subscribers, publishers, inbox and registration)
-    and runs in its own thread; they share the imports and the session. Zones start one after
-    another in the order given, each registering, and answering, as soon as its solvers are built.
-
-    Returns 0 when every agent ended with the run; 1 when an agent raised (logged with its zone id:
-    that agent ended and left the bus, the others went on to the end); 2 when the coordinator
-    refused a zone (the agents already started are stopped). A start-up error (no plant, no
-    coordinator) stops the agents already started and is raised."""
-    check_zone_ids(scenario, zone_ids)
-    keys = BusKeys(run_prefix(scenario, run_id))
-    hosted: list[HostedAgent] = []
-    with open_session(config) as session, ExitStack() as stack:
-        # closed before the session: whatever ends the host early ends its running agents first
-        stack.callback(stop_agents, hosted)
-        for zone_id in zone_ids:
-            with ExitStack() as declared:
-                agent = start_zone(declared, session, scenario, keys, zone_id, register_timeout_s, strategy)
-                if agent is None:
-                    return 2
-                hosted.append(HostedAgent(agent, declared.pop_all()))
-        for h in hosted:
-            h.thread.join()
-        # at exit: what benchmarks/memory.py reads from a run's logs
-        log.info("%s: peak resident memory %.1f MB, %d zone(s) in this process", ",".join(zone_ids), peak_resident_MB(), len(zone_ids))
-        failed = [h for h in hosted if h.error is not None]
-        if failed:
-            reasons = "; ".join(f"{h.zone_id}: {type(h.error).__name__}: {h.error}" for h in failed)
-            log.error("%d of %d zone agent(s) failed: %s", len(failed), len(hosted), reasons)
-            return 1
-        return 0
-
-
-def main(
-    scenario: Scenario, zone_id: str, config: zenoh.Config, run_id: str | None = None, register_timeout_s: float = 120.0, strategy: str = "distributed"
-) -> int:
-    """Run one zone agent: a zone host of one zone (:func:`main_host`)."""
-    return main_host(scenario, [zone_id], config, run_id, register_timeout_s, strategy)

@@ -1,20 +1,27 @@
 """A zone's controller, independent of how it is carried (in-process or as a Zenoh agent): it builds
-its problem and its state estimator once, solves from the estimate, and keeps a plan to fall back
-on when a solve fails."""
+its problem and its state estimator once, solves from the estimate, and does the zone's side of a
+step the same way for both: its neighbours' air (their shifted trajectories, or their measured air),
+the plan it falls back on when a solve fails, and the count of failures that makes it degraded."""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..model.horizon import shift_horizon
 from ..model.physics import INPUT, BuildingPhysics, air_node
 from .estimator import zone_estimator
 from .ocp import Solution, ZoneProblem
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
     from ..plant.signals import Disturbances
+
+DEGRADED_AFTER_FAILURES = 3
+"""After this many failed solves in a row a zone reports itself degraded (its status starts so)."""
+DEGRADED_PREFIX = "degraded: "
 
 
 @dataclass
@@ -27,8 +34,14 @@ class ZoneOutcome:
     air_trajectory: np.ndarray  # (N, collocation points) K
     failed: bool
     solve_s: float
-    status: str
+    status: str  # the solver's
     ipopt_iterations: int
+    degraded: bool = False  # this solve ended a run of DEGRADED_AFTER_FAILURES or more failed ones
+
+    @property
+    def reported_status(self) -> str:
+        """The status the zone reports (iterations.csv, ZoneCca): the solver's, marked when degraded."""
+        return f"{DEGRADED_PREFIX}{self.status}" if self.degraded else str(self.status)
 
 
 class ZoneController:
@@ -50,6 +63,7 @@ class ZoneController:
         self._plan: tuple[int, Solution] | None = None  # (step it was made at, solution)
         self.horizon = self.problem.N
         self.degree = self.problem.degree
+        self.consecutive_failures = 0
 
     def state_from_building(self, building_state: np.ndarray) -> np.ndarray:
         """The zone's nodes of a building state (a what-if decision from a given state)."""
@@ -68,10 +82,12 @@ class ZoneController:
         cca_dual: np.ndarray | None = None,
         rho: float = 0.0,
     ) -> ZoneOutcome:
-        """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K."""
+        """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K
+        (:meth:`neighbour_air`). A failed solve offers the fallback plan and counts towards degraded."""
         p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho)
         cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
         solution = self.problem.solve(p, cold_guess)
+        self.consecutive_failures = 0 if solution.success else self.consecutive_failures + 1
         if solution.success:
             self._plan = (step, solution)
             return ZoneOutcome(
@@ -85,7 +101,24 @@ class ZoneController:
                 solution.iterations,
             )
         inputs, air = self.fallback_plan(step, zone_state)
-        return ZoneOutcome(None, inputs, inputs[:, INPUT.cca_mass_flow_kg_s], air, True, solution.solve_s, solution.status, solution.iterations)
+        degraded = self.consecutive_failures >= DEGRADED_AFTER_FAILURES
+        return ZoneOutcome(None, inputs, inputs[:, INPUT.cca_mass_flow_kg_s], air, True, solution.solve_s, solution.status, solution.iterations, degraded)
+
+    def neighbour_air(self, step: int, trajectories: Mapping[str, tuple[int, np.ndarray]], measured_air: Callable[[str], float]) -> np.ndarray | None:
+        """(N, collocation points, neighbours) K, the neighbour air of a solve at ``step`` (None without
+        neighbours): each neighbour's trajectory of ``trajectories`` (neighbour -> (step it was made
+        at, (N, collocation points) K)) shifted to ``step``; a neighbour without one is held at
+        ``measured_air(neighbour)``, its air at the step's start."""
+        if not self.neighbours:
+            return None
+        columns = []
+        for nb in self.neighbours:
+            if nb in trajectories:
+                made_at, trajectory = trajectories[nb]
+                columns.append(shift_horizon(np.asarray(trajectory, float), max(step - made_at, 0)))
+            else:
+                columns.append(np.full((self.horizon, self.degree), measured_air(nb)))
+        return np.stack(columns, axis=2)
 
     def fallback_plan(self, step: int, zone_state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The previous successful plan shifted to ``step`` (last interval repeated), or, with none,
@@ -93,9 +126,7 @@ class ZoneController:
         N, dc = self.horizon, self.degree
         if self._plan is not None:
             made_at, plan = self._plan
-            offset = min(step - made_at, N - 1)
-            idx = np.minimum(np.arange(N) + offset, N - 1)
-            return plan.inputs[idx, 0, :], plan.air_temperature_K[idx, :, 0]
+            return shift_horizon(plan.inputs[:, 0, :], step - made_at), shift_horizon(plan.air_temperature_K[:, :, 0], step - made_at)
         inputs = np.zeros((N, len(INPUT)))
         air = np.full((N, dc), zone_state[self.state_names.index(air_node(self.room_id))])
         return inputs, air

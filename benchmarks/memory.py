@@ -83,7 +83,8 @@ def child(forecast_file: Path, scenario_path: str, zone_id: str, solves: int) ->
     import zenoh  # noqa: F401
     from contextlib import ExitStack
 
-    from dmpc.agents.process import ForecastWindow, ZoneAgent  # noqa: F401  (the zone's whole import set)
+    from dmpc.agents.forecast import ForecastWindow
+    from dmpc.agents.process import ZoneAgent  # noqa: F401  (the zone's whole import set)
     from dmpc.agents.zone import ZoneController
     from dmpc.bus import open_session, zenoh_config
     from dmpc.messages import BusKeys, decode, new_incarnation

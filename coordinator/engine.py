@@ -70,7 +70,7 @@ class StepReport:
     dual_residual: float = float("nan")
     nash_residual: float = float("nan")
     iteration_rows: list[dict] = field(default_factory=list)
-    events: list[dict] = field(default_factory=list)
+    events: list[StepEvent] = field(default_factory=list)  # the zones' solver failures of the step
     computation_s: float = 0.0
 
 
@@ -267,6 +267,7 @@ class StepEngine:
                     events.append(StepEvent("zone_degraded", z, k))
         report = self.report
         report.iteration_rows += rows
+        report.events += events
         report.iterations = k
         if self.admm:
             report.primal_residual, report.dual_residual, report.nash_residual = primal_max, dual_max, nash_max

@@ -7,9 +7,8 @@ zones' local CCA copies (and their air trajectories, for the Nash residual), com
 converged or at K, gather the plans, trigger the plant and wait for its measurement. A zone that
 misses an iteration's deadline, or whose liveliness token goes away, is left out for the rest of
 the step and its room runs the fallback controller; zones are admitted at step boundaries only.
-
-Over 400 lines because the coordinator's step is read here top to bottom: membership, the waiting,
-the engine's iterations (``coordinator/engine.py``) and the plant trigger; the mathematics is elsewhere.
+The step loop and the run log are the in-process run's (``coordinator.loop``); the step's
+mathematics is the engine's (``coordinator.engine``).
 """
 
 from __future__ import annotations
@@ -23,7 +22,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import zenoh
 
 from ..messages import (
@@ -53,8 +51,8 @@ from ..plant.disturbances import disturbances_for
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
 from ..scenarios.schema import Scenario
-from .closed_loop import timeseries_columns, timeseries_row
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
+from .loop import RunLog, run_steps
 from ..output.rundir import EventLog, write_run_dir
 
 if TYPE_CHECKING:  # a coordinator that is not resumed never loads the reconstruction
@@ -89,6 +87,11 @@ class Membership:
 
 
 class Coordinator(InboxLoop):
+    """The bus side of the step loop (:class:`~.loop.StepSide`): the zones' answers gathered from the
+    bus, the plant triggered and its measurement awaited; the run directory written at the end."""
+
+    plant_in_computation = True
+
     def __init__(
         self, scenario: Scenario, session: zenoh.Session, keys: BusKeys, steps: int, out_dir: Path, settings: Settings, progress=None, member_registered=None
     ):
@@ -103,6 +106,7 @@ class Coordinator(InboxLoop):
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.events = EventLog(self.out_dir / "events.jsonl")
+        self.run_log = RunLog(scenario, self.physics, self.disturbances, self.events, ITERATION_COLUMNS)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
@@ -112,9 +116,6 @@ class Coordinator(InboxLoop):
         self.senders: dict[tuple, set[str]] = {}
         self.measurements: dict[int, PlantMeasurement] = {}
         self.departed: set[str] = set()
-        self.rows: list[dict] = []
-        self.iteration_rows: list[dict] = []
-        self.computation_s = 0.0
         self.state = self.physics.initial_state(self.physics.building_nodes)
         self.admitted: dict[str, str] = {}  # zone -> incarnation taking part in the current step
         self.ever_admitted: set[str] = set()
@@ -149,7 +150,7 @@ class Coordinator(InboxLoop):
         reply = RegisterReply(
             sender=COORDINATOR_SENDER,
             incarnation=self.incarnation,
-            step=max(len(self.rows), 0),
+            step=self.run_log.steps_done,
             iteration=0,
             zone_id=request.zone_id,
             accepted=accepted,
@@ -190,16 +191,16 @@ class Coordinator(InboxLoop):
                     self.plant_restarted |= self.plant_seen
                     self.plant_seen = True
                     if self.plant_restarted:
-                        self.events.emit("plant_rejoined", len(self.rows), incarnation=item.incarnation)
+                        self.events.emit("plant_rejoined", self.run_log.steps_done, incarnation=item.incarnation)
                         self.brief_restarted_plant()
                 else:
-                    self.events.emit("plant_left", len(self.rows), incarnation=item.incarnation)
+                    self.events.emit("plant_left", self.run_log.steps_done, incarnation=item.incarnation)
                     if not self.plant_alive:
                         log.warning(
                             "the plant (%s) left at step %d; waiting up to %.0f s for a plant to take over "
                             "(start it again: dmpc plant ... with the same --run-id)",
                             item.incarnation,
-                            len(self.rows),
+                            self.run_log.steps_done,
                             self.settings.plant_timeout_s,
                         )
             elif item.kind == "zone_alive":
@@ -210,13 +211,15 @@ class Coordinator(InboxLoop):
                 if not item.alive and registered:
                     self.departed.add(item.zone_id)
                     self.admitted.pop(item.zone_id, None)
-                    self.events.emit("zone_left", len(self.rows), zone=item.zone_id, incarnation=item.incarnation)
+                    self.events.emit("zone_left", self.run_log.steps_done, zone=item.zone_id, incarnation=item.incarnation)
                     log.warning(
-                        "zone %s left at step %d; its room runs the fallback controller until an agent for it registers again", item.zone_id, len(self.rows)
+                        "zone %s left at step %d; its room runs the fallback controller until an agent for it registers again",
+                        item.zone_id,
+                        self.run_log.steps_done,
                     )
         elif isinstance(item, tuple) and item[0] == "registered":
             _, zone, incarnation, accepted, reason = item
-            self.events.emit("zone_registered" if accepted else "zone_refused", len(self.rows), zone=zone, incarnation=incarnation, reason=reason)
+            self.events.emit("zone_registered" if accepted else "zone_refused", self.run_log.steps_done, zone=zone, incarnation=incarnation, reason=reason)
             if self.member_registered is not None:
                 self.member_registered(zone)
         elif isinstance(item, (ZoneCca, ZoneTemperature, ZonePlan)):
@@ -243,7 +246,7 @@ class Coordinator(InboxLoop):
         """A child of ``dmpc run`` ended. A zone killed from outside is a lost agent (its liveliness
         token goes too, and its room falls back); a zone that failed on its own, or the plant, which
         nobody in this run restarts, ends the run."""
-        self.events.emit("process_exited", len(self.rows), process=ended.name, returncode=ended.returncode, reason=ended.last_error)
+        self.events.emit("process_exited", self.run_log.steps_done, process=ended.name, returncode=ended.returncode, reason=ended.last_error)
         if ended.role == "zone" and (ended.returncode == 0 or ended.killed_from_outside):
             log.warning("%s", ended.describe())
             return
@@ -339,28 +342,21 @@ class Coordinator(InboxLoop):
         """Steps ``first_step`` on; a resumed run (first step > 0) had its members awaited by the resume."""
         if first_step == 0:
             self.wait_for_members()
-        for step in range(first_step, self.steps):
-            started = time.perf_counter()
-            report = self.run_step(step)
-            outcome = self.plant_step(step, report)
-            report.computation_s = time.perf_counter() - started
-            self.computation_s += report.computation_s
-            self.rows.append(timeseries_row(self.scenario, self.physics, step, self.disturbances, report, outcome))
-            self.iteration_rows += report.iteration_rows
-            self.messages = {k: v for k, v in self.messages.items() if k[1] >= step}
-            self.senders = {k: v for k, v in self.senders.items() if k[1] >= step}
-            self.report_rejections(step)
-            if self.progress:
-                self.progress(step, self.steps, report)
+        run_steps(self, self.run_log, first_step, self.steps, self.progress)
+
+    def step_done(self, step: int, report: StepReport) -> None:
+        self.messages = {k: v for k, v in self.messages.items() if k[1] >= step}
+        self.senders = {k: v for k, v in self.senders.items() if k[1] >= step}
+        self.report_rejections(step)
 
     def restore(self, run: Reconstruction, steps_done: int, rejected_before: dict[str, int], last_measurement: PlantMeasurement | None) -> None:
         """Take over a run rebuilt from its record (``coordinator.resume``): its rows, computation time,
         building state, ADMM state (the engine with the consensus variables and last trajectories) and
         the zones that ever took part; the predecessor's rejection counts; the last plant measurement
         of the ``steps_done`` steps the plant has applied (measurements of those received meanwhile are dropped)."""
-        self.rows = run.timeseries.to_dict("records")
-        self.iteration_rows = run.iterations.to_dict("records")
-        self.computation_s = run.computation_s
+        self.run_log.rows = run.timeseries.to_dict("records")
+        self.run_log.iteration_rows = run.iterations.to_dict("records")
+        self.run_log.computation_s = run.computation_s
         self.state = run.state
         self.engine = run.engine
         self.ever_admitted = set(run.admitted)
@@ -369,7 +365,7 @@ class Coordinator(InboxLoop):
         if last_measurement is not None:
             self.last_measurement = last_measurement
 
-    def run_step(self, step: int) -> StepReport:
+    def decide(self, step: int) -> StepReport:
         """One MPC step over the bus: the waiting, deadlines and publishing here, the step itself the
         engine's (:class:`~.engine.StepEngine`)."""
         sc = self.scenario
@@ -406,7 +402,7 @@ class Coordinator(InboxLoop):
                 if z not in self.departed:
                     self.events.emit("zone_timed_out", step, zone=z, iteration=k)
             for event in update.events:
-                self.events.emit(event.event, step, zone=event.zone, iteration=event.iteration, **event.details)
+                self.run_log.step_event(step, event)
             self.publish(
                 self.keys.coordinator_iteration(),
                 CoordinatorIteration(
@@ -429,12 +425,9 @@ class Coordinator(InboxLoop):
                 break
         active = self.engine.active
         self.wait_until(lambda: self.all_sent(active, ("zone_plan", step, 0)), self.settings.iteration_timeout_s)
-        report = self.engine.finish(
+        return self.engine.finish(
             {z: ZonePlanned.from_message(self.messages[("zone_plan", step, 0, z)]) for z in active if ("zone_plan", step, 0, z) in self.messages}
         )
-        for rid in sorted(report.fallback):
-            self.events.emit("fallback", step, zone=rid)
-        return report
 
     def admit(self, step: int) -> list[str]:
         """Membership changes take effect here, at the step boundary, never inside an iteration."""
@@ -456,7 +449,8 @@ class Coordinator(InboxLoop):
                 self.events.emit("message_rejected", step, reason=reason, count=new, total=count + self.rejected_before.get(reason, 0))
                 self.rejections_reported[reason] = count
 
-    def plant_step(self, step: int, report: StepReport) -> StepOutcome:
+    def apply(self, step: int, report: StepReport) -> StepOutcome:
+        """The plant trigger of the step and the plant's measurement, awaited: what it applied and did."""
         zone_inputs = {
             rid: {name: float(report.inputs[r, i]) for i, name in enumerate(INPUT_NAMES)}
             for r, rid in enumerate(self.physics.room_ids)
@@ -487,10 +481,9 @@ class Coordinator(InboxLoop):
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(
             self.keys.run_control(),
-            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows), iteration=0, command="shutdown", reason=reason),
+            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason),
         )
-        timeseries = pd.DataFrame(self.rows, columns=timeseries_columns(self.scenario, self.physics, self.disturbances, self.state))
-        iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)
+        timeseries, iterations = self.run_log.timeseries(self.state), self.run_log.iterations()
         rejected = dict(self.rejected_before)
         for reason, count in self.inbox.counter.counts().items():
             rejected[reason] = rejected.get(reason, 0) + count
@@ -499,7 +492,7 @@ class Coordinator(InboxLoop):
             iterations,
             self.scenario,
             self.settings.strategy,
-            self.computation_s,
+            self.run_log.computation_s,
             extra={"processes": "multiprocess", "messages_rejected": rejected},
         )
         self.events.close()

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from .coordinator.closed_loop import STRATEGIES, ProgressCallback, RunResult, run_closed_loop
+from .coordinator.closed_loop import ProgressCallback, RunResult, run_closed_loop
+from .coordinator.strategies import STRATEGIES
 from .output.rundir import write_run_dir
 from .output.kpis import compute_kpis
 from .scenarios.schema import Scenario, load_scenario
@@ -177,7 +178,7 @@ def compare(
     scenario: Scenario | str | os.PathLike | None = None,
     days: float | None = None,
     out: str | os.PathLike = "runs/compare",
-    strategies: tuple[str, ...] = ("rule-based", "decentralized", "centralized", "distributed"),
+    strategies: tuple[str, ...] = STRATEGIES,
     progress_for=None,
     plots: bool = True,
     jobs: int = 1,

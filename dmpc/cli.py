@@ -18,6 +18,7 @@ import time
 
 from zenoh import ZError
 
+from .coordinator.strategies import STRATEGIES, ZONE_STRATEGIES
 from .runtime import RunAborted
 from .scenarios.schema import ScenarioError
 
@@ -64,11 +65,6 @@ class Progress:
 def _clock(seconds: float) -> str:
     seconds = int(seconds)
     return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
-
-
-STRATEGIES = ("rule-based", "decentralized", "centralized", "distributed")
-ZONE_STRATEGIES = ("distributed", "decentralized")
-"""The strategies whose zones run as agents on the bus (``dmpc run`` starts one process per zone, or per ``--zones-per-process``)."""
 
 
 def _strategy_list(text: str) -> tuple[str, ...]:
@@ -160,7 +156,7 @@ def _bus_config(args, lease_ms: int | None = None):
 
 
 def cmd_zone(args) -> int:
-    from .agents.process import check_zone_ids, main_host
+    from .agents.host import check_zone_ids, main_host
     from .scenarios.schema import load_scenario
 
     if args.join:

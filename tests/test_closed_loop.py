@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from dmpc.cli import main
-from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
+from dmpc.coordinator.closed_loop import run_closed_loop
+from dmpc.coordinator.strategies import STRATEGIES
 from dmpc.output.kpis import compute_kpis
 from dmpc.scenarios.schema import scenario_from_dict
 from contracts import ARCHITECTURE_KPI_KEYS as KPI_KEYS

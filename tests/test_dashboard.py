@@ -256,7 +256,7 @@ def test_the_wheel_carries_the_page_and_the_run_processes_never_import_the_dashb
     assert shipped == {p for p in (static / "static").rglob("*") if p.is_file()}, "every file the page needs is package data"
     code = (
         "import sys\n"
-        "import dmpc.agents.process, dmpc.plant.process, dmpc.coordinator.process, dmpc.launcher, dmpc.cli\n"
+        "import dmpc.agents.process, dmpc.agents.host, dmpc.plant.process, dmpc.coordinator.process, dmpc.launcher, dmpc.cli\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('starlette', 'uvicorn') or m.startswith('dmpc.dashboard')))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT.parent)

@@ -22,7 +22,8 @@ import pytest
 
 import dmpc.api as api
 from dmpc.cli import main
-from dmpc.coordinator.closed_loop import STRATEGIES, run_closed_loop
+from dmpc.coordinator.closed_loop import run_closed_loop
+from dmpc.coordinator.strategies import STRATEGIES
 from dmpc.output.kpis import compute_kpis
 from dmpc.model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics
 from dmpc.plant.simulator import BuildingSimulator, plant_disturbances

@@ -175,3 +175,32 @@ def test_every_module_imports_in_a_fresh_interpreter(order):
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT.parent)
     assert done.returncode == 0, done.stderr[-3000:] or done.stdout[-3000:]
+
+
+def reachable(graph: dict[str, dict[str, int]], start: str) -> set[str]:
+    """Every module ``start`` imports, directly or through others."""
+    seen, stack = set(), [start]
+    while stack:
+        for target in graph.get(stack.pop(), {}):
+            if target not in seen:
+                seen.add(target)
+                stack.append(target)
+    return seen
+
+
+def test_reachable_follows_imports_through_modules():
+    assert reachable({"a": {"b": 1}, "b": {"c": 1}, "c": {}, "d": {"a": 1}}, "a") == {"b", "c"}
+
+
+def test_the_records_read_forecasts_without_the_zone_process():
+    graph = import_graph()
+    for module in ("dmpc.records.resolve", "dmpc.records.reconstruct", "dmpc.records.check"):
+        assert "dmpc.agents.process" not in reachable(graph, module), f"{module} imports the zone process (and so zenoh)"
+
+
+def test_the_in_process_closed_loop_imports_no_zenoh():
+    modules = ["dmpc.coordinator.closed_loop", "dmpc.coordinator.loop", "dmpc.agents.forecast", "dmpc.output.timeseries"]
+    code = f"import importlib, sys\nfor name in {modules!r}:\n    importlib.import_module(name)\nprint('zenoh' in sys.modules)\n"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT.parent)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip() == "False", "the in-process run, the forecast window and the timeseries rows need no bus"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmpc.agents.process import ForecastWindow
+from dmpc.agents.forecast import ForecastWindow
 from dmpc.messages import PLANT_SENDER, PlantForecast, new_incarnation
 from dmpc.model.physics import (
     DISTURBANCE,

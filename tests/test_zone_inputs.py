@@ -136,7 +136,7 @@ def test_a_zone_that_joins_late_estimates_its_state_from_the_plants_history_befo
 
 
 def solve_inputs(agent: ZoneAgent, step: int) -> tuple:
-    from dmpc.agents.process import ForecastWindow
+    from dmpc.agents.forecast import ForecastWindow
 
     window = ForecastWindow.from_forecast(agent.scenario, agent.zone_id, agent.forecasts[step])
     N = agent.N

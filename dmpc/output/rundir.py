@@ -32,14 +32,18 @@ class EventLog:
 
     ``EventLog(path).emit("zone_joined", step=0, zone="room1", pid=1234)`` writes
     ``{"time": <unix time>, "step": 0, "event": "zone_joined", "zone": "room1", "pid": 1234}``.
-    Safe to call from several threads.
+    ``EventLog()`` (no path) writes nothing: a run in one process, whose caller may write the
+    ``records`` later. Every record emitted is kept in ``records``. Safe to call from several threads.
     """
 
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "a", encoding="utf-8")
+    def __init__(self, path: str | os.PathLike | None = None):
+        self.path = None if path is None else Path(path)
+        self._file = None
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "a", encoding="utf-8")
         self._lock = threading.Lock()
+        self.records: list[dict] = []
 
     def emit(self, event: str, step: int | None, zone: str | None = None, **details) -> dict:
         """Write one event line now and return the record written."""
@@ -48,13 +52,16 @@ class EventLog:
         record = to_json_value({"time": time.time(), "step": step, "event": event, "zone": zone, **details})
         line = json.dumps(record, allow_nan=False) + "\n"
         with self._lock:
-            self._file.write(line)
-            self._file.flush()
+            if self._file is not None:
+                self._file.write(line)
+                self._file.flush()
+            self.records.append(record)
         return record
 
     def close(self) -> None:
         with self._lock:
-            self._file.close()
+            if self._file is not None:
+                self._file.close()
 
     def __enter__(self) -> EventLog:
         return self

@@ -20,7 +20,7 @@ from ..model.physics import BuildingPhysics, door_series_of
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
-from ..coordinator.closed_loop import timeseries_columns, timeseries_row
+from ..output.timeseries import timeseries_columns, timeseries_row
 from ..coordinator.engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from .record import LivelinessChange, Record, RecordedMessage
 
@@ -178,7 +178,7 @@ class Reconstruction:
 
 def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_steps: int) -> Reconstruction:
     """timeseries.csv and iterations.csv rows of the first ``steps`` steps, and the computation time,
-    from the recorded messages, the way ``Coordinator.run_step`` / ``plant_step`` made them: the
+    from the recorded messages, the way ``Coordinator.decide`` / ``apply`` made them: the
     engine is given each iteration's recorded local copies and trajectories and the update the
     coordinator published (its global CCA, duals and decision), and computes the residuals per zone
     (Eq. 1, 12, 13); inputs, heat and discomfort come from the plant measurement

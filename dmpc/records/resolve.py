@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..agents.process import ForecastWindow
+from ..agents.forecast import ForecastWindow
 from ..agents.zone import ZoneController
 from ..model.horizon import shift_horizon
 from ..model.physics import BuildingPhysics
@@ -58,7 +58,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         raise ValueError(f"the record has no answer of {zone} for step {step}, iteration {iteration} (its solves: {span})")
     physics = BuildingPhysics(scenario)
     controller = ZoneController(physics, zone, record.strategy)
-    N, degree = scenario.horizon_steps, scenario.collocation_points
+    N = scenario.horizon_steps
     sources = []
 
     previous_measurement = index.measurements.get(step - 1)
@@ -89,19 +89,17 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
     sources.append(f"forecast: plant forecast of step {step}")
 
     participants = index.step_starts[step].message.participants
-    columns = []
+    latest = {}
     for nb in controller.neighbours:
         heard = [key for key in index.temperatures if key[2] == nb and key[:2] < (step, iteration)]
         if nb not in participants or not heard:
-            columns.append(np.full((N, degree), measured_air(nb)))
             sources.append(f"neighbour {nb}: held at its measured air temperature")
             continue
         msg_step, msg_iteration, _ = max(heard)
-        trajectory = np.asarray(index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K, float)
+        latest[nb] = (msg_step, index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K)
         shift = min(step - msg_step, N - 1)
-        columns.append(shift_horizon(trajectory, shift))
         sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}" + (f", shifted {shift} interval(s)" if shift else ""))
-    neighbour_air = np.stack(columns, axis=2) if columns else None
+    neighbour_air = controller.neighbour_air(step, latest, measured_air)
 
     circuit = scenario.circuit_of(zone).id
     updates = sorted(((j, k), r.message) for j, by_k in index.iterations.items() for k, r in by_k.items() if (j, k) < (step, iteration))

@@ -1,0 +1,7 @@
+"""The strategies a run can use, named once for the command line, the Python API and the closed loop."""
+
+STRATEGIES = ("rule-based", "decentralized", "centralized", "distributed")
+"""Every strategy, in the order ``dmpc compare`` runs and reports them."""
+
+ZONE_STRATEGIES = ("distributed", "decentralized")
+"""The strategies whose zones run as agents on the bus (``dmpc run`` starts one process per zone, or per ``--zones-per-process``)."""
