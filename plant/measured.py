@@ -45,36 +45,26 @@ and naming the rows: missing or non-numeric values within the replayed period, u
 duplicate timestamps, columns without a unit or with an unknown unit, columns of unknown rooms or
 doors, implausible values (a unit mix-up), and the period the data do not cover.
 
-The generator. ``python -m dmpc.plant.measured --from-run RUN_DIR --out CSV`` writes such a CSV
-from a run directory's ``timeseries.csv`` and ``scenario.json``: the outdoor temperature and each
-room's facade irradiance and occupants the run applied (optionally its door states). A run's
-disturbances are interval means, constant over each interval, so each interval's value is written
-at the interval's start and ``HOLD_GAP_S`` before its end (and the last one again at the run's end):
-replaying the CSV then gives back the run's interval means exactly. The CSV covers the run only;
-a replay of it can last the run's duration minus one prediction horizon.
-
-Over 400 lines because reading a measured CSV (columns by unit suffix, gaps, time zones, doors by
-room pair) and writing one from a run must agree field by field; they are kept side by side.
+The file is read by ``dmpc.plant.measurement_table``; ``dmpc.plant.measurements_from_run`` writes
+such a file from a run directory.
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
 import datetime as dt
-import hashlib
 import math
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from dmpc.scenarios.schema import Scenario, ScenarioError, load_scenario
+from dmpc.scenarios.schema import Scenario
 
-from ..model.physics import DOOR_SERIES_PREFIX, door_series_name
-from .signals import interval_means, office_hours_fraction, quadrature, transpose_to_facades
+from ..model.physics import DOOR_SERIES_PREFIX
+from .measurement_table import EPOCH, MeasurementError, MeasurementTable, counted, iso, listed, read_measurement_table
+from .signals import interval_means, quadrature, transpose_to_facades
+
+__all__ = ["MeasuredSignals", "MeasurementError", "measured_signals", "read_measurement_table"]
 
 TEMPERATURE_UNITS = {"K": 0.0, "C": 273.15}
 """Units of ``outdoor_temperature_<unit>`` and the offset that converts them to K."""
@@ -84,48 +74,11 @@ PLAUSIBLE_TEMPERATURE_K = (200.0, 340.0)
 """Outdoor temperatures outside this range are reported (a unit mix-up, most likely), K."""
 PLAUSIBLE_IRRADIANCE_W_m2 = (-50.0, 1500.0)
 """Irradiances outside this range are reported, W/m2 (values in [-50, 0) count as zero)."""
-MISSING_MARKERS = frozenset({"", "nan", "na", "n/a", "null", "none"})
-"""Cell texts read as a missing value (case-insensitive)."""
-HOLD_GAP_S = 1.0
-"""The generator writes each interval's value at its start and this long before its end, s."""
-SHOWN = 3
-"""How many rows a problem line names before it says "..."."""
 
-_EPOCH = dt.datetime(1970, 1, 1)
 _ROOM_QUANTITIES = ("facade_irradiance_W_m2", "occupants")
 _KNOWN_COLUMNS = (
     "timestamp, outdoor_temperature_K or _C, <room>.facade_irradiance_W_m2, ghi_W_m2, dni_W_m2, dhi_W_m2, <room>.occupants, door_open:<roomA>-<roomB>"
 )
-
-
-class MeasurementError(ScenarioError):
-    """A measurement CSV that cannot be replayed; ``problems`` holds one line per problem, each
-    starting with the column it concerns (``timestamp`` for the time axis) and naming the rows."""
-
-
-@dataclass(frozen=True, eq=False)
-class MeasurementTable:
-    """A measurement CSV as read, before it is checked against a scenario."""
-
-    path: str
-    columns: list[str]
-    """column names in file order, ``timestamp`` excluded"""
-    lines: np.ndarray
-    """(rows,) line number of each data row in the file (1 = the first line)"""
-    stamps: list[str]
-    """(rows,) timestamp texts as written"""
-    stamp_s: np.ndarray
-    """(rows,) seconds since 1970-01-01 of the wall time (stamps without offset) or of UTC (with one); NaN if unreadable"""
-    aware: np.ndarray
-    """(rows,) bool: the stamp carries a UTC offset"""
-    values: dict[str, np.ndarray]
-    """column -> (rows,) values as written (NaN where missing or not a number)"""
-    missing: dict[str, np.ndarray]
-    """column -> (rows,) bool: empty cell or a MISSING_MARKERS text"""
-    texts: dict[str, list[str]]
-    """column -> (rows,) cell texts (to quote what is not a number)"""
-    problems: list[str]
-    """problems of the file itself (no timestamp column, short rows, unreadable stamps...)"""
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,113 +93,6 @@ class MeasuredSignals:
     """room -> (steps,) measured people (rooms with an occupants column only)"""
     door_open: dict[int, np.ndarray]
     """coupling index -> (steps,) open fraction (doors with a column only)"""
-
-
-_TABLES: dict[tuple[str, str], MeasurementTable] = {}
-_TABLES_KEPT = 4
-
-
-def read_measurement_table(path: str | Path) -> MeasurementTable:
-    """Read a measurement CSV (cached per path and content: a file rewritten within the file system's
-    time resolution is still read again)."""
-    path = Path(path)
-    data = path.read_bytes()
-    key = (str(path), hashlib.sha256(data).hexdigest())
-    if key not in _TABLES:
-        if len(_TABLES) >= _TABLES_KEPT:
-            del _TABLES[next(iter(_TABLES))]
-        _TABLES[key] = _parse_measurement_table(str(path), data)
-    return _TABLES[key]
-
-
-def _parse_measurement_table(path: str, data: bytes) -> MeasurementTable:
-    problems: list[str] = []
-    numbered: list[tuple[int, str]] = []
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise MeasurementError(path, [f"(file): not UTF-8 text ({exc})"]) from None
-    for number, line in enumerate(text.splitlines(), start=1):
-        stripped = line.strip()
-        if stripped and not stripped.startswith("#"):
-            numbered.append((number, line))
-    if not numbered:
-        raise MeasurementError(path, ["timestamp: the file has no header line and no data"])
-    rows = list(csv.reader(line for _, line in numbered))
-    header = [name.strip() for name in rows[0]]
-    data, lines = rows[1:], [number for number, _ in numbered[1:]]
-    seen: set[str] = set()
-    for name in header:
-        if name in seen:
-            problems.append(f"{name or '(unnamed column)'}: the column appears more than once")
-        seen.add(name)
-    short = [(n, len(r)) for n, r in zip(lines, data) if len(r) != len(header)]
-    if short:
-        problems.append(f"(file): {_n(len(short), 'row')} without the header's {len(header)} fields: " + _first([f"line {n} has {k}" for n, k in short]))
-        keep = [i for i, r in enumerate(data) if len(r) == len(header)]
-        data, lines = [data[i] for i in keep], [lines[i] for i in keep]
-    if "timestamp" not in header:
-        problems.insert(0, f"timestamp: no 'timestamp' column (the header has: {', '.join(header)})")
-        stamps: list[str] = [""] * len(data)
-    else:
-        t = header.index("timestamp")
-        stamps = [r[t].strip() for r in data]
-    stamp_s = np.full(len(data), np.nan)
-    aware = np.zeros(len(data), dtype=bool)
-    unreadable = []
-    for i, text in enumerate(stamps):
-        try:
-            moment = dt.datetime.fromisoformat(text)
-        except ValueError:
-            unreadable.append(i)
-            continue
-        if moment.tzinfo is not None:
-            aware[i] = True
-            moment = (moment - moment.utcoffset()).replace(tzinfo=None)
-        stamp_s[i] = (moment - _EPOCH).total_seconds()
-    if "timestamp" in header and unreadable:
-        problems.append(
-            f"timestamp: {_n(len(unreadable), 'value')} not in ISO 8601 (like 1999-01-04T08:00:00): "
-            + _first([f"line {lines[i]} {stamps[i]!r}" for i in unreadable])
-        )
-    if aware.any() and not aware[~np.isnan(stamp_s)].all():
-        naive = np.flatnonzero(~aware & ~np.isnan(stamp_s))
-        problems.append(
-            "timestamp: some times carry a UTC offset and some do not (without: "
-            + _first([f"line {lines[i]} {stamps[i]!r}" for i in naive])
-            + "); give all with their offset, or all in local standard time"
-        )
-    values, missing, texts = {}, {}, {}
-    columns = [name for name in header if name != "timestamp"]
-    for name in columns:
-        j = header.index(name)
-        cells = [r[j].strip() for r in data]
-        is_missing = np.array([c.lower() in MISSING_MARKERS for c in cells], dtype=bool)
-        numbers = np.full(len(cells), np.nan)
-        for i, c in enumerate(cells):
-            if not is_missing[i]:
-                try:
-                    numbers[i] = float(c)
-                except ValueError:
-                    pass
-        numbers[~np.isfinite(numbers)] = np.nan
-        for a in (numbers, is_missing):
-            a.flags.writeable = False
-        values[name], missing[name], texts[name] = numbers, is_missing, cells
-    for a in (stamp_s, aware):
-        a.flags.writeable = False
-    return MeasurementTable(
-        path=path,
-        columns=columns,
-        lines=np.array(lines, dtype=int),
-        stamps=stamps,
-        stamp_s=stamp_s,
-        aware=aware,
-        values=values,
-        missing=missing,
-        texts=texts,
-        problems=problems,
-    )
 
 
 @dataclass
@@ -398,7 +244,7 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
         raise MeasurementError(table.path, problems + order_problems)
 
     start = scenario.start
-    rel_s = local_s - (start - _EPOCH).total_seconds()
+    rel_s = local_s - (start - EPOCH).total_seconds()
     end_s = steps * scenario.sampling_s
     n = len(rel_s)
     if n == 0:
@@ -417,22 +263,22 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
         if missing.any():
             idx = np.flatnonzero(missing)
             problems.append(
-                f"{name}: {_n(idx.size, 'missing value')} within the replayed period {_iso(start)} to "
-                f"{_iso(start + dt.timedelta(seconds=end_s))}, first at " + _first([stamps[i] for i in idx])
+                f"{name}: {counted(idx.size, 'missing value')} within the replayed period {iso(start)} to "
+                f"{iso(start + dt.timedelta(seconds=end_s))}, first at " + listed([stamps[i] for i in idx])
             )
             ok = False
         if bad.any():
             idx = np.flatnonzero(bad)
             texts = table.texts[name][used]
-            problems.append(f"{name}: {_n(idx.size, 'value')} not a number: " + _first([f"{texts[i]!r} at {stamps[i]}" for i in idx]))
+            problems.append(f"{name}: {counted(idx.size, 'value')} not a number: " + listed([f"{texts[i]!r} at {stamps[i]}" for i in idx]))
             ok = False
         if ok and low is not None:
             outside = np.flatnonzero((values < low) | (values > high))
             if outside.size:
                 allowed = f"below {low:g}" if math.isinf(high) else f"outside {low:g} to {high:g}{unit}"
                 problems.append(
-                    f"{name}: {_n(outside.size, 'value')} {allowed}{' (is the unit right?)' if unit_hint else ''}: "
-                    + _first([f"{values[i]:g} at {stamps[i]}" for i in outside])
+                    f"{name}: {counted(outside.size, 'value')} {allowed}{' (is the unit right?)' if unit_hint else ''}: "
+                    + listed([f"{values[i]:g} at {stamps[i]}" for i in outside])
                 )
                 ok = False
         return np.asarray(values, dtype=float) if ok else None
@@ -494,15 +340,15 @@ def _order_problems(table: MeasurementTable, local_s: np.ndarray) -> list[str]:
     duplicate = np.flatnonzero(step == 0)
     if duplicate.size:
         out.append(
-            f"timestamp: {_n(duplicate.size, 'duplicate time')}: "
-            + _first([f"{table.stamps[i + 1]} (lines {table.lines[i]} and {table.lines[i + 1]})" for i in duplicate])
+            f"timestamp: {counted(duplicate.size, 'duplicate time')}: "
+            + listed([f"{table.stamps[i + 1]} (lines {table.lines[i]} and {table.lines[i + 1]})" for i in duplicate])
             + hint
         )
     backwards = np.flatnonzero(step < 0)
     if backwards.size:
         out.append(
-            f"timestamp: not sorted, {_n(backwards.size, 'time')} before the row above: "
-            + _first([f"{table.stamps[i + 1]} (line {table.lines[i + 1]}) after {table.stamps[i]} (line {table.lines[i]})" for i in backwards])
+            f"timestamp: not sorted, {counted(backwards.size, 'time')} before the row above: "
+            + listed([f"{table.stamps[i + 1]} (line {table.lines[i + 1]}) after {table.stamps[i]} (line {table.lines[i]})" for i in backwards])
             + "; sort the rows by time"
             + hint
         )
@@ -515,133 +361,17 @@ def _coverage_problems(table: MeasurementTable, rel_s: np.ndarray, start: dt.dat
     first = start + dt.timedelta(seconds=float(rel_s[0]))
     last = start + dt.timedelta(seconds=float(rel_s[-1]))
     need = (
-        f"{steps} sampling intervals of {scenario.sampling_s:g} s from start = {_iso(start)} "
-        f"(a run needs its steps plus the {scenario.horizon_steps}-step prediction horizon) need data from {_iso(start)} to {_iso(end)}"
+        f"{steps} sampling intervals of {scenario.sampling_s:g} s from start = {iso(start)} "
+        f"(a run needs its steps plus the {scenario.horizon_steps}-step prediction horizon) need data from {iso(start)} to {iso(end)}"
     )
     gaps = []
     if rel_s[0] > 0.0:
-        gaps.append(f"{_iso(start)} to {_iso(min(first, end))} (the run's start lies before the first timestamp)")
+        gaps.append(f"{iso(start)} to {iso(min(first, end))} (the run's start lies before the first timestamp)")
     if rel_s[-1] < end_s:
-        gaps.append(f"{_iso(max(last, start))} to {_iso(end)}")
+        gaps.append(f"{iso(max(last, start))} to {iso(end)}")
     if not gaps:
         return []
     apart = (
         "; the data and the run do not overlap (measurements are matched by their full date, year included)" if rel_s[-1] <= 0.0 or rel_s[0] >= end_s else ""
     )
-    return [f"timestamp: the data cover {_iso(first)} to {_iso(last)}, but {need}: missing {' and '.join(gaps)}{apart}"]
-
-
-def _iso(moment: dt.datetime) -> str:
-    return moment.isoformat(timespec="seconds") if moment.microsecond == 0 else moment.isoformat()
-
-
-def _n(count: int, noun: str) -> str:
-    return f"{count} {noun}{'' if count == 1 else 's'}"
-
-
-def _first(items: list[str]) -> str:
-    return ", ".join(items[:SHOWN]) + (", ..." if len(items) > SHOWN else "")
-
-
-# -- the generator ----------------------------------------------------------------------------
-
-
-def measurements_from_run(timeseries: pd.DataFrame, scenario: Scenario, celsius: bool = False, doors: bool = False) -> pd.DataFrame:
-    """A measurement table (the CSV's columns) that replays the run's disturbances exactly.
-
-    ``timeseries``: the run's timeseries.csv, one row per step from step 0; ``scenario``: the run's
-    scenario.json (its start, sampling period and rooms; with ``doors``, its door rules).
-    """
-    steps = len(timeseries)
-    if steps == 0:
-        raise ValueError("the run has no steps")
-    if not np.array_equal(timeseries["step"].to_numpy(), np.arange(steps)):
-        raise ValueError("timeseries.csv: the steps are not 0, 1, 2, ... (not a complete run)")
-    needed = ["outdoor_temperature_K"] + [f"{r}.{q}" for r in scenario.room_ids for q in ("facade_irradiance_W_m2", "occupants")]
-    absent = [c for c in needed if c not in timeseries.columns]
-    if absent:
-        raise ValueError(f"timeseries.csv: no column {', '.join(absent)} (does it belong to this scenario.json?)")
-    dt_s = scenario.sampling_s
-    if HOLD_GAP_S >= dt_s / 2:
-        raise ValueError(f"sampling period {dt_s:g} s too short to hold values over it")
-    start = pd.Timestamp(scenario.start)
-    starts = start + pd.to_timedelta(np.arange(steps) * dt_s, unit="s")
-    times = np.empty(2 * steps + 1, dtype=object)
-    times[0:-1:2] = list(starts)
-    times[1:-1:2] = list(starts + pd.Timedelta(seconds=dt_s - HOLD_GAP_S))
-    times[-1] = start + pd.Timedelta(seconds=steps * dt_s)
-
-    def held(values) -> np.ndarray:
-        v = np.asarray(values, dtype=float)
-        return np.concatenate([np.repeat(v, 2), v[-1:]])
-
-    out = {"timestamp": [t.isoformat() for t in times]}
-    temperature = timeseries["outdoor_temperature_K"].to_numpy(dtype=float)
-    if celsius:
-        out["outdoor_temperature_C"] = held(temperature - 273.15)
-    else:
-        out["outdoor_temperature_K"] = held(temperature)
-    for room in scenario.room_ids:
-        out[f"{room}.facade_irradiance_W_m2"] = held(timeseries[f"{room}.facade_irradiance_W_m2"])
-    for room in scenario.room_ids:
-        out[f"{room}.occupants"] = held(timeseries[f"{room}.occupants"])
-    if doors:
-        occupied = office_hours_fraction(scenario, steps) > 0.5
-        for coupling in scenario.couplings:
-            if coupling.door is not None:
-                rule = {"occupied": occupied, "always": np.ones(steps, bool), "never": np.zeros(steps, bool)}[coupling.door.open]
-                out[door_series_name(coupling.rooms)] = held(rule.astype(float))
-    return pd.DataFrame(out)
-
-
-def write_measurements_from_run(run_dir: str | Path, out: str | Path, celsius: bool = False, doors: bool = False) -> Path:
-    """Write the measurement CSV of a run directory (timeseries.csv + scenario.json); return its path."""
-    run_dir, out = Path(run_dir), Path(out)
-    for name in ("timeseries.csv", "scenario.json"):
-        if not (run_dir / name).is_file():
-            raise ValueError(f"{run_dir}: no {name}; give a run directory (dmpc run --out DIR)")
-    scenario = load_scenario(run_dir / "scenario.json")
-    timeseries = pd.read_csv(run_dir / "timeseries.csv")
-    table = measurements_from_run(timeseries, scenario, celsius=celsius, doors=doors)
-    steps = len(timeseries)
-    end = scenario.start + dt.timedelta(seconds=steps * scenario.sampling_s)
-    replay_days = (steps - scenario.horizon_steps) * scenario.sampling_s / 86400.0
-    header = [
-        f"# Disturbances of a {steps}-step run of scenario {scenario.name!r}, {_iso(scenario.start)} to {_iso(end)} "
-        '(local standard time), as measurements for [weather] format = "measurements".',
-        f"# Made by: python -m dmpc.plant.measured --from-run {run_dir}{' --celsius' if celsius else ''}{' --doors' if doors else ''}",
-        f"# Each {scenario.sampling_s:g} s interval's mean is held over the interval (written at its start and {HOLD_GAP_S:g} s before its end),",
-        "# so a replay gives back the run's interval means. "
-        + (
-            f"A replay from {_iso(scenario.start)} can last up to {replay_days:g} days (the data minus one prediction horizon)."
-            if replay_days > 0
-            else "The data are shorter than one prediction horizon."
-        ),
-    ]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    text = "\n".join(header) + "\n" + table.to_csv(index=False, float_format="%.10g", lineterminator="\n")
-    out.write_text(text, encoding="utf-8")
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m dmpc.plant.measured", description='Write a measurement CSV (for [weather] format = "measurements") from a run directory'
-    )
-    parser.add_argument("--from-run", required=True, metavar="RUN_DIR", help="run directory with timeseries.csv and scenario.json")
-    parser.add_argument("--out", required=True, metavar="CSV", help="CSV file to write")
-    parser.add_argument("--celsius", action="store_true", help="outdoor temperature in degC (outdoor_temperature_C) instead of K")
-    parser.add_argument("--doors", action="store_true", help="also write each door's state (door_open:<roomA>-<roomB>) from the scenario's door rules")
-    args = parser.parse_args(argv)
-    try:
-        path = write_measurements_from_run(args.from_run, args.out, celsius=args.celsius, doors=args.doors)
-    except (ScenarioError, ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    size = path.stat().st_size
-    print(f"wrote {path} ({size / 1024:.0f} KB)")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return [f"timestamp: the data cover {iso(first)} to {iso(last)}, but {need}: missing {' and '.join(gaps)}{apart}"]

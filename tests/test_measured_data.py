@@ -12,7 +12,8 @@ import pytest
 from dmpc import api
 from dmpc.cli import main as dmpc_main
 from dmpc.coordinator.closed_loop import run_closed_loop
-from dmpc.plant.measured import MeasurementError, main as measured_main, measurements_from_run
+from dmpc.plant.measured import MeasurementError
+from dmpc.plant.measurements_from_run import main as measured_main, measurements_from_run
 from dmpc.plant.disturbances import disturbances_for
 from dmpc.plant.weather import TYPICAL_YEAR_S, read_hourly_weather, seconds_into_typical_year
 from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_dict
