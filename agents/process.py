@@ -61,8 +61,8 @@ REREGISTER_TIMEOUT_S = 30.0
 
 INPUTS_GRACE_S = 2.0
 """How long after a step's start a zone waits for that step's forecast and previous signals
-before it says which is missing and asks the plant for the signals (a message lost on the way,
-seen once in many runs, would otherwise leave it idle until the iteration deadline)."""
+before it says which is missing and asks the plant for the signals (a message lost on the way
+would otherwise leave it idle until the iteration deadline)."""
 
 SIGNALS_QUERY_TIMEOUT_S = 5.0
 """How long a zone asks the plant for the signals of steps it missed (``plant/signals_history``)."""
@@ -408,8 +408,7 @@ def fetch_signals(session: zenoh.Session, keys: BusKeys, zone_id: str, incarnati
 def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> None:
     """Before registering: see the plant's liveliness token. On a peer network the token arrives over
     this zone's own link to the plant, so once it is seen the plant can reach this zone's
-    subscribers; registering earlier could lose the first step's forecast (measured: one run in
-    several timed out its first iteration that way)."""
+    subscribers; registering earlier could lose the first step's forecast."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if list(session.liveliness().get(keys.plant_alive(ANY), timeout=2.0)):
@@ -437,10 +436,8 @@ def register(
     deadline = time.monotonic() + timeout_s
     while (left_s := deadline - time.monotonic()) > 0:
         # One request waits as long as the deadline allows: a coordinator that is there answers it,
-        # however loaded (96 zones building their solvers on two cores kept one busy for minutes),
-        # and a request asked again after a short timeout only adds to its queue: with 5 s, each
-        # zone's retries were answered too, late, and zones gave up. No coordinator yet: get()
-        # returns at once with no reply, and the request is asked again.
+        # however loaded, and a request asked again after a short timeout only adds to its queue.
+        # No coordinator yet: get() returns at once with no reply, and the request is asked again.
         for reply in session.get(keys.coordinator_register(), payload=request, timeout=max(left_s, 1.0)):
             if reply.ok is not None:
                 return decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")

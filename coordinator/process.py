@@ -312,7 +312,7 @@ class Coordinator(InboxLoop):
     def wait_for_members(self) -> None:
         """Wait for the plant and every agent room; say every WAITING_LOG_S who is still missing. The
         deadline is ``startup_timeout_s`` after the last arrival, not after the start: a large building
-        on a small machine (96 zones on two cores) takes minutes to start, and arrives all the while.
+        on a small machine takes minutes to start, and arrives all the while.
         Zones still missing at the deadline join later; without a plant there is no run."""
         deadline = time.monotonic() + self.settings.startup_timeout_s
         missing = len(self.missing_members())
