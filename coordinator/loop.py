@@ -13,7 +13,7 @@ writes. Events go through the run log's :class:`~dmpc.output.rundir.EventLog`, a
 
 from __future__ import annotations
 
-import time
+from time import perf_counter
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
@@ -86,13 +86,13 @@ def run_steps(side: StepSide, log: RunLog, first_step: int, steps: int, progress
     """Steps ``first_step`` to ``steps - 1``: decide, a ``fallback`` event per room under the fallback
     controller, apply, record."""
     for step in range(first_step, steps):
-        started = time.perf_counter()
+        started = perf_counter()
         report = side.decide(step)
         for rid in sorted(report.fallback):
             log.events.emit("fallback", step, zone=rid)
-        decided = time.perf_counter()
+        decided = perf_counter()
         outcome = side.apply(step, report)
-        report.computation_s = (time.perf_counter() if side.plant_in_computation else decided) - started
+        report.computation_s = (perf_counter() if side.plant_in_computation else decided) - started
         log.record(step, report, outcome)
         side.step_done(step, report)
         if progress is not None:
