@@ -1,25 +1,24 @@
-"""The optimal control problems of the paper (Eq. 2-9), direct collocation, CasADi + IPOPT.
+"""The optimal control problems of the paper (Eq. 2-9), declared by name, discretized by Radau
+collocation (``agents/collocation.py``), solved by IPOPT through CasADi.
 
-One builder serves every MPC strategy: a zone's problem (its room and the walls it shares, the
-neighbours' air temperature trajectories and the ADMM terms as parameters), the decentralized
-variant (same, coupling ignored, no ADMM terms), and the centralized problem (the coupled building,
-one shared CCA mass flow per circuit: ``coordinator/centralized.py``, since no agent solves it).
-Each is built once as an ``nlpsol`` with parameters and
-re-solved with new parameters, warm-started from the previous primal-dual point (between MPC steps
-shifted by one interval, its states then simulated from the new initial state).
+A problem is declared in named parts: its parameters (``CollocationProblem.params``: the initial
+state, disturbances, comfort band, ...) and one sampling interval's decisions
+(``CollocationProblem.decisions``: states at the collocation points, each room's inputs, comfort
+slacks), each a :class:`~.layout.Layout` addressed by name. The base problem is a set of rooms with
+their comfort, light and energy; a variant adds to it through a :class:`ProblemAddition`: the
+ADMM consensus term of a zone (:class:`ConsensusTerm`) or the centralized problem's shared CCA
+supply (``coordinator/centralized.py``). How a problem is warm-started and retried step after step
+is its :class:`~dmpc.scenarios.schema.SolvePolicy` (``[solver.zone]``, ``[solver.centralized]``).
 
-Layout: the decision vector is interval-major, each block holding the Radau collocation states
-(deviations from T_REF, K), the scaled inputs and two comfort slacks (below, above the band) per room
-at every collocation point; constraints are interval-major too, so a warm start shifts by whole blocks.
+Each problem is built once as an ``nlpsol`` with parameters and re-solved with new parameters,
+warm-started from the previous primal-dual point (between MPC steps shifted by one interval, its
+states then simulated from the new initial state).
 
 The comfort penalty is exact in the sense of the KPI: the band is imposed at every collocation
 point, and the slacks are integrated over the interval with the Radau quadrature weights, so the
 linear term (``costs.discomfort_linear_weight``, per K h) prices the same time integral of
 max(0, lower - T) + max(0, T - upper) that the plant's discomfort KPI measures; the quadratic term
 (``costs.discomfort_weight``, per K2 per interval) keeps large violations dear.
-
-Over 400 lines because the collocation builder and the zone problem share one decision layout, and
-splitting them would put the layout's index arithmetic in two places.
 """
 
 from __future__ import annotations
@@ -31,8 +30,11 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, Model, NamedIndex, air_node
-from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX
+from ..model.horizon import shift_horizon
+from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, Model, air_node
+from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX, SolvePolicy
+from .collocation import RadauCollocation
+from .layout import ConstraintRows, Layout
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
     from ..plant.signals import Disturbances
@@ -41,29 +43,10 @@ T_REF = 293.15  # K: states enter the NLP as deviations from this
 LIGHT_SCALE_LUX = 500.0
 LIGHT_MAX_LUX = ARTIFICIAL_LIGHT_MAX_LUX
 SLAT_SCALE_DEG = 90.0
-
-
-def _lagrange(points: np.ndarray, j: int) -> np.poly1d:
-    basis = np.poly1d([1.0])
-    for r, point in enumerate(points):
-        if r != j:
-            basis *= np.poly1d([1.0, -point]) / (points[j] - point)
-    return basis
-
-
-def radau_coefficients(degree: int):
-    """Times (0 and the Radau points), derivative matrix C of the state polynomial through them, and
-    quadrature weights B of a function known at the collocation points (B[0] = 0): Radau IIA."""
-    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
-    C = np.zeros((degree + 1, degree + 1))
-    for j in range(degree + 1):
-        derivative = np.polyder(_lagrange(tau, j))
-        for r in range(degree + 1):
-            C[j, r] = derivative(tau[r])
-    B = np.zeros(degree + 1)
-    for j in range(1, degree + 1):
-        B[j] = np.polyint(_lagrange(tau[1:], j - 1))(1.0)
-    return tau, C, B
+STATE_BOUND_K = 60.0
+"""States are bounded to T_REF +- this (K): far outside any building, it only keeps IPOPT's iterates physical."""
+BELOW, ABOVE = 0, 1
+"""The two comfort slacks of a room at a collocation point: below the band, above it."""
 
 
 DERIVATIVE_FUNCTIONS = (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))
@@ -72,22 +55,13 @@ the exact Hessian of the Lagrangian, which every solver of one problem shares (s
 :meth:`CollocationProblem.solver`)."""
 
 
-WARM_MU_INIT = 1e-7
-"""IPOPT's initial barrier parameter for a warm-started solve. Below ``tol`` (1e-6), so a warm start
-near the optimum ends without a barrier reduction: at 1e-6 each solve spent its last two iterations
-on the reduction to 1e-7 (replayed half days, iterations per solve: six_rooms zones 9.18 -> 6.32
-distributed and 10.26 -> 7.58 decentralized, corridor_offices 6.26 -> 1.77, a generated 12-room
-office 8.03 -> 2.96 and 8.49 -> 4.13, the centralized six_rooms 13.09 -> 10.66; 1e-8 was worse,
-9.18 -> 7.09). The few warm starts that converge slowly at it try again at the former 1e-6
-(``ZoneProblem.dual_warm_max_iter``, ``ZoneProblem.dual_warm_retry``)."""
-
-
-def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float, mumps_scaling: bool = True) -> dict:
+def ipopt_options(tol: float, max_iter: int, mumps_pivtol: float, mumps_scaling: bool = True, warm_mu_init: float | None = None) -> dict:
+    """The nlpsol options of one IPOPT solver; ``warm_mu_init`` set: a primal-dual warm start at that
+    initial barrier parameter."""
     opts = {
         # no "nlp_grad": CasADi builds it (f, g and the Lagrangian's gradient in x and in p) only to
-        # fill in lam_p, the parameters' multipliers, which nothing reads. For a zone it is the
-        # largest SX function of all (218k instructions): 11 MB and 0.3 s of build per solver, and
-        # an evaluation after every solve. x, lam_x, lam_g and f are IPOPT's and unchanged.
+        # fill in lam_p, the parameters' multipliers, which nothing reads; it is a zone's largest SX
+        # function and would be evaluated after every solve. x, lam_x, lam_g and f are unchanged.
         "calc_lam_p": False,
         "no_nlp_grad": True,
         "ipopt.tol": tol,
@@ -101,11 +75,11 @@ def ipopt_options(tol: float, max_iter: int, warm: bool, mumps_pivtol: float, mu
     }
     if not mumps_scaling:
         opts.update({"ipopt.mumps_scaling": 0, "ipopt.mumps_permuting_scaling": 0})
-    if warm:
+    if warm_mu_init is not None:
         opts.update(
             {
                 "ipopt.warm_start_init_point": "yes",
-                "ipopt.mu_init": WARM_MU_INIT,
+                "ipopt.mu_init": warm_mu_init,
                 "ipopt.warm_start_bound_push": 1e-6,
                 "ipopt.warm_start_slack_bound_push": 1e-6,
                 "ipopt.warm_start_mult_bound_push": 1e-6,
@@ -140,54 +114,95 @@ class Solution:
         return self.air_temperature_K[:, -1, :]
 
 
+class ProblemAddition:
+    """What a variant adds to the base problem: parameters and decisions of its own, room inputs it
+    supplies in place of the rooms' own decisions, objective terms. Each hook has a do-nothing default."""
+
+    supplied_inputs: tuple[str, ...] = ()
+    """Room inputs (INPUT_NAMES) this addition supplies; the rooms then have no decision of their own for them."""
+
+    def declare_parameters(self, problem: CollocationProblem, params: Layout) -> None:
+        """Add this addition's parameter fields to ``params``."""
+
+    def declare_decisions(self, problem: CollocationProblem, decisions: Layout) -> None:
+        """Add this addition's fields to one interval's decision block (after the rooms' inputs)."""
+
+    def parameter_values(self, problem: CollocationProblem, **values) -> dict[str, np.ndarray]:
+        """This addition's parameter fields from :meth:`CollocationProblem.parameters`'s keyword values."""
+        return {}
+
+    def room_input(self, problem: CollocationProblem, name: str, room: int, W: ca.SX):
+        """The scaled input ``name`` (one of ``supplied_inputs``) of room ``room`` in the interval block ``W``."""
+        raise NotImplementedError
+
+    def objective(self, problem: CollocationProblem, P: ca.SX, k: int, inputs: list[ca.SX]):
+        """This addition's objective term of interval ``k`` (``inputs``: each room's physical inputs), or None."""
+        return None
+
+    def scaled_inputs(self, problem: CollocationProblem, blocks: np.ndarray) -> dict[str, np.ndarray]:
+        """Each supplied input's scaled value (N, rooms) in a solution's decision blocks (N, block)."""
+        return {}
+
+    def fixed_decisions(self, problem: CollocationProblem, scaled: np.ndarray) -> dict[str, np.ndarray]:
+        """This addition's decision fields (N, ...) that realise the scaled inputs ``scaled`` (N, rooms, 5)."""
+        return {}
+
+    def cold_guess(self, problem: CollocationProblem) -> dict[str, float]:
+        """A cold start's value of each of this addition's decision fields."""
+        return {}
+
+
+class ConsensusTerm(ProblemAddition):
+    """Consensus ADMM on a zone's CCA mass flow (Eq. 2's augmented terms): the global value z and the
+    dual lambda per interval and the penalty rho are parameters; the objective gains
+    lambda (u - z) + rho / 2 (u - z)^2 on the room's CCA input u."""
+
+    def declare_parameters(self, problem, params):
+        params.add("cca_global", problem.N)
+        params.add("cca_dual", problem.N)
+        params.add("rho", 1)
+
+    def parameter_values(self, problem, cca_global=None, cca_dual=None, rho=0.0, **_):
+        return {"cca_global": cca_global, "cca_dual": cca_dual, "rho": np.array([rho], float)}
+
+    def objective(self, problem, P, k, inputs):
+        z = problem.param_symbol(P, "cca_global", k)
+        lam = problem.param_symbol(P, "cca_dual", k)
+        rho = problem.param_symbol(P, "rho", 0)
+        deviation = inputs[0][INPUT.cca_mass_flow_kg_s] - z
+        return lam * deviation + 0.5 * rho * deviation**2
+
+
 class CollocationProblem:
-    """The NLP of one controller (a zone, or the whole building). See the module docstring."""
+    """The NLP of one controller (a zone, or the whole building): the rooms ``rooms`` of ``model``,
+    their comfort band, light and weighted energy, plus what ``additions`` declare."""
 
-    warm_start_duals = True
-    """Re-solve from the previous primal-dual point with IPOPT's warm-start options; when False,
-    only the primal point is reused. (The centralized problem's shifted multipliers once cost more
-    iterations than a plain start from the shifted primal: the copied last interval left the lights
-    off where the new one needs them, and IPOPT, started at a small barrier parameter, went into
-    restoration; ``periodic_tail_s`` and ``dual_warm_fallback`` are the cure.)"""
-    periodic_tail_s: float | None = None
-    """When set (a period of the schedules, s: a day), the interval a shift brings in at the end of
-    the horizon starts from the inputs and slacks the previous solution planned one period before
-    it (the same time of day: the same occupancy, set-points and comfort band), not from a copy of
-    the last interval's, whose lights and slacks suit the time of day the horizon ended at before;
-    its states and every multiplier still come from the copy. Used when the horizon holds at least
-    one whole period."""
-    resimulate_warm_start = True
-    """A shifted warm start's states are simulated from the new initial state under its inputs (see
-    :meth:`_resimulated`); the multipliers stay the shifted ones."""
-    dual_warm_retry: dict | None = None
-    """IPOPT options (on top of the warm solver's) for a second primal-dual warm-started attempt at a
-    step whose first one did not converge within its ``max_iter`` (see :meth:`solver_options`)."""
-    dual_warm_fallback = False
-    """When the primal-dual warm-started attempts do not converge, solve the step again from the
-    shifted primal point alone: the last solve's result is the step's, and the solves' iterations
-    and times add up."""
-    dual_warm_max_iter: int | None = None
-    """When set, the iterations the primal-dual warm-started solve gets (at most the scenario's
-    ``max_iter``) before the step tries again: a warm start that has not converged by then rarely
-    does, and the fallback from the primal point converges in far fewer iterations."""
-
-    mumps_scaling = True
-    """Whether MUMPS scales (and permutes for) the KKT matrix before each factorization (its defaults).
-    The zones' problems do without (see ``ZoneProblem.mumps_scaling``); the centralized one does not."""
-
-    def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], *, shared_cca: bool, admm: bool):
+    def __init__(self, physics: BuildingPhysics, model: Model, rooms: list[str], policy: SolvePolicy, additions: tuple[ProblemAddition, ...] = ()):
         sc = physics.scenario
         self.physics, self.model, self.rooms = physics, model, rooms
-        self.shared_cca, self.admm = shared_cca, admm
+        self.policy = policy.model_copy()
+        """How this problem is warm-started and retried (a copy: changing it changes this problem only, before its first solve)."""
+        self.additions = tuple(additions)
         self.N, self.degree, self.dt = sc.horizon_steps, sc.collocation_points, sc.sampling_s
         self.nx = len(model.nodes)
         self.n_rooms = len(rooms)
         self.n_doors = int(model.doors.numel())
         self.n_neighbours = int(model.neighbour_air.numel()) if model.neighbour_air is not None else 0
-        self.circuits = [c for c in sc.cca_circuits if any(r in c.rooms for r in rooms)] if shared_cca else []
         self.air_index = [model.index(air_node(r)) for r in rooms]
-        self.decision = NamedIndex(tuple(n for n in INPUT_NAMES if not (shared_cca and n == "cca_mass_flow_kg_s")))
-        """A room's own input decisions, in the order of its block (the shared CCA flows follow the rooms')."""
+        supplied = {name for part in self.additions for name in part.supplied_inputs}
+        self.own_inputs = tuple(n for n in INPUT_NAMES if n not in supplied)
+        """A room's own input decisions, in the order of its row in the ``inputs`` field."""
+        self.input_scales = self._input_scales()
+        """(rooms, 5): each input's physical value per unit of its decision."""
+        weights = np.zeros(len(HEAT_CATEGORIES))
+        weights[HEAT.convector] = sc.costs.convector_weight
+        weights[HEAT.cca] = sc.costs.cca_weight
+        weights[HEAT.light] = sc.costs.light_weight
+        self.collocation = RadauCollocation(model.function(), self.degree, self.dt, T_REF, weights, self.n_rooms, self.n_neighbours)
+        self.params = self._declare_parameters()
+        """The parameter vector's fields by name (see :meth:`parameters`)."""
+        self.decisions = self._declare_decisions()
+        """One interval's block of the decision vector, by name; the vector is N such blocks."""
         self._build()
         self._solvers: dict[tuple[bool, bool], ca.Function] = {}
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -197,7 +212,7 @@ class CollocationProblem:
         self.last_attempts: list[str] = []
         """The IPOPT return status of each solve the last step took (two when a warm start fell back)."""
 
-    # -- construction ------------------------------------------------------------------------
+    # -- declaration -------------------------------------------------------------------------
     def _input_scales(self) -> np.ndarray:
         scales = []
         for r in self.rooms:
@@ -213,182 +228,165 @@ class CollocationProblem:
             scales.append([scale[name] for name in INPUT_NAMES])
         return np.array(scales)
 
-    def _build(self):
-        sc = self.physics.scenario
-        N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
-        tau, C, B = radau_coefficients(dc)
-        self.tau = tau
-        f = self.model.function()
-        nu_room = len(INPUT)
-        per_room_inputs = len(self.decision)
-        self.n_udec = nr * per_room_inputs + len(self.circuits)
-        self.n_slack = 2 * nr * dc  # (point, room, below/above)
-        self.block = dc * nx + self.n_udec + self.n_slack
-        self.g_block = dc * nx + (2 * dc + 2) * nr
-        scales = self._input_scales()
-        self.input_scales = scales
-        nd = len(DISTURBANCE)
-
-        x0 = ca.SX.sym("x0", nx)
-        D = ca.SX.sym("disturbances", nr * nd, N)
-        doors = ca.SX.sym("door_open", self.n_doors, N)
-        lower = ca.SX.sym("comfort_lower", nr, N)
-        upper = ca.SX.sym("comfort_upper", nr, N)
-        eset = ca.SX.sym("illuminance_setpoint", nr, N)
-        named = {"x0": x0, "disturbances": D, "door_open": doors, "comfort_lower": lower, "comfort_upper": upper, "illuminance_setpoint": eset}
-        nb = None
+    def _declare_parameters(self) -> Layout:
+        N, nr = self.N, self.n_rooms
+        params = Layout()
+        params.add("x0", self.nx)
+        params.add("disturbances", (N, nr, len(DISTURBANCE)))
+        params.add("door_open", (N, self.n_doors))
+        params.add("comfort_lower", (N, nr))
+        params.add("comfort_upper", (N, nr))
+        params.add("illuminance_setpoint", (N, nr))
         if self.n_neighbours:
-            nb = named["neighbour_air"] = ca.SX.sym("neighbour_air", self.n_neighbours * dc, N)
-        if self.admm:
-            z = named["cca_global"] = ca.SX.sym("cca_global", N)
-            lam = named["cca_dual"] = ca.SX.sym("cca_dual", N)
-            rho = named["rho"] = ca.SX.sym("rho")
-        params = list(named.values())
-        self.n_params = sum(int(p.numel()) for p in params)
-        offsets = np.cumsum([0] + [int(p.numel()) for p in params])
-        self._param_layout = {name: (int(offset), symbol.shape) for (name, symbol), offset in zip(named.items(), offsets)}
-        """Parameter name -> (its offset in the parameter vector, the shape it is the column-major vector of)."""
+            params.add("neighbour_air", (N, self.degree, self.n_neighbours))
+        for part in self.additions:
+            part.declare_parameters(self, params)
+        return params
 
-        costs = sc.costs
-        weights = np.zeros(len(HEAT_CATEGORIES))
-        weights[HEAT.convector] = costs.convector_weight
-        weights[HEAT.cca] = costs.cca_weight
-        weights[HEAT.light] = costs.light_weight
+    def _input_upper_bounds(self) -> np.ndarray:
+        """(rooms, own inputs): each own decision's upper bound in scaled units (lower bounds are 0)."""
+        blinds = self.physics.scenario.blinds
+        rows = []
+        for rid in self.rooms:
+            upper = {
+                "convector_mass_flow_kg_s": 1.0,
+                "cca_mass_flow_kg_s": 1.0,
+                "blind_position": blinds.position_max,
+                "slat_angle_deg": blinds.slat_angle_max_deg / SLAT_SCALE_DEG,
+                "artificial_illuminance_lux": LIGHT_MAX_LUX / LIGHT_SCALE_LUX,
+            }
+            if not self.physics.has_window(rid):
+                upper["blind_position"] = upper["slat_angle_deg"] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
+            rows.append([upper[name] for name in self.own_inputs])
+        return np.array(rows, float)
 
-        def room_inputs(Ud):
-            """Each room's inputs (INPUT_NAMES order, physical units) from an interval's scaled decisions."""
-            rows = []
-            for r, rid in enumerate(self.rooms):
-                scaled = [Ud[r * per_room_inputs + i] for i in range(per_room_inputs)]
-                if self.shared_cca:
-                    circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
-                    scaled.insert(INPUT.cca_mass_flow_kg_s, Ud[nr * per_room_inputs + circuit_pos])
-                rows.append(ca.vertcat(*[scaled[i] * scales[r, i] for i in range(nu_room)]))
-            return rows
+    def _declare_decisions(self) -> Layout:
+        block = Layout()
+        block.add("states", (self.degree, self.nx), lower=-STATE_BOUND_K, upper=STATE_BOUND_K)
+        block.add("inputs", (self.n_rooms, len(self.own_inputs)), lower=0.0, upper=self._input_upper_bounds())
+        for part in self.additions:
+            part.declare_decisions(self, block)
+        block.add("slack", (self.degree, self.n_rooms, 2), lower=0.0, upper=np.inf)
+        return block
 
-        def collocation(x_first, Xc, u_k, D_k, doors_k, nb_k):
-            """One interval's collocation equations (one nx-vector per point) and its rooms' weighted energy, kWh."""
-            X = [x_first] + [Xc[:, j] for j in range(dc)]
-            residuals, energy_k = [], ca.SX.zeros(nr)
-            for j in range(1, dc + 1):
-                args = [X[j] + T_REF, u_k, D_k, doors_k]
-                if nb_k is not None:
-                    args.append(nb_k[(j - 1) * self.n_neighbours : j * self.n_neighbours])
-                xdot, heat = f(*args)
-                slope = sum(C[r, j] * X[r] for r in range(dc + 1))
-                residuals.append(self.dt * xdot - slope)
-                heat = ca.reshape(heat, len(HEAT_CATEGORIES), nr)
-                energy_k += B[j] * ca.mtimes(heat.T, weights) * (self.dt / 3.6e6)
-            return residuals, energy_k
+    def param_symbol(self, P: ca.SX, name: str, *index) -> ca.SX:
+        """The entries of parameter field ``name`` at ``index`` (e.g. an interval) in the symbolic vector ``P``."""
+        return P[self.params.indices(name)[index].ravel().tolist()]
 
-        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
-        objective = 0
-        energy_terms = []
-        x_start = x0 - T_REF
+    def _decision_symbol(self, W: ca.SX, name: str, *index) -> ca.SX:
+        return W[self.decisions.indices(name)[index].ravel().tolist()]
+
+    # -- the problem, one named part after another ----------------------------------------------
+    def _room_inputs(self, W: ca.SX) -> list[ca.SX]:
+        """Each room's inputs (INPUT_NAMES order, physical units) from an interval's decision block."""
+        supplier = {name: part for part in self.additions for name in part.supplied_inputs}
+        own = self.decisions.indices("inputs")
+        rows = []
+        for r in range(self.n_rooms):
+            scaled = []
+            for name in INPUT_NAMES:
+                if name in supplier:
+                    scaled.append(supplier[name].room_input(self, name, r, W))
+                else:
+                    scaled.append(W[int(own[r, self.own_inputs.index(name)])])
+            rows.append(ca.vertcat(*[scaled[i] * self.input_scales[r, i] for i in range(len(INPUT_NAMES))]))
+        return rows
+
+    def _interval_parameters(self, P: ca.SX, k: int) -> list[ca.SX]:
+        """The ODE's parameters in interval ``k``: disturbances, door openings, neighbours' air when coupled."""
+        values = [self.param_symbol(P, "disturbances", k), self.param_symbol(P, "door_open", k)]
+        if self.n_neighbours:
+            values.append(self.param_symbol(P, "neighbour_air", k))
+        return values
+
+    def _comfort(self, rows: ConstraintRows, P: ca.SX, W: ca.SX, X: ca.SX, k: int, r: int):
+        """Room ``r``'s comfort band at each collocation point of interval ``k`` (softened by its slacks)
+        and the slacks' cost: quadratic and, integrated over the interval, linear in K h."""
+        costs = self.physics.scenario.costs
+        lower, upper = self.param_symbol(P, "comfort_lower", k, r), self.param_symbol(P, "comfort_upper", k, r)
+        cost = 0
+        for j in range(self.degree):
+            t_air = X[self.air_index[r], j] + T_REF
+            below, above = self._decision_symbol(W, "slack", j, r, BELOW), self._decision_symbol(W, "slack", j, r, ABOVE)
+            rows.add("comfort", [t_air + below - lower, upper + above - t_air], 0.0, ca.inf)
+            cost += self.collocation.quadrature_weight(j) * (
+                costs.discomfort_weight * (below**2 + above**2) + costs.discomfort_linear_weight * (self.dt / 3600.0) * (below + above)
+            )
+        return cost
+
+    def _light(self, rows: ConstraintRows, P: ca.SX, inputs: list[ca.SX], k: int, r: int) -> None:
+        """Room ``r``'s illuminance set-point met by daylight and artificial light, the lamps never beyond it."""
+        u = inputs[r]
+        setpoint = self.param_symbol(P, "illuminance_setpoint", k, r)
+        light = u[INPUT.artificial_illuminance_lux]
+        irradiance = self.param_symbol(P, "disturbances", k, r, DISTURBANCE.facade_irradiance_W_m2)
+        daylight = self.physics.daylight_illuminance(self.rooms[r], u[INPUT.blind_position], u[INPUT.slat_angle_deg], irradiance)
+        rows.add("light", [(daylight + light - setpoint) / LIGHT_SCALE_LUX], 0.0, ca.inf)
+        # artificial light serves the set-point, never more: lamps are not heaters
+        rows.add("light_cap", [(light - setpoint) / LIGHT_SCALE_LUX], -ca.inf, 0.0)
+
+    def _build(self):
+        N, dc, nx = self.N, self.degree, self.nx
+        P = ca.SX.sym("p", self.params.size)
+        rows = ConstraintRows()
+        w, energy_terms, objective = [], [], 0
+        x_start = self.param_symbol(P, "x0") - T_REF
         for k in range(N):
-            Xc = ca.SX.sym(f"X_{k}", nx, dc)
-            Ud = ca.SX.sym(f"U_{k}", self.n_udec)
-            S = ca.SX.sym(f"S_{k}", self.n_slack)
-            w += [ca.vec(Xc), Ud, S]
-            lbw += [-60.0] * (nx * dc)
-            ubw += [60.0] * (nx * dc)
-            u_rows = room_inputs(Ud)
-            for rid in self.rooms:
-                upper_scaled = {
-                    "convector_mass_flow_kg_s": 1.0,
-                    "cca_mass_flow_kg_s": 1.0,
-                    "blind_position": sc.blinds.position_max,
-                    "slat_angle_deg": sc.blinds.slat_angle_max_deg / SLAT_SCALE_DEG,
-                    "artificial_illuminance_lux": LIGHT_MAX_LUX / LIGHT_SCALE_LUX,
-                }
-                if not self.physics.has_window(rid):
-                    upper_scaled["blind_position"] = upper_scaled["slat_angle_deg"] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
-                ub_room = [upper_scaled[name] for name in self.decision]
-                lbw += [0.0] * per_room_inputs
-                ubw += ub_room
-            if self.shared_cca:
-                lbw += [0.0] * len(self.circuits)
-                ubw += [1.0] * len(self.circuits)
-            lbw += [0.0] * self.n_slack
-            ubw += [ca.inf] * self.n_slack
-            dynamics, energy_k = collocation(x_start, Xc, ca.vertcat(*u_rows), D[:, k], doors[:, k], nb[:, k] if nb is not None else None)
-            g += dynamics
-            lbg += [0.0] * (nx * dc)
-            ubg += [0.0] * (nx * dc)
-            x_end = Xc[:, dc - 1]
-            for r in range(nr):
-                discomfort_cost = 0
-                for j in range(dc):
-                    t_air = Xc[self.air_index[r], j] + T_REF
-                    below, above = S[2 * (j * nr + r)], S[2 * (j * nr + r) + 1]
-                    g.append(t_air + below - lower[r, k])
-                    g.append(upper[r, k] + above - t_air)
-                    lbg += [0.0, 0.0]
-                    ubg += [ca.inf, ca.inf]
-                    # B[j + 1]: the quadrature weight of point j; B sums to 1 over the interval
-                    discomfort_cost += B[j + 1] * (
-                        costs.discomfort_weight * (below**2 + above**2) + costs.discomfort_linear_weight * (self.dt / 3600.0) * (below + above)
-                    )
-                light = u_rows[r][INPUT.artificial_illuminance_lux]
-                daylight = self.physics.daylight_illuminance(
-                    self.rooms[r], u_rows[r][INPUT.blind_position], u_rows[r][INPUT.slat_angle_deg], D[r * nd + DISTURBANCE.facade_irradiance_W_m2, k]
-                )
-                g.append((daylight + light - eset[r, k]) / LIGHT_SCALE_LUX)
-                # artificial light serves the set-point, never more: lamps are not heaters
-                g.append((light - eset[r, k]) / LIGHT_SCALE_LUX)
-                lbg += [0.0, -ca.inf]
-                ubg += [ca.inf, 0.0]
+            W = ca.SX.sym(f"w_{k}", self.decisions.size)
+            w.append(W)
+            X = ca.reshape(W[self.decisions.indices("states").ravel().tolist()], nx, dc)  # column j: the states at point j
+            inputs = self._room_inputs(W)
+            dynamics, energy_k = self.collocation.interval(x_start, X, ca.vertcat(*inputs), *self._interval_parameters(P, k))
+            rows.add("dynamics", dynamics, 0.0, 0.0)
+            for r in range(self.n_rooms):
+                discomfort_cost = self._comfort(rows, P, W, X, k, r)
+                self._light(rows, P, inputs, k, r)
                 objective += energy_k[r] + discomfort_cost
-            if self.admm:
-                deviation = u_rows[0][INPUT.cca_mass_flow_kg_s] - z[k]
-                objective += lam[k] * deviation + 0.5 * rho * deviation**2
+            for part in self.additions:
+                term = part.objective(self, P, k, inputs)
+                if term is not None:
+                    objective += term
             energy_terms.append(energy_k)
-            x_start = x_end
-
-        # the warm start's states: one interval's collocation equations solved for its states, from its
-        # first state, decisions and parameters (Newton; the model is nearly linear in the states), then
-        # chained over the horizon
-        first, states, decisions = ca.SX.sym("x_first", nx), ca.SX.sym("X", nx, dc), ca.SX.sym("U", self.n_udec)
-        D_k, doors_k = ca.SX.sym("disturbances", nr * nd), ca.SX.sym("door_open", self.n_doors)
-        nb_k = ca.SX.sym("neighbour_air", self.n_neighbours * dc) if nb is not None else None
-        interval_params = [D_k, doors_k] + ([nb_k] if nb_k is not None else [])
-        dynamics, _ = collocation(first, states, ca.vertcat(*room_inputs(decisions)), D_k, doors_k, nb_k)
-        interval = ca.Function("interval_dynamics", [ca.vec(states), first, decisions, *interval_params], [ca.vertcat(*dynamics)])
-        solve_interval = ca.rootfinder("interval_states", "newton", interval, {"abstol": 1e-10, "max_iter": 10, "error_on_fail": False})
-        guess, start = ca.MX.sym("X_guess", nx * dc), ca.MX.sym("x_first", nx)
-        rest = [ca.MX.sym(solve_interval.name_in(i), solve_interval.sparsity_in(i)) for i in range(2, solve_interval.n_in())]
-        solved = solve_interval(guess, start, *rest)
-        step = ca.Function("interval_simulation", [start, guess, *rest], [solved[(dc - 1) * nx :], solved])
-        self._simulate_horizon = step.mapaccum("horizon_simulation", N)
-
-        self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
-        self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
-        self._nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": objective, "g": ca.vertcat(*g)}
+            x_start = X[:, dc - 1]
+        self.constraints = rows
+        """The constraint rows by name (``dynamics``, ``comfort``, ``light``, ``light_cap``), over the whole horizon."""
+        self.g_block = len(rows) // N
+        lower, upper = self.decisions.bounds()
+        self.lbw, self.ubw = np.tile(lower, N), np.tile(upper, N)
+        self.lbg, self.ubg = np.array(rows.lower, float), np.array(rows.upper, float)
+        self._nlp = {"x": ca.vertcat(*w), "p": P, "f": objective, "g": ca.vertcat(*rows.expressions)}
         self._energy = ca.Function("energy", [self._nlp["x"], self._nlp["p"]], [ca.horzcat(*energy_terms).T])
-        self.n_w = int(self._nlp["x"].numel())
-        self.n_g = int(self._nlp["g"].numel())
+        self.n_w, self.n_g, self.n_params = int(self._nlp["x"].numel()), int(self._nlp["g"].numel()), self.params.size
+        self._simulate_horizon = self._horizon_simulator()
 
+    def _horizon_simulator(self) -> ca.Function:
+        """The warm start's simulation: a plan's states from its initial state under its inputs."""
+        W = ca.SX.sym("w", self.decisions.size)
+        interval = [ca.SX.sym("disturbances", self.n_rooms * len(DISTURBANCE)), ca.SX.sym("door_open", self.n_doors)]
+        if self.n_neighbours:
+            interval.append(ca.SX.sym("neighbour_air", self.n_neighbours * self.degree))
+        return self.collocation.horizon_simulator(self.nx, W, ca.vertcat(*self._room_inputs(W)), interval, self.N)
+
+    # -- solvers ------------------------------------------------------------------------------
     def build_solvers(self) -> None:
         """Build every solver this problem will use (cold, and warm with multipliers when enabled).
-        A process calls this before it joins a run: each build takes about a second (several under
-        load), which inside an ADMM iteration would count against its deadline."""
+        A process calls this before it joins a run, so no ADMM iteration waits for a build."""
         self.solver(False)
-        if self.physics.scenario.solver.warm_start and self.warm_start_duals:
+        if self.physics.scenario.solver.warm_start and self.policy.warm_start_duals:
             self.solver(True)
-            if self.dual_warm_retry:
+            if self.policy.retry_mu_init is not None:
                 self.solver(True, retry=True)
 
     def solver(self, warm: bool, retry: bool = False) -> ca.Function:
-        """The IPOPT solver (``retry``: with ``dual_warm_retry``'s options), built on first use and kept for the life of the problem."""
+        """The IPOPT solver (``retry``: the policy's retry), built on first use and kept for the life of the problem."""
         key = (warm, retry)
         if key not in self._solvers:
             opts = self.solver_options(warm)
             if retry:
-                opts = {**opts, **(self.dual_warm_retry or {})}
+                opts = {**opts, **self.retry_options()}
             if self._solvers:
                 # One NLP, so one set of derivative functions: the first solver's serve the others,
-                # which differ only in IPOPT's options (warm start, barrier). Each would otherwise
-                # build its own, identical ones: for a zone 400k SX instructions, 20 MB and 0.5 s.
+                # which differ only in IPOPT's options (warm start, barrier).
                 built = next(iter(self._solvers.values()))
                 opts.update({option: built.get_function(name) for option, name in DERIVATIVE_FUNCTIONS})
             self._solvers[key] = ca.nlpsol(f"mpc_{'_'.join(self.rooms)}", "ipopt", self._nlp, opts)
@@ -396,35 +394,44 @@ class CollocationProblem:
 
     def solver_options(self, warm: bool) -> dict:
         """The nlpsol options of the cold (``warm=False``) or the primal-dual warm-started solver."""
-        sc = self.physics.scenario
-        max_iter = min(sc.solver.max_iter, self.dual_warm_max_iter) if warm and self.dual_warm_max_iter else sc.solver.max_iter
-        return ipopt_options(sc.solver.tol, max_iter, warm, sc.solver.mumps_pivtol, self.mumps_scaling)
+        sc, policy = self.physics.scenario, self.policy
+        max_iter = min(sc.solver.max_iter, policy.warm_max_iter) if warm and policy.warm_max_iter else sc.solver.max_iter
+        return ipopt_options(sc.solver.tol, max_iter, sc.solver.mumps_pivtol, policy.mumps_scaling, policy.warm_mu_init if warm else None)
+
+    def retry_options(self) -> dict:
+        """The IPOPT options the retry changes on top of the warm solver's."""
+        policy = self.policy
+        opts = {"ipopt.max_iter": policy.retry_max_iter, "ipopt.mu_init": policy.retry_mu_init}
+        if policy.retry_bound_push is not None:
+            for push in ("warm_start_bound_push", "warm_start_slack_bound_push", "warm_start_mult_bound_push"):
+                opts[f"ipopt.{push}"] = policy.retry_bound_push
+        return opts
 
     # -- parameters and guesses --------------------------------------------------------------
     def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0) -> np.ndarray:
+        """The parameter vector of a solve: the initial state, the forecast ``window`` from now on,
+        the neighbours' air (N, points, neighbours) when coupled, and the additions' values."""
         N = self.N
         idx = [window.room_ids.index(r) for r in self.rooms]
         coupling_ids = self._coupling_ids()
-        parts = [np.asarray(x0, float)]
         rows = {
             "outdoor_temperature_K": np.broadcast_to(window.outdoor_temperature_K[:N], (len(idx), N)),
             "facade_irradiance_W_m2": window.facade_irradiance_W_m2[idx, :N],
             "occupants": window.occupants[idx, :N],
         }
-        dist = np.stack([rows[name] for name in DISTURBANCE_NAMES], axis=2)  # (rooms, N, len(DISTURBANCE))
-        parts.append(dist.transpose(1, 0, 2).ravel())
-        doors = window.door_open[coupling_ids, :N].T if coupling_ids else np.zeros((N, 1))
-        parts.append(np.ascontiguousarray(doors).ravel())
-        for arr in (window.comfort_lower_K, window.comfort_upper_K, window.illuminance_setpoint_lux):
-            parts.append(np.ascontiguousarray(arr[idx, :N].T).ravel())
+        values = {
+            "x0": np.asarray(x0, float),
+            "disturbances": np.stack([rows[name] for name in DISTURBANCE_NAMES], axis=2).transpose(1, 0, 2),  # (N, rooms, disturbances)
+            "door_open": window.door_open[coupling_ids, :N].T if coupling_ids else np.zeros((N, 1)),
+            "comfort_lower": window.comfort_lower_K[idx, :N].T,
+            "comfort_upper": window.comfort_upper_K[idx, :N].T,
+            "illuminance_setpoint": window.illuminance_setpoint_lux[idx, :N].T,
+        }
         if self.n_neighbours:
-            parts.append(np.asarray(neighbour_air, float).reshape(N, self.degree, self.n_neighbours).ravel())
-        if self.admm:
-            parts += [np.asarray(cca_global, float).ravel(), np.asarray(cca_dual, float).ravel(), np.array([rho], float)]
-        p = np.concatenate(parts)
-        if p.size != self.n_params:
-            raise ValueError(f"parameter vector has {p.size} entries, the problem expects {self.n_params}")
-        return p
+            values["neighbour_air"] = np.asarray(neighbour_air, float)
+        for part in self.additions:
+            values.update(part.parameter_values(self, cca_global=cca_global, cca_dual=cca_dual, rho=rho))
+        return self.params.pack(values)
 
     def _coupling_ids(self) -> list[int]:
         sc = self.physics.scenario
@@ -433,20 +440,16 @@ class CollocationProblem:
         return sc.couplings_of(self.rooms[0])
 
     def cold_guess(self, x0, window: Disturbances) -> np.ndarray:
-        block = np.zeros((self.N, self.block))
-        dev = np.asarray(x0, float) - T_REF
-        block[:, : self.degree * self.nx] = np.tile(dev, self.degree)
-        u0 = np.zeros(self.n_udec)
-        per_room, own = len(self.decision), self.decision
-        for r in range(self.n_rooms):
-            u0[r * per_room + own.convector_mass_flow_kg_s] = 0.2
-            if "cca_mass_flow_kg_s" in own:
-                u0[r * per_room + own.cca_mass_flow_kg_s] = 0.2
-            u0[r * per_room + own.artificial_illuminance_lux] = 1.0
-        if self.shared_cca:
-            u0[self.n_rooms * per_room :] = 0.2
-        block[:, self.degree * self.nx : self.degree * self.nx + self.n_udec] = u0
-        return block.ravel()
+        """A start without a previous solution: every state at ``x0``, moderate heating, the lights on."""
+        blocks = np.zeros((self.N, self.decisions.size))
+        blocks[:, self.decisions.slice("states")] = np.tile(np.asarray(x0, float) - T_REF, self.degree)
+        guess = {"convector_mass_flow_kg_s": 0.2, "cca_mass_flow_kg_s": 0.2, "artificial_illuminance_lux": 1.0}
+        own = np.array([guess.get(name, 0.0) for name in self.own_inputs])
+        blocks[:, self.decisions.slice("inputs")] = np.tile(own, self.n_rooms)
+        for part in self.additions:
+            for name, value in part.cold_guess(self).items():
+                blocks[:, self.decisions.slice(name)] = value
+        return blocks.ravel()
 
     # -- warm start --------------------------------------------------------------------------
     @property
@@ -465,72 +468,76 @@ class CollocationProblem:
     def _shift(self, vector: np.ndarray, block: int, primal: bool = False) -> np.ndarray:
         """``vector`` (decisions, or multipliers of decisions or of constraints: interval-major blocks
         of ``block`` entries) one interval on; the new last interval a copy of the last one (for the
-        primal point, see ``periodic_tail_s``: the inputs and slacks of one period before)."""
+        primal point with the policy's ``periodic_tail_s``: its decisions but the states from one period before)."""
         blocks = vector.reshape(-1, block)
-        shifted = np.vstack([blocks[1:], blocks[-1:]])
-        if primal and self.periodic_tail_s:
-            period = self.periodic_tail_s / self.dt
+        shifted = shift_horizon(blocks)
+        period_s = self.policy.periodic_tail_s
+        if primal and period_s:
+            period = period_s / self.dt
             source = self.N - round(period)  # the previous solution's interval one period before the new last one
             if abs(period - round(period)) < 1e-9 and 0 <= source < self.N:
-                states = self.degree * self.nx  # a block opens with its collocation states
-                shifted[-1, states:] = blocks[source, states:]
+                for name in self.decisions.names:
+                    if name != "states":
+                        sl = self.decisions.slice(name)
+                        shifted[-1, sl] = blocks[source, sl]
         return shifted.ravel()
 
-    def _parameter(self, p: np.ndarray, name: str) -> np.ndarray:
-        """One parameter of the vector ``p``, in its symbol's shape (a (rows, N) matrix: a column per interval)."""
-        offset, (rows, cols) = self._param_layout[name]
-        return p[offset : offset + rows * cols].reshape(cols, rows).T
+    def parameter_value(self, p: np.ndarray, name: str) -> np.ndarray:
+        """Parameter field ``name`` of the vector ``p``, in its shape."""
+        return self.params.view(p, name)
 
     def _resimulated(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``w`` with its states simulated from ``p``'s initial state under ``w``'s inputs (each interval's
         collocation equations solved) and its slacks the comfort band's violations by those states, so
-        a shifted warm start satisfies the dynamics from the state actually measured: the shift alone
-        leaves the first interval starting from the state the last solve predicted (in decentralized
-        MPC, which ignores the coupling, 0.2-0.4 K from the estimate) and the copied last interval
-        off its own dynamics (0.2-0.6 K), and IPOPT spends its first iterations on that infeasibility."""
+        a shifted warm start meets the dynamics from the state actually estimated instead of the one the
+        last solve predicted, and IPOPT does not spend its first iterations on that infeasibility."""
         N, dc, nx = self.N, self.degree, self.nx
-        states = dc * nx
-        blocks = w.reshape(N, self.block).copy()
-        args = [self._parameter(p, "x0").ravel() - T_REF, blocks[:, :states].T, blocks[:, states : states + self.n_udec].T]
-        args += [self._parameter(p, name) for name in ("disturbances", "door_open", "neighbour_air") if name in self._param_layout]
-        simulated = np.array(self._simulate_horizon(*args)[1]).T
+        blocks = w.reshape(N, self.decisions.size).copy()
+        states = self.decisions.slice("states")
+        interval = [self.parameter_value(p, "disturbances").reshape(N, -1).T, self.parameter_value(p, "door_open").reshape(N, -1).T]
+        if self.n_neighbours:
+            interval.append(self.parameter_value(p, "neighbour_air").reshape(N, -1).T)
+        simulated = np.array(self._simulate_horizon(self.parameter_value(p, "x0") - T_REF, blocks[:, states].T, blocks.T, *interval)[1]).T
         if not np.all(np.isfinite(simulated)):
             return w
-        blocks[:, :states] = simulated
+        blocks[:, states] = simulated
         air = simulated.reshape(N, dc, nx)[:, :, self.air_index] + T_REF  # (N, points, rooms)
-        lower, upper = self._parameter(p, "comfort_lower").T[:, None, :], self._parameter(p, "comfort_upper").T[:, None, :]
-        blocks[:, states + self.n_udec :] = np.stack([np.maximum(0.0, lower - air), np.maximum(0.0, air - upper)], axis=-1).reshape(N, -1)
+        lower, upper = self.parameter_value(p, "comfort_lower")[:, None, :], self.parameter_value(p, "comfort_upper")[:, None, :]
+        slack = np.stack([np.maximum(0.0, lower - air), np.maximum(0.0, air - upper)], axis=-1)  # (N, points, rooms, below/above)
+        blocks[:, self.decisions.slice("slack")] = slack.reshape(N, -1)
         return blocks.ravel()
 
     # -- solve -------------------------------------------------------------------------------
     def bounds_with_inputs_fixed(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Decision bounds that pin every input to ``inputs`` (N, rooms, 5) (the shared CCA to the
+        """Decision bounds that pin every input to ``inputs`` (N, rooms, 5) (a shared supply to its
         rooms' mean): the NLP then only finds the states and slacks of that plan, i.e. its cost."""
-        N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
-        per_room = len(self.decision)
+        N = self.N
         scaled = np.asarray(inputs, float) / self.input_scales[None, :, :]
-        fixed = np.zeros((N, self.n_udec))
-        for r in range(nr):
-            fixed[:, r * per_room : (r + 1) * per_room] = np.delete(scaled[:, r, :], INPUT.cca_mass_flow_kg_s, axis=1) if self.shared_cca else scaled[:, r, :]
-        for c, circuit in enumerate(self.circuits):
-            members = [self.rooms.index(room) for room in circuit.rooms if room in self.rooms]
-            fixed[:, nr * per_room + c] = scaled[:, members, INPUT.cca_mass_flow_kg_s].mean(axis=1)
-        lbw = self.lbw.reshape(N, self.block).copy()
-        ubw = self.ubw.reshape(N, self.block).copy()
-        lbw[:, dc * nx : dc * nx + self.n_udec] = fixed
-        ubw[:, dc * nx : dc * nx + self.n_udec] = fixed
+        own = [INPUT[name] for name in self.own_inputs]
+        fixed = {"inputs": scaled[:, :, own]}
+        for part in self.additions:
+            fixed.update(part.fixed_decisions(self, scaled))
+        lbw = self.lbw.reshape(N, self.decisions.size).copy()
+        ubw = self.ubw.reshape(N, self.decisions.size).copy()
+        for name, value in fixed.items():
+            sl = self.decisions.slice(name)
+            lbw[:, sl] = ubw[:, sl] = value.reshape(N, -1)
         return lbw.ravel(), ubw.ravel()
 
     def solve(self, p: np.ndarray, cold_guess: np.ndarray | None = None, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Solution:
+        """Solve for the parameters ``p``: warm from the last solution when there is one (shifted when a
+        step began), else from ``cold_guess``; then the policy's retry and fallback when it does not converge."""
+        policy = self.policy
         warm = self._last is not None and self.physics.scenario.solver.warm_start
         lbx, ubx = bounds if bounds is not None else (self.lbw, self.ubw)
         args = {"p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg, "ubg": self.ubg}
-        dual_warm = warm and self.warm_start_duals
+        dual_warm = warm and policy.warm_start_duals
         if warm:
             w0, lam_x, lam_g = self._last
             if self._shift_pending:
-                w0, lam_x, lam_g = self._shift(w0, self.block, primal=True), self._shift(lam_x, self.block), self._shift(lam_g, self.g_block)
-                if self.resimulate_warm_start:
+                block = self.decisions.size
+                w0, lam_x, lam_g = self._shift(w0, block, primal=True), self._shift(lam_x, block), self._shift(lam_g, self.g_block)
+                if policy.resimulate:
                     w0 = self._resimulated(w0, p)
             args["x0"] = w0
             if dual_warm:
@@ -539,9 +546,9 @@ class CollocationProblem:
             args["x0"] = cold_guess if cold_guess is not None else np.zeros(self.n_w)
         self._shift_pending = False
         attempts = [((dual_warm, False), args)]  # (solver, its arguments), the next tried only when one does not converge
-        if dual_warm and self.dual_warm_retry:
+        if dual_warm and policy.retry_mu_init is not None:
             attempts.append(((True, True), args))
-        if dual_warm and self.dual_warm_fallback:
+        if dual_warm and policy.fallback_to_primal:
             attempts.append(((False, False), {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}))
         elapsed, iterations, self.last_attempts = 0.0, 0, []
         for (solver_warm, retry), attempt_args in attempts:
@@ -565,48 +572,30 @@ class CollocationProblem:
         res = solver(**args)
         return res, solver.stats(), time.perf_counter() - started
 
+    def physical_inputs(self, blocks: np.ndarray) -> np.ndarray:
+        """(N, rooms, 5) inputs in physical units from decision blocks (N, block)."""
+        scaled = np.zeros((len(blocks), self.n_rooms, len(INPUT_NAMES)))
+        scaled[:, :, [INPUT[name] for name in self.own_inputs]] = self.decisions.view(blocks, "inputs")
+        for part in self.additions:
+            for name, value in part.scaled_inputs(self, blocks).items():
+                scaled[:, :, INPUT[name]] = value
+        return scaled * self.input_scales[None, :, :]
+
     def _decode(self, w, p, objective, status, success, iterations, elapsed, warm) -> Solution:
-        N, dc, nx, nr = self.N, self.degree, self.nx, self.n_rooms
-        blocks = w.reshape(N, self.block)
-        Xc = blocks[:, : dc * nx].reshape(N, dc, nx) + T_REF
-        Ud = blocks[:, dc * nx : dc * nx + self.n_udec]
-        S = blocks[:, dc * nx + self.n_udec :].reshape(N, dc, nr, 2)
-        inputs = np.zeros((N, nr, len(INPUT_NAMES)))
-        per_room = len(self.decision)
-        for r, rid in enumerate(self.rooms):
-            cols = Ud[:, r * per_room : (r + 1) * per_room]
-            if self.shared_cca:
-                circuit_pos = next(i for i, c in enumerate(self.circuits) if rid in c.rooms)
-                cols = np.insert(cols, INPUT.cca_mass_flow_kg_s, Ud[:, nr * per_room + circuit_pos], axis=1)
-            inputs[:, r, :] = cols * self.input_scales[r]
-        air = Xc[:, :, self.air_index]
-        energy = np.array(self._energy(w, p)) if np.all(np.isfinite(w)) else np.full((N, nr), np.nan)
-        return Solution(self.rooms, inputs, air, Xc[:, -1, :], S, energy, objective, status, success, iterations, elapsed, warm)
+        blocks = w.reshape(self.N, self.decisions.size)
+        states = self.decisions.view(blocks, "states") + T_REF  # (N, points, nx)
+        slack = self.decisions.view(blocks, "slack")
+        air = states[:, :, self.air_index]
+        energy = np.array(self._energy(w, p)) if np.all(np.isfinite(w)) else np.full((self.N, self.n_rooms), np.nan)
+        return Solution(self.rooms, self.physical_inputs(blocks), air, states[:, -1, :], slack, energy, objective, status, success, iterations, elapsed, warm)
 
 
 class ZoneProblem(CollocationProblem):
-    """A room's local problem (Eq. 2-9): coupled to neighbours by parameters; ADMM terms optional."""
-
-    dual_warm_fallback = True
-    dual_warm_max_iter = 40
-    """Warm-started zone solves at ``WARM_MU_INIT`` mostly take 1-30 iterations (replayed half days:
-    six_rooms, 1 of 294 distributed and none of 282 decentralized solves over 30); a few take far
-    longer at that barrier parameter (2 of 312 decentralized solves of a generated 12-room office
-    over 50, one of them not converged in 100). So the warm start gets 40, then ``dual_warm_retry``."""
-    dual_warm_retry = {"ipopt.max_iter": 100, "ipopt.mu_init": 1e-6}
-    """The second attempt: the same primal-dual point at the former initial barrier parameter (the
-    12-room office's two solves converged in it, with the first attempt cut at 30 or at 50). Before
-    these, warm starts that ran on to IPOPT's cap (500, about a minute for a corridor of the
-    generated offices, the ADMM iteration waiting for it) were solved in 40-49 from a fresh start; so
-    after 100 here the step is solved again from the shifted primal point alone
-    (``dual_warm_fallback``)."""
-    mumps_scaling = False
-    """MUMPS's scaling costs a zone more than it gains: without it the same iterations (to the digit of
-    the objective) took 8.75 against 11.94 ms each (six_rooms, decentralized, replayed half day),
-    4.38 against 5.79 (corridor_offices); the centralized problem's took longer without (1.40 against
-    1.17 s a solve), so it keeps it."""
+    """A room's local problem (Eq. 2-9): coupled to neighbours by parameters (their air trajectories);
+    with ``admm`` the consensus term on its CCA copy (:class:`ConsensusTerm`)."""
 
     def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True):
         self.room_id = room_id
         self.neighbours = physics.scenario.neighbours_of(room_id) if coupled else []
-        super().__init__(physics, physics.zone_model(room_id, coupled=coupled), [room_id], shared_cca=False, admm=admm)
+        additions = (ConsensusTerm(),) if admm else ()
+        super().__init__(physics, physics.zone_model(room_id, coupled=coupled), [room_id], physics.scenario.solver.zone, additions)

@@ -87,12 +87,12 @@ def main() -> None:
     extra = json.loads(args.options) if args.options else {}
     cold_extra = json.loads(args.cold_options) if args.cold_options else {}
     if args.duals is not None:
-        problem.warm_start_duals = args.duals == "on"
+        problem.policy.warm_start_duals = args.duals == "on"
     if args.resimulate is not None:
-        problem.resimulate_warm_start = args.resimulate == "on"
+        problem.policy.resimulate = args.resimulate == "on"
     if extra or cold_extra:
         base = problem.solver_options
-        problem.solver_options = lambda warm: {**base(warm), **(extra if warm or not problem.warm_start_duals else {}), **(cold_extra if not warm else {})}
+        problem.solver_options = lambda warm: {**base(warm), **(extra if warm or not problem.policy.warm_start_duals else {}), **(cold_extra if not warm else {})}
     solutions = []
     solve = problem.solve
 
@@ -169,7 +169,7 @@ def main() -> None:
         np.savez(args.save_states, states=np.array(states))
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"rows": rows, "options": extra, "duals": problem.warm_start_duals}, fh, default=float, indent=1)
+            json.dump({"rows": rows, "options": extra, "duals": problem.policy.warm_start_duals}, fh, default=float, indent=1)
 
 
 if __name__ == "__main__":

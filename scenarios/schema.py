@@ -210,6 +210,64 @@ class Admm(_Strict):
     max_iterations: int = Field(default=7, ge=1, description="K: at most this many iterations per MPC step")
 
 
+class SolvePolicy(_Strict):
+    """How one kind of problem is solved step after step: the warm start from the previous step's
+    solution, the attempts that follow when it does not converge, and MUMPS's scaling. Every step
+    still ends at a converged optimum of the same problem; these settings only choose the way there."""
+
+    warm_start_duals: bool = Field(
+        default=True, description="Re-solve from the previous primal-dual point with IPOPT's warm-start options; false: from the primal point alone"
+    )
+    warm_mu_init: PositiveFloat = Field(
+        default=1e-7,
+        description="IPOPT's initial barrier parameter in a primal-dual warm start; below tol, so a start near the optimum ends without a barrier reduction",
+    )
+    warm_max_iter: int | None = Field(
+        default=None, ge=1, description="IPOPT iterations the primal-dual warm start gets (at most [solver] max_iter) before the retry; none: max_iter"
+    )
+    retry_mu_init: PositiveFloat | None = Field(
+        default=None, description="A second primal-dual attempt from the same point at this initial barrier parameter, when the first did not converge; none: no retry"
+    )
+    retry_max_iter: int = Field(default=100, ge=1, description="IPOPT iterations of that retry")
+    retry_bound_push: PositiveFloat | None = Field(
+        default=None, description="The retry's warm-start bound, slack and multiplier pushes; none: the first attempt's (1e-6)"
+    )
+    fallback_to_primal: bool = Field(
+        default=True, description="When the primal-dual attempts do not converge, solve the step again from the shifted primal point alone"
+    )
+    resimulate: bool = Field(
+        default=True,
+        description="Simulate a shifted warm start's states from the newly estimated initial state under its inputs (its slacks the band's violations), "
+        "so it meets the dynamics from the first interval on",
+    )
+    periodic_tail_s: PositiveFloat | None = Field(
+        default=None,
+        description="The interval a shift brings in at the horizon's end starts from the inputs and slacks planned one period (s) before it, "
+        "where the horizon holds a whole period (a day: the same occupancy and band); none: a copy of the last interval's",
+    )
+    mumps_scaling: bool = Field(default=True, description="MUMPS scales (and permutes for) the KKT matrix before each factorization")
+
+
+class ZoneSolvePolicy(SolvePolicy):
+    """The zones' problems: a warm start cut at 40 iterations, retried at the larger barrier parameter
+    1e-6, then from the primal point; MUMPS without scaling (the same iterations, each cheaper)."""
+
+    warm_max_iter: int | None = Field(default=40, ge=1, description=SolvePolicy.model_fields["warm_max_iter"].description)
+    retry_mu_init: PositiveFloat | None = Field(default=1e-6, description=SolvePolicy.model_fields["retry_mu_init"].description)
+    mumps_scaling: bool = Field(default=False, description=SolvePolicy.model_fields["mumps_scaling"].description)
+
+
+class CentralizedSolvePolicy(SolvePolicy):
+    """The centralized problem: the new interval planned as one day before, a warm start cut at 60
+    iterations, retried at a larger barrier parameter and bound pushes, then from the primal point."""
+
+    warm_max_iter: int | None = Field(default=60, ge=1, description=SolvePolicy.model_fields["warm_max_iter"].description)
+    retry_mu_init: PositiveFloat | None = Field(default=1e-4, description=SolvePolicy.model_fields["retry_mu_init"].description)
+    retry_max_iter: int = Field(default=60, ge=1, description=SolvePolicy.model_fields["retry_max_iter"].description)
+    retry_bound_push: PositiveFloat | None = Field(default=1e-4, description=SolvePolicy.model_fields["retry_bound_push"].description)
+    periodic_tail_s: PositiveFloat | None = Field(default=86400.0, description=SolvePolicy.model_fields["periodic_tail_s"].description)
+
+
 class Solver(_Strict):
     tol: PositiveFloat = Field(default=1e-6, description="IPOPT tol")
     max_iter: int = Field(default=500, ge=1, description="IPOPT max_iter")
@@ -221,6 +279,10 @@ class Solver(_Strict):
         description="MUMPS's pivot tolerance in every IPOPT solve (IPOPT's own default is 1e-6). At a warm start's small "
         "barrier parameter the KKT matrix is badly scaled and, at 1e-6, MUMPS misjudges its inertia: IPOPT then "
         "regularizes the Hessian in nearly every iteration and can stall at its iteration cap",
+    )
+    zone: ZoneSolvePolicy = Field(default_factory=ZoneSolvePolicy, description="How the zones' problems are warm-started and retried")
+    centralized: CentralizedSolvePolicy = Field(
+        default_factory=CentralizedSolvePolicy, description="How the centralized problem is warm-started and retried"
     )
 
 

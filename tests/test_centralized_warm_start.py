@@ -43,7 +43,7 @@ def tight_cold(physics: BuildingPhysics, state, window):
 
 @pytest.mark.parametrize(
     "overrides",
-    [{"periodic_tail_s": HORIZON * 900.0}, {"dual_warm_max_iter": 1, "dual_warm_retry": {"ipopt.max_iter": 1}}],
+    [{"periodic_tail_s": HORIZON * 900.0}, {"warm_max_iter": 1, "retry_max_iter": 1}],
     ids=["warm-start", "fallback"],
 )
 def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physics, overrides):
@@ -52,8 +52,8 @@ def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physi
     strategy = CentralizedStrategy(physics)
     problem = strategy.problem
     for name, value in overrides.items():
-        setattr(problem, name, value)
-    assert problem.warm_start_duals and problem.dual_warm_fallback
+        setattr(problem.policy, name, value)
+    assert problem.policy.warm_start_duals and problem.policy.fallback_to_primal
     solutions = []
     solve = problem.solve
     problem.solve = lambda *a, **k: solutions.append(solve(*a, **k)) or solutions[-1]
@@ -64,7 +64,7 @@ def test_the_warm_started_centralized_solve_reaches_the_cold_tight_optimum(physi
         fast = solutions[-1]
         assert fast.success, fast.status
         assert step == 0 or fast.warm
-        if overrides.get("dual_warm_max_iter") == 1 and step > 0:
+        if overrides.get("warm_max_iter") == 1 and step > 0:
             assert problem.last_attempts == ["Maximum_Iterations_Exceeded", "Maximum_Iterations_Exceeded", "Solve_Succeeded"]
         reference = tight_cold(physics, state, disturbances.window(step, HORIZON))
         assert reference.success, reference.status

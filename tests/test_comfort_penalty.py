@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmpc.agents.ocp import ZoneProblem, radau_coefficients
+from dmpc.agents.collocation import radau_coefficients
+from dmpc.agents.ocp import ZoneProblem
 from dmpc.model.physics import INPUT, INPUT_NAMES, BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict

@@ -7,7 +7,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dmpc.agents.ocp import ZoneProblem, radau_coefficients
+from dmpc.agents.collocation import radau_coefficients
+from dmpc.agents.ocp import ZoneProblem
 from dmpc.coordinator.admm import ConsensusState, dual_residual, global_cca, nash_residuals, primal_residuals, update_duals
 from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
@@ -124,16 +125,16 @@ def test_warm_resolve_answers_the_new_parameters(cold_and_warm):
 
 @pytest.mark.parametrize("retry_converges", [True, False], ids=["retried-at-1e-6", "then-from-the-primal-point"])
 def test_a_warm_start_that_does_not_converge_is_solved_again(cold_and_warm, setup, retry_converges):
-    """The zone's retries (``dual_warm_max_iter``, ``dual_warm_retry``, ``dual_warm_fallback``): with
+    """The zone's retries (``[solver.zone]``: ``warm_max_iter``, ``retry_mu_init``, ``fallback_to_primal``): with
     the warm start cut at one iteration, the step tries again from the same primal-dual point at the
     larger barrier parameter; with that cut too, from the primal point alone. Either way it reaches
     the warm solve's optimum."""
     _, warm, (z, lam, rho) = cold_and_warm
     scenario, physics, _, x0, window, neighbour_air = setup
     problem = ZoneProblem(physics, ROOM)
-    problem.dual_warm_max_iter = 1
+    problem.policy.warm_max_iter = 1
     if not retry_converges:
-        problem.dual_warm_retry = {**ZoneProblem.dual_warm_retry, "ipopt.max_iter": 1}
+        problem.policy.retry_max_iter = 1
     N = scenario.horizon_steps
     first = problem.solve(problem.parameters(x0, window, neighbour_air, np.zeros(N), np.zeros(N), rho), problem.cold_guess(x0, window))
     assert first.success and problem.last_attempts == ["Solve_Succeeded"]
@@ -152,22 +153,21 @@ def test_a_shifted_warm_start_is_simulated_from_the_new_state(setup):
     the comfort rows, with the shifted inputs unchanged."""
     scenario, physics, _, x0, window, neighbour_air = setup
     problem = ZoneProblem(physics, ROOM)
-    N, states = problem.N, problem.degree * problem.nx
+    N = problem.N
     first = problem.solve(problem.parameters(x0, window, neighbour_air, np.zeros(N), np.zeros(N), 0.0), problem.cold_guess(x0, window))
     assert first.success
     p = problem.parameters(np.asarray(x0) + 0.3, window, neighbour_air, np.zeros(N), np.zeros(N), 0.0)
-    shifted = problem._shift(problem._last[0], problem.block, primal=True)
+    shifted = problem._shift(problem._last[0], problem.decisions.size, primal=True)
     simulated = problem._resimulated(shifted, p)
     constraints = ca.Function("g", [problem._nlp["x"], problem._nlp["p"]], [problem._nlp["g"]])
-    rows = np.arange(problem.n_g).reshape(N, problem.g_block)
-    dynamics, comfort = rows[:, :states].ravel(), rows[:, states : states + 2 * problem.degree].ravel()  # one room: its band rows follow the dynamics
+    dynamics, comfort = problem.constraints.rows("dynamics"), problem.constraints.rows("comfort")
     g_shifted, g_simulated = (np.array(constraints(w, p)).ravel() for w in (shifted, simulated))
     assert np.abs(g_shifted[dynamics]).max() > 0.1
     assert np.abs(g_simulated[dynamics]).max() < 1e-8
     assert np.all(g_simulated[comfort] >= -1e-9)
-    decisions = slice(states, states + problem.n_udec)
-    np.testing.assert_array_equal(simulated.reshape(N, -1)[:, decisions], shifted.reshape(N, -1)[:, decisions])
-    assert np.all(simulated.reshape(N, -1)[:, states + problem.n_udec :] >= 0.0)
+    inputs, slack = problem.decisions.slice("inputs"), problem.decisions.slice("slack")
+    np.testing.assert_array_equal(simulated.reshape(N, -1)[:, inputs], shifted.reshape(N, -1)[:, inputs])
+    assert np.all(simulated.reshape(N, -1)[:, slack] >= 0.0)
 
 
 def test_large_rho_pulls_the_local_cca_copy_to_z(setup):
