@@ -92,7 +92,8 @@ def main() -> None:
         problem.policy.resimulate = args.resimulate == "on"
     if extra or cold_extra:
         base = problem.solver_options
-        problem.solver_options = lambda warm: {**base(warm), **(extra if warm or not problem.policy.warm_start_duals else {}), **(cold_extra if not warm else {})}
+        duals = problem.policy.warm_start_duals
+        problem.solver_options = lambda warm: {**base(warm), **(extra if warm or not duals else {}), **(cold_extra if not warm else {})}
     solutions = []
     solve = problem.solve
 

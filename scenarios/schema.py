@@ -226,7 +226,8 @@ class SolvePolicy(_Strict):
         default=None, ge=1, description="IPOPT iterations the primal-dual warm start gets (at most [solver] max_iter) before the retry; none: max_iter"
     )
     retry_mu_init: PositiveFloat | None = Field(
-        default=None, description="A second primal-dual attempt from the same point at this initial barrier parameter, when the first did not converge; none: no retry"
+        default=None,
+        description="A second primal-dual attempt from the same point at this initial barrier parameter, when the first did not converge; none: no retry",
     )
     retry_max_iter: int = Field(default=100, ge=1, description="IPOPT iterations of that retry")
     retry_bound_push: PositiveFloat | None = Field(
@@ -281,9 +282,7 @@ class Solver(_Strict):
         "regularizes the Hessian in nearly every iteration and can stall at its iteration cap",
     )
     zone: ZoneSolvePolicy = Field(default_factory=ZoneSolvePolicy, description="How the zones' problems are warm-started and retried")
-    centralized: CentralizedSolvePolicy = Field(
-        default_factory=CentralizedSolvePolicy, description="How the centralized problem is warm-started and retried"
-    )
+    centralized: CentralizedSolvePolicy = Field(default_factory=CentralizedSolvePolicy, description="How the centralized problem is warm-started and retried")
 
 
 class Faults(_Strict):
