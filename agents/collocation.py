@@ -39,15 +39,28 @@ class RadauCollocation:
     ``n_rooms`` say how a point's heat bookings (categories x rooms) become each room's weighted
     energy, integrated over the interval with the quadrature weights, in kWh."""
 
-    def __init__(self, ode: ca.Function, degree: int, dt: float, offset_K: float, heat_weights: np.ndarray, n_rooms: int, n_neighbours: int):
+    def __init__(
+        self,
+        ode: ca.Function,
+        degree: int,
+        dt: float,
+        offset_K: float,
+        heat_weights: np.ndarray,
+        n_rooms: int,
+        n_neighbours: int,
+        gain_rate: np.ndarray | None = None,
+    ):
         self.ode, self.degree, self.dt, self.offset_K = ode, degree, dt, offset_K
+        self.gain_rate = gain_rate
+        """(nodes, gains): each node's rate of change, K/s, per W of an unmeasured heat gain (offset-free MPC), or None."""
         self.heat_weights, self.n_rooms, self.n_neighbours = np.asarray(heat_weights, float), n_rooms, n_neighbours
         self.tau, self.C, self.B = radau_coefficients(degree)
 
-    def interval(self, x_first, X, u, d, doors, neighbour_air=None):
+    def interval(self, x_first, X, u, d, doors, neighbour_air=None, heat_gain=None):
         """One interval's collocation equations (one state vector per point, the scaled residual
         dt * xdot - slope) and its rooms' weighted energy, kWh. ``X`` holds the states at the
-        collocation points as columns; ``neighbour_air`` one block of neighbours per point."""
+        collocation points as columns; ``neighbour_air`` one block of neighbours per point;
+        ``heat_gain`` the unmeasured gains (W) held over the interval."""
         dc, C, B = self.degree, self.C, self.B
         points = [x_first] + [X[:, j] for j in range(dc)]
         residuals, energy = [], ca.SX.zeros(self.n_rooms)
@@ -56,6 +69,8 @@ class RadauCollocation:
             if neighbour_air is not None:
                 args.append(neighbour_air[(j - 1) * self.n_neighbours : j * self.n_neighbours])
             xdot, heat = self.ode(*args)
+            if heat_gain is not None:
+                xdot = xdot + ca.mtimes(ca.DM(self.gain_rate), heat_gain)
             slope = sum(C[r, j] * points[r] for r in range(dc + 1))
             residuals.append(self.dt * xdot - slope)
             heat = ca.reshape(heat, len(self.heat_weights), self.n_rooms)
@@ -66,15 +81,16 @@ class RadauCollocation:
         """The weight of collocation point ``point`` (0-based) in an interval's integral; they sum to 1."""
         return float(self.B[point + 1])
 
-    def horizon_simulator(self, nx: int, decisions: ca.SX, inputs: ca.SX, interval_parameters: list[ca.SX], horizon: int) -> ca.Function:
+    def horizon_simulator(self, nx: int, decisions: ca.SX, inputs: ca.SX, interval_parameters: dict[str, ca.SX], horizon: int) -> ca.Function:
         """A function of (initial state, state guesses (nx * degree, N), decisions (., N), each interval
-        parameter (., N)) giving the interval-end states and every point's states: each interval's
+        parameter (., N), in the order of ``interval_parameters``, named as :meth:`interval`'s
+        arguments) giving the interval-end states and every point's states: each interval's
         collocation equations solved for its states by Newton from its first state (the model is nearly
         linear in the states), chained over the horizon. ``inputs`` is the ODE's input in ``decisions``."""
         dc = self.degree
         first, states = ca.SX.sym("x_first", nx), ca.SX.sym("X", nx, dc)
-        dynamics, _ = self.interval(first, states, inputs, *interval_parameters)
-        interval = ca.Function("interval_dynamics", [ca.vec(states), first, decisions, *interval_parameters], [ca.vertcat(*dynamics)])
+        dynamics, _ = self.interval(first, states, inputs, **interval_parameters)
+        interval = ca.Function("interval_dynamics", [ca.vec(states), first, decisions, *interval_parameters.values()], [ca.vertcat(*dynamics)])
         solve_interval = ca.rootfinder("interval_states", "newton", interval, {"abstol": 1e-10, "max_iter": 10, "error_on_fail": False})
         guess, start = ca.MX.sym("X_guess", nx * dc), ca.MX.sym("x_first", nx)
         rest = [ca.MX.sym(solve_interval.name_in(i), solve_interval.sparsity_in(i)) for i in range(2, solve_interval.n_in())]

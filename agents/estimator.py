@@ -27,6 +27,14 @@ restarts) starts from the first measurement it is given, every node of a room at
 measured air (an inner wall at the mean of its two rooms'), with the same spread; see
 ``ZoneAgent.estimate_to`` for the steps it runs forward through before its first solve.
 Under ``[measurement] full_state`` the filter does not run: the estimate is the plant's state.
+
+Offset-free estimation (``[estimator] disturbance_model = "air_heat_gain"``): the state is augmented
+with one unmeasured heat gain per room on its air node, W, an integrating disturbance (a random walk
+of ``heat_gain_walk_W_m2`` per period and m2 of floor). With each room's air measured the augmented
+model stays detectable (one integrator per measured output), and the gain absorbs what the model
+gets wrong about the room's heat balance: a leakier facade, more occupants, a plant that is not the
+model. The controllers hold the estimated gain over their horizon, so their predictions, and the
+closed loop, carry no steady offset (Pannocchia and Rawlings 2003).
 """
 
 from __future__ import annotations
@@ -66,8 +74,16 @@ class StateEstimator:
         self.R = np.eye(self.H.shape[0]) * self.settings.measurement_noise_K**2
         self.Q = np.diag([self._process_std(name) ** 2 for name in self.node_names])
         self.initial_state = physics.initial_state(model.nodes)
+        self.nx = len(self.node_names)
+        self.offset_free = self.settings.disturbance_model == "air_heat_gain" and not self.full_state
+        self.n_gains = len(rooms) if self.offset_free else 0
+        floor_m2 = np.array([sc.room(r).floor_area_m2 for r in rooms])
+        self._gain_walk_W = self.settings.heat_gain_walk_W_m2 * floor_m2[: self.n_gains]
+        self._gain_initial_std_W = self.settings.heat_gain_initial_std_W_m2 * floor_m2[: self.n_gains]
+        self.Q = np.diag(np.concatenate([np.diag(self.Q), self._gain_walk_W**2]))
+        self.H = np.hstack([self.H, np.zeros((self.H.shape[0], self.n_gains))])
         self._period = self._discretisation(sc.sampling_s)
-        self.estimate: np.ndarray | None = None
+        self._x: np.ndarray | None = None  # the filter's state: the model's nodes, then the rooms' heat gains
         self.covariance: np.ndarray | None = None
         self.step: int | None = None
         self._air_at_start: dict[str, float] = {}  # every room's measured air at the start of the next step
@@ -81,17 +97,42 @@ class StateEstimator:
             return s.process_noise_slab_K
         return s.process_noise_envelope_K
 
+    @property
+    def estimate(self) -> np.ndarray | None:
+        """The estimated node temperatures (the model's state), K."""
+        return None if self._x is None else self._x[: self.nx]
+
+    @estimate.setter
+    def estimate(self, state) -> None:
+        state = np.asarray(state, float)
+        if self._x is None or len(self._x) != self.nx + self.n_gains:
+            self._x = np.concatenate([state, np.zeros(self.n_gains)])
+        else:
+            self._x[: self.nx] = state
+
+    @property
+    def heat_gain_W(self) -> np.ndarray:
+        """Each room's estimated unmeasured heat gain on its air node, W (zeros without offset-free estimation)."""
+        if self._x is None or not self.n_gains:
+            return np.zeros(len(self.rooms))
+        return self._x[self.nx :].copy()
+
     def _discretisation(self, sampling_s: float) -> ca.Function:
         model = self.model
         p = ca.vertcat(*model.parameters)
         ode = ca.Function("ode", [model.x, p], [model.xdot])
         self._ode = ca.Function("ode_and_jacobian", [model.x, p], [model.xdot, ca.jacobian(model.xdot, model.x)])
+        if self.n_gains:  # the augmented ODE: each gain heats its room's air node and stays as it is
+            gain = ca.SX.sym("heat_gain", self.n_gains)
+            rate = gain_rate_matrix(model, self.rooms) @ gain
+            augmented = ca.vertcat(model.x, gain)
+            ode = ca.Function("ode_augmented", [augmented, p], [ca.vertcat(ode(model.x, p) + rate, ca.SX.zeros(self.n_gains))])
         # the fastest time constant at the initial state, nominal parameters: it sets the step
         eigenvalues = np.linalg.eigvals(np.array(self._ode(self.initial_state, self._nominal_parameters(p.shape[0]))[1]))
         fastest_s = 1.0 / max(float(np.max(-eigenvalues.real)), 1e-12)
         steps = max(RK4_MIN_STEPS, math.ceil(RK4_STEPS_PER_TIME_CONSTANT * sampling_s / fastest_s))
         h = sampling_s / steps
-        x = ca.SX.sym("x", model.x.shape[0])
+        x = ca.SX.sym("x", model.x.shape[0] + self.n_gains)
         q = ca.SX.sym("p", p.shape[0])
         xk = x
         for _ in range(steps):
@@ -118,11 +159,11 @@ class StateEstimator:
 
     def forget(self) -> None:
         """Drop the estimate: the next signals observed start the filter anew (a cold start)."""
-        self.estimate = self.covariance = self.step = None
+        self._x = self.covariance = self.step = None
 
     def _start(self, state: np.ndarray, step: int) -> None:
-        self.estimate = np.asarray(state, float)
-        self.covariance = np.eye(len(state)) * self.settings.initial_std_K**2
+        self._x = np.concatenate([np.asarray(state, float), np.zeros(self.n_gains)])
+        self.covariance = np.diag(np.concatenate([np.full(len(state), self.settings.initial_std_K**2), self._gain_initial_std_W**2]))
         self.step = step
 
     def _start_from(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
@@ -155,8 +196,8 @@ class StateEstimator:
         a filter not started (or one that missed steps) starts from them, an old step is ignored."""
         started = time.perf_counter()
         if self.full_state:
-            self.estimate = self._state_of(self.rooms[0], rooms[self.rooms[0]]) if len(self.rooms) == 1 else self._building_state(rooms)
-            self.covariance = np.zeros((len(self.estimate), len(self.estimate)))
+            self._x = self._state_of(self.rooms[0], rooms[self.rooms[0]]) if len(self.rooms) == 1 else self._building_state(rooms)
+            self.covariance = np.zeros((len(self._x), len(self._x)))
             self.step = step
         elif self.step is None or step > self.step + 1:
             self._start_from(step, rooms)
@@ -198,7 +239,7 @@ class StateEstimator:
         return np.array(values, float)
 
     def _predict_correct(self, rooms: Mapping[str, RoomSignals]) -> None:
-        predicted, A = self._period(self.estimate, self._parameters(rooms))
+        predicted, A = self._period(self._x, self._parameters(rooms))
         x = np.array(predicted).ravel()
         A = np.array(A)
         P = A @ self.covariance @ A.T + self.Q
@@ -206,14 +247,30 @@ class StateEstimator:
         H = self.H
         S = H @ P @ H.T + self.R
         K = np.linalg.solve(S, H @ P).T  # P H' S^-1 (P and S symmetric)
-        self.estimate = x + K @ (z - H @ x)
+        self._x = x + K @ (z - H @ x)
         I_KH = np.eye(len(x)) - K @ H
         self.covariance = I_KH @ P @ I_KH.T + K @ self.R @ K.T
+
+    def predicted_air_K(self, rooms: Mapping[str, RoomSignals]) -> float:
+        """The air temperature of the filter's (first) room that the model predicts for the end of the
+        step whose signals are ``rooms``, before they correct it (the one-step prediction), K."""
+        predicted, _ = self._period(self._x, self._parameters(rooms))
+        return float(np.array(predicted).ravel()[self.node_names.index(air_node(self.rooms[0]))])
 
     @property
     def air_K(self) -> float:
         """The estimated air temperature of the filter's (first) room."""
         return float(self.estimate[self.node_names.index(air_node(self.rooms[0]))])
+
+
+def gain_rate_matrix(model: Model, rooms: list[str]) -> np.ndarray:
+    """(nodes, rooms): the rate of change of each node, K/s, per W of heat gain on each room's air node."""
+    E = np.zeros((len(model.nodes), len(rooms)))
+    capacities = model.capacities
+    for r, rid in enumerate(rooms):
+        i = model.index(air_node(rid))
+        E[i, r] = 1.0 / capacities[i]
+    return E
 
 
 def zone_estimator(physics: BuildingPhysics, room_id: str, model: Model) -> StateEstimator:

@@ -34,6 +34,7 @@ from ..model.horizon import shift_horizon
 from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, Model, air_node
 from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX, SolvePolicy
 from .collocation import RadauCollocation
+from .estimator import gain_rate_matrix
 from .layout import ConstraintRows, Layout
 
 if TYPE_CHECKING:  # zone processes never load pvlib/pandas: forecasts come over the bus
@@ -198,7 +199,10 @@ class CollocationProblem:
         weights[HEAT.convector] = sc.costs.convector_weight
         weights[HEAT.cca] = sc.costs.cca_weight
         weights[HEAT.light] = sc.costs.light_weight
-        self.collocation = RadauCollocation(model.function(), self.degree, self.dt, T_REF, weights, self.n_rooms, self.n_neighbours)
+        self.offset_free = sc.estimator.disturbance_model == "air_heat_gain" and not sc.measurement.full_state
+        """Whether the rooms' estimated unmeasured heat gains (``air_heat_gain_W``) enter the model, held over the horizon."""
+        gain_rate = gain_rate_matrix(model, rooms) if self.offset_free else None
+        self.collocation = RadauCollocation(model.function(), self.degree, self.dt, T_REF, weights, self.n_rooms, self.n_neighbours, gain_rate)
         self.params = self._declare_parameters()
         """The parameter vector's fields by name (see :meth:`parameters`)."""
         self.decisions = self._declare_decisions()
@@ -239,6 +243,8 @@ class CollocationProblem:
         params.add("illuminance_setpoint", (N, nr))
         if self.n_neighbours:
             params.add("neighbour_air", (N, self.degree, self.n_neighbours))
+        if self.offset_free:
+            params.add("air_heat_gain_W", (N, nr))
         for part in self.additions:
             part.declare_parameters(self, params)
         return params
@@ -292,11 +298,14 @@ class CollocationProblem:
             rows.append(ca.vertcat(*[scaled[i] * self.input_scales[r, i] for i in range(len(INPUT_NAMES))]))
         return rows
 
-    def _interval_parameters(self, P: ca.SX, k: int) -> list[ca.SX]:
-        """The ODE's parameters in interval ``k``: disturbances, door openings, neighbours' air when coupled."""
-        values = [self.param_symbol(P, "disturbances", k), self.param_symbol(P, "door_open", k)]
+    def _interval_parameters(self, P: ca.SX, k: int) -> dict[str, ca.SX]:
+        """The ODE's parameters in interval ``k``: disturbances, door openings, neighbours' air when
+        coupled, the unmeasured heat gains when offset-free."""
+        values = {"d": self.param_symbol(P, "disturbances", k), "doors": self.param_symbol(P, "door_open", k)}
         if self.n_neighbours:
-            values.append(self.param_symbol(P, "neighbour_air", k))
+            values["neighbour_air"] = self.param_symbol(P, "neighbour_air", k)
+        if self.offset_free:
+            values["heat_gain"] = self.param_symbol(P, "air_heat_gain_W", k)
         return values
 
     def _comfort(self, rows: ConstraintRows, P: ca.SX, W: ca.SX, X: ca.SX, k: int, r: int):
@@ -336,7 +345,7 @@ class CollocationProblem:
             w.append(W)
             X = ca.reshape(W[self.decisions.indices("states").ravel().tolist()], nx, dc)  # column j: the states at point j
             inputs = self._room_inputs(W)
-            dynamics, energy_k = self.collocation.interval(x_start, X, ca.vertcat(*inputs), *self._interval_parameters(P, k))
+            dynamics, energy_k = self.collocation.interval(x_start, X, ca.vertcat(*inputs), **self._interval_parameters(P, k))
             rows.add("dynamics", dynamics, 0.0, 0.0)
             for r in range(self.n_rooms):
                 discomfort_cost = self._comfort(rows, P, W, X, k, r)
@@ -362,9 +371,11 @@ class CollocationProblem:
     def _horizon_simulator(self) -> ca.Function:
         """The warm start's simulation: a plan's states from its initial state under its inputs."""
         W = ca.SX.sym("w", self.decisions.size)
-        interval = [ca.SX.sym("disturbances", self.n_rooms * len(DISTURBANCE)), ca.SX.sym("door_open", self.n_doors)]
+        interval = {"d": ca.SX.sym("disturbances", self.n_rooms * len(DISTURBANCE)), "doors": ca.SX.sym("door_open", self.n_doors)}
         if self.n_neighbours:
-            interval.append(ca.SX.sym("neighbour_air", self.n_neighbours * self.degree))
+            interval["neighbour_air"] = ca.SX.sym("neighbour_air", self.n_neighbours * self.degree)
+        if self.offset_free:
+            interval["heat_gain"] = ca.SX.sym("heat_gain", self.n_rooms)
         return self.collocation.horizon_simulator(self.nx, W, ca.vertcat(*self._room_inputs(W)), interval, self.N)
 
     # -- solvers ------------------------------------------------------------------------------
@@ -408,9 +419,10 @@ class CollocationProblem:
         return opts
 
     # -- parameters and guesses --------------------------------------------------------------
-    def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0) -> np.ndarray:
+    def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0, air_heat_gain_W=None) -> np.ndarray:
         """The parameter vector of a solve: the initial state, the forecast ``window`` from now on,
-        the neighbours' air (N, points, neighbours) when coupled, and the additions' values."""
+        the neighbours' air (N, points, neighbours) when coupled, the rooms' estimated heat gains (W,
+        held over the horizon; none: zero) when offset-free, and the additions' values."""
         N = self.N
         idx = [window.room_ids.index(r) for r in self.rooms]
         coupling_ids = self._coupling_ids()
@@ -429,6 +441,9 @@ class CollocationProblem:
         }
         if self.n_neighbours:
             values["neighbour_air"] = np.asarray(neighbour_air, float)
+        if self.offset_free:
+            gain = np.zeros(self.n_rooms) if air_heat_gain_W is None else np.asarray(air_heat_gain_W, float)
+            values["air_heat_gain_W"] = np.broadcast_to(gain, (N, self.n_rooms))
         for part in self.additions:
             values.update(part.parameter_values(self, cca_global=cca_global, cca_dual=cca_dual, rho=rho))
         return self.params.pack(values)
@@ -497,6 +512,8 @@ class CollocationProblem:
         interval = [self.parameter_value(p, "disturbances").reshape(N, -1).T, self.parameter_value(p, "door_open").reshape(N, -1).T]
         if self.n_neighbours:
             interval.append(self.parameter_value(p, "neighbour_air").reshape(N, -1).T)
+        if self.offset_free:
+            interval.append(self.parameter_value(p, "air_heat_gain_W").reshape(N, -1).T)
         simulated = np.array(self._simulate_horizon(self.parameter_value(p, "x0") - T_REF, blocks[:, states].T, blocks.T, *interval)[1]).T
         if not np.all(np.isfinite(simulated)):
             return w

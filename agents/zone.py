@@ -69,7 +69,7 @@ class ZoneController:
         rho: float = 0.0,
     ) -> ZoneOutcome:
         """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K."""
-        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho)
+        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho, self.estimator.heat_gain_W)
         cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
         solution = self.problem.solve(p, cold_guess)
         if solution.success:

@@ -152,7 +152,8 @@ class CentralizedStrategy:
             state = self.estimator.estimate
         window = disturbances.window(step, sc.horizon_steps)
         self.problem.begin_step()
-        solution = self.problem.solve(self.problem.parameters(state, window), self.problem.cold_guess(state, window))
+        gain = self.estimator.heat_gain_W if state is self.estimator.estimate else None
+        solution = self.problem.solve(self.problem.parameters(state, window, air_heat_gain_W=gain), self.problem.cold_guess(state, window))
         row = {
             "step": step,
             "iteration": 1,

@@ -1,7 +1,7 @@
 """Model mismatch: the building the plant simulates when it is not the controllers' model.
 
 The scenario's ``[plant.multipliers]`` scale the nominal heat capacities, U-values, infiltration,
-door discharge coefficients and emitter UAs. :func:`plant_scenario` applies them to a validated
+door discharge coefficients, emitter UAs and the occupants' heat. :func:`plant_scenario` applies them to a validated
 copy of the scenario; the plant builds its physics from that copy, the controllers from the
 scenario itself. The copy has the same rooms, couplings and constructions, so it has the same
 nodes in the same order: a measured state means the same node in both.
@@ -27,6 +27,7 @@ def plant_scenario(scenario: Scenario) -> Scenario:
         room["window"]["heat_capacity_J_m2K"] *= factors.window_heat_capacity
         room["window"]["u_value_W_m2K"] *= factors.window_u_value
         room["convector"]["ua_W_K"] *= factors.convector_ua
+        room["occupant_heat_W"] *= factors.occupant_heat
     for coupling in data["couplings"]:
         if coupling.get("door") is not None:
             coupling["door"]["discharge_coefficient"] *= factors.door_discharge_coefficient

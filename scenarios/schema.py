@@ -397,6 +397,17 @@ class Estimator(_Strict):
     initial_std_K: float = Field(
         default=3.0, gt=0, description="Standard deviation of every node's initial estimate at a cold start (run start, late join, restart), K"
     )
+    disturbance_model: Literal["none", "air_heat_gain"] = Field(
+        default="none",
+        description="Offset-free estimation: 'air_heat_gain' adds one unmeasured heat gain per room on its air node (an integrating "
+        "disturbance) to the filter's state, which the controllers hold over their horizon; 'none': the model's states only",
+    )
+    heat_gain_walk_W_m2: float = Field(
+        default=3.0, gt=0, description="Random-walk standard deviation of each room's unmeasured heat gain per sampling period, W per m2 of floor"
+    )
+    heat_gain_initial_std_W_m2: float = Field(
+        default=5.0, gt=0, description="Standard deviation of each room's heat gain estimate at a cold start, W per m2 of floor"
+    )
     catch_up_steps: int = Field(
         default=96,
         ge=0,
@@ -427,6 +438,9 @@ class PlantMultipliers(_Strict):
         description="Factor on every door's discharge coefficient, so on its buoyancy-driven air flow and heat exchange (the result must stay at most 1), -",
     )
     convector_ua: Multiplier = Field(default=1.0, description="Factor on every convector's UA, -")
+    occupant_heat: Multiplier = Field(
+        default=1.0, description="Factor on every room's sensible heat per person (2: twice the people the schedule says, for the heat), -"
+    )
     cca_ua: Multiplier = Field(default=1.0, description="Factor on every CCA circuit's water-to-core heat transfer, -")
 
     @property

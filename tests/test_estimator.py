@@ -10,7 +10,7 @@ import pytest
 from dmpc.agents.estimator import building_estimator, zone_estimator
 from dmpc.messages import BusKeys, PlantTrigger, new_incarnation
 from dmpc.messages.roles import zone_role
-from dmpc.model.physics import air_node
+from dmpc.model.physics import BuildingPhysics, air_node
 from dmpc.model.sensors import signal_weights
 from dmpc.plant.process import Plant
 from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_dict
@@ -151,3 +151,49 @@ def test_bad_measurement_and_estimator_settings_are_refused_naming_the_field(tab
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(data, "six_rooms.toml")
     assert message in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize("room", ["room2", "room5"])
+def test_the_offset_free_filter_finds_a_heat_gain_its_model_does_not_know(room):
+    """The convector heats every room (0.01 kg/s) but the filters are told it is off: a heat gain on
+    the air node their model does not know. The filter with the disturbance state estimates it
+    within 15 % of the heat the plant's convector gave over the last two hours of a day, and its
+    one-step air prediction loses the bias that the plain filter keeps. (With the air measured alone,
+    a hidden gain and a warmer slab look alike for hours: the estimate needs most of a day.)"""
+    scenario = load_scenario("six_rooms")
+    scenario.estimator.disturbance_model = "air_heat_gain"
+    plain_scenario = load_scenario("six_rooms")
+    steps = 96
+    plant = Plant(scenario, steps + 1)
+    inputs = {"convector_mass_flow_kg_s": 0.01, "cca_mass_flow_kg_s": 0.0, "blind_position": 0.5, "slat_angle_deg": 30.0, "artificial_illuminance_lux": 0.0}
+    offset_free = zone_estimator(plant.physics, room, plant.physics.zone_model(room))
+    plain = zone_estimator(BuildingPhysics(plain_scenario), room, plant.physics.zone_model(room))
+    assert offset_free.n_gains == 1 and plain.n_gains == 0 and not plain.heat_gain_W.any()
+    for estimator in (offset_free, plain):
+        estimator.start_of_run()
+    air = offset_free.node_names.index(air_node(room))
+    convector_W, prediction_error = [], {"offset_free": [], "plain": []}
+    for step in range(steps):
+        trigger = PlantTrigger(
+            sender="coordinator",
+            incarnation=INCARNATION,
+            step=step,
+            iteration=0,
+            zone_inputs={r: dict(inputs) for r in scenario.room_ids},
+            cca_mass_flow_kg_s={c.id: 0.0 for c in scenario.cca_circuits},
+        )
+        truth, rooms = plant.simulate(trigger)
+        convector_W.append(truth[room].heat_flows_W["convector"])
+        hidden = {
+            rid: signals.model_copy(update={"applied_inputs": {**signals.applied_inputs, "convector_mass_flow_kg_s": 0.0}}) for rid, signals in rooms.items()
+        }
+        measured = rooms[room].measured["air_temperature_K"]
+        for name, estimator in (("offset_free", offset_free), ("plain", plain)):
+            predicted = estimator.predicted_air_K(hidden)
+            estimator.observe(step, hidden)
+            prediction_error[name].append(predicted - measured)
+    last = slice(steps - 8, steps)
+    assert np.mean(convector_W[last]) > 20.0, "the hidden gain is a real one"
+    assert offset_free.heat_gain_W[0] == pytest.approx(np.mean(convector_W[last]), rel=0.15)
+    bias = {name: abs(float(np.mean(errors[last]))) for name, errors in prediction_error.items()}
+    assert bias["offset_free"] < 0.02 and bias["plain"] > 5 * bias["offset_free"], bias

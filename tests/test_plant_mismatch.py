@@ -92,3 +92,12 @@ def test_a_bad_plant_table_is_refused_naming_the_field(scenario, plant, message)
     with pytest.raises(ScenarioError) as error:
         with_plant(scenario, plant)
     assert message in str(error.value)
+
+
+def test_twice_the_occupants_heat_is_twice_the_people_heat_booked(scenario):
+    """``occupant_heat`` scales each person's sensible heat in the plant alone: the people heat the
+    plant books in an occupied step doubles; the controllers' model keeps the nominal value."""
+    crowded = with_plant(scenario, {"multipliers": {"occupant_heat": 2.0}})
+    assert plant_physics(crowded).scenario.rooms[0].occupant_heat_W == 2.0 * scenario.rooms[0].occupant_heat_W
+    assert crowded.rooms[0].occupant_heat_W == scenario.rooms[0].occupant_heat_W
+    assert crowded.plant.summary == "the scenario's model, with occupant_heat x2"
