@@ -171,7 +171,6 @@ def test_the_offset_free_filter_finds_a_heat_gain_its_model_does_not_know(room):
     assert offset_free.n_gains == 1 and plain.n_gains == 0 and not plain.heat_gain_W.any()
     for estimator in (offset_free, plain):
         estimator.start_of_run()
-    air = offset_free.node_names.index(air_node(room))
     convector_W, prediction_error = [], {"offset_free": [], "plain": []}
     for step in range(steps):
         trigger = PlantTrigger(
