@@ -84,7 +84,7 @@ class ZoneController:
     ) -> ZoneOutcome:
         """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K
         (:meth:`neighbour_air`). A failed solve offers the fallback plan and counts towards degraded."""
-        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho)
+        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho, self.estimator.heat_gain_W)
         cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
         solution = self.problem.solve(p, cold_guess)
         self.consecutive_failures = 0 if solution.success else self.consecutive_failures + 1

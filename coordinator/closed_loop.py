@@ -26,7 +26,7 @@ from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
 from .engine import IN_PROCESS_ITERATION_COLUMNS, NO_RESIDUALS, StepEngine, StepEvent, StepReport, ZoneAnswer, ZonePlanned, iteration_row
 from .loop import ProgressCallback, RunLog, run_steps
-from .strategies import STRATEGIES
+from .strategies import STRATEGIES, ZONE_STRATEGIES
 
 
 def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, cca_by_circuit: dict[str, float]) -> np.ndarray:
@@ -88,7 +88,8 @@ class CentralizedStrategy:
             state = self.estimator.estimate
         window = disturbances.window(step, sc.horizon_steps)
         self.problem.begin_step()
-        solution = self.problem.solve(self.problem.parameters(state, window), self.problem.cold_guess(state, window))
+        gain = self.estimator.heat_gain_W if state is self.estimator.estimate else None
+        solution = self.problem.solve(self.problem.parameters(state, window, air_heat_gain_W=gain), self.problem.cold_guess(state, window))
         solve = ZoneAnswer(np.empty(0), None, solution.solve_s, solution.iterations, solution.status, solution.success)
         row = iteration_row(step, 1, "building", solve, NO_RESIDUALS, converged=True)
         if not solution.success:
@@ -157,7 +158,7 @@ def make_strategy(physics: BuildingPhysics, strategy: str):
         return RuleBasedStrategy(physics)
     if strategy == "centralized":
         return CentralizedStrategy(physics)
-    if strategy in ("distributed", "decentralized"):
+    if strategy in ZONE_STRATEGIES:
         return ZoneStrategy(physics, strategy)
     raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
 
