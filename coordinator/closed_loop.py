@@ -258,9 +258,10 @@ def run_closed_loop(
     scenario: Scenario, strategy: str, steps: int | None = None, progress: ProgressCallback | None = None, physics: BuildingPhysics | None = None
 ) -> RunResult:
     """Run ``strategy`` on the scenario's plant for ``steps`` sampling periods (default: its duration)."""
-    if scenario.plant.kind == "fmu":
+    if scenario.plant.kind != "model":
         raise ValueError(
-            "plant.kind: the in-process closed loop simulates the scenario's own model; run an FMU plant on the bus (dmpc run, without --in-process)"
+            f"plant.kind: the in-process closed loop simulates the scenario's own model; run an {'FMU' if scenario.plant.kind == 'fmu' else 'EnergyPlus'} "
+            "plant on the bus (dmpc run, without --in-process)"
         )
     steps = scenario.steps if steps is None else steps
     physics = physics or BuildingPhysics(scenario)

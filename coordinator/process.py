@@ -46,7 +46,7 @@ from ..messages import (
     encode,
     new_incarnation,
 )
-from ..output.kpis import compute_kpis
+from ..output.kpis import compute_kpis, metered_energy_kpis
 from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.disturbances import disturbances_for
@@ -113,6 +113,7 @@ class Coordinator(InboxLoop):
         self.measurements: dict[int, PlantMeasurement] = {}
         self.departed: set[str] = set()
         self.rows: list[dict] = []
+        self.metered_J: dict[str, float] = {}  # the plant's meters (EnergyPlus's) summed over the run, J
         self.iteration_rows: list[dict] = []
         self.computation_s = 0.0
         self.state = self.physics.initial_state(self.physics.building_nodes)
@@ -478,7 +479,10 @@ class Coordinator(InboxLoop):
         if not answered:
             why = "it is alive but silent" if self.plant_alive else "no plant is alive on the bus"
             raise RunAborted(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s ({why})")
-        outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
+        measurement = self.measurements.pop(step)
+        for meter, joules in measurement.meters_J.items():
+            self.metered_J[meter] = self.metered_J.get(meter, 0.0) + joules
+        outcome, applied, fallback = outcome_from_measurement(self.physics, measurement, self.state)
         self.state = outcome.state
         report.inputs = applied
         report.fallback |= fallback
@@ -500,7 +504,7 @@ class Coordinator(InboxLoop):
             self.scenario,
             self.settings.strategy,
             self.computation_s,
-            extra={"processes": "multiprocess", "messages_rejected": rejected},
+            extra={"processes": "multiprocess", "messages_rejected": rejected, **metered_energy_kpis(self.metered_J)},
         )
         self.events.close()
         write_run_dir(self.out_dir, self.scenario, self.settings.strategy, timeseries, iterations, None, kpis, plots=plots)

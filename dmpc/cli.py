@@ -339,6 +339,10 @@ def cmd_check(args) -> int:
         from .plant.fmu import check_fmu
 
         check_fmu(scenario)  # the FMU's variables against the mapping
+    elif scenario.plant.kind == "energyplus":
+        from .plant.energyplus import check_energyplus
+
+        check_energyplus(scenario)  # EnergyPlus's zones, variables, actuators and meters against the mapping
     print(
         f"{scenario.name}: {len(scenario.rooms)} rooms, {len(scenario.couplings)} couplings, "
         f"{len(scenario.cca_circuits)} CCA circuit(s), {scenario.steps} steps of {scenario.sampling_s:g} s: OK"

@@ -225,6 +225,12 @@ def run_distributed(
 
         check_fmu(scenario)
         data["plant"]["fmu"]["file"] = str(fmu_path(scenario))
+    elif scenario.plant.kind == "energyplus":  # the IDF and EPW by their absolute paths, the mapping checked against a starting EnergyPlus
+        from .plant.energyplus import check_energyplus, epw_path, idf_path
+
+        check_energyplus(scenario)
+        data["plant"]["energyplus"]["idf"] = str(idf_path(scenario))
+        data["plant"]["energyplus"]["epw"] = str(epw_path(scenario))
     scenario = scenario_from_dict(data, source=str(out_dir / "scenario.json"), source_dir=str(out_dir))
     scenario_file = out_dir / "scenario.json"
     scenario_file.write_text(json.dumps(data, indent=2), encoding="utf-8")

@@ -307,6 +307,10 @@ class PlantMeasurement(BusMessage):
     kind: Literal["plant_measurement"] = "plant_measurement"
     simulated_time_s: float = Field(ge=0, description="Simulated time at the end of the step, s since the run start")
     rooms: dict[ZoneId, RoomMeasurement] = Field(description="Zone id -> its measurement")
+    meters_J: dict[Name, float] = Field(
+        default_factory=dict,
+        description="Building meter (e.g. EnergyPlus's 'Electricity:HVAC') -> energy it metered over the step, J; empty for a plant without meters",
+    )
 
 
 class PlantForecast(BusMessage):

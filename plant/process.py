@@ -79,6 +79,10 @@ class Plant:
             from .fmu import FmuBuilding  # FMPy only where an FMU is simulated
 
             self.building = FmuBuilding(scenario, self.physics)
+        elif scenario.plant.kind == "energyplus":
+            from .energyplus import EnergyPlusBuilding  # pyenergyplus only where EnergyPlus runs
+
+            self.building = EnergyPlusBuilding(scenario, self.physics, steps)
         else:
             self.building = ModelBuilding(scenario, self.physics)  # [plant.multipliers] applied
         self.disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
@@ -92,8 +96,13 @@ class Plant:
 
     @property
     def state(self) -> np.ndarray | None:
-        """Every node temperature of the building now (building_nodes order); None for an FMU."""
+        """Every node temperature of the building now (building_nodes order); None for an FMU or EnergyPlus."""
         return self.building.state
+
+    @property
+    def meters_J(self) -> dict[str, float]:
+        """The building's meters over the last simulated step, J (EnergyPlus's); empty for a plant without meters."""
+        return dict(getattr(self.building, "meters_J", {}))
 
     def close(self) -> None:
         """Free what the building holds (an FMU instance)."""
@@ -104,7 +113,7 @@ class Plant:
         belongs to some room, so the rooms' states make the whole building's)."""
         if self.state is None:
             raise RuntimeError(
-                f"the FMU plant cannot join run step {measurement.step + 1}: an FMI 2.0 co-simulation FMU has no state to resume from; start the run again"
+                f"the plant ({self.scenario.plant.summary}) cannot join run step {measurement.step + 1}: it has no state to resume from; start the run again"
             )
         state = np.array(self.state, float)
         for rid, room in measurement.rooms.items():
@@ -256,7 +265,13 @@ class PlantProcess(InboxLoop):
         """The truth first (the coordinator ends the step on it), then the signals the zones estimate from."""
         payload = encode(
             PlantMeasurement(
-                sender=PLANT_SENDER, incarnation=self.incarnation, step=step, iteration=0, simulated_time_s=(step + 1) * self.scenario.sampling_s, rooms=rooms
+                sender=PLANT_SENDER,
+                incarnation=self.incarnation,
+                step=step,
+                iteration=0,
+                simulated_time_s=(step + 1) * self.scenario.sampling_s,
+                rooms=rooms,
+                meters_J=self.plant.meters_J,
             )
         )
         self.history.add(step, payload)

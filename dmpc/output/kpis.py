@@ -124,6 +124,15 @@ def compute_kpis(
     return to_json_value(kpis)
 
 
+def metered_energy_kpis(metered_J: Mapping[str, float]) -> dict:
+    """The plant's own meters over the run (an EnergyPlus plant's, e.g. 'Electricity:HVAC'), kWh, under
+    ``metered_energy_kWh``; ``energy_kJ`` stays the emitter heat delivered to the rooms. Nothing for a
+    plant without meters."""
+    if not metered_J:
+        return {}
+    return {"metered_energy_kWh": {meter: joules / 3.6e6 for meter, joules in metered_J.items()}}
+
+
 def to_json_value(value):
     """``value`` with numpy scalars and arrays made Python types, NaN and infinities made ``None``."""
     if isinstance(value, Mapping):
