@@ -1,0 +1,182 @@
+"""An EnergyPlus building as the plant (plant/energyplus.py): the ASHRAE 90.1-2019 small office of
+the installed EnergyPlus wheel (scenarios/examples/small_office_energyplus.toml), run through the
+EnergyPlus Python API and held at each sampling period."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from processes import processes_mentioning
+
+from dmpc.model.physics import HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics
+from dmpc.records.record import read_record
+from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_dict
+
+pytest.importorskip("pyenergyplus", reason="pyenergyplus is not installed (pip install '.[energyplus]')")
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "scenarios" / "examples"
+OFFICE = EXAMPLES / "small_office_energyplus.toml"
+ROOMS = ("core", "p1", "p2", "p3", "p4")
+CONVECTOR = HEAT_CATEGORIES.index("convector")
+
+
+def office(**changes) -> dict:
+    """The example's data with short horizons, ``changes`` merged into the top level."""
+    data = load_scenario(OFFICE).model_dump(mode="json")
+    data["horizon_steps"] = 8
+    return {**data, **changes}
+
+
+def scenario_of(data: dict):
+    return scenario_from_dict(data, source="small_office.json", source_dir=str(EXAMPLES))
+
+
+def test_energyplus_is_stepped_one_period_at_a_time_and_reports_what_it_metered():
+    from dmpc.plant.energyplus import EnergyPlusBuilding
+
+    scenario = scenario_of(office(start="2023-01-09T05:00:00"))  # the hours before 5 a.m. run under the IDF's own control
+    steps = 8
+    building = EnergyPlusBuilding(scenario, BuildingPhysics(scenario), steps=steps)
+    lower, upper = np.full(5, 294.26), np.full(5, 297.04)
+    airs, outcomes, meters = [building.air_temperature_K.copy()], [], []
+    try:
+        assert ((280.0 < airs[0]) & (airs[0] < 300.0)).all(), airs[0]
+        inputs = np.zeros((5, len(INPUT_NAMES)))
+        inputs[:, INPUT.cca_mass_flow_kg_s] = 0.05  # no CCA in this building: never applied
+        for step in range(steps):
+            inputs[:, INPUT.convector_mass_flow_kg_s] = 0.0 if step < 4 else 0.1
+            outcomes.append(building.step(step, inputs, None, None, lower, upper))
+            airs.append(outcomes[-1].air_temperature_K)
+            meters.append(building.meters_J)
+        with pytest.raises(RuntimeError, match="is at step 8 and cannot simulate step 3"):
+            building.step(3, inputs, None, None, lower, upper)
+    finally:
+        building.close()
+    assert building._thread is None, "EnergyPlus's thread ended with close()"
+    airs = np.array(airs)
+    heat = np.array([o.heat_J[:, CONVECTOR] for o in outcomes])
+    assert (heat[:4] == 0).all(), "no load requested, no heat delivered"
+    assert (heat[4:].sum(axis=0) > 1e6).all(), "every zone's unit delivered the requested heat"
+    assert (airs[-1] > airs[4] + 1.0).all(), "and the zones warmed"
+    assert all((o.applied_inputs[:, INPUT.cca_mass_flow_kg_s] == 0).all() for o in outcomes)
+    assert [o.applied_inputs[0, INPUT.convector_mass_flow_kg_s] for o in outcomes] == [0.0] * 4 + [0.1] * 4
+    assert np.isnan(np.array([o.heat_J[:, HEAT_CATEGORIES.index("solar")] for o in outcomes])).all(), "EnergyPlus reports the HVAC's heat only"
+    # one zone time step a period: the discomfort is the trapezoid over the period's two ends
+    violation = np.maximum(0.0, lower - airs) + np.maximum(0.0, airs - upper)
+    by_hand = 0.5 * (violation[:-1] + violation[1:]) * 900.0 / 3600.0
+    np.testing.assert_allclose([o.discomfort_Kh for o in outcomes], by_hand, rtol=1e-12)
+    # the meters: heating gas only while heat is requested; Electricity:HVAC holds the heating and fan electricity
+    gas = np.array([m["Heating:NaturalGas"] for m in meters])
+    assert (gas[:4] == 0).all() and gas[4:].sum() > 1e6
+    for m in meters:
+        assert m["Electricity:HVAC"] >= m["Heating:Electricity"] + m["Fans:Electricity"] - 1e-6 * m["Electricity:HVAC"]
+        assert m["NaturalGas:HVAC"] == pytest.approx(m["Heating:NaturalGas"])
+
+
+def test_the_idf_own_control_runs_when_dmpc_does_not_override():
+    from dmpc.plant.energyplus import EnergyPlusBuilding
+
+    data = office(start="2023-01-09T09:00:00")
+    data["plant"]["energyplus"]["override"] = False
+    scenario = scenario_of(data)
+    building = EnergyPlusBuilding(scenario, BuildingPhysics(scenario), steps=2)
+    try:
+        inputs = np.zeros((5, len(INPUT_NAMES)))
+        inputs[:, INPUT.convector_mass_flow_kg_s] = 0.1
+        outcomes = [building.step(k, inputs, None, None, np.full(5, 294.26), np.full(5, 297.04)) for k in range(2)]
+    finally:
+        building.close()
+    # a working morning: the IDF's thermostats hold the 21.11 C heating setpoint, whatever dmpc asked for
+    for outcome in outcomes:
+        assert (outcome.air_temperature_K > 294.26 - 0.05).all(), outcome.air_temperature_K
+        assert (outcome.applied_inputs == 0).all(), "nothing of dmpc's is applied"
+
+
+def test_a_mapping_that_names_what_energyplus_does_not_have_is_refused_naming_each():
+    from dmpc.plant.energyplus import check_energyplus
+
+    data = office()
+    rooms = data["plant"]["energyplus"]["rooms"]
+    rooms["p4"]["zone"] = "Perimeter_ZN_7"
+    rooms["p2"]["convector_heat"]["key"] = "PSZ-AC:9_HeatPump"
+    rooms["p1"]["air_temperature_variable"] = "Zone Operative Temperatures"
+    rooms["core"]["convector_heat"]["control_type"] = "Latent Load Request"
+    data["plant"]["energyplus"]["constant_actuators"][0]["unit"] = "W"  # a heating setpoint is in C
+    data["plant"]["energyplus"]["meters"] = ["Electricity:HVAC", "Steam:Facility", "Electricity:Facility"]
+    with pytest.raises(ScenarioError) as error:
+        check_energyplus(scenario_of(data))
+    problems = error.value.problems
+    expected = [
+        "plant.energyplus.rooms.p4.zone: the IDF has no zone 'Perimeter_ZN_7' (its zones: Attic, Core_ZN, Perimeter_ZN_1,",
+        "plant.energyplus.rooms.p2.convector_heat: EnergyPlus has no 'Unitary HVAC' / 'Sensible Load Request' actuator for 'PSZ-AC:9_HeatPump' (its keys: ",
+        "plant.energyplus.rooms.p1.air_temperature_variable: EnergyPlus has no variable 'Zone Operative Temperatures' for zone 'Perimeter_ZN_1'",
+        "plant.energyplus.rooms.core.convector_heat: EnergyPlus has no actuator 'Unitary HVAC' / 'Latent Load Request' (its types: ",
+        "plant.energyplus.constant_actuators[0]: 'Zone Temperature Control' / 'Heating Setpoint' is in C; the mapping says W",
+        "plant.energyplus.meters[1]: EnergyPlus has no meter 'Steam:Facility' (its meters: ",
+    ]
+    for start in expected:
+        assert sum(line.startswith(start) for line in problems) == 1, (start, problems)
+    assert len(problems) == len(expected), problems  # Electricity:Facility is only checked once the rest holds
+
+
+def test_dmpc_check_refuses_an_unknown_zone_in_one_line(tmp_path):
+    data = office()
+    data["plant"]["energyplus"]["rooms"]["p3"]["zone"] = "North_ZN"
+    scenario_file = tmp_path / "office.json"
+    scenario_file.write_text(json.dumps(data))
+    checked = subprocess.run([sys.executable, "-m", "dmpc.cli", "check", str(scenario_file)], capture_output=True, text=True, timeout=300)
+    assert checked.returncode == 2, checked.stderr
+    lines = checked.stderr.strip().splitlines()
+    assert len(lines) == 1 and "plant.energyplus.rooms.p3.zone: the IDF has no zone 'North_ZN' (its zones: " in lines[0], lines
+    assert "no such" not in checked.stderr  # the wheel's IDF was found from 'energyplus:model/...'
+
+
+def test_the_in_process_closed_loop_refuses_an_energyplus_plant():
+    from dmpc.coordinator.closed_loop import run_closed_loop
+
+    with pytest.raises(ValueError, match="run an EnergyPlus plant on the bus"):
+        run_closed_loop(scenario_of(office()), "rule-based", steps=1)
+
+
+@pytest.mark.multiprocess
+def test_distributed_mpc_runs_on_energyplus_over_the_bus(tmp_path):
+    """Five zone agents, the coordinator and a plant process running EnergyPlus, over a real Zenoh
+    bus, from 6 a.m. (the IDF's own control before): KPIs from EnergyPlus's zones and meters."""
+    scenario_file = tmp_path / "office.json"
+    scenario_file.write_text(json.dumps(office(start="2023-01-09T06:00:00")))
+    out = tmp_path / "run"
+    steps = 3
+    proc = subprocess.run(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    logs = "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted((out / "logs").glob("*.log")))
+    assert proc.returncode == 0, proc.stderr[-3000:] + logs
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["zones"] == 5 and kpis["solver_failures"] == 0
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries[[f"{r}.fallback" for r in ROOMS]] == 0).all().all(), "every room under its agent"
+    record = read_record(out / "record.msgpack")
+    measurements = [m for m in record.messages() if m.kind == "plant_measurement"]
+    assert len(measurements) == steps and all(room.state_K is None for m in measurements for room in m.rooms.values())
+    for m in measurements:
+        for rid, room in m.rooms.items():
+            assert timeseries.at[m.step, f"{rid}.air_temperature_K"] == room.air_temperature_K
+            assert timeseries.at[m.step, f"{rid}.heat_convector_W"] == pytest.approx(room.heat_flows_W["convector"])
+    # the metered energy in kpis.json is the sum of what the plant metered each step
+    metered = kpis["metered_energy_kWh"]
+    assert set(metered) == set(load_scenario(OFFICE).plant.energyplus.meters)
+    for meter, kWh in metered.items():
+        assert kWh == pytest.approx(sum(m.meters_J[meter] for m in measurements) / 3.6e6, rel=1e-9, abs=1e-12)
+    assert metered["Electricity:HVAC"] > 0
+    # 6 a.m., the occupied band begins: the zones asked for heat and EnergyPlus's units delivered it
+    assert kpis["energy_kJ_by_source"]["convector"] > 0 and metered["Heating:NaturalGas"] + metered["Heating:Electricity"] > 0
+    assert processes_mentioning(str(out)) == []
