@@ -1,10 +1,16 @@
-"""An external plant: an FMI 2.0 co-simulation FMU, simulated through FMPy (``pip install '.[fmu]'``).
+"""An external plant: an FMI 2.0 FMU, simulated through FMPy (``pip install '.[fmu]'``): a
+co-simulation FMU steps itself; a model-exchange FMU (the form most Modelica emulators come in) is
+integrated by FMPy's CVode between the communication points, its events handled as FMPy's own
+simulation loop does.
 
 The scenario's ``[plant] kind = "fmu"`` and ``[plant.fmu]`` table say which FMU variable is which
-room's air temperature, inputs, disturbances and heat flows (``scenarios.schema.FmuPlant``). The
-mapping is checked against the FMU's model description before the FMU is instantiated: a variable
-it does not have, or has with the wrong causality or type, is refused with one line naming the
-field and the variable.
+room's air temperature, inputs, disturbances and heat flows (``scenarios.schema.FmuPlant``), and
+which inputs are held at a constant (``constant_inputs``: enable flags, switches). The mapping is
+checked against the FMU's model description before the FMU is instantiated: a variable it does not
+have, has with the wrong causality or type, or declares in another unit than the mapping's, is
+refused with one line naming the field and the variable. A model description that FMPy's strict
+validation rejects is read anyway, with a warning naming the first problem: only what breaks the
+mapping refuses the FMU.
 
 Each sampling period the plant sets the inputs, held over the period, and steps the FMU in
 communication steps of ``communication_step_s`` (default: one step per period). An FMU has no
@@ -27,6 +33,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from math import isclose
 from pathlib import Path
 
 import numpy as np
@@ -51,24 +58,53 @@ class MappedVariable:
     field: str  # e.g. "plant.fmu.rooms.room1.inputs.cca_mass_flow_kg_s"
     name: str  # the FMU variable's name
     causality: str  # "input" or "output"
+    unit: str  # the unit the mapping gives or expects it in ("1": dimensionless)
+
+
+FIELD_UNITS = {
+    "convector_mass_flow_kg_s": "kg/s",
+    "cca_mass_flow_kg_s": "kg/s",
+    "blind_position": "1",
+    "slat_angle_deg": "deg",
+    "artificial_illuminance_lux": "lx",
+    "facade_irradiance_W_m2": "W/m2",
+    "occupants": "1",
+}
+"""The unit of each mapped input and disturbance (the heat outputs are W, temperatures in temperature_unit)."""
+UNIT_SPELLINGS = {"kg/s": {"kg.s-1"}, "lx": {"lux"}, "W/m2": {"W.m-2", "W/m²"}, "degC": {"°C", "Cel"}, "1": {"", "-"}}
+"""Other spellings of a unit that mean the same."""
+
+
+def same_unit(declared: str | None, expected: str) -> bool:
+    """Whether an FMU's declared unit is the mapping's (no declared unit: nothing to check)."""
+    return declared is None or declared == expected or declared in UNIT_SPELLINGS.get(expected, ())
+
+
+def declared_unit(variable) -> str | None:
+    """The unit a model variable declares, itself or through its declared type."""
+    if getattr(variable, "unit", None):
+        return variable.unit
+    declared = getattr(variable, "declaredType", None)
+    return getattr(declared, "unit", None) or None
 
 
 def mapped_variables(scenario: Scenario) -> list[MappedVariable]:
     """Every FMU variable the scenario's mapping names, in a fixed order."""
     fmu: FmuPlant = scenario.plant.fmu
     where = "plant.fmu"
+    temperature = fmu.temperature_unit
     out = []
     if fmu.outdoor_temperature_K is not None:
-        out.append(MappedVariable(f"{where}.outdoor_temperature_K", fmu.outdoor_temperature_K, "input"))
+        out.append(MappedVariable(f"{where}.outdoor_temperature_K", fmu.outdoor_temperature_K, "input", temperature))
     for series, name in fmu.doors.items():
-        out.append(MappedVariable(f"{where}.doors.{series}", name, "input"))
+        out.append(MappedVariable(f"{where}.doors.{series}", name, "input", "1"))
     for rid in scenario.room_ids:
         room = fmu.rooms[rid]
-        out.append(MappedVariable(f"{where}.rooms.{rid}.air_temperature_K", room.air_temperature_K, "output"))
+        out.append(MappedVariable(f"{where}.rooms.{rid}.air_temperature_K", room.air_temperature_K, "output", temperature))
         for table, causality in (("inputs", "input"), ("disturbances", "input"), ("heat_outputs", "output")):
             for key, name in getattr(room, table):
                 if name is not None:
-                    out.append(MappedVariable(f"{where}.rooms.{rid}.{table}.{key}", name, causality))
+                    out.append(MappedVariable(f"{where}.rooms.{rid}.{table}.{key}", name, causality, FIELD_UNITS.get(key, "W")))
     return out
 
 
@@ -78,8 +114,8 @@ def mapping_problems(scenario: Scenario, model_description) -> list[str]:
     problems = []
     if model_description.fmiVersion != "2.0":
         problems.append(f"plant.fmu.file: {fmu_name} is FMI {model_description.fmiVersion}; the plant simulates FMI 2.0 co-simulation FMUs")
-    if model_description.coSimulation is None:
-        problems.append(f"plant.fmu.file: {fmu_name} has no co-simulation interface (a model-exchange FMU needs a solver the plant does not provide)")
+    if model_description.coSimulation is None and model_description.modelExchange is None:
+        problems.append(f"plant.fmu.file: {fmu_name} has neither a co-simulation nor a model-exchange interface")
     variables = {v.name: v for v in model_description.modelVariables}
     for mapped in mapped_variables(scenario):
         variable = variables.get(mapped.name)
@@ -91,6 +127,18 @@ def mapping_problems(scenario: Scenario, model_description) -> list[str]:
             problems.append(
                 f"{mapped.field}: {fmu_name}'s variable {mapped.name!r} is a {variable.type} {variable.causality}; the mapping needs a Real {mapped.causality}"
             )
+        elif not same_unit(declared_unit(variable), mapped.unit):
+            problems.append(f"{mapped.field}: {fmu_name}'s variable {mapped.name!r} is in {declared_unit(variable)}; the mapping gives it in {mapped.unit}")
+    for name, value in scenario.plant.fmu.constant_inputs.items():
+        variable, field = variables.get(name), f"plant.fmu.constant_inputs.{name}"
+        if variable is None:
+            problems.append(f"{field}: {fmu_name} has no variable {name!r}")
+        elif variable.causality not in ("input", "parameter"):
+            problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.causality}; only an input or a parameter can be set")
+        elif (variable.type == "Boolean") != isinstance(value, bool) or (variable.type == "Integer" and not isinstance(value, int)):
+            problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.type}; got {value!r}")
+        elif variable.type not in ("Real", "Integer", "Boolean", "Enumeration"):
+            problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.type}; only Real, Integer and Boolean constants are set")
     known_doors = {door_series_name(c.rooms) for c in scenario.couplings if c.door is not None}
     for series in scenario.plant.fmu.doors:
         if series not in known_doors:
@@ -118,8 +166,14 @@ def check_fmu(scenario: Scenario):
     path = fmu_path(scenario)
     try:
         description = read_model_description(str(path))
-    except Exception as exc:  # FMPy raises plain Exceptions for a file that is not an FMU
-        raise ScenarioError(scenario.name, [f"plant.fmu.file: {path.name} is not a readable FMU ({exc})"]) from None
+    except Exception as strict:  # FMPy raises plain Exceptions, for a model description its validation rejects too
+        try:
+            description = read_model_description(str(path), validate=False)
+        except Exception as exc:
+            raise ScenarioError(scenario.name, [f"plant.fmu.file: {path.name} is not a readable FMU ({exc})"]) from None
+        first = next((line[2:] for line in str(strict).splitlines() if line.startswith("- ")), str(strict).splitlines()[0])
+        others = sum(line.startswith("- ") for line in str(strict).splitlines()) - 1
+        log.warning("%s: read without FMPy's strict validation, which rejects it: %s%s", path.name, first, f" (and {others} more)" if others > 0 else "")
     problems = mapping_problems(scenario, description)
     if problems:
         raise ScenarioError(scenario.name, problems)
@@ -136,7 +190,6 @@ class FmuBuilding:
 
     def __init__(self, scenario: Scenario, physics: BuildingPhysics):
         from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave
 
         self.scenario, self.physics = scenario, physics
         self.settings: FmuPlant = scenario.plant.fmu
@@ -159,23 +212,44 @@ class FmuBuilding:
         door_index = {door_series_name(c.rooms): i for i, c in enumerate(scenario.couplings)}
         self._door_refs = [(door_index[series], reference[name]) for series, name in self.settings.doors.items()]
         self._unzipped = extract(str(path))
-        self._fmu = FMU2Slave(
-            guid=description.guid, unzipDirectory=self._unzipped, modelIdentifier=description.coSimulation.modelIdentifier, instanceName="dmpc_plant"
-        )
+        if description.coSimulation is not None:
+            from fmpy.fmi2 import FMU2Slave
+
+            self.interface = "co-simulation"
+            self._fmu = FMU2Slave(
+                guid=description.guid, unzipDirectory=self._unzipped, modelIdentifier=description.coSimulation.modelIdentifier, instanceName="dmpc_plant"
+            )
+        else:
+            self.interface = "model exchange"
+            self._fmu = ModelExchangeStepper(description, self._unzipped, max_step_s=self.communication_step_s)
         self._fmu.instantiate()
         self.time_s = float(self.settings.start_time_s)
+        self._set_constants(description)
         self._fmu.setupExperiment(startTime=self.time_s)
         self._fmu.enterInitializationMode()
         self._fmu.exitInitializationMode()
         self.air_temperature_K = self._read_air()
         self.steps_done = 0
         log.info(
-            "FMU plant %s: %d rooms, %d communication step(s) of %g s per period",
+            "FMU plant %s (%s): %d rooms, %d communication step(s) of %g s per period",
             self.name,
+            self.interface,
             len(self.room_ids),
             self.communication_steps,
             self.communication_step_s,
         )
+
+    def _set_constants(self, description) -> None:
+        """The ``constant_inputs``, each by its variable's type (checked by :func:`mapping_problems`)."""
+        variables = {v.name: v for v in description.modelVariables}
+        for name, value in self.settings.constant_inputs.items():
+            variable = variables[name]
+            if variable.type == "Boolean":
+                self._fmu.setBoolean([variable.valueReference], [bool(value)])
+            elif variable.type in ("Integer", "Enumeration"):
+                self._fmu.setInteger([variable.valueReference], [int(value)])
+            else:
+                self._fmu.setReal([variable.valueReference], [float(value)])
 
     def _read_air(self) -> np.ndarray:
         return np.array(self._fmu.getReal(self._air_refs), float) + self._offset_K
@@ -247,3 +321,114 @@ class FmuBuilding:
             self._fmu.terminate()
             self._fmu.freeInstance()
             self._fmu = None
+
+
+class ModelExchangeStepper:
+    """A model-exchange FMU behind the few co-simulation calls :class:`FmuBuilding` makes: ``doStep``
+    integrates it with FMPy's CVode to the next communication point, stopping at its time, state and
+    step events and updating its discrete states there, as ``fmpy.simulation.simulateME`` does. An
+    input set between steps is a discontinuity: the next step starts with an event update."""
+
+    def __init__(self, description, unzipped: str, max_step_s: float, relative_tolerance: float = 1e-6):
+        from fmpy.fmi2 import FMU2Model
+
+        self.description = description
+        self.fmu = FMU2Model(
+            guid=description.guid, unzipDirectory=unzipped, modelIdentifier=description.modelExchange.modelIdentifier, instanceName="dmpc_plant"
+        )
+        self.max_step_s, self.relative_tolerance = max_step_s, relative_tolerance
+        self.solver = None
+        self.next_event_s: float | None = None
+        self.inputs_changed = False
+
+    def instantiate(self) -> None:
+        self.fmu.instantiate()
+
+    def setupExperiment(self, startTime: float) -> None:
+        self.time_s = float(startTime)
+        self.fmu.setupExperiment(startTime=startTime)
+
+    def enterInitializationMode(self) -> None:
+        self.fmu.enterInitializationMode()
+
+    def exitInitializationMode(self) -> None:
+        from fmpy.simulation import Input
+        from fmpy.sundials import CVodeSolver
+
+        self.fmu.exitInitializationMode()
+        self._update_discrete_states()
+        self.fmu.enterContinuousTimeMode()
+        fmu, description = self.fmu, self.description
+        self.solver = CVodeSolver(
+            nx=description.numberOfContinuousStates,
+            nz=description.numberOfEventIndicators,
+            get_x=fmu.getContinuousStates,
+            set_x=fmu.setContinuousStates,
+            get_dx=fmu.getDerivatives,
+            get_z=fmu.getEventIndicators,
+            get_nominals=fmu.getNominalsOfContinuousStates,
+            set_time=fmu.setTime,
+            input=Input(fmu, description, None),  # the plant sets the inputs itself, held over each step
+            startTime=self.time_s,
+            maxStep=self.max_step_s,
+            relativeTolerance=self.relative_tolerance,
+        )
+
+    def _update_discrete_states(self) -> None:
+        """Event iteration (the FMU is in event mode or initialisation): until no new discrete states are needed."""
+        needed, terminate = True, False
+        while needed and not terminate:
+            needed, terminate, _, _, defined, next_time = self.fmu.newDiscreteStates()
+        if terminate:
+            raise RuntimeError(f"the model-exchange FMU asked to terminate at t = {self.time_s:g} s")
+        self.next_event_s = next_time if defined else None
+
+    def _event(self) -> None:
+        self.fmu.enterEventMode()
+        self._update_discrete_states()
+        self.fmu.enterContinuousTimeMode()
+        self.solver.reset(self.time_s)
+
+    def getReal(self, refs) -> list[float]:
+        return self.fmu.getReal(refs)
+
+    def setReal(self, refs, values) -> None:
+        self.fmu.setReal(refs, values)
+        self.inputs_changed = self.solver is not None
+
+    def setBoolean(self, refs, values) -> None:
+        self.fmu.setBoolean(refs, values)
+        self.inputs_changed = self.solver is not None
+
+    def setInteger(self, refs, values) -> None:
+        self.fmu.setInteger(refs, values)
+        self.inputs_changed = self.solver is not None
+
+    def doStep(self, currentCommunicationPoint: float, communicationStepSize: float) -> None:
+        if self.inputs_changed:
+            self._event()
+            self.inputs_changed = False
+        end_s = currentCommunicationPoint + communicationStepSize
+        needs_step_call = self.description.modelExchange.needsCompletedIntegratorStep
+        while self.time_s < end_s and not isclose(self.time_s, end_s):
+            target = end_s
+            if self.next_event_s is not None and self.next_event_s < target and not isclose(self.next_event_s, target):
+                target = self.next_event_s
+            state_event, _, self.time_s = self.solver.step(self.time_s, target)
+            self.fmu.setTime(self.time_s)
+            step_event = False
+            if needs_step_call:
+                step_event, terminate = self.fmu.completedIntegratorStep()
+                if terminate:
+                    raise RuntimeError(f"the model-exchange FMU asked to terminate at t = {self.time_s:g} s")
+            time_event = self.next_event_s is not None and isclose(self.time_s, self.next_event_s)
+            if state_event or step_event or time_event:
+                self._event()
+        self.time_s = end_s
+
+    def terminate(self) -> None:
+        self.fmu.terminate()
+
+    def freeInstance(self) -> None:
+        self.solver = None  # CVode's memory first, then the instance
+        self.fmu.freeInstance()

@@ -420,8 +420,10 @@ class FmuRoom(_Strict):
 
 
 class FmuPlant(_Strict):
-    """An FMI 2.0 co-simulation FMU simulated through FMPy as the plant (``dmpc.plant.fmu``), and
-    which of its variables are which room's."""
+    """An FMI 2.0 FMU simulated through FMPy as the plant (``dmpc.plant.fmu``): co-simulation, or model
+    exchange integrated by FMPy's CVode; and which of its variables are which room's. A mapped
+    variable with a declared unit must have the mapping's (the field's suffix; temperatures in
+    temperature_unit)."""
 
     file: str = Field(description="The .fmu file; a relative path is relative to the scenario file's directory")
     rooms: dict[str, FmuRoom] = Field(description="Room id -> its FMU variables; every room of the scenario needs one")
@@ -430,6 +432,11 @@ class FmuPlant(_Strict):
     )
     doors: dict[str, str] = Field(
         default_factory=dict, description="Door series 'door_open:<roomA>-<roomB>' -> FMU input receiving its open fraction (0 closed, 1 open), -"
+    )
+    constant_inputs: dict[str, bool | int | float] = Field(
+        default_factory=dict,
+        description="FMU input or parameter -> the value it is set to before initialisation and held (enable flags, pump switches, fixed "
+        "overrides), in the variable's own type and unit: true/false for a Boolean",
     )
     temperature_unit: Literal["K", "degC"] = Field(default="K", description="Unit of the FMU's temperature variables (Modelica: K; EnergyPlus: degC)")
     start_time_s: float = Field(default=0.0, description="FMU time at the run's start, s (an EnergyPlus FMU counts seconds from 1 January)")

@@ -5,6 +5,7 @@ through FMPy."""
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 
@@ -233,3 +234,143 @@ def test_distributed_mpc_runs_on_the_fmu_plant_over_the_bus(built, tmp_path):
             assert timeseries.at[m.step, f"{rid}.air_temperature_K"] == room.air_temperature_K
             assert timeseries.at[m.step, f"{rid}.heat_convector_W"] == pytest.approx(room.heat_flows_W["convector"])
     assert processes_mentioning(str(out)) == []
+
+
+# -- a model-exchange FMU, as Modelica tools export them: compiled here from tests/fmu_room_model_exchange.c --
+
+ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="room" guid="{dmpc-test-room-me}" numberOfEventIndicators="0" variableNamingConvention="flat">
+  <ModelExchange modelIdentifier="room"/>
+  <UnitDefinitions>
+    <Unit name="K"><BaseUnit K="1"/></Unit>
+    <Unit name="K/s"><BaseUnit K="1" s="-1"/></Unit>
+    <Unit name="kg/s"><BaseUnit kg="1" s="-1"/></Unit>
+    <Unit name="W"><BaseUnit kg="1" m="2" s="-3"/></Unit>
+    <Unit name="Pa"><BaseUnit kg="1" m="-1" s="-2"/></Unit>
+  </UnitDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="room1_T_air" valueReference="0" causality="output" variability="continuous" initial="exact">
+      <Real unit="K" start="293.15"/></ScalarVariable>
+    <ScalarVariable name="der(room1_T_air)" valueReference="1" causality="local" variability="continuous"><Real unit="K/s" derivative="1"/></ScalarVariable>
+    <ScalarVariable name="room1_m_flow" valueReference="2" causality="input" variability="continuous"><Real unit="kg/s" start="0"/></ScalarVariable>
+    <ScalarVariable name="T_out" valueReference="3" causality="input" variability="continuous"><Real unit="K" start="273.15"/></ScalarVariable>
+    <ScalarVariable name="room1_Q_conv" valueReference="4" causality="output" variability="continuous"><Real unit="W"/></ScalarVariable>
+    <ScalarVariable name="weaBus.pAtm" valueReference="5" causality="local" variability="constant" initial="approx">
+      <Real unit="Pa" start="101325"/></ScalarVariable>
+    <ScalarVariable name="heater_enabled" valueReference="0" causality="input" variability="discrete"><Boolean start="false"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="1"/><Unknown index="5"/></Outputs>
+    <Derivatives><Unknown index="2"/></Derivatives>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+"""The test FMU's model description: one continuous state, a Boolean enable flag, declared units,
+and (weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
+ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER = 2.0e6, 100.0, 323.15, 40.0, 4186.0
+"""fmu_room_model_exchange.c's constants."""
+
+
+@pytest.fixture(scope="module")
+def model_exchange_fmu(tmp_path_factory):
+    """(directory, one-room scenario data): the model-exchange FMU compiled with gcc against FMPy's FMI 2.0 headers."""
+    import shutil
+    import zipfile
+    from pathlib import Path
+
+    fmpy = pytest.importorskip("fmpy", reason="FMPy is not installed (pip install '.[fmu]')")
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc to compile the model-exchange test FMU")
+    directory = tmp_path_factory.mktemp("fmu_me")
+    library = directory / "room.so"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    source = Path(__file__).parent / "fmu_room_model_exchange.c"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O1", f"-I{headers}", "-o", str(library), str(source), "-lm"], check=True, capture_output=True, timeout=120)
+    with zipfile.ZipFile(directory / "room.fmu", "w") as fmu:
+        fmu.writestr("modelDescription.xml", ROOM_ME_DESCRIPTION)
+        fmu.write(library, "binaries/linux64/room.so")
+    data = load_scenario("six_rooms").model_dump(mode="json")
+    data["name"] = "one_room"
+    data["rooms"] = [r for r in data["rooms"] if r["id"] == "room1"]
+    data["couplings"] = []
+    data["cca_circuits"] = [{**data["cca_circuits"][0], "rooms": ["room1"]}]
+    data["horizon_steps"] = 8
+    return directory, data
+
+
+def room_me_table(**settings) -> dict:
+    room = {"air_temperature_K": "room1_T_air", "inputs": {"convector_mass_flow_kg_s": "room1_m_flow"}, "heat_outputs": {"convector": "room1_Q_conv"}}
+    fmu = {"file": "room.fmu", "rooms": {"room1": room}, "outdoor_temperature_K": "T_out", "constant_inputs": {"heater_enabled": True}, **settings}
+    return {"kind": "fmu", "fmu": fmu}
+
+
+def me_scenario(model_exchange_fmu, table: dict):
+    directory, data = model_exchange_fmu
+    return scenario_from_dict({**data, "plant": table}, source="one_room.json", source_dir=str(directory))
+
+
+def test_a_model_exchange_fmu_is_integrated_to_its_closed_form(model_exchange_fmu, caplog):
+    """C dT/dt = UA (T_out - T) + k (T_supply - T), k = m cp (1 - exp(-UA_conv / (m cp))): with the
+    flow held, T relaxes exponentially; the plant's CVode integration must land on it."""
+    from dmpc.plant.fmu import FmuBuilding
+
+    scenario = me_scenario(model_exchange_fmu, room_me_table(communication_step_s=60.0))
+    with caplog.at_level(logging.WARNING, logger="dmpc.plant.fmu"):
+        building = FmuBuilding(scenario, BuildingPhysics(scenario))
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and 'room.fmu: read without FMPy\'s strict validation, which rejects it: The combination causality="local"' in warnings[0]
+    assert 'variable "weaBus.pAtm"' in warnings[0] and "more)" not in warnings[0], warnings
+    assert building.interface == "model exchange"
+    inputs = np.zeros((1, len(INPUT_NAMES)))
+    disturbances = np.zeros((1, len(DISTURBANCE_NAMES)))
+    disturbances[0, DISTURBANCE.outdoor_temperature_K] = 268.15
+    T, dt = 293.15, scenario.sampling_s
+    try:
+        for step, flow in enumerate((0.0, 0.05, 0.02)):
+            inputs[0, INPUT.convector_mass_flow_kg_s] = flow
+            outcome = building.step(step, inputs, disturbances, np.zeros(0), np.full(1, 293.0), np.full(1, 295.5))
+            k = flow * CP_WATER * (1.0 - np.exp(-ROOM_CONVECTOR_UA_W_K / (flow * CP_WATER))) if flow > 0 else 0.0
+            final = (ROOM_UA_W_K * 268.15 + k * ROOM_SUPPLY_K) / (ROOM_UA_W_K + k)
+            decay = np.exp(-dt * (ROOM_UA_W_K + k) / ROOM_C_J_K)
+            heat_exact_J = k * (ROOM_SUPPLY_K - final) * dt + k * (T - final) * ROOM_C_J_K / (ROOM_UA_W_K + k) * (decay - 1.0)
+            T = final + (T - final) * decay
+            assert outcome.air_temperature_K[0] == pytest.approx(T, abs=1e-3)  # CVode at relative tolerance 1e-6 of a 300 K state
+            # the heat output sampled at the 15 ends of the 60 s communication steps: within 0.5 % of the exact integral
+            assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(heat_exact_J, rel=5e-3, abs=1e-6)
+        assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] > 1e5, "the heater ran: the Boolean constant input was set"
+    finally:
+        building.close()
+
+
+def test_without_its_enable_flag_the_model_exchange_fmu_does_not_heat(model_exchange_fmu):
+    from dmpc.plant.fmu import FmuBuilding
+
+    scenario = me_scenario(model_exchange_fmu, room_me_table(constant_inputs={}))
+    building = FmuBuilding(scenario, BuildingPhysics(scenario))
+    try:
+        inputs = np.zeros((1, len(INPUT_NAMES)))
+        inputs[0, INPUT.convector_mass_flow_kg_s] = 0.05
+        outcome = building.step(0, inputs, np.full((1, len(DISTURBANCE_NAMES)), 268.15), np.zeros(0), np.full(1, 293.0), np.full(1, 295.5))
+    finally:
+        building.close()
+    assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] == 0.0
+    assert outcome.air_temperature_K[0] < 293.15
+
+
+def test_a_unit_or_a_constant_that_does_not_match_the_fmu_is_refused_naming_it(model_exchange_fmu):
+    from dmpc.plant.fmu import check_fmu
+
+    table = room_me_table(temperature_unit="degC", constant_inputs={"heater_enabled": 1.0, "weaBus.pAtm": 9e4, "T_outdoor": 270.0})
+    table["fmu"]["rooms"]["room1"]["inputs"]["cca_mass_flow_kg_s"] = "T_out"
+    with pytest.raises(ScenarioError) as error:
+        check_fmu(me_scenario(model_exchange_fmu, table))
+    assert sorted(error.value.problems) == sorted(
+        [
+            "plant.fmu.outdoor_temperature_K: room.fmu's variable 'T_out' is in K; the mapping gives it in degC",
+            "plant.fmu.rooms.room1.air_temperature_K: room.fmu's variable 'room1_T_air' is in K; the mapping gives it in degC",
+            "plant.fmu.rooms.room1.inputs.cca_mass_flow_kg_s: room.fmu's variable 'T_out' is in K; the mapping gives it in kg/s",
+            "plant.fmu.constant_inputs.heater_enabled: room.fmu's variable 'heater_enabled' is a Boolean; got 1.0",
+            "plant.fmu.constant_inputs.weaBus.pAtm: room.fmu's variable 'weaBus.pAtm' is a local; only an input or a parameter can be set",
+            "plant.fmu.constant_inputs.T_outdoor: room.fmu has no variable 'T_outdoor'",
+        ]
+    )
