@@ -374,3 +374,34 @@ def test_a_unit_or_a_constant_that_does_not_match_the_fmu_is_refused_naming_it(m
             "plant.fmu.constant_inputs.T_outdoor: room.fmu has no variable 'T_outdoor'",
         ]
     )
+
+
+@pytest.mark.multiprocess
+def test_distributed_mpc_runs_on_the_model_exchange_fmu_over_the_bus(model_exchange_fmu, tmp_path):
+    """One zone agent, the coordinator and a plant process integrating the model-exchange FMU, over
+    a real Zenoh bus, from a mapping alone: the heater's enable flag set from constant_inputs."""
+    directory, data = model_exchange_fmu
+    scenario_file = directory / "one_room.json"
+    scenario_file.write_text(json.dumps({**data, "plant": room_me_table(communication_step_s=300.0)}))
+    out = tmp_path / "run"
+    steps = 3
+    proc = subprocess.run(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    logs = "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted((out / "logs").glob("*.log")))
+    assert proc.returncode == 0, proc.stderr[-3000:] + logs
+    assert "FMU plant room.fmu (model exchange)" in (out / "logs" / "plant.log").read_text()
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["zones"] == 1 and kpis["solver_failures"] == 0
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries["room1.fallback"] == 0).all()
+    record = read_record(out / "record.msgpack")
+    measurements = [m for m in record.messages() if m.kind == "plant_measurement"]
+    assert len(measurements) == steps
+    for m in measurements:
+        assert timeseries.at[m.step, "room1.air_temperature_K"] == m.rooms["room1"].air_temperature_K
+        assert timeseries.at[m.step, "room1.heat_convector_W"] == pytest.approx(m.rooms["room1"].heat_flows_W["convector"])
+    assert processes_mentioning(str(out)) == []
