@@ -225,8 +225,8 @@ class EnergyPlusBuilding:
         self._steps_in_period = 0
         self._flow = np.zeros(len(self.room_ids))
         self._stopping = False
-        self._api.runtime.callback_begin_zone_timestep_after_init_heat_balance(self._ep, self._begin_time_step)
-        self._api.runtime.callback_end_zone_timestep_after_zone_reporting(self._ep, self._end_time_step)
+        self._api.runtime.callback_begin_zone_timestep_after_init_heat_balance(self._ep, self._guarded(self._begin_time_step))
+        self._api.runtime.callback_end_zone_timestep_after_zone_reporting(self._ep, self._guarded(self._end_time_step))
         arguments = ["-w", str(epw), "-d", str(self._directory / "output"), str(run_idf)]
         self._thread = threading.Thread(target=self._run, args=(arguments,), name="energyplus", daemon=True)
         self._thread.start()
@@ -243,6 +243,20 @@ class EnergyPlusBuilding:
             self._reports.put(("error", f"EnergyPlus failed: {exc}"))
             return
         self._reports.put(("ended", code))
+
+    def _guarded(self, callback):
+        """``callback`` that, on an exception, stops EnergyPlus and reports the error to the plant
+        (an exception that escaped into EnergyPlus would be printed and lost, and the plant would wait)."""
+
+        def guarded(ep) -> None:
+            try:
+                callback(ep)
+            except Exception as exc:
+                self._stopping = True
+                self._reports.put(("error", f"the EnergyPlus plant's callback failed: {exc!r}"))
+                self._api.runtime.stop_simulation(ep)
+
+        return guarded
 
     def _ready(self, ep) -> bool:
         exchange = self._api.exchange
