@@ -1,5 +1,6 @@
-/* One room as an FMI 2.0 model-exchange FMU: C dT/dt = UA (T_out - T) + Q, Q the heat of a water
-   convector (effectiveness form) while the heater is enabled. */
+/* One room as an FMI 2.0 model-exchange FMU for tests/test_fmu_plant.py: C dT/dt = UA (T_out - T) + Q,
+   Q the heat of a water convector (effectiveness form) while the heater is enabled. A time event at
+   VENT_OPEN_S (a window opened) doubles UA: the FMU announces it and switches in event mode only. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -7,9 +8,9 @@
 
 enum { T_ = 0, DER_T, M_FLOW, T_OUT, Q_CONV, P_ATM, N_REALS };
 #define HEATER_ENABLED 0
-static const double C_J_K = 2.0e6, UA_W_K = 100.0, T_SUPPLY_K = 323.15, UA_CONV_W_K = 40.0, CP = 4186.0;
+static const double C_J_K = 2.0e6, UA_W_K = 100.0, T_SUPPLY_K = 323.15, UA_CONV_W_K = 40.0, CP = 4186.0, VENT_OPEN_S = 1350.0;
 
-typedef struct { double r[N_REALS]; fmi2Boolean enabled; double time; } Room;
+typedef struct { double r[N_REALS]; fmi2Boolean enabled, vent_open; double time; } Room;
 
 static double heat(const Room *s) {
     double m = s->r[M_FLOW];
@@ -18,7 +19,7 @@ static double heat(const Room *s) {
 }
 static void update(Room *s) {
     s->r[Q_CONV] = heat(s);
-    s->r[DER_T] = (UA_W_K * (s->r[T_OUT] - s->r[T_]) + s->r[Q_CONV]) / C_J_K;
+    s->r[DER_T] = ((s->vent_open ? 2.0 : 1.0) * UA_W_K * (s->r[T_OUT] - s->r[T_]) + s->r[Q_CONV]) / C_J_K;
 }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -70,7 +71,10 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) { return fmi2Error; }
 fmi2Status fmi2EnterEventMode(fmi2Component c) { return fmi2OK; }
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *e) {
+    Room *s = c;
     memset(e, 0, sizeof(*e));
+    if (!s->vent_open && s->time >= VENT_OPEN_S * (1.0 - 1e-12)) { s->vent_open = fmi2True; update(s); }
+    if (!s->vent_open) { e->nextEventTimeDefined = fmi2True; e->nextEventTime = VENT_OPEN_S; }
     return fmi2OK;
 }
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return fmi2OK; }

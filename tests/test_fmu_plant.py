@@ -268,7 +268,9 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 """The test FMU's model description: one continuous state, a Boolean enable flag, declared units,
 and (weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
 ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER = 2.0e6, 100.0, 323.15, 40.0, 4186.0
-"""fmu_room_model_exchange.c's constants."""
+"""fmu_room_model_exchange.c's constants (its UA doubles at its time event, 1350 s)."""
+ROOM_OUTDOOR_K = 268.15
+"""The outdoor temperature the model-exchange tests hold, K."""
 
 
 @pytest.fixture(scope="module")
@@ -309,9 +311,20 @@ def me_scenario(model_exchange_fmu, table: dict):
     return scenario_from_dict({**data, "plant": table}, source="one_room.json", source_dir=str(directory))
 
 
-def test_a_model_exchange_fmu_is_integrated_to_its_closed_form(model_exchange_fmu, caplog):
-    """C dT/dt = UA (T_out - T) + k (T_supply - T), k = m cp (1 - exp(-UA_conv / (m cp))): with the
-    flow held, T relaxes exponentially; the plant's CVode integration must land on it."""
+def relax(T0: float, flow: float, ua_W_K: float, duration_s: float) -> tuple[float, float]:
+    """The test FMU's room over ``duration_s`` with the flow held: (end temperature K, convector heat J).
+    C dT/dt = UA (T_out - T) + k (T_supply - T), k = m cp (1 - exp(-UA_conv / (m cp))): T relaxes exponentially."""
+    k = flow * CP_WATER * (1.0 - np.exp(-ROOM_CONVECTOR_UA_W_K / (flow * CP_WATER))) if flow > 0 else 0.0
+    final = (ua_W_K * ROOM_OUTDOOR_K + k * ROOM_SUPPLY_K) / (ua_W_K + k)
+    tau = ROOM_C_J_K / (ua_W_K + k)
+    decay = np.exp(-duration_s / tau)
+    heat_J = k * (ROOM_SUPPLY_K - final) * duration_s + k * (T0 - final) * tau * (decay - 1.0)
+    return final + (T0 - final) * decay, heat_J
+
+
+def test_a_model_exchange_fmu_is_integrated_to_its_closed_form_across_its_time_event(model_exchange_fmu, caplog):
+    """Three periods with the flow held in each; in the second, at 1350 s, the FMU's time event
+    doubles its UA: the plant must stop there for the FMU's event update to land on the closed form."""
     from dmpc.plant.fmu import FmuBuilding
 
     scenario = me_scenario(model_exchange_fmu, room_me_table(communication_step_s=60.0))
@@ -323,20 +336,23 @@ def test_a_model_exchange_fmu_is_integrated_to_its_closed_form(model_exchange_fm
     assert building.interface == "model exchange"
     inputs = np.zeros((1, len(INPUT_NAMES)))
     disturbances = np.zeros((1, len(DISTURBANCE_NAMES)))
-    disturbances[0, DISTURBANCE.outdoor_temperature_K] = 268.15
+    disturbances[0, DISTURBANCE.outdoor_temperature_K] = ROOM_OUTDOOR_K
     T, dt = 293.15, scenario.sampling_s
     try:
         for step, flow in enumerate((0.0, 0.05, 0.02)):
             inputs[0, INPUT.convector_mass_flow_kg_s] = flow
             outcome = building.step(step, inputs, disturbances, np.zeros(0), np.full(1, 293.0), np.full(1, 295.5))
-            k = flow * CP_WATER * (1.0 - np.exp(-ROOM_CONVECTOR_UA_W_K / (flow * CP_WATER))) if flow > 0 else 0.0
-            final = (ROOM_UA_W_K * 268.15 + k * ROOM_SUPPLY_K) / (ROOM_UA_W_K + k)
-            decay = np.exp(-dt * (ROOM_UA_W_K + k) / ROOM_C_J_K)
-            heat_exact_J = k * (ROOM_SUPPLY_K - final) * dt + k * (T - final) * ROOM_C_J_K / (ROOM_UA_W_K + k) * (decay - 1.0)
-            T = final + (T - final) * decay
+            if step == 1:  # 900-1350 s as built, 1350-1800 s with the window open
+                without_event, _ = relax(T, flow, ROOM_UA_W_K, dt)
+                T, first_J = relax(T, flow, ROOM_UA_W_K, 450.0)
+                T, second_J = relax(T, flow, 2.0 * ROOM_UA_W_K, 450.0)
+                heat_J = first_J + second_J
+                assert abs(without_event - T) > 0.05, "the event makes a difference the tolerance below sees"
+            else:
+                T, heat_J = relax(T, flow, ROOM_UA_W_K * (2.0 if step == 2 else 1.0), dt)
             assert outcome.air_temperature_K[0] == pytest.approx(T, abs=1e-3)  # CVode at relative tolerance 1e-6 of a 300 K state
             # the heat output sampled at the 15 ends of the 60 s communication steps: within 0.5 % of the exact integral
-            assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(heat_exact_J, rel=5e-3, abs=1e-6)
+            assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(heat_J, rel=5e-3, abs=1e-6)
         assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] > 1e5, "the heater ran: the Boolean constant input was set"
     finally:
         building.close()
