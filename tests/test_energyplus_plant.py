@@ -177,6 +177,7 @@ def test_distributed_mpc_runs_on_energyplus_over_the_bus(tmp_path):
     for meter, kWh in metered.items():
         assert kWh == pytest.approx(sum(m.meters_J[meter] for m in measurements) / 3.6e6, rel=1e-9, abs=1e-12)
     assert metered["Electricity:HVAC"] > 0
+    assert "| Metered by the plant: Electricity:HVAC |" in (out / "summary.md").read_text()
     # 6 a.m., the occupied band begins: the zones asked for heat and EnergyPlus's units delivered it
     assert kpis["energy_kJ_by_source"]["convector"] > 0 and metered["Heating:NaturalGas"] + metered["Heating:Electricity"] > 0
     assert processes_mentioning(str(out)) == []

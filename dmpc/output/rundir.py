@@ -100,11 +100,13 @@ def write_run_dir(
 
 
 def format_kpi_summary(kpis: dict) -> str:
-    """A few terminal lines: energy, discomfort, computation time, iterations, consensus."""
+    """A few terminal lines: energy (and the plant's meters, where it has them), discomfort, computation time, iterations, consensus."""
+    metered = ", ".join(f"{meter} {_number(kWh, ',.1f')} kWh" for meter, kWh in (kpis.get("metered_energy_kWh") or {}).items())
     return "\n".join(
         [
             f"{kpis.get('strategy')}: {kpis.get('steps')} steps of {_number(kpis.get('sampling_s'), '.0f')} s, {kpis.get('zones')} zones",
             f"  energy          {_number(kpis.get('energy_kJ'), ',.0f')} kJ (weighted)",
+            *([f"  metered         {metered}"] if metered else []),
             f"  discomfort      {_number(kpis.get('discomfort_Kh'), '.2f')} Kh total, {_number(kpis.get('discomfort_Kh_per_zone'), '.2f')} Kh per zone",
             f"  computation     {_number(kpis.get('computation_s'), '.1f')} s, time ratio {_number(kpis.get('time_ratio'), '.4f')}",
             f"  iterations      mean {_number(kpis.get('iterations_mean'), '.2f')}, max {_number(kpis.get('iterations_max'), '.0f')}",
@@ -156,6 +158,8 @@ def _summary_markdown(kpis: dict, scenario: Scenario) -> str:
     for label, key, unit, spec in _SUMMARY_ROWS:
         value = kpis.get(key[0], {}).get(key[1]) if isinstance(key, tuple) else kpis.get(key)
         lines.append(f"| {label} | {_number(value, spec)} | {unit} |")
+    for meter, kWh in (kpis.get("metered_energy_kWh") or {}).items():
+        lines.append(f"| Metered by the plant: {meter} | {_number(kWh, ',.2f')} | kWh |")
     discomfort_by_zone = kpis.get("discomfort_Kh_by_zone", {})
     fallback_by_zone = kpis.get("fallback_steps_by_zone", {})
     lines += ["", "| zone | discomfort, K h | steps under fallback |", "|---|---:|---:|"]
