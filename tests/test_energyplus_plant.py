@@ -178,6 +178,9 @@ def test_distributed_mpc_runs_on_energyplus_over_the_bus(tmp_path):
         assert kWh == pytest.approx(sum(m.meters_J[meter] for m in measurements) / 3.6e6, rel=1e-9, abs=1e-12)
     assert metered["Electricity:HVAC"] > 0
     assert "| Metered by the plant: Electricity:HVAC |" in (out / "summary.md").read_text()
+    from dmpc.records.inspection import inspect_record
+
+    assert inspect_record(record).kpis["metered_energy_kWh"] == pytest.approx(metered, rel=1e-12), "dmpc inspect recomputes them from the record"
     # 6 a.m., the occupied band begins: the zones asked for heat and EnergyPlus's units delivered it
     assert kpis["energy_kJ_by_source"]["convector"] > 0 and metered["Heating:NaturalGas"] + metered["Heating:Electricity"] > 0
     assert processes_mentioning(str(out)) == []

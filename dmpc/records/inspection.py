@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..output.kpis import compute_kpis
+from ..output.kpis import compute_kpis, metered_energy_kpis
 from ..output.rundir import format_kpi_summary, write_run_dir
 from ..scenarios.schema import Scenario
 from .reconstruct import NashMismatch, RunIndex, reconstruct_events, reconstruct_run
@@ -58,13 +58,17 @@ def inspect_record(record: Record) -> Inspection:
             kinds[recorded.kind] += 1
             sizes[recorded.kind] += len(recorded.payload)
     run = reconstruct_run(scenario, index, complete, record.planned_steps)
+    metered_J: dict[str, float] = {}  # the plant's meters (EnergyPlus's), as the coordinator sums them
+    for step in range(complete):
+        for meter, joules in index.measurements[step].message.meters_J.items():
+            metered_J[meter] = metered_J.get(meter, 0.0) + joules
     kpis = compute_kpis(
         run.timeseries,
         run.iterations,
         scenario,
         record.strategy,
         run.computation_s,
-        extra={"processes": "multiprocess", "messages_rejected": dict(rejected), "recomputed_from": str(record.path)},
+        extra={"processes": "multiprocess", "messages_rejected": dict(rejected), "recomputed_from": str(record.path), **metered_energy_kpis(metered_J)},
     )
     return Inspection(
         record,
