@@ -228,7 +228,7 @@ def run_distributed(
     elif scenario.plant.kind == "energyplus":  # the IDF and EPW by their absolute paths, the mapping checked against a starting EnergyPlus
         from .plant.energyplus import check_energyplus, epw_path, idf_path
 
-        check_energyplus(scenario)
+        check_energyplus(scenario, steps)
         data["plant"]["energyplus"]["idf"] = str(idf_path(scenario))
         data["plant"]["energyplus"]["epw"] = str(epw_path(scenario))
     scenario = scenario_from_dict(data, source=str(out_dir / "scenario.json"), source_dir=str(out_dir))

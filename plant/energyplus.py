@@ -208,7 +208,11 @@ class EnergyPlusBuilding:
         self._directory = Path(tempfile.mkdtemp(prefix="dmpc-energyplus-"))
         days = max(1, math.ceil((scenario.start.hour * 3600 + scenario.start.minute * 60 + steps * scenario.sampling_s) / 86400.0))
         run_idf = self._directory / idf.name
-        run_idf.write_text(idf_for_run(idf.read_text(encoding="utf-8", errors="replace"), scenario.start, days), encoding="utf-8")
+        try:
+            run_idf.write_text(idf_for_run(idf.read_text(encoding="utf-8", errors="replace"), scenario.start, days), encoding="utf-8")
+        except ValueError as exc:
+            shutil.rmtree(self._directory, ignore_errors=True)
+            raise ScenarioError(scenario.name, [f"start: {exc}"]) from None
         self._api = EnergyPlusAPI()
         self._ep = self._api.state_manager.new_state()
         self._api.runtime.set_console_output_status(self._ep, False)
@@ -438,9 +442,8 @@ class EnergyPlusBuilding:
         shutil.rmtree(self._directory, ignore_errors=True)
 
 
-def check_energyplus(scenario: Scenario) -> None:
-    """Start EnergyPlus on the scenario's IDF and check the mapping against it (about two seconds
-    for a small building: sizing and warm-up); raise ScenarioError naming each name that does not match."""
-    from ..model.physics import BuildingPhysics
-
-    EnergyPlusBuilding(scenario, BuildingPhysics(scenario), steps=1).close()
+def check_energyplus(scenario: Scenario, steps: int | None = None) -> None:
+    """Start EnergyPlus on the scenario's IDF for a run of ``steps`` (default: the scenario's) and check
+    the mapping against it (a few seconds for a small building: sizing and warm-up); raise
+    ScenarioError naming each name that does not match."""
+    EnergyPlusBuilding(scenario, BuildingPhysics(scenario), steps=scenario.steps if steps is None else steps).close()

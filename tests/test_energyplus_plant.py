@@ -184,3 +184,10 @@ def test_distributed_mpc_runs_on_energyplus_over_the_bus(tmp_path):
     # 6 a.m., the occupied band begins: the zones asked for heat and EnergyPlus's units delivered it
     assert kpis["energy_kJ_by_source"]["convector"] > 0 and metered["Heating:NaturalGas"] + metered["Heating:Electricity"] > 0
     assert processes_mentioning(str(out)) == []
+
+
+def test_a_run_across_new_year_is_refused_before_energyplus_starts():
+    from dmpc.plant.energyplus import check_energyplus
+
+    with pytest.raises(ScenarioError, match=r"start: the run from 2023-12-30 for 3 days crosses a new year, which one EnergyPlus run period cannot hold"):
+        check_energyplus(scenario_of(office(start="2023-12-30T06:00:00", duration_days=2.5)))
