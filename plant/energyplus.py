@@ -203,6 +203,7 @@ class EnergyPlusBuilding:
         self.settings: EnergyPlusPlant = scenario.plant.energyplus
         self.room_ids = list(scenario.room_ids)
         self.steps = steps
+        self.meters_J: dict[str, float] = {}  # each meter's energy over the last step, J
         idf, epw = idf_path(scenario), epw_path(scenario)
         self.name = idf.name
         self._directory = Path(tempfile.mkdtemp(prefix="dmpc-energyplus-"))
