@@ -36,6 +36,7 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 import math
+import os
 import queue
 import re
 import shutil
@@ -59,6 +60,25 @@ METER_NAME = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 STARTUP_TIMEOUT_S = 600.0
 """Wall time EnergyPlus may take for its sizing and warm-up before the first step, s."""
 WEEKDAYS = ("Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday")
+
+
+RUN_DIRECTORY_PREFIX = "dmpc-energyplus-"
+"""EnergyPlus's working directory: ``<tmp>/dmpc-energyplus-<pid>-<random>``, removed by :meth:`EnergyPlusBuilding.close`."""
+
+
+def remove_stale_run_directories() -> None:
+    """Remove the working directories of plant processes that ended without closing their building
+    (a plant process ends at once on SIGTERM, as the launcher stops it)."""
+    for path in Path(tempfile.gettempdir()).glob(f"{RUN_DIRECTORY_PREFIX}*-*"):
+        pid = path.name[len(RUN_DIRECTORY_PREFIX) :].split("-", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(path, ignore_errors=True)
+        except PermissionError:  # another user's live process
+            pass
 
 
 def resolve_file(scenario: Scenario, field: str, name: str) -> Path:
@@ -206,7 +226,8 @@ class EnergyPlusBuilding:
         self.meters_J: dict[str, float] = {}  # each meter's energy over the last step, J
         idf, epw = idf_path(scenario), epw_path(scenario)
         self.name = idf.name
-        self._directory = Path(tempfile.mkdtemp(prefix="dmpc-energyplus-"))
+        remove_stale_run_directories()
+        self._directory = Path(tempfile.mkdtemp(prefix=f"{RUN_DIRECTORY_PREFIX}{os.getpid()}-"))
         days = max(1, math.ceil((scenario.start.hour * 3600 + scenario.start.minute * 60 + steps * scenario.sampling_s) / 86400.0))
         run_idf = self._directory / idf.name
         try:

@@ -5,6 +5,7 @@ EnergyPlus Python API and held at each sampling period."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -191,3 +192,19 @@ def test_a_run_across_new_year_is_refused_before_energyplus_starts():
 
     with pytest.raises(ScenarioError, match=r"start: the run from 2023-12-30 for 3 days crosses a new year, which one EnergyPlus run period cannot hold"):
         check_energyplus(scenario_of(office(start="2023-12-30T06:00:00", duration_days=2.5)))
+
+
+def test_a_working_directory_left_by_an_ended_plant_process_is_removed_by_the_next():
+    import tempfile
+
+    from dmpc.plant.energyplus import RUN_DIRECTORY_PREFIX, remove_stale_run_directories
+
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    stale = Path(tempfile.mkdtemp(prefix=f"{RUN_DIRECTORY_PREFIX}{int(ended.stdout)}-"))
+    alive = Path(tempfile.mkdtemp(prefix=f"{RUN_DIRECTORY_PREFIX}{os.getppid()}-"))  # the process that started this test's
+    try:
+        (stale / "eplusout.err").write_text("left by a plant that got SIGTERM")
+        remove_stale_run_directories()
+        assert not stale.exists() and alive.is_dir()
+    finally:
+        alive.rmdir()
