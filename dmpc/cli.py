@@ -554,6 +554,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="DIR", default=None, help="write the run directory files recomputed from the record to DIR")
     p.add_argument("--no-plots", action="store_true", help="with --export: skip the PNG figures")
     p.set_defaults(func=cmd_inspect)
+    p = sub.add_parser("identify", help="fit each room's physical parameters to data (grey box, CasADi/IPOPT); write a scenario that extends the original")
+    p.add_argument("scenario", help="the scenario's TOML file (or a packaged name)")
+    p.add_argument("data", help="a run's timeseries.csv or an identification CSV (columns: dmpc.identify.data; dmpc excite writes one)")
+    p.add_argument("--out", default=None, metavar="TOML", help="write the fitted scenario here (it extends the original)")
+    p.add_argument("--report", default=None, metavar="JSON", help="write the report here")
+    p.add_argument("--validation-fraction", type=float, default=0.25, metavar="F", help="share of the data, at its end, held out for validation (default 0.25)")
+    p.add_argument("--rooms", nargs="+", default=None, metavar="ROOM", help="fit these rooms only (default all; the others' air is still read)")
+    p.set_defaults(func=cmd_identify)
+    p = sub.add_parser("excite", help="run an identification experiment (pseudo-random steps inside the comfort band) on the scenario's plant; write the CSV identify reads")
+    p.add_argument("scenario", help="scenario TOML file (or a packaged name)")
+    p.add_argument("--days", type=float, required=True, help="length of the experiment, days")
+    p.add_argument("--out", default=None, metavar="CSV", help="CSV to write (default runs/<scenario>-excite.csv)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the pseudo-random steps")
+    p.set_defaults(func=cmd_excite)
     p = sub.add_parser("replay", help="re-publish a run record on a bus; --check: re-run and compare; --zone: re-solve one subproblem")
     p.add_argument("record", help="record.msgpack, or the run directory that holds it")
     pace = p.add_mutually_exclusive_group()
@@ -577,6 +591,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iteration", type=int, default=None, metavar="K")
     p.set_defaults(func=cmd_replay)
     return parser
+
+
+def cmd_identify(args) -> int:
+    from .identify import identify
+
+    result = identify(args.scenario, args.data, out=args.out, report=args.report, validation_fraction=args.validation_fraction, rooms=args.rooms)
+    print(result.table())
+    if args.report:
+        print(f"report: {args.report}")
+    return 0
+
+
+def cmd_excite(args) -> int:
+    from .identify.excite import write_experiment
+    from .scenarios.schema import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.out or f"runs/{scenario.name}-excite.csv"
+    path = write_experiment(scenario, args.days, out, seed=args.seed, command=" ".join(["dmpc", *sys.argv[1:]]))
+    print(f"wrote {path}: {args.days:g} days of pseudo-random steps on {scenario.name}'s plant ({scenario.plant.summary}); fit it with dmpc identify {args.scenario} {path}")
+    return 0
 
 
 def _zenoh_reason(exc: Exception) -> str:
