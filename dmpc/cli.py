@@ -562,7 +562,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--validation-fraction", type=float, default=0.25, metavar="F", help="share of the data, at its end, held out for validation (default 0.25)")
     p.add_argument("--rooms", nargs="+", default=None, metavar="ROOM", help="fit these rooms only (default all; the others' air is still read)")
     p.set_defaults(func=cmd_identify)
-    p = sub.add_parser("excite", help="run an identification experiment (pseudo-random steps inside the comfort band) on the scenario's plant; write the CSV identify reads")
+    p = sub.add_parser(
+        "excite", help="run an identification experiment (pseudo-random steps inside the comfort band) on the scenario's plant; write the CSV identify reads"
+    )
     p.add_argument("scenario", help="scenario TOML file (or a packaged name)")
     p.add_argument("--days", type=float, required=True, help="length of the experiment, days")
     p.add_argument("--out", default=None, metavar="CSV", help="CSV to write (default runs/<scenario>-excite.csv)")
@@ -610,7 +612,10 @@ def cmd_excite(args) -> int:
     scenario = load_scenario(args.scenario)
     out = args.out or f"runs/{scenario.name}-excite.csv"
     path = write_experiment(scenario, args.days, out, seed=args.seed, command=" ".join(["dmpc", *sys.argv[1:]]))
-    print(f"wrote {path}: {args.days:g} days of pseudo-random steps on {scenario.name}'s plant ({scenario.plant.summary}); fit it with dmpc identify {args.scenario} {path}")
+    print(
+        f"wrote {path}: {args.days:g} days of pseudo-random steps on {scenario.name}'s plant ({scenario.plant.summary}); "
+        f"fit it with dmpc identify {args.scenario} {path}"
+    )
     return 0
 
 

@@ -38,6 +38,9 @@ TRUE_FACTORS = {
     "convector_ua": 0.9,
     "cca_ua": 0.85,
     "occupant_heat": 1.0,
+    "inner_wall_heat_capacity": 1.0,
+    "inner_wall_u_value": 1.0,
+    "door_discharge_coefficient": 1.0,
 }
 
 
@@ -64,8 +67,9 @@ def test_parametric_model_is_the_physics_with_the_factors_applied():
     for room in ("room1", "room4"):
         grey = ParametricZoneModel(scenario, room)
         factors = {name: float(rng.uniform(0.6, min(1.4, grey.bounds[name][1]))) for name in grey.parameters}  # inside the bounds: a g-value stays below 1
-        # a CCA circuit's UA is its rooms' mean factor: give every room of the circuit the same one
-        written = scenario_with_factors(scenario, {r: factors if r == room else {"cca_ua": factors["cca_ua"]} for r in scenario.room_ids})
+        # a CCA circuit's UA is its rooms' mean factor, a coupling's the mean of its two rooms': give the other rooms the same ones
+        shared = {name: factors[name] for name in ("cca_ua", "inner_wall_heat_capacity", "inner_wall_u_value", "door_discharge_coefficient")}
+        written = scenario_with_factors(scenario, {r: factors if r == room else shared for r in scenario.room_ids})
         reference = BuildingPhysics(written).zone_model(room)
         assert reference.node_names == grey.node_names
         ode, ode_reference = grey.function(), reference.function()
@@ -107,12 +111,13 @@ def test_fitted_scenario_loads_and_predicts_the_plant_better(experiment):
     assert fitted.room("room2") == original.room("room2")  # a room not fitted keeps its values
     data = read_identification_data(data_path, original)
     fit_n = held_out_split(data, 0.25)
-    errors = {}
-    for label, scenario in (("original", original), ("fitted", fitted)):
-        problem = RoomProblem(scenario, "room1", data.step_s)
-        errors[label], _ = held_out_prediction(problem, data, fit_n, np.ones(problem.npar))
-    assert errors["fitted"] < 0.5 * errors["original"], errors
-    assert result.rooms[0].prediction_24h_rmse_K["before"] == pytest.approx(errors["original"], rel=1e-6)
+    # the fitted file's own values, at factor 1, predict the held-out day as the fit said (the circuit's CCA UA and the
+    # couplings are means with the rooms not fitted, so not exactly); the original's error is the report's "before"
+    problem = RoomProblem(fitted, "room1", data.step_s)
+    fitted_error, _ = held_out_prediction(problem, data, fit_n, np.ones(problem.npar))
+    before, after = result.rooms[0].prediction_24h_rmse_K["before"], result.rooms[0].prediction_24h_rmse_K["after"]
+    assert fitted_error < 0.5 * before, (fitted_error, before)
+    assert fitted_error < after + 0.1, (fitted_error, after)
 
 
 def test_a_run_timeseries_is_read_shifted_to_the_samples(experiment, tmp_path):

@@ -144,10 +144,14 @@ def read_identification_data(path: str | Path, scenario: Scenario) -> Identifica
     for i in range(1, len(stamps)):
         gap = (stamps[i] - stamps[i - 1]).total_seconds()
         if gap <= 0:
-            raise _refuse(path, time_column, where(i), f"{stamps[i].isoformat()} is not later than the row before ({stamps[i - 1].isoformat()}); sort the rows by time")
+            raise _refuse(
+                path, time_column, where(i), f"{stamps[i].isoformat()} is not later than the row before ({stamps[i - 1].isoformat()}); sort the rows by time"
+            )
         if abs(gap - step_s) > STEP_TOLERANCE_S:
             kind = "a gap (rows missing)" if gap > step_s else "uneven spacing"
-            raise _refuse(path, time_column, where(i), f"{stamps[i].isoformat()} is {gap:g} s after the row before, but the file's step is {step_s:g} s: {kind}")
+            raise _refuse(
+                path, time_column, where(i), f"{stamps[i].isoformat()} is {gap:g} s after the row before, but the file's step is {step_s:g} s: {kind}"
+            )
 
     def column(name: str, alternatives: tuple[str, ...] = ()) -> np.ndarray:
         found = require(name, alternatives)

@@ -61,7 +61,10 @@ def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFra
     disturbances = disturbances_for(scenario, steps)
     rng = np.random.default_rng(seed)
     rooms = scenario.room_ids
-    every = {name: max(1, int(round(period / scenario.sampling_s))) for name, period in (("conv", CONVECTOR_PERIOD_S), ("cca", CCA_PERIOD_S), ("blinds", BLINDS_PERIOD_S))}
+    every = {
+        name: max(1, int(round(period / scenario.sampling_s)))
+        for name, period in (("conv", CONVECTOR_PERIOD_S), ("cca", CCA_PERIOD_S), ("blinds", BLINDS_PERIOD_S))
+    }
     convector = {r: _binary_sequence(rng, steps, every["conv"]) for r in rooms}
     blinds = {r: _binary_sequence(rng, steps, every["blinds"]) for r in rooms}
     cca = {c.id: _binary_sequence(rng, steps, every["cca"]) for c in scenario.cca_circuits}
@@ -124,7 +127,8 @@ def write_experiment(scenario: Scenario, days: float, out: str | Path, seed: int
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     header = [
-        f"# Identification experiment on scenario {scenario.name!r}'s plant ({scenario.plant.summary}), {days:g} days from {scenario.start.isoformat()}, seed {seed}.",
+        f"# Identification experiment on scenario {scenario.name!r}'s plant ({scenario.plant.summary}), "
+        f"{days:g} days from {scenario.start.isoformat()}, seed {seed}.",
         f"# Made by: {command or 'dmpc excite'}",
         "# Row i: the air measured at its timestamp, and the inputs and disturbances from then to the next row (dmpc.identify.data).",
     ]

@@ -2,16 +2,17 @@
 
 Rooms are fitted zone by zone, each with its neighbours' measured air temperatures as inputs: the
 neighbours' air is measured at every sample, so it carries all the coupling a room sees and the
-problems separate with no loss of information, into one small NLP per room whose cost grows
-linearly with the rooms (a joint fit would couple every room's parameters and states in one NLP
-for nothing the data do not already say). What this gives up is a parameter shared by rooms: a
-CCA circuit's UA is fitted per room and written as its rooms' floor-area-weighted mean, and the
-inner walls (whose nodes are free shooting variables of both rooms) keep their scenario values.
+problems separate with no loss of information into one small NLP per room, whose cost grows
+linearly with the rooms (a joint fit would put every room's states and factors into one NLP, for
+nothing the data do not already say). What this gives up is one value for what rooms share: a
+coupling's inner wall and door are fitted by both its rooms and written as the mean of their two
+factors, a CCA circuit's UA as its rooms' floor-area-weighted mean.
 
 The fit. Per room, the unknowns are the factors of ``dmpc.identify.model`` and every node
 temperature at every sample (multiple shooting: the slab, facade, window and inner-wall nodes
-are never measured and are free, tied only by the model). Each interval is integrated with RK4
-(``RK4_SUBSTEP_S`` sub-steps, the neighbours' air linear between samples). The objective is the
+are never measured and are free, tied only by the model). Each interval is integrated by Radau
+collocation (``COLLOCATION_DEGREE`` points, the neighbours' air linear between samples); the open-loop
+simulations use RK4 (``RK4_SUBSTEP_S`` sub-steps). The objective is the
 squared air misfit over ``MEASUREMENT_STD_K`` squared, plus the prior ``(factor - 1)^2 /
 PRIOR_STD**2`` on every factor, which pulls towards the scenario's values what the data leave open.
 
@@ -58,7 +59,7 @@ STATE_ESTIMATION_S = 86400.0
 """The states at the held-out part's start are fitted over this much of the fit part before it, s."""
 REFERENCE_K = 293.15
 """States are optimised as deviations from this temperature (scaling), K."""
-IPOPT_OPTIONS = {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 500, "ipopt.tol": 1e-8, "ipopt.sb": "yes"}
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 500, "ipopt.tol": 1e-8, "ipopt.sb": "yes"}
 
 
 @dataclass
@@ -84,7 +85,6 @@ class RoomFit:
 
 def _inputs_of(model: ParametricZoneModel, data: IdentificationData) -> dict[str, np.ndarray]:
     """The room's input arrays over the data's intervals, each (dimension, n)."""
-    sc = model.scenario
     rid = model.room_id
     n = data.intervals
     d = np.stack([data.outdoor_temperature_K, data.facade_irradiance_W_m2[rid], data.occupants[rid]])
@@ -141,7 +141,9 @@ class RoomProblem:
         n = arrays["u"].shape[1]
         if n not in self._simulators:
             self._simulators[n] = self.step.mapaccum(n)
-        X = np.array(self._simulators[n](x0, arrays["u"], arrays["d"], arrays["doors"], arrays["nb0"], arrays["nb1"], np.repeat(np.reshape(factors, (-1, 1)), n, axis=1)))
+        X = np.array(
+            self._simulators[n](x0, arrays["u"], arrays["d"], arrays["doors"], arrays["nb0"], arrays["nb1"], np.repeat(np.reshape(factors, (-1, 1)), n, axis=1))
+        )
         return np.concatenate([np.reshape(x0, (-1, 1)), X], axis=1)
 
     def initial_state(self, arrays: dict[str, np.ndarray]) -> np.ndarray:
@@ -187,13 +189,21 @@ class RoomProblem:
         m = self.model
         n = arrays["u"].shape[1]
         nx, npar, degree = self.nx, self.npar, COLLOCATION_DEGREE
-        X = ca.MX.sym("X", nx, n + 1)
-        Z = ca.MX.sym("Z", nx, degree * n)
+        X = ca.SX.sym("X", nx, n + 1)
+        Z = ca.SX.sym("Z", nx, degree * n)
         free_factors = fixed_factors is None
-        P = ca.MX.sym("P", npar)
+        P = ca.SX.sym("P", npar)
         collocation = self._collocation().map(n, "serial")
         residuals = collocation(
-            X[:, :-1] + REFERENCE_K, Z + REFERENCE_K, X[:, 1:] + REFERENCE_K, arrays["u"], arrays["d"], arrays["doors"], arrays["nb0"], arrays["nb1"], ca.repmat(P, 1, n)
+            X[:, :-1] + REFERENCE_K,
+            Z + REFERENCE_K,
+            X[:, 1:] + REFERENCE_K,
+            arrays["u"],
+            arrays["d"],
+            arrays["doors"],
+            arrays["nb0"],
+            arrays["nb1"],
+            ca.repmat(P, 1, n),
         )
         misfit = X[m.air_index, :] + REFERENCE_K - arrays["y"].reshape(1, -1)
         objective = ca.sumsqr(misfit) / MEASUREMENT_STD_K**2
@@ -219,7 +229,12 @@ class RoomProblem:
             self._solvers[key] = ca.nlpsol(f"identify_{m.room_id}", "ipopt", nlp, IPOPT_OPTIONS)
         solver = self._solvers[key]
         res = solver(
-            x0=np.concatenate(x0), lbx=np.concatenate(lbx), ubx=np.concatenate(ubx), lbg=0.0, ubg=0.0, p=[] if free_factors else np.asarray(fixed_factors, float)
+            x0=np.concatenate(x0),
+            lbx=np.concatenate(lbx),
+            ubx=np.concatenate(ubx),
+            lbg=0.0,
+            ubg=0.0,
+            p=[] if free_factors else np.asarray(fixed_factors, float),
         )
         w = np.array(res["x"]).ravel()
         states = w[: nx * (n + 1)].reshape((nx, n + 1), order="F") + REFERENCE_K

@@ -4,7 +4,8 @@
 Each parameter is a dimensionless factor on a scenario value of one room (1 is the scenario's own
 value). The room's ODE at factors ``p`` is built from the physics of ``dmpc.model.physics`` itself,
 so nothing of the network is written twice: a heat capacity divides its nodes' rows; a parameter
-the network is affine in (facade U-value, infiltration, solar transmittance, occupant heat) adds
+the network is affine in (facade and inner-wall U-values, infiltration, solar transmittance,
+occupant heat, door discharge coefficient) adds
 ``(p - 1)`` times the heat flows it carries, read off a second model built with that value halved;
 the window U-value and the emitters' UAs, which enter through a nonlinear expression, replace
 that one expression. :func:`scenario_with_factors` writes the same factors into a scenario, and a
@@ -47,9 +48,14 @@ PARAMETERS = (
     Parameter("convector_ua", "convector UA (rooms[].convector.ua_W_K)", "W/K"),
     Parameter("cca_ua", "CCA water-to-core heat transfer (its circuit's ua_W_m2K)", "W/(m2 K)"),
     Parameter("occupant_heat", "internal gains per person (rooms[].occupant_heat_W)", "W"),
+    Parameter("inner_wall_heat_capacity", "heat capacity of the inner walls the room shares (their constructions' heat_capacity_J_m2K)", "J/(m2 K)"),
+    Parameter("inner_wall_u_value", "U-value of the inner walls the room shares (their constructions' u_value_W_m2K)", "W/(m2 K)"),
+    Parameter("door_discharge_coefficient", "discharge coefficient of the room's doors (couplings[].door.discharge_coefficient)", "-"),
 )
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
-AFFINE = ("external_wall_u_value", "infiltration", "solar_transmittance", "occupant_heat")
+AFFINE = ("external_wall_u_value", "infiltration", "solar_transmittance", "occupant_heat", "inner_wall_u_value", "door_discharge_coefficient")
+SHARED = ("inner_wall_heat_capacity", "inner_wall_u_value", "door_discharge_coefficient")
+"""Parameters of a coupling, which both its rooms fit: the coupling takes the mean of their two factors."""
 """Parameters the room's network is affine in (their flows are read off a model built with the value halved)."""
 
 
@@ -61,6 +67,11 @@ def room_parameters(scenario: Scenario, room_id: str) -> tuple[str, ...]:
         skip |= {"external_wall_heat_capacity", "external_wall_u_value"}
     if room.window.area_m2 <= 0:
         skip |= {"window_u_value", "solar_transmittance"}
+    couplings = [scenario.couplings[i] for i in scenario.couplings_of(room_id)]
+    if not couplings:
+        skip |= {"inner_wall_heat_capacity", "inner_wall_u_value"}
+    if not any(c.door is not None for c in couplings):
+        skip.add("door_discharge_coefficient")
     return tuple(name for name in PARAMETER_NAMES if name not in skip)
 
 
@@ -81,13 +92,18 @@ def factor_bounds(scenario: Scenario, room_id: str) -> dict[str, tuple[float, fl
     if "window_u_value" in bounds:
         ceiling = 1.0 / (WINDOW_RESISTANCE_FLOOR_m2K_W + 1.0 / WINDOW_INSIDE_COEFFICIENT_W_m2K) / room.window.u_value_W_m2K
         bounds["window_u_value"] = (low, min(high, ceiling))
+    if "door_discharge_coefficient" in bounds:
+        doors = [scenario.couplings[i].door for i in scenario.couplings_of(room_id) if scenario.couplings[i].door is not None]
+        bounds["door_discharge_coefficient"] = (low, min(high, 1.0 / max(d.discharge_coefficient for d in doors)))
     return bounds
 
 
 def scenario_with_factors(scenario: Scenario, factors: dict[str, dict[str, float]], source: str | None = None) -> Scenario:
     """``scenario`` with room -> {parameter: factor} applied, validated again. A room's slab and facade
     get constructions of their own (``<construction>_<room>``) when a factor changes them; a CCA
-    circuit takes the floor-area-weighted mean of its rooms' ``cca_ua`` factors (rooms not given count as 1)."""
+    circuit takes the floor-area-weighted mean of its rooms' ``cca_ua`` factors, a coupling the mean of
+    its two rooms' factors of ``SHARED`` (its wall a construction of its own, ``<construction>_<roomA>-<roomB>``);
+    rooms not given count as 1."""
     data = scenario.model_dump(mode="json")
     constructions = data["constructions"]
     for room in data["rooms"]:
@@ -100,7 +116,10 @@ def scenario_with_factors(scenario: Scenario, factors: dict[str, dict[str, float
         room["occupant_heat_W"] *= f.get("occupant_heat", 1.0)
         for key, changes in (
             ("slab_construction", {"heat_capacity_J_m2K": f.get("slab_heat_capacity", 1.0)}),
-            ("external_wall_construction", {"heat_capacity_J_m2K": f.get("external_wall_heat_capacity", 1.0), "u_value_W_m2K": f.get("external_wall_u_value", 1.0)}),
+            (
+                "external_wall_construction",
+                {"heat_capacity_J_m2K": f.get("external_wall_heat_capacity", 1.0), "u_value_W_m2K": f.get("external_wall_u_value", 1.0)},
+            ),
         ):
             if all(v == 1.0 for v in changes.values()):
                 continue
@@ -110,6 +129,22 @@ def scenario_with_factors(scenario: Scenario, factors: dict[str, dict[str, float
                 construction[field] *= factor
             constructions[own] = construction
             room[key] = own
+    for coupling in data["couplings"]:
+        a, b = coupling["rooms"]
+
+        def mean(name: str) -> float:
+            return 0.5 * (factors.get(a, {}).get(name, 1.0) + factors.get(b, {}).get(name, 1.0))
+
+        if coupling.get("door") is not None:
+            coupling["door"]["discharge_coefficient"] = min(1.0, coupling["door"]["discharge_coefficient"] * mean("door_discharge_coefficient"))
+        changes = {"heat_capacity_J_m2K": mean("inner_wall_heat_capacity"), "u_value_W_m2K": mean("inner_wall_u_value")}
+        if any(v != 1.0 for v in changes.values()):
+            own = f"{coupling['wall_construction']}_{a}-{b}"
+            construction = dict(constructions[coupling["wall_construction"]])
+            for field, factor in changes.items():
+                construction[field] *= factor
+            constructions[own] = construction
+            coupling["wall_construction"] = own
     areas = {r["id"]: r["floor_area_m2"] for r in data["rooms"]}
     for circuit in data["cca_circuits"]:
         weights = np.array([areas[r] for r in circuit["rooms"]])
@@ -119,8 +154,10 @@ def scenario_with_factors(scenario: Scenario, factors: dict[str, dict[str, float
 
 
 def _halved(scenario: Scenario, room_id: str, name: str) -> Scenario:
-    """The scenario with parameter ``name`` of room ``room_id`` halved (its slab and facade get their own constructions)."""
-    return scenario_with_factors(scenario, {room_id: {name: 0.5}}, source=f"{scenario.name} ({room_id}.{name} halved)")
+    """The scenario with parameter ``name`` of room ``room_id`` halved (its slab and facade get their own constructions;
+    a coupling's parameter is halved for the neighbours too, so that the coupling's mean is halved)."""
+    rooms = [room_id] + (scenario.neighbours_of(room_id) if name in SHARED else [])
+    return scenario_with_factors(scenario, {r: {name: 0.5} for r in rooms}, source=f"{scenario.name} ({room_id}.{name} halved)")
 
 
 class ParametricZoneModel:
@@ -174,11 +211,14 @@ class ParametricZoneModel:
         )
         scale = [ca.SX(1.0) for _ in names]
         scale[air] = p["air_heat_capacity"]
+        wall_nodes = {n.name for i in self.couplings for n in self.physics.wall_nodes(i)}
         for k, node in enumerate(names):
             if node.startswith(f"{room_id}.slab_"):
                 scale[k] = p["slab_heat_capacity"]
             elif node.startswith(f"{room_id}.ext_wall_") and "external_wall_heat_capacity" in p:
                 scale[k] = p["external_wall_heat_capacity"]
+            elif node in wall_nodes and "inner_wall_heat_capacity" in p:
+                scale[k] = p["inner_wall_heat_capacity"]
         # the halved models repeat most of the nominal one: merged, the ODE costs about one model's evaluation
         self.xdot = ca.cse(flows / (capacities * ca.vertcat(*scale)))
         self.air_index = air

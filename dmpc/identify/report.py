@@ -11,9 +11,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..scenarios.schema import SCENARIO_DIR, Scenario, ScenarioError, load_scenario
-from . import fit as fit_module
 from .data import read_identification_data
-from .fit import RoomFit, fit_room
+from .fit import COLLOCATION_DEGREE, IDENTIFIABLE_STD, MEASUREMENT_STD_K, PRIOR_STD, SENSOR_FLOOR_K, RoomFit, fit_room
 from .model import scenario_with_factors
 
 
@@ -39,11 +38,11 @@ class Identification:
             "validation_fraction": self.validation_fraction,
             "wall_s": self.wall_s,
             "settings": {
-                "measurement_std_K": fit_module.MEASUREMENT_STD_K,
-                "prior_std": fit_module.PRIOR_STD,
-                "identifiable_std": fit_module.IDENTIFIABLE_STD,
-                "sensor_floor_K": fit_module.SENSOR_FLOOR_K,
-                "collocation_degree": fit_module.COLLOCATION_DEGREE,
+                "measurement_std_K": MEASUREMENT_STD_K,
+                "prior_std": PRIOR_STD,
+                "identifiable_std": IDENTIFIABLE_STD,
+                "sensor_floor_K": SENSOR_FLOOR_K,
+                "collocation_degree": COLLOCATION_DEGREE,
             },
             "rooms": {r.room: {k: v for k, v in asdict(r).items() if k != "room"} for r in self.rooms},
             "not_identifiable": {r.room: [name for name in r.parameters if not r.identifiable[name]] for r in self.rooms},
@@ -51,7 +50,10 @@ class Identification:
 
     def table(self) -> str:
         """The report as text: per room its errors, then every parameter before and after."""
-        lines = [f"identify: {self.scenario} on {self.data} ({self.intervals} intervals of {self.step_s:g} s, last {self.validation_fraction:.0%} held out), {self.wall_s:.1f} s"]
+        lines = [
+            f"identify: {self.scenario} on {self.data} ({self.intervals} intervals of {self.step_s:g} s, "
+            f"last {self.validation_fraction:.0%} held out), {self.wall_s:.1f} s"
+        ]
         for r in self.rooms:
             before, after = r.prediction_24h_rmse_K.get("before"), r.prediction_24h_rmse_K.get("after")
             lines.append(
@@ -60,7 +62,11 @@ class Identification:
             )
             lines.append(f"  {'parameter':28s} {'before':>7s} {'after':>7s} {'std err':>8s}  identifiable")
             for name in r.parameters:
-                note = "yes" if r.identifiable[name] else "no" + (f" (correlation {r.confounded_with[name][1]:+.2f} with {r.confounded_with[name][0]})" if name in r.confounded_with else "")
+                note = (
+                    "yes"
+                    if r.identifiable[name]
+                    else "no" + (f" (correlation {r.confounded_with[name][1]:+.2f} with {r.confounded_with[name][0]})" if name in r.confounded_with else "")
+                )
                 lines.append(f"  {name:28s} {1.0:7.3f} {r.factors[name]:7.3f} {r.standard_error[name]:8.3f}  {note}")
         if self.fitted_scenario:
             lines.append(f"fitted scenario: {self.fitted_scenario}")
@@ -167,9 +173,7 @@ def identify(
             "room factors on the original's values: " + "; ".join(f"{f.room} " + ", ".join(f"{k} {v:.3f}" for k, v in f.factors.items()) for f in fits),
         ]
         if not scenario.plant.multipliers.nominal:
-            header.append(
-                "NOTE: the original's [plant.multipliers] apply to these fitted values too, so this file's plant is not the original's building"
-            )
+            header.append("NOTE: the original's [plant.multipliers] apply to these fitted values too, so this file's plant is not the original's building")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(fitted_scenario_text(scenario, original_path, out, fitted, header), encoding="utf-8")
         load_scenario(out)  # the file must load as written
