@@ -109,6 +109,10 @@ def test_fitted_scenario_loads_and_predicts_the_plant_better(experiment):
     assert fitted.name == "six_rooms_mismatch_identified"
     assert fitted.room("room1").air_capacity_factor == pytest.approx(original.room("room1").air_capacity_factor * result.rooms[0].factors["air_heat_capacity"])
     assert fitted.room("room2") == original.room("room2")  # a room not fitted keeps its values
+    # the file says exactly what the factors say: every table as scenario_with_factors writes it
+    expected = scenario_with_factors(original, {r.room: r.factors for r in result.rooms}).model_dump()
+    written = fitted.model_dump()
+    assert {k: v for k, v in written.items() if k not in ("name", "description")} == {k: v for k, v in expected.items() if k not in ("name", "description")}
     data = read_identification_data(data_path, original)
     fit_n = held_out_split(data, 0.25)
     # the fitted file's own values, at factor 1, predict the held-out day as the fit said (the circuit's CCA UA and the

@@ -125,7 +125,7 @@ def _toml_table(prefix: str, table: dict, array: bool = False) -> list[str]:
 
 def fitted_scenario_text(original: Scenario, original_path: Path, out: Path, fitted: Scenario, header: list[str]) -> str:
     """The TOML that ``extends`` the original with the fitted values: the constructions it adds, and the
-    rooms and CCA circuits in full (``extends`` replaces lists)."""
+    rooms, couplings and CCA circuits in full (``extends`` replaces lists)."""
     data = fitted.model_dump(mode="json")
     lines = [f"# {line}" for line in header]
     lines.append(f"extends = {_toml_value(os.path.relpath(original_path, out.resolve().parent))}")
@@ -140,6 +140,8 @@ def fitted_scenario_text(original: Scenario, original_path: Path, out: Path, fit
         lines += [""] + _toml_table(f"constructions.{json.dumps(name)}", construction)
     for room in data["rooms"]:
         lines += [""] + _toml_table("rooms", room, array=True)
+    for coupling in data["couplings"]:
+        lines += [""] + _toml_table("couplings", coupling, array=True)
     for circuit in data["cca_circuits"]:
         lines += [""] + _toml_table("cca_circuits", circuit, array=True)
     return "\n".join(lines) + "\n"
