@@ -13,8 +13,11 @@ temperature at every sample (multiple shooting: the slab, facade, window and inn
 are never measured and are free, tied only by the model). Each interval is integrated by Radau
 collocation (``COLLOCATION_DEGREE`` points, the neighbours' air linear between samples); the open-loop
 simulations use RK4 (``RK4_SUBSTEP_S`` sub-steps). The objective is the
-squared air misfit over ``MEASUREMENT_STD_K`` squared, plus the prior ``(factor - 1)^2 /
-PRIOR_STD**2`` on every factor, which pulls towards the scenario's values what the data leave open.
+squared air misfit over the noise squared, plus the prior ``(factor - 1)^2 / PRIOR_STD**2`` on
+every factor, which pulls towards the scenario's values what the data leave open. The noise is
+first taken as ``MEASUREMENT_STD_K``; when the fit leaves less (its air RMSE, at least
+``SENSOR_FLOOR_K``), the fit is repeated with that, so the data weigh against the prior as much
+as they deserve.
 
 Identifiability. At the fit, the sensitivity of the predicted air over the fit part to the initial
 state and the factors (the Fisher information, with the noise taken as what the fit leaves: its
@@ -46,7 +49,7 @@ RK4_SUBSTEP_S = 300.0
 COLLOCATION_DEGREE = 3
 """Radau collocation points per sampling interval in the fit (order 5)."""
 MEASUREMENT_STD_K = 0.1
-"""The air misfit's scale in the objective, K."""
+"""The air misfit's scale in the first fit's objective (a room sensor's accuracy), K."""
 PRIOR_STD = 0.5
 """Prior standard deviation of every factor around 1 (the scenario's value), -."""
 SENSOR_FLOOR_K = 0.003
@@ -183,9 +186,17 @@ class RoomProblem:
         residuals.append(Z[:, -1] - x_next)  # Radau: the last point is the interval's end
         return ca.Function("collocation", [x, Z, x_next, u, d, doors, nb0, nb1, p], [ca.vertcat(*residuals)])
 
-    def solve(self, arrays: dict[str, np.ndarray], fixed_factors: np.ndarray | None = None, guess: np.ndarray | None = None):
+    def solve(
+        self,
+        arrays: dict[str, np.ndarray],
+        fixed_factors: np.ndarray | None = None,
+        guess: np.ndarray | None = None,
+        guess_factors: np.ndarray | None = None,
+        noise_K: float = MEASUREMENT_STD_K,
+    ):
         """Multiple-shooting fit over the intervals of ``arrays`` (each interval by collocation): the factors
-        and all states, or the states alone when ``fixed_factors`` are given. Returns (states (nx, n + 1), factors, solver stats)."""
+        and all states, or the states alone when ``fixed_factors`` are given; the air misfit weighed by
+        ``noise_K`` against the prior. Returns (states (nx, n + 1), factors, solver stats)."""
         m = self.model
         n = arrays["u"].shape[1]
         nx, npar, degree = self.nx, self.npar, COLLOCATION_DEGREE
@@ -206,7 +217,8 @@ class RoomProblem:
             ca.repmat(P, 1, n),
         )
         misfit = X[m.air_index, :] + REFERENCE_K - arrays["y"].reshape(1, -1)
-        objective = ca.sumsqr(misfit) / MEASUREMENT_STD_K**2
+        weight = ca.SX.sym("weight")  # 1 / noise_K**2
+        objective = ca.sumsqr(misfit) * weight
         variables = [ca.vec(X), ca.vec(Z)]
         size = nx * (n + 1) + nx * degree * n
         lbx, ubx = [np.full(size, 250.0 - REFERENCE_K)], [np.full(size, 340.0 - REFERENCE_K)]
@@ -220,10 +232,8 @@ class RoomProblem:
             variables.append(P)
             lbx.append(np.array([m.bounds[name][0] for name in m.parameters]))
             ubx.append(np.array([m.bounds[name][1] for name in m.parameters]))
-            x0.append(np.ones(npar))
-        nlp = {"x": ca.vertcat(*variables), "f": objective, "g": ca.vec(residuals)}
-        if not free_factors:
-            nlp["p"] = P
+            x0.append(np.ones(npar) if guess_factors is None else np.asarray(guess_factors, float))
+        nlp = {"x": ca.vertcat(*variables), "f": objective, "g": ca.vec(residuals), "p": weight if free_factors else ca.vertcat(weight, P)}
         key = (n, free_factors, hash((arrays["u"].tobytes(), arrays["d"].tobytes(), arrays["y"].tobytes())))
         if key not in self._solvers:  # the states-only NLP is solved once with the scenario's factors and once with the fitted ones
             self._solvers[key] = ca.nlpsol(f"identify_{m.room_id}", "ipopt", nlp, IPOPT_OPTIONS)
@@ -234,7 +244,7 @@ class RoomProblem:
             ubx=np.concatenate(ubx),
             lbg=0.0,
             ubg=0.0,
-            p=[] if free_factors else np.asarray(fixed_factors, float),
+            p=np.concatenate([[1.0 / noise_K**2], [] if free_factors else np.asarray(fixed_factors, float)]),
         )
         w = np.array(res["x"]).ravel()
         states = w[: nx * (n + 1)].reshape((nx, n + 1), order="F") + REFERENCE_K
@@ -291,10 +301,17 @@ def fit_room(scenario: Scenario, room_id: str, data: IdentificationData, validat
     fit_arrays = _inputs_of(m, data.part(0, fit_n))
     states, factors, stats = problem.solve(fit_arrays)
     fit_rmse = _rmse(states[m.air_index], fit_arrays["y"])
+    noise = max(fit_rmse, SENSOR_FLOOR_K)
+    iterations = int(stats.get("iter_count", 0))
+    if noise < MEASUREMENT_STD_K:
+        # the data are better than the first guess of their noise: weigh them as they are against the prior, and fit again from there
+        states, factors, stats = problem.solve(fit_arrays, guess=states, guess_factors=factors, noise_K=noise)
+        fit_rmse = _rmse(states[m.air_index], fit_arrays["y"])
+        noise = max(fit_rmse, SENSOR_FLOOR_K)
+        iterations += int(stats.get("iter_count", 0))
 
     # identifiability: standard errors of the factors from the data alone
     J = problem.sensitivity(states[:, 0], fit_arrays, factors)
-    noise = max(fit_rmse, SENSOR_FLOOR_K)
     information = J.T @ J / noise**2
     ridge = 1e-12 * max(np.trace(information), 1.0)
     covariance = np.linalg.inv(information + ridge * np.eye(information.shape[0]))
@@ -327,6 +344,6 @@ def fit_room(scenario: Scenario, room_id: str, data: IdentificationData, validat
         validation_rmse_K=validation_rmse,
         prediction_24h_rmse_K=prediction,
         solver_status=stats.get("return_status", ""),
-        iterations=int(stats.get("iter_count", 0)),
+        iterations=iterations,
         wall_s=time.perf_counter() - started,
     )
