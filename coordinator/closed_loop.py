@@ -152,7 +152,8 @@ class CentralizedStrategy:
             state = self.estimator.estimate
         window = disturbances.window(step, sc.horizon_steps)
         self.problem.begin_step()
-        solution = self.problem.solve(self.problem.parameters(state, window), self.problem.cold_guess(state, window))
+        gain = self.estimator.heat_gain_W if state is self.estimator.estimate else None
+        solution = self.problem.solve(self.problem.parameters(state, window, air_heat_gain_W=gain), self.problem.cold_guess(state, window))
         row = {
             "step": step,
             "iteration": 1,
@@ -258,9 +259,10 @@ def run_closed_loop(
     scenario: Scenario, strategy: str, steps: int | None = None, progress: ProgressCallback | None = None, physics: BuildingPhysics | None = None
 ) -> RunResult:
     """Run ``strategy`` on the scenario's plant for ``steps`` sampling periods (default: its duration)."""
-    if scenario.plant.kind == "fmu":
+    if scenario.plant.kind != "model":
         raise ValueError(
-            "plant.kind: the in-process closed loop simulates the scenario's own model; run an FMU plant on the bus (dmpc run, without --in-process)"
+            f"plant.kind: the in-process closed loop simulates the scenario's own model; run an {'FMU' if scenario.plant.kind == 'fmu' else 'EnergyPlus'} "
+            "plant on the bus (dmpc run, without --in-process)"
         )
     steps = scenario.steps if steps is None else steps
     physics = physics or BuildingPhysics(scenario)
