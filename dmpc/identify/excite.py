@@ -54,7 +54,7 @@ def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFra
     if steps < 2:
         raise ValueError(f"--days {days:g}: the experiment needs at least two sampling periods of {scenario.sampling_s:g} s")
     if scenario.plant.kind != "model":
-        raise ValueError("plant.kind: the experiment runs in one process on the scenario's own model plant; an FMU plant runs on the bus")
+        raise ValueError(f"plant.kind: the experiment runs in one process on the scenario's own model plant, not on a {scenario.plant.kind!r} plant")
     physics = BuildingPhysics(scenario)
     simulator = BuildingSimulator(plant_physics(scenario, physics), scenario.sampling_s)
     sensors = Sensors(physics)
