@@ -9,8 +9,10 @@ nodes in the same order: a measured state means the same node in both.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..model.physics import BuildingPhysics
-from ..scenarios.schema import PlantMultipliers, Scenario, scenario_from_dict
+from ..scenarios.schema import PlantMultipliers, Scenario, ScenarioError, load_scenario, scenario_from_dict
 
 
 def plant_scenario(scenario: Scenario) -> Scenario:
@@ -37,9 +39,32 @@ def plant_scenario(scenario: Scenario) -> Scenario:
     return scenario_from_dict(data, source=f"{scenario.name} (the plant's building, [plant.multipliers] applied)", source_dir=scenario.source_dir)
 
 
+def plant_building(scenario: Scenario) -> Scenario:
+    """The scenario of ``[plant] building`` (resolved from the scenario's folder), checked to have the
+    controllers' rooms and nodes, so a measured state means the same node in both."""
+    path = Path(scenario.plant.building)
+    if not path.is_absolute() and scenario.source_dir:
+        path = Path(scenario.source_dir) / path
+    source = f"{scenario.name}: [plant] building"
+    try:
+        building = load_scenario(path)
+    except ScenarioError as exc:
+        raise ScenarioError(source, [f"{path}: {problem}" for problem in exc.problems]) from None
+    if building.room_ids != scenario.room_ids:
+        raise ScenarioError(source, [f"{path} has rooms {', '.join(building.room_ids)}; the controllers' scenario has {', '.join(scenario.room_ids)}"])
+    ours, theirs = [n.name for n in BuildingPhysics(scenario).building_nodes], [n.name for n in BuildingPhysics(building).building_nodes]
+    if ours != theirs:
+        differ = next(i for i, (a, b) in enumerate(zip(ours + [""], theirs + [""])) if a != b)
+        first = f"node {differ}: {theirs[differ : differ + 1]} against {ours[differ : differ + 1]}"
+        raise ScenarioError(source, [f"{path}'s building has other nodes than the controllers' (first difference at {first})"])
+    return building
+
+
 def plant_physics(scenario: Scenario, controller_physics: BuildingPhysics | None = None) -> BuildingPhysics:
     """The physics the plant simulates. Without a mismatch it is the controllers' own
     (``controller_physics`` when given, so its models are built once)."""
+    if scenario.plant.building is not None:
+        return plant_physics(plant_building(scenario))
     if scenario.plant.multipliers.nominal:
         return controller_physics if controller_physics is not None else BuildingPhysics(scenario)
     return BuildingPhysics(plant_scenario(scenario))

@@ -607,6 +607,12 @@ class PlantSettings(_Strict):
         description="'model': the scenario's building (dmpc.model.physics); 'fmu': the FMU of [plant.fmu]; 'energyplus': the IDF of [plant.energyplus]",
     )
     multipliers: PlantMultipliers = Field(default_factory=PlantMultipliers, description="Model mismatch of the 'model' plant")
+    building: str | None = Field(
+        default=None,
+        description="A scenario file (relative to this one) whose building the 'model' plant simulates, with that file's [plant.multipliers], "
+        "instead of this scenario's own: the building a fitted model was identified from (dmpc identify writes it). "
+        "Its rooms and nodes must be this scenario's",
+    )
     fmu: FmuPlant | None = Field(default=None, description="The FMU and its mapping (kind = 'fmu')")
     energyplus: EnergyPlusPlant | None = Field(default=None, description="The EnergyPlus building and its mapping (kind = 'energyplus')")
 
@@ -614,8 +620,9 @@ class PlantSettings(_Strict):
     def _drop_unset_energyplus(self, handler):
         # a plant table without EnergyPlus dumps exactly as before the field existed (same scenario.json, same hash)
         data = handler(self)
-        if data.get("energyplus", 0) is None:
-            del data["energyplus"]
+        for optional in ("energyplus", "building"):
+            if data.get(optional, 0) is None:
+                del data[optional]
         return data
 
     @property
@@ -625,6 +632,8 @@ class PlantSettings(_Strict):
             return f"the FMU {Path(self.fmu.file).name}" if self.fmu is not None else "an FMU"
         if self.kind == "energyplus":
             return f"the EnergyPlus building {Path(self.energyplus.idf).name}" if self.energyplus is not None else "an EnergyPlus building"
+        if self.building is not None:
+            return f"the building of {self.building}"
         factors = self.multipliers
         changed = [f"{name} x{value:g}" for name, value in factors if isinstance(value, float) and value != 1.0]
         for field in ("construction_heat_capacity", "construction_u_value"):

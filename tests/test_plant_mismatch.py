@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from dmpc.model.physics import INPUT, INPUT_NAMES, DISTURBANCE, DISTURBANCE_NAMES, BuildingPhysics, air_node
 from dmpc.plant.mismatch import plant_physics, plant_scenario
 from dmpc.plant.simulator import BuildingSimulator
-from dmpc.scenarios.schema import ScenarioError, scenario_from_dict
+from dmpc.scenarios.schema import ScenarioError, load_scenario, scenario_from_dict
 
 
 def with_plant(scenario, plant: dict):
@@ -101,3 +103,27 @@ def test_twice_the_occupants_heat_is_twice_the_people_heat_booked(scenario):
     assert plant_physics(crowded).scenario.rooms[0].occupant_heat_W == 2.0 * scenario.rooms[0].occupant_heat_W
     assert crowded.rooms[0].occupant_heat_W == scenario.rooms[0].occupant_heat_W
     assert crowded.plant.summary == "the scenario's model, with occupant_heat x2"
+
+
+def test_a_plant_building_from_another_file_is_simulated_with_that_files_multipliers(tmp_path, scenario):
+    """``[plant] building``: the controllers keep this scenario's model (here with a doubled air
+    capacity, as a fitted model might say), the plant simulates the other file's building with its
+    multipliers; a building with other rooms is refused in one line naming it."""
+    base = tmp_path / "base.toml"
+    base.write_text('extends = "' + str(Path(scenario.source_dir) / "six_rooms.toml") + '"\n\n[plant.multipliers]\ninfiltration = 1.5\n')
+    fitted = tmp_path / "fitted.toml"
+    fitted.write_text('extends = "base.toml"\n\n[plant]\nbuilding = "base.toml"\n')
+    controllers = load_scenario(fitted)
+    controllers.rooms[0].air_capacity_factor *= 2.0
+    physics = plant_physics(controllers)
+    assert physics.scenario.rooms[0].infiltration_ach == 1.5 * scenario.rooms[0].infiltration_ach
+    assert physics.scenario.rooms[0].air_capacity_factor == scenario.rooms[0].air_capacity_factor, "the building's, not the controllers'"
+    assert controllers.plant.summary == "the building of base.toml"
+    other = tmp_path / "other.toml"
+    other.write_text('extends = "' + str(Path(scenario.source_dir) / "six_rooms.toml") + '"\n')
+    data = load_scenario(other).model_dump(mode="json")
+    data["rooms"] = data["rooms"][:1]
+    data["couplings"], data["cca_circuits"][0]["rooms"] = [], [data["rooms"][0]["id"]]
+    one_room = scenario_from_dict(data | {"plant": {"building": str(other)}}, source="one room")
+    with pytest.raises(ScenarioError, match=r"\[plant\] building: .*other.toml has rooms room1, room2"):
+        plant_physics(one_room)

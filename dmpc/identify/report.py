@@ -123,7 +123,7 @@ def _toml_table(prefix: str, table: dict, array: bool = False) -> list[str]:
     return lines
 
 
-def fitted_scenario_text(original: Scenario, original_path: Path, out: Path, fitted: Scenario, header: list[str]) -> str:
+def fitted_scenario_text(original: Scenario, original_path: Path, out: Path, fitted: Scenario, header: list[str], plant_building: str | None = None) -> str:
     """The TOML that ``extends`` the original with the fitted values: the constructions it adds, and the
     rooms, couplings and CCA circuits in full (``extends`` replaces lists)."""
     data = fitted.model_dump(mode="json")
@@ -144,6 +144,8 @@ def fitted_scenario_text(original: Scenario, original_path: Path, out: Path, fit
         lines += [""] + _toml_table("couplings", coupling, array=True)
     for circuit in data["cca_circuits"]:
         lines += [""] + _toml_table("cca_circuits", circuit, array=True)
+    if plant_building is not None:
+        lines += ["", "[plant]", f"building = {_toml_value(plant_building)}"]
     return "\n".join(lines) + "\n"
 
 
@@ -174,10 +176,13 @@ def identify(
             f"Scenario {scenario.name!r} with each room's parameters identified by dmpc identify ({code_version()}) from {Path(data_path).name}:",
             "room factors on the original's values: " + "; ".join(f"{f.room} " + ", ".join(f"{k} {v:.3f}" for k, v in f.factors.items()) for f in fits),
         ]
-        if not scenario.plant.multipliers.nominal:
-            header.append("NOTE: the original's [plant.multipliers] apply to these fitted values too, so this file's plant is not the original's building")
+        plant_building = None
+        if scenario.plant.kind == "model" and (not scenario.plant.multipliers.nominal or scenario.plant.building):
+            # the data came from a plant that is not the original's model: the fitted file keeps simulating that plant
+            plant_building = os.path.relpath(original_path, out.resolve().parent)
+            header.append("the plant simulates the original's building ([plant] building), the controllers the fitted model")
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(fitted_scenario_text(scenario, original_path, out, fitted, header), encoding="utf-8")
+        out.write_text(fitted_scenario_text(scenario, original_path, out, fitted, header, plant_building), encoding="utf-8")
         load_scenario(out)  # the file must load as written
         fitted_path = str(out)
     result = Identification(
