@@ -23,6 +23,9 @@ from .scenarios.schema import ScenarioError
 
 EXIT_USER_ERROR = 2
 EXIT_RUN_FAILED = 1  # the run started and could not go on (a process died, the plant fell silent)
+EXIT_DAMAGED_RECORD = 1
+"""inspect: the record had damage other than a torn tail (skipped, reported). replay --check exits 1
+as well at a difference, at damage, or when it compared fewer steps than the header planned."""
 
 
 class UserError(Exception):
@@ -375,6 +378,10 @@ def cmd_inspect(args) -> int:
     print(format_inspection(inspection))
     if args.export:
         print(f"exported: {export_run_dir(inspection, args.export, plots=not args.no_plots)}")
+    record = inspection.record
+    if record.damage:  # the exit rule: a torn tail is what a killed writer leaves; anything else skipped is damage
+        print(f"dmpc: error: {record.path} is damaged: {record.damage_summary()}", file=sys.stderr)
+        return EXIT_DAMAGED_RECORD
     return 0
 
 
@@ -397,7 +404,9 @@ def cmd_replay(args) -> int:
         tolerance = check.DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
         result = check.check_record(record, tolerance, args.settings, args.steps, progress=Progress("re-run"))
         print(check.format_check(result))
-        return 0 if result.first_difference is None else 1
+        if result.shortfall:
+            print(f"dmpc: error: replay --check of {record.path} incomplete: {result.shortfall}", file=sys.stderr)
+        return 0 if result.passed else 1
     if args.zone is not None:
         print(format_resolve(resolve_zone(record, args.zone, args.step, args.iteration)))
         return 0
@@ -549,7 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="file to write (default: standard output)")
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_scenario)
-    p = sub.add_parser("inspect", help="summarise a run record: scenario, steps, messages, events, KPIs recomputed")
+    p = sub.add_parser(
+        "inspect", help="summarise a run record: scenario, steps, messages, events, KPIs recomputed; exit 1 when it skipped damage other than a torn tail"
+    )
     p.add_argument("record", help="record.msgpack, or the run directory that holds it")
     p.add_argument("--export", metavar="DIR", default=None, help="write the run directory files recomputed from the record to DIR")
     p.add_argument("--no-plots", action="store_true", help="with --export: skip the PNG figures")
@@ -561,7 +572,12 @@ def build_parser() -> argparse.ArgumentParser:
     pace.add_argument("--as-fast-as-possible", action="store_true", help="no spacing: publish as fast as the bus takes it")
     p.add_argument("--prefix", default=None, help="key prefix to publish under (default: <recorded prefix>/replay-<short uuid>)")
     add_bus_arguments(p)
-    p.add_argument("--check", action="store_true", help="re-run the recorded scenario in this process and compare step by step; exit 1 at a difference")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="re-run the recorded scenario in this process and compare step by step; "
+        "exit 1 at a difference, at damage skipped in the record, or when fewer steps than planned were compared",
+    )
     p.add_argument("--tolerance", type=float, default=None, help="with --check: largest accepted difference, K and input units (default 1e-4)")
     p.add_argument(
         "--set",

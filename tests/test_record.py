@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from dmpc.bus import free_local_endpoint, zenoh_config
-from dmpc.records.record import RECORD_FILE, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame, read_record, record_path
+from dmpc.records.record import RECORD_FILE, DamagedRegion, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame, read_record, record_path
 from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
 
 PREFIX = "dmpc/record_test/0123abcd"
@@ -97,19 +97,19 @@ def test_the_run_directory_stands_for_its_record(tmp_path, scenario):
     assert read_record(tmp_path).frames == read_record(tmp_path / RECORD_FILE).frames
 
 
-def test_a_record_with_its_last_37_bytes_cut_off_is_read_up_to_the_last_whole_frame(tmp_path, scenario):
+def test_a_record_with_its_last_49_bytes_cut_off_is_read_up_to_the_last_whole_frame(tmp_path, scenario):
     path = tmp_path / RECORD_FILE
     frames = a_run(scenario)
     packed = write_frames(path, frames)
     data = path.read_bytes()
-    path.write_bytes(data[:-37])
+    path.write_bytes(data[:-49])
     ends = [sum(len(p) for p in packed[: i + 1]) for i in range(len(packed))]
-    whole = [i for i, end in enumerate(ends) if end <= len(data) - 37]
+    whole = [i for i, end in enumerate(ends) if end <= len(data) - 49]
     assert len(whole) < len(frames) - 1, "the cut reaches into the frame before the last sync marker"
     record = read_record(path)
     assert record.frames == frames[1 : whole[-1] + 1], "every whole frame, the cut one left out"
-    assert record.torn_tail_bytes == len(data) - 37 - ends[whole[-1]]
-    assert record.size_bytes == len(data) - 37
+    assert record.torn_tail_bytes == len(data) - 49 - ends[whole[-1]] and record.damage == []
+    assert record.size_bytes == len(data) - 49
     assert record.last_sync == 0 and record.complete_steps == 1
 
 
@@ -124,15 +124,64 @@ def test_a_cut_payload_is_a_torn_tail_not_a_rejected_message(tmp_path, scenario)
     assert record.torn_tail_bytes == len(packed[-1]) - len(packed[-1]) // 2
 
 
-def test_bytes_that_are_not_frames_end_the_record_there(tmp_path, scenario):
+def test_bytes_at_the_end_that_open_no_frame_are_damage_not_a_torn_tail(tmp_path, scenario):
     path = tmp_path / RECORD_FILE
     frames = a_run(scenario)
-    write_frames(path, frames)
+    packed = write_frames(path, frames)
     with open(path, "ab") as f:
         f.write(msgpack.packb([1, 2, 3]) + b"\xc1garbage")
     record = read_record(path)
     assert record.frames == frames[1:]
-    assert record.torn_tail_bytes == len(msgpack.packb([1, 2, 3])) + len(b"\xc1garbage")
+    assert record.torn_tail_bytes == 0
+    whole = sum(map(len, packed))
+    assert record.damage == [DamagedRegion(whole, 12, 0, 1, None)]
+    assert record.damage_summary() == "12 bytes skipped in 1 damaged region"
+
+
+def test_flipped_bytes_in_the_middle_are_skipped_and_the_frames_after_them_read(tmp_path, scenario):
+    path = tmp_path / RECORD_FILE
+    frames = a_run(scenario)
+    packed = write_frames(path, frames)
+    data = bytearray(path.read_bytes())
+    start = sum(map(len, packed[:3]))  # the measurement of step 0
+    data[start + 20 : start + 30] = bytes(b ^ 0xFF for b in data[start + 20 : start + 30])
+    path.write_bytes(bytes(data))
+    record = read_record(path)
+    assert record.frames == frames[1:3] + frames[4:], "the damaged frame alone is lost"
+    assert record.damage == [DamagedRegion(start, len(packed[3]), 1, None, 0)]
+    assert record.torn_tail_bytes == 0
+    assert record.measured_steps == [1] and record.complete_steps == 0 and record.missing_steps == [0]
+    assert (
+        record.damage[0].describe()
+        == f"bytes {start:,}-{start + len(packed[3]) - 1:,} ({len(packed[3]):,} bytes, 1 frame opening in it) before the first sync marker (step 0)"
+    )
+
+
+def test_a_frame_cut_short_in_the_middle_is_damage(tmp_path, scenario):
+    path = tmp_path / RECORD_FILE
+    frames = a_run(scenario)
+    packed = write_frames(path, frames)
+    half = packed[5][: len(packed[5]) // 2]  # the StepStart of step 1, its second half gone
+    path.write_bytes(b"".join(packed[:5]) + half + b"".join(packed[6:]))
+    record = read_record(path)
+    assert record.frames == frames[1:5] + frames[6:]
+    assert record.damage == [DamagedRegion(sum(map(len, packed[:5])), len(half), 1, 0, 1)]
+    assert record.measured_steps == [0, 1] and record.torn_tail_bytes == 0
+
+
+def test_a_version_1_record_is_read_and_resynchronised_past_damage(tmp_path, scenario):
+    path = tmp_path / RECORD_FILE
+    frames = [header(scenario, version=1)] + a_run(scenario)[1:]
+    packed = [pack_frame(f, version=1) for f in frames]
+    start = sum(map(len, packed[:3]))
+    broken = b"\xc1" + packed[3][1:]  # the measurement's map opens with a byte msgpack never uses
+    path.write_bytes(b"".join(packed[:3]) + broken + b"".join(packed[4:]))
+    record = read_record(path)
+    assert record.version == 1 and record.frames == frames[1:3] + frames[4:]
+    assert record.damage == [DamagedRegion(start, len(packed[3]), 0, None, 0)]
+    path.write_bytes(b"".join(packed)[:-5])
+    cut = read_record(path)
+    assert cut.frames == frames[1:-1] and cut.torn_tail_bytes == len(packed[-1]) - 5 and cut.damage == []
 
 
 def test_messages_that_do_not_decode_are_kept_with_their_rejection(tmp_path, scenario):

@@ -7,6 +7,7 @@ import json
 import os
 import re
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -19,7 +20,7 @@ import pytest
 import zenoh
 
 from dmpc.bus import free_local_endpoint, zenoh_config
-from dmpc.records.record import RecordError, read_record
+from dmpc.records.record import FRAME_MAGIC, RecordError, read_record
 from dmpc.records.check import apply_settings
 from dmpc.records.reconstruct import RunIndex
 from dmpc.records.resolve import resolve_zone
@@ -129,6 +130,87 @@ def test_a_record_cut_37_bytes_short_is_read_up_to_its_last_whole_frame(recorded
     done = dmpc("inspect", str(cut))
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"torn tail of {record.torn_tail_bytes} bytes" in done.stdout
+
+
+def frame_spans(data: bytes) -> list[tuple[int, int]]:
+    """(offset, end) of every frame of an undamaged version 2 record, walked by the lengths in their heads."""
+    spans, offset = [], 0
+    while offset < len(data):
+        assert data[offset : offset + 4] == FRAME_MAGIC
+        end = offset + 12 + struct.unpack_from("<I", data, offset + 4)[0]
+        spans.append((offset, end))
+        offset = end
+    return spans
+
+
+@pytest.mark.multiprocess
+def test_200_flipped_bytes_in_the_middle_are_reported_skipped_and_fail_inspect_and_check(recorded_run, tmp_path):
+    data = (recorded_run / "record.msgpack").read_bytes()
+    whole = read_record(recorded_run)
+    spans = frame_spans(data)
+    flipped = len(data) // 2 - 100  # in the middle third
+    damaged = bytearray(data)
+    damaged[flipped : flipped + 200] = bytes(b ^ 0xFF for b in damaged[flipped : flipped + 200])
+    (tmp_path / "record.msgpack").write_bytes(bytes(damaged))
+    hit = [i for i, (start, end) in enumerate(spans) if start < flipped + 200 and end > flipped]  # the frames the flip reaches
+    region_start, region_end = spans[hit[0]][0], spans[hit[-1]][1]
+    openings = sum(1 for i in hit if not flipped <= spans[i][0] < flipped + 200)  # a flipped opening is no longer one
+    record = read_record(tmp_path)
+    assert record.frames == [f for i, f in enumerate(whole.frames, start=1) if i not in hit], "every frame but the damaged ones, also those after them"
+    message_frames = [i for i, f in enumerate(whole.frames, start=1) if "payload" in f]
+    measured = [r.message.step for i, r in zip(message_frames, whole.recorded_messages) if r.kind == "plant_measurement" and i not in hit]
+    assert record.measured_steps == measured
+    done = dmpc("inspect", str(tmp_path))
+    assert done.returncode == 1, done.stdout + done.stderr[-3000:]
+    frames_lost = f", at least {openings} frame{'s' if openings > 1 else ''} lost" if openings else ""
+    summary = f"{region_end - region_start:,} bytes skipped in 1 damaged region{frames_lost}"
+    assert f"damage    {summary}; the frames after each region are read" in done.stdout
+    assert re.search(
+        rf"^  bytes {region_start:,}-{region_end - 1:,} \({region_end - region_start:,} bytes.*\) between the sync markers of steps \d+ and \d+$",
+        done.stdout,
+        re.M,
+    )
+    assert f"present   {len(measured)} of {STEPS} planned steps have their plant measurement in the record" in done.stdout
+    assert done.stderr.strip().endswith(f"dmpc: error: {tmp_path / 'record.msgpack'} is damaged: {summary}") and "Traceback" not in done.stderr
+    checked = dmpc("replay", str(tmp_path), "--check")
+    assert checked.returncode == 1, checked.stdout + checked.stderr[-3000:]
+    assert f"check incomplete: the record is damaged ({summary})" in checked.stdout
+    print(done.stdout.split("messages")[0], checked.stdout[-600:])
+
+
+@pytest.mark.multiprocess
+def test_a_frame_cut_in_half_in_the_middle_is_damage_and_the_frames_after_it_are_read(recorded_run, tmp_path):
+    data = (recorded_run / "record.msgpack").read_bytes()
+    spans = frame_spans(data)
+    k = next(i for i, (start, end) in enumerate(spans) if start >= len(data) // 2)
+    start, end = spans[k]
+    half = (end - start) // 2
+    (tmp_path / "record.msgpack").write_bytes(data[: start + half] + data[end:])
+    whole = read_record(recorded_run)
+    record = read_record(tmp_path)
+    assert record.frames == whole.frames[: k - 1] + whole.frames[k:]
+    assert record.torn_tail_bytes == 0 and [(d.offset, d.length, d.frame_starts) for d in record.damage] == [(start, half, 1)]
+    done = dmpc("inspect", str(tmp_path))
+    assert done.returncode == 1 and f"damage    {half:,} bytes skipped in 1 damaged region, at least 1 frame lost" in done.stdout
+
+
+@pytest.mark.multiprocess
+def test_a_record_cut_in_half_is_a_torn_tail_that_inspect_accepts_and_check_does_not(recorded_run, tmp_path):
+    data = (recorded_run / "record.msgpack").read_bytes()
+    (tmp_path / "record.msgpack").write_bytes(data[: len(data) // 2])
+    record = read_record(tmp_path)
+    present = len(record.measured_steps)
+    assert record.damage == [] and record.torn_tail_bytes > 0 and 0 < present < STEPS
+    done = dmpc("inspect", str(tmp_path))
+    assert done.returncode == 0, done.stdout + done.stderr[-3000:]  # what a coordinator killed while writing leaves
+    assert f"torn tail of {record.torn_tail_bytes} bytes" in done.stdout and "damage " not in done.stdout
+    assert f"present   {present} of {STEPS} planned steps have their plant measurement in the record" in done.stdout
+    checked = dmpc("replay", str(tmp_path), "--check")
+    assert checked.returncode == 1, checked.stdout + checked.stderr[-3000:]
+    assert f"check incomplete: {present} of {STEPS} planned steps compared" in checked.stdout
+    assert "every step matches the record within 0.0001" in checked.stdout or "first difference" in checked.stdout
+    asked = dmpc("replay", str(tmp_path), "--check", "--steps", str(present))
+    assert asked.returncode == 0 or "first difference" in asked.stdout, asked.stdout + asked.stderr[-3000:]
 
 
 # -- replay --check --------------------------------------------------------------------------------

@@ -57,7 +57,7 @@ def inspect_record(record: Record) -> Inspection:
         else:
             kinds[recorded.kind] += 1
             sizes[recorded.kind] += len(recorded.payload)
-    run = reconstruct_run(scenario, index, complete, record.planned_steps)
+    run = reconstruct_run(scenario, index, record.whole_steps, record.planned_steps)
     kpis = compute_kpis(
         run.timeseries,
         run.iterations,
@@ -94,21 +94,50 @@ def _kilobytes(size: int) -> str:
     return f"{size / 1000:,.1f} kB"
 
 
+def step_ranges(steps: list[int]) -> str:
+    """``[0, 1, 2, 5, 7, 8]`` as "0-2, 5, 7-8"."""
+    ranges: list[list[int]] = []
+    for step in steps:
+        if ranges and step == ranges[-1][1] + 1:
+            ranges[-1][1] = step
+        else:
+            ranges.append([step, step])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in ranges) or "none"
+
+
+def integrity_lines(record: Record) -> list[str]:
+    """What a reader skipped and which planned steps the record holds: the same lines for inspect and replay --check."""
+    lines = []
+    if record.damage:
+        lines.append(f"damage    {record.damage_summary()}; the frames after each region are read")
+        lines += [f"  {region.describe()}" for region in record.damage]
+    measured = record.measured_steps
+    missing = record.missing_steps
+    text = f"present   {len(measured)} of {record.planned_steps} planned steps have their plant measurement in the record ({step_ranges(measured)})"
+    if missing:
+        text += f"; missing {step_ranges(missing)}"
+    lines.append(text)
+    return lines
+
+
 def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
     record, sc = inspection.record, inspection.scenario
     header = record.header
     tail = f"torn tail of {record.torn_tail_bytes} bytes after the last whole frame (skipped)" if record.torn_tail_bytes else "no torn tail"
+    if record.damage:
+        tail += f", {record.damaged_bytes:,} damaged bytes skipped"
     started = dt.datetime.fromtimestamp(header["started_at"]).isoformat(timespec="seconds")
     last_sync = record.last_sync
     per_step = record.size_bytes / inspection.complete_steps if inspection.complete_steps else float("nan")
     lines = [
-        f"record    {record.path}: {record.size_bytes:,} bytes, {len(record.frames) + 1} frames, {tail}",
+        f"record    {record.path}: version {record.version}, {record.size_bytes:,} bytes, {len(record.frames) + 1} frames, {tail}",
         f"scenario  {sc.name}: {len(sc.rooms)} zones ({', '.join(sc.room_ids)}), {sc.sampling_s:g} s sampling, horizon {sc.horizon_steps} intervals",
         f"plant     {sc.plant.summary}",
         f"run       prefix {header['prefix']}, run id {header['run_id']}, recording started {started}",
         f"steps     {inspection.complete_steps} of {record.planned_steps} completed"
         + (f", synced to disk after step {last_sync}" if last_sync is not None else ", never synced")
         + (f", {_kilobytes(int(per_step))} of record per step" if inspection.complete_steps else ""),
+        *integrity_lines(record),
         "messages",
     ]
     for kind, count in inspection.messages_by_kind.items():
@@ -128,6 +157,10 @@ def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
     if inspection.nash_mismatches:
         lines.append("Nash residuals the coordinator published that the recorded trajectories do not give")
         lines += [f"  {mismatch.describe()}" for mismatch in inspection.nash_mismatches]
-    lines.append("KPIs recomputed from the record")
+    whole = record.whole_steps
+    lines.append(
+        "KPIs recomputed from the record"
+        + (f" (steps 0-{whole - 1}, before the first damage or missing step)" if whole < len(record.measured_steps) and whole else "")
+    )
     lines += ["  " + line for line in format_kpi_summary(inspection.kpis).splitlines()]
     return "\n".join(lines)

@@ -4,16 +4,21 @@ The coordinator's session subscribes to ``<prefix>/**`` (data) and to the liveli
 the same prefix (with history, so the tokens that exist when recording starts are there too): Zenoh's
 storage plugins do not load in the Python wheel, so this subscriber is the recorder.
 
-Format (version 1)
+Format (version 2)
 ------------------
-A sequence of msgpack maps written back to back, nothing between them (no length prefix, no index):
-read it with ``msgpack.Unpacker`` and stop at the last whole map. Strings are msgpack str, payloads
-msgpack bin. Times: ``t`` is the recording process's ``time.time()`` when the frame was received,
-``m`` seconds on its monotonic clock since recording started (use ``m`` for spacing, ``t`` for dates).
+A sequence of frames written back to back. Each frame is ``FRAME_MAGIC`` (4 bytes), then the length
+of its body and the CRC-32 of its body (two little-endian uint32), then the body: one msgpack map.
+The checksum is what tells damage from data: a reader checks every frame, and after one that does
+not check it looks for the next ``FRAME_MAGIC`` whose frame does (it *resynchronises*), so the frames
+after a damaged region are still read. Strings are msgpack str, payloads msgpack bin. Times: ``t`` is
+the recording process's ``time.time()`` when the frame was received, ``m`` seconds on its monotonic
+clock since recording started (use ``m`` for spacing, ``t`` for dates). Version 1 records (the same
+maps with no framing) are still read; they have no checksum, so there a frame that does not parse is
+the only damage found, and resynchronisation looks for the next map that reads as a frame.
 
 1. The header, first and once::
 
-       {"format": "dmpc-record", "version": 1, "prefix": "dmpc/six_rooms/<run id>", "run_id": str | None,
+       {"format": "dmpc-record", "version": 2, "prefix": "dmpc/six_rooms/<run id>", "run_id": str | None,
         "scenario": <the scenario, scenario.model_dump(mode="json")>, "started_at": <time.time()>,
         "steps": <MPC steps the run was asked for>, "strategy": "distributed" | "decentralized"}
 
@@ -38,21 +43,27 @@ msgpack bin. Times: ``t`` is the recording process's ``time.time()`` when the fr
 Durability: at a sync marker the file has been flushed and fsync-ed, so every frame up to it survives
 even a crash of the machine. Later frames may still sit in the writer's buffer: a killed coordinator
 loses at most the frames since its last sync marker, and a write cut short (a crash in the middle of
-one) leaves a partial last frame, a *torn tail*, which :func:`read_record` reports and skips.
+one) leaves a partial last frame, a *torn tail*, which :func:`read_record` reports and skips. Any
+other bytes that do not check (flipped bytes, a frame cut short in the middle of the file, garbage at
+the end) are *damage*: :attr:`Record.damage` lists each region skipped, where and how large.
 Messages and liveliness changes come through two subscribers, so their order relative to each other
 is the order they were written in, not necessarily the order they arrived. Requests on the
 coordinator's registration queryable are not publications and are not recorded.
 
 Reading: ``read_record(path)`` (the file or its run directory) returns a :class:`Record` with the
-header, every whole frame, the decoded messages and ``torn_tail_bytes``.
+header, every whole frame, the decoded messages, ``torn_tail_bytes`` and ``damage``.
 """
 
 from __future__ import annotations
 
+import io
 import logging
 import os
+import re
+import struct
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -67,7 +78,11 @@ from ..scenarios.schema import Scenario, scenario_from_dict
 log = logging.getLogger("dmpc.record")
 
 RECORD_FORMAT = "dmpc-record"
-RECORD_VERSION = 1
+RECORD_VERSION = 2
+VERSIONS_READ = (1, 2)
+FRAME_MAGIC = b"\xf0dmR"
+"""The 4 bytes that open every frame of a version 2 record (where a reader resynchronises)."""
+_FRAME_HEAD = struct.Struct("<4sII")  # magic, body length in bytes, CRC-32 of the body
 RECORD_FILE = "record.msgpack"
 MEASUREMENT_WAIT_S = 2.0
 """How long ``sync(step)`` waits for the step's plant measurement to reach the recorder: the
@@ -78,9 +93,13 @@ class RecordError(ValueError):
     """A file that is not a readable dmpc run record (no header, another format or version)."""
 
 
-def pack_frame(frame: dict) -> bytes:
-    """One frame as written to the record."""
-    return msgpack.packb(frame, use_bin_type=True)
+def pack_frame(frame: dict, version: int = RECORD_VERSION) -> bytes:
+    """One frame as written to a record of ``version``: its msgpack map, framed and checksummed in
+    version 2."""
+    body = msgpack.packb(frame, use_bin_type=True)
+    if version == 1:
+        return body
+    return _FRAME_HEAD.pack(FRAME_MAGIC, len(body), zlib.crc32(body)) + body
 
 
 class Recorder:
@@ -115,6 +134,7 @@ class Recorder:
         self._measured_steps: set[int] = set()
         self._handed_on: tuple[zenoh.KeyExpr, ...] = ()  # hand_on: patterns whose messages go on to _take
         self._take: Callable[[str, BusMessage | None, MessageRejected | None], None] | None = None
+        self._version = RECORD_VERSION
         if resume:
             self._continue_record()
         else:
@@ -144,9 +164,12 @@ class Recorder:
             raise RecordError(f"{self.path} records {existing.header.get('prefix')!r}, not {self.keys.prefix!r}")
         last = existing.frames[-1] if existing.frames else {"t": existing.header["started_at"], "m": 0.0}
         self._started -= float(last["m"]) + max(time.time() - float(last["t"]), 0.0)
-        self.torn_bytes_dropped = existing.torn_tail_bytes
+        self._version = existing.version  # a version 1 record goes on in version 1: one framing per file
+        self.torn_bytes_dropped = existing.size_bytes - existing.end_of_last_frame
+        if existing.damage:
+            log.warning("%s: %s; the record goes on after its last whole frame", self.path, existing.damage_summary())
         with open(self.path, "r+b") as stream:
-            stream.truncate(existing.size_bytes - existing.torn_tail_bytes)
+            stream.truncate(existing.end_of_last_frame)
         self._file = open(self.path, "ab")
 
     def hand_on(self, patterns: tuple[str, ...], take: Callable[[str, BusMessage | None, MessageRejected | None], None]) -> None:
@@ -180,7 +203,7 @@ class Recorder:
         """Append one frame; the caller holds the lock, or is the constructor."""
         if self._file.closed:
             return
-        self._file.write(pack_frame(frame))
+        self._file.write(pack_frame(frame, self._version))
         self.frames_written += 1
 
     # -- zenoh callbacks ---------------------------------------------------------------------
@@ -282,16 +305,62 @@ class LivelinessChange:
     alive: bool
 
 
+@dataclass(frozen=True)
+class DamagedRegion:
+    """Bytes of a record that are no frame (or a frame whose checksum fails), skipped by the reader."""
+
+    offset: int
+    length: int
+    frame_starts: int
+    """Frame openings (``FRAME_MAGIC``) inside it: frames lost there, at least (0 in a version 1 record)."""
+    after_sync: int | None
+    """The step of the last sync marker before it (None: before the first)."""
+    before_sync: int | None
+    """The step of the first sync marker after it (None: none after it)."""
+
+    def describe(self) -> str:
+        if self.after_sync is not None and self.before_sync is not None:
+            where = f"between the sync markers of steps {self.after_sync} and {self.before_sync}"
+        elif self.after_sync is not None:
+            where = f"after the last sync marker (step {self.after_sync})"
+        elif self.before_sync is not None:
+            where = f"before the first sync marker (step {self.before_sync})"
+        else:
+            where = "in a record with no sync marker"
+        lost = f", {self.frame_starts} frame opening{'s' if self.frame_starts != 1 else ''} in it" if self.frame_starts else ""
+        return f"bytes {self.offset:,}-{self.offset + self.length - 1:,} ({self.length:,} bytes{lost}) {where}"
+
+
 @dataclass
 class Record:
-    """A run record read back: its header, every whole frame after it, and what a torn tail cut off."""
+    """A run record read back: its header, every whole frame after it, the damaged regions skipped
+    and what a torn tail cut off."""
 
     path: Path
     header: dict
     frames: list[dict] = field(default_factory=list)
     torn_tail_bytes: int = 0
-    """Bytes after the last whole frame (a partial frame left by a killed process); 0 when none."""
+    """Bytes after the last whole frame that are the start of one frame (a write cut short by a
+    killed process); 0 when none."""
     size_bytes: int = 0
+    damage: list[DamagedRegion] = field(default_factory=list)
+    """Every other region skipped: in the middle (flipped bytes, a frame cut short) or at the end
+    (bytes that are not the start of a frame)."""
+    version: int = RECORD_VERSION
+    end_of_last_frame: int = 0
+    """The file offset just after the last whole frame."""
+
+    @property
+    def damaged_bytes(self) -> int:
+        return sum(region.length for region in self.damage)
+
+    def damage_summary(self) -> str:
+        """One sentence: how many bytes were skipped, in how many regions (empty when none)."""
+        if not self.damage:
+            return ""
+        lost = sum(region.frame_starts for region in self.damage)
+        regions = f"{len(self.damage)} damaged region{'s' if len(self.damage) > 1 else ''}"
+        return f"{self.damaged_bytes:,} bytes skipped in {regions}" + (f", at least {lost} frame{'s' if lost > 1 else ''} lost" if lost else "")
 
     @property
     def keys(self) -> BusKeys:
@@ -365,14 +434,34 @@ class Record:
         synced = self.sync_steps
         return synced[-1] if synced else None
 
+    @cached_property
+    def measured_steps(self) -> list[int]:
+        """Every step whose plant measurement is in the record, in order."""
+        return sorted({m.step for m in self.messages() if m.kind == "plant_measurement"})
+
     @property
     def complete_steps(self) -> int:
         """Steps 0, 1, ... whose plant measurement is in the record, counted up to the first missing one."""
-        measured = {m.step for m in self.messages() if m.kind == "plant_measurement"}
+        measured = set(self.measured_steps)
         steps = 0
         while steps in measured:
             steps += 1
         return steps
+
+    @property
+    def whole_steps(self) -> int:
+        """Steps 0, 1, ... before any damage: every frame of them is in the record (complete steps
+        up to the sync marker before the first damaged region)."""
+        if not self.damage:
+            return self.complete_steps
+        after = self.damage[0].after_sync
+        return min(self.complete_steps, 0 if after is None else after + 1)
+
+    @property
+    def missing_steps(self) -> list[int]:
+        """Steps before the last measured one whose measurement is not in the record (lost in damage)."""
+        measured = set(self.measured_steps)
+        return [step for step in range(max(measured, default=-1)) if step not in measured]
 
 
 def record_path(path: str | os.PathLike) -> Path:
@@ -382,38 +471,161 @@ def record_path(path: str | os.PathLike) -> Path:
 
 
 def read_record(path: str | os.PathLike) -> Record:
-    """Read a record (the file or its run directory) up to its last whole frame.
+    """Read a record (the file or its run directory): every whole frame, resynchronising past damage.
 
-    A partial last frame is not an error: its length is ``torn_tail_bytes``. Bytes that are not
-    msgpack maps end the record there the same way. A file without a whole dmpc-record header
-    raises RecordError.
+    A partial last frame is not an error: its length is ``torn_tail_bytes``. Any other bytes that
+    are not a whole frame (whose checksum fails, in version 2) are skipped and listed in ``damage``;
+    the frames after them are read. A file without a whole dmpc-record header raises RecordError.
     """
     path = record_path(path)
     try:
-        size = path.stat().st_size
-        stream = open(path, "rb")
+        data = path.read_bytes()
     except OSError as exc:
         raise RecordError(f"cannot read the run record {path}: {exc.strerror or exc}") from None
-    frames: list[dict] = []
-    whole_bytes = 0
-    with stream:
-        unpacker = msgpack.Unpacker(stream, raw=False, strict_map_key=False)
-        while True:
-            try:
-                frame = unpacker.unpack()
-            except msgpack.OutOfData:
-                break
-            except Exception:  # msgpack raises several types for bytes that are not msgpack
-                break
-            if not isinstance(frame, dict):
-                break
-            frames.append(frame)
-            whole_bytes = unpacker.tell()
-    if not frames:
+    size = len(data)
+    version = 2 if data.startswith(FRAME_MAGIC) else 1
+    scan = _scan_framed(data) if version == 2 else _scan_unframed(data)
+    if not scan.frames or scan.frames[0][0] != 0:
         raise RecordError(f"{path}: no whole header frame ({size} bytes); not a dmpc run record or cut before its header")
-    header = frames.pop(0)
+    header = scan.frames[0][1]
     if header.get("format") != RECORD_FORMAT:
         raise RecordError(f"{path}: not a dmpc run record (format {header.get('format')!r})")
-    if header.get("version") != RECORD_VERSION:
-        raise RecordError(f"{path}: record version {header.get('version')!r}; this dmpc reads version {RECORD_VERSION}")
-    return Record(path=path, header=header, frames=frames, torn_tail_bytes=size - whole_bytes, size_bytes=size)
+    if header.get("version") not in VERSIONS_READ:
+        raise RecordError(f"{path}: record version {header.get('version')!r}; this dmpc reads versions {', '.join(map(str, VERSIONS_READ))}")
+    if header.get("version") != version:
+        raise RecordError(f"{path}: its header says version {header.get('version')!r}, its framing is version {version}'s")
+    frames = [frame for _, frame in scan.frames[1:]]
+    syncs = [(offset, frame["sync"]) for offset, frame in scan.frames if "sync" in frame]
+    damage = [
+        DamagedRegion(
+            offset,
+            length,
+            data.count(FRAME_MAGIC, offset, offset + length) if version == 2 else 0,
+            next((step for at, step in reversed(syncs) if at < offset), None),
+            next((step for at, step in syncs if at > offset), None),
+        )
+        for offset, length in scan.skipped
+    ]
+    return Record(
+        path=path,
+        header=header,
+        frames=frames,
+        torn_tail_bytes=size - scan.end_of_last_frame - sum(length for offset, length in scan.skipped if offset >= scan.end_of_last_frame),
+        size_bytes=size,
+        damage=damage,
+        version=version,
+        end_of_last_frame=scan.end_of_last_frame,
+    )
+
+
+@dataclass
+class _Scan:
+    frames: list[tuple[int, dict]] = field(default_factory=list)  # (file offset, frame)
+    skipped: list[tuple[int, int]] = field(default_factory=list)  # (file offset, length) of damage
+    end_of_last_frame: int = 0
+
+
+def _is_frame(body, offset: int) -> bool:
+    """A map that can be a frame: the header at offset 0, else a map with its times."""
+    return isinstance(body, dict) and (offset == 0 or (isinstance(body.get("t"), float) and isinstance(body.get("m"), float)))
+
+
+def _framed_at(data: bytes, offset: int) -> tuple[dict, int] | None:
+    """The version 2 frame at ``offset`` and the offset after it, if a whole one that checks is there."""
+    if data[offset : offset + 4] != FRAME_MAGIC or offset + _FRAME_HEAD.size > len(data):
+        return None
+    _, length, crc = _FRAME_HEAD.unpack_from(data, offset)
+    start, end = offset + _FRAME_HEAD.size, offset + _FRAME_HEAD.size + length
+    if end > len(data) or zlib.crc32(memoryview(data)[start:end]) != crc:
+        return None
+    try:
+        body = msgpack.unpackb(memoryview(data)[start:end], raw=False, strict_map_key=False)
+    except Exception:  # checked bytes that are not msgpack: a writer's bug, skipped all the same
+        return None
+    return (body, end) if _is_frame(body, offset) else None
+
+
+def _scan_framed(data: bytes) -> _Scan:
+    scan, offset, size = _Scan(), 0, len(data)
+    while offset < size:
+        found = _framed_at(data, offset)
+        if found is not None:
+            scan.frames.append((offset, found[0]))
+            offset = scan.end_of_last_frame = found[1]
+            continue
+        following = data.find(FRAME_MAGIC, offset + 1)
+        while following != -1 and _framed_at(data, following) is None:
+            following = data.find(FRAME_MAGIC, following + 1)
+        if following == -1:
+            if not _torn_frame(data[offset:]):
+                scan.skipped.append((offset, size - offset))
+            break
+        scan.skipped.append((offset, following - offset))
+        offset = following
+    return scan
+
+
+def _torn_frame(rest: bytes) -> bool:
+    """Whether ``rest`` (the bytes after the last whole frame) is the start of one frame: a write cut short."""
+    if len(rest) < _FRAME_HEAD.size:
+        return FRAME_MAGIC.startswith(rest[:4])
+    return rest.startswith(FRAME_MAGIC) and _FRAME_HEAD.size + _FRAME_HEAD.unpack_from(rest)[1] > len(rest)
+
+
+_UNFRAMED_FRAME_START = re.compile(rb"[\x80-\x8f]\xa1t\xcb")
+"""A version 1 frame opens as a small map whose first key is "t", a float64."""
+
+
+def _unframed_run(data: bytes, offset: int) -> tuple[list[tuple[int, dict]], int, bool]:
+    """Version 1 frames read from ``offset`` on until one does not read: them, where it starts, and
+    whether the file ended inside it (rather than in bytes that are no frame)."""
+    stream = io.BytesIO(data)
+    stream.seek(offset)
+    unpacker = msgpack.Unpacker(stream, raw=False, strict_map_key=False)
+    frames = []
+    while True:
+        start = offset + unpacker.tell()
+        try:
+            body = unpacker.unpack()
+        except msgpack.OutOfData:
+            return frames, start, True
+        except Exception:  # msgpack raises several types for bytes that are not msgpack
+            return frames, start, False
+        if not _is_frame(body, start):
+            return frames, start, False
+        frames.append((start, body))
+
+
+def _scan_unframed(data: bytes) -> _Scan:
+    """Version 1: no checksum, so damage is found where bytes do not read as frames; the reader
+    goes on at the next offset where a frame reads."""
+    scan, offset, size = _Scan(), 0, len(data)
+    while offset < size:
+        frames, stop, cut = _unframed_run(data, offset)
+        scan.frames += frames
+        if frames:
+            scan.end_of_last_frame = stop
+        if stop >= size:
+            break
+        following = None
+        for match in _UNFRAMED_FRAME_START.finditer(data, stop + 1):
+            if _unframed_run_reads(data, match.start()):
+                following = match.start()
+                break
+        if following is None:
+            if not cut:
+                scan.skipped.append((stop, size - stop))
+            break
+        scan.skipped.append((stop, following - stop))
+        offset = following
+    return scan
+
+
+def _unframed_run_reads(data: bytes, offset: int) -> bool:
+    """Whether a version 1 frame reads at ``offset``."""
+    stream = io.BytesIO(data)
+    stream.seek(offset)
+    try:
+        return _is_frame(msgpack.Unpacker(stream, raw=False, strict_map_key=False).unpack(), offset)
+    except Exception:
+        return False
