@@ -57,6 +57,7 @@ from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, run_prefix, scenario_hash
 from ..runtime import peak_resident_MB, process_age_s
 from ..scenarios.schema import Scenario
+from ..run_control import ControlGate, run_key_from_env
 from .zone import ZoneController
 
 log = logging.getLogger("dmpc.zone")
@@ -159,6 +160,7 @@ class ZoneAgent(InboxLoop):
         self.step_start_received = 0.0
         self.inputs_chased: tuple[str, int] | None = None  # the step whose missing inputs were chased
         self.consecutive_failures = 0
+        self.control = ControlGate(zone_id, keys.prefix, inbox.counter, log, run_key_from_env())
         self.publishers = {}  # kind -> publisher: zone_temperature, zone_cca, zone_plan
         for key in self.role.publishes:
             kind = keys.parse(key).kind
@@ -188,7 +190,8 @@ class ZoneAgent(InboxLoop):
                     log.warning("%s: coordinator gone (or this zone's link is down); waiting %.0f s for it", self.zone_id, self.wait_for_coordinator_s)
                     self.coordinator_lost_at = time.monotonic()
         elif isinstance(item, RunControl):
-            self.finished = True
+            # obeyed from the coordinator this zone registered with (before registering: one alive)
+            self.finished |= self.control.obeys(self.keys.run_control(), item, {self.registered_with} if self.registered_with else self.coordinators)
         elif isinstance(item, HostStopping):
             log.info("%s: stopped by its zone host", self.zone_id)
             self.finished = True

@@ -52,6 +52,7 @@ from ..plant.simulator import StepOutcome
 from ..plant.disturbances import disturbances_for
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
+from ..run_control import authentic, signed
 from ..scenarios.schema import Scenario
 from .closed_loop import timeseries_columns, timeseries_row
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
@@ -73,6 +74,7 @@ class Settings:
     plant_timeout_s: float = 120.0
     startup_timeout_s: float = 180.0
     strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM
+    run_key: str | None = None  # dmpc run's key: its RunControl carries the tag the children check (dmpc.run_control)
 
 
 @dataclass
@@ -238,6 +240,9 @@ class Coordinator(InboxLoop):
                 self.last_measurement = item
         elif isinstance(item, MemberExit):
             self.member_exited(item)
+        elif isinstance(item, RunControl) and not (item.incarnation == self.incarnation and authentic(self.settings.run_key, self.keys.prefix, item)):
+            # a command in this run's name from someone else
+            self.inbox.counter.reject(self.keys.run_control(), MessageRejected("unknown_sender", f"{item.command} from {item.sender}/{item.incarnation}"))
 
     def member_exited(self, ended: MemberExit) -> None:
         """A child of ``dmpc run`` ended. A zone killed from outside is a lost agent (its liveliness
@@ -487,7 +492,11 @@ class Coordinator(InboxLoop):
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(
             self.keys.run_control(),
-            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows), iteration=0, command="shutdown", reason=reason),
+            signed(
+                self.settings.run_key,
+                self.keys.prefix,
+                RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=len(self.rows), iteration=0, command="shutdown", reason=reason),
+            ),
         )
         timeseries = pd.DataFrame(self.rows, columns=timeseries_columns(self.scenario, self.physics, self.disturbances, self.state))
         iterations = pd.DataFrame(self.iteration_rows, columns=ITERATION_COLUMNS)

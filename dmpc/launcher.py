@@ -13,6 +13,7 @@ line that says which process and why. Nothing outlives the run.
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import os
 import signal
@@ -27,6 +28,7 @@ from collections.abc import Callable, Sequence
 from .bus import free_local_endpoint, use_router_runtime, zenoh_config
 from .coordinator.process import Settings
 from .coordinator.process import main as coordinator_main
+from .run_control import RUN_KEY_ENV, new_run_key
 from .runtime import MemberExit
 from .scenarios.schema import Scenario, scenario_from_dict
 
@@ -232,6 +234,10 @@ def run_distributed(
     run_id = uuid.uuid4().hex[:12]
     days = steps * scenario.sampling_s / 86400.0
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    observer_env = dict(env)  # an observer gets no run key: it commands nothing
+    run_key = new_run_key()  # the children obey only commands tagged with it (dmpc.run_control)
+    env[RUN_KEY_ENV] = run_key
+    settings = dataclasses.replace(settings, run_key=run_key)
     zone_ids = list(zones if zones is not None else scenario.agent_rooms)
     hosts = zone_hosts(zone_ids, zones_per_process)
     hub = len(zone_ids) > HUB_ABOVE_ZONES if hub is None else hub
@@ -248,7 +254,7 @@ def run_distributed(
     with Children(out_dir / "logs") as children:
         config = zenoh_config("router" if hub else "peer", listen=[endpoint], multicast=False)
         if observer is not None:
-            children.start("dashboard", observer(out_dir), env, role="observer", watched=False)
+            children.start("dashboard", observer(out_dir), observer_env, role="observer", watched=False)
         children.start("plant", child_command("plant", scenario_file, endpoint, run_id, days, client=hub), env, role="plant", label="plant")
         waiting = list(hosts)  # zone processes not started yet, in order
         unregistered: dict[str, set[str]] = {}  # zone -> the zones of its process the coordinator has not answered yet

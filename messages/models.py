@@ -229,6 +229,9 @@ class RunControl(BusMessage):
     kind: Literal["run_control"] = "run_control"
     command: Literal["shutdown"] = Field(description="shutdown: every process ends")
     reason: ShortText = Field(default="", description="Why, for the logs")
+    tag: Annotated[str, StringConstraints(max_length=64)] = Field(
+        default="", description="HMAC-SHA256 (hex) of the command under the run's key (dmpc.run_control); empty in a run without one"
+    )
 
 
 # -- plant -------------------------------------------------------------------------------------

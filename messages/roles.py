@@ -138,7 +138,8 @@ def coordinator_role(keys: BusKeys, incarnation: str = ANY) -> Role:
         COORDINATOR,
         # through the recorder, which decodes every message anyway: a second subscriber on these
         # keys decoded each again, 12 of a six-zone iteration's 25 decodes in this process
-        takes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement()),
+        # and run/control, to count a command in the run's name from anyone else
+        takes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement(), keys.run_control()),
         publishes=(keys.step_start(), keys.coordinator_iteration(), keys.plant_trigger(), keys.run_control()),
         tokens=(keys.coordinator_alive(incarnation),),
         watches=(keys.zone_alive(ANY, ANY), keys.plant_alive(ANY)),

@@ -42,6 +42,7 @@ from ..messages import (
 from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
+from ..run_control import ControlGate, run_key_from_env
 from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
@@ -235,6 +236,8 @@ class PlantProcess(InboxLoop):
         self.seen_coordinator = False
         self.lost_at: float | None = None  # when the last coordinator went away
         self.next_autonomous: float | None = None  # when the plant applies a step on its own
+        self.driver: str | None = None  # the coordinator incarnation of the last trigger applied
+        self.control = ControlGate("plant", keys.prefix, inbox.counter, log, run_key_from_env())
         # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
         self.publisher = self.own(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
         self.signals_publisher = self.own(session.declare_publisher(keys.plant_signals(), **publication("plant_signals")))
@@ -296,7 +299,8 @@ class PlantProcess(InboxLoop):
                 self.lost_at = time.monotonic()
                 self.next_autonomous = self.lost_at + self.faults.plant_autonomous_after_s
         elif isinstance(item, RunControl):
-            self.finished = True
+            # obeyed from the coordinator whose steps the plant applies (before the first: one alive)
+            self.finished |= self.control.obeys(self.keys.run_control(), item, {self.driver} if self.driver else self.coordinators)
         elif isinstance(item, StepStart):
             if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
@@ -323,6 +327,7 @@ class PlantProcess(InboxLoop):
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
                 return
             rooms, signals = plant.simulate(item)
+            self.driver = item.incarnation
             self.publish(item.step, rooms, signals)
 
 

@@ -3,6 +3,7 @@ child processes."""
 
 from __future__ import annotations
 
+import hashlib
 import threading
 
 import msgpack
@@ -10,7 +11,21 @@ import pytest
 import zenoh
 
 from dmpc.bus import free_local_endpoint, zenoh_config
-from dmpc.records.record import RECORD_FILE, DamagedRegion, RECORD_FORMAT, RECORD_VERSION, Recorder, RecordError, pack_frame, read_record, record_path
+from dmpc.records.inspection import inspect_record
+from dmpc.records.reconstruct import reconstruct_events
+from dmpc.records.record import (
+    REJECTED_FRAMES_PER_STEP,
+    REJECTED_KEEP_BYTES,
+    RECORD_FILE,
+    DamagedRegion,
+    RECORD_FORMAT,
+    RECORD_VERSION,
+    Recorder,
+    RecordError,
+    pack_frame,
+    read_record,
+    record_path,
+)
 from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
 
 PREFIX = "dmpc/record_test/0123abcd"
@@ -279,3 +294,29 @@ def test_sync_waits_for_the_measurement_of_its_step(tmp_path, scenario):
             late.join()
     frames = read_record(tmp_path).frames
     assert "sync" in frames[-1] and frames[-2]["key"] == keys.plant_measurement()
+
+
+def test_a_strangers_rejected_payloads_cost_the_record_a_bounded_number_of_bytes(tmp_path, scenario):
+    keys = BusKeys(PREFIX)
+    blob = bytes(range(256)) * 400  # 100 kB that is no message
+    flood = REJECTED_FRAMES_PER_STEP + 2000
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        with Recorder(session, keys, scenario, None, 1, tmp_path, measurement_wait_s=10.0) as recorder:
+            session.put(keys.zone_cca("room1"), blob)
+            for _ in range(flood - 1):
+                session.put(keys.zone_cca("room1"), b"\x00 not msgpack")
+            # put last: sync waits for it, so every payload above is in (step 5: the record has no step to recompute)
+            session.put(keys.plant_measurement(), measurement(5))
+            recorder.sync(5)
+    record = read_record(tmp_path)
+    capped = [f for f in record.frames if "size" in f]
+    assert len(capped) == 1 and capped[0]["payload"] == blob[:REJECTED_KEEP_BYTES] and capped[0]["size"] == len(blob)
+    assert capped[0]["sha256"] == hashlib.sha256(blob).hexdigest() and capped[0]["reason"] == "not_msgpack"
+    recorded = [r for r in record.recorded_messages if r.rejection is not None]
+    assert len(recorded) == REJECTED_FRAMES_PER_STEP, "the first of the step recorded, the rest counted"
+    assert record.rejections_counted() == {"not_msgpack": flood - REJECTED_FRAMES_PER_STEP}
+    assert inspect_record(record).rejected_by_reason == {"not_msgpack": flood}
+    bound = len(pack_frame(header(scenario))) + (REJECTED_FRAMES_PER_STEP + 1) * 150 + 2 * REJECTED_KEEP_BYTES + 1000
+    assert record.size_bytes < bound, "bounded: neither the 100 kB blob nor a frame per payload of the flood"
+    events = [e for e in reconstruct_events(record) if e["event"] == "message_rejected"]
+    assert sum(e["count"] for e in events) == flood

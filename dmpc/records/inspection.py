@@ -19,7 +19,7 @@ from ..output.kpis import compute_kpis
 from ..output.rundir import format_kpi_summary, write_run_dir
 from ..scenarios.schema import Scenario
 from .reconstruct import NashMismatch, RunIndex, reconstruct_events, reconstruct_run
-from .record import Record
+from .record import FOREIGN, Record
 
 
 @dataclass
@@ -57,6 +57,11 @@ def inspect_record(record: Record) -> Inspection:
         else:
             kinds[recorded.kind] += 1
             sizes[recorded.kind] += len(recorded.payload)
+    for reason, count in record.rejections_counted().items():  # beyond the recorded ones of their step
+        if reason == FOREIGN:
+            foreign += count
+        else:
+            rejected[reason] += count
     run = reconstruct_run(scenario, index, record.whole_steps, record.planned_steps)
     kpis = compute_kpis(
         run.timeseries,

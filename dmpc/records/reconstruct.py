@@ -22,6 +22,7 @@ from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
 from ..coordinator.closed_loop import timeseries_columns, timeseries_row
 from ..coordinator.engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
+from ..messages import REASON_KINDS
 from .record import LivelinessChange, Record, RecordedMessage
 
 
@@ -291,6 +292,14 @@ def reconstruct_events(record: Record) -> list[dict]:
             else:
                 event = f"{role}_left"
             events.append({"time": item.t, "step": step, "event": event, "zone": item.zone_id, "incarnation": item.incarnation})
+        elif isinstance(item, dict) and "rejected" in item:  # rejections counted, not recorded
+            for reason, count in item["rejected"].items():
+                if reason not in REASON_KINDS:  # payloads on foreign keys
+                    continue
+                if (step, reason) not in rejections:
+                    rejections[(step, reason)] = {"time": item["t"], "step": step, "event": "message_rejected", "zone": None, "reason": reason, "count": 0}
+                    events.append(rejections[(step, reason)])
+                rejections[(step, reason)]["count"] += count
         elif isinstance(item, dict) and "resumed" in item:
             events.append({"time": item["t"], "step": item["resumed"], "event": "coordinator_resumed", "zone": None, "incarnation": item["incarnation"]})
         elif isinstance(item, RecordedMessage):

@@ -30,6 +30,13 @@ the only damage found, and resynchronisation looks for the next map that reads a
    - a bus message: ``{"t", "m", "key": str, "sender": str | None, "payload": bin}``; ``payload`` is
      the bytes exactly as sent (decode them with ``dmpc.messages.decode``), ``sender`` the envelope's
      sender when the payload decodes as the message its key carries, else None;
+   - a rejected payload (or one on a key outside the contract) larger than ``REJECTED_KEEP_BYTES``:
+     the same map with only its first ``REJECTED_KEEP_BYTES`` bytes in ``payload`` and
+     ``"size": <bytes sent>, "sha256": <hex digest>, "reason": <the rejection's reason kind>``, so
+     that a stranger's payload costs the record a bounded number of bytes, whatever its size;
+   - a rejection count: ``{"t", "m", "rejected": {reason kind: count}, "bytes": <their size>}``,
+     written before a sync marker for the rejected payloads of the step beyond the first
+     ``REJECTED_FRAMES_PER_STEP``, which are counted, not recorded: a flood costs one frame a step;
    - a liveliness change: ``{"t", "m", "key": str, "alive": bool}``; True when the token appeared
      (or existed when recording started), False when it went away;
    - a sync marker: ``{"t", "m", "sync": j}``, written when MPC step ``j`` ended (its plant
@@ -56,6 +63,7 @@ header, every whole frame, the decoded messages, ``torn_tail_bytes`` and ``damag
 
 from __future__ import annotations
 
+import hashlib
 import io
 import logging
 import os
@@ -84,9 +92,17 @@ FRAME_MAGIC = b"\xf0dmR"
 """The 4 bytes that open every frame of a version 2 record (where a reader resynchronises)."""
 _FRAME_HEAD = struct.Struct("<4sII")  # magic, body length in bytes, CRC-32 of the body
 RECORD_FILE = "record.msgpack"
+FOREIGN = "foreign_key"
+"""The reason a capped frame or a count gives for a payload on a key outside the bus contract."""
 MEASUREMENT_WAIT_S = 2.0
 """How long ``sync(step)`` waits for the step's plant measurement to reach the recorder: the
 coordinator and the recorder get it through different subscribers, each on its own thread."""
+
+
+REJECTED_KEEP_BYTES = 256
+"""The bytes of a rejected payload the record keeps (with its size and digest)."""
+REJECTED_FRAMES_PER_STEP = 200
+"""Rejected payloads recorded per step; beyond, they are counted in one frame at the step's end."""
 
 
 class RecordError(ValueError):
@@ -132,6 +148,9 @@ class Recorder:
         self._lock = threading.Lock()
         self._measured = threading.Condition(self._lock)
         self._measured_steps: set[int] = set()
+        self._rejected_frames = 0  # rejected payloads recorded since the last sync marker
+        self._rejected_uncounted: dict[str, int] = {}  # reason -> count beyond REJECTED_FRAMES_PER_STEP, since the last sync
+        self._rejected_uncounted_bytes = 0
         self._handed_on: tuple[zenoh.KeyExpr, ...] = ()  # hand_on: patterns whose messages go on to _take
         self._take: Callable[[str, BusMessage | None, MessageRejected | None], None] | None = None
         self._version = RECORD_VERSION
@@ -185,12 +204,40 @@ class Recorder:
         reply, given without ``key_expr``: it is recorded, not handed on)."""
         message, rejection = decode_payload(self.keys, key, payload)
         with self._lock:
-            self._write({**self._stamp(), "key": key, "sender": message.sender if message else None, "payload": payload})
+            if message is None:
+                self._write_unaccepted(key, payload, rejection)
+            else:
+                self._write({**self._stamp(), "key": key, "sender": message.sender, "payload": payload})
             if message is not None and message.kind == "plant_measurement":
                 self._measured_steps.add(message.step)
                 self._measured.notify_all()
         if key_expr is not None and any(pattern.includes(key_expr) for pattern in self._handed_on):
             self._take(key, message, rejection)
+
+    def _write_unaccepted(self, key: str, payload: bytes, rejection: MessageRejected | None) -> None:
+        """A rejected payload, or one on a foreign key: at most REJECTED_KEEP_BYTES of it, and beyond
+        REJECTED_FRAMES_PER_STEP in a step only a count. The caller holds the lock."""
+        if self._rejected_frames >= REJECTED_FRAMES_PER_STEP:
+            reason = rejection.reason_kind if rejection is not None else FOREIGN
+            self._rejected_uncounted[reason] = self._rejected_uncounted.get(reason, 0) + 1
+            self._rejected_uncounted_bytes += len(payload)
+            return
+        self._rejected_frames += 1
+        frame = {**self._stamp(), "key": key, "sender": None, "payload": payload}
+        if len(payload) > REJECTED_KEEP_BYTES:
+            frame |= {
+                "payload": payload[:REJECTED_KEEP_BYTES],
+                "size": len(payload),
+                "sha256": hashlib.sha256(payload).hexdigest(),
+                "reason": rejection.reason_kind if rejection is not None else FOREIGN,
+            }
+        self._write(frame)
+
+    def _write_rejection_count(self) -> None:
+        """The rejected payloads counted, not recorded, since the last sync marker; the caller holds the lock."""
+        if self._rejected_uncounted:
+            self._write({**self._stamp(), "rejected": dict(self._rejected_uncounted), "bytes": self._rejected_uncounted_bytes})
+        self._rejected_frames, self._rejected_uncounted, self._rejected_uncounted_bytes = 0, {}, 0
 
     def mark_resumed(self, step: int, incarnation: str) -> None:
         with self._lock:
@@ -230,6 +277,7 @@ class Recorder:
         with self._lock:
             self._measured.wait_for(lambda: step in self._measured_steps, timeout=self.measurement_wait_s)
             self._measured_steps = {s for s in self._measured_steps if s > step}
+            self._write_rejection_count()
             self._write({**self._stamp(), "sync": step})
             if self._file.closed:
                 return
@@ -251,6 +299,7 @@ class Recorder:
         with self._lock:
             if self._file.closed:
                 return
+            self._write_rejection_count()
             self._file.flush()
             os.fsync(self._file.fileno())
             self._file.close()
@@ -392,6 +441,11 @@ class Record:
             except ValueError:
                 out.append(RecordedMessage(frame["t"], frame["m"], frame["key"], frame["payload"], None, None, None))
                 continue
+            if "size" in frame:  # a capped payload: its recorded reason, not what its first bytes give
+                kind = None if frame.get("reason") == FOREIGN else kind
+                rejection = None if kind is None else MessageRejected(frame["reason"], f"{frame['size']} bytes, sha256 {frame['sha256']}")
+                out.append(RecordedMessage(frame["t"], frame["m"], frame["key"], frame["payload"], kind, None, rejection))
+                continue
             try:
                 message, rejection = decode(frame["payload"], expected_kind=kind), None
             except MessageRejected as exc:
@@ -421,6 +475,14 @@ class Record:
     def messages(self) -> list[BusMessage]:
         """Every message that decodes, in record order."""
         return [r.message for r in self.recorded_messages if r.message is not None]
+
+    def rejections_counted(self) -> dict[str, int]:
+        """Rejected payloads counted, not recorded (beyond REJECTED_FRAMES_PER_STEP), per reason."""
+        counts: dict[str, int] = {}
+        for frame in self.frames:
+            for reason, count in frame.get("rejected", {}).items():
+                counts[reason] = counts.get(reason, 0) + count
+        return counts
 
     def liveliness_frames(self) -> list[dict]:
         return [f for f in self.frames if "alive" in f]
