@@ -104,7 +104,7 @@ class Coordinator(InboxLoop):
         self.membership = Membership()
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.events = EventLog(self.out_dir / "events.jsonl")
+        self.events = EventLog(self.out_dir / "events.jsonl", on_failure=self.inbox.put)  # a failed write stops the run (absorb)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
@@ -240,6 +240,8 @@ class Coordinator(InboxLoop):
                 self.last_measurement = item
         elif isinstance(item, MemberExit):
             self.member_exited(item)
+        elif isinstance(item, RunAborted):  # met on another thread: a write of the record or events.jsonl failed
+            raise item
         elif isinstance(item, RunControl) and not (item.incarnation == self.incarnation and authentic(self.settings.run_key, self.keys.prefix, item)):
             # a command in this run's name from someone else
             self.inbox.counter.reject(self.keys.run_control(), MessageRejected("unknown_sender", f"{item.command} from {item.sender}/{item.incarnation}"))
@@ -547,6 +549,7 @@ def main(
         # (messages.roles.recorder_role); closed last, after the token below is withdrawn
         recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=(settings or Settings()).strategy)
         stack.callback(recorder.close)
+        recorder.on_failure = lambda failure: coordinator.inbox.put(failure)  # the coordinator, made below, stops the run
 
         def step_completed(step: int, steps: int, report: StepReport) -> None:
             recorder.sync(step)  # the record is durable up to the end of every step

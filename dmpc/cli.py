@@ -637,7 +637,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"dmpc: error: cannot open the Zenoh session: {_zenoh_reason(exc)}", file=sys.stderr)
     except RunAborted as exc:  # a member of the run is gone and nothing covers for it; the run directory is written
-        print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
+        from .output.rundir import RunDirectoryUnwritable
+
+        cause = exc.__context__
+        if isinstance(exc, RunDirectoryUnwritable) and isinstance(cause, RunAborted) and str(cause) != str(exc):
+            # the run stopped for ``cause``, then its run directory could not be written either: one line for both
+            print(f"\ndmpc: error: run stopped: {cause}; then its run directory: {exc.error.strerror or exc.error}{exc.outcome}", file=sys.stderr)
+        else:
+            print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
     except KeyboardInterrupt:
         print("dmpc: interrupted", file=sys.stderr)

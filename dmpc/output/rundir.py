@@ -5,26 +5,47 @@ Every file is written to a temporary file beside it and moved into place with ``
 killed process leaves either the previous file or the complete new one, never half of one.
 ``kpis.json`` is written last: when it is there, the rest of the directory is complete.
 Events are best recorded while the run goes, with an :class:`EventLog`, so they survive a crash.
+
+A file that cannot be written (a full disk, a read-only mount) raises :class:`RunDirectoryUnwritable`,
+a :class:`~dmpc.runtime.RunAborted` whose one line names the path and the error: the run stops at
+once instead of going on without its outputs. ``write_run_dir`` then still writes every file it can,
+and the files the run directory refused to a rescue directory in the system's temporary directory;
+the line says which went where.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import tempfile
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import pandas as pd
 
 from dmpc.scenarios.schema import Scenario
 
+from ..runtime import RunAborted
 from .atomic import write_text_atomic
 from .kpis import to_json_value
 
 EVENT_KEYS = ("time", "step", "event", "zone")
 """Keys every line of ``events.jsonl`` has (``None`` where they do not apply)."""
+
+
+class RunDirectoryUnwritable(RunAborted):
+    """A file of the run directory could not be written: the path, the error, and what became of the outputs."""
+
+    def __init__(self, path: str | os.PathLike, error: OSError, outcome: str = ""):
+        self.path, self.error, self.outcome = Path(path), error, outcome
+        code = errno.errorcode.get(error.errno, "") if error.errno else ""
+        super().__init__(f"cannot write {self.path}: {error.strerror or error}{f' ({code})' if code else ''}{outcome}")
+
+    def with_outcome(self, outcome: str) -> RunDirectoryUnwritable:
+        return RunDirectoryUnwritable(self.path, self.error, outcome)
 
 
 class EventLog:
@@ -35,11 +56,14 @@ class EventLog:
     Safe to call from several threads.
     """
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, on_failure: Callable[[RunDirectoryUnwritable], None] | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "a", encoding="utf-8")
         self._lock = threading.Lock()
+        self.failed: RunDirectoryUnwritable | None = None
+        """The first write that failed; later events are dropped (the run is stopping)."""
+        self.on_failure = on_failure
 
     def emit(self, event: str, step: int | None, zone: str | None = None, **details) -> dict:
         """Write one event line now and return the record written."""
@@ -48,13 +72,23 @@ class EventLog:
         record = to_json_value({"time": time.time(), "step": step, "event": event, "zone": zone, **details})
         line = json.dumps(record, allow_nan=False) + "\n"
         with self._lock:
-            self._file.write(line)
-            self._file.flush()
+            if self.failed is not None:
+                return record
+            try:
+                self._file.write(line)
+                self._file.flush()
+            except OSError as exc:
+                self.failed = RunDirectoryUnwritable(self.path, exc)
+                _close_quietly(self._file)
+        if self.failed is not None:
+            if self.on_failure is not None:
+                self.on_failure(self.failed)
+            raise self.failed
         return record
 
     def close(self) -> None:
         with self._lock:
-            self._file.close()
+            _close_quietly(self._file)
 
     def __enter__(self) -> EventLog:
         return self
@@ -78,25 +112,82 @@ def write_run_dir(
     ``events``: the run's event dicts, written as ``events.jsonl`` (replacing any file there); or
     ``None`` when an :class:`EventLog` has been writing ``events.jsonl`` during the run, which is
     then kept as it is (an empty one is created if there is none).
+
+    A file that cannot be written does not stop the others (``kpis.json`` is still last): the files
+    that failed are written to a rescue directory instead, and RunDirectoryUnwritable says so.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / "timeseries.csv", timeseries.to_csv(index=False))
-    write_text_atomic(out / "iterations.csv", iterations.to_csv(index=False))
     events_path = out / "events.jsonl"
     if events is not None:
-        write_text_atomic(events_path, "".join(_event_line(event) for event in events))
-    elif not events_path.exists():
-        write_text_atomic(events_path, "")
-    write_text_atomic(out / "scenario.json", json.dumps(scenario.model_dump(mode="json"), indent=2) + "\n")
-    if plots:
-        from .plots import write_plots  # matplotlib only when plotting (plots imports .atomic, not this module)
-
-        write_plots(timeseries, iterations, scenario, out / "plots", strategy)
+        events_text: str | None = "".join(_event_line(event) for event in events)
+    else:
+        events_text = None if events_path.exists() else ""
     plain_kpis = to_json_value(kpis)
-    write_text_atomic(out / "summary.md", _summary_markdown(plain_kpis, scenario))
-    write_text_atomic(out / "kpis.json", json.dumps(plain_kpis, indent=2, allow_nan=False) + "\n")
-    return out
+    files = {
+        "timeseries.csv": lambda: timeseries.to_csv(index=False),
+        "iterations.csv": lambda: iterations.to_csv(index=False),
+        "events.jsonl": lambda: events_text,
+        "scenario.json": lambda: json.dumps(scenario.model_dump(mode="json"), indent=2) + "\n",
+        "summary.md": lambda: _summary_markdown(plain_kpis, scenario),
+        "kpis.json": lambda: json.dumps(plain_kpis, indent=2, allow_nan=False) + "\n",
+    }
+    failures: dict[str, OSError] = {}
+    for name, text in files.items():
+        if name == "summary.md" and plots and not failures:
+            from .plots import write_plots  # matplotlib only when plotting (plots imports .atomic, not this module)
+
+            try:
+                write_plots(timeseries, iterations, scenario, out / "plots", strategy)
+            except OSError as exc:
+                failures["plots"] = exc
+        content = text()
+        if content is None:
+            continue
+        try:
+            write_text_atomic(out / name, content)
+        except OSError as exc:
+            failures[name] = exc
+    if not failures:
+        return out
+    first, error = next(iter(failures.items()))
+    contents = {name: _readable(events_path, events_text) if name == "events.jsonl" else files[name]() for name in failures if name in files}
+    outcome = f"; written there: {', '.join(name for name in files if name not in failures) or 'nothing'}"
+    if contents:
+        rescued, failed = _rescue(out, contents), ", ".join(contents)
+        outcome += f"; {failed} written to {rescued} instead" if isinstance(rescued, Path) else f"; {failed} not written anywhere ({rescued})"
+    if "plots" in failures:
+        outcome += "; no plots (dmpc inspect RUN --export DIR draws them from the record)"
+    raise RunDirectoryUnwritable(out / first, error, outcome)
+
+
+def _readable(path: Path, text: str | None) -> str:
+    if text is not None:
+        return text
+    try:
+        return path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return ""
+
+
+def _rescue(out: Path, contents: dict[str, str]) -> Path | str:
+    """Write ``contents`` (file name -> text) to a new directory in the system's temporary directory:
+    its path, or why that failed too."""
+    try:
+        rescue = Path(tempfile.mkdtemp(prefix=f"dmpc-rescue-{out.name}-"))
+        for name, text in contents.items():
+            write_text_atomic(rescue / name, text)
+        return rescue
+    except OSError as exc:
+        return f"{exc.strerror or exc} there too"
+
+
+def _close_quietly(stream) -> None:
+    """Close ``stream``; a flush that fails now (a full disk) has been reported already, or will be by the writer."""
+    try:
+        stream.close()
+    except OSError:
+        pass
 
 
 def format_kpi_summary(kpis: dict) -> str:

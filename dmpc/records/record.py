@@ -81,6 +81,7 @@ import msgpack
 import zenoh
 
 from ..messages import BusKeys, BusMessage, MessageRejected, decode
+from ..output.rundir import RunDirectoryUnwritable
 from ..scenarios.schema import Scenario, scenario_from_dict
 
 log = logging.getLogger("dmpc.record")
@@ -151,6 +152,12 @@ class Recorder:
         self._rejected_frames = 0  # rejected payloads recorded since the last sync marker
         self._rejected_uncounted: dict[str, int] = {}  # reason -> count beyond REJECTED_FRAMES_PER_STEP, since the last sync
         self._rejected_uncounted_bytes = 0
+        self.failed: RunDirectoryUnwritable | None = None
+        """The first write of the record that failed (a full disk): recording stopped there, the file
+        is readable up to it, and messages still go on to the coordinator (:meth:`hand_on`)."""
+        self.synced_step: int | None = None  # the last step made durable
+        self.on_failure: Callable[[RunDirectoryUnwritable], None] | None = None
+        """Told of that failure once, on the thread that met it (the coordinator stops the run)."""
         self._handed_on: tuple[zenoh.KeyExpr, ...] = ()  # hand_on: patterns whose messages go on to _take
         self._take: Callable[[str, BusMessage | None, MessageRejected | None], None] | None = None
         self._version = RECORD_VERSION
@@ -170,6 +177,9 @@ class Recorder:
                     "strategy": strategy,
                 }
             )
+            self._durable()
+            if self.failed is not None:  # a run directory that cannot take the header: stop before anything starts
+                raise self.failed
         self._subscribers = [
             session.declare_subscriber(keys.everything(), self.on_sample),
             session.liveliness().declare_subscriber(keys.everything(), self.on_liveliness, history=True),
@@ -250,8 +260,33 @@ class Recorder:
         """Append one frame; the caller holds the lock, or is the constructor."""
         if self._file.closed:
             return
-        self._file.write(pack_frame(frame, self._version))
+        try:
+            self._file.write(pack_frame(frame, self._version))
+        except OSError as exc:
+            self._fail(exc)
+            return
         self.frames_written += 1
+
+    def _durable(self) -> None:
+        """Flush and fsync; the caller holds the lock."""
+        if self._file.closed:
+            return
+        try:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed: stop recording (the file keeps what reached it) and tell ``on_failure``."""
+        held = f"steps 0-{self.synced_step}" if self.synced_step is not None else "no whole step"
+        self.failed = RunDirectoryUnwritable(self.path, exc, f"; the record is readable and holds {held} (dmpc inspect {self.path.parent})")
+        try:
+            self._file.close()
+        except OSError:  # its buffer cannot be written either
+            pass
+        if self.on_failure is not None:
+            self.on_failure(self.failed)
 
     # -- zenoh callbacks ---------------------------------------------------------------------
     def on_sample(self, sample: zenoh.Sample) -> None:
@@ -279,17 +314,16 @@ class Recorder:
             self._measured_steps = {s for s in self._measured_steps if s > step}
             self._write_rejection_count()
             self._write({**self._stamp(), "sync": step})
-            if self._file.closed:
-                return
-            self._file.flush()
-            os.fsync(self._file.fileno())
+            self._durable()
+            if self.failed is None:
+                self.synced_step = step
+        if self.failed is not None:
+            raise self.failed
 
     def flush(self) -> None:
         """Every frame so far on disk (flushed and fsync-ed)."""
         with self._lock:
-            if not self._file.closed:
-                self._file.flush()
-                os.fsync(self._file.fileno())
+            self._durable()
 
     def close(self) -> None:
         """Stop recording; the file is flushed, synced and closed."""
@@ -300,9 +334,9 @@ class Recorder:
             if self._file.closed:
                 return
             self._write_rejection_count()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            self._durable()
+            if not self._file.closed:
+                self._file.close()
         if self.callback_errors:
             log.warning("%s: %d samples could not be recorded", self.path, self.callback_errors)
 

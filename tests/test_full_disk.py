@@ -1,0 +1,131 @@
+"""A full disk under a real ``dmpc run`` (issue 26): the run directory on a small tmpfs that fills
+up mid-run. The run stops within seconds with one line naming the path and the error, stops its
+children, leaves a readable record, and writes the outputs it can (here: to a rescue directory)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from dmpc.output.rundir import EventLog, RunDirectoryUnwritable, write_run_dir
+from dmpc.records.record import read_record
+from dmpc.scenarios import SCENARIO_DIR
+from processes import processes_mentioning, wait_for_steps
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 3 MB tmpfs at tmp_path/disk (needs root), unmounted afterwards."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)], capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs (root needed): {mounted.stderr.strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def fill(disk: Path) -> int:
+    """Write a file until the disk is full; its size."""
+    written = 0
+    with open(disk / "filler", "wb", buffering=0) as filler:
+        block = b"\0" * 65536
+        while True:
+            try:
+                written += filler.write(block)
+            except OSError as exc:
+                assert exc.errno == errno.ENOSPC
+                break
+        while True:  # the last blocks' worth, byte runs smaller than a block
+            try:
+                written += filler.write(b"\0" * 512)
+            except OSError:
+                return written
+
+
+@pytest.mark.multiprocess
+def test_a_run_directory_that_fills_up_stops_the_run_at_once_with_one_line_and_a_readable_record(small_disk, tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = 24\n')
+    out, steps = small_disk / "run", 24
+    run = subprocess.Popen(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario), "--days", repr(steps * 900 / 86400), "--out", str(out), "--no-plots"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_for_steps(out, 2, 300)
+        fill(small_disk)
+        filled_at = time.monotonic()
+        stdout, stderr = run.communicate(timeout=120)
+        stopped_after_s = time.monotonic() - filled_at
+    finally:
+        if run.poll() is None:
+            run.kill()
+    print(stderr[-1500:])
+    assert run.returncode == 1, stderr[-3000:]
+    assert stopped_after_s < 30, f"the run went on {stopped_after_s:.0f} s after its disk filled up"
+    assert "Traceback" not in stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("dmpc: error")]
+    assert len(errors) == 1, stderr[-3000:]
+    line = errors[0]
+    written_first = rf"{re.escape(str(out))}/(record\.msgpack|events\.jsonl)"
+    assert re.match(rf"dmpc: error: run stopped: cannot write {written_first}: No space left on device \(ENOSPC\)", line), line
+    rescued = re.search(r"written to (\S+) instead", line)
+    assert rescued, line
+    rescue = Path(rescued.group(1))
+    (small_disk / "filler").unlink()  # what a user does next: make room, then read what was recorded
+    record = read_record(out)
+    assert record.damage == [], "a torn tail at most"
+    kpis = json.loads((rescue / "kpis.json").read_text())
+    shutil.rmtree(rescue)
+    assert 2 <= kpis["steps"] < steps and kpis["steps"] >= record.complete_steps - 1
+    assert record.complete_steps >= 2
+    inspected = subprocess.run([sys.executable, "-m", "dmpc.cli", "inspect", str(out)], capture_output=True, text=True, timeout=300)
+    assert inspected.returncode == 0, inspected.stderr[-3000:]
+    assert f"{record.complete_steps} of {steps} completed" in inspected.stdout
+    deadline = time.monotonic() + 10
+    while processes_mentioning(str(out)) and time.monotonic() < deadline:
+        time.sleep(0.2)  # the children got the shutdown and the launcher's SIGTERM
+    assert processes_mentioning(str(out)) == [], "every child stopped"
+
+
+def test_a_run_directory_file_that_cannot_be_written_goes_to_a_rescue_directory_and_the_error_says_so(tmp_path, scenario):
+    out = tmp_path / "run"
+    (out / "kpis.json").mkdir(parents=True)  # a directory where the file goes: os.replace fails (IsADirectoryError)
+    timeseries, iterations = pd.DataFrame({"step": [0, 1]}), pd.DataFrame({"step": [0]})
+    kpis = {"steps": 2, "strategy": "distributed"}
+    with pytest.raises(RunDirectoryUnwritable) as raised:
+        write_run_dir(out, scenario, "distributed", timeseries, iterations, [], kpis, plots=False)
+    message = str(raised.value)
+    written = "timeseries.csv, iterations.csv, events.jsonl, scenario.json, summary.md"
+    assert message.startswith(f"cannot write {out / 'kpis.json'}: Is a directory (EISDIR); written there: {written}; kpis.json written to "), message
+    rescue = Path(re.search(r"kpis.json written to (\S+) instead", message).group(1))
+    assert json.loads((rescue / "kpis.json").read_text()) == kpis
+    shutil.rmtree(rescue)
+    assert pd.read_csv(out / "timeseries.csv").step.tolist() == [0, 1], "the files that could be written are"
+
+
+def test_an_event_log_that_cannot_write_raises_once_and_tells_its_owner(tmp_path):
+    told = []
+    log = EventLog(tmp_path / "events.jsonl", on_failure=told.append)
+    log.emit("zone_joined", 0, zone="room1")
+    log._file = open("/dev/full", "w")  # every write: ENOSPC
+    with pytest.raises(RunDirectoryUnwritable, match="No space left on device"):
+        log.emit("zone_joined", 1, zone="room2")
+    assert len(told) == 1 and told[0].path == tmp_path / "events.jsonl"
+    log.emit("zone_left", 2, zone="room2")  # the run is stopping: dropped, no second error
+    log.close()
+    assert len(told) == 1 and [json.loads(line)["step"] for line in (tmp_path / "events.jsonl").read_text().splitlines()] == [0]
