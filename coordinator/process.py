@@ -104,6 +104,7 @@ class Coordinator(InboxLoop):
         self.membership = Membership()
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.record_fetched = None  # records a measurement fetched from the plant's history (main: the recorder)
         self.events = EventLog(self.out_dir / "events.jsonl", on_failure=self.inbox.put)  # a failed write stops the run (absorb)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
@@ -299,10 +300,47 @@ class Coordinator(InboxLoop):
         """A new plant incarnation (the old one crashed): the step under way again, for its
         forecasts, and the trigger it may have missed."""
         self.plant_restarted = False
+        self.take_plant_history()
         if self.current_step_start is not None:
             self.publish(self.keys.step_start(), self.current_step_start)
         if self.current_trigger is not None:
             self.publish(self.keys.plant_trigger(), self.current_trigger)
+
+    def take_plant_history(self) -> None:
+        """The plant, back after its link was cut (or restarted), may have applied steps on its own
+        meanwhile, whose measurements never reached this process: take them from its history, as a
+        resumed coordinator does, and record them, so that no step the building ran is lost. The
+        step loop then takes each as a step applied alone (:meth:`take_step_applied_alone`)."""
+        from ..records.reconstruct import applied_alone
+        from .resume import fetch_plant_history
+
+        history = fetch_plant_history(self.session, self, len(self.rows))
+        taken = []
+        for step, payload in sorted(history.items()):
+            if step in self.measurements:  # it came through the subscription (and was recorded then)
+                continue
+            measurement = decode(payload, expected_kind="plant_measurement")
+            if self.record_fetched is not None:
+                self.record_fetched(payload)
+            self.absorb(measurement)
+            taken.append(step)
+            if applied_alone(measurement):
+                self.events.emit("plant_alone", step, mode=self.scenario.faults.coordinator_loss)
+        if taken:
+            log.warning("the plant is back: steps %s it applied meanwhile taken from its history and recorded", ", ".join(map(str, taken)))
+
+    def take_step_applied_alone(self, step: int) -> None:
+        """A step the plant applied without this coordinator (its measurement is here before the step
+        began): its row from the measurement, the horizon moved on, as ``reconstruct_run`` has it."""
+        self.engine.begin_step(step, [])
+        outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
+        self.state = outcome.state
+        report = StepReport(inputs=applied, fallback=set(fallback))
+        self.rows.append(timeseries_row(self.scenario, self.physics, step, self.disturbances, report, outcome))
+        for rid in sorted(fallback):
+            self.events.emit("fallback", step, zone=rid)
+        if self.progress:
+            self.progress(step, self.steps, report)
 
     def publish(self, key: str, message) -> None:
         self.session.put(key, encode(message), **publication(self.keys.parse(key).kind))
@@ -347,6 +385,9 @@ class Coordinator(InboxLoop):
         if first_step == 0:
             self.wait_for_members()
         for step in range(first_step, self.steps):
+            if step in self.measurements:  # applied by the plant while cut off from this coordinator
+                self.take_step_applied_alone(step)
+                continue
             started = time.perf_counter()
             report = self.run_step(step)
             outcome = self.plant_step(step, report)
@@ -561,6 +602,7 @@ def main(
         if member_exits is not None:
             member_exits(coordinator.inbox.put)
         recorder.hand_on(role.takes, coordinator.inbox.take)
+        coordinator.record_fetched = lambda payload: recorder.record_message(keys.plant_measurement(), payload)
         declare_listeners(
             stack,
             session,

@@ -9,9 +9,10 @@ stop. After ``plant_autonomous_after_s`` of wall time, and again every that long
 a step on its own, holding the last applied inputs or running the fallback controller in every room
 (``coordinator_loss``); those measurements carry ``kpi_increments["coordinator_absent"] = 1`` and a
 resumed coordinator fetches them from the ``plant/history`` queryable, which serves every
-measurement the plant published. A plant started while a coordinator runs (a restart after a
-crash) asks it for the last measurement it received (``coordinator/plant_state``) and continues
-from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
+measurement the plant published; so does a coordinator that sees the plant come back after its link
+was cut (``Coordinator.take_plant_history``). A plant started while a coordinator runs (a restart
+after a crash) asks it for the last measurement it received (``coordinator/plant_state``) and
+continues from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
 """
 
 from __future__ import annotations

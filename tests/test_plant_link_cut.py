@@ -1,0 +1,161 @@
+"""The plant's link cut for less than the plant timeout (issue 26): through a user-space TCP proxy
+between the plant and the router, cut mid-run and restored. The plant steps alone meanwhile; when it
+is back the coordinator takes those steps from its history, records them and goes on at the plant's
+step: no step the building ran is missing from the record, timeseries.csv or the KPIs."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import socket
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from dmpc.bus import free_local_endpoint
+from dmpc.records.inspection import inspect_record
+from dmpc.records.reconstruct import applied_alone
+from dmpc.records.record import read_record
+from dmpc.scenarios import SCENARIO_DIR
+from processes import Processes, processes_mentioning, read_events, wait_for_steps
+
+pytestmark = pytest.mark.multiprocess
+
+STEPS = 16
+AGENTS = ["room1", "room2", "room3"]
+
+
+class CuttableProxy:
+    """Forwards TCP connections from ``listen`` to ``target`` (loopback), until cut: then every
+    connection is closed and new ones are refused, until restored."""
+
+    def __init__(self, target: str):
+        self.target = self._address(target)
+        self.endpoint = free_local_endpoint()
+        self.server = socket.create_server(self._address(self.endpoint))
+        self.cut_off = threading.Event()
+        self.connections: list[socket.socket] = []
+        self.lock = threading.Lock()
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    @staticmethod
+    def _address(endpoint: str) -> tuple[str, int]:
+        host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+        return host, int(port)
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self.server.accept()
+            except OSError:
+                return
+            if self.cut_off.is_set():
+                client.close()
+                continue
+            try:
+                upstream = socket.create_connection(self.target)
+            except OSError:
+                client.close()
+                continue
+            with self.lock:
+                self.connections += [client, upstream]
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    def _pump(self, source: socket.socket, sink: socket.socket) -> None:
+        try:
+            while data := source.recv(65536):
+                sink.sendall(data)
+        except OSError:
+            pass
+        for s in (source, sink):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def cut(self) -> None:
+        self.cut_off.set()
+        with self.lock:
+            for s in self.connections:
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+                s.close()
+            self.connections = []
+
+    def restore(self) -> None:
+        self.cut_off.clear()
+
+    def close(self) -> None:
+        self.cut()
+        self.server.close()
+
+
+def scenario_file(tmp_path: Path) -> Path:
+    path = tmp_path / "cut.toml"
+    path.write_text(
+        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {json.dumps(AGENTS)}\nhorizon_steps = 24\n'
+        '[faults]\ncoordinator_loss = "fallback"\nplant_autonomous_after_s = 2.0\ncoordinator_wait_s = 120.0\n'
+    )
+    return path
+
+
+def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path):
+    scenario = scenario_file(tmp_path)
+    endpoint = free_local_endpoint()
+    run_id, out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
+    days = str(STEPS * 900 / 86400)
+    procs = Processes(tmp_path / "logs")
+    proxy = None
+    try:
+        router = procs.start("router", ["router", "--listen", endpoint])
+        time.sleep(0.5)
+        proxy = CuttableProxy(endpoint)
+        client = ["--mode", "client", "--connect", endpoint]
+        coordinator = procs.start("coordinator", ["coordinator", str(scenario), *client, "--run-id", run_id, "--days", days, "--out", str(out)])
+        procs.start("plant", ["plant", str(scenario), "--mode", "client", "--connect", proxy.endpoint, "--run-id", run_id, "--days", days])
+        for zone in AGENTS:
+            procs.start(zone, ["zone", str(scenario), "--zone", zone, *client, "--run-id", run_id])
+        wait_for_steps(out, 3, 300)
+        proxy.cut()
+        deadline = time.monotonic() + 60
+        while "applied by the plant alone" not in procs.log("plant") or procs.log("plant").count("applied by the plant alone") < 3:
+            assert time.monotonic() < deadline, procs.log("plant")[-2000:]
+            time.sleep(0.2)  # the test reads the log another process writes
+        proxy.restore()
+        coordinator.wait(timeout=400)
+        assert coordinator.returncode == 0, procs.log("coordinator")[-3000:]
+        for name in ["plant", *AGENTS]:
+            procs.started[name].wait(timeout=60)
+            assert procs.started[name].returncode == 0, procs.log(name)[-2000:]
+        router.send_signal(signal.SIGINT)
+        router.wait(timeout=30)
+    finally:
+        procs.kill_all()
+        if proxy is not None:
+            proxy.close()
+    alone_in_log = sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", procs.log("plant")))
+    assert len(alone_in_log) >= 3
+    record = read_record(out)
+    assert record.measured_steps == list(range(STEPS)) and record.damage == []
+    measurements = {m.step: m for m in record.messages() if m.kind == "plant_measurement"}
+    assert sorted(s for s, m in measurements.items() if applied_alone(m)) == alone_in_log, "every step the plant ran alone is in the record, as such"
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert ts.step.tolist() == list(range(STEPS))
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == STEPS
+    events = read_events(out / "events.jsonl")
+    assert sorted(e["step"] for e in events if e["event"] == "plant_alone") == alone_in_log
+    assert any(e["event"] == "plant_rejoined" for e in events)
+    recomputed = inspect_record(record).kpis
+    assert recomputed["energy_kJ"] == pytest.approx(kpis["energy_kJ"], rel=1e-9)
+    assert recomputed["discomfort_Kh"] == pytest.approx(kpis["discomfort_Kh"], rel=1e-9, abs=1e-12)
+    assert processes_mentioning(run_id) == []
+    print(f"plant alone in steps {alone_in_log}; coordinator: {[line for line in procs.log('coordinator').splitlines() if 'the plant is back' in line]}")
