@@ -238,7 +238,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     targets = {
         keys.step_start(): ("step_start", ["plant", *agents]),
         keys.coordinator_iteration(): ("coordinator_iteration", agents),
-        keys.run_control(): ("run_control", ["plant", *agents]),
+        keys.run_control(): ("run_control", ["coordinator", "plant", *agents]),  # the coordinator counts a command not its own
         keys.plant_trigger(): ("plant_trigger", ["plant"]),
         keys.plant_measurement(): ("plant_measurement", ["coordinator"]),
         keys.plant_signals(): ("plant_signals", agents),
