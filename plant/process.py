@@ -300,8 +300,10 @@ class PlantProcess(InboxLoop):
                 self.lost_at = time.monotonic()
                 self.next_autonomous = self.lost_at + self.faults.plant_autonomous_after_s
         elif isinstance(item, RunControl):
-            # obeyed from the coordinator whose steps the plant applies (before the first: one alive)
-            self.finished |= self.control.obeys(self.keys.run_control(), item, {self.driver} if self.driver else self.coordinators)
+            # obeyed from the coordinator whose steps the plant applies; once that one's token is gone
+            # (or before the first trigger), also from a coordinator alive (one resumed in its place)
+            followed = {self.driver} | (set() if self.driver in self.coordinators else self.coordinators)
+            self.finished |= self.control.obeys(self.keys.run_control(), item, followed - {None})
         elif isinstance(item, StepStart):
             if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
