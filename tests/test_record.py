@@ -27,6 +27,7 @@ from dmpc.records.record import (
     record_path,
 )
 from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
+from dmpc.output.rundir import RunDirectoryUnwritable
 
 PREFIX = "dmpc/record_test/0123abcd"
 PLANT_INCARNATION = "00112233445566778899aabbccddeeff"
@@ -320,3 +321,24 @@ def test_a_strangers_rejected_payloads_cost_the_record_a_bounded_number_of_bytes
     assert record.size_bytes < bound, "bounded: neither the 100 kB blob nor a frame per payload of the flood"
     events = [e for e in reconstruct_events(record) if e["event"] == "message_rejected"]
     assert sum(e["count"] for e in events) == flood
+
+
+def test_a_write_that_fails_stops_recording_tells_the_owner_once_and_leaves_the_record_readable(tmp_path, scenario):
+    keys = BusKeys(PREFIX)
+    told = []
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        recorder = Recorder(session, keys, scenario, None, 4, tmp_path, measurement_wait_s=5.0)
+        recorder.on_failure = told.append
+        session.put(keys.step_start(), step_start(0))
+        session.put(keys.plant_measurement(), measurement(0))
+        recorder.sync(0)
+        recorder._file = open("/dev/full", "wb")  # from here on every write fails: ENOSPC, as on a full disk
+        session.put(keys.step_start(), step_start(1))
+        session.put(keys.plant_measurement(), measurement(1))
+        with pytest.raises(RunDirectoryUnwritable, match=r"No space left on device \(ENOSPC\); the record is readable and holds steps 0-0"):
+            recorder.sync(1)
+        session.put(keys.step_start(), step_start(2))  # still handed on, never written again
+        recorder.close()
+    assert len(told) == 1 and told[0].path == tmp_path / RECORD_FILE
+    record = read_record(tmp_path)
+    assert record.sync_steps == [0] and record.complete_steps == 1 and record.damage == []
