@@ -9,9 +9,10 @@ stop. After ``plant_autonomous_after_s`` of wall time, and again every that long
 a step on its own, holding the last applied inputs or running the fallback controller in every room
 (``coordinator_loss``); those measurements carry ``kpi_increments["coordinator_absent"] = 1`` and a
 resumed coordinator fetches them from the ``plant/history`` queryable, which serves every
-measurement the plant published. A plant started while a coordinator runs (a restart after a
-crash) asks it for the last measurement it received (``coordinator/plant_state``) and continues
-from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
+measurement the plant published; so does a coordinator that sees the plant come back after its link
+was cut (``Coordinator.take_plant_history``). A plant started while a coordinator runs (a restart
+after a crash) asks it for the last measurement it received (``coordinator/plant_state``) and
+continues from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from ..messages import (
 from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
+from ..run_control import ControlGate, run_key_from_env
 from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
@@ -244,6 +246,8 @@ class PlantProcess(InboxLoop):
         self.seen_coordinator = False
         self.lost_at: float | None = None  # when the last coordinator went away
         self.next_autonomous: float | None = None  # when the plant applies a step on its own
+        self.driver: str | None = None  # the coordinator incarnation of the last trigger applied
+        self.control = ControlGate("plant", keys.prefix, inbox.counter, log, run_key_from_env())
         # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
         self.publisher = self.own(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
         self.signals_publisher = self.own(session.declare_publisher(keys.plant_signals(), **publication("plant_signals")))
@@ -311,7 +315,10 @@ class PlantProcess(InboxLoop):
                 self.lost_at = time.monotonic()
                 self.next_autonomous = self.lost_at + self.faults.plant_autonomous_after_s
         elif isinstance(item, RunControl):
-            self.finished = True
+            # obeyed from the coordinator whose steps the plant applies; once that one's token is gone
+            # (or before the first trigger), also from a coordinator alive (one resumed in its place)
+            followed = {self.driver} | (set() if self.driver in self.coordinators else self.coordinators)
+            self.finished |= self.control.obeys(self.keys.run_control(), item, followed - {None})
         elif isinstance(item, StepStart):
             if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
@@ -338,6 +345,7 @@ class PlantProcess(InboxLoop):
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
                 return
             rooms, signals = plant.simulate(item)
+            self.driver = item.incarnation
             self.publish(item.step, rooms, signals)
 
 
