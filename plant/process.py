@@ -94,6 +94,8 @@ class Plant:
         names = [n.name for n in self.physics.building_nodes]
         self.zone_state_index = {r: np.array([names.index(n.name) for n in self.physics.zone_nodes(r)]) for r in self.physics.room_ids}
         self.last_applied: dict[str, dict[str, float]] = {}
+        self.measured_air_K: dict[str, float] = {}
+        """Each room's air temperature as its sensor read it at the end of the last step: what the fallback controller reads."""
         self.sensors = Sensors(self.physics)  # what the zones get: the [measurement] signals, not the states
 
     @property
@@ -145,10 +147,12 @@ class Plant:
         )
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
-        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
+        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA.
+        The fallback reads each room's measured air, as every controller does (the building's own before
+        the first measurement, or where the air is not among the measured signals)."""
         d = self.disturbances
         step = trigger.step
-        air_K = self.building.air_temperature_K
+        air_K = [self.measured_air_K.get(rid, air) for rid, air in zip(self.physics.room_ids, self.building.air_temperature_K)]
         rows, fallback = [], set()
         for r, rid in enumerate(self.physics.room_ids):
             plan = trigger.zone_inputs.get(rid)
@@ -201,7 +205,9 @@ class Plant:
                 },
             )
             self.last_applied[rid] = dict(rooms[rid].applied_inputs)
-        return rooms, self.sensors.read(step, outcome.state, outcome.applied_inputs, disturbances, d.door_open[:, step], outcome.air_temperature_K)
+        signals = self.sensors.read(step, outcome.state, outcome.applied_inputs, disturbances, d.door_open[:, step], outcome.air_temperature_K)
+        self.measured_air_K = {rid: room.measured["air_temperature_K"] for rid, room in signals.items() if "air_temperature_K" in room.measured}
+        return rooms, signals
 
 
 class History:

@@ -4,6 +4,8 @@ plant's state from a wrong start, full_state, and bad [measurement]/[estimator] 
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -196,3 +198,40 @@ def test_the_offset_free_filter_finds_a_heat_gain_its_model_does_not_know(room):
     assert offset_free.heat_gain_W[0] == pytest.approx(np.mean(convector_W[last]), rel=0.15)
     bias = {name: abs(float(np.mean(errors[last]))) for name, errors in prediction_error.items()}
     assert bias["offset_free"] < 0.02 and bias["plain"] > 5 * bias["offset_free"], bias
+
+
+def test_the_plants_fallback_controller_reads_the_measured_air_not_the_true_one():
+    """A room without a plan runs the plant's fallback controller on what its sensor read (here with
+    1 K of noise), as the zones' controllers do; the true air would give other inputs."""
+    scenario = load_scenario("six_rooms")
+    scenario.measurement.noise_std_K = 1.0
+    plant = Plant(scenario, 3)
+    inputs = {"convector_mass_flow_kg_s": 0.0, "cca_mass_flow_kg_s": 0.0, "blind_position": 0.0, "slat_angle_deg": 0.0, "artificial_illuminance_lux": 0.0}
+    first = PlantTrigger(
+        sender="coordinator",
+        incarnation=INCARNATION,
+        step=0,
+        iteration=0,
+        zone_inputs={r: dict(inputs) for r in scenario.room_ids},
+        cca_mass_flow_kg_s={"cca": 0.0},
+    )
+    _, signals = plant.simulate(first)
+    second = PlantTrigger(sender="coordinator", incarnation=INCARNATION, step=1, iteration=0, zone_inputs={}, cca_mass_flow_kg_s={"cca": 0.0})
+    before = copy.deepcopy(plant.fallback)  # the PI loops keep state: each reading below starts from the same one
+    applied, fallback = plant.inputs_for(second)
+    assert fallback == set(scenario.room_ids)
+    d = plant.disturbances
+
+    def fallback_inputs(rid: str, r: int, air_K: float) -> np.ndarray:
+        controller = copy.deepcopy(before)
+        bound, cca = controller.setpoint_bound(d.comfort_lower_K[r], 1), controller.cca_charging(d.occupied, 1)
+        args = (float(d.outdoor_temperature_K[1]), float(d.facade_irradiance_W_m2[r, 1]), bound, float(d.illuminance_setpoint_lux[r, 1]), cca)
+        return np.delete(np.asarray(controller.room_inputs(rid, air_K, *args), float), 1)  # the circuit's CCA is the trigger's
+
+    differs = 0
+    for r, rid in enumerate(scenario.room_ids):
+        measured, true = signals[rid].measured["air_temperature_K"], float(plant.building.air_temperature_K[r])
+        assert plant.measured_air_K[rid] == measured and abs(measured - true) > 1e-3
+        np.testing.assert_array_equal(np.delete(applied[r], 1), fallback_inputs(rid, r, measured))
+        differs += not np.array_equal(fallback_inputs(rid, r, true), fallback_inputs(rid, r, measured))
+    assert differs, "the true air would have given other inputs"
