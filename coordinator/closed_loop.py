@@ -188,6 +188,9 @@ class InProcessSide:
         self.sensors = Sensors(physics)
         self.state = self.simulator.initial_state
 
+    def applied_alone(self, step: int) -> None:
+        return None  # the simulated plant applies only what was decided
+
     def decide(self, step: int) -> StepReport:
         report = self.controller.decide(step, None, self.disturbances)
         for event in report.events:

@@ -72,6 +72,10 @@ class StepSide(Protocol):
     """Whether a step's computation time runs until the plant's answer (over the bus: the building
     waits for it) or ends with the decision (in one process: the simulation stands for the building)."""
 
+    def applied_alone(self, step: int) -> tuple[StepReport, StepOutcome] | None:
+        """A step the plant applied on its own (over the bus: while cut off from the coordinator), as
+        it reported it; None for a step to decide."""
+
     def decide(self, step: int) -> StepReport:
         """The step's decision from the zones' (or the building's) answers; emits its events on the run log."""
 
@@ -84,8 +88,17 @@ class StepSide(Protocol):
 
 def run_steps(side: StepSide, log: RunLog, first_step: int, steps: int, progress: ProgressCallback | None = None) -> None:
     """Steps ``first_step`` to ``steps - 1``: decide, a ``fallback`` event per room under the fallback
-    controller, apply, record."""
+    controller, apply, record. A step the plant applied alone is recorded as it reported it."""
     for step in range(first_step, steps):
+        alone = side.applied_alone(step)
+        if alone is not None:
+            report, outcome = alone
+            for rid in sorted(report.fallback):
+                log.events.emit("fallback", step, zone=rid)
+            log.record(step, report, outcome)
+            if progress is not None:
+                progress(step, steps, report)
+            continue
         started = perf_counter()
         report = side.decide(step)
         for rid in sorted(report.fallback):

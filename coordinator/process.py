@@ -50,6 +50,7 @@ from ..plant.simulator import StepOutcome
 from ..plant.disturbances import disturbances_for
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
+from ..run_control import authentic, signed
 from ..scenarios.schema import Scenario
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from .loop import RunLog, run_steps
@@ -71,6 +72,7 @@ class Settings:
     plant_timeout_s: float = 120.0
     startup_timeout_s: float = 180.0
     strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM
+    run_key: str | None = None  # dmpc run's key: its RunControl carries the tag the children check (dmpc.run_control)
 
 
 @dataclass
@@ -105,7 +107,8 @@ class Coordinator(InboxLoop):
         self.membership = Membership()
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.events = EventLog(self.out_dir / "events.jsonl")
+        self.record_fetched = None  # records a measurement fetched from the plant's history (main: the recorder)
+        self.events = EventLog(self.out_dir / "events.jsonl", on_failure=self.inbox.put)  # a failed write stops the run (absorb)
         self.run_log = RunLog(scenario, self.physics, self.disturbances, self.events, ITERATION_COLUMNS)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
         self.plant_alive: set[str] = set()
@@ -242,6 +245,11 @@ class Coordinator(InboxLoop):
                 self.last_measurement = item
         elif isinstance(item, MemberExit):
             self.member_exited(item)
+        elif isinstance(item, RunAborted):  # met on another thread: a write of the record or events.jsonl failed
+            raise item
+        elif isinstance(item, RunControl) and not (item.incarnation == self.incarnation and authentic(self.settings.run_key, self.keys.prefix, item)):
+            # a command in this run's name from someone else
+            self.inbox.counter.reject(self.keys.run_control(), MessageRejected("unknown_sender", f"{item.command} from {item.sender}/{item.incarnation}"))
 
     def member_exited(self, ended: MemberExit) -> None:
         """A child of ``dmpc run`` ended. A zone killed from outside is a lost agent (its liveliness
@@ -296,10 +304,44 @@ class Coordinator(InboxLoop):
         """A new plant incarnation (the old one crashed): the step under way again, for its
         forecasts, and the trigger it may have missed."""
         self.plant_restarted = False
+        self.take_plant_history()
         if self.current_step_start is not None:
             self.publish(self.keys.step_start(), self.current_step_start)
         if self.current_trigger is not None:
             self.publish(self.keys.plant_trigger(), self.current_trigger)
+
+    def take_plant_history(self) -> None:
+        """The plant, back after its link was cut (or restarted), may have applied steps on its own
+        meanwhile, whose measurements never reached this process: take them from its history, as a
+        resumed coordinator does, and record them, so that no step the building ran is lost. The
+        step loop then takes each as a step applied alone (:meth:`applied_alone`)."""
+        from ..records.reconstruct import applied_alone
+        from .resume import fetch_plant_history
+
+        history = fetch_plant_history(self.session, self, self.run_log.steps_done)
+        taken = []
+        for step, payload in sorted(history.items()):
+            if step in self.measurements:  # it came through the subscription (and was recorded then)
+                continue
+            measurement = decode(payload, expected_kind="plant_measurement")
+            if self.record_fetched is not None:
+                self.record_fetched(payload)
+            self.absorb(measurement)
+            taken.append(step)
+            if applied_alone(measurement):
+                self.events.emit("plant_alone", step, mode=self.scenario.faults.coordinator_loss)
+        if taken:
+            log.warning("the plant is back: steps %s it applied meanwhile taken from its history and recorded", ", ".join(map(str, taken)))
+
+    def applied_alone(self, step: int) -> tuple[StepReport, StepOutcome] | None:
+        """A step the plant applied without this coordinator (its measurement is here before the step
+        began): its report and outcome from the measurement, the horizon moved on, as ``reconstruct_run`` has it."""
+        if step not in self.measurements:
+            return None
+        self.engine.begin_step(step, [])
+        outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
+        self.state = outcome.state
+        return StepReport(inputs=applied, fallback=set(fallback)), outcome
 
     def publish(self, key: str, message) -> None:
         self.session.put(key, encode(message), **publication(self.keys.parse(key).kind))
@@ -485,7 +527,13 @@ class Coordinator(InboxLoop):
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(
             self.keys.run_control(),
-            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason),
+            signed(
+                self.settings.run_key,
+                self.keys.prefix,
+                RunControl(
+                    sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason
+                ),
+            ),
         )
         timeseries, iterations = self.run_log.timeseries(self.state), self.run_log.iterations()
         rejected = dict(self.rejected_before)
@@ -535,6 +583,7 @@ def main(
         # (messages.roles.recorder_role); closed last, after the token below is withdrawn
         recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=(settings or Settings()).strategy)
         stack.callback(recorder.close)
+        recorder.on_failure = lambda failure: coordinator.inbox.put(failure)  # the coordinator, made below, stops the run
 
         def step_completed(step: int, steps: int, report: StepReport) -> None:
             recorder.sync(step)  # the record is durable up to the end of every step
@@ -546,6 +595,7 @@ def main(
         if member_exits is not None:
             member_exits(coordinator.inbox.put)
         recorder.hand_on(role.takes, coordinator.inbox.take)
+        coordinator.record_fetched = lambda payload: recorder.record_message(keys.plant_measurement(), payload)
         declare_listeners(
             stack,
             session,

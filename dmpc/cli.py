@@ -24,6 +24,9 @@ from .scenarios.schema import ScenarioError
 
 EXIT_USER_ERROR = 2
 EXIT_RUN_FAILED = 1  # the run started and could not go on (a process died, the plant fell silent)
+EXIT_DAMAGED_RECORD = 1
+"""inspect: the record had damage other than a torn tail (skipped, reported). replay --check exits 1
+as well at a difference, at damage, or when it compared fewer steps than the header planned."""
 
 
 class UserError(Exception):
@@ -375,6 +378,10 @@ def cmd_inspect(args) -> int:
     print(format_inspection(inspection))
     if args.export:
         print(f"exported: {export_run_dir(inspection, args.export, plots=not args.no_plots)}")
+    record = inspection.record
+    if record.damage:  # the exit rule: a torn tail is what a killed writer leaves; anything else skipped is damage
+        print(f"dmpc: error: {record.path} is damaged: {record.damage_summary()}", file=sys.stderr)
+        return EXIT_DAMAGED_RECORD
     return 0
 
 
@@ -397,7 +404,9 @@ def cmd_replay(args) -> int:
         tolerance = check.DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
         result = check.check_record(record, tolerance, args.settings, args.steps, progress=Progress("re-run"))
         print(check.format_check(result))
-        return 0 if result.first_difference is None else 1
+        if result.shortfall:
+            print(f"dmpc: error: replay --check of {record.path} incomplete: {result.shortfall}", file=sys.stderr)
+        return 0 if result.passed else 1
     if args.zone is not None:
         print(format_resolve(resolve_zone(record, args.zone, args.step, args.iteration)))
         return 0
@@ -549,11 +558,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="file to write (default: standard output)")
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_scenario)
-    p = sub.add_parser("inspect", help="summarise a run record: scenario, steps, messages, events, KPIs recomputed")
+    p = sub.add_parser(
+        "inspect", help="summarise a run record: scenario, steps, messages, events, KPIs recomputed; exit 1 when it skipped damage other than a torn tail"
+    )
     p.add_argument("record", help="record.msgpack, or the run directory that holds it")
     p.add_argument("--export", metavar="DIR", default=None, help="write the run directory files recomputed from the record to DIR")
     p.add_argument("--no-plots", action="store_true", help="with --export: skip the PNG figures")
     p.set_defaults(func=cmd_inspect)
+    p = sub.add_parser("identify", help="fit each room's physical parameters to data (grey box, CasADi/IPOPT); write a scenario that extends the original")
+    p.add_argument("scenario", help="the scenario's TOML file (or a packaged name)")
+    p.add_argument("data", help="a run's timeseries.csv or an identification CSV (columns: dmpc.identify.data; dmpc excite writes one)")
+    p.add_argument("--out", default=None, metavar="TOML", help="write the fitted scenario here (it extends the original)")
+    p.add_argument("--report", default=None, metavar="JSON", help="write the report here")
+    p.add_argument("--validation-fraction", type=float, default=0.25, metavar="F", help="share of the data, at its end, held out for validation (default 0.25)")
+    p.add_argument("--rooms", nargs="+", default=None, metavar="ROOM", help="fit these rooms only (default all; the others' air is still read)")
+    p.set_defaults(func=cmd_identify)
+    p = sub.add_parser(
+        "excite", help="run an identification experiment (pseudo-random steps inside the comfort band) on the scenario's plant; write the CSV identify reads"
+    )
+    p.add_argument("scenario", help="scenario TOML file (or a packaged name)")
+    p.add_argument("--days", type=float, required=True, help="length of the experiment, days")
+    p.add_argument("--out", default=None, metavar="CSV", help="CSV to write (default runs/<scenario>-excite.csv)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the pseudo-random steps")
+    p.set_defaults(func=cmd_excite)
     p = sub.add_parser("replay", help="re-publish a run record on a bus; --check: re-run and compare; --zone: re-solve one subproblem")
     p.add_argument("record", help="record.msgpack, or the run directory that holds it")
     pace = p.add_mutually_exclusive_group()
@@ -561,7 +588,12 @@ def build_parser() -> argparse.ArgumentParser:
     pace.add_argument("--as-fast-as-possible", action="store_true", help="no spacing: publish as fast as the bus takes it")
     p.add_argument("--prefix", default=None, help="key prefix to publish under (default: <recorded prefix>/replay-<short uuid>)")
     add_bus_arguments(p)
-    p.add_argument("--check", action="store_true", help="re-run the recorded scenario in this process and compare step by step; exit 1 at a difference")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="re-run the recorded scenario in this process and compare step by step; "
+        "exit 1 at a difference, at damage skipped in the record, or when fewer steps than planned were compared",
+    )
     p.add_argument("--tolerance", type=float, default=None, help="with --check: largest accepted difference, K and input units (default 1e-4)")
     p.add_argument(
         "--set",
@@ -577,6 +609,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iteration", type=int, default=None, metavar="K")
     p.set_defaults(func=cmd_replay)
     return parser
+
+
+def cmd_identify(args) -> int:
+    from .identify import identify
+
+    result = identify(args.scenario, args.data, out=args.out, report=args.report, validation_fraction=args.validation_fraction, rooms=args.rooms)
+    print(result.table())
+    if args.report:
+        print(f"report: {args.report}")
+    return 0
+
+
+def cmd_excite(args) -> int:
+    from .identify.excite import write_experiment
+    from .scenarios.schema import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.out or f"runs/{scenario.name}-excite.csv"
+    path = write_experiment(scenario, args.days, out, seed=args.seed, command=" ".join(["dmpc", *sys.argv[1:]]))
+    print(
+        f"wrote {path}: {args.days:g} days of pseudo-random steps on {scenario.name}'s plant ({scenario.plant.summary}); "
+        f"fit it with dmpc identify {args.scenario} {path}"
+    )
+    return 0
 
 
 def _zenoh_reason(exc: Exception) -> str:
@@ -621,7 +677,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"dmpc: error: cannot open the Zenoh session: {_zenoh_reason(exc)}", file=sys.stderr)
     except RunAborted as exc:  # a member of the run is gone and nothing covers for it; the run directory is written
-        print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
+        from .output.rundir import RunDirectoryUnwritable
+
+        cause = exc.__context__
+        if isinstance(exc, RunDirectoryUnwritable) and isinstance(cause, RunAborted) and str(cause) != str(exc):
+            # the run stopped for ``cause``, then its run directory could not be written either: one line for both
+            print(f"\ndmpc: error: run stopped: {cause}; then its run directory: {exc.error.strerror or exc.error}{exc.outcome}", file=sys.stderr)
+        else:
+            print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
     except KeyboardInterrupt:
         print("dmpc: interrupted", file=sys.stderr)

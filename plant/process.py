@@ -9,9 +9,10 @@ stop. After ``plant_autonomous_after_s`` of wall time, and again every that long
 a step on its own, holding the last applied inputs or running the fallback controller in every room
 (``coordinator_loss``); those measurements carry ``kpi_increments["coordinator_absent"] = 1`` and a
 resumed coordinator fetches them from the ``plant/history`` queryable, which serves every
-measurement the plant published. A plant started while a coordinator runs (a restart after a
-crash) asks it for the last measurement it received (``coordinator/plant_state``) and continues
-from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
+measurement the plant published; so does a coordinator that sees the plant come back after its link
+was cut (``Coordinator.take_plant_history``). A plant started while a coordinator runs (a restart
+after a crash) asks it for the last measurement it received (``coordinator/plant_state``) and
+continues from that state. With no coordinator back within ``coordinator_wait_s`` the plant stops.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from ..messages import (
 from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
+from ..run_control import ControlGate, run_key_from_env
 from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
@@ -92,6 +94,8 @@ class Plant:
         names = [n.name for n in self.physics.building_nodes]
         self.zone_state_index = {r: np.array([names.index(n.name) for n in self.physics.zone_nodes(r)]) for r in self.physics.room_ids}
         self.last_applied: dict[str, dict[str, float]] = {}
+        self.measured_air_K: dict[str, float] = {}
+        """Each room's air temperature as its sensor read it at the end of the last step: what the fallback controller reads."""
         self.sensors = Sensors(self.physics)  # what the zones get: the [measurement] signals, not the states
 
     @property
@@ -143,10 +147,12 @@ class Plant:
         )
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
-        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA."""
+        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA.
+        The fallback reads each room's measured air, as every controller does (the building's own before
+        the first measurement, or where the air is not among the measured signals)."""
         d = self.disturbances
         step = trigger.step
-        air_K = self.building.air_temperature_K
+        air_K = [self.measured_air_K.get(rid, air) for rid, air in zip(self.physics.room_ids, self.building.air_temperature_K)]
         rows, fallback = [], set()
         for r, rid in enumerate(self.physics.room_ids):
             plan = trigger.zone_inputs.get(rid)
@@ -199,7 +205,9 @@ class Plant:
                 },
             )
             self.last_applied[rid] = dict(rooms[rid].applied_inputs)
-        return rooms, self.sensors.read(step, outcome.state, outcome.applied_inputs, disturbances, d.door_open[:, step], outcome.air_temperature_K)
+        signals = self.sensors.read(step, outcome.state, outcome.applied_inputs, disturbances, d.door_open[:, step], outcome.air_temperature_K)
+        self.measured_air_K = {rid: room.measured["air_temperature_K"] for rid, room in signals.items() if "air_temperature_K" in room.measured}
+        return rooms, signals
 
 
 class History:
@@ -244,6 +252,8 @@ class PlantProcess(InboxLoop):
         self.seen_coordinator = False
         self.lost_at: float | None = None  # when the last coordinator went away
         self.next_autonomous: float | None = None  # when the plant applies a step on its own
+        self.driver: str | None = None  # the coordinator incarnation of the last trigger applied
+        self.control = ControlGate("plant", keys.prefix, inbox.counter, log, run_key_from_env())
         # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
         self.publisher = self.own(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
         self.signals_publisher = self.own(session.declare_publisher(keys.plant_signals(), **publication("plant_signals")))
@@ -311,7 +321,10 @@ class PlantProcess(InboxLoop):
                 self.lost_at = time.monotonic()
                 self.next_autonomous = self.lost_at + self.faults.plant_autonomous_after_s
         elif isinstance(item, RunControl):
-            self.finished = True
+            # obeyed from the coordinator whose steps the plant applies; once that one's token is gone
+            # (or before the first trigger), also from a coordinator alive (one resumed in its place)
+            followed = {self.driver} | (set() if self.driver in self.coordinators else self.coordinators)
+            self.finished |= self.control.obeys(self.keys.run_control(), item, followed - {None})
         elif isinstance(item, StepStart):
             if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
@@ -338,6 +351,7 @@ class PlantProcess(InboxLoop):
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
                 return
             rooms, signals = plant.simulate(item)
+            self.driver = item.incarnation
             self.publish(item.step, rooms, signals)
 
 

@@ -31,6 +31,9 @@ class FakeSide:
         self.physics, self.log, self.clock, self.plant_in_computation = physics, log, clock, plant_in_computation
         self.done: list[int] = []
 
+    def applied_alone(self, step: int):
+        return None
+
     def decide(self, step: int) -> StepReport:
         self.clock.now += 1.0
         n = len(self.physics.room_ids)
