@@ -35,6 +35,7 @@ from typing import Any
 import zenoh
 
 from .messages import BusKeys, BusMessage, MessageRejected, PlantMeasurement, PlantStateRequest, RejectionCounter, decode, encode, safe_decode
+from .errors import RunAborted  # noqa: F401  (the processes import it from here)
 from .messages.roles import Role
 from .scenarios.schema import Scenario
 
@@ -49,11 +50,6 @@ class Liveliness:
     zone_id: str | None
     incarnation: str
     alive: bool
-
-
-class RunAborted(RuntimeError):
-    """The run cannot go on (a member no fallback covers is gone, or never came): one line saying
-    who and why, for the user; the run directory is still written."""
 
 
 KILLED_FROM_OUTSIDE = (-signal.SIGKILL, -signal.SIGTERM, -signal.SIGINT)

@@ -7,7 +7,7 @@ killed process leaves either the previous file or the complete new one, never ha
 Events are best recorded while the run goes, with an :class:`EventLog`, so they survive a crash.
 
 A file that cannot be written (a full disk, a read-only mount) raises :class:`RunDirectoryUnwritable`,
-a :class:`~dmpc.runtime.RunAborted` whose one line names the path and the error: the run stops at
+a :class:`~dmpc.errors.RunAborted` whose one line names the path and the error: the run stops at
 once instead of going on without its outputs. ``write_run_dir`` then still writes every file it can,
 and the files the run directory refused to a rescue directory in the system's temporary directory;
 the line says which went where.
@@ -28,7 +28,7 @@ import pandas as pd
 
 from dmpc.scenarios.schema import Scenario
 
-from ..runtime import RunAborted
+from ..errors import RunAborted
 from .atomic import write_text_atomic
 from .kpis import to_json_value
 
