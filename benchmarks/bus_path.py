@@ -2,6 +2,9 @@
 
     python benchmarks/bus_path.py                  # 1, 6, 24, 48 and 96 zones
     python benchmarks/bus_path.py --zones 6 --round-trips 2000
+    python benchmarks/bus_path.py --smoke          # seconds: 6 zones, 100 round trips, 50 codec calls
+
+Results: benchmarks/results/bus_path.json, stamped (benchmarks/provenance.py).
 
 1. The codec, in this process, per message of the ADMM loop: building it (pydantic validation of
    its fields and arrays), ``encode`` (msgpack of its fields with the array ext type), ``decode``
@@ -36,7 +39,6 @@ Timings depend on the machine's load: print ``uptime`` beside them.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -266,11 +268,14 @@ def main() -> None:
     parser.add_argument("--zones", type=int, action="append", help="zones of the coordinator's message (repeatable; default 1, 6, 24, 48, 96)")
     parser.add_argument("--round-trips", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=500, help="calls per codec figure (those after a sleep: a fifth of it)")
-    parser.add_argument("--out", default=None, help="write the figures as JSON here")
+    parser.add_argument("--smoke", action="store_true", help="seconds: 6 zones, 100 round trips, 50 codec calls")
+    parser.add_argument("--out", default=None, help="write the figures here (default: benchmarks/results/bus_path.json)")
     args = parser.parse_args()
+    if args.smoke:
+        args.zones, args.round_trips, args.repeats = args.zones or [6], 100, 50
     zone_counts = args.zones or [1, 6, 24, 48, 96]
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} on {os.cpu_count()} cores")
-    result = {"codec": {}, "round_trip": {}}
+    result = {"load_before": os.getloadavg(), "codec": {}, "round_trip": {}}
     print(f"codec, per message (us): in a hot loop / right after a {COLD_SLEEP_S * 1e3:.0f} ms sleep, as in the ADMM loop")
     print(f"  {'message':36s} {'bytes':>7s} {'build':>15s} {'encode':>15s} {'decode':>15s}")
     for zones in zone_counts:
@@ -287,9 +292,10 @@ def main() -> None:
             figures = {"median_us": statistics.median(ordered) * 1e6, "p90_us": ordered[int(0.9 * (len(ordered) - 1))] * 1e6}
             result["round_trip"][f"{mode}, {zones} zones"] = figures
             print(f"  {mode:22s} {zones:3d} zones  {figures['median_us']:8.1f} / {figures['p90_us']:8.1f}")
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=2))
-        print(f"written: {args.out}")
+    from provenance import write_results
+
+    result["load_after"] = os.getloadavg()
+    write_results("bus_path", result, args.smoke, args.out)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,9 @@
     .venv/bin/python benchmarks/centralized.py --steps 40 --save-states s.npz
     .venv/bin/python benchmarks/centralized.py --replay s.npz --options '{"ipopt.mu_init": 1e-8}'
     .venv/bin/python benchmarks/centralized.py --replay s.npz --start 56 --steps 12   # the evening steps alone
+    .venv/bin/python benchmarks/centralized.py --smoke                     # seconds: an 8-interval horizon, 3 steps, one check
+
+Results: benchmarks/results/centralized.json (the summary and every step's row), stamped (benchmarks/provenance.py).
 
 It steps ``CentralizedStrategy`` on the scenario's plant (or, with ``--replay``, from the states a
 previous run recorded, so variants solve the same sequence of problems; ``--start S`` replays from
@@ -26,6 +29,7 @@ import json
 import time
 
 import numpy as np
+from provenance import smoke_scenario, write_results
 
 from dmpc.coordinator.closed_loop import CentralizedStrategy
 from dmpc.coordinator.centralized import CentralizedProblem
@@ -72,11 +76,14 @@ def main() -> None:
         "--resimulate", choices=("on", "off"), default=None, help="warm start: states simulated from the new state, or the shift alone (default: as configured)"
     )
     parser.add_argument("--check", type=int, default=0, help="every K-th step, compare with a cold tol-1e-8 solve from the same state")
-    parser.add_argument("--json", help="write the per-step figures here")
+    parser.add_argument("--smoke", action="store_true", help="seconds: an 8-interval horizon, 3 steps, a cold check of step 0")
+    parser.add_argument("--out", "--json", dest="out", default=None, help="write the results here (default: benchmarks/results/centralized.json)")
     parser.add_argument("--quiet", action="store_true", help="no per-step lines")
     args = parser.parse_args()
 
     scenario = load_scenario(args.scenario)
+    if args.smoke:
+        scenario, args.steps, args.check = smoke_scenario(scenario), 3, args.check or 3
     physics = BuildingPhysics(scenario)
     replay = np.load(args.replay) if args.replay else None
     start = args.start if replay is not None else 0
@@ -167,9 +174,26 @@ def main() -> None:
     print(f"status: {dict(statuses)}; steps whose primal-dual warm start fell back: {sum(len(r['attempts']) > 1 for r in rows)}")
     if args.save_states:
         np.savez(args.save_states, states=np.array(states))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"rows": rows, "options": extra, "duals": problem.warm_start_duals}, fh, default=float, indent=1)
+    summary = {
+        "scenario": scenario.name,
+        "steps": steps,
+        "start": start,
+        "replayed": args.replay is not None,
+        "variables": problem.n_w,
+        "constraints": problem.n_g,
+        "wall_s": wall,
+        "solve_s_median": float(np.median(solve)),
+        "solve_s_p90": float(np.percentile(solve, 90)),
+        "cpu_s_median": float(np.median(cpu)),
+        "cpu_s_p90": float(np.percentile(cpu, 90)),
+        "ipopt_iterations_median": float(np.median(iters)),
+        "ipopt_iterations_p90": float(np.percentile(iters, 90)),
+        "ipopt_iterations_max": int(iters.max()),
+        "ipopt_iterations_total": int(iters.sum()),
+        "statuses": dict(statuses),
+        "warm_start_fallbacks": sum(len(r["attempts"]) > 1 for r in rows),
+    }
+    write_results("centralized", {"summary": summary, "options": extra, "duals": problem.warm_start_duals, "rows": rows}, args.smoke, args.out)
 
 
 if __name__ == "__main__":

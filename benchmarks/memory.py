@@ -3,6 +3,9 @@
     python benchmarks/memory.py                    # room3 of six_rooms: stages, then a real 3-step run
     python benchmarks/memory.py --zone room1 --solves 12 --run-steps 0
     python benchmarks/memory.py --run-steps 3 --zones-per-process 6   # the real run's six zones in one zone host
+    python benchmarks/memory.py --smoke            # seconds: an 8-interval horizon, 3 warm solves, a 1-step run
+
+Results: benchmarks/results/memory.json, stamped (benchmarks/provenance.py).
 
 Stages. A child process (``python -P``, as ``dmpc run`` starts a zone) goes through a zone's
 start-up one stage at a time and prints, after each, its peak resident set (VmHWM of
@@ -213,10 +216,15 @@ def main() -> None:
     parser.add_argument("--solves", type=int, default=12, help="warm solves after the first, three per MPC step (default 12)")
     parser.add_argument("--run-steps", type=int, default=3, help="steps of the real run (0: none; default 3)")
     parser.add_argument("--zones-per-process", type=int, default=1, metavar="K", help="the real run's zone agents per process (default 1)")
-    parser.add_argument("--out", default=None, help="write the figures as JSON here")
+    parser.add_argument("--smoke", action="store_true", help="seconds: an 8-interval horizon, 3 warm solves, a 1-step run")
+    parser.add_argument("--out", default=None, help="write the figures here (default: benchmarks/results/memory.json)")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
+        if args.smoke:
+            from provenance import smoke_scenario_file
+
+            args.scenario, args.solves, args.run_steps = smoke_scenario_file(args.scenario, Path(tmp)), 3, 1
         forecast_file = Path(tmp) / "forecasts.msgpack"
         forecast_file.write_bytes(forecasts(args.scenario, args.zone, (args.solves + 1) // ADMM_ITERATIONS + 1))
         command = [sys.executable, "-P", str(Path(__file__).resolve()), CHILD_FLAG, str(forecast_file), args.scenario, args.zone, str(args.solves)]
@@ -246,9 +254,9 @@ def main() -> None:
                 print(f"  {','.join(p['zones'])}: peak {p['peak_MB']:6.1f} MB, {p['MB_per_zone']:6.1f} MB a zone")
                 for zone, built in p["built_after_s"].items():
                     print(f"    {zone:10s} after the process's start: solvers built {built:5.2f} s, registered {p['registered_after_s'][zone]:5.2f} s")
-    if args.out:
-        Path(args.out).write_text(json.dumps({"stages": stages, "run_processes": processes}, indent=2))
-        print(f"written: {args.out}")
+    from provenance import write_results
+
+    write_results("memory", {"scenario": Path(args.scenario).stem, "zone": args.zone, "stages": stages, "run_processes": processes}, args.smoke, args.out)
 
 
 if __name__ == "__main__":

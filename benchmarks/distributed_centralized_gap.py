@@ -1,7 +1,10 @@
 """Where distributed MPC's closed-loop cost differs from centralized MPC's: a script that prints
-figures (issue 11, item 7), not a test.
+figures, not a test.
 
-    python benchmarks/closed_loop_gap.py six_rooms_san_francisco --days 5 --every 8
+    python benchmarks/distributed_centralized_gap.py six_rooms_san_francisco --days 5 --every 8
+    python benchmarks/distributed_centralized_gap.py --smoke     # seconds: an 8-interval horizon, 2 steps compared
+
+Results: benchmarks/results/distributed_centralized_gap.json, stamped (benchmarks/provenance.py).
 
 Runs the distributed MPC in this process over the scenario's plant and, every ``--every`` steps,
 from that very plant state:
@@ -18,12 +21,11 @@ they add up to more than the closed-loop difference, which only pays for the app
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
+from provenance import smoke_scenario, write_results
 
 from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import ZoneStrategy
@@ -99,10 +101,13 @@ def main() -> None:
     parser.add_argument("scenario", nargs="?", default=None)
     parser.add_argument("--days", type=float, default=1.0)
     parser.add_argument("--every", type=int, default=8, help="compare every this many MPC steps")
-    parser.add_argument("--out", default=None, help="write the rows as JSON here")
+    parser.add_argument("--smoke", action="store_true", help="seconds: an 8-interval horizon, 2 steps, both compared")
+    parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/distributed_centralized_gap.json)")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
     steps = int(round(args.days * 86400.0 / scenario.sampling_s))
+    if args.smoke:
+        scenario, steps, args.every = smoke_scenario(scenario), 2, 1
     started = time.perf_counter()
     rows = gaps(scenario, steps, args.every)
     relative = [(r["distributed_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
@@ -110,8 +115,16 @@ def main() -> None:
     print(f"{len(rows)} steps compared in {time.perf_counter() - started:.0f} s")
     print(f"open-loop gap of the distributed plan: median {statistics.median(relative):.2%}, max {max(relative):.2%}")
     print(f"open-loop gap with tight ADMM:        median {statistics.median(relative_tight):.2%}, max {max(relative_tight):.2%}")
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=2))
+    summary = {
+        "scenario": scenario.name,
+        "steps": steps,
+        "every": args.every,
+        "gap_median": statistics.median(relative),
+        "gap_max": max(relative),
+        "tight_admm_gap_median": statistics.median(relative_tight),
+        "tight_admm_gap_max": max(relative_tight),
+    }
+    write_results("distributed_centralized_gap", {"summary": summary, "rows": rows}, args.smoke, args.out)
 
 
 if __name__ == "__main__":

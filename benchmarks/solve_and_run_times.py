@@ -1,10 +1,13 @@
-"""Benchmark: prints figures and writes them as JSON (a script, not a test).
+"""Benchmark: a zone's solve times and whole runs' wall times (a script, not a test).
 
-    python benchmarks/bench.py                 # zone solves + a 1-day distributed run over Zenoh
-    python benchmarks/bench.py --days 1 5      # also the 5-day run (the target: under 600 s here)
-    python benchmarks/bench.py --centralized   # the same days for the centralized MPC (slow)
-    python benchmarks/bench.py --compare 5     # only `dmpc compare` over 5 days: its wall time, and each
-                                               # strategy's controller time per MPC step (median, p90)
+    python benchmarks/solve_and_run_times.py                 # zone solves + a 1-day distributed run over Zenoh
+    python benchmarks/solve_and_run_times.py --days 1 5      # also the 5-day run
+    python benchmarks/solve_and_run_times.py --centralized   # the same days for the centralized MPC (slow)
+    python benchmarks/solve_and_run_times.py --compare 5     # only `dmpc compare` over 5 days: its wall time, and each
+                                                             # strategy's controller time per MPC step (median, p90)
+    python benchmarks/solve_and_run_times.py --smoke         # seconds: an 8-interval horizon, two solves, a 2-step run
+
+Results: benchmarks/results/solve_and_run_times.json, stamped (benchmarks/provenance.py).
 
 Figures: per-zone solve time cold and warm (IPOPT iterations too) and, beside it, the state
 estimator's time per step (the zone's EKF, and the centralized building-wide one), wall time per ADMM iteration
@@ -16,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import tempfile
 import threading
@@ -25,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from provenance import smoke_scenario, write_results
 
 from dmpc.agents.ocp import ZoneProblem
 from dmpc.launcher import run_distributed
@@ -208,10 +212,17 @@ def main() -> None:
     parser.add_argument("--days", type=float, nargs="*", default=[1.0])
     parser.add_argument("--centralized", action="store_true")
     parser.add_argument("--compare", type=float, default=None, metavar="DAYS", help="only time `dmpc compare` over DAYS")
-    parser.add_argument("--out", default="benchmarks/results.json")
+    parser.add_argument("--smoke", action="store_true", help="seconds, not minutes: an 8-interval horizon, two warm solves each way, a 2-step run")
+    parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/solve_and_run_times.json)")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
-    results = {"machine": {"python": platform.python_version(), "cpu_count": __import__("os").cpu_count(), "platform": platform.platform()}}
+    repeats = 5
+    if args.smoke:
+        scenario, repeats = smoke_scenario(scenario), 2
+        args.days = [2 * scenario.sampling_s / 86400.0]
+        if args.compare is not None:
+            args.compare = args.days[0]
+    results = {}
     if args.compare is not None:
         results["compare"] = comparison(scenario, args.compare)
         print(f"dmpc compare, {args.compare:g} days of {scenario.name}: {results['compare']['wall_s']:.0f} s wall")
@@ -223,10 +234,9 @@ def main() -> None:
                 f"{strategy:<14} {row['computation_s_per_step_median']:>14.3f} {row['computation_s_per_step_p90']:>8.3f} {ipopt:>16} "
                 f"{row['energy_kJ']:>11,.0f} {row['discomfort_Kh']:>7.2f} {share:>10}"
             )
-        Path(args.out).write_text(json.dumps(results, indent=2))
-        print(f"written: {args.out}")
+        write_results("solve_and_run_times", results, args.smoke, args.out)
         return
-    results["zone_solve"] = zone_solve_times(scenario)
+    results["zone_solve"] = zone_solve_times(scenario, repeats=repeats)
     print(json.dumps(results["zone_solve"], indent=2), flush=True)
     results["distributed"] = []
     for days in args.days:
@@ -235,8 +245,7 @@ def main() -> None:
     if args.centralized:
         results["centralized"] = [centralized_run(scenario, d) for d in args.days]
         print(json.dumps(results["centralized"], indent=2), flush=True)
-    Path(args.out).write_text(json.dumps(results, indent=2))
-    print(f"written: {args.out}")
+    write_results("solve_and_run_times", results, args.smoke, args.out)
 
 
 if __name__ == "__main__":

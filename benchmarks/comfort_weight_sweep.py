@@ -1,7 +1,10 @@
-"""The comfort penalty's linear weight against energy and discomfort: a sweep that prints a table
-(issue 11, item 5), not a test.
+"""The comfort penalty's linear weight against energy and discomfort: a sweep that prints a table,
+not a test.
 
-    python benchmarks/comfort_weights.py six_rooms --days 5 --weights 0 1 3 10 30 --jobs 2
+    python benchmarks/comfort_weight_sweep.py six_rooms --days 5 --weights 0 1 3 10 30 --jobs 2
+    python benchmarks/comfort_weight_sweep.py --smoke       # seconds: weights 0 and 10, an 8-interval horizon, 2 steps
+
+Results: benchmarks/results/comfort_weight_sweep.json, stamped (benchmarks/provenance.py).
 
 Each weight is one closed-loop run of ``--strategy`` (default distributed, in one process) with
 ``costs.discomfort_linear_weight`` set to it, the rest of the scenario as it is; runs go side by
@@ -12,10 +15,11 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import json
 import multiprocessing
 import time
 from pathlib import Path
+
+from provenance import smoke_scenario, write_results
 
 from dmpc.api import run
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
@@ -44,9 +48,13 @@ def main() -> None:
     parser.add_argument("--weights", type=float, nargs="+", default=[0.0, 1.0, 3.0, 10.0, 30.0])
     parser.add_argument("--strategy", default="distributed")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--out", default=None, help="write the rows as JSON here")
+    parser.add_argument("--smoke", action="store_true", help="seconds: weights 0 and 10, an 8-interval horizon, 2 steps, one job")
+    parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/comfort_weight_sweep.json)")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
+    if args.smoke:
+        scenario, args.weights, args.jobs = smoke_scenario(scenario), [0.0, 10.0], 1
+        args.days = 2 * scenario.sampling_s / 86400.0
     data = scenario.model_dump(mode="json")
     data["weather"]["file"] = str(scenario.resolve_weather_file())
     context = multiprocessing.get_context("spawn")
@@ -62,8 +70,8 @@ def main() -> None:
             f"| {r['discomfort_linear_weight']:g} | {r['energy_kJ']:,.0f} | {r['discomfort_Kh']:.2f} | {r['closed_loop_cost']:.2f} | "
             f"{share} | {r['solver_failures']} | {r['wall_s']:.0f} |"
         )
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=2))
+    settings = {"scenario": scenario.name, "strategy": args.strategy, "days": args.days, "discomfort_weight": scenario.costs.discomfort_weight}
+    write_results("comfort_weight_sweep", {"settings": settings, "rows": rows}, args.smoke, args.out)
 
 
 if __name__ == "__main__":

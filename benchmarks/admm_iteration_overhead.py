@@ -1,10 +1,13 @@
 """Benchmark: the framework's own time per ADMM iteration, with the solves taken out (a script, not a test).
 
-    python benchmarks/overhead.py              # six zones, 20 steps of 7 iterations each
-    python benchmarks/overhead.py --agents 2   # two zones (the other rooms under the fallback controller)
-    python benchmarks/overhead.py --zones-per-process 3   # the six zones in two zone hosts
+    python benchmarks/admm_iteration_overhead.py              # six zones, 20 steps of 7 iterations each
+    python benchmarks/admm_iteration_overhead.py --agents 2   # two zones (the other rooms under the fallback controller)
+    python benchmarks/admm_iteration_overhead.py --zones-per-process 3   # the six zones in two zone hosts
+    python benchmarks/admm_iteration_overhead.py --smoke      # seconds: two zones, an 8-interval horizon, 3 steps
 
-``benchmarks/bench.py`` measures the overhead of real runs: an iteration's wall time minus its
+Results: benchmarks/results/admm_iteration_overhead.json, stamped (benchmarks/provenance.py).
+
+``benchmarks/solve_and_run_times.py`` measures the overhead of real runs: an iteration's wall time minus its
 slowest solve. With six zones on two cores that figure also holds the time a zone waits for a core
 while the others solve. Here each zone agent answers from its first real solution: every later solve
 returns it again (solve time 0) through the unchanged agent, bus and coordinator. The ADMM
@@ -33,9 +36,7 @@ next iteration message (the coordinator's decodes, Eq. 10-13 and Eq. 1, the mess
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import statistics
 import tempfile
 import textwrap
@@ -44,13 +45,15 @@ from pathlib import Path
 
 import pandas as pd
 
+from provenance import smoke_scenario, write_results
+
 from dmpc.launcher import run_distributed
 from dmpc.messages import CoordinatorIteration, ZoneCca
 from dmpc.records.record import read_record
 from dmpc.scenarios.schema import load_scenario, scenario_from_dict
 
 INSTANT_SOLVES = textwrap.dedent('''
-    """Zone agents of benchmarks/overhead.py: every solve after the first returns the first's outcome."""
+    """Zone agents of benchmarks/admm_iteration_overhead.py: every solve after the first returns the first's outcome."""
     import dataclasses
     import sys
 
@@ -120,10 +123,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--agents", type=int, default=None, help="only the first N rooms get an agent (default: every room)")
     parser.add_argument("--zones-per-process", type=int, default=1, help="zone agents per process (dmpc run --zones-per-process; default 1)")
-    parser.add_argument("--out", default="benchmarks/results-overhead.json")
+    parser.add_argument("--smoke", action="store_true", help="seconds: two zones, an 8-interval horizon, 3 steps")
+    parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/admm_iteration_overhead.json)")
     parser.add_argument("--run-dir", default=None, help="keep the run directory here (default: a temporary one, deleted)")
     args = parser.parse_args()
     base = load_scenario(args.scenario)
+    if args.smoke:
+        base, args.steps = smoke_scenario(base), 3
+        args.agents = 2 if args.agents is None else args.agents
     data = base.model_dump(mode="json")
     data["weather"]["file"] = str(base.resolve_weather_file())
     data["admm"].update(primal_threshold=1e-12, dual_threshold=1e-12, nash_threshold=1e-12)
@@ -157,8 +164,6 @@ def main() -> None:
         return {"count": len(ordered), "median_ms": statistics.median(ordered), "p90_ms": ordered[int(0.9 * (len(ordered) - 1))], "max_ms": ordered[-1]}
 
     result = {
-        "machine": platform.platform(),
-        "cpus": os.cpu_count(),
         "zones": len(scenario.agent_rooms),
         "zones_per_process": args.zones_per_process,
         "steps": args.steps,
@@ -184,8 +189,7 @@ def main() -> None:
     print("  where an iteration's time goes (medians over iterations 2 on of steps 1 on, ms):")
     for name, value in path_ms.items():
         print(f"    {name:58s} {value:.2f}")
-    Path(args.out).write_text(json.dumps(result, indent=2))
-    print(f"written: {args.out}")
+    write_results("admm_iteration_overhead", result, args.smoke, args.out)
 
 
 if __name__ == "__main__":
