@@ -1,0 +1,430 @@
+"""MkDocs hook: the parts of the documentation that are generated from the code at build time.
+
+A page asks for a generated part with a marker on a line of its own; the hook replaces it:
+
+- ``<!-- generated: scenario-reference -->``: every table and field of the scenario schema
+  (``dmpc.scenarios.schema.Scenario``'s JSON schema): type, default, constraints, description with
+  its unit. The build fails if a field of a schema model is missing from it.
+- ``<!-- generated: modules -->``: every module of the installed package with its docstring's
+  first paragraph, read from the source (no import).
+- ``<!-- generated: bus-roles -->``: what each process declares on the bus, from ``dmpc.messages.roles``.
+- ``<!-- generated: kpi-keys -->``: the keys every kpis.json has, from tests/contracts.py.
+- ``<!-- generated: benchmark-results -->``: every result file in benchmarks/results/, with the code
+  version, machine and date it was measured on.
+- ``<!-- include: PATH -->``: a file of the checkout (its headings one level down).
+
+The render functions import no MkDocs, so tests/test_docs_generated.py can check them without it.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import re
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ROOT / "build" / "docs-packages"
+RESULTS = ROOT / "benchmarks" / "results"
+MARKER = re.compile(r"^<!-- (generated|include): ([\w./-]+) -->$", re.MULTILINE)
+
+
+def package_dirs() -> dict[str, Path]:
+    """Installed package name -> its directory in the checkout (pyproject's package-dir mapping)."""
+    mapping = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    return {package: ROOT / directory for package, directory in mapping.items()}
+
+
+def stage_packages() -> Path:
+    """The installed layout (``dmpc.agents`` is agents/, ...) as a tree of symlinks under build/, which
+    mkdocstrings reads statically (the checkout's own layout has no dmpc/agents/)."""
+    dirs = package_dirs()
+    top = PACKAGES / "dmpc"
+    top.mkdir(parents=True, exist_ok=True)
+    for link in top.iterdir():
+        if link.is_symlink():
+            link.unlink()
+    for entry in dirs["dmpc"].iterdir():
+        if entry.name != "__pycache__":
+            (top / entry.name).symlink_to(entry)
+    for package, directory in dirs.items():
+        if package.startswith("dmpc.") and package.count(".") == 1:
+            (top / package.split(".", 1)[1]).symlink_to(directory)
+    return PACKAGES
+
+
+# --- the scenario reference -------------------------------------------------------------------
+
+
+def _ref_name(schema: dict) -> str | None:
+    ref = schema.get("$ref")
+    return ref.rsplit("/", 1)[1] if ref else None
+
+
+def _anchor(model: str) -> str:
+    return "model-" + model.lower()
+
+
+def _type_of(schema: dict) -> str:
+    """A field's type in words, with a link to the table of a nested model."""
+    if "$ref" in schema:
+        name = _ref_name(schema)
+        return f"[{name}](#{_anchor(name)})"
+    if "anyOf" in schema:
+        kinds = [_type_of(s) for s in schema["anyOf"]]
+        return " or ".join(dict.fromkeys(kinds))
+    if "const" in schema:
+        return f"`{json.dumps(schema['const'])}`"
+    if "enum" in schema:
+        return "one of " + ", ".join(f"`{json.dumps(v)}`" for v in schema["enum"])
+    kind = schema.get("type")
+    if kind == "array":
+        items = schema.get("items")
+        if isinstance(items, dict) and items:
+            return f"list of {_type_of(items)}"
+        if "prefixItems" in schema:
+            return "list of (" + ", ".join(_type_of(s) for s in schema["prefixItems"]) + ")"
+        return "list"
+    if kind == "object":
+        values = schema.get("additionalProperties")
+        if isinstance(values, dict) and values:
+            return f"table of name → {_type_of(values)}"
+        return "table"
+    names = {"string": "string", "number": "number", "integer": "integer", "boolean": "boolean", "null": "none"}
+    if kind in names:
+        text = names[kind]
+        if schema.get("format"):
+            text += f" ({schema['format']})"
+        return text
+    if isinstance(kind, list):
+        return " or ".join(names.get(k, k) for k in kind)
+    return "any"
+
+
+_CONSTRAINTS = (
+    ("exclusiveMinimum", "> {}"),
+    ("minimum", "≥ {}"),
+    ("exclusiveMaximum", "< {}"),
+    ("maximum", "≤ {}"),
+    ("minLength", "at least {} characters"),
+    ("maxLength", "at most {} characters"),
+    ("pattern", "matches `{}`"),
+    ("minItems", "at least {} items"),
+    ("maxItems", "at most {} items"),
+)
+
+
+def _constraints(schema: dict) -> list[str]:
+    found = [text.format(schema[key]) for key, text in _CONSTRAINTS if key in schema]
+    for option in schema.get("anyOf", []):
+        found += [c for c in _constraints(option) if c not in found]
+    items = schema.get("items")
+    if isinstance(items, dict):
+        found += [f"each {c}" for c in _constraints(items)]
+    return found
+
+
+def _default(schema: dict, required: bool) -> str:
+    if required:
+        return "required"
+    if "default" not in schema:
+        ref = _ref_name(schema)
+        return f"its table's defaults" if ref else "-"
+    value = schema["default"]
+    if value is None:
+        return "none"
+    if isinstance(value, dict | list) and len(json.dumps(value)) > 60:
+        return "see its table" if _ref_name(schema) else f"`{json.dumps(value)[:57]}...`"
+    return f"`{json.dumps(value)}`"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _children(schema: dict) -> list[tuple[str, str]]:
+    """(path suffix, model name) of the nested models a field holds."""
+    if "$ref" in schema:
+        return [("", _ref_name(schema))]
+    found = []
+    for option in schema.get("anyOf", []):
+        found += _children(option)
+    if schema.get("type") == "array" and isinstance(schema.get("items"), dict):
+        found += [("[]" + suffix, name) for suffix, name in _children(schema["items"])]
+    if schema.get("type") == "object" and isinstance(schema.get("additionalProperties"), dict):
+        found += [(".<name>" + suffix, name) for suffix, name in _children(schema["additionalProperties"])]
+    return found
+
+
+def scenario_models() -> tuple[dict, list[tuple[str, str]]]:
+    """The scenario's JSON schema, and (TOML path, model name) for every model in the order a file reads them."""
+    from dmpc.scenarios.schema import Scenario
+
+    schema = Scenario.model_json_schema()
+    defs = schema.get("$defs", {})
+    order: list[tuple[str, str]] = [("", "Scenario")]
+    seen = {"Scenario": ""}
+    queue = [("", schema)]
+    while queue:
+        path, model = queue.pop(0)
+        for field, prop in model.get("properties", {}).items():
+            for suffix, name in _children(prop):
+                if name in seen:
+                    continue
+                child_path = f"{path}.{field}{suffix}".lstrip(".")
+                seen[name] = child_path
+                order.append((child_path, name))
+                queue.append((child_path, defs[name]))
+    return schema, order
+
+
+def _toml_heading(path: str) -> str:
+    if not path:
+        return "top level"
+    table = path.replace("[]", "")
+    return f"`[[{table}]]`" if path.endswith("[]") else f"`[{table}]`"
+
+
+def render_scenario_reference() -> str:
+    """Markdown: one section per model of the scenario schema, one row per field."""
+    schema, order = scenario_models()
+    defs = schema.get("$defs", {})
+    lines = []
+    for path, name in order:
+        model = schema if name == "Scenario" else defs[name]
+        lines += [f"## {_toml_heading(path)}: {name} {{ #{_anchor(name)} }}", ""]
+        if model.get("description"):
+            lines += [" ".join(model["description"].split()), ""]
+        if path:
+            lines += [f"In a scenario file: `{path.replace('[]', '[i]')}`.", ""]
+        required = set(model.get("required", []))
+        lines += ["| field | type | default | constraints | description |", "|---|---|---|---|---|"]
+        for field, prop in model.get("properties", {}).items():
+            row = (f"`{field}`", _type_of(prop), _default(prop, field in required), "; ".join(_constraints(prop)) or "-", prop.get("description", "-"))
+            lines.append("| " + " | ".join(_cell(c) for c in row) + " |")
+        lines.append("")
+    missing = missing_fields("\n".join(lines))
+    if missing:
+        raise RuntimeError(f"the scenario reference leaves out {', '.join(missing)}")
+    return "\n".join(lines)
+
+
+def missing_fields(markdown: str) -> list[str]:
+    """``Model.field`` of every field of a scenario-schema model that ``markdown`` has no row for."""
+    from pydantic import BaseModel
+
+    from dmpc.scenarios import schema as module
+
+    missing = []
+    for name, model in vars(module).items():
+        if not (isinstance(model, type) and issubclass(model, BaseModel) and model.__module__ == module.__name__ and model.model_fields):
+            continue
+        section = re.search(rf"\{{ #{_anchor(model.__name__)} \}}\n(.*?)(?=\n## |\Z)", markdown, re.DOTALL)
+        for field_name, info in model.model_fields.items():
+            key = info.alias or field_name
+            if section is None or f"| `{key}` |" not in section.group(1):
+                missing.append(f"{model.__name__}.{key}")
+    return missing
+
+
+# --- the module list ----------------------------------------------------------------------------
+
+
+def _summary(docstring: str | None) -> str:
+    """A docstring's first paragraph, cut after a sentence once it passes 240 characters."""
+    if not docstring:
+        return "(no docstring)"
+    text = " ".join(docstring.strip().split("\n\n")[0].split())
+    if len(text) > 240:
+        end = re.search(r"[.;] ", text[200:])
+        text = text[: 200 + end.start() + 1] + " ..." if end else text
+    text = re.sub(r":\w+:`~?\.?([\w.]+)`", lambda m: f"`{m.group(1).rsplit('.', 1)[-1]}`", text)
+    return text.replace("``", "`")
+
+
+def installed_packages() -> dict[str, Path]:
+    """Every installed package (pyproject's ``packages``) -> its directory in the checkout."""
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    mapping = package_dirs()
+    found = {}
+    for package in setuptools["packages"]:
+        if package in mapping:
+            found[package] = mapping[package]
+        else:
+            parent, _, leaf = package.rpartition(".")
+            found[package] = mapping.get(parent, ROOT / parent.replace(".", "/")) / leaf
+    return found
+
+
+def modules() -> list[tuple[str, str, str]]:
+    """(installed module name, file in the checkout, its docstring's summary) of every module."""
+    found = []
+    for package, directory in installed_packages().items():
+        for path in sorted(directory.glob("*.py")):
+            name = package if path.stem == "__init__" else f"{package}.{path.stem}"
+            docstring = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8")))
+            found.append((name, str(path.relative_to(ROOT)), _summary(docstring)))
+    return sorted(found)
+
+
+def render_modules() -> str:
+    lines = ["| module | file | its job |", "|---|---|---|"]
+    lines += [f"| `{name}` | `{file}` | {_cell(job)} |" for name, file, job in modules()]
+    return "\n".join(lines) + "\n"
+
+
+# --- the bus roles ------------------------------------------------------------------------------
+
+
+def render_bus_roles() -> str:
+    """What each role declares, for a zone ``Z`` with one neighbour ``N``, under the prefix ``P``."""
+    from dataclasses import fields
+
+    from dmpc.messages import roles
+    from dmpc.messages.keys import BusKeys
+
+    keys = BusKeys("P")
+    prefix = keys.prefix if hasattr(keys, "prefix") else "P"
+    listed = [
+        ("zone `Z`", roles.zone_role(keys, "Z", ["N"])),
+        ("plant", roles.plant_role(keys)),
+        ("coordinator", roles.coordinator_role(keys)),
+        ("recorder (in the coordinator's process)", roles.recorder_role(keys)),
+        ("dashboard (an observer)", roles.dashboard_role(keys)),
+    ]
+    kinds = [f.name for f in fields(roles.Role) if f.name not in ("role", "identity")]
+    lines = ["| process | " + " | ".join(k.replace("_", " ") for k in kinds) + " |", "|---" * (len(kinds) + 1) + "|"]
+    for title, role in listed:
+        cells = []
+        for kind in kinds:
+            values = getattr(role, kind)
+            shown = [f"`{str(v).replace(prefix + '/', 'P/', 1)}`" for v in values]
+            cells.append("<br>".join(shown) if shown else "-")
+        lines.append(f"| {title} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# --- the run directory contract -----------------------------------------------------------------
+
+
+def render_kpi_keys() -> str:
+    tree = ast.parse((ROOT / "tests" / "contracts.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "ARCHITECTURE_KPI_KEYS" for t in node.targets):
+            return ", ".join(f"`{k}`" for k in ast.literal_eval(node.value)) + "\n"
+    raise RuntimeError("tests/contracts.py has no ARCHITECTURE_KPI_KEYS")
+
+
+# --- the benchmark results ----------------------------------------------------------------------
+
+
+def _figure(value) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value).lower() if value is not None else "-"
+    if isinstance(value, int):
+        return f"{value:,}"
+    if isinstance(value, float):
+        if value == 0:
+            return "0"
+        if abs(value) >= 1000:
+            return f"{value:,.0f}"
+        if abs(value) < 0.01:
+            return f"{value:.2e}"
+        return f"{value:.3g}"
+    if isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+        return ", ".join(_figure(v) for v in value[:12]) + (f", ... ({len(value)} values)" if len(value) > 12 else "")
+    return _cell(str(value))
+
+
+def _flatten(value, prefix: str = "") -> list[tuple[str, object]]:
+    """(dotted key, scalar or list of numbers) of a result's figures; rows of records become one line each."""
+    if isinstance(value, dict):
+        out = []
+        for key, item in value.items():
+            out += _flatten(item, f"{prefix}.{key}" if prefix else str(key))
+        return out
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        out = []
+        for i, item in enumerate(value[:24]):
+            out += _flatten(item, f"{prefix}[{i}]")
+        if len(value) > 24:
+            out.append((f"{prefix}[24:]", f"{len(value) - 24} more rows in the file"))
+        return out
+    return [(prefix, value)]
+
+
+def result_files() -> list[Path]:
+    return sorted(RESULTS.glob("*.json"))
+
+
+def render_benchmark_results() -> str:
+    """One section per result file: where it was measured, then its figures."""
+    files = result_files()
+    if not files:
+        return "No result files in `benchmarks/results/` yet.\n"
+    lines = []
+    for path in files:
+        document = json.loads(path.read_text())
+        machine = document.get("machine") or {}
+        lines += [f"### `{path.name}`", ""]
+        lines += [
+            f"- benchmark: `benchmarks/{document.get('benchmark', path.stem.split('.')[0])}.py`",
+            f"- code version: `{document.get('code_version', 'not recorded')}`, measured {document.get('date', 'on an unrecorded date')}",
+            f"- machine: {machine.get('cores', '?')} cores, {machine.get('cpu_model', 'CPU not recorded')}, Python {machine.get('python', '?')}, "
+            f"{machine.get('platform', '')}",
+        ]
+        if document.get("command"):
+            lines.append(f"- command: `{document['command']}`")
+        if document.get("provenance_note"):
+            lines.append(f"- note: {document['provenance_note']}")
+        lines += ["", '??? note "figures"', "", "    | figure | value |", "    |---|---|"]
+        for key, value in _flatten(document.get("results", {})):
+            lines.append(f"    | `{_cell(key)}` | {_figure(value)} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+# --- the hook -----------------------------------------------------------------------------------
+
+GENERATORS = {
+    "scenario-reference": render_scenario_reference,
+    "modules": render_modules,
+    "bus-roles": render_bus_roles,
+    "kpi-keys": render_kpi_keys,
+    "benchmark-results": render_benchmark_results,
+}
+
+
+def include(path: str) -> str:
+    text = (ROOT / path).read_text(encoding="utf-8")
+    return re.sub(r"^(#+) ", r"\1# ", text, flags=re.MULTILINE)
+
+
+def expand(markdown: str) -> str:
+    """``markdown`` with every marker replaced by what it asks for."""
+
+    def replace(match: re.Match) -> str:
+        kind, name = match.groups()
+        if kind == "include":
+            return include(name)
+        if name not in GENERATORS:
+            raise RuntimeError(f"unknown generated part {name!r} (known: {', '.join(GENERATORS)})")
+        return GENERATORS[name]()
+
+    return MARKER.sub(replace, markdown)
+
+
+def on_config(config):
+    stage_packages()
+    return config
+
+
+def on_page_markdown(markdown, page, config, files):
+    return expand(markdown)
+
+
+def on_serve(server, config, builder):
+    for watched in (ROOT / "scenarios" / "schema.py", RESULTS):
+        server.watch(str(watched))
+    return server
