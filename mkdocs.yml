@@ -4,7 +4,7 @@
 site_name: dmpc
 site_description: Distributed MPC for multi-zone buildings, over Eclipse Zenoh
 docs_dir: docs
-site_dir: site
+site_dir: build/site
 strict: true
 exclude_docs: |
   hooks/

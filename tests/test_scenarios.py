@@ -124,7 +124,7 @@ def test_six_rooms_controller_settings(six_rooms):
     assert six_rooms.horizon_steps * six_rooms.sampling_s == 24 * 3600  # a day ahead
     assert six_rooms.collocation_points == 2
     admm = six_rooms.admm
-    assert admm.rho == 1.0  # not the paper's 100: see the README's "The ADMM penalty"
+    assert admm.rho == 1.0  # not the paper's 100: see docs/results.md, "The ADMM penalty"
     assert (admm.primal_threshold, admm.dual_threshold, admm.nash_threshold) == (0.01, 0.2, 0.2)
     assert admm.max_iterations == 7
 

@@ -130,7 +130,7 @@ def _default(schema: dict, required: bool) -> str:
         return "required"
     if "default" not in schema:
         ref = _ref_name(schema)
-        return f"its table's defaults" if ref else "-"
+        return "its table's defaults" if ref else "-"
     value = schema["default"]
     if value is None:
         return "none"
@@ -217,7 +217,7 @@ def missing_fields(markdown: str) -> list[str]:
     from dmpc.scenarios import schema as module
 
     missing = []
-    for name, model in vars(module).items():
+    for model in vars(module).values():
         if not (isinstance(model, type) and issubclass(model, BaseModel) and model.__module__ == module.__name__ and model.model_fields):
             continue
         section = re.search(rf"\{{ #{_anchor(model.__name__)} \}}\n(.*?)(?=\n## |\Z)", markdown, re.DOTALL)

@@ -1,0 +1,95 @@
+"""The README and the documentation site say what is true: the README's commands are the ones CI runs,
+the generated scenario reference has a row for every schema field (and says so when one is missing),
+and every benchmark result names the code version and machine it was measured on.
+
+The site itself is built by .ci/run (``mkdocs build --strict``); these checks need no MkDocs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+CI = ROOT / ".ci" / "run"
+
+INSTALL_AND_RUN = "python3 -m venv .venv && .venv/bin/pip install . && .venv/bin/dmpc run"
+INSTALL_AND_TEST = "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/pytest"
+
+
+def _generator():
+    spec = importlib.util.spec_from_file_location("docs_generate", ROOT / "docs" / "hooks" / "generate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_readme_holds_the_two_commands_and_ci_runs_them():
+    readme_lines = README.read_text().splitlines()
+    assert INSTALL_AND_RUN in readme_lines and INSTALL_AND_TEST in readme_lines
+    ci_lines = CI.read_text().splitlines()
+    # .ci/run runs them as written, quiet (-q) and the first shortened with --days
+    assert INSTALL_AND_RUN.replace("pip install .", "pip install -q .") + " --days 0.05" in ci_lines
+    assert INSTALL_AND_TEST.replace("pip install -e", "pip install -q -e") in ci_lines
+
+
+def test_readme_is_short_and_its_links_exist():
+    text = README.read_text()
+    assert len(text.splitlines()) <= 200
+    for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
+        if "://" not in target:
+            assert (ROOT / target).exists(), f"README links to {target}, which does not exist"
+
+
+def test_the_scenario_reference_has_every_field_of_the_schema():
+    from pydantic import BaseModel
+
+    from dmpc.scenarios import schema
+
+    generate = _generator()
+    reference = generate.render_scenario_reference()  # raises when a field is left out
+    assert generate.missing_fields(reference) == []
+    models = [m for m in vars(schema).values() if isinstance(m, type) and issubclass(m, BaseModel) and m.__module__ == schema.__name__ and m.model_fields]
+    assert len(models) > 10
+    for model in models:
+        assert f"{{ #model-{model.__name__.lower()} }}" in reference
+    # the check fails when a row is missing: drop the row of the ADMM penalty and it is named
+    without = "\n".join(line for line in reference.splitlines() if not line.startswith("| `rho` |"))
+    assert "Admm.rho" in generate.missing_fields(without)
+    assert schema.Admm.model_fields["rho"].description in reference
+
+
+def test_benchmark_results_are_stamped_and_name_their_script():
+    results = sorted((ROOT / "benchmarks" / "results").glob("*.json"))
+    assert results, "no benchmark results"
+    for path in results:
+        document = json.loads(path.read_text())
+        assert (ROOT / "benchmarks" / f"{document['benchmark']}.py").exists(), f"{path.name}: no script {document['benchmark']}.py"
+        assert path.name.split(".")[0] == document["benchmark"]
+        assert re.fullmatch(r"[0-9a-f]{7,40}(-dirty)?|v?[\w.]+-\d+-g[0-9a-f]+(-dirty)?", document["code_version"]), path.name
+        assert document["date"] and document["machine"]["cores"] and "results" in document
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "benchmarks").glob("*.py") if p.name != "provenance.py"))
+def test_every_benchmark_has_a_smoke_mode_and_writes_stamped_results(script):
+    text = (ROOT / "benchmarks" / script).read_text()
+    assert '"--smoke"' in text
+    # its results go to benchmarks/results/<its own name>.json
+    assert re.search(rf'write_results\(\s*"{Path(script).stem}"', text)
+
+
+def test_the_module_list_covers_every_module_of_the_installed_package():
+    import importlib
+    import pkgutil
+
+    listed = {name for name, _, _ in _generator().modules()}
+    installed = set()
+    for package in ("dmpc", "dmpc.agents", "dmpc.coordinator", "dmpc.plant", "dmpc.messages", "dmpc.scenarios"):
+        for info in pkgutil.walk_packages(importlib.import_module(package).__path__, prefix=package + "."):
+            installed.add(info.name)
+    assert {"dmpc.agents.ocp", "dmpc.coordinator.engine", "dmpc.model.physics", "dmpc.records.record"} <= installed
+    assert installed <= listed, f"the architecture page's module list leaves out {sorted(installed - listed)}"
