@@ -52,6 +52,9 @@ plugins:
           # the installed layout (dmpc.agents is agents/, ...), staged as symlinks by the hook
           paths: [build/docs-packages]
           options:
+            # the docstrings are reStructuredText; this turns their roles, literals, :: blocks and tables into Markdown
+            extensions:
+              - docs/hooks/rst_docstrings.py:RstToMarkdown
             docstring_style: sphinx
             show_source: false
             show_root_heading: true

@@ -21,8 +21,8 @@ INSTALL_AND_RUN = "python3 -m venv .venv && .venv/bin/pip install . && .venv/bin
 INSTALL_AND_TEST = "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/pytest"
 
 
-def _generator():
-    spec = importlib.util.spec_from_file_location("docs_generate", ROOT / "docs" / "hooks" / "generate.py")
+def _generator(name: str = "generate"):
+    spec = importlib.util.spec_from_file_location(f"docs_{name}", ROOT / "docs" / "hooks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -93,3 +93,24 @@ def test_the_module_list_covers_every_module_of_the_installed_package():
             installed.add(info.name)
     assert {"dmpc.agents.ocp", "dmpc.coordinator.engine", "dmpc.model.physics", "dmpc.records.record"} <= installed
     assert installed <= listed, f"the architecture page's module list leaves out {sorted(installed - listed)}"
+
+
+def test_rst_docstrings_become_markdown():
+    convert = _generator("rst_docstrings").rst_to_markdown
+    text = """Every key comes from :class:`~.keys.BusKeys` and ``ANY``. The layout::
+
+    zone/<id>/cca    ZoneCca
+
+==========  =====
+role        lists
+==========  =====
+zone        subscribes
+==========  =====
+
+After."""
+    out = convert(text)
+    assert "Every key comes from `BusKeys` and `ANY`. The layout:" in out
+    assert "```text\nzone/<id>/cca    ZoneCca\n```" in out
+    table = out.split("```text")[2]
+    assert table.count("==========  =====") == 3 and "zone        subscribes" in table
+    assert out.rstrip().endswith("After.")
