@@ -17,6 +17,8 @@ theme:
     - navigation.top
     - content.code.copy
     - search.highlight
+extra_css:
+  - stylesheets/extra.css
 nav:
   - Home: index.md
   - Getting started: getting-started.md

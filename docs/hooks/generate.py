@@ -179,6 +179,16 @@ def scenario_models() -> tuple[dict, list[tuple[str, str]]]:
     return schema, order
 
 
+def _nested_description(prop: dict, defs: dict) -> str:
+    """A field without a description of its own that holds a model: that model's first sentence."""
+    for _, name in _children(prop):
+        text = " ".join(defs.get(name, {}).get("description", "").split())
+        if text:
+            end = re.search(r"[.:;](\s|$)", text)
+            return text[: end.start()] if end else text
+    return "-"
+
+
 def _toml_heading(path: str) -> str:
     if not path:
         return "top level"
@@ -201,7 +211,8 @@ def render_scenario_reference() -> str:
         required = set(model.get("required", []))
         lines += ["| field | type | default | constraints | description |", "|---|---|---|---|---|"]
         for field, prop in model.get("properties", {}).items():
-            row = (f"`{field}`", _type_of(prop), _default(prop, field in required), "; ".join(_constraints(prop)) or "-", prop.get("description", "-"))
+            description = prop.get("description") or _nested_description(prop, defs)
+            row = (f"`{field}`", _type_of(prop), _default(prop, field in required), "; ".join(_constraints(prop)) or "-", description)
             lines.append("| " + " | ".join(_cell(c) for c in row) + " |")
         lines.append("")
     missing = missing_fields("\n".join(lines))
