@@ -6,7 +6,7 @@ A result file is ``benchmarks/results/<script name>.json`` (a smoke run's goes t
 
     {"benchmark": "...", "smoke": false, "code_version": "<git describe --always --dirty>",
      "date": "<UTC, ISO 8601>", "command": "<the command line>",
-     "machine": {"cores": 2, "cpu_model": "...", "python": "3.11.7", "platform": "..."},
+     "machine": {"cores": 2, "cpu_model": "...", "python": "3.11.7", "platform": "...", "load_average": [...]},
      "results": {...}}
 
 The documentation's results page is generated from these files at build time.
@@ -47,8 +47,14 @@ def cpu_model() -> str:
 
 
 def machine() -> dict:
-    """Cores, CPU model, Python version and platform of this machine."""
-    return {"cores": os.cpu_count(), "cpu_model": cpu_model(), "python": platform.python_version(), "platform": platform.platform()}
+    """Cores, CPU model, Python version, platform and load average (1, 5, 15 min) of this machine."""
+    return {
+        "cores": os.cpu_count(),
+        "cpu_model": cpu_model(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
 
 
 def stamp(smoke: bool = False) -> dict:

@@ -383,7 +383,7 @@ def render_benchmark_results() -> str:
             f"- benchmark: `benchmarks/{document.get('benchmark', path.stem.split('.')[0])}.py`",
             f"- code version: `{document.get('code_version', 'not recorded')}`, measured {document.get('date', 'on an unrecorded date')}",
             f"- machine: {machine.get('cores', '?')} cores, {machine.get('cpu_model', 'CPU not recorded')}, Python {machine.get('python', '?')}, "
-            f"{machine.get('platform', '')}",
+            f"{machine.get('platform', '')}" + (f", load average {machine['load_average']} when written" if machine.get("load_average") else ""),
         ]
         if document.get("command"):
             lines.append(f"- command: `{document['command']}`")
