@@ -53,8 +53,9 @@ def test_the_scenario_reference_has_every_field_of_the_schema():
     generate = _generator()
     reference = generate.render_scenario_reference()  # raises when a field is left out
     assert generate.missing_fields(reference) == []
-    models = [m for m in vars(schema).values() if isinstance(m, type) and issubclass(m, BaseModel) and m.__module__ == schema.__name__ and m.model_fields]
-    assert len(models) > 10
+    in_files = set(schema.Scenario.model_json_schema()["$defs"])
+    models = [m for m in vars(schema).values() if isinstance(m, type) and issubclass(m, BaseModel) and m.__name__ in in_files]
+    assert len(models) == len(in_files) > 10
     for model in models:
         assert f"{{ #model-{model.__name__.lower()} }}" in reference
     # the check fails when a row is missing: drop the row of the ADMM penalty and it is named

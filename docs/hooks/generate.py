@@ -222,14 +222,16 @@ def render_scenario_reference() -> str:
 
 
 def missing_fields(markdown: str) -> list[str]:
-    """``Model.field`` of every field of a scenario-schema model that ``markdown`` has no row for."""
+    """``Model.field`` of every field of every model a scenario file holds (the ``Scenario`` model and
+    each model of its JSON schema) that ``markdown`` has no row for."""
     from pydantic import BaseModel
 
     from dmpc.scenarios import schema as module
 
+    in_files = {"Scenario", *module.Scenario.model_json_schema().get("$defs", {})}
     missing = []
     for model in vars(module).values():
-        if not (isinstance(model, type) and issubclass(model, BaseModel) and model.__module__ == module.__name__ and model.model_fields):
+        if not (isinstance(model, type) and issubclass(model, BaseModel) and model.__name__ in in_files):
             continue
         section = re.search(rf"\{{ #{_anchor(model.__name__)} \}}\n(.*?)(?=\n## |\Z)", markdown, re.DOTALL)
         for field_name, info in model.model_fields.items():
