@@ -26,6 +26,7 @@ nav:
   - Scenarios:
       - Writing a scenario: scenarios.md
       - Scenario reference: reference/scenario.md
+  - Command-line reference: reference/cli.md
   - Plants: plants.md
   - Deployment: deployment.md
   - Faults: faults.md

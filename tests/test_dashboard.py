@@ -12,7 +12,7 @@ of the run's own timeseries.csv; the two runs take the same iterations and reach
 the page opens the finished run directory, a run directory without a record, and the record, and
 its time slider steps back.
 
-Screenshots: set DMPC_DASHBOARD_SCREENSHOTS=DIR to keep them (the README's are docs/dashboard.png
+Screenshots: set DMPC_DASHBOARD_SCREENSHOTS=DIR to keep them (the documentation's are docs/dashboard.png
 and docs/dashboard-96-zones.png, made so).
 """
 
@@ -400,7 +400,7 @@ def runs(tmp_path_factory):
                 state = page.evaluate("[document.getElementById('steps-done').textContent, document.getElementById('connection').textContent]")
                 if not shown or shown[-1] != state[0]:
                     shown.append(state[0])
-                # the README's picture: mid-run, connected, a step done (and again at the last but one)
+                # the documentation's picture (docs/dashboard.md): mid-run, connected, a step done (and again at the last but one)
                 if state[1] == "connected" and int(state[0]) in (1, STEPS - 1) and state[0] not in screenshots:
                     time.sleep(0.6)  # the live detail that follows a step (sent at most every 0.5 s)
                     shot = page.screenshot(root / f"dashboard-live-{state[0]}.png")

@@ -115,3 +115,15 @@ After."""
     table = out.split("```text")[2]
     assert table.count("==========  =====") == 3 and "zone        subscribes" in table
     assert out.rstrip().endswith("After.")
+
+
+def test_the_cli_reference_has_every_command():
+    import argparse
+
+    from dmpc.cli import build_parser
+
+    reference = _generator().render_cli_reference()
+    commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
+    assert {"run", "compare", "zone", "check"} <= set(commands)
+    for name in commands:
+        assert f"## `dmpc {name}`" in reference

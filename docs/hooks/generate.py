@@ -5,6 +5,7 @@ A page asks for a generated part with a marker on a line of its own; the hook re
 - ``<!-- generated: scenario-reference -->``: every table and field of the scenario schema
   (``dmpc.scenarios.schema.Scenario``'s JSON schema): type, default, constraints, description with
   its unit. The build fails if a field of a schema model is missing from it.
+- ``<!-- generated: cli-reference -->``: every ``dmpc`` command's ``--help``, from ``dmpc.cli.build_parser``.
 - ``<!-- generated: modules -->``: every module of the installed package with its docstring's
   first paragraph, read from the source (no import).
 - ``<!-- generated: bus-roles -->``: what each process declares on the bus, from ``dmpc.messages.roles``.
@@ -318,6 +319,30 @@ def render_bus_roles() -> str:
     return "\n".join(lines) + "\n"
 
 
+# --- the command line ---------------------------------------------------------------------------
+
+
+def render_cli_reference() -> str:
+    """Every ``dmpc`` command's ``--help``, from the parser the command line itself builds."""
+    import argparse
+    import os
+
+    from dmpc.cli import build_parser
+
+    os.environ["COLUMNS"] = "110"  # argparse wraps to the terminal; the page should not depend on it
+    parser = build_parser()
+    lines = ["```text", parser.format_help().rstrip(), "```", ""]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {choice.dest: choice.help for choice in action._choices_actions}
+            for name, sub in action.choices.items():
+                lines += [f"## `dmpc {name}`", ""]
+                if helps.get(name):
+                    lines += [helps[name][0].upper() + helps[name][1:] + ".", ""]
+                lines += ["```text", sub.format_help().rstrip(), "```", ""]
+    return "\n".join(lines)
+
+
 # --- the run directory contract -----------------------------------------------------------------
 
 
@@ -402,6 +427,7 @@ def render_benchmark_results() -> str:
 
 GENERATORS = {
     "scenario-reference": render_scenario_reference,
+    "cli-reference": render_cli_reference,
     "modules": render_modules,
     "bus-roles": render_bus_roles,
     "kpi-keys": render_kpi_keys,
