@@ -108,16 +108,16 @@ _CONSTRAINTS = (
     ("minimum", "≥ {}"),
     ("exclusiveMaximum", "< {}"),
     ("maximum", "≤ {}"),
-    ("minLength", "at least {} characters"),
-    ("maxLength", "at most {} characters"),
+    ("minLength", "at least {} character{s}"),
+    ("maxLength", "at most {} character{s}"),
     ("pattern", "matches `{}`"),
-    ("minItems", "at least {} items"),
-    ("maxItems", "at most {} items"),
+    ("minItems", "at least {} item{s}"),
+    ("maxItems", "at most {} item{s}"),
 )
 
 
 def _constraints(schema: dict) -> list[str]:
-    found = [text.format(schema[key]) for key, text in _CONSTRAINTS if key in schema]
+    found = [text.format(schema[key], s="" if schema[key] == 1 else "s") for key, text in _CONSTRAINTS if key in schema]
     for option in schema.get("anyOf", []):
         found += [c for c in _constraints(option) if c not in found]
     items = schema.get("items")
@@ -138,6 +138,16 @@ def _default(schema: dict, required: bool) -> str:
     if isinstance(value, dict | list) and len(json.dumps(value)) > 60:
         return "see its table" if _ref_name(schema) else f"`{json.dumps(value)[:57]}...`"
     return f"`{json.dumps(value)}`"
+
+
+def _rst_inline(text: str) -> str:
+    """The schema's descriptions and docstrings use reStructuredText roles and literals: as Markdown."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_rst_docstrings", Path(__file__).with_name("rst_docstrings.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.rst_to_markdown(text)
 
 
 def _cell(text: str) -> str:
@@ -206,14 +216,14 @@ def render_scenario_reference() -> str:
         model = schema if name == "Scenario" else defs[name]
         lines += [f"## {_toml_heading(path)}: {name} {{ #{_anchor(name)} }}", ""]
         if model.get("description"):
-            lines += [" ".join(model["description"].split()), ""]
+            lines += [_rst_inline(" ".join(model["description"].split())), ""]
         if path:
             lines += [f"In a scenario file: `{path.replace('[]', '[i]')}`.", ""]
         required = set(model.get("required", []))
         lines += ["| field | type | default | constraints | description |", "|---|---|---|---|---|"]
         for field, prop in model.get("properties", {}).items():
             description = prop.get("description") or _nested_description(prop, defs)
-            row = (f"`{field}`", _type_of(prop), _default(prop, field in required), "; ".join(_constraints(prop)) or "-", description)
+            row = (f"`{field}`", _type_of(prop), _default(prop, field in required), "; ".join(_constraints(prop)) or "-", _rst_inline(description))
             lines.append("| " + " | ".join(_cell(c) for c in row) + " |")
         lines.append("")
     missing = missing_fields("\n".join(lines))
