@@ -339,7 +339,7 @@ def render_cli_reference() -> str:
 
     from dmpc.cli import build_parser
 
-    os.environ["COLUMNS"] = "110"  # argparse wraps to the terminal; the page should not depend on it
+    os.environ["COLUMNS"] = "88"  # argparse wraps to the terminal; the page should not depend on it (88: the page's width)
     parser = build_parser()
     lines = ["```text", parser.format_help().rstrip(), "```", ""]
     for action in parser._actions:
