@@ -339,17 +339,24 @@ def render_cli_reference() -> str:
 
     from dmpc.cli import build_parser
 
+    columns = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = "88"  # argparse wraps to the terminal; the page should not depend on it (88: the page's width)
-    parser = build_parser()
-    lines = ["```text", parser.format_help().rstrip(), "```", ""]
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            helps = {choice.dest: choice.help for choice in action._choices_actions}
-            for name, sub in action.choices.items():
-                lines += [f"## `dmpc {name}`", ""]
-                if helps.get(name):
-                    lines += [helps[name][0].upper() + helps[name][1:] + ".", ""]
-                lines += ["```text", sub.format_help().rstrip(), "```", ""]
+    try:
+        parser = build_parser()
+        lines = ["```text", parser.format_help().rstrip(), "```", ""]
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                helps = {choice.dest: choice.help for choice in action._choices_actions}
+                for name, sub in action.choices.items():
+                    lines += [f"## `dmpc {name}`", ""]
+                    if helps.get(name):
+                        lines += [helps[name][0].upper() + helps[name][1:] + ".", ""]
+                    lines += ["```text", sub.format_help().rstrip(), "```", ""]
+    finally:
+        if columns is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = columns
     return "\n".join(lines)
 
 
