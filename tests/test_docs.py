@@ -35,6 +35,10 @@ def test_readme_holds_the_two_commands_and_ci_runs_them():
     # .ci/run runs them as written, quiet (-q) and the first shortened with --days
     assert INSTALL_AND_RUN.replace("pip install .", "pip install -q .") + " --days 0.05" in ci_lines
     assert INSTALL_AND_TEST.replace("pip install -e", "pip install -q -e") in ci_lines
+    # the getting-started page shows the README's own block, and the README's own table of what a run writes
+    generate = _generator()
+    assert INSTALL_AND_RUN in generate.render_readme_commands() and INSTALL_AND_TEST in generate.render_readme_commands()
+    assert "| `kpis.json` |" in generate.render_run_files()
 
 
 def test_readme_is_short_and_its_links_exist():

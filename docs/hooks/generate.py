@@ -6,6 +6,8 @@ A page asks for a generated part with a marker on a line of its own; the hook re
   (``dmpc.scenarios.schema.Scenario``'s JSON schema): type, default, constraints, description with
   its unit. The build fails if a field of a schema model is missing from it.
 - ``<!-- generated: cli-reference -->``: every ``dmpc`` command's ``--help``, from ``dmpc.cli.build_parser``.
+- ``<!-- generated: readme-commands -->``, ``<!-- generated: run-files -->``: the README's two commands
+  and its table of what a run writes, so each is written once.
 - ``<!-- generated: modules -->``: every module of the installed package with its docstring's
   first paragraph, read from the source (no import).
 - ``<!-- generated: bus-roles -->``: what each process declares on the bus, from ``dmpc.messages.roles``.
@@ -329,6 +331,34 @@ def render_bus_roles() -> str:
     return "\n".join(lines) + "\n"
 
 
+# --- parts of the README, so they are written once ----------------------------------------------
+
+
+def readme_section(heading: str) -> str:
+    """The text of the README's ``## heading`` section, up to the next heading of its level."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    match = re.search(rf"^## {re.escape(heading)}\n(.*?)(?=^## |\Z)", text, re.MULTILINE | re.DOTALL)
+    if match is None:
+        raise RuntimeError(f"README.md has no section '## {heading}'")
+    return match.group(1)
+
+
+def render_readme_commands() -> str:
+    """The README's two commands, its first code block under "The two commands"."""
+    block = re.search(r"^```bash\n.*?^```\n", readme_section("The two commands"), re.MULTILINE | re.DOTALL)
+    if block is None:
+        raise RuntimeError("README.md's 'The two commands' has no bash block")
+    return block.group(0)
+
+
+def render_run_files() -> str:
+    """The README's table of what a run writes."""
+    rows = [line for line in readme_section("What a run writes").splitlines() if line.startswith("|")]
+    if len(rows) < 3:
+        raise RuntimeError("README.md's 'What a run writes' has no table")
+    return "\n".join(rows) + "\n"
+
+
 # --- the command line ---------------------------------------------------------------------------
 
 
@@ -445,6 +475,8 @@ def render_benchmark_results() -> str:
 GENERATORS = {
     "scenario-reference": render_scenario_reference,
     "cli-reference": render_cli_reference,
+    "readme-commands": render_readme_commands,
+    "run-files": render_run_files,
     "modules": render_modules,
     "bus-roles": render_bus_roles,
     "kpi-keys": render_kpi_keys,
