@@ -2,28 +2,27 @@
 
     .venv/bin/python benchmarks/identify.py                   # one room-week, then the six rooms of six_rooms
     .venv/bin/python benchmarks/identify.py --days 3 --rooms room1
+    .venv/bin/python benchmarks/identify.py --smoke           # seconds: one room, one day, no six-room case
 
-It runs the experiment of ``dmpc excite`` for ``--days`` on six_rooms' plant with the README's stated
-mismatch (``[plant.multipliers]``), then times ``identify`` on it twice: one room (``--rooms``,
+It runs the experiment of ``dmpc excite`` for ``--days`` on six_rooms' plant with the stated
+mismatch of docs/results.md ("Measured air only, and a wrong model") (``[plant.multipliers]``), then times ``identify`` on it twice: one room (``--rooms``,
 default room1) and every room of the scenario, each with the default held-out quarter. It prints each
 room's wall time, IPOPT iterations, fit and 24 h-ahead errors and the factors it calls identifiable
-with their error against the stated multipliers, and writes the figures, stamped with ``git
-describe``, to ``benchmarks/results/identify.json``.
+with their error against the stated multipliers, and writes the figures to
+``benchmarks/results/identify.json``, stamped (benchmarks/provenance.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import tempfile
 import time
 from pathlib import Path
 
+from provenance import code_version, write_results
+
 from dmpc.identify import identify
 from dmpc.identify.excite import write_experiment
-from dmpc.identify.report import code_version
 from dmpc.scenarios.schema import SCENARIO_DIR, load_scenario
 
 MISMATCH = """
@@ -37,7 +36,7 @@ door_discharge_coefficient = 0.8
 convector_ua = 0.9
 cca_ua = 0.85
 """
-"""The README's stated mismatch ("Measured air only, and a wrong model")."""
+"""The stated mismatch of docs/results.md ("Measured air only, and a wrong model")."""
 TRUE_FACTORS = {
     "air_heat_capacity": 1.3,
     "slab_heat_capacity": 0.8,
@@ -75,8 +74,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--days", type=float, default=7.0, help="length of the excitation experiment, days (default a week)")
     parser.add_argument("--rooms", nargs="+", default=["room1"], help="the rooms of the one-room case")
-    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "identify.json"))
+    parser.add_argument("--smoke", action="store_true", help="seconds: one room, one day of data, no six-room case")
+    parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/identify.json)")
     args = parser.parse_args()
+    if args.smoke:
+        args.days = 1.0
     version = code_version()
     with tempfile.TemporaryDirectory() as directory:
         scenario_path = Path(directory) / "mismatch.toml"
@@ -87,23 +89,13 @@ def main() -> None:
         excite_s = time.perf_counter() - started
         print(f"code {version}; excite: {args.days:g} days of six_rooms with the stated mismatch in {excite_s:.1f} s", flush=True)
         cases = {}
-        for label, rooms in (("one_room", args.rooms), ("all_rooms", scenario.room_ids)):
+        for label, rooms in (("one_room", args.rooms), ("all_rooms", scenario.room_ids))[: 1 if args.smoke else 2]:
             result = identify(scenario_path, data, rooms=rooms)
             cases[label] = summary(result)
             print(result.table(), flush=True)
             print(f"{label}: {len(rooms)} room(s), {args.days:g} days: {result.wall_s:.1f} s", flush=True)
-    record = {
-        "code_version": version,
-        "benchmark": "benchmarks/identify.py",
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load_1min_at_end": round(os.getloadavg()[0], 2)},
-        "scenario": "six_rooms with the README's stated mismatch",
-        "days": args.days,
-        "excite_s": round(excite_s, 2),
-        **cases,
-    }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {args.out}")
+    record = {"scenario": "six_rooms with the stated mismatch of docs/results.md", "days": args.days, "excite_s": round(excite_s, 2), **cases}
+    write_results("identify", record, args.smoke, args.out)
 
 
 if __name__ == "__main__":
