@@ -45,7 +45,6 @@ def test_a_command_is_obeyed_from_the_followed_coordinator_only_and_with_the_run
     assert plain.refused == 2 and keyed.refused == 3
 
 
-
 @pytest.mark.multiprocess
 def test_a_forged_shutdown_in_a_plain_run_is_refused_counted_and_the_run_completes(tmp_path):
     scenario = tmp_path / "short.toml"
