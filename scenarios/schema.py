@@ -3,8 +3,8 @@
 Every physical quantity is SI unless its field name says otherwise (``_deg``, ``_lux``, ``_h``);
 the unit is in the field description, which also lands in the exported JSON schema.
 
-Over 400 lines because the whole format is one validated model: every table, its units and the
-cross-field checks that print one line per problem.
+The whole format is one validated model, so every table, its units and the cross-field checks that
+print one line per problem live in this one module.
 """
 
 from __future__ import annotations
@@ -202,7 +202,7 @@ class Admm(_Strict):
         default=1.0,
         description="Penalty parameter, in the objective's units (weighted kWh) per (kg/s)2 per interval. Not the paper's 100: "
         "its objective had other units, and at 100 here the zones' copies barely leave z, the ADMM meets its thresholds after one "
-        "iteration and the global CCA climbs too slowly to follow the building's optimum (README: 'The ADMM penalty')",
+        "iteration and the global CCA climbs too slowly to follow the building's optimum (docs: results, 'The ADMM penalty')",
     )
     primal_threshold: PositiveFloat = Field(default=0.01, description="Eq. 12 threshold, kg/s")
     dual_threshold: PositiveFloat = Field(default=0.2, description="Eq. 13 threshold, kg/s")
@@ -305,7 +305,7 @@ class Baseline(_Strict):
     """The rule-based baseline (``dmpc.plant.rule_based``), also what a room falls back to without its
     agent: a heating curve with night setback on each CCA circuit, a PI loop per room on its convector.
     The defaults are textbook starting values, not tuned to any building; tune them per building
-    (README, "The rule-based baseline")."""
+    (docs: scenarios, "The rule-based baseline")."""
 
     heating_curve_balance_K: float = Field(
         default=288.15,
