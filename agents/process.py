@@ -274,6 +274,7 @@ class ZoneAgent(InboxLoop):
                         initial_K=self.own_air,
                         trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float),
                         initial_state_K=np.ascontiguousarray(zone_state, float),
+                        heat_gain_W=self.controller.heat_gain_W,
                     )
                 )
             )

@@ -72,6 +72,12 @@ class ZoneController:
     def begin_step(self):
         self.problem.begin_step()
 
+    @property
+    def heat_gain_W(self) -> float | None:
+        """The room's estimated unmeasured heat gain on its air, W: what the zone believes its model misses
+        (None without offset-free estimation)."""
+        return float(self.estimator.heat_gain_W[0]) if self.problem.offset_free else None
+
     def solve(
         self,
         step: int,
@@ -81,10 +87,13 @@ class ZoneController:
         cca_global: np.ndarray | None = None,
         cca_dual: np.ndarray | None = None,
         rho: float = 0.0,
+        heat_gain_W: float | None = None,
     ) -> ZoneOutcome:
         """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K
-        (:meth:`neighbour_air`). A failed solve offers the fallback plan and counts towards degraded."""
-        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho, self.estimator.heat_gain_W)
+        (:meth:`neighbour_air`); ``heat_gain_W`` the unmeasured gain held over the horizon (default: the
+        estimator's, when offset-free). A failed solve offers the fallback plan and counts towards degraded."""
+        gain = self.heat_gain_W if heat_gain_W is None else heat_gain_W
+        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho, None if gain is None else [gain])
         cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
         solution = self.problem.solve(p, cold_guess)
         self.consecutive_failures = 0 if solution.success else self.consecutive_failures + 1

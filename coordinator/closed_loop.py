@@ -84,11 +84,12 @@ class CentralizedStrategy:
 
     def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
         sc = self.physics.scenario
-        if state is None:
+        estimated = state is None  # from what the building measured, not a what-if state given in full
+        if estimated:
             state = self.estimator.estimate
         window = disturbances.window(step, sc.horizon_steps)
         self.problem.begin_step()
-        gain = self.estimator.heat_gain_W if state is self.estimator.estimate else None
+        gain = self.estimator.heat_gain_W if estimated and self.problem.offset_free else None
         solution = self.problem.solve(self.problem.parameters(state, window, air_heat_gain_W=gain), self.problem.cold_guess(state, window))
         solve = ZoneAnswer(np.empty(0), None, solution.solve_s, solution.iterations, solution.status, solution.success)
         row = iteration_row(step, 1, "building", solve, NO_RESIDUALS, converged=True)
@@ -102,7 +103,8 @@ class CentralizedStrategy:
         inputs = solution.inputs[0]
         cca = {c.id: float(inputs[self.physics.room_ids.index(c.rooms[0]), INPUT.cca_mass_flow_kg_s]) for c in sc.cca_circuits}
         predicted = {r: float(solution.air_at_interval_ends()[0, i]) for i, r in enumerate(self.physics.room_ids)}
-        return StepReport(inputs=inputs, cca_global=cca, predicted_air_K=predicted, iteration_rows=[row])
+        gains = {} if gain is None else {r: float(g) for r, g in zip(self.physics.room_ids, gain)}
+        return StepReport(inputs=inputs, cca_global=cca, predicted_air_K=predicted, heat_gain_W=gains, iteration_rows=[row])
 
 
 class ZoneStrategy:
@@ -143,7 +145,10 @@ class ZoneStrategy:
                 outcomes[rid] = zone.solve(step, zone_states[rid], window, zone.neighbour_air(step, latest, measured_air.__getitem__), z, dual, sc.admm.rho)
             update = engine.iterate(
                 k,
-                {r: ZoneAnswer(o.cca_local, o.air_trajectory, o.solve_s, o.ipopt_iterations, o.reported_status, not o.failed) for r, o in outcomes.items()},
+                {
+                    r: ZoneAnswer(o.cca_local, o.air_trajectory, o.solve_s, o.ipopt_iterations, o.reported_status, not o.failed, self.zones[r].heat_gain_W)
+                    for r, o in outcomes.items()
+                },
             )
             if update.status != "continue":
                 break

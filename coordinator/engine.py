@@ -64,6 +64,7 @@ class StepReport:
     cca_local: dict[str, float] = field(default_factory=dict)  # room -> its first-interval CCA copy
     cca_global: dict[str, float] = field(default_factory=dict)  # circuit -> applied mass flow
     predicted_air_K: dict[str, float] = field(default_factory=dict)
+    heat_gain_W: dict[str, float] = field(default_factory=dict)  # room -> its controller's estimated unmeasured heat gain on the air, W
     fallback: set[str] = field(default_factory=set)
     iterations: int = 1
     primal_residual: float = float("nan")
@@ -85,12 +86,14 @@ class ZoneAnswer:
     ipopt_iterations: int
     status: str
     success: bool
+    heat_gain_W: float | None = None  # the zone's estimated unmeasured heat gain on its air (offset-free estimation), W
 
     @classmethod
     def from_messages(cls, cca: ZoneCca, temperature: ZoneTemperature | None = None) -> ZoneAnswer:
         """From a ZoneCca and, if it arrived, the ZoneTemperature of the same iteration."""
         trajectory = None if temperature is None else np.asarray(temperature.trajectory_K, float)
-        return cls(np.asarray(cca.mass_flow_kg_s, float), trajectory, cca.solve_time_s, cca.solver_iterations, cca.solver_status, cca.solver_success)
+        gain = None if temperature is None else temperature.heat_gain_W
+        return cls(np.asarray(cca.mass_flow_kg_s, float), trajectory, cca.solve_time_s, cca.solver_iterations, cca.solver_status, cca.solver_success, gain)
 
 
 @dataclass(frozen=True)
@@ -231,6 +234,7 @@ class StepEngine:
         dropped = sorted(set(self.active) - set(answered))
         self.active = answered
         trajectories = {z: answers[z].trajectory for z in answered if answers[z].trajectory is not None}
+        self.report.heat_gain_W.update({z: answers[z].heat_gain_W for z in answered if answers[z].heat_gain_W is not None})
         converged = bool(answered)
         primal_max = dual_max = nash_max = 0.0
         per_zone: dict[str, tuple[float, float, float]] = {}

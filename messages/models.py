@@ -110,6 +110,11 @@ class ZoneTemperature(_FromZone):
         description="The zone's state at the start of the horizon that it solved from, in its model's node order, shape (n_states,), K: "
         "its estimator's estimate, or the measured state under full_state (None in records from before estimators)",
     )
+    heat_gain_W: float | None = Field(
+        default=None,
+        description="The unmeasured heat gain on the room's air that the zone's estimator believes its model misses, held over the horizon "
+        "it solved with (offset-free estimation), W; None without that estimation",
+    )
 
 
 class ZoneCca(_FromZone):

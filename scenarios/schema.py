@@ -398,7 +398,7 @@ class Estimator(_Strict):
         default=3.0, gt=0, description="Standard deviation of every node's initial estimate at a cold start (run start, late join, restart), K"
     )
     disturbance_model: Literal["none", "air_heat_gain"] = Field(
-        default="none",
+        default="air_heat_gain",
         description="Offset-free estimation: 'air_heat_gain' adds one unmeasured heat gain per room on its air node (an integrating "
         "disturbance) to the filter's state, which the controllers hold over their horizon; 'none': the model's states only",
     )

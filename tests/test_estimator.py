@@ -47,14 +47,18 @@ def air_only():
     return (scenario, *plant_run(scenario))
 
 
-def test_a_zone_filter_from_3_K_off_on_every_node_finds_the_air_at_once_and_the_slab_core_within_a_few_hours(air_only):
+@pytest.mark.parametrize("disturbance_model, core_bound_K", [("none", 0.5), ("air_heat_gain", 0.6)])
+def test_a_zone_filter_from_3_K_off_on_every_node_finds_the_air_at_once_and_the_slab_core_within_a_few_hours(air_only, disturbance_model, core_bound_K):
     """Air-only measurement, no noise, the plant on the controllers' own physics, room2 (facade,
     window, two inner walls): started 3 K above the truth on all 12 nodes, the filter's air error is
     below 0.1 K after the first step and stays there; the slab core's shrinks below 0.5 K within
-    24 steps (six hours)."""
+    24 steps (six hours), below 0.6 K with the heat-gain state, which at first takes a share of what
+    the wrong start explains."""
     scenario, plant, signals, states = air_only
     room = "room2"
-    estimator = zone_estimator(plant.physics, room, plant.physics.zone_model(room))
+    settings = scenario.model_copy(deep=True)
+    settings.estimator.disturbance_model = disturbance_model
+    estimator = zone_estimator(BuildingPhysics(settings), room, plant.physics.zone_model(room))
     estimator.start_of_run()
     estimator.estimate = estimator.estimate + 3.0
     names = estimator.node_names
@@ -67,7 +71,7 @@ def test_a_zone_filter_from_3_K_off_on_every_node_finds_the_air_at_once_and_the_
         air_error.append(abs(error[air]))
         core_error.append(abs(error[core]))
     assert max(air_error) < 0.1, air_error
-    assert core_error[-1] < 0.5 and core_error[-1] < core_error[0] / 4, core_error
+    assert core_error[-1] < core_bound_K and core_error[-1] < core_error[0] / 4, core_error
     assert estimator.update_s < 0.05, "an update costs far less than a solve"
 
 
@@ -163,8 +167,9 @@ def test_the_offset_free_filter_finds_a_heat_gain_its_model_does_not_know(room):
     one-step air prediction loses the bias that the plain filter keeps. (With the air measured alone,
     a hidden gain and a warmer slab look alike for hours: the estimate needs most of a day.)"""
     scenario = load_scenario("six_rooms")
-    scenario.estimator.disturbance_model = "air_heat_gain"
+    assert scenario.estimator.disturbance_model == "air_heat_gain", "the default"
     plain_scenario = load_scenario("six_rooms")
+    plain_scenario.estimator.disturbance_model = "none"
     steps = 96
     plant = Plant(scenario, steps + 1)
     inputs = {"convector_mass_flow_kg_s": 0.01, "cca_mass_flow_kg_s": 0.0, "blind_position": 0.5, "slat_angle_deg": 30.0, "artificial_illuminance_lux": 0.0}

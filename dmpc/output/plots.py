@@ -24,7 +24,17 @@ from dmpc.scenarios.schema import Scenario
 from .atomic import write_bytes_atomic
 
 KELVIN_OFFSET = 273.15
-PLOT_FILES = ("temperatures.png", "mass_flows.png", "cca_consensus.png", "power.png", "blinds.png", "interzone_heat.png", "admm_residuals.png", "overview.png")
+PLOT_FILES = (
+    "temperatures.png",
+    "mass_flows.png",
+    "cca_consensus.png",
+    "power.png",
+    "blinds.png",
+    "interzone_heat.png",
+    "admm_residuals.png",
+    "estimated_heat_gain.png",
+    "overview.png",
+)
 """Every file :func:`write_plots` writes."""
 
 
@@ -41,6 +51,7 @@ def write_plots(timeseries: pd.DataFrame, iterations: pd.DataFrame, scenario: Sc
         "blinds.png": _blinds,
         "interzone_heat.png": _interzone_heat,
         "admm_residuals.png": lambda run_series: _admm_residuals(run_series, iterations),
+        "estimated_heat_gain.png": _estimated_heat_gain,
         "overview.png": _overview,
     }
     paths = []
@@ -174,6 +185,21 @@ def _temperatures(run: _RunSeries) -> Figure:
         ax.set_title(f"{room}: discomfort {discomfort:.2f} K h", fontsize="medium")
         ax.set_ylabel("air temperature, °C")
         _legend(ax, loc="best")
+    return figure
+
+
+def _estimated_heat_gain(run: _RunSeries) -> Figure:
+    """What each room's controller believes its model misses: the estimated unmeasured heat gain on its air."""
+    if not any(run.has(f"{room}.estimated_heat_gain_W") for room in run.rooms):
+        return _note_figure(run, "estimated_heat_gain.png", 'no heat gain estimated: [estimator] disturbance_model = "none"')
+    figure, axes = _new_figure(1)
+    ax = axes[0, 0]
+    for room in run.rooms:
+        ax.plot(run.end_h, run.values(f"{room}.estimated_heat_gain_W"), color=run.colour(room), linewidth=1.0, label=room)
+    ax.axhline(0.0, color="0.5", linewidth=0.6)
+    ax.set_title(run.title("estimated unmeasured heat gain on each room's air (what the model misses)"), fontsize="medium")
+    ax.set_ylabel("heat gain, W")
+    _legend(ax, loc="best", ncol=min(len(run.rooms), 6))
     return figure
 
 

@@ -59,6 +59,7 @@ def timeseries_row(scenario: Scenario, physics: BuildingPhysics, step: int, dist
         row[f"{rid}.discomfort_Kh"] = float(outcome.discomfort_Kh[r])
         row[f"{rid}.fallback"] = int(rid in report.fallback)
         row[f"{rid}.predicted_air_temperature_K"] = float(report.predicted_air_K.get(rid, np.nan))
+        row[f"{rid}.estimated_heat_gain_W"] = float(report.heat_gain_W.get(rid, np.nan))
     for circuit in scenario.cca_circuits:
         row[f"{circuit.id}.cca_global_mass_flow_kg_s"] = float(report.cca_global.get(circuit.id, np.nan))
     row.update(

@@ -118,7 +118,10 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         else:
             sources.append(f"{name}: coordinator update of step {origin[0]}, iteration {origin[1]}" + (", shifted one interval" if origin[0] < step else ""))
 
-    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, scenario.admm.rho)
+    gain = recorded_temperature.message.heat_gain_W
+    if controller.problem.offset_free:
+        sources.append(f"heat gain: the zone's estimate, {gain:.1f} W, as it published it" if gain is not None else "heat gain: none published, 0 W")
+    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, scenario.admm.rho, 0.0 if gain is None else gain)
     cca_message, temperature_message = recorded_cca.message, recorded_temperature.message
     first_solve = min(key for key in index.cca if key[2] == zone) == (step, iteration, zone)
     return ZoneResolve(
