@@ -116,7 +116,14 @@ def feed_step(view: RunView, scenario, step: int, air_K: dict[str, float], fallb
         )
         view.absorb(
             ZoneTemperature(
-                sender=zone, incarnation=INCARNATION, step=step, iteration=1, zone_id=zone, initial_K=air_K[zone], trajectory_K=np.full((N, dc), 294.0)
+                sender=zone,
+                incarnation=INCARNATION,
+                step=step,
+                iteration=1,
+                zone_id=zone,
+                initial_K=air_K[zone],
+                trajectory_K=np.full((N, dc), 294.0),
+                heat_gain_W=-120.04,
             )
         )
         circuit = scenario.circuit_of(zone)
@@ -186,6 +193,7 @@ def test_the_view_folds_a_step_its_zones_and_events_as_the_page_shows_them():
     assert view.zones["room3"].status == "timed_out" and view.zones["room1"].status == "mpc"
     assert [(e.event, e.zone) for e in update.events if e.event == "zone_timed_out"] == [("zone_timed_out", "room3")]
     assert view.live.predicted_K["room1"] == [294.0] * scenario.horizon_steps and view.live.cca_local_kg_s["room1"][0] == 0.021
+    assert view.live.heat_gain_W["room1"] == -120.0, "what the zone's estimator believes its model misses"
     assert [(d.step, d.iteration, d.status) for d in update.finished] == [(0, 1, "converged")], "a step's last detail, whatever the live rate"
     assert view.take_update() is None, "nothing new, no update"
 

@@ -116,6 +116,9 @@ class StepDetail(_Page):
     status: str = Field(description="running, continue, converged or cap_reached")
     participants: list[str]
     initial_K: dict[str, float] = Field(default_factory=dict, description="Zone -> measured room-air temperature the prediction starts from, K")
+    heat_gain_W: dict[str, float] = Field(
+        default_factory=dict, description="Zone -> the unmeasured heat gain on its air its estimator believes the model misses (offset-free estimation), W"
+    )
     predicted_K: dict[str, list[float]] = Field(default_factory=dict, description="Zone -> predicted room-air temperature at each interval's end, K")
     lower_K: dict[str, list[float]] = Field(default_factory=dict, description="Zone -> its forecast comfort band, K")
     upper_K: dict[str, list[float]] = Field(default_factory=dict)
@@ -249,6 +252,8 @@ class RunView:
                 detail = self._detail_of(message.step)
                 if detail is not None:
                     detail.initial_K[message.zone_id] = rounded(message.initial_K)
+                    if message.heat_gain_W is not None:
+                        detail.heat_gain_W[message.zone_id] = rounded(message.heat_gain_W, 1)
                     # Radau collocation ends each interval on its last point: the interval-end temperature
                     detail.predicted_K[message.zone_id] = [rounded(v) for v in message.trajectory_K[:, -1]]
                     self._live_changed = True

@@ -242,6 +242,8 @@ function renderRoom(j, detail) {
     ["blind", fmt(step.inputs.blind_position[r], 2)], ["light", `${fmt(step.inputs.artificial_illuminance_lux[r], 0)} lux`],
     ["discomfort", `${fmt(step.discomfort_Kh[r], 3)} Kh`], ["controller", step.fallback[r] ? "fallback" : "MPC"],
   ] : [];
+  const gain = detail && detail.heat_gain_W ? detail.heat_gain_W[room.id] : undefined;
+  if (gain !== undefined && gain !== null) values.push(["model misses", `${fmt(gain, 0)} W on the air`]);
   $("room-values").innerHTML = values.map(([k, v]) => `<div><span>${k}</span> ${v}</div>`).join("");
 
   // temperature: the measured history up to the step shown, then the prediction made in it
