@@ -633,7 +633,7 @@ class PlantSettings(_Strict):
         if self.kind == "energyplus":
             return f"the EnergyPlus building {Path(self.energyplus.idf).name}" if self.energyplus is not None else "an EnergyPlus building"
         if self.building is not None:
-            return f"the building of {self.building}"
+            return f"the building of {Path(self.building).name}"
         factors = self.multipliers
         changed = [f"{name} x{value:g}" for name, value in factors if isinstance(value, float) and value != 1.0]
         for field in ("construction_heat_capacity", "construction_u_value"):
@@ -961,6 +961,9 @@ def _read_toml(p: Path, chain: tuple[Path, ...] = ()) -> dict:
         raise ScenarioError(str(p), [f"not valid TOML: {exc}"]) from None
     except OSError as exc:
         raise ScenarioError(str(p), [f"cannot read: {exc.strerror}"]) from None
+    building = data.get("plant", {}).get("building") if isinstance(data.get("plant"), dict) else None
+    if isinstance(building, str) and not Path(building).is_absolute():
+        data["plant"]["building"] = str((p.parent / building).resolve())  # relative to the file that says it, whichever file extends it
     base_name = data.pop("extends", None)
     if base_name is None:
         return data

@@ -114,7 +114,7 @@ def test_fitted_scenario_loads_and_predicts_the_plant_better(experiment):
     # the file says exactly what the factors say: every table as scenario_with_factors writes it
     expected = scenario_with_factors(original, {r.room: r.factors for r in result.rooms}).model_dump()
     written = fitted.model_dump()
-    assert written["plant"]["building"] == "../" + Path(scenario_path).name, "the plant stays the building the data came from"
+    assert Path(written["plant"]["building"]) == Path(scenario_path).resolve(), "the plant stays the building the data came from"
     del written["plant"]["building"]
     assert {k: v for k, v in written.items() if k not in ("name", "description")} == {k: v for k, v in expected.items() if k not in ("name", "description")}
     data = read_identification_data(data_path, original)

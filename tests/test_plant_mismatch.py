@@ -127,3 +127,12 @@ def test_a_plant_building_from_another_file_is_simulated_with_that_files_multipl
     one_room = scenario_from_dict(data | {"plant": {"building": str(other)}}, source="one room")
     with pytest.raises(ScenarioError, match=r"\[plant\] building: .*other.toml has rooms room1, room2"):
         plant_physics(one_room)
+
+
+def test_a_plant_building_is_found_from_the_file_that_names_it_when_another_extends_that_file(tmp_path, scenario):
+    (tmp_path / "fitted").mkdir()
+    (tmp_path / "base.toml").write_text('extends = "' + str(Path(scenario.source_dir) / "six_rooms.toml") + '"\n\n[plant.multipliers]\ninfiltration = 1.5\n')
+    (tmp_path / "fitted" / "fitted.toml").write_text('extends = "../base.toml"\n\n[plant]\nbuilding = "../base.toml"\n')
+    (tmp_path / "run.toml").write_text('extends = "fitted/fitted.toml"\n')
+    physics = plant_physics(load_scenario(tmp_path / "run.toml"))
+    assert physics.scenario.rooms[0].infiltration_ach == 1.5 * scenario.rooms[0].infiltration_ach
