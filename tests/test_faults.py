@@ -328,7 +328,9 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         assert run.coordinator.poll() is None, "the run ended before the fuzzing did: raise FUZZ_STEPS"
         # messages still queued when the run ends are never absorbed, so never counted: the run has steps to go
         assert read_record(run.out).complete_steps < FUZZ_STEPS - 20, "the run nearly ended before the fuzzing did: raise FUZZ_STEPS"
-        assert sent["payloads"] >= 500, f"only {sent['payloads']} payloads in {FUZZ_SECONDS} s"
+        # a floor that says the fuzzing happened at all: how many hypothesis makes in the time varies with the
+        # machine's load (about 180 to 1,600 seen); what the test checks is that every one of them is counted
+        assert sent["payloads"] >= 150, f"only {sent['payloads']} payloads in {FUZZ_SECONDS} s"
         run.finish(run.coordinator)
     finally:
         run.procs.kill_all()

@@ -49,7 +49,7 @@ def test_a_command_is_obeyed_from_the_followed_coordinator_only_and_with_the_run
 def test_a_forged_shutdown_in_a_plain_run_is_refused_counted_and_the_run_completes(tmp_path):
     scenario = tmp_path / "short.toml"
     scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = 24\n')
-    out, steps = tmp_path / "run", 12
+    out, steps = tmp_path / "run", 96  # a step takes a fraction of a second: the run must outlast the forgeries
     with open(tmp_path / "run.log", "wb") as log:
         run = subprocess.Popen(
             [sys.executable, "-m", "dmpc.cli", "run", str(scenario), "--days", repr(steps * 900 / 86400), "--out", str(out), "--no-plots"],
@@ -66,6 +66,7 @@ def test_a_forged_shutdown_in_a_plain_run_is_refused_counted_and_the_run_complet
             session.put(keys.run_control(), encode(shutdown(new_incarnation())))  # as the issue's stranger did
             session.put(keys.run_control(), encode(shutdown(coordinator)))  # the coordinator's incarnation, read off the bus, without the run's key
             time.sleep(1.0)
+            assert run.poll() is None and read_record(out).complete_steps < steps - 10, "the run ended before the forgeries reached it: raise steps"
         run.wait(timeout=600)
     finally:
         if run.poll() is None:
