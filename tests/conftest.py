@@ -7,7 +7,7 @@ import pytest
 
 from dmpc.scenarios.schema import load_scenario
 
-PROCESS_MARKERS = ("multiprocess", "container")
+PROCESS_MARKERS = ("multiprocess", "container")  # "long" tests that start processes are marked multiprocess too
 
 
 def pytest_collection_modifyitems(config, items):

@@ -200,6 +200,7 @@ def test_excite_holds_the_air_inside_the_band_and_moves_every_actuator(experimen
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_a_week_of_excitation_identifies_more_and_recovers_it(tmp_path):
     """A week on two rooms: every factor called identifiable is within 10 % of the truth."""
     scenario_path = mismatch_scenario(tmp_path)

@@ -24,7 +24,7 @@ from dmpc.records.record import read_record
 from dmpc.scenarios import SCENARIO_DIR
 from processes import Processes, processes_mentioning, read_events, wait_for_steps
 
-pytestmark = pytest.mark.multiprocess
+pytestmark = [pytest.mark.multiprocess, pytest.mark.long]
 
 STEPS = 16
 AGENTS = ["room1", "room2", "room3"]
