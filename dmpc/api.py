@@ -1,10 +1,10 @@
-"""The Python face of dmpc, for notebooks and scripts; the command line is a thin layer over it.
+"""The Python face of dmpc, for notebooks and scripts; the command line is a thin layer over it::
 
-import dmpc
-scenario = dmpc.load_scenario("six_rooms")
-scenario.admm.rho = 50.0
-result = dmpc.run(scenario, "distributed", days=1, out="runs/rho50")
-result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
+    import dmpc.api as dmpc
+    scenario = dmpc.load_scenario("six_rooms")
+    scenario.admm.rho = 50.0
+    result = dmpc.run(scenario, "distributed", days=1, out="runs/rho50")
+    result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
 """
 
 from __future__ import annotations
