@@ -191,6 +191,7 @@ def load_program(role: str, *args: str) -> tuple[list[str], list[str]]:
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_every_control_message_of_a_run_arrives_with_the_machine_and_the_bus_loaded(tmp_path):
     from dmpc.bus import free_local_endpoint
     from dmpc.records.record import read_record

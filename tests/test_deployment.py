@@ -55,6 +55,7 @@ def finish(procs: Processes, router: subprocess.Popen, others: list[subprocess.P
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_a_run_through_a_router_started_after_its_clients(tmp_path):
     """Three 'machines' as docs/deployment.md describes them, on loopback: the coordinator, the plant and
     the zones are started first, as clients; each waits for the router; then the router comes up."""

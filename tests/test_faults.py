@@ -216,6 +216,7 @@ def payloads(draw, valid: dict[str, bytes]) -> bytes:
     return bytes(base[:cut]) + draw(st.binary(max_size=40))
 
 
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_goes_on(tmp_path):
     """Every key some process of the run subscribes to gets random and mutated payloads (each one
     a payload its receiver must reject) for FUZZ_SECONDS, plus registrations and queries with bad
@@ -368,6 +369,7 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_answers_are_not_used(tmp_path):
     """A real zone agent whose every solve takes 4 s longer than the iteration deadline: the
     coordinator's iteration does not wait for it, the zone is recorded as timed out in every step,

@@ -221,6 +221,7 @@ def generated_building(tmp_path: Path) -> tuple[Path, list[str]]:
     return path, [room.id for room in load_scenario(path).rooms]
 
 
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_four_hosts_share_a_generated_building_and_a_cut_host_is_readmitted(network, tmp_path):
     """Seven hosts: the router, the coordinator, the plant, and four hosts that each run a quarter of
     the zones of a generated 24-room building, every process a client of the router and started

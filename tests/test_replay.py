@@ -195,6 +195,7 @@ def test_a_frame_cut_in_half_in_the_middle_is_damage_and_the_frames_after_it_are
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_a_record_cut_in_half_is_a_torn_tail_that_inspect_accepts_and_check_does_not(recorded_run, tmp_path):
     data = (recorded_run / "record.msgpack").read_bytes()
     (tmp_path / "record.msgpack").write_bytes(data[: len(data) // 2])
