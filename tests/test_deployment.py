@@ -205,6 +205,7 @@ def local_command(args: list[str], endpoint: str, days: str, run_root: Path, mou
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_the_compose_commands_run_as_plain_processes_and_complete_a_short_run(tmp_path):
     compose = load_compose()
     endpoint = free_local_endpoint()

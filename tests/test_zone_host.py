@@ -64,6 +64,7 @@ def finished(proc: subprocess.Popen) -> None:
     assert proc.returncode == 0, stderr[-3000:]
 
 
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_zone_hosts_of_three_give_the_figures_of_a_process_per_zone(tmp_path, short_six_rooms):
     steps = 3
     hosted, alone = tmp_path / "hosted", tmp_path / "alone"
