@@ -508,6 +508,11 @@ def on_config(config):
     return config
 
 
+# Staged once more when MkDocs loads this hook, before any plugin's on_config: mkdocstrings settles its
+# search paths then, and one that does not exist yet (a fresh checkout) finds no package.
+stage_packages()
+
+
 def on_page_markdown(markdown, page, config, files):
     return expand(markdown)
 
