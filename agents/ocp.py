@@ -193,6 +193,7 @@ class CollocationProblem:
         supplied = {name for part in self.additions for name in part.supplied_inputs}
         self.own_inputs = tuple(n for n in INPUT_NAMES if n not in supplied)
         """A room's own input decisions, in the order of its row in the ``inputs`` field."""
+        self._own_columns = [INPUT[name] for name in self.own_inputs]  # their columns in a room's INPUT_NAMES row
         self.input_scales = self._input_scales()
         """(rooms, 5): each input's physical value per unit of its decision."""
         weights = np.zeros(len(HEAT_CATEGORIES))
@@ -530,8 +531,7 @@ class CollocationProblem:
         rooms' mean): the NLP then only finds the states and slacks of that plan, i.e. its cost."""
         N = self.N
         scaled = np.asarray(inputs, float) / self.input_scales[None, :, :]
-        own = [INPUT[name] for name in self.own_inputs]
-        fixed = {"inputs": scaled[:, :, own]}
+        fixed = {"inputs": scaled[:, :, self._own_columns]}
         for part in self.additions:
             fixed.update(part.fixed_decisions(self, scaled))
         lbw = self.lbw.reshape(N, self.decisions.size).copy()
@@ -592,7 +592,7 @@ class CollocationProblem:
     def physical_inputs(self, blocks: np.ndarray) -> np.ndarray:
         """(N, rooms, 5) inputs in physical units from decision blocks (N, block)."""
         scaled = np.zeros((len(blocks), self.n_rooms, len(INPUT_NAMES)))
-        scaled[:, :, [INPUT[name] for name in self.own_inputs]] = self.decisions.view(blocks, "inputs")
+        scaled[:, :, self._own_columns] = self.decisions.view(blocks, "inputs")
         for part in self.additions:
             for name, value in part.scaled_inputs(self, blocks).items():
                 scaled[:, :, INPUT[name]] = value
