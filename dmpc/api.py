@@ -5,6 +5,8 @@
     scenario.admm.rho = 50.0
     result = dmpc.run(scenario, "distributed", days=1, out="runs/rho50")
     result.kpis["discomfort_Kh"], result.timeseries["room1.air_temperature_K"]
+
+Each function below says what it reads and writes; the docs' Python API page lists them all.
 """
 
 from __future__ import annotations
