@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import datetime as dt
 import json
+import math
 import multiprocessing
 import os
 from dataclasses import dataclass
@@ -45,12 +46,20 @@ class Run:
         return self.result.iterations
 
 
-def steps_for(scenario: Scenario, days: float | None) -> int:
+def steps_for(scenario: Scenario, days: float | None, strategy: str | None = None) -> int:
+    """The steps of a run of ``days`` (default: the scenario's duration), checked to fit in this
+    machine's memory (:func:`dmpc.model.memory.check_fits`; without NLPs for the rule-based strategy)."""
+    from .model.memory import check_fits
+
     if days is None:
-        return scenario.steps
-    steps = int(round(days * 86400.0 / scenario.sampling_s))
-    if steps < 1:
-        raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
+        steps = scenario.steps
+    elif not math.isfinite(days * 86400.0 / scenario.sampling_s):
+        raise ValueError(f"--days {days}: not a finite number of days")
+    else:
+        steps = int(round(days * 86400.0 / scenario.sampling_s))
+        if steps < 1:
+            raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
+    check_fits(scenario, steps, solves=strategy != "rule-based", steps_field="duration_days" if days is None else "--days")
     return steps
 
 
@@ -72,7 +81,7 @@ def run(
         scenario = load_scenario(scenario)
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
-    result = run_closed_loop(scenario, strategy, steps_for(scenario, days), progress=progress)
+    result = run_closed_loop(scenario, strategy, steps_for(scenario, days, strategy), progress=progress)
     kpis = compute_kpis(result.timeseries, result.iterations, scenario, strategy, result.computation_s)
     out_dir = None
     if out is not None:

@@ -105,7 +105,7 @@ def cmd_run(args) -> int:
     from .output.rundir import format_kpi_summary
 
     scenario = api.load_scenario(args.scenario)
-    steps = api.steps_for(scenario, args.days)
+    steps = api.steps_for(scenario, args.days, args.strategy)
     out = args.out or api.default_out_dir(scenario, args.strategy)
     if args.strategy in ZONE_STRATEGIES and not args.in_process:
         from .launcher import run_distributed
@@ -227,7 +227,7 @@ def cmd_coordinator(args) -> int:
         settings.strategy = record.strategy
     else:
         scenario = api.load_scenario(args.scenario)
-        steps, run_id = api.steps_for(scenario, args.days), args.run_id
+        steps, run_id = api.steps_for(scenario, args.days, settings.strategy), args.run_id
         out = args.out or api.default_out_dir(scenario, settings.strategy)
     kpis = coordinator_main(
         scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
@@ -331,7 +331,10 @@ def cmd_check(args) -> int:
 
     from .plant.disturbances import disturbances_for
 
+    from .model.memory import check_fits
+
     scenario = load_scenario(args.scenario)
+    check_fits(scenario, scenario.steps)  # before any array of the run's size exists
     scenario.resolve_weather_file()
     disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
     if scenario.plant.kind == "fmu":

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, field_validator, model_serializer
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 """Where the packaged scenarios (``six_rooms.toml`` ...) live."""
@@ -32,7 +33,10 @@ class ScenarioError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=False, validate_assignment=True)
+    """Every table of the format: unknown fields refused, and numbers strict (a boolean, a string or
+    a fractional value is not taken for a number or a count) and finite (inf and nan refused)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=False, validate_assignment=True, strict=True, allow_inf_nan=False)
 
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -112,7 +116,7 @@ class Door(_Strict):
 
 
 class Coupling(_Strict):
-    rooms: tuple[str, str] = Field(description="The two rooms that share this inner wall")
+    rooms: Annotated[tuple[str, str], Strict(False)] = Field(description="The two rooms that share this inner wall")
     wall_area_m2: PositiveFloat = Field(description="Inner wall area between the rooms, door excluded, m2")
     wall_construction: str = Field(default="inner_wall", description="Name of a construction")
     door: Door | None = Field(default=None, description="An inner door in this wall, if any")
@@ -172,7 +176,9 @@ class Comfort(_Strict):
 
 
 class Schedule(_Strict):
-    office_hours: list[tuple[float, float]] = Field(default=[(8.0, 12.0), (13.0, 18.0)], description="Occupied periods of a working day, hours [start, end)")
+    office_hours: list[Annotated[tuple[float, float], Strict(False)]] = Field(
+        default=[(8.0, 12.0), (13.0, 18.0)], description="Occupied periods of a working day, hours [start, end)"
+    )
     working_days: list[int] = Field(default=[0, 1, 2, 3, 4], description="Working weekdays, 0 = Monday")
 
 
@@ -644,7 +650,7 @@ class PlantSettings(_Strict):
 class Scenario(_Strict):
     name: str = Field(min_length=1, description="Scenario name")
     description: str = Field(default="", description="Free text")
-    start: _dt.datetime = Field(
+    start: Annotated[_dt.datetime, Strict(False)] = Field(
         description="Local start time of the run (a weather file's year is ignored; measurements are matched by their full date and time)"
     )
     duration_days: PositiveFloat = Field(default=5.0, description="Simulated time, days")
@@ -675,6 +681,7 @@ class Scenario(_Strict):
         default_factory=PlantSettings, description="What the plant simulates: the nominal building, one with a model mismatch, or an FMU"
     )
     source_dir: str | None = Field(default=None, exclude=True, description="Directory of the file this was loaded from (set by the loader)")
+    _source: str | None = PrivateAttr(default=None)
 
     @model_serializer(mode="wrap")
     def _drop_nominal_plant(self, handler):
@@ -691,6 +698,11 @@ class Scenario(_Strict):
         return {**_default_constructions(), **value}
 
     # -- derived views -----------------------------------------------------------------------
+    @property
+    def source(self) -> str:
+        """The file this scenario was loaded from (or what stood for it), which its errors name; else its name."""
+        return self._source or self.name
+
     @property
     def room_ids(self) -> list[str]:
         return [r.id for r in self.rooms]
@@ -786,7 +798,9 @@ class Scenario(_Strict):
         for i, (h0, h1) in enumerate(self.schedule.office_hours):
             if not (0 <= h0 < h1 <= 24):
                 problems.append(f"schedule.office_hours[{i}]: need 0 <= start < end <= 24, got [{h0}, {h1}]")
-        if self.steps < 1:
+        if not math.isfinite(self.duration_days * 86400.0 / self.sampling_s):
+            problems.append(f"duration_days: {self.duration_days:g} days of {self.sampling_s:g} s sampling periods are more steps than can be counted")
+        elif self.steps < 1:
             problems.append("duration_days: shorter than one sampling period")
         if self.baseline.heating_curve_design_K >= self.baseline.heating_curve_balance_K:
             problems.append("baseline.heating_curve_design_K: must be below heating_curve_balance_K")
@@ -909,6 +923,25 @@ def _door_problems(where: str, coupling: Coupling, a: Room, b: Room) -> list[str
     return []
 
 
+_SHOW_INPUT_OF = {"int_type", "float_type", "finite_number", "string_type", "bool_type", "int_from_float", "tuple_type", "list_type", "dict_type"}
+"""Errors of a value's type, where the line says what the file gave (``true``, ``"96"``, ``inf``)."""
+
+
+def _as_toml(value) -> str:
+    """A value as a TOML file would spell it, cut to a line's share."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float) and value != value:
+        text = "nan"
+    elif isinstance(value, float) and abs(value) == float("inf"):
+        text = "inf" if value > 0 else "-inf"
+    elif isinstance(value, str):
+        text = json.dumps(value)
+    else:
+        text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _format_pydantic(err: ValidationError) -> list[str]:
     lines = []
     for e in err.errors():
@@ -918,6 +951,8 @@ def _format_pydantic(err: ValidationError) -> list[str]:
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown field (misspelt?)"
+        elif e["type"] in _SHOW_INPUT_OF:
+            msg += f", got {_as_toml(e['input'])}" + (" (a boolean is not a number)" if isinstance(e["input"], bool) else "")
         lines.append(f"{loc or '(top level)'}: {msg}")
     return lines
 
@@ -931,6 +966,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", source_dir: str |
     problems = scenario.validate_references()
     if problems:
         raise ScenarioError(source, problems)
+    scenario._source = source
     return scenario
 
 

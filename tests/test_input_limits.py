@@ -1,0 +1,125 @@
+"""Inputs that must not get through (issue 26, item 6): numbers that are not finite or not numbers,
+sizes that would not fit in memory, names that collide, measured data with gaps. Each is refused by
+`dmpc check` (and `dmpc run`) in one line that names the file and the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from dmpc.cli import main
+from dmpc.scenarios.schema import SCENARIO_DIR, load_scenario
+
+SIX_ROOMS = SCENARIO_DIR / "six_rooms.toml"
+
+
+def scenario_file(tmp_path: Path, text: str, name: str = "probe.toml") -> Path:
+    """six_rooms with ``text`` on top (its tables merged, its values replacing six_rooms')."""
+    path = tmp_path / name
+    path.write_text(f'extends = "{SIX_ROOMS}"\n{text}\n')
+    return path
+
+
+def refusal(capsys, argv: list[str]) -> str:
+    """The one line a refused command prints; it exits 2 without a traceback."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "text, field, says",
+    [
+        ("[constructions.slab]\nu_value_W_m2K = inf\nheat_capacity_J_m2K = 500000.0\nnodes = 3", "constructions.slab.u_value_W_m2K", "got inf"),
+        ("sampling_s = nan", "sampling_s", "got nan"),
+        ("[comfort]\noccupied_upper_K = inf", "comfort.occupied_upper_K", "got inf"),
+        ("[plant.multipliers.construction_u_value]\nslab = -inf", "plant.multipliers.construction_u_value.slab", "got -inf"),
+        ("[schedule]\noffice_hours = [[8.0, nan]]", "schedule.office_hours[0][1]", "got nan"),
+    ],
+)
+def test_numbers_that_are_not_finite_are_refused(tmp_path, capsys, text, field, says):
+    path = scenario_file(tmp_path, text)
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: {field}: " in line and "finite" in line and says in line, line
+
+
+@pytest.mark.parametrize(
+    "text, field, says",
+    [
+        ("duration_days = true", "duration_days", "got true (a boolean is not a number)"),
+        ("horizon_steps = true", "horizon_steps", "got true (a boolean is not a number)"),
+        ("[admm]\nrho = false", "admm.rho", "got false (a boolean is not a number)"),
+        ("[schedule]\nworking_days = [0, true]", "schedule.working_days[1]", "got true"),
+        ('horizon_steps = "96"', "horizon_steps", 'got "96"'),
+        ("[constructions.external_wall]\nu_value_W_m2K = 0.8\nheat_capacity_J_m2K = 250000.0\nnodes = 3.5", "constructions.external_wall.nodes", "got 3.5"),
+    ],
+)
+def test_a_boolean_or_a_string_is_not_taken_for_a_number(tmp_path, capsys, text, field, says):
+    path = scenario_file(tmp_path, text)
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: {field}: " in line and says in line, line
+
+
+def test_strict_numbers_still_take_an_integer_for_a_float_and_every_packaged_file(tmp_path):
+    scenario = load_scenario(scenario_file(tmp_path, "duration_days = 2\n[admm]\nrho = 3"))
+    assert scenario.duration_days == 2.0 and isinstance(scenario.duration_days, float) and scenario.admm.rho == 3.0
+    for path in [*SCENARIO_DIR.glob("*.toml"), *SCENARIO_DIR.glob("examples/*.toml")]:
+        load_scenario(path)
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("horizon_steps = 100000000", "horizon_steps: a 1.00e+8-interval horizon"),
+        ("horizon_steps = 123456789012345678901", "horizon_steps: a 1.23e+20-interval horizon"),
+        ("duration_days = 1e12", "duration_days: 9.60e+13 steps of 900 s"),
+    ],
+)
+def test_a_scenario_that_would_not_fit_in_memory_is_refused_with_the_estimate(tmp_path, capsys, text, field):
+    path = scenario_file(tmp_path, text)
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: {field} would take about " in line and "more than this machine's" in line and "steps of weather and schedules" in line, line
+
+
+def test_dmpc_run_refuses_a_horizon_too_large_before_it_allocates(tmp_path, capsys):
+    path = scenario_file(tmp_path, "horizon_steps = 100000000")
+    out = tmp_path / "run"
+    for argv in (["run", str(path), "--in-process", "--out", str(out)], ["run", str(path), "--strategy", "rule-based", "--out", str(out)]):
+        line = refusal(capsys, argv)
+        assert f"{path}: horizon_steps: " in line and "would take about" in line, line
+    line = refusal(capsys, ["run", str(SIX_ROOMS), "--strategy", "rule-based", "--days", "1e9", "--out", str(out)])
+    assert f"{SIX_ROOMS}: --days: 9.60e+10 steps of 900 s would take about" in line and "decision variables" not in line, line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("days", ["inf", "nan"])
+def test_days_that_are_not_a_finite_number_are_refused(tmp_path, capsys, days):
+    line = refusal(capsys, ["run", str(SIX_ROOMS), "--strategy", "rule-based", "--days", days, "--out", str(tmp_path / "run")])
+    assert f"--days {days}: not a finite number of days" in line, line
+
+
+def test_a_duration_of_more_steps_than_can_be_counted_is_refused(tmp_path, capsys):
+    path = scenario_file(tmp_path, "duration_days = 1e305")
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: duration_days: " in line and "more steps than can be counted" in line, line
+
+
+def test_the_memory_estimate_counts_at_least_the_real_problems_decision_variables():
+    """The estimate's decision variables against the NLPs really built (six_rooms at an 8-interval
+    horizon): no fewer than either layout's, and no more than a tenth above the larger."""
+    from dmpc.agents.ocp import ZoneProblem
+    from dmpc.coordinator.centralized import CentralizedProblem
+    from dmpc.model.memory import estimate
+    from dmpc.model.physics import BuildingPhysics
+
+    scenario = load_scenario("six_rooms")
+    scenario.horizon_steps = 8
+    physics = BuildingPhysics(scenario)
+    zones = sum(ZoneProblem(physics, room).n_w for room in scenario.room_ids)
+    centralized = CentralizedProblem(physics).n_w
+    estimated = estimate(scenario, 1).decision_variables
+    assert max(zones, centralized) <= estimated <= 1.1 * max(zones, centralized), (zones, centralized, estimated)
