@@ -771,6 +771,7 @@ class Scenario(_Strict):
                 problems.append(f"couplings[{i}].wall_construction: unknown construction {c.wall_construction!r}")
             if c.door is not None and a in seen and b in seen:
                 problems += _door_problems(f"couplings[{i}].door", c, self.room(a), self.room(b))
+        problems += self._door_name_problems()
         owner: dict[str, str] = {}
         circuit_ids: set[str] = set()
         for i, circ in enumerate(self.cca_circuits):
@@ -816,6 +817,27 @@ class Scenario(_Strict):
                     problems.append(f'weather.{name}: only for format = "measurements" (a {self.weather.format.upper()} file carries its own site and columns)')
         elif self.start.tzinfo is not None:
             problems.append("start: give local standard time without a UTC offset (set weather.utc_offset_h for the site)")
+        return problems
+
+    def _door_name_problems(self) -> list[str]:
+        """A door's series is named by its rooms joined with '-', in either order (``door_open:<roomA>-<roomB>``
+        in forecasts, measured files and FMU mappings); room ids may contain '-', so two doors' names can
+        be one string ('a-b' + 'c' and 'a' + 'b-c'): refused, since a column of that name would be either door's."""
+        named: dict[str, int] = {}
+        problems: list[str] = []
+        for i, c in enumerate(self.couplings):
+            a, b = c.rooms
+            if c.door is None or a == b:
+                continue
+            for name in dict.fromkeys((f"{a}-{b}", f"{b}-{a}")):
+                j = named.setdefault(name, i)
+                if j != i and frozenset(self.couplings[j].rooms) != frozenset(c.rooms):
+                    problems.append(
+                        f"couplings[{i}].rooms: the door between {a!r} and {b!r} and the door of couplings[{j}] "
+                        f"({self.couplings[j].rooms[0]!r}, {self.couplings[j].rooms[1]!r}) would both be named 'door_open:{name}'; "
+                        "rename a room so that no room id joined to another with '-' gives another pair's"
+                    )
+                    break
         return problems
 
     def _plant_problems(self) -> list[str]:

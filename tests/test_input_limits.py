@@ -123,3 +123,59 @@ def test_the_memory_estimate_counts_at_least_the_real_problems_decision_variable
     centralized = CentralizedProblem(physics).n_w
     estimated = estimate(scenario, 1).decision_variables
     assert max(zones, centralized) <= estimated <= 1.1 * max(zones, centralized), (zones, centralized, estimated)
+
+
+DOORS_WITH_ONE_NAME = """\
+name = "two doors, one name"
+start = 1999-01-04T08:00:00
+
+[weather]
+format = "tmy3"
+file = "723170TYA.CSV"
+
+{rooms}
+
+[[couplings]]
+rooms = ["{a}", "{b}"]
+wall_area_m2 = 10.0
+door = {{}}
+
+[[couplings]]
+rooms = ["{c}", "{d}"]
+wall_area_m2 = 10.0
+door = {{}}
+
+[[cca_circuits]]
+id = "c1"
+rooms = [{all_rooms}]
+"""
+
+
+def doors_scenario(tmp_path: Path, first: tuple[str, str], second: tuple[str, str]) -> Path:
+    ids = list(dict.fromkeys([*first, *second]))
+    rooms = "\n".join(
+        f'[[rooms]]\nid = "{rid}"\nfloor_area_m2 = 20.0\nfacade_azimuth_deg = 180.0\nexternal_wall_area_m2 = 9.0\noccupants = 1\nwindow = {{ area_m2 = 4.0 }}\n'
+        for rid in ids
+    )
+    path = tmp_path / "doors.toml"
+    text = DOORS_WITH_ONE_NAME.format(rooms=rooms, a=first[0], b=first[1], c=second[0], d=second[1], all_rooms=", ".join(f'"{r}"' for r in ids))
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "first, second, name",
+    [
+        (("a-b", "c"), ("a", "b-c"), "a-b-c"),  # same order
+        (("x", "y-z"), ("z", "x-y"), "x-y-z"),  # one of them read in the other order
+    ],
+)
+def test_room_ids_that_give_two_doors_one_name_are_refused(tmp_path, capsys, first, second, name):
+    path = doors_scenario(tmp_path, first, second)
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: couplings[1].rooms: " in line and f"'door_open:{name}'" in line and "couplings[0]" in line, line
+
+
+def test_room_ids_with_a_dash_whose_door_names_differ_are_valid(tmp_path):
+    scenario = load_scenario(doors_scenario(tmp_path, ("north-1", "north-2"), ("north-2", "south-1")))
+    assert [c.rooms for c in scenario.couplings] == [("north-1", "north-2"), ("north-2", "south-1")]
