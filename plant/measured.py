@@ -30,7 +30,9 @@ Other columns are an error unless listed in ``weather.ignore_columns``.
 Time axis. Unlike a typical-year weather file, the data are matched by their full date: the
 intervals ``[start, start + steps * sampling_s]`` (the run plus its prediction horizon) must lie
 within the first and last timestamp. Rows need not be evenly spaced; timestamps must increase
-strictly.
+strictly, and within the replayed period no two consecutive rows may lie further apart than
+``weather.max_gap_s`` (default ``MAX_GAP_SPACINGS`` times the larger of the sampling period and the
+rows' median spacing there): a longer gap is missing data, not something to interpolate across.
 
 Values. Each value is the signal at its timestamp; between rows the signals are interpolated
 linearly and then averaged over each sampling interval with the weather path's midpoint rule
@@ -253,6 +255,7 @@ def measured_signals(scenario: Scenario, steps: int) -> MeasuredSignals:
     first = max(0, int(np.searchsorted(rel_s, 0.0, side="right")) - 1)
     last = min(n - 1, int(np.searchsorted(rel_s, end_s, side="left")))
     used = slice(first, last + 1)
+    problems += _gap_problems(table, rel_s, used, scenario)
 
     def column(name: str, unit_hint: bool = False, low=None, high=None, unit="") -> np.ndarray | None:
         values = table.values[name][used]
@@ -353,6 +356,37 @@ def _order_problems(table: MeasurementTable, local_s: np.ndarray) -> list[str]:
             + hint
         )
     return out
+
+
+MAX_GAP_SPACINGS = 4
+"""The default longest gap between rows, in sampling periods or in the rows' median spacing, whichever is longer."""
+
+
+def _gap_problems(table: MeasurementTable, rel_s: np.ndarray, used: slice, scenario: Scenario) -> list[str]:
+    """Consecutive rows of the replayed period further apart than ``weather.max_gap_s`` (or its default)."""
+    spacing = np.diff(rel_s[used])
+    if spacing.size == 0:
+        return []
+    limit = scenario.weather.max_gap_s
+    setting = "weather.max_gap_s"
+    if limit is None:
+        limit = MAX_GAP_SPACINGS * max(scenario.sampling_s, float(np.median(spacing)))
+        setting = f"the default, {MAX_GAP_SPACINGS} x the larger of sampling_s and the rows' median spacing; set weather.max_gap_s to change it"
+    wide = np.flatnonzero(spacing > limit)
+    if wide.size == 0:
+        return []
+    at = used.start + wide
+    gaps = [
+        f"{table.stamps[i]} (line {table.lines[i]}) to {table.stamps[i + 1]} (line {table.lines[i + 1]}), {_duration(spacing[k])}" for k, i in zip(wide, at)
+    ]
+    return [
+        f"timestamp: {counted(wide.size, 'gap')} between rows longer than {_duration(limit)} ({setting}) within the replayed period, "
+        "not interpolated across: " + listed(gaps)
+    ]
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.3g} h" if seconds >= 3600 else f"{seconds:g} s"
 
 
 def _coverage_problems(table: MeasurementTable, rel_s: np.ndarray, start: dt.datetime, steps: int, scenario: Scenario) -> list[str]:

@@ -130,7 +130,7 @@ class CcaCircuit(_Strict):
     ua_W_m2K: PositiveFloat = Field(default=20.0, description="Water-to-core heat transfer per m2 of floor, W/(m2 K)")
 
 
-MEASUREMENT_ONLY_WEATHER_FIELDS = ("latitude_deg", "longitude_deg", "altitude_m", "utc_offset_h", "ignore_columns")
+MEASUREMENT_ONLY_WEATHER_FIELDS = ("latitude_deg", "longitude_deg", "altitude_m", "utc_offset_h", "ignore_columns", "max_gap_s")
 """Fields of [weather] that only a ``format = "measurements"`` CSV uses (a TMY3/EPW file carries its site)."""
 
 
@@ -157,6 +157,11 @@ class Weather(_Strict):
         description="measurements only: local standard time minus UTC, h (needed for GHI/DNI/DHI, and for timestamps that carry a UTC offset)",
     )
     ignore_columns: list[str] | None = Field(default=None, description="measurements only: CSV columns to skip (other data in the file)")
+    max_gap_s: PositiveFloat | None = Field(
+        default=None,
+        description="measurements only: the longest time between two consecutive rows within the replayed period that is interpolated across, s; "
+        "a longer gap is refused, naming its rows (default: 4 times the larger of sampling_s and the rows' median spacing there)",
+    )
 
     @model_serializer(mode="wrap")
     def _drop_unset_measurement_fields(self, handler):

@@ -179,3 +179,37 @@ def test_room_ids_that_give_two_doors_one_name_are_refused(tmp_path, capsys, fir
 def test_room_ids_with_a_dash_whose_door_names_differ_are_valid(tmp_path):
     scenario = load_scenario(doors_scenario(tmp_path, ("north-1", "north-2"), ("north-2", "south-1")))
     assert [c.rooms for c in scenario.couplings] == [("north-1", "north-2"), ("north-2", "south-1")]
+
+
+MEASURED = SCENARIO_DIR / "examples" / "six_rooms_measured.toml"
+
+
+def measured_with_a_gap(tmp_path: Path, settings: str = "") -> tuple[Path, Path, list[int]]:
+    """six_rooms_measured with 25 hours of its CSV's rows deleted (1999-01-05 10:00 to 1999-01-06 10:59):
+    the scenario, the CSV and the file lines of the rows either side of the gap."""
+    lines = (SCENARIO_DIR / "examples" / "measured_week.csv").read_text().splitlines()
+    cut = [i for i, line in enumerate(lines) if line.startswith(("1999-01-05T1", "1999-01-05T2", "1999-01-06T0", "1999-01-06T10"))]
+    assert len(cut) == 2 * 4 * 25  # two rows per 15 min interval
+    kept = [line for i, line in enumerate(lines) if i not in cut]
+    csv = tmp_path / "gap.csv"
+    csv.write_text("\n".join(kept) + "\n")
+    scenario = tmp_path / "gap.toml"
+    scenario.write_text(f'extends = "{MEASURED}"\n[weather]\nformat = "measurements"\nfile = "{csv}"\n{settings}\n')
+    before = cut[0]  # 0-based index of the first row cut = 1-based line number of the row above it
+    return scenario, csv, [before, before + 1]
+
+
+def test_a_measured_csv_with_a_gap_longer_than_the_limit_is_refused_naming_its_rows(tmp_path, capsys):
+    scenario, csv, (above, below) = measured_with_a_gap(tmp_path)
+    line = refusal(capsys, ["check", str(scenario)])
+    assert line.startswith(f"dmpc: error: {csv}: timestamp: 1 gap between rows longer than 1 h ("), line
+    assert f"1999-01-05T09:59:59 (line {above}) to 1999-01-06T11:00:00 (line {below}), 25 h" in line and "weather.max_gap_s" in line, line
+
+
+def test_the_gap_limit_is_a_setting_and_only_for_measurements(tmp_path, capsys):
+    scenario, _, _ = measured_with_a_gap(tmp_path, "max_gap_s = 90001.0")
+    assert main(["check", str(scenario)]) == 0
+    assert main(["check", str(MEASURED)]) == 0  # the example, unevenly spaced (899 s and 1 s), passes the default
+    capsys.readouterr()
+    line = refusal(capsys, ["check", str(scenario_file(tmp_path, '[weather]\nformat = "tmy3"\nfile = "723170TYA.CSV"\nmax_gap_s = 3600.0'))])
+    assert 'probe.toml: weather.max_gap_s: only for format = "measurements"' in line, line
