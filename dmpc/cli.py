@@ -337,6 +337,10 @@ def cmd_check(args) -> int:
     check_fits(scenario, scenario.steps)  # before any array of the run's size exists
     scenario.resolve_weather_file()
     disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
+    if scenario.plant.building is not None:
+        from .plant.mismatch import plant_building
+
+        plant_building(scenario)  # the fitted building the plant simulates: readable, with the controllers' rooms and nodes
     if scenario.plant.kind == "fmu":
         from .plant.fmu import check_fmu
 

@@ -152,7 +152,7 @@ def fmu_path(scenario: Scenario) -> Path:
     if not path.is_absolute() and scenario.source_dir:
         path = Path(scenario.source_dir) / path
     if not path.is_file():
-        raise ScenarioError(scenario.name, [f"plant.fmu.file: {str(path)!r} not found (a relative path is taken from the scenario file's directory)"])
+        raise ScenarioError(scenario.source, [f"plant.fmu.file: {str(path)!r} not found (a relative path is taken from the scenario file's directory)"])
     return path
 
 
@@ -162,7 +162,7 @@ def check_fmu(scenario: Scenario):
     try:
         from fmpy import read_model_description
     except ImportError:
-        raise ScenarioError(scenario.name, ["plant.kind: an FMU plant needs FMPy: pip install 'dmpc[fmu]'"]) from None
+        raise ScenarioError(scenario.source, ["plant.kind: an FMU plant needs FMPy: pip install 'dmpc[fmu]'"]) from None
     path = fmu_path(scenario)
     try:
         description = read_model_description(str(path))
@@ -170,13 +170,13 @@ def check_fmu(scenario: Scenario):
         try:
             description = read_model_description(str(path), validate=False)
         except Exception as exc:
-            raise ScenarioError(scenario.name, [f"plant.fmu.file: {path.name} is not a readable FMU ({exc})"]) from None
+            raise ScenarioError(scenario.source, [f"plant.fmu.file: {path.name} is not a readable FMU ({exc})"]) from None
         first = next((line[2:] for line in str(strict).splitlines() if line.startswith("- ")), str(strict).splitlines()[0])
         others = sum(line.startswith("- ") for line in str(strict).splitlines()) - 1
         log.warning("%s: read without FMPy's strict validation, which rejects it: %s%s", path.name, first, f" (and {others} more)" if others > 0 else "")
     problems = mapping_problems(scenario, description)
     if problems:
-        raise ScenarioError(scenario.name, problems)
+        raise ScenarioError(scenario.source, problems)
     return description
 
 

@@ -45,7 +45,7 @@ def plant_building(scenario: Scenario) -> Scenario:
     path = Path(scenario.plant.building)
     if not path.is_absolute() and scenario.source_dir:
         path = Path(scenario.source_dir) / path
-    source = f"{scenario.name}: [plant] building"
+    source = f"{scenario.source}: [plant] building"
     try:
         building = load_scenario(path)
     except ScenarioError as exc:

@@ -46,7 +46,7 @@ import numpy as np
 import pandas as pd
 import pvlib
 
-from dmpc.scenarios.schema import Scenario
+from dmpc.scenarios.schema import Scenario, ScenarioError
 
 from .signals import DAY_S, Disturbances, assemble_disturbances, interval_means, quadrature, transpose_to_facades
 
@@ -89,36 +89,44 @@ def read_hourly_weather(path: Path, file_format: str) -> HourlyWeather:
 
 @functools.lru_cache(maxsize=8)
 def _read_hourly_weather(path: str, mtime_ns: int, file_format: str) -> HourlyWeather:
-    if file_format == "tmy3":
-        data, meta = pvlib.iotools.read_tmy3(path, map_variables=True)
-        dates = data["Date (MM/DD/YYYY)"].str
-        month, day = dates.slice(0, 2).astype(int), dates.slice(3, 5).astype(int)
-        hour = data["Time (HH:MM)"].str.slice(0, 2).astype(int)
-    elif file_format == "epw":
-        data, meta = pvlib.iotools.read_epw(path)
-        month, day, hour = data["month"], data["day"], data["hour"]
-    else:
+    if file_format not in ("tmy3", "epw"):
         raise ValueError(f"unknown weather file format {file_format!r} (known: tmy3, epw)")
-    hour_end_s = (_MONTH_START_DAY[month.to_numpy() - 1] + day.to_numpy() - 1) * DAY_S + hour.to_numpy() * _HOUR_S
+    try:
+        if file_format == "tmy3":
+            data, meta = pvlib.iotools.read_tmy3(path, map_variables=True)
+            dates = data["Date (MM/DD/YYYY)"].str
+            month, day = dates.slice(0, 2).astype(int), dates.slice(3, 5).astype(int)
+            hour = data["Time (HH:MM)"].str.slice(0, 2).astype(int)
+        else:
+            data, meta = pvlib.iotools.read_epw(path)
+            month, day, hour = data["month"], data["day"], data["hour"]
+        hour_end_s = (_MONTH_START_DAY[month.to_numpy() - 1] + day.to_numpy() - 1) * DAY_S + hour.to_numpy() * _HOUR_S
+        site = {key: float(meta[key]) for key in ("latitude", "longitude", "altitude", "TZ")}
+        columns = {name: data[name].to_numpy(dtype=float) for name in ("temp_air", "ghi", "dni", "dhi")}
+    except (KeyError, ValueError, IndexError, TypeError, AttributeError) as exc:  # what pvlib's parsers raise on another format
+        raise ValueError(f"{path}: not a readable {file_format.upper()} file ({type(exc).__name__}: {exc})") from None
     if len(data) != 8760 or len(np.unique(hour_end_s)) != 8760:
         raise ValueError(f"{path}: expected 8760 distinct hourly records of a 365-day typical year, got {len(data)}")
-
-    def column(name: str) -> np.ndarray:
-        values = data[name].to_numpy(dtype=float)
+    for key, value in site.items():
+        if not np.isfinite(value):
+            raise ValueError(f"{path}: the header's {key} is {value}")
+    for name, values in columns.items():
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            where = ", ".join(f"record {i + 1} ({month.iloc[i]:02d}-{day.iloc[i]:02d} hour {hour.iloc[i]})" for i in bad[:3])
+            raise ValueError(f"{path}: {name}: {bad.size} value(s) not a finite number: {where}{', ...' if bad.size > 3 else ''}")
         values.flags.writeable = False
-        return values
-
     hour_end_s.flags.writeable = False
     return HourlyWeather(
-        latitude_deg=float(meta["latitude"]),
-        longitude_deg=float(meta["longitude"]),
-        altitude_m=float(meta["altitude"]),
-        utc_offset_h=float(meta["TZ"]),
+        latitude_deg=site["latitude"],
+        longitude_deg=site["longitude"],
+        altitude_m=site["altitude"],
+        utc_offset_h=site["TZ"],
         hour_end_s=hour_end_s,
-        temperature_C=column("temp_air"),
-        ghi_W_m2=column("ghi"),
-        dni_W_m2=column("dni"),
-        dhi_W_m2=column("dhi"),
+        temperature_C=columns["temp_air"],
+        ghi_W_m2=columns["ghi"],
+        dni_W_m2=columns["dni"],
+        dhi_W_m2=columns["dhi"],
     )
 
 
@@ -137,7 +145,10 @@ def weather_disturbances(scenario: Scenario, steps: int) -> Disturbances:
     """
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
-    weather = read_hourly_weather(scenario.resolve_weather_file(), scenario.weather.format)
+    try:
+        weather = read_hourly_weather(scenario.resolve_weather_file(), scenario.weather.format)
+    except ValueError as exc:
+        raise ScenarioError(scenario.source, [f"weather.file: {exc}"]) from None
     substeps, substep_s = quadrature(scenario.sampling_s)
     typical_s = (seconds_into_typical_year(scenario.start) + (np.arange(steps * substeps) + 0.5) * substep_s) % TYPICAL_YEAR_S
 

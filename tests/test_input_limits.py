@@ -213,3 +213,38 @@ def test_the_gap_limit_is_a_setting_and_only_for_measurements(tmp_path, capsys):
     capsys.readouterr()
     line = refusal(capsys, ["check", str(scenario_file(tmp_path, '[weather]\nformat = "tmy3"\nfile = "723170TYA.CSV"\nmax_gap_s = 3600.0'))])
     assert 'probe.toml: weather.max_gap_s: only for format = "measurements"' in line, line
+
+
+def test_files_that_are_not_what_they_should_be_are_refused_naming_them(tmp_path, capsys):
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00name")
+    assert refusal(capsys, ["check", str(binary)]) == f"dmpc: error: {binary}: not UTF-8 text, so not a TOML file: invalid start byte at byte 0"
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    assert "list.json: (top level): a JSON scenario is an object of its tables, not a list" in refusal(capsys, ["check", str(listed)])
+    junk = tmp_path / "junk.csv"
+    junk.write_text("garbage,1,2\nx,y\n")
+    for kind in ("tmy3", "epw"):
+        path = scenario_file(tmp_path, f'[weather]\nformat = "{kind}"\nfile = "{junk}"')
+        line = refusal(capsys, ["check", str(path)])
+        assert f"{path}: weather.file: {junk}: not a readable {kind.upper()} file (" in line, line
+    path = scenario_file(tmp_path, '[weather]\nformat = "tmy3"\nfile = "nowhere.csv"')
+    assert f"{path}: weather.file: 'nowhere.csv' not found" in refusal(capsys, ["check", str(path)])  # the file, not the scenario's name
+    path = scenario_file(tmp_path, f'[plant]\nbuilding = "{tmp_path / "fitted.toml"}"')
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: [plant] building: {tmp_path / 'fitted.toml'}: no such scenario file" in line, line
+
+
+def test_a_weather_file_with_a_value_that_is_not_a_number_is_refused_naming_the_record(tmp_path, capsys):
+    import pvlib
+
+    lines = (Path(pvlib.__file__).parent / "data" / "723170TYA.CSV").read_text().splitlines()
+    column = lines[1].split(",").index("Dry-bulb (C)")
+    cells = lines[2 + 100].split(",")  # two header lines, then record 101
+    cells[column] = "nan"
+    lines[2 + 100] = ",".join(cells)
+    weather = tmp_path / "spoilt.csv"
+    weather.write_text("\n".join(lines) + "\n")
+    path = scenario_file(tmp_path, f'[weather]\nformat = "tmy3"\nfile = "{weather}"')
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: weather.file: {weather}: temp_air: 1 value(s) not a finite number: record 101 (01-05 hour 5)" in line, line
