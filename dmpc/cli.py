@@ -11,6 +11,7 @@ each; the work is done in the modules they call.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
 import sys
@@ -134,7 +135,8 @@ def cmd_run(args) -> int:
             raise UserError("--dashboard watches a run's bus: the distributed or decentralized strategy without --in-process")
         if args.zones_per_process != 1:
             raise UserError("--zones-per-process groups zone processes: the distributed or decentralized strategy without --in-process")
-        kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
+        with _stops_soon_after_a_signal():  # nothing to save: an in-process run writes its directory when it has ended
+            kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -327,6 +329,11 @@ def cmd_schema(args) -> int:
 
 
 def cmd_check(args) -> int:
+    with _stops_soon_after_a_signal():
+        return _check(args)
+
+
+def _check(args) -> int:
     from .scenarios.schema import load_scenario
 
     from .plant.disturbances import disturbances_for
@@ -660,6 +667,53 @@ def _terminate_at_once() -> None:
 
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
+
+
+INTERRUPT_GRACE_S = 3.0
+"""How long after SIGTERM or Ctrl-C a command with nothing to save (``check``, an in-process ``run``)
+leaves Python to stop it before it exits regardless."""
+
+
+@contextlib.contextmanager
+def _stops_soon_after_a_signal(grace_s: float = INTERRUPT_GRACE_S):
+    """Within this block, SIGTERM or SIGINT ends the process at most ``grace_s`` after it arrives.
+    Python runs its handler only between bytecodes, so a CasADi solver's build holds it back for as
+    long as the build takes, and inside an IPOPT solve CasADi turns the KeyboardInterrupt into a
+    failed solve that the run carries on from. The signal's wakeup byte reaches a watchdog thread at
+    once, whatever the main thread is doing; if the process still runs after ``grace_s``, it exits."""
+    import signal
+    import socket
+    import threading
+
+    receiver, sender = socket.socketpair()
+    sender.setblocking(False)
+    previous = signal.set_wakeup_fd(sender.fileno(), warn_on_full_buffer=False)
+
+    def watch() -> None:
+        while True:
+            try:
+                byte = receiver.recv(1)
+            except OSError:
+                return
+            if not byte:  # the block ended: the socket pair is closed
+                return
+            if byte[0] in (signal.SIGTERM, signal.SIGINT):
+                break
+        time.sleep(grace_s)
+        name = signal.Signals(byte[0]).name
+        print(f"\ndmpc: interrupted ({name}); exited {grace_s:g} s after it without waiting for the solver that held the process", file=sys.stderr, flush=True)
+        os._exit(128 + byte[0])
+
+    watchdog = threading.Thread(target=watch, name="interrupt-watchdog", daemon=True)
+    watchdog.start()
+    try:
+        yield
+    finally:
+        signal.set_wakeup_fd(previous)
+        sender.close()
+        receiver.shutdown(socket.SHUT_RDWR)
+        watchdog.join(timeout=1.0)
+        receiver.close()
 
 
 def main(argv: list[str] | None = None) -> int:

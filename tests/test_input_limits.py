@@ -248,3 +248,36 @@ def test_a_weather_file_with_a_value_that_is_not_a_number_is_refused_naming_the_
     path = scenario_file(tmp_path, f'[weather]\nformat = "tmy3"\nfile = "{weather}"')
     line = refusal(capsys, ["check", str(path)])
     assert f"{path}: weather.file: {weather}: temp_air: 1 value(s) not a finite number: record 101 (01-05 hour 5)" in line, line
+
+
+@pytest.mark.parametrize("signum, after_s", [("SIGTERM", 5.0), ("SIGINT", 12.0)])
+def test_an_in_process_run_stops_within_seconds_of_sigterm_or_ctrl_c_while_casadi_works(tmp_path, signum, after_s):
+    """The centralized problem's solvers take seconds to build and its solves are long: a signal
+    5 s in lands in the build, 12 s in in the build or a solve (where CasADi turns the interrupt
+    into a failed solve the run would carry on from). Either way the process ends within the grace
+    period and a few seconds, interrupted, without a run directory."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from dmpc.cli import INTERRUPT_GRACE_S
+
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "dmpc.cli", "run", "six_rooms", "--in-process", "--strategy", "centralized", "--days", "0.25", "--no-plots"]
+    argv += ["--out", str(out)]
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(after_s)
+        assert process.poll() is None, "the run ended before the signal"
+        sent = time.monotonic()
+        process.send_signal(getattr(signal, signum))
+        _, err = process.communicate(timeout=INTERRUPT_GRACE_S + 10.0)
+        stopped_after_s = time.monotonic() - sent
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode in (130, 128 + getattr(signal, signum)), (process.returncode, err[-500:])
+    assert "dmpc: interrupted" in err and "Traceback" not in err, err[-500:]
+    assert stopped_after_s < INTERRUPT_GRACE_S + 10.0, stopped_after_s
+    assert not out.exists()
