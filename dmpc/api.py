@@ -48,8 +48,10 @@ class Run:
 
 def steps_for(scenario: Scenario, days: float | None, strategy: str | None = None) -> int:
     """The steps of a run of ``days`` (default: the scenario's duration), checked to fit in this
-    machine's memory (:func:`dmpc.model.memory.check_fits`; without NLPs for the rule-based strategy)."""
+    machine's memory (:func:`dmpc.model.memory.check_fits`; without NLPs for the rule-based strategy)
+    and its building to be one an integrator can follow (:func:`dmpc.model.plausible.check_building`)."""
     from .model.memory import check_fits
+    from .model.plausible import check_building
 
     if days is None:
         steps = scenario.steps
@@ -60,6 +62,11 @@ def steps_for(scenario: Scenario, days: float | None, strategy: str | None = Non
         if steps < 1:
             raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
     check_fits(scenario, steps, solves=strategy != "rule-based", steps_field="duration_days" if days is None else "--days")
+    check_building(scenario)
+    if scenario.plant.kind == "model" and (scenario.plant.building is not None or not scenario.plant.multipliers.nominal):
+        from .plant.mismatch import plant_physics
+
+        check_building(plant_physics(scenario).scenario)  # the building the plant simulates, when not the controllers' model
     return steps
 
 

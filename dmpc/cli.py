@@ -339,15 +339,18 @@ def _check(args) -> int:
     from .plant.disturbances import disturbances_for
 
     from .model.memory import check_fits
+    from .model.plausible import check_building
 
     scenario = load_scenario(args.scenario)
     check_fits(scenario, scenario.steps)  # before any array of the run's size exists
+    check_building(scenario)
     scenario.resolve_weather_file()
     disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
-    if scenario.plant.building is not None:
-        from .plant.mismatch import plant_building
+    if scenario.plant.kind == "model" and (scenario.plant.building is not None or not scenario.plant.multipliers.nominal):
+        from .plant.mismatch import plant_physics
 
-        plant_building(scenario)  # the fitted building the plant simulates: readable, with the controllers' rooms and nodes
+        # the building the plant simulates: a fitted file's (readable, the controllers' rooms and nodes) or the multiplied one
+        check_building(plant_physics(scenario).scenario)
     if scenario.plant.kind == "fmu":
         from .plant.fmu import check_fmu
 

@@ -36,7 +36,7 @@ def plant_scenario(scenario: Scenario) -> Scenario:
     for circuit in data["cca_circuits"]:
         circuit["ua_W_m2K"] *= factors.cca_ua
     data["plant"] = {**scenario.plant.model_dump(mode="json"), "multipliers": PlantMultipliers().model_dump(mode="json")}
-    return scenario_from_dict(data, source=f"{scenario.name} (the plant's building, [plant.multipliers] applied)", source_dir=scenario.source_dir)
+    return scenario_from_dict(data, source=f"{scenario.source} (the plant's building, [plant.multipliers] applied)", source_dir=scenario.source_dir)
 
 
 def plant_building(scenario: Scenario) -> Scenario:

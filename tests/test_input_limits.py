@@ -281,3 +281,30 @@ def test_an_in_process_run_stops_within_seconds_of_sigterm_or_ctrl_c_while_casad
     assert "dmpc: interrupted" in err and "Traceback" not in err, err[-500:]
     assert stopped_after_s < INTERRUPT_GRACE_S + 10.0, stopped_after_s
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "text, source, field",
+    [
+        ("[constructions.slab]\nu_value_W_m2K = 1e300\nheat_capacity_J_m2K = 500000.0\nnodes = 3", "", "constructions.slab"),
+        ("[constructions.inner_wall]\nu_value_W_m2K = 2.5\nheat_capacity_J_m2K = 1e-300\nnodes = 2", "", "constructions.inner_wall"),
+        ("[plant.multipliers.construction_u_value]\nslab = 1e300", " (the plant's building, [plant.multipliers] applied)", "constructions.slab"),
+    ],
+)
+def test_finite_values_that_no_integrator_can_follow_are_refused_naming_the_field(tmp_path, capsys, text, source, field):
+    """u_value 1e300 or a heat capacity of 1e-300 pass as finite numbers, and the plant's CVODES
+    then fails mid-run with a traceback; the node's time constant, far below a second, is refused
+    by dmpc check and dmpc run in one line naming the construction."""
+    path = scenario_file(tmp_path, text)
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}{source}: {field}: node " in line and "faster than any building's (1 s)" in line, line
+    line = refusal(capsys, ["run", str(path), "--in-process", "--strategy", "rule-based", "--days", "0.01", "--out", str(tmp_path / "run")])
+    assert f"{path}{source}: {field}: node " in line, line
+
+
+def test_every_packaged_building_is_slower_than_the_limit():
+    from dmpc.model.plausible import MIN_TIME_CONSTANT_S, time_constants_s
+
+    for path in [*SCENARIO_DIR.glob("*.toml"), *SCENARIO_DIR.glob("examples/*.toml")]:
+        names, tau = time_constants_s(load_scenario(path))
+        assert len(names) > 10 and (tau > 100 * MIN_TIME_CONSTANT_S).all(), (path.name, names[int(tau.argmin())], tau.min())
