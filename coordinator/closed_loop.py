@@ -176,7 +176,7 @@ class RunResult:
     iterations: pd.DataFrame
     events: list[dict]
     computation_s: float
-    final_state: np.ndarray
+    final_state: np.ndarray | None  # None for a run over the bus: the state is the plant process's
 
 
 class InProcessSide:

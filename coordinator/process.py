@@ -31,6 +31,7 @@ from ..messages import (
     CoordinatorIteration,
     MessageRejected,
     PlantMeasurement,
+    PlantSignals,
     PlantTrigger,
     RegisterReply,
     RunControl,
@@ -54,6 +55,7 @@ from ..run_control import authentic, signed
 from ..scenarios.schema import Scenario
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from .loop import RunLog, run_steps
+from .strategies import BUILDING_STRATEGIES
 from ..output.rundir import EventLog, write_run_dir
 
 if TYPE_CHECKING:  # a coordinator that is not resumed never loads the reconstruction
@@ -71,7 +73,7 @@ class Settings:
     iteration_timeout_s: float = 120.0
     plant_timeout_s: float = 120.0
     startup_timeout_s: float = 180.0
-    strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM
+    strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM; or a BUILDING_STRATEGIES one, decided here
     run_key: str | None = None  # dmpc run's key: its RunControl carries the tag the children check (dmpc.run_control)
 
 
@@ -111,6 +113,12 @@ class Coordinator(InboxLoop):
         self.events = EventLog(self.out_dir / "events.jsonl", on_failure=self.inbox.put)  # a failed write stops the run (absorb)
         self.run_log = RunLog(scenario, self.physics, self.disturbances, self.events, ITERATION_COLUMNS)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
+        self.controller = None  # rule-based or centralized: the building's one controller, in this process, no zone agents
+        if settings.strategy in BUILDING_STRATEGIES:
+            from .closed_loop import make_strategy
+
+            self.controller = make_strategy(self.physics, settings.strategy)
+        self.signals: dict[int, PlantSignals] = {}  # step -> what the building measured after it (for the controller above)
         self.plant_alive: set[str] = set()
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
         # (kind, step, iteration) -> the zones whose message of that kind is in self.messages: what the
@@ -239,6 +247,9 @@ class Coordinator(InboxLoop):
             iteration = item.iteration if not isinstance(item, ZonePlan) else 0
             self.messages[(item.kind, item.step, iteration, item.zone_id)] = item
             self.senders.setdefault((item.kind, item.step, iteration), set()).add(item.zone_id)
+        elif isinstance(item, PlantSignals):
+            if self.controller is not None and item.step >= self.run_log.steps_done:
+                self.signals[item.step] = item
         elif isinstance(item, PlantMeasurement):
             self.measurements[item.step] = item
             if self.last_measurement is None or item.step >= self.last_measurement.step:
@@ -339,7 +350,10 @@ class Coordinator(InboxLoop):
         if step not in self.measurements:
             return None
         self.engine.begin_step(step, [])
-        outcome, applied, fallback = outcome_from_measurement(self.physics, self.measurements.pop(step), self.state)
+        measurement = self.measurements.pop(step)
+        if self.controller is not None:
+            self.observe_signals(step, measurement.incarnation, wait=False)
+        outcome, applied, fallback = outcome_from_measurement(self.physics, measurement, self.state)
         self.state = outcome.state
         return StepReport(inputs=applied, fallback=set(fallback)), outcome
 
@@ -347,10 +361,15 @@ class Coordinator(InboxLoop):
         self.session.put(key, encode(message), **publication(self.keys.parse(key).kind))
 
     # -- the run -----------------------------------------------------------------------------
+    @property
+    def expected_zones(self) -> list[str]:
+        """The zone agents the run waits for: the scenario's agent rooms; none where this process decides for the building."""
+        return [] if self.controller is not None else list(self.scenario.agent_rooms)
+
     def missing_members(self) -> list[str]:
-        """Who the run still waits for at start: the plant and the scenario's agent rooms not registered and alive."""
+        """Who the run still waits for at start: the plant and the expected zones not registered and alive."""
         live = self.membership.live_zones()
-        return ([] if self.plant_alive else ["the plant"]) + [f"zone {z}" for z in self.scenario.agent_rooms if z not in live]
+        return ([] if self.plant_alive else ["the plant"]) + [f"zone {z}" for z in self.expected_zones if z not in live]
 
     def wait_for_members(self) -> None:
         """Wait for the plant and every agent room; say every WAITING_LOG_S who is still missing. The
@@ -377,7 +396,7 @@ class Coordinator(InboxLoop):
                 f"no plant appeared under {self.keys.prefix} within {self.settings.startup_timeout_s:.0f} s "
                 f"(start one: dmpc plant {self.scenario.name} ... with the same --run-id)"
             )
-        missing = set(self.scenario.agent_rooms) - self.membership.live_zones()
+        missing = set(self.expected_zones) - self.membership.live_zones()
         for zone in sorted(missing):
             self.events.emit("zone_missing_at_start", 0, zone=zone)
 
@@ -410,8 +429,13 @@ class Coordinator(InboxLoop):
 
     def decide(self, step: int) -> StepReport:
         """One MPC step over the bus: the waiting, deadlines and publishing here, the step itself the
-        engine's (:class:`~.engine.StepEngine`)."""
+        engine's (:class:`~.engine.StepEngine`). A building strategy decides here, from what the building measured."""
         sc = self.scenario
+        if self.controller is not None:
+            report = self.controller.decide(step, None, self.disturbances)
+            for event in report.events:
+                self.run_log.step_event(step, event)
+            return report
         self.departed.clear()
         participants = self.admit(step)
         begun = self.engine.begin_step(step, participants)
@@ -516,6 +540,8 @@ class Coordinator(InboxLoop):
             why = "it is alive but silent" if self.plant_alive else "no plant is alive on the bus"
             raise RunAborted(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s ({why})")
         measurement = self.measurements.pop(step)
+        if self.controller is not None:
+            self.observe_signals(step, measurement.incarnation)
         for meter, joules in measurement.meters_J.items():
             self.metered_J[meter] = self.metered_J.get(meter, 0.0) + joules
         outcome, applied, fallback = outcome_from_measurement(self.physics, measurement, self.state)
@@ -523,6 +549,17 @@ class Coordinator(InboxLoop):
         report.inputs = applied
         report.fallback |= fallback
         return outcome
+
+    def observe_signals(self, step: int, plant: str, wait: bool = True) -> None:
+        """The building controller reads what the building measured after ``step``, from the plant
+        incarnation that measured it (it publishes the signals right after the measurement); signals
+        lost on the way leave the controller with what it read last."""
+        arrived = lambda: step in self.signals and self.signals[step].incarnation == plant  # noqa: E731
+        if not (self.wait_until(arrived, self.settings.plant_timeout_s) if wait else arrived()):
+            log.warning("no signals of step %d from the plant: the %s controller holds what it measured before", step, self.settings.strategy)
+        else:
+            self.controller.observe(step, self.signals[step].rooms)
+        self.signals = {s: m for s, m in self.signals.items() if s > step}
 
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(

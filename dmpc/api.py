@@ -16,6 +16,7 @@ import datetime as dt
 import json
 import multiprocessing
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,7 @@ class Run:
     result: RunResult
     kpis: dict
     out_dir: Path | None
+    """The run directory written; None for a run without ``out``."""
 
     @property
     def timeseries(self) -> pd.DataFrame:
@@ -59,6 +61,12 @@ def default_out_dir(scenario: Scenario, strategy: str) -> Path:
     return Path("runs") / f"{scenario.name}-{strategy}-{stamp}"
 
 
+def needs_bus(scenario: Scenario) -> bool:
+    """Whether the scenario's plant runs only in a process of its own, over the bus (an FMU, EnergyPlus):
+    the in-process closed loop simulates the scenario's own model only."""
+    return scenario.plant.kind != "model"
+
+
 def run(
     scenario: Scenario | str | os.PathLike | None = None,
     strategy: str = "distributed",
@@ -66,18 +74,45 @@ def run(
     out: str | os.PathLike | None = None,
     progress: ProgressCallback | None = None,
     plots: bool = True,
+    bus: bool | None = None,
 ) -> Run:
-    """Run one strategy in this process and, if ``out`` is given, write the run directory."""
+    """Run one strategy and, if ``out`` is given, write the run directory. ``bus`` True: over the bus
+    (a plant process, the zone agents' processes for distributed and decentralized, the coordinator
+    here), False: in this process; None (the default): over the bus where the plant needs it (:func:`needs_bus`)."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    if bus or (bus is None and needs_bus(scenario)):
+        return _run_over_the_bus(scenario, strategy, steps_for(scenario, days), out, progress, plots)
     result = run_closed_loop(scenario, strategy, steps_for(scenario, days), progress=progress)
     kpis = compute_kpis(result.timeseries, result.iterations, scenario, strategy, result.computation_s)
     out_dir = None
     if out is not None:
         out_dir = write_run_dir(out, scenario, strategy, result.timeseries, result.iterations, result.events, kpis, plots=plots)
     return Run(result, kpis, out_dir)
+
+
+def _run_over_the_bus(scenario: Scenario, strategy: str, steps: int, out, progress, plots: bool) -> Run:
+    """``dmpc run``'s processes (``dmpc.launcher``), the result read back from the run directory they
+    wrote (a temporary one, removed after, without ``out``)."""
+    from .coordinator.process import Settings
+    from .launcher import run_distributed
+
+    with tempfile.TemporaryDirectory(prefix=f"dmpc-{scenario.name}-{strategy}-") as scratch:
+        out_dir = Path(out) if out is not None else Path(scratch)
+        kpis = run_distributed(scenario, steps, out_dir, progress=progress, settings=Settings(strategy=strategy), plots=plots and out is not None)
+        events_text = (out_dir / "events.jsonl").read_text(encoding="utf-8")
+        result = RunResult(
+            scenario,
+            strategy,
+            pd.read_csv(out_dir / "timeseries.csv"),
+            pd.read_csv(out_dir / "iterations.csv"),
+            [json.loads(line) for line in events_text.splitlines() if line.strip()],
+            float(kpis["computation_s"]),
+            None,  # the building's state is the plant process's (an FMU or EnergyPlus has none to report)
+        )
+    return Run(result, kpis, None if out is None else out_dir)
 
 
 LONGEST_FIRST = ("centralized", "distributed", "decentralized", "rule-based")

@@ -107,7 +107,7 @@ def cmd_run(args) -> int:
     scenario = api.load_scenario(args.scenario)
     steps = api.steps_for(scenario, args.days)
     out = args.out or api.default_out_dir(scenario, args.strategy)
-    if args.strategy in ZONE_STRATEGIES and not args.in_process:
+    if not args.in_process and (args.strategy in ZONE_STRATEGIES or args.bus or api.needs_bus(scenario)):
         from .launcher import run_distributed
 
         from .coordinator.process import Settings
@@ -131,10 +131,10 @@ def cmd_run(args) -> int:
         )
     else:
         if args.dashboard:
-            raise UserError("--dashboard watches a run's bus: the distributed or decentralized strategy without --in-process")
+            raise UserError("--dashboard watches a run's bus: a run without --in-process (rule-based and centralized on the built-in plant: with --bus)")
         if args.zones_per_process != 1:
             raise UserError("--zones-per-process groups zone processes: the distributed or decentralized strategy without --in-process")
-        kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
+        kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots, bus=False).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -434,7 +434,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run one strategy end to end and write a run directory")
     _add_run_arguments(p)
-    p.add_argument("--in-process", action="store_true", help="distributed or decentralized in one process (no bus); the other strategies always are")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--in-process",
+        action="store_true",
+        help="in one process, no bus (rule-based and centralized on the built-in plant are, unless --bus; an FMU or EnergyPlus plant never is)",
+    )
+    where.add_argument(
+        "--bus",
+        action="store_true",
+        help="rule-based or centralized over the bus: the plant in a process of its own, the controller in the coordinator's (an FMU or EnergyPlus plant is)",
+    )
     p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.add_argument(
         "--zones-per-process",
@@ -497,7 +507,12 @@ def build_parser() -> argparse.ArgumentParser:
         if role in ("plant", "coordinator"):
             p.add_argument("--days", type=float, default=None, help="simulated days (default: the scenario's duration)")
         if role == "coordinator":
-            p.add_argument("--strategy", choices=ZONE_STRATEGIES, default="distributed", help="distributed (Nash + ADMM) or decentralized (one solve per step)")
+            p.add_argument(
+                "--strategy",
+                choices=STRATEGIES,
+                default="distributed",
+                help="distributed (Nash + ADMM) or decentralized (one solve per step) with zone agents; rule-based or centralized decided here, for every room",
+            )
             p.add_argument("--out", default=None, help="run directory")
             p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from .bus import free_local_endpoint, use_router_runtime, zenoh_config
 from .coordinator.process import Settings
 from .coordinator.process import main as coordinator_main
+from .coordinator.strategies import BUILDING_STRATEGIES
 from .run_control import RUN_KEY_ENV, new_run_key
 from .runtime import MemberExit
 from .scenarios.schema import Scenario, scenario_from_dict
@@ -206,7 +207,8 @@ def run_distributed(
     zones_per_process: int = 1,
 ) -> dict:
     """Run a strategy of zone agents (``settings.strategy``: distributed, or decentralized) as separate
-    processes; return the KPIs (the run directory is written). ``zones_per_process``: at most this
+    processes; return the KPIs (the run directory is written). A building strategy (rule-based,
+    centralized) starts no zone processes: the coordinator decides for every room, the plant runs in its own. ``zones_per_process``: at most this
     many zone agents per process (zone hosts, :func:`zone_hosts`); 1, a process per zone. A zone host
     killed from outside loses all its agents: each of its zones is dropped and its room falls back. A
     zone host that exits with an error (it cannot start, a zone is refused) ends the run, as a zone
@@ -244,7 +246,7 @@ def run_distributed(
     run_key = new_run_key()  # the children obey only commands tagged with it (dmpc.run_control)
     env[RUN_KEY_ENV] = run_key
     settings = dataclasses.replace(settings, run_key=run_key)
-    zone_ids = list(zones if zones is not None else scenario.agent_rooms)
+    zone_ids = [] if settings.strategy in BUILDING_STRATEGIES else list(zones if zones is not None else scenario.agent_rooms)
     hosts = zone_hosts(zone_ids, zones_per_process)
     hub = len(zone_ids) > HUB_ABOVE_ZONES if hub is None else hub
     if hub:

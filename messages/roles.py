@@ -23,8 +23,9 @@ plant         subscribes ``P/coordinator/step``, ``P/plant/trigger``, ``P/run/co
               ``P/plant/alive/<incarnation>``; watches ``P/coordinator/alive/*``; serves
               ``P/plant/history``, ``P/plant/signals_history``; queries ``P/coordinator/plant_state``
               (to continue after a restart)
-coordinator   takes ``P/zone/*/{cca,temperature,plan}``, ``P/plant/measurement`` from its recorder's
-              subscriber (decoded once in the process, for the record and for it); publishes
+coordinator   takes ``P/zone/*/{cca,temperature,plan}``, ``P/plant/{measurement,signals}`` from its recorder's
+              subscriber (decoded once in the process, for the record and for it; the signals for a
+              rule-based or centralized run, decided in its process); publishes
               ``P/coordinator/{step,iteration}``, ``P/plant/trigger``, ``P/run/control``; token
               ``P/coordinator/alive/<incarnation>``; watches ``P/zone/*/alive/*``,
               ``P/plant/alive/*``; asks the liveliness of ``P/zone/*/alive/*`` (on ``--resume``);
@@ -139,7 +140,7 @@ def coordinator_role(keys: BusKeys, incarnation: str = ANY) -> Role:
         # through the recorder, which decodes every message anyway: a second subscriber on these
         # keys decoded each again, 12 of a six-zone iteration's 25 decodes in this process
         # and run/control, to count a command in the run's name from anyone else
-        takes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement(), keys.run_control()),
+        takes=(keys.zone_cca(ANY), keys.zone_temperature(ANY), keys.zone_plan(ANY), keys.plant_measurement(), keys.plant_signals(), keys.run_control()),
         publishes=(keys.step_start(), keys.coordinator_iteration(), keys.plant_trigger(), keys.run_control()),
         tokens=(keys.coordinator_alive(incarnation),),
         watches=(keys.zone_alive(ANY, ANY), keys.plant_alive(ANY)),
