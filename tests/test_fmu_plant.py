@@ -236,6 +236,77 @@ def test_distributed_mpc_runs_on_the_fmu_plant_over_the_bus(built, tmp_path):
     assert processes_mentioning(str(out)) == []
 
 
+def dmpc_cli(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dmpc.cli", *args], capture_output=True, text=True, timeout=timeout_s)
+
+
+def run_logs(out) -> str:
+    """The tails of a run directory's process logs, for a failed assertion's message."""
+    return "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted(out.glob("**/logs/*.log")))
+
+
+@pytest.mark.multiprocess
+def test_the_rule_based_baseline_runs_on_the_fmu_plant_over_the_bus_as_on_the_builtin_plant(built, tmp_path):
+    """`dmpc run --strategy rule-based` on an FMU plant: the coordinator decides for every room from the
+    plant process's signals, no zone process starts. The test FMU is the built-in model, so the air,
+    the inputs and the heat are the in-process rule-based run's on the built-in plant."""
+    from dmpc.coordinator.closed_loop import run_closed_loop
+
+    directory, nominal = built
+    scenario_file = directory / "three_rooms_rule_based.json"
+    scenario_file.write_text(json.dumps({**nominal, "plant": fmu_table(nominal)}))
+    out, steps = tmp_path / "run", 4
+    proc = dmpc_cli("run", str(scenario_file), "--strategy", "rule-based", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots")
+    assert proc.returncode == 0, proc.stderr[-3000:] + run_logs(out)
+    assert sorted(log.name for log in (out / "logs").glob("*.log")) == ["plant.log"], "no zone processes for the baseline"
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["strategy"] == "rule-based" and kpis["processes"] == "multiprocess" and kpis["steps"] == steps
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries[[f"{r}.fallback" for r in THREE_ROOMS]] == 0).all().all(), "every room under the coordinator's controller, not the plant's fallback"
+    builtin = run_closed_loop(scenario_from_dict(nominal), "rule-based", steps=steps).timeseries
+    for rid in THREE_ROOMS:
+        for column in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s", "heat_convector_W", "heat_cca_W"):
+            np.testing.assert_allclose(timeseries[f"{rid}.{column}"], builtin[f"{rid}.{column}"], rtol=1e-9, atol=1e-9, err_msg=f"{rid}.{column}")
+    assert timeseries[[f"{r}.convector_mass_flow_kg_s" for r in THREE_ROOMS]].to_numpy().max() > 0, "the baseline heated: the comparison is of something"
+    assert processes_mentioning(str(out)) == []
+
+
+@pytest.mark.multiprocess
+def test_dmpc_compare_runs_the_baseline_and_distributed_mpc_on_an_fmu_plant(model_exchange_fmu, tmp_path):
+    """`dmpc compare` on a model-exchange FMU: each strategy over the bus (its own plant process), one
+    comparison with both strategies' KPIs, each KPI the one its run directory's heat gives."""
+    directory, data = model_exchange_fmu
+    scenario_file = directory / "one_room_compare.json"
+    scenario_file.write_text(json.dumps({**data, "plant": room_me_table(communication_step_s=300.0)}))
+    out, steps = tmp_path / "compare", 3
+    proc = dmpc_cli(
+        "compare", str(scenario_file), "--strategies", "rule-based,distributed", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:] + run_logs(out)
+    ours = json.loads((out / "comparison.json").read_text())["ours"]
+    assert list(ours) == ["rule-based", "distributed"]
+    rows = [
+        line.split("|")[1].strip()
+        for line in (out / "comparison.md").read_text().splitlines()
+        if line.startswith("| rule-based") or line.startswith("| distributed")
+    ]
+    assert rows[:2] == ["rule-based", "distributed"]
+    for strategy, kpis in ours.items():
+        assert kpis["strategy"] == strategy and kpis["steps"] == steps and kpis["processes"] == "multiprocess", kpis
+        assert kpis == json.loads((out / strategy / "kpis.json").read_text())
+        timeseries = pd.read_csv(out / strategy / "timeseries.csv")
+        heat_kJ = timeseries["room1.heat_convector_W"].clip(lower=0).sum() * 900.0 / 1000.0
+        assert kpis["energy_kJ_by_source"]["convector"] == pytest.approx(heat_kJ, rel=1e-9) and heat_kJ > 0
+        measured = {
+            m.step: m.rooms["room1"].heat_flows_W["convector"]
+            for m in read_record(out / strategy / "record.msgpack").messages()
+            if m.kind == "plant_measurement"
+        }
+        assert sorted(measured) == list(range(steps)) and timeseries["room1.heat_convector_W"].tolist() == pytest.approx([measured[s] for s in range(steps)])
+    assert (out / "distributed" / "logs" / "zone-room1.log").exists() and not (out / "rule-based" / "logs" / "zone-room1.log").exists()
+    assert processes_mentioning(str(out)) == []
+
+
 # -- a model-exchange FMU, as Modelica tools export them: compiled here from tests/fmu_room_model_exchange.c --
 
 ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
