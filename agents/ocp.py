@@ -225,7 +225,7 @@ class CollocationProblem:
             circuit = self.physics.scenario.circuit_of(r)
             scale = {
                 "convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s,
-                "cca_mass_flow_kg_s": circuit.mass_flow_max_kg_s,
+                "cca_mass_flow_kg_s": 1.0 if circuit is None else circuit.mass_flow_max_kg_s,  # no circuit: the input is fixed at 0
                 "blind_position": 1.0,
                 "slat_angle_deg": SLAT_SCALE_DEG,
                 "artificial_illuminance_lux": LIGHT_SCALE_LUX,
@@ -264,6 +264,8 @@ class CollocationProblem:
             }
             if not self.physics.has_window(rid):
                 upper["blind_position"] = upper["slat_angle_deg"] = 0.0  # no window, no blinds: nothing they could change, so fixed at 0
+            if self.physics.scenario.circuit_of(rid) is None:
+                upper["cca_mass_flow_kg_s"] = 0.0  # in no CCA circuit: no CCA to run
             rows.append([upper[name] for name in self.own_inputs])
         return np.array(rows, float)
 
@@ -609,10 +611,10 @@ class CollocationProblem:
 
 class ZoneProblem(CollocationProblem):
     """A room's local problem (Eq. 2-9): coupled to neighbours by parameters (their air trajectories);
-    with ``admm`` the consensus term on its CCA copy (:class:`ConsensusTerm`)."""
+    with ``admm`` the consensus term on its CCA copy (:class:`ConsensusTerm`), if the room is in a CCA circuit."""
 
     def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True):
         self.room_id = room_id
         self.neighbours = physics.scenario.neighbours_of(room_id) if coupled else []
-        additions = (ConsensusTerm(),) if admm else ()
+        additions = (ConsensusTerm(),) if admm and physics.scenario.circuit_of(room_id) is not None else ()
         super().__init__(physics, physics.zone_model(room_id, coupled=coupled), [room_id], physics.scenario.solver.zone, additions)

@@ -85,7 +85,8 @@ class ZoneAgent(InboxLoop):
         # (its neighbours' trajectories and the ADMM terms are then not parameters of its solve)
         self.controller = ZoneController(physics, zone_id, strategy)
         self.controller.problem.build_solvers()
-        self.circuit = scenario.circuit_of(zone_id).id
+        circuit = scenario.circuit_of(zone_id)
+        self.circuit = None if circuit is None else circuit.id  # None: no CCA, no consensus; the zone still reports its solve in a ZoneCca
         self.N, self.degree = scenario.horizon_steps, scenario.collocation_points
         self.step_start: StepStart | None = None
         self.forecasts: dict[int, PlantForecast] = {}

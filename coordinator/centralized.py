@@ -19,28 +19,29 @@ from ..model.physics import INPUT, BuildingPhysics
 
 class SharedSupply(ProblemAddition):
     """One CCA mass flow per circuit (scaled to the circuit's maximum), in place of each room's own:
-    the rooms of a circuit share its supply, as the plant's hydraulics do."""
+    the rooms of a circuit share its supply, as the plant's hydraulics do. A room in no circuit has no CCA: 0."""
 
     supplied_inputs = ("cca_mass_flow_kg_s",)
 
     def __init__(self, physics: BuildingPhysics, rooms: list[str]):
         self.circuits = [c for c in physics.scenario.cca_circuits if any(r in c.rooms for r in rooms)]
-        self.circuit_of_room = [next(i for i, c in enumerate(self.circuits) if room in c.rooms) for room in rooms]
+        self.circuit_of_room = [next((i for i, c in enumerate(self.circuits) if room in c.rooms), None) for room in rooms]
         self.members = [[rooms.index(room) for room in c.rooms if room in rooms] for c in self.circuits]
 
     def declare_decisions(self, problem, decisions):
         decisions.add("circuit_cca", len(self.circuits), lower=0.0, upper=1.0)
 
     def room_input(self, problem, name, room, W):
-        return W[int(problem.decisions.indices("circuit_cca")[self.circuit_of_room[room]])]
+        circuit = self.circuit_of_room[room]
+        return 0.0 if circuit is None else W[int(problem.decisions.indices("circuit_cca")[circuit])]
 
     def scaled_inputs(self, problem, blocks):
         circuit = problem.decisions.view(blocks, "circuit_cca")  # (N, circuits)
-        return {"cca_mass_flow_kg_s": circuit[:, self.circuit_of_room]}
+        return {"cca_mass_flow_kg_s": np.stack([np.zeros(len(blocks)) if c is None else circuit[:, c] for c in self.circuit_of_room], axis=1)}
 
     def fixed_decisions(self, problem, scaled):
         flows = scaled[:, :, INPUT.cca_mass_flow_kg_s]
-        return {"circuit_cca": np.stack([flows[:, members].mean(axis=1) for members in self.members], axis=1)}
+        return {"circuit_cca": np.array([flows[:, members].mean(axis=1) for members in self.members]).T.reshape(len(scaled), len(self.members))}
 
     def cold_guess(self, problem):
         return {"circuit_cca": 0.2}

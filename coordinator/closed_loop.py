@@ -30,10 +30,11 @@ from .strategies import STRATEGIES, ZONE_STRATEGIES
 
 
 def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, cca_by_circuit: dict[str, float]) -> np.ndarray:
-    """Every room of a circuit receives that circuit's mass flow."""
+    """Every room of a circuit receives that circuit's mass flow; a room in no circuit none."""
     out = inputs.copy()
     for r, rid in enumerate(physics.room_ids):
-        out[r, INPUT.cca_mass_flow_kg_s] = cca_by_circuit[scenario.circuit_of(rid).id]
+        circuit = scenario.circuit_of(rid)
+        out[r, INPUT.cca_mass_flow_kg_s] = 0.0 if circuit is None else cca_by_circuit[circuit.id]
     return out
 
 

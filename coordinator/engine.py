@@ -30,7 +30,7 @@ from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan
 from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState
+from .admm import ConsensusState, nash_residuals
 from ..model.horizon import shift_horizon
 
 ITERATION_COLUMNS = [
@@ -206,12 +206,20 @@ class StepEngine:
         self.active: list[str] = []
         self.report = StepReport(inputs=np.zeros((len(scenario.rooms), len(INPUT_NAMES))))
 
+    def in_consensus(self, zone: str) -> bool:
+        """Whether the zone's CCA copy takes part in a consensus: it is in a CCA circuit."""
+        return self.scenario.circuit_of(zone) is not None
+
     def dual_of(self, zone: str) -> np.ndarray:
-        return self.consensus[self.scenario.circuit_of(zone).id].dual_of(zone)
+        """The zone's dual; zeros for a zone in no circuit (it has no consensus to be in)."""
+        circuit = self.scenario.circuit_of(zone)
+        return np.zeros(self.scenario.horizon_steps) if circuit is None else self.consensus[circuit.id].dual_of(zone)
 
     def targets(self, zone: str) -> tuple[np.ndarray, np.ndarray]:
-        """The global CCA of the zone's circuit and the zone's dual, for its next solve (not to be changed)."""
-        return self.consensus[self.scenario.circuit_of(zone).id].z, self.dual_of(zone)
+        """The global CCA of the zone's circuit and the zone's dual, for its next solve (not to be changed);
+        zeros for a zone in no circuit."""
+        circuit = self.scenario.circuit_of(zone)
+        return (np.zeros(self.scenario.horizon_steps) if circuit is None else self.consensus[circuit.id].z), self.dual_of(zone)
 
     def begin_step(self, step: int, participants: list[str]) -> StepBegin:
         """A new MPC step with these zones: z, duals and trajectories move on one interval (from step 1 on).
@@ -222,7 +230,8 @@ class StepEngine:
         self.step, self.participants, self.active = step, list(participants), list(participants)
         self.previous = {z: shift_horizon(t) for z, t in self.trajectories.items()}
         self.report = StepReport(inputs=np.zeros((len(self.scenario.rooms), len(INPUT_NAMES))))
-        return StepBegin(step, list(participants), {c: s.z.copy() for c, s in self.consensus.items()}, {z: self.dual_of(z).copy() for z in self.participants})
+        duals = {z: self.dual_of(z).copy() for z in self.participants if self.in_consensus(z)}
+        return StepBegin(step, list(participants), {c: s.z.copy() for c, s in self.consensus.items()}, duals)
 
     def iterate(self, k: int, answers: dict[str, ZoneAnswer], wall_s: float | None = None, recorded: CoordinatorIteration | None = None) -> IterationUpdate:
         """Iteration ``k`` from the answers of the zones still in the consensus (others are ignored):
@@ -254,6 +263,14 @@ class StepEngine:
                 converged &= result.converged
                 primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
                 per_zone.update({z: result.residuals.of(z) for z in members})
+            # rooms in no circuit (every room, in a building without CCA): no consensus, only the Nash exchange (Eq. 1)
+            free = [z for z in answered if not self.in_consensus(z)]
+            if free:
+                now = {z: trajectories[z][:, -1] for z in free if z in trajectories}
+                nash = nash_residuals(now, {z: self.previous[z][:, -1] for z in free if z in self.previous})
+                converged &= max(nash.values(), default=0.0) < self.scenario.admm.nash_threshold
+                nash_max = max(nash_max, *nash.values()) if nash else nash_max
+                per_zone.update({z: (float("nan"), nash[z], float("nan")) for z in nash})
         if recorded is None:
             status = "converged" if converged else ("cap_reached" if k == self.max_iterations or not answered else "continue")
         else:
@@ -281,7 +298,7 @@ class StepEngine:
             k,
             status,
             {c: s.z.copy() for c, s in self.consensus.items()},
-            {z: self.dual_of(z).copy() for z in answered},
+            {z: self.dual_of(z).copy() for z in answered if self.in_consensus(z)},
             primal_max,
             dual_max,
             nash_max,

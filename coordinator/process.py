@@ -279,10 +279,12 @@ class Coordinator(InboxLoop):
         if isinstance(item, ZoneCca):
             check_length(item.mass_flow_kg_s, N, "mass_flow_kg_s")
             circuit = sc.circuit_of(item.zone_id)
-            if item.circuit_id != circuit.id:
-                raise MessageRejected("invalid_field", f"{item.zone_id} is in circuit {circuit.id!r}, not {item.circuit_id!r}")
-            if np.any(item.mass_flow_kg_s < -MASS_FLOW_TOLERANCE) or np.any(item.mass_flow_kg_s > circuit.mass_flow_max_kg_s + MASS_FLOW_TOLERANCE):
-                raise MessageRejected("out_of_range", f"CCA copy outside [0, {circuit.mass_flow_max_kg_s}] kg/s")
+            if item.circuit_id != (None if circuit is None else circuit.id):
+                where = "no circuit" if circuit is None else f"circuit {circuit.id!r}"
+                raise MessageRejected("invalid_field", f"{item.zone_id} is in {where}, not {item.circuit_id!r}")
+            bound = 0.0 if circuit is None else circuit.mass_flow_max_kg_s
+            if np.any(item.mass_flow_kg_s < -MASS_FLOW_TOLERANCE) or np.any(item.mass_flow_kg_s > bound + MASS_FLOW_TOLERANCE):
+                raise MessageRejected("out_of_range", f"CCA copy outside [0, {bound}] kg/s")
         elif isinstance(item, ZoneTemperature):
             check_shape(item.trajectory_K, (N, dc), "trajectory_K")
             if np.any(item.trajectory_K < PHYSICAL_TEMPERATURE_K[0]) or np.any(item.trajectory_K > PHYSICAL_TEMPERATURE_K[1]):
@@ -294,7 +296,7 @@ class Coordinator(InboxLoop):
             room = sc.room(item.zone_id)
             upper = {
                 "convector_mass_flow_kg_s": room.convector.mass_flow_max_kg_s,
-                "cca_mass_flow_kg_s": sc.circuit_of(item.zone_id).mass_flow_max_kg_s,
+                "cca_mass_flow_kg_s": 0.0 if sc.circuit_of(item.zone_id) is None else sc.circuit_of(item.zone_id).mass_flow_max_kg_s,
                 "blind_position": sc.blinds.position_max,
                 "slat_angle_deg": sc.blinds.slat_angle_max_deg,
                 "artificial_illuminance_lux": 1e4,

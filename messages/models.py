@@ -121,7 +121,7 @@ class ZoneCca(_FromZone):
     """A zone's local copy of its circuit's CCA mass flow after its local solve, with solve info."""
 
     kind: Literal["zone_cca"] = "zone_cca"
-    circuit_id: CircuitId = Field(description="The CCA circuit the zone belongs to")
+    circuit_id: CircuitId | None = Field(description="The CCA circuit the zone belongs to; None for a room in no circuit (its copy is all zeros)")
     mass_flow_kg_s: Array1D = Field(description="Local copy of the CCA supply mass flow per interval, shape (horizon,), kg/s")
     objective: float = Field(description="Local objective at the solution (Eq. 2 with the ADMM terms), cost units")
     solve_time_s: float = Field(ge=0, description="Wall time of the local solve, s")

@@ -306,10 +306,12 @@ class FmuBuilding:
                 heat_J[r, HEAT_CATEGORIES.index("light")] = (
                     sc.costs.light_power_W_m2_lux * room.floor_area_m2 * applied[r, INPUT.artificial_illuminance_lux] * dt
                 )
-            emitters = (
-                ("convector", applied[r, INPUT.convector_mass_flow_kg_s], room.convector.supply_temperature_K, room.convector.ua_W_K),
-                ("cca", applied[r, INPUT.cca_mass_flow_kg_s], sc.circuit_of(rid).supply_temperature_K, sc.circuit_of(rid).ua_W_m2K * room.floor_area_m2),
-            )
+            emitters = [("convector", applied[r, INPUT.convector_mass_flow_kg_s], room.convector.supply_temperature_K, room.convector.ua_W_K)]
+            circuit = sc.circuit_of(rid)
+            if circuit is None:  # no CCA in the room: none of its heat
+                heat_J[r, HEAT_CATEGORIES.index("cca")] = np.nan_to_num(heat_J[r, HEAT_CATEGORIES.index("cca")])
+            else:
+                emitters.append(("cca", applied[r, INPUT.cca_mass_flow_kg_s], circuit.supply_temperature_K, circuit.ua_W_m2K * room.floor_area_m2))
             for category, flow, supply_K, ua in emitters:
                 if np.isnan(heat_J[r, HEAT_CATEGORIES.index(category)]):
                     watts = np.array([float(effectiveness_heat(flow, supply_K, body_K, ua)) for body_K in air[:, r]])

@@ -174,6 +174,9 @@ class Plant:
         inputs = np.array(rows)
         for r, rid in enumerate(self.physics.room_ids):
             circuit = self.scenario.circuit_of(rid)
+            if circuit is None:  # no CCA in this room, whatever a plan says
+                inputs[r, INPUT.cca_mass_flow_kg_s] = 0.0
+                continue
             applied = trigger.cca_mass_flow_kg_s.get(circuit.id)
             if applied is not None:
                 inputs[r, INPUT.cca_mass_flow_kg_s] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))

@@ -128,7 +128,7 @@ class RuleBasedController:
         self.damped_outdoor_K[room_id] = damped
         setback = 0.0 if charging else s.cca_night_setback_K
         curve = heating_curve_share(damped, s.heating_curve_balance_K, s.heating_curve_design_K, setback)
-        cca = valve_mass_flow(curve, circuit.mass_flow_max_kg_s, circuit.ua_W_m2K * room.floor_area_m2)
+        cca = 0.0 if circuit is None else valve_mass_flow(curve, circuit.mass_flow_max_kg_s, circuit.ua_W_m2K * room.floor_area_m2)
         daylight = float(self.physics.daylight_illuminance(room_id, position, slat, irradiance))
         light = max(0.0, setpoint_lux - daylight)
         row = {

@@ -655,7 +655,9 @@ class Scenario(_Strict):
     constructions: dict[str, Construction] = Field(default_factory=_default_constructions, description="Named constructions")
     rooms: list[Room] = Field(min_length=1)
     couplings: list[Coupling] = Field(default_factory=list)
-    cca_circuits: list[CcaCircuit] = Field(min_length=1)
+    cca_circuits: list[CcaCircuit] = Field(
+        default_factory=list, description="Concrete core activation circuits; a room in none has no CCA (its slab is passive mass, its CCA input 0)"
+    )
     comfort: Comfort = Field(default_factory=Comfort)
     schedule: Schedule = Field(default_factory=Schedule)
     blinds: Blinds = Field(default_factory=Blinds)
@@ -772,9 +774,6 @@ class Scenario(_Strict):
                     problems.append(f"cca_circuits[{i}].rooms[{j}]: room {rid!r} is already in circuit {owner[rid]!r}; a room can be in one circuit only")
                 else:
                     owner[rid] = circ.id
-        for i, r in enumerate(self.rooms):
-            if r.id not in owner:
-                problems.append(f"rooms[{i}]: room {r.id!r} is in no CCA circuit")
         for j, rid in enumerate(self.mpc_rooms or []):
             if rid not in seen:
                 problems.append(f"mpc_rooms[{j}]: unknown room {rid!r}")

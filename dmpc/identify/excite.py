@@ -82,7 +82,7 @@ def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFra
                 room = scenario.room(rid)
                 circuit = scenario.circuit_of(rid)
                 inputs[r, INPUT.convector_mass_flow_kg_s] = convector[rid][step] * room.convector.mass_flow_max_kg_s
-                inputs[r, INPUT.cca_mass_flow_kg_s] = cca[circuit.id][step] * circuit.mass_flow_max_kg_s
+                inputs[r, INPUT.cca_mass_flow_kg_s] = 0.0 if circuit is None else cca[circuit.id][step] * circuit.mass_flow_max_kg_s
                 lowered = blinds[rid][step] > 0 and room.window.area_m2 > 0
                 if air[rid] < lower[r] + OVERRIDE_MARGIN_K:
                     inputs[r, INPUT.convector_mass_flow_kg_s] = room.convector.mass_flow_max_kg_s

@@ -203,12 +203,13 @@ class ParametricZoneModel:
             conv, cv.supply_temperature_K, t_air, cv.ua_W_K
         )
         circuit = scenario.circuit_of(room_id)
-        core = names.index(self.physics.slab_node(room_id, "core"))
-        cca = m.u[INPUT.cca_mass_flow_kg_s]
-        ua = circuit.ua_W_m2K * room.floor_area_m2
-        flows[core] += effectiveness_heat(cca, circuit.supply_temperature_K, m.x[core], p["cca_ua"] * ua) - effectiveness_heat(
-            cca, circuit.supply_temperature_K, m.x[core], ua
-        )
+        if circuit is not None:  # a room in no circuit has no CCA heat whose transfer could be fitted
+            core = names.index(self.physics.slab_node(room_id, "core"))
+            cca = m.u[INPUT.cca_mass_flow_kg_s]
+            ua = circuit.ua_W_m2K * room.floor_area_m2
+            flows[core] += effectiveness_heat(cca, circuit.supply_temperature_K, m.x[core], p["cca_ua"] * ua) - effectiveness_heat(
+                cca, circuit.supply_temperature_K, m.x[core], ua
+            )
         scale = [ca.SX(1.0) for _ in names]
         scale[air] = p["air_heat_capacity"]
         wall_nodes = {n.name for i in self.couplings for n in self.physics.wall_nodes(i)}

@@ -344,7 +344,9 @@ class BuildingPhysics:
         net.inject(air, sc.costs.light_power_W_m2_lux * A_floor * light_lux, room_id, "light")
         cv = room.convector
         net.inject(air, effectiveness_heat(conv_flow, cv.supply_temperature_K, T[air], cv.ua_W_K), room_id, "convector")
-        net.inject(core, effectiveness_heat(cca_flow, circuit.supply_temperature_K, T[core], circuit.ua_W_m2K * A_floor), room_id, "cca")
+        # a room in no CCA circuit: a passive slab, its CCA heat 0 (the category stays in the books)
+        cca_heat = 0.0 if circuit is None else effectiveness_heat(cca_flow, circuit.supply_temperature_K, T[core], circuit.ua_W_m2K * A_floor)
+        net.inject(core, cca_heat, room_id, "cca")
 
     def coupling_flows(self, net: Network, coupling_index: int, T: dict, door_open, book_rooms: tuple[str, ...]):
         """Heat through an inner wall (multi-node, both faces) and, when open, its door."""

@@ -165,6 +165,8 @@ def _consensus_errors(timeseries: pd.DataFrame, scenario: Scenario) -> np.ndarra
     errors = []
     for room in scenario.room_ids:
         circuit = scenario.circuit_of(room)
+        if circuit is None:  # no CCA, no consensus
+            continue
         local = _column(timeseries, f"{room}.cca_local_mass_flow_kg_s").to_numpy(dtype=float)
         applied_global = _column(timeseries, f"{circuit.id}.cca_global_mass_flow_kg_s").to_numpy(dtype=float)
         known = np.isfinite(local) & np.isfinite(applied_global)

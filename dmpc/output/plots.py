@@ -245,6 +245,8 @@ def _cca_consensus(run: _RunSeries) -> Figure:
         return figure
     for room in run.rooms:
         circuit = run.scenario.circuit_of(room)
+        if circuit is None:
+            continue
         difference = run.values(f"{room}.cca_local_mass_flow_kg_s") - run.values(f"{circuit.id}.cca_global_mass_flow_kg_s")
         _stairs(difference_ax, run, difference, color=run.colour(room), label=room)
     _legend(difference_ax, ncol=min(6, len(run.rooms)), loc="upper right")
