@@ -175,3 +175,35 @@ def test_a_decentralized_run_goes_over_the_bus_and_replays_exactly(tmp_path):
     assert checked.returncode == 0, checked.stdout + checked.stderr[-3000:]
     assert "every step matches the record within 0.0001" in checked.stdout
     assert processes_mentioning(str(out)) == []
+
+
+def test_distributed_mpc_over_the_bus_on_a_building_without_cca_is_the_in_process_run(tmp_path):
+    """No CCA circuit: each zone sends its solve in a ZoneCca without a circuit (accepted, not rejected),
+    the coordinator runs no consensus and stops on the Nash residual; the run is the in-process one."""
+    from dmpc.coordinator.closed_loop import run_closed_loop
+    from dmpc.records.record import read_record
+    from dmpc.scenarios.schema import load_scenario, scenario_from_dict
+
+    data = load_scenario("six_rooms").model_dump(mode="json")
+    rooms = ("room1", "room2", "room3")
+    data.update(name="three_rooms_no_cca", horizon_steps=8, cca_circuits=[])
+    data["rooms"] = [r for r in data["rooms"] if r["id"] in rooms]
+    data["couplings"] = [c for c in data["couplings"] if set(c["rooms"]) <= set(rooms)]
+    scenario_file = tmp_path / "no_cca.json"
+    scenario_file.write_text(json.dumps(data))
+    out, steps = tmp_path / "run", 3
+    proc = dmpc("run", str(scenario_file), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots")
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["solver_failures"] == 0 and kpis["messages_rejected"] == {}, kpis["messages_rejected"]
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert (ts[[f"{r}.fallback" for r in rooms]] == 0).all().all()
+    copies = [m for m in read_record(out / "record.msgpack").messages() if m.kind == "zone_cca"]
+    assert copies and all(m.circuit_id is None for m in copies)
+    builtin = run_closed_loop(scenario_from_dict(data), "distributed", steps=steps).timeseries
+    assert ts["iterations"].tolist() == builtin["iterations"].tolist() and ts["iterations"].iloc[0] >= 2, "a Nash exchange, then its equilibrium"
+    for room in rooms:
+        for column in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s"):
+            pd.testing.assert_series_equal(ts[f"{room}.{column}"], builtin[f"{room}.{column}"], check_exact=False, rtol=1e-9, atol=1e-9)
+    assert processes_mentioning(str(out)) == []
