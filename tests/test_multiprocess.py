@@ -207,3 +207,31 @@ def test_distributed_mpc_over_the_bus_on_a_building_without_cca_is_the_in_proces
         for column in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s"):
             pd.testing.assert_series_equal(ts[f"{room}.{column}"], builtin[f"{room}.{column}"], check_exact=False, rtol=1e-9, atol=1e-9)
     assert processes_mentioning(str(out)) == []
+
+
+@pytest.mark.parametrize("strategy", ["rule-based", "centralized"])
+def test_a_building_strategy_over_the_bus_is_its_in_process_run(tmp_path, strategy):
+    """`dmpc run --strategy rule-based|centralized --bus`: a plant process and the coordinator, which
+    decides for every room from the plant's signals (no zone process); step for step the in-process run."""
+    from dmpc.coordinator.closed_loop import run_closed_loop
+    from dmpc.scenarios.schema import load_scenario, scenario_from_dict
+
+    data = load_scenario("six_rooms").model_dump(mode="json")
+    data.update(name="six_rooms_short", horizon_steps=8)
+    scenario_file = tmp_path / "short.json"
+    scenario_file.write_text(json.dumps(data))
+    out, steps = tmp_path / "run", 3
+    proc = dmpc("run", str(scenario_file), "--strategy", strategy, "--bus", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots")
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert sorted(p.name for p in (out / "logs").iterdir()) == ["plant.log"]
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["strategy"] == strategy and kpis["processes"] == "multiprocess" and kpis["steps"] == steps and kpis["solver_failures"] == 0
+    ts = pd.read_csv(out / "timeseries.csv")
+    builtin = run_closed_loop(scenario_from_dict(data), strategy, steps=steps).timeseries
+    rooms = [r["id"] for r in data["rooms"]]
+    assert (ts[[f"{r}.fallback" for r in rooms]] == 0).all().all()
+    for room in rooms:
+        for column in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s", "blind_position"):
+            pd.testing.assert_series_equal(ts[f"{room}.{column}"], builtin[f"{room}.{column}"], check_exact=False, rtol=1e-9, atol=1e-9)
+    assert processes_mentioning(str(out)) == []
