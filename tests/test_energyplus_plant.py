@@ -187,6 +187,36 @@ def test_distributed_mpc_runs_on_energyplus_over_the_bus(tmp_path):
     assert processes_mentioning(str(out)) == []
 
 
+@pytest.mark.multiprocess
+def test_the_rule_based_baseline_runs_on_energyplus_over_the_bus(tmp_path):
+    """The baseline on the EnergyPlus plant: the coordinator decides for the five rooms from the plant
+    process's signals (no zone process), from 6 a.m.; EnergyPlus's units deliver the heat it asks for."""
+    scenario_file = tmp_path / "office.json"
+    scenario_file.write_text(json.dumps(office(start="2023-01-09T06:00:00")))
+    out, steps = tmp_path / "run", 3
+    proc = subprocess.run(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--strategy", "rule-based", "--days", str(steps * 900 / 86400), "--out", str(out)]
+        + ["--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    logs = "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted((out / "logs").glob("*.log")))
+    assert proc.returncode == 0, proc.stderr[-3000:] + logs
+    assert sorted(log.name for log in (out / "logs").glob("*.log")) == ["plant.log"]
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["strategy"] == "rule-based" and kpis["steps"] == steps and kpis["zones"] == 5
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries[[f"{r}.fallback" for r in ROOMS]] == 0).all().all(), "every room under the coordinator's baseline, not the plant's fallback"
+    measurements = [m for m in read_record(out / "record.msgpack").messages() if m.kind == "plant_measurement"]
+    assert len(measurements) == steps
+    for meter, kWh in kpis["metered_energy_kWh"].items():
+        assert kWh == pytest.approx(sum(m.meters_J[meter] for m in measurements) / 3.6e6, rel=1e-9, abs=1e-12)
+    metered = kpis["metered_energy_kWh"]
+    assert kpis["energy_kJ_by_source"]["convector"] > 0 and metered["Heating:NaturalGas"] + metered["Heating:Electricity"] > 0
+    assert processes_mentioning(str(out)) == []
+
+
 def test_a_run_across_new_year_is_refused_before_energyplus_starts():
     from dmpc.plant.energyplus import check_energyplus
 
