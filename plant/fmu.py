@@ -5,7 +5,11 @@ simulation loop does.
 
 The scenario's ``[plant] kind = "fmu"`` and ``[plant.fmu]`` table say which FMU variable is which
 room's air temperature, inputs, disturbances and heat flows (``scenarios.schema.FmuPlant``), and
-which inputs are held at a constant (``constant_inputs``: enable flags, switches). The mapping is
+which inputs are held at a constant (``constant_inputs``: enable flags, switches). An input is handed
+over as the controllers decide it, scaled, or as the actuator takes it (``FmuActuator``): an emitter's
+mass flow as the heat the scenario's emitter model gives for it at the room's air temperature at the
+period's start (an electric heater, a load request; the heat reported is then the heat given), or as
+a valve position, the flow over the valve's nominal flow. The mapping is
 checked against the FMU's model description before the FMU is instantiated: a variable it does not
 have, has with the wrong causality or type, or declares in another unit than the mapping's, is
 refused with one line naming the field and the variable. A model description that FMPy's strict
@@ -40,7 +44,7 @@ import numpy as np
 
 from ..model.physics import DISTURBANCE, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name, effectiveness_heat
 from .building import BuildingStep
-from ..scenarios.schema import FmuHeatOutputs, FmuPlant, FmuRoomInputs, Scenario, ScenarioError
+from ..scenarios.schema import FmuActuator, FmuHeatOutputs, FmuPlant, FmuRoomInputs, Scenario, ScenarioError
 
 log = logging.getLogger("dmpc.plant.fmu")
 
@@ -101,7 +105,10 @@ def mapped_variables(scenario: Scenario) -> list[MappedVariable]:
     for rid in scenario.room_ids:
         room = fmu.rooms[rid]
         out.append(MappedVariable(f"{where}.rooms.{rid}.air_temperature_K", room.air_temperature_K, "output", temperature))
-        for table, causality in (("inputs", "input"), ("disturbances", "input"), ("heat_outputs", "output")):
+        for key, actuator in room.inputs.actuators():
+            field = f"{where}.rooms.{rid}.inputs.{key}" + ("" if isinstance(getattr(room.inputs, key), str) else ".variable")
+            out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key])))
+        for table, causality in (("disturbances", "input"), ("heat_outputs", "output")):
             for key, name in getattr(room, table):
                 if name is not None:
                     out.append(MappedVariable(f"{where}.rooms.{rid}.{table}.{key}", name, causality, FIELD_UNITS.get(key, "W")))
@@ -204,8 +211,9 @@ class FmuBuilding:
         reference = {v.name: v.valueReference for v in description.modelVariables}
         rooms = [self.settings.rooms[r] for r in self.room_ids]
         self._air_refs = [reference[room.air_temperature_K] for room in rooms]
-        # (room, column, value reference) of each mapped input, disturbance and heat output
-        self._input_refs = [(r, INPUT[k], reference[v]) for r, room in enumerate(rooms) for k, v in room.inputs if v is not None]
+        # (room, column, value reference) of each mapped input, disturbance and heat output; (room, column, actuator) of each input
+        self._actuators = [(r, INPUT[k], actuator) for r, room in enumerate(rooms) for k, actuator in room.inputs.actuators()]
+        self._input_refs = [(r, column, reference[actuator.variable]) for r, column, actuator in self._actuators]
         self._disturbance_refs = [(r, DISTURBANCE[k], reference[v]) for r, room in enumerate(rooms) for k, v in room.disturbances if v is not None]
         self._heat_refs = [(r, HEAT_CATEGORIES.index(k), reference[v]) for r, room in enumerate(rooms) for k, v in room.heat_outputs if v is not None]
         self._outdoor_ref = reference[self.settings.outdoor_temperature_K] if self.settings.outdoor_temperature_K is not None else None
@@ -264,8 +272,15 @@ class FmuBuilding:
         applied = np.zeros_like(inputs)
         for r, column, _ in self._input_refs:
             applied[r, column] = inputs[r, column]
+        handed_heat_W = np.full((len(self.room_ids), len(HEAT_CATEGORIES)), np.nan)  # what heat actuators were given, held over the period
+        actuated = []
+        for r, column, actuator in self._actuators:
+            value = self.actuator_value(r, column, actuator, float(inputs[r, column]))
+            actuated.append(value)
+            if actuator.kind == "heat":
+                handed_heat_W[r, HEAT_CATEGORIES.index("convector" if column == INPUT.convector_mass_flow_kg_s else "cca")] = value / actuator.scale
         refs = [ref for _, _, ref in self._input_refs] + [ref for _, _, ref in self._disturbance_refs] + [ref for _, ref in self._door_refs]
-        values = [inputs[r, c] for r, c, _ in self._input_refs] + [disturbances[r, c] for r, c, _ in self._disturbance_refs]
+        values = actuated + [disturbances[r, c] for r, c, _ in self._disturbance_refs]
         values += [float(door_open[i]) for i, _ in self._door_refs]
         if self._outdoor_ref is not None:
             refs.append(self._outdoor_ref)
@@ -290,10 +305,34 @@ class FmuBuilding:
         heat_J = np.full_like(heat_sum, np.nan)
         for r, c, _ in self._heat_refs:
             heat_J[r, c] = heat_sum[r, c] * h  # the mean of the end-of-step values, times the period
+        given = np.isnan(heat_J) & np.isfinite(handed_heat_W)
+        heat_J[given] = handed_heat_W[given] * self.scenario.sampling_s  # a heat actuator's heat is what it was given
         self._model_heat(heat_J, applied, air)
         self.air_temperature_K = air[-1]
         self.steps_done += 1
         return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
+
+    def emitter(self, r: int, column: int) -> tuple[float, float, float] | None:
+        """(supply K, UA W/K, largest mass flow kg/s) of room ``r``'s emitter that input ``column`` runs; None for a room in no CCA circuit."""
+        room = self.scenario.room(self.room_ids[r])
+        if column == INPUT.convector_mass_flow_kg_s:
+            return room.convector.supply_temperature_K, room.convector.ua_W_K, room.convector.mass_flow_max_kg_s
+        circuit = self.scenario.circuit_of(room.id)
+        return None if circuit is None else (circuit.supply_temperature_K, circuit.ua_W_m2K * room.floor_area_m2, circuit.mass_flow_max_kg_s)
+
+    def actuator_value(self, r: int, column: int, actuator: FmuActuator, value: float) -> float:
+        """What the FMU's input receives for the controller's ``value`` of input ``column`` in room ``r``
+        (:class:`~dmpc.scenarios.schema.FmuActuator`): the value scaled, the emitter's heat at the room's
+        air temperature now (the CCA's too: the FMU gives no slab core temperature), or a valve position."""
+        if actuator.kind == "value":
+            return value * actuator.scale
+        emitter = self.emitter(r, column)
+        if emitter is None:
+            return 0.0
+        supply_K, ua_W_K, largest_kg_s = emitter
+        if actuator.kind == "heat":
+            return max(0.0, float(effectiveness_heat(max(value, 0.0), supply_K, float(self.air_temperature_K[r]), ua_W_K))) * actuator.scale
+        return float(np.clip(value / (actuator.nominal_mass_flow_kg_s or largest_kg_s), 0.0, 1.0))
 
     def _model_heat(self, heat_J: np.ndarray, applied: np.ndarray, air: np.ndarray) -> None:
         """Fill the convector, CCA and light heat of rooms whose FMU does not report them (see the module docstring)."""

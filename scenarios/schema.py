@@ -16,7 +16,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, model_validator, field_validator
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 """Where the packaged scenarios (``six_rooms.toml`` ...) live."""
@@ -451,16 +451,62 @@ class PlantMultipliers(_Strict):
         return all(value == 1.0 for value in factors)
 
 
+EMITTER_INPUTS = ("convector_mass_flow_kg_s", "cca_mass_flow_kg_s")
+"""The controllers' inputs that are an emitter's water mass flow: the ones an actuator may take as heat or as a valve position."""
+
+
+class FmuActuator(_Strict):
+    """A controller input as the FMU's actuator takes it, in place of the bare variable name (which
+    hands the controller's value over as it is, in the field's unit)."""
+
+    variable: str = Field(min_length=1, description="FMU input (Real) receiving it")
+    kind: Literal["value", "heat", "valve_position"] = Field(
+        default="value",
+        description="'value': the controller's value times scale; 'heat' (an emitter's mass flow only): the heat the scenario's emitter model "
+        "gives for that flow at the room's measured air temperature at the period's start, W, times scale (an electric heater, a load request); "
+        "'valve_position' (an emitter's mass flow only): the flow over nominal_mass_flow_kg_s, within [0, 1]",
+    )
+    unit: str | None = Field(
+        default=None,
+        description="The unit the FMU receives the value in, checked against the unit the FMU declares "
+        "(default: the field's for 'value', W for 'heat', 1 for 'valve_position')",
+    )
+    scale: float = Field(default=1.0, gt=0, description="FMU value per unit of what kind gives ('value': the field's unit, 'heat': W), e.g. 0.001 for kW")
+    nominal_mass_flow_kg_s: PositiveFloat | None = Field(
+        default=None, description="valve_position: the mass flow at position 1, kg/s (default: the emitter's mass_flow_max_kg_s)"
+    )
+
+    def unit_for(self, field_unit: str) -> str:
+        """The unit the FMU receives this actuator's value in."""
+        return self.unit or {"value": field_unit, "heat": "W", "valve_position": "1"}[self.kind]
+
+
 class FmuRoomInputs(_Strict):
     """FMU input variables (causality input, Real) that receive a room's control inputs, one per
-    input of the controllers (dmpc.model.physics.INPUT_NAMES). An input left out is an actuator the
-    FMU does not have: nothing is applied and the measurement reports 0 for it."""
+    input of the controllers (dmpc.model.physics.INPUT_NAMES): a variable's name (the value as it is)
+    or an actuator table (:class:`FmuActuator`: its kind, unit and scale). An input left out is an
+    actuator the FMU does not have: nothing is applied and the measurement reports 0 for it."""
 
-    convector_mass_flow_kg_s: str | None = Field(default=None, description="FMU input: convector water mass flow, kg/s")
-    cca_mass_flow_kg_s: str | None = Field(default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s")
-    blind_position: str | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
-    slat_angle_deg: str | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
-    artificial_illuminance_lux: str | None = Field(default=None, description="FMU input: artificial light on the work plane, lux")
+    convector_mass_flow_kg_s: str | FmuActuator | None = Field(default=None, description="FMU input: convector water mass flow, kg/s (or its heat, its valve)")
+    cca_mass_flow_kg_s: str | FmuActuator | None = Field(
+        default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s (or its heat, its valve)"
+    )
+    blind_position: str | FmuActuator | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
+    slat_angle_deg: str | FmuActuator | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
+    artificial_illuminance_lux: str | FmuActuator | None = Field(default=None, description="FMU input: artificial light on the work plane, lux")
+
+    @model_validator(mode="after")
+    def _emitter_kinds_on_emitters_only(self) -> FmuRoomInputs:
+        for name, actuator in self:
+            if isinstance(actuator, FmuActuator) and actuator.kind != "value" and name not in EMITTER_INPUTS:
+                raise ValueError(f"{name}: an actuator of kind {actuator.kind!r} takes an emitter's mass flow ({', '.join(EMITTER_INPUTS)})")
+            if isinstance(actuator, FmuActuator) and actuator.nominal_mass_flow_kg_s is not None and actuator.kind != "valve_position":
+                raise ValueError(f"{name}: nominal_mass_flow_kg_s is a valve position's; this actuator is of kind {actuator.kind!r}")
+        return self
+
+    def actuators(self) -> list[tuple[str, FmuActuator]]:
+        """(input name, its actuator) of every mapped input, a bare variable name as a 'value' actuator."""
+        return [(name, FmuActuator(variable=a) if isinstance(a, str) else a) for name, a in self if a is not None]
 
 
 class FmuRoomDisturbances(_Strict):

@@ -318,6 +318,7 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
     <Unit name="kg/s"><BaseUnit kg="1" s="-1"/></Unit>
     <Unit name="W"><BaseUnit kg="1" m="2" s="-3"/></Unit>
     <Unit name="Pa"><BaseUnit kg="1" m="-1" s="-2"/></Unit>
+    <Unit name="1"/>
   </UnitDefinitions>
   <ModelVariables>
     <ScalarVariable name="room1_T_air" valueReference="0" causality="output" variability="continuous" initial="exact">
@@ -329,6 +330,8 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
     <ScalarVariable name="weaBus.pAtm" valueReference="5" causality="local" variability="constant" initial="approx">
       <Real unit="Pa" start="101325"/></ScalarVariable>
     <ScalarVariable name="heater_enabled" valueReference="0" causality="input" variability="discrete"><Boolean start="false"/></ScalarVariable>
+    <ScalarVariable name="room1_Q_heater" valueReference="6" causality="input" variability="continuous"><Real unit="W" start="0"/></ScalarVariable>
+    <ScalarVariable name="room1_valve" valueReference="7" causality="input" variability="continuous"><Real unit="1" start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs><Unknown index="1"/><Unknown index="5"/></Outputs>
@@ -337,8 +340,9 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 </fmiModelDescription>
 """
 """The test FMU's model description: one continuous state, a Boolean enable flag, declared units,
+a heater's heat input (W) and a valve position (its convector's flow at 1: ROOM_VALVE_NOMINAL_KG_S),
 and (weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
-ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER = 2.0e6, 100.0, 323.15, 40.0, 4186.0
+ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER, ROOM_VALVE_NOMINAL_KG_S = 2.0e6, 100.0, 323.15, 40.0, 4186.0, 0.05
 """fmu_room_model_exchange.c's constants (its UA doubles at its time event, 1350 s)."""
 ROOM_OUTDOOR_K = 268.15
 """The outdoor temperature the model-exchange tests hold, K."""
@@ -492,3 +496,78 @@ def test_distributed_mpc_runs_on_the_model_exchange_fmu_over_the_bus(model_excha
         assert timeseries.at[m.step, "room1.air_temperature_K"] == m.rooms["room1"].air_temperature_K
         assert timeseries.at[m.step, "room1.heat_convector_W"] == pytest.approx(m.rooms["room1"].heat_flows_W["convector"])
     assert processes_mentioning(str(out)) == []
+
+
+def one_period(building, flow: float, step: int):
+    inputs = np.zeros((1, len(INPUT_NAMES)))
+    inputs[0, INPUT.convector_mass_flow_kg_s] = flow
+    disturbances = np.zeros((1, len(DISTURBANCE_NAMES)))
+    disturbances[0, DISTURBANCE.outdoor_temperature_K] = ROOM_OUTDOOR_K
+    return building.step(step, inputs, disturbances, np.zeros(0), np.full(1, 293.0), np.full(1, 295.5))
+
+
+def with_convector_actuator(actuator, heat_output: bool = True, **settings) -> dict:
+    table = room_me_table(communication_step_s=60.0, **settings)
+    table["fmu"]["rooms"]["room1"]["inputs"]["convector_mass_flow_kg_s"] = actuator
+    if not heat_output:
+        del table["fmu"]["rooms"]["room1"]["heat_outputs"]
+    return table
+
+
+def test_a_valve_position_actuator_gets_the_flow_over_its_nominal_flow(model_exchange_fmu):
+    """The test FMU's valve runs its convector at position x nominal flow: the room under the valve
+    mapping is the room under the mass-flow mapping, a flow above the nominal one a fully open valve."""
+    from dmpc.plant.fmu import FmuBuilding
+
+    valve = {"variable": "room1_valve", "kind": "valve_position", "nominal_mass_flow_kg_s": ROOM_VALVE_NOMINAL_KG_S}
+    by_valve = FmuBuilding(me_scenario(model_exchange_fmu, with_convector_actuator(valve)), None)
+    by_flow = FmuBuilding(me_scenario(model_exchange_fmu, with_convector_actuator("room1_m_flow")), None)
+    try:
+        for step, (flow, opened) in enumerate(((0.02, 0.02), (0.08, ROOM_VALVE_NOMINAL_KG_S))):
+            valved, flowed = one_period(by_valve, flow, step), one_period(by_flow, opened, step)
+            assert valved.air_temperature_K[0] == pytest.approx(flowed.air_temperature_K[0], abs=1e-6)
+            assert valved.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(flowed.heat_J[0, HEAT_CATEGORIES.index("convector")], rel=1e-6)
+            assert valved.applied_inputs[0, INPUT.convector_mass_flow_kg_s] == flow, "the measurement reports the controller's flow"
+            assert by_valve._fmu.getReal([7]) == [pytest.approx(min(flow / ROOM_VALVE_NOMINAL_KG_S, 1.0))]
+    finally:
+        by_valve.close()
+        by_flow.close()
+
+
+def test_a_heat_actuator_gets_the_emitter_models_heat_at_the_room_air(model_exchange_fmu):
+    """An electric heater's input in W: the heat the scenario's convector would give for the planned
+    flow at the room's air temperature; the room relaxes to its closed form and reports that heat."""
+    from dmpc.model.physics import effectiveness_heat
+    from dmpc.plant.fmu import FmuBuilding
+
+    scenario = me_scenario(model_exchange_fmu, with_convector_actuator({"variable": "room1_Q_heater", "kind": "heat"}, heat_output=False))
+    convector = scenario.room("room1").convector
+    heat_W = float(effectiveness_heat(0.02, convector.supply_temperature_K, 293.15, convector.ua_W_K))
+    building = FmuBuilding(scenario, None)
+    try:
+        outcome = one_period(building, 0.02, 0)
+        assert building._fmu.getReal([6]) == [pytest.approx(heat_W)] and building._fmu.getReal([2]) == [0.0], "the heater, not the water flow"
+    finally:
+        building.close()
+    final_K = ROOM_OUTDOOR_K + heat_W / ROOM_UA_W_K
+    expected_K = final_K + (293.15 - final_K) * np.exp(-ROOM_UA_W_K * scenario.sampling_s / ROOM_C_J_K)
+    assert outcome.air_temperature_K[0] == pytest.approx(expected_K, abs=1e-3) and heat_W > 100.0
+    assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(heat_W * scenario.sampling_s, rel=1e-12)
+
+
+def test_an_actuator_whose_unit_or_kind_does_not_fit_is_refused_naming_it(model_exchange_fmu):
+    from dmpc.plant.fmu import check_fmu
+
+    table = with_convector_actuator({"variable": "room1_m_flow", "kind": "valve_position"})
+    table["fmu"]["rooms"]["room1"]["inputs"]["cca_mass_flow_kg_s"] = {"variable": "room1_Q_heater", "kind": "heat", "unit": "kW", "scale": 0.001}
+    with pytest.raises(ScenarioError) as error:
+        check_fmu(me_scenario(model_exchange_fmu, table))
+    assert sorted(error.value.problems) == [
+        "plant.fmu.rooms.room1.inputs.cca_mass_flow_kg_s.variable: room.fmu's variable 'room1_Q_heater' is in W; the mapping gives it in kW",
+        "plant.fmu.rooms.room1.inputs.convector_mass_flow_kg_s.variable: room.fmu's variable 'room1_m_flow' is in kg/s; the mapping gives it in 1",
+    ]
+    table = with_convector_actuator("room1_m_flow")
+    table["fmu"]["rooms"]["room1"]["inputs"]["blind_position"] = {"variable": "room1_valve", "kind": "heat"}
+    with pytest.raises(ScenarioError) as error:
+        me_scenario(model_exchange_fmu, table)
+    assert any("blind_position: an actuator of kind 'heat' takes an emitter's mass flow" in problem for problem in error.value.problems), error.value.problems
