@@ -352,9 +352,20 @@ def cmd_check(args) -> int:
 def cmd_scenario(args) -> int:
     from pathlib import Path
 
-    from .scenarios.generate import generate_office, validate
+    from .scenarios.generate import OfficeEnvelope, generate_office, validate
 
-    text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name)
+    envelope = OfficeEnvelope(
+        weather_file=args.weather,
+        construction_weight=args.construction,
+        facade_u_value_W_m2K=args.facade_u_value,
+        cca_ua_W_m2K=args.cca_ua,
+        cca_mass_flow_max_kg_s=args.cca_mass_flow,
+        cca_supply_temperature_K=args.cca_supply_temperature,
+    )
+    try:
+        text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name, envelope=envelope)
+    except ValueError as exc:
+        raise UserError(f"dmpc scenario office: {exc}") from None
     if args.out is None:
         sys.stdout.write(text)
         return 0
@@ -555,6 +566,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cca", choices=["floor", "facade"], default="floor", help="one CCA circuit per floor, or per facade zone and one for the interior")
     p.add_argument("--seed", type=int, default=0, help="occupancy and office doors vary room by room with it; the same arguments give the same file")
     p.add_argument("--name", default=None, help="scenario name (default office_<floors>x<rooms per floor>)")
+    p.add_argument(
+        "--weather",
+        default="723170TYA.CSV",
+        metavar="FILE",
+        help="TMY3 CSV or EPW (by its suffix); energyplus:weather/<file> names one of the EnergyPlus wheel's (default pvlib's Greensboro TMY3)",
+    )
+    p.add_argument(
+        "--construction", choices=["light", "medium", "heavy"], default="medium", help="construction weight: ISO 13790's capacity classes (default medium)"
+    )
+    p.add_argument("--facade-u-value", type=float, default=None, metavar="W/m2K", help="the external wall's U-value (default 0.35, insulated)")
+    p.add_argument("--cca-ua", type=float, default=None, metavar="W/m2K", help="CCA water-to-core heat transfer per m2 of floor (default the schema's 20)")
+    p.add_argument("--cca-mass-flow", type=float, default=0.1, metavar="KG/S", help="CCA mass flow limit per room section (default 0.1)")
+    p.add_argument("--cca-supply-temperature", type=float, default=303.15, metavar="K", help="CCA supply water temperature (default 303.15)")
     p.add_argument("--out", default=None, help="file to write (default: standard output)")
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_scenario)

@@ -70,6 +70,31 @@ class OfficeDefaults:
     office_infiltration_ach: float = 0.3
 
 
+CONSTRUCTION_WEIGHT = {"light": 110.0 / 165.0, "medium": 1.0, "heavy": 260.0 / 165.0}
+"""Factor on the schema's heat capacities per construction class: ISO 13790's effective capacities per
+floor area (Table 12: light 110, medium 165, heavy 260 kJ/(m2 K)) against its medium class, which the
+schema's constructions are."""
+
+
+PVLIB_WEATHER_NOTE = "        # a real TMY3 year shipped with pvlib (Greensboro, NC): runs on a fresh machine"
+
+
+@dataclass(frozen=True)
+class OfficeEnvelope:
+    """What the building is made of and where it stands: climate, construction weight, facade insulation
+    and the CCA's size. The defaults write the file the generator always wrote."""
+
+    weather_file: str = "723170TYA.CSV"  # TMY3 CSV or EPW (by its suffix); 'energyplus:weather/<file>' takes one of the EnergyPlus wheel's
+    construction_weight: Literal["light", "medium", "heavy"] = "medium"  # factor on every construction's heat capacity (CONSTRUCTION_WEIGHT)
+    facade_u_value_W_m2K: float | None = None  # the external wall's U; None: the schema's insulated facade
+    cca_ua_W_m2K: float | None = None  # water-to-core heat transfer per m2 of floor; None: the schema's default
+    cca_mass_flow_max_kg_s: float = 0.1  # per room section
+    cca_supply_temperature_K: float = 303.15
+
+    def weather_format(self) -> str:
+        return "epw" if self.weather_file.lower().endswith(".epw") else "tmy3"
+
+
 @dataclass
 class Space:
     """A room of the plan: the rectangle [x0, x1] x [y0, y1] of one floor (x east, y north, m)."""
@@ -212,12 +237,29 @@ def floor_walls(plan: FloorPlan, dims: OfficeDefaults = OfficeDefaults()) -> lis
 
 
 def generate_office(
-    floors: int, rooms_per_floor: int, seed: int = 0, cca: CcaLayout = "floor", name: str | None = None, dims: OfficeDefaults = OfficeDefaults()
+    floors: int,
+    rooms_per_floor: int,
+    seed: int = 0,
+    cca: CcaLayout = "floor",
+    name: str | None = None,
+    dims: OfficeDefaults = OfficeDefaults(),
+    envelope: OfficeEnvelope = OfficeEnvelope(),
 ) -> str:
     """The TOML text of an office building of ``floors`` identical storeys of ``rooms_per_floor`` rooms.
     ``cca``: one CCA circuit per floor, or per facade zone (one per orientation across all floors,
-    and one for the interior rooms). Raises ValueError for arguments no building can be made of."""
+    and one for the interior rooms); ``envelope``: climate, construction and CCA sizing. Raises
+    ValueError for arguments no building can be made of."""
     _check_range("floors", floors, 1, MAX_FLOORS)
+    if envelope.construction_weight not in CONSTRUCTION_WEIGHT:
+        raise ValueError(f"construction weight: one of {', '.join(CONSTRUCTION_WEIGHT)}, not {envelope.construction_weight!r}")
+    for what, value in (
+        ("facade U-value", envelope.facade_u_value_W_m2K),
+        ("CCA UA", envelope.cca_ua_W_m2K),
+        ("CCA mass flow", envelope.cca_mass_flow_max_kg_s),
+        ("CCA supply temperature", envelope.cca_supply_temperature_K),
+    ):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{what}: give a positive number, not {value}")
     if seed < 0:
         raise ValueError(f"seed: give a whole number 0 or more, not {seed}")
     if cca not in ("floor", "facade"):
@@ -226,7 +268,7 @@ def generate_office(
     walls = floor_walls(plan, dims)
     name = name or f"office_{floors}x{rooms_per_floor}"
     rng = random.Random(seed)
-    out = _header(plan, floors, rooms_per_floor, seed, cca, name, dims)
+    out = _header(plan, floors, rooms_per_floor, seed, cca, name, dims, envelope)
     rooms_out, couplings_out = [], []
     circuits: dict[str, list[str]] = {}
     door_mode: dict[str, str | None] = {}
@@ -247,7 +289,10 @@ def generate_office(
     for cid in order:
         if cid in circuits:
             out += f'\n[[cca_circuits]]\nid = "{cid}"\nrooms = [{", ".join(_q(r) for r in circuits[cid])}]\n'
-            out += "supply_temperature_K = 303.15\nmass_flow_max_kg_s = 0.1   # per room section\n"
+            out += f"supply_temperature_K = {_num(envelope.cca_supply_temperature_K)}\n"
+            out += f"mass_flow_max_kg_s = {_num(envelope.cca_mass_flow_max_kg_s)}   # per room section\n"
+            if envelope.cca_ua_W_m2K is not None:
+                out += f"ua_W_m2K = {_num(envelope.cca_ua_W_m2K)}   # water to core, per m2 of floor\n"
     validate(out)
     return out
 
@@ -368,6 +413,20 @@ def sketch(plan: FloorPlan) -> tuple[list[str], float]:
     return ["".join(row).rstrip() for row in grid], sx
 
 
+def _envelope_arguments(envelope: OfficeEnvelope) -> str:
+    """The command-line options that give ``envelope`` (nothing for the defaults)."""
+    default = OfficeEnvelope()
+    options = [
+        ("--weather", envelope.weather_file, default.weather_file),
+        ("--construction", envelope.construction_weight, default.construction_weight),
+        ("--facade-u-value", envelope.facade_u_value_W_m2K, default.facade_u_value_W_m2K),
+        ("--cca-ua", envelope.cca_ua_W_m2K, default.cca_ua_W_m2K),
+        ("--cca-mass-flow", envelope.cca_mass_flow_max_kg_s, default.cca_mass_flow_max_kg_s),
+        ("--cca-supply-temperature", envelope.cca_supply_temperature_K, default.cca_supply_temperature_K),
+    ]
+    return "".join(f" {flag} {value:g}" if isinstance(value, float) else f" {flag} {value}" for flag, value, base in options if value != base)
+
+
 def _door_notes(plan: FloorPlan, dims: OfficeDefaults) -> list[str]:
     size = f"{_num(dims.door_width_m)} m x {_num(dims.door_height_m)} m"
     names = {sp.name for sp in plan.spaces}
@@ -382,7 +441,7 @@ def _door_notes(plan: FloorPlan, dims: OfficeDefaults) -> list[str]:
     return [f"# Doors {size} between neighbouring offices, open in office hours (shut next to a vacant office)."]
 
 
-def _header(plan: FloorPlan, floors: int, rooms_per_floor: int, seed: int, cca: str, name: str, dims: OfficeDefaults) -> str:
+def _header(plan: FloorPlan, floors: int, rooms_per_floor: int, seed: int, cca: str, name: str, dims: OfficeDefaults, envelope: OfficeEnvelope) -> str:
     rows, sx = sketch(plan)
     offices = [s for s in plan.spaces if s.kind == "office"]
     per_side = ", ".join(f"{sum(s.band == side for s in offices)} {side}" for side in FACADES)
@@ -391,7 +450,7 @@ def _header(plan: FloorPlan, floors: int, rooms_per_floor: int, seed: int, cca: 
     storeys, floors_word = ("storey", "floor") if floors == 1 else ("storeys", "floors")
     lines = [
         f"# {name}: an office building of {floors} {storeys} of {rooms_per_floor} rooms, {floors * rooms_per_floor} in all. Generated by",
-        f"#   dmpc scenario office --floors {floors} --rooms-per-floor {rooms_per_floor} --seed {seed} --cca {cca}",
+        f"#   dmpc scenario office --floors {floors} --rooms-per-floor {rooms_per_floor} --seed {seed} --cca {cca}{_envelope_arguments(envelope)}",
         "# It is an ordinary scenario file: edit it, and check it with  dmpc check FILE.",
         "#",
         f"# Every floor, plan view, north up (1 character ~ {_num(sx)} m across, {_num(2 * sx)} m up):",
@@ -417,16 +476,26 @@ def _header(plan: FloorPlan, floors: int, rooms_per_floor: int, seed: int, cca: 
         "collocation_points = 2",
         "",
         "[weather]",
-        'format = "tmy3"',
-        'file = "723170TYA.CSV"        # a real TMY3 year shipped with pvlib (Greensboro, NC): runs on a fresh machine',
+        f"format = {_q(envelope.weather_format())}",
+        f"file = {_q(envelope.weather_file)}" + (PVLIB_WEATHER_NOTE if envelope.weather_file == OfficeEnvelope.weather_file else ""),
         "",
-        "# The schema's constructions, written out to be edited: a well-insulated building (facade U 0.35 W/m2K).",
     ]
-    for cname, con in Scenario.model_fields["constructions"].default_factory().items():
+    constructions = Scenario.model_fields["constructions"].default_factory()
+    if envelope == OfficeEnvelope(weather_file=envelope.weather_file):
+        lines.append("# The schema's constructions, written out to be edited: a well-insulated building (facade U 0.35 W/m2K).")
+    else:
+        facade_u = envelope.facade_u_value_W_m2K or constructions["external_wall"].u_value_W_m2K
+        lines.append(
+            f"# The schema's constructions, {envelope.construction_weight} (heat capacities x{CONSTRUCTION_WEIGHT[envelope.construction_weight]:.2f},"
+            f" ISO 13790 classes), facade U {_num(facade_u)} W/m2K."
+        )
+    weight = CONSTRUCTION_WEIGHT[envelope.construction_weight]
+    for cname, con in constructions.items():
+        u_value = envelope.facade_u_value_W_m2K if cname == "external_wall" and envelope.facade_u_value_W_m2K is not None else con.u_value_W_m2K
         lines += [
             f"[constructions.{cname}]",
-            f"u_value_W_m2K = {_num(con.u_value_W_m2K)}",
-            f"heat_capacity_J_m2K = {_num(con.heat_capacity_J_m2K)}",
+            f"u_value_W_m2K = {_num(u_value)}",
+            f"heat_capacity_J_m2K = {_num(con.heat_capacity_J_m2K * weight)}",
             f"nodes = {con.nodes}",
         ]
     lines += [

@@ -180,3 +180,39 @@ def test_a_malformed_argument_exits_with_status_2():
     with pytest.raises(SystemExit) as exc:
         main(["scenario", "office", "--floors", "two"])
     assert exc.value.code == 2
+
+
+def test_the_envelope_options_write_what_they_say():
+    from dmpc.scenarios.generate import CONSTRUCTION_WEIGHT, OfficeEnvelope
+    from dmpc.scenarios.schema import Scenario
+
+    envelope = OfficeEnvelope(
+        weather_file="/data/cold.epw", construction_weight="heavy", facade_u_value_W_m2K=0.8, cca_ua_W_m2K=30.0, cca_mass_flow_max_kg_s=0.2
+    )
+    sc = validate(generate_office(1, 12, envelope=envelope))
+    defaults = Scenario.model_fields["constructions"].default_factory()
+    assert sc.weather.format == "epw" and sc.weather.file == "/data/cold.epw"
+    for name, construction in defaults.items():  # ISO 13790's heavy class against its medium one: 260/165
+        assert sc.constructions[name].heat_capacity_J_m2K == pytest.approx(construction.heat_capacity_J_m2K * 260.0 / 165.0, rel=1e-6)
+    assert CONSTRUCTION_WEIGHT["heavy"] == pytest.approx(260.0 / 165.0)
+    assert sc.constructions["external_wall"].u_value_W_m2K == 0.8
+    assert sc.constructions["inner_wall"].u_value_W_m2K == defaults["inner_wall"].u_value_W_m2K
+    assert all(c.ua_W_m2K == 30.0 and c.mass_flow_max_kg_s == 0.2 for c in sc.cca_circuits)
+    assert "--construction heavy --facade-u-value 0.8 --cca-ua 30 --cca-mass-flow 0.2" in generate_office(1, 12, envelope=envelope)
+
+
+def test_the_envelope_defaults_write_the_file_the_generator_always_wrote():
+    from dmpc.scenarios.generate import OfficeEnvelope
+
+    text = generate_office(1, 12, envelope=OfficeEnvelope())
+    assert text == generate_office(1, 12) and "ua_W_m2K" not in text and "--construction" not in text
+    assert validate(text).constructions["slab"].heat_capacity_J_m2K == 500e3
+
+
+@pytest.mark.parametrize(
+    "args, words", [(["--facade-u-value", "-1"], "facade U-value: give a positive number"), (["--cca-ua", "nan"], "CCA UA: give a positive number")]
+)
+def test_a_bad_envelope_option_is_a_user_error(args, words, capsys):
+    assert main(["scenario", "office", "--rooms-per-floor", "6", *args]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
