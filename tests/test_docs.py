@@ -131,3 +131,20 @@ def test_the_cli_reference_has_every_command():
     assert {"run", "compare", "zone", "check"} <= set(commands)
     for name in commands:
         assert f"## `dmpc {name}`" in reference
+
+
+def test_the_offset_free_table_shows_each_run_of_the_result_file(tmp_path):
+    kpis = {"energy_kJ": 231192.0, "discomfort_Kh": 0.39, "closed_loop_cost": 71.3, "solver_failures": 0}
+    rows = {
+        "stated_mismatch": {
+            "baseline": {"rule-based": {"energy_kJ": 255380.0, "discomfort_Kh": 0.0, "closed_loop_cost": 70.9, "solver_failures": 0}},
+            "offset_free": {"distributed": kpis, "centralized": {**kpis, "solver_failures": 2}},
+        }
+    }
+    document = {"code_version": "abc1234", "date": "2026-12-22T04:00:00", "results": {"days": 5.0, "rows": rows, "runs_done": 3, "runs_planned": 4}}
+    path = tmp_path / "offset_free.json"
+    path.write_text(json.dumps(document))
+    table = _generator().render_offset_free_table(path)
+    assert "(3 of 4 runs)" in table
+    assert "| the stated mismatch | offset-free | 231.2 MJ, 0.39 K h, 71.3 | 231.2 MJ, 0.39 K h, 71.3, 2 failures |" in table
+    assert "| the stated mismatch | rule-based baseline | 255.4 MJ, 0 K h, 70.9 | (the same) |" in table

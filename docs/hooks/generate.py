@@ -14,6 +14,7 @@ A page asks for a generated part with a marker on a line of its own; the hook re
 - ``<!-- generated: kpi-keys -->``: the keys every kpis.json has, from tests/contracts.py.
 - ``<!-- generated: benchmark-results -->``: every result file in benchmarks/results/, with the code
   version, machine and date it was measured on.
+- ``<!-- generated: offset-free-table -->``: benchmarks/results/offset_free.json as the results page's table.
 - ``<!-- include: PATH -->``: a file of the checkout (its headings one level down).
 
 The render functions import no MkDocs, so tests/test_docs_generated.py can check them without it.
@@ -470,6 +471,51 @@ def render_benchmark_results() -> str:
     return "\n".join(lines)
 
 
+PLANT_LABELS = {"own_model": "their own model", "stated_mismatch": "the stated mismatch", "heavy_leaky": "heavier slab, leakier facade"}
+CONTROLLER_LABELS = {
+    "no_disturbance_model": "no disturbance model",
+    "offset_free": "offset-free",
+    "identified_offset_free": "identified, offset-free",
+    "baseline": "rule-based baseline",
+}
+
+
+def render_offset_free_table(path: Path | None = None) -> str:
+    """benchmarks/results/offset_free.json as a table: a row per plant and controllers, a column per strategy."""
+    path = path or RESULTS / "offset_free.json"
+    if not path.exists():
+        return "No `benchmarks/results/offset_free.json` yet: run `benchmarks/offset_free.py`.\n"
+    document = json.loads(path.read_text())
+    results = document["results"]
+    rows = results["rows"]
+    strategies = [s for s in ("distributed", "decentralized", "centralized") if any(s in c for p in rows.values() for c in p.values())]
+    lines = [
+        f"{_figure(results['days'])} days; code `{document['code_version']}`, measured {document['date'][:10]}"
+        + (f" ({results['runs_done']} of {results['runs_planned']} runs)" if results.get("runs_done", 0) < results.get("runs_planned", 0) else "")
+        + f"; command `{document.get('command', 'benchmarks/offset_free.py')}`. Each cell: energy MJ, discomfort K h, closed-loop cost"
+        + " (and solver failures where there were any).",
+        "",
+        "| plant | controllers | " + " | ".join(strategies) + " |",
+        "|---|---|" + "---|" * len(strategies),
+    ]
+    for plant, by_controllers in rows.items():
+        for controllers in CONTROLLER_LABELS:
+            if controllers not in by_controllers:
+                continue
+            cells = []
+            for strategy in strategies:
+                kpis = by_controllers[controllers].get("rule-based" if controllers == "baseline" else strategy)
+                if kpis is None:
+                    cells.append("-")
+                    continue
+                cell = f"{kpis['energy_kJ'] / 1000.0:,.1f} MJ, {kpis['discomfort_Kh']:.3g} K h, {kpis['closed_loop_cost']:,.1f}"
+                cells.append(cell + (f", {kpis['solver_failures']} failures" if kpis.get("solver_failures") else ""))
+            if controllers == "baseline":
+                cells = [cells[0]] + ["(the same)"] * (len(cells) - 1)
+            lines.append(f"| {PLANT_LABELS.get(plant, plant)} | {CONTROLLER_LABELS[controllers]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 # --- the hook -----------------------------------------------------------------------------------
 
 GENERATORS = {
@@ -481,6 +527,7 @@ GENERATORS = {
     "bus-roles": render_bus_roles,
     "kpi-keys": render_kpi_keys,
     "benchmark-results": render_benchmark_results,
+    "offset-free-table": render_offset_free_table,
 }
 
 
