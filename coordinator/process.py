@@ -534,6 +534,7 @@ class Coordinator(InboxLoop):
             zone_inputs=zone_inputs,
             cca_mass_flow_kg_s=report.cca_global,
             fallback_zones=sorted(report.fallback),
+            planned_air_K={rid: float(air) for rid, air in report.predicted_air_K.items() if rid in zone_inputs and np.isfinite(air)},
         )
         self.publish(self.keys.plant_trigger(), self.current_trigger)
         answered = self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s)

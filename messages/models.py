@@ -247,6 +247,11 @@ class PlantTrigger(BusMessage):
     zone_inputs: dict[ZoneId, dict[Name, float]] = Field(description="Zone id -> input name (unit as suffix) -> value over the step, from the zone's plan")
     cca_mass_flow_kg_s: dict[CircuitId, float] = Field(description="Circuit id -> applied global CCA mass flow over the step, kg/s")
     fallback_zones: list[ZoneId] = Field(default_factory=list, description="Rooms without a live agent: the plant runs its local fallback controller")
+    planned_air_K: dict[ZoneId, float] = Field(
+        default_factory=dict,
+        description="Zone id -> the air temperature its controller planned for the end of the step, K: what a setpoint actuator hands the "
+        "plant's local controller (a room without one gets the baseline's set-point)",
+    )
 
 
 class RoomMeasurement(_Strict):

@@ -107,7 +107,7 @@ def mapped_variables(scenario: Scenario) -> list[MappedVariable]:
         out.append(MappedVariable(f"{where}.rooms.{rid}.air_temperature_K", room.air_temperature_K, "output", temperature))
         for key, actuator in room.inputs.actuators():
             field = f"{where}.rooms.{rid}.inputs.{key}" + ("" if isinstance(getattr(room.inputs, key), str) else ".variable")
-            out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key])))
+            out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key], temperature)))
         for table, causality in (("disturbances", "input"), ("heat_outputs", "output")):
             for key, name in getattr(room, table):
                 if name is not None:
@@ -219,6 +219,7 @@ class FmuBuilding:
         self._outdoor_ref = reference[self.settings.outdoor_temperature_K] if self.settings.outdoor_temperature_K is not None else None
         door_index = {door_series_name(c.rooms): i for i, c in enumerate(scenario.couplings)}
         self._door_refs = [(door_index[series], reference[name]) for series, name in self.settings.doors.items()]
+        self._setpoints_K = np.array([r.initial_temperature_K for r in scenario.rooms])  # until the plant hands the first (hand_setpoints)
         self._unzipped = extract(str(path))
         if description.coSimulation is not None:
             from fmpy.fmi2 import FMU2Slave
@@ -312,6 +313,10 @@ class FmuBuilding:
         self.steps_done += 1
         return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
 
+    def hand_setpoints(self, air_K) -> None:
+        """(rooms,) K: the air temperatures setpoint actuators hand the FMU's local controllers at the next step."""
+        self._setpoints_K = np.asarray(air_K, float).copy()
+
     def emitter(self, r: int, column: int) -> tuple[float, float, float] | None:
         """(supply K, UA W/K, largest mass flow kg/s) of room ``r``'s emitter that input ``column`` runs; None for a room in no CCA circuit."""
         room = self.scenario.room(self.room_ids[r])
@@ -326,6 +331,8 @@ class FmuBuilding:
         air temperature now (the CCA's too: the FMU gives no slab core temperature), or a valve position."""
         if actuator.kind == "value":
             return value * actuator.scale
+        if actuator.kind == "setpoint":
+            return float(self._setpoints_K[r]) - self._offset_K
         emitter = self.emitter(r, column)
         if emitter is None:
             return 0.0

@@ -182,6 +182,16 @@ class Plant:
                 inputs[r, INPUT.cca_mass_flow_kg_s] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))
         return inputs, fallback
 
+    def setpoints_K(self, trigger: PlantTrigger, fallback: set[str]) -> np.ndarray:
+        """(rooms,) the air temperature each room's local controller is to hold over ``trigger``'s step:
+        the one its controller planned for the step's end, else (the fallback, the baseline) the
+        baseline's set-point (the comfort bound ahead plus ``setpoint_margin_K``)."""
+        d, step = self.disturbances, trigger.step
+        margin = self.scenario.baseline.setpoint_margin_K
+        planned = {rid: air for rid, air in trigger.planned_air_K.items() if rid not in fallback}
+        baseline = [self.fallback.setpoint_bound(d.comfort_lower_K[r], step) + margin for r in range(len(self.physics.room_ids))]
+        return np.array([planned.get(rid, baseline[r]) for r, rid in enumerate(self.physics.room_ids)])
+
     def simulate(self, trigger: PlantTrigger, coordinator_absent: bool = False) -> tuple[dict[str, RoomMeasurement], dict[str, RoomSignals]]:
         """Simulate ``trigger``'s step: room -> the truth (for the coordinator and the record) and room ->
         what the sensors read (for the zones)."""
@@ -189,6 +199,8 @@ class Plant:
         step = trigger.step
         inputs, fallback = self.inputs_for(trigger)
         disturbances = plant_disturbances(d, step)
+        if hasattr(self.building, "hand_setpoints"):  # an FMU with setpoint actuators: its local controllers track these
+            self.building.hand_setpoints(self.setpoints_K(trigger, fallback))
         outcome = self.building.step(step, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
         self.simulated_steps = step + 1
         dt = self.scenario.sampling_s

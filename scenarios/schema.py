@@ -460,25 +460,29 @@ class FmuActuator(_Strict):
     hands the controller's value over as it is, in the field's unit)."""
 
     variable: str = Field(min_length=1, description="FMU input (Real) receiving it")
-    kind: Literal["value", "heat", "valve_position"] = Field(
+    kind: Literal["value", "heat", "valve_position", "setpoint"] = Field(
         default="value",
         description="'value': the controller's value times scale; 'heat' (an emitter's mass flow only): the heat the scenario's emitter model "
         "gives for that flow at the room's measured air temperature at the period's start, W, times scale (an electric heater, a load request); "
-        "'valve_position' (an emitter's mass flow only): the flow over nominal_mass_flow_kg_s, within [0, 1]",
+        "'valve_position' (an emitter's mass flow only): the flow over nominal_mass_flow_kg_s, within [0, 1]; 'setpoint' (an emitter's mass "
+        "flow only): the air temperature the room's controller planned for the period's end, in temperature_unit, for the FMU's own local "
+        "controller to hold (without a plan: the baseline's set-point)",
     )
     unit: str | None = Field(
         default=None,
         description="The unit the FMU receives the value in, checked against the unit the FMU declares "
-        "(default: the field's for 'value', W for 'heat', 1 for 'valve_position')",
+        "(default: the field's for 'value', W for 'heat', 1 for 'valve_position', temperature_unit for 'setpoint')",
     )
-    scale: float = Field(default=1.0, gt=0, description="FMU value per unit of what kind gives ('value': the field's unit, 'heat': W), e.g. 0.001 for kW")
+    scale: float = Field(
+        default=1.0, gt=0, description="FMU value per unit of what kind gives ('value': the field's unit, 'heat': W), e.g. 0.001 for kW; not for 'setpoint'"
+    )
     nominal_mass_flow_kg_s: PositiveFloat | None = Field(
         default=None, description="valve_position: the mass flow at position 1, kg/s (default: the emitter's mass_flow_max_kg_s)"
     )
 
-    def unit_for(self, field_unit: str) -> str:
+    def unit_for(self, field_unit: str, temperature_unit: str = "K") -> str:
         """The unit the FMU receives this actuator's value in."""
-        return self.unit or {"value": field_unit, "heat": "W", "valve_position": "1"}[self.kind]
+        return self.unit or {"value": field_unit, "heat": "W", "valve_position": "1", "setpoint": temperature_unit}[self.kind]
 
 
 class FmuRoomInputs(_Strict):

@@ -1,15 +1,17 @@
 /* One room as an FMI 2.0 model-exchange FMU for tests/test_fmu_plant.py: C dT/dt = UA (T_out - T) + Q + Q_in,
    Q the heat of a water convector (effectiveness form) while the heater is enabled, its flow the mass
-   flow input plus the valve position times VALVE_NOMINAL_KG_S; Q_in an electric heater's input, W. A time
+   flow input plus the valve position times VALVE_NOMINAL_KG_S; Q_in an electric heater's input, W, plus its
+   local thermostat's heat, LOCAL_GAIN_W_K (T_set - T) within [0, LOCAL_MAX_W] (T_set 0: off). A time
    event at VENT_OPEN_S (a window opened) doubles UA: the FMU announces it and switches in event mode only. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
 
-enum { T_ = 0, DER_T, M_FLOW, T_OUT, Q_CONV, P_ATM, Q_IN, VALVE, N_REALS };
+enum { T_ = 0, DER_T, M_FLOW, T_OUT, Q_CONV, P_ATM, Q_IN, VALVE, T_SET, N_REALS };
 #define HEATER_ENABLED 0
-static const double C_J_K = 2.0e6, UA_W_K = 100.0, T_SUPPLY_K = 323.15, UA_CONV_W_K = 40.0, CP = 4186.0, VENT_OPEN_S = 1350.0, VALVE_NOMINAL_KG_S = 0.05;
+static const double C_J_K = 2.0e6, UA_W_K = 100.0, T_SUPPLY_K = 323.15, UA_CONV_W_K = 40.0, CP = 4186.0, VENT_OPEN_S = 1350.0, VALVE_NOMINAL_KG_S = 0.05,
+                    LOCAL_GAIN_W_K = 2000.0, LOCAL_MAX_W = 3000.0;
 
 typedef struct { double r[N_REALS]; fmi2Boolean enabled, vent_open; double time; } Room;
 
@@ -18,9 +20,13 @@ static double heat(const Room *s) {
     if (!s->enabled || m <= 0.0) return 0.0;
     return m * CP * (T_SUPPLY_K - s->r[T_]) * (1.0 - exp(-UA_CONV_W_K / (m * CP)));
 }
+static double local(const Room *s) {
+    if (s->r[T_SET] <= 0.0) return 0.0;
+    return fmin(fmax(LOCAL_GAIN_W_K * (s->r[T_SET] - s->r[T_]), 0.0), LOCAL_MAX_W);
+}
 static void update(Room *s) {
     s->r[Q_CONV] = heat(s);
-    s->r[DER_T] = ((s->vent_open ? 2.0 : 1.0) * UA_W_K * (s->r[T_OUT] - s->r[T_]) + s->r[Q_CONV] + s->r[Q_IN]) / C_J_K;
+    s->r[DER_T] = ((s->vent_open ? 2.0 : 1.0) * UA_W_K * (s->r[T_OUT] - s->r[T_]) + s->r[Q_CONV] + s->r[Q_IN] + local(s)) / C_J_K;
 }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -52,7 +58,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Room *s = c;
-    for (size_t i = 0; i < n; i++) { if (vr[i] != M_FLOW && vr[i] != T_OUT && vr[i] != Q_IN && vr[i] != VALVE) return fmi2Error; s->r[vr[i]] = v[i]; }
+    for (size_t i = 0; i < n; i++) { if (vr[i] != M_FLOW && vr[i] != T_OUT && vr[i] != Q_IN && vr[i] != VALVE && vr[i] != T_SET) return fmi2Error; s->r[vr[i]] = v[i]; }
     update(s);
     return fmi2OK;
 }

@@ -332,6 +332,7 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
     <ScalarVariable name="heater_enabled" valueReference="0" causality="input" variability="discrete"><Boolean start="false"/></ScalarVariable>
     <ScalarVariable name="room1_Q_heater" valueReference="6" causality="input" variability="continuous"><Real unit="W" start="0"/></ScalarVariable>
     <ScalarVariable name="room1_valve" valueReference="7" causality="input" variability="continuous"><Real unit="1" start="0"/></ScalarVariable>
+    <ScalarVariable name="room1_T_set" valueReference="8" causality="input" variability="continuous"><Real unit="K" start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs><Unknown index="1"/><Unknown index="5"/></Outputs>
@@ -340,9 +341,11 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 </fmiModelDescription>
 """
 """The test FMU's model description: one continuous state, a Boolean enable flag, declared units,
-a heater's heat input (W) and a valve position (its convector's flow at 1: ROOM_VALVE_NOMINAL_KG_S),
-and (weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
+a heater's heat input (W), a valve position (its convector's flow at 1: ROOM_VALVE_NOMINAL_KG_S), a
+thermostat's setpoint (its heater ROOM_LOCAL_GAIN_W_K per K below it, at most ROOM_LOCAL_MAX_W), and
+(weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
 ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER, ROOM_VALVE_NOMINAL_KG_S = 2.0e6, 100.0, 323.15, 40.0, 4186.0, 0.05
+ROOM_LOCAL_GAIN_W_K, ROOM_LOCAL_MAX_W = 2000.0, 3000.0
 """fmu_room_model_exchange.c's constants (its UA doubles at its time event, 1350 s)."""
 ROOM_OUTDOOR_K = 268.15
 """The outdoor temperature the model-exchange tests hold, K."""
@@ -495,6 +498,10 @@ def test_distributed_mpc_runs_on_the_model_exchange_fmu_over_the_bus(model_excha
     for m in measurements:
         assert timeseries.at[m.step, "room1.air_temperature_K"] == m.rooms["room1"].air_temperature_K
         assert timeseries.at[m.step, "room1.heat_convector_W"] == pytest.approx(m.rooms["room1"].heat_flows_W["convector"])
+    # each trigger carries the air the zone planned for the step's end (what a setpoint actuator hands on)
+    triggers = {m.step: m for m in record.messages() if m.kind == "plant_trigger"}
+    assert sorted(triggers) == list(range(steps))
+    assert [triggers[s].planned_air_K["room1"] for s in range(steps)] == pytest.approx(timeseries["room1.predicted_air_temperature_K"].tolist(), abs=1e-9)
     assert processes_mentioning(str(out)) == []
 
 
@@ -571,3 +578,34 @@ def test_an_actuator_whose_unit_or_kind_does_not_fit_is_refused_naming_it(model_
     with pytest.raises(ScenarioError) as error:
         me_scenario(model_exchange_fmu, table)
     assert any("blind_position: an actuator of kind 'heat' takes an emitter's mass flow" in problem for problem in error.value.problems), error.value.problems
+
+
+def test_a_setpoint_actuator_hands_the_planned_air_to_the_fmus_own_thermostat(model_exchange_fmu):
+    """The plant hands the test FMU's thermostat the air its controller planned for the step's end,
+    and a room under the fallback the baseline's set-point; the thermostat heats the room towards it."""
+    from dmpc.messages import COORDINATOR_SENDER, PlantTrigger, new_incarnation
+    from dmpc.plant.process import Plant
+
+    table = with_convector_actuator({"variable": "room1_T_set", "kind": "setpoint"}, heat_output=False)
+    plant = Plant(me_scenario(model_exchange_fmu, table), steps=2)
+    incarnation = new_incarnation()
+    plan = {name: 0.0 for name in INPUT_NAMES}
+    try:
+        first = PlantTrigger(
+            sender=COORDINATOR_SENDER,
+            incarnation=incarnation,
+            step=0,
+            iteration=0,
+            zone_inputs={"room1": plan},
+            cca_mass_flow_kg_s={},
+            planned_air_K={"room1": 294.5},
+        )
+        rooms, _ = plant.simulate(first)
+        assert plant.building._fmu.getReal([8]) == [pytest.approx(294.5)]
+        assert 293.15 < rooms["room1"].air_temperature_K < 294.5, "the thermostat heats towards its setpoint; January's outdoors alone would cool the room"
+        fallen_back = first.model_copy(update={"step": 1, "zone_inputs": {}, "fallback_zones": ["room1"]})
+        plant.simulate(fallen_back)
+        baseline = plant.fallback.setpoint_bound(plant.disturbances.comfort_lower_K[0], 1) + plant.scenario.baseline.setpoint_margin_K
+        assert plant.building._fmu.getReal([8]) == [pytest.approx(baseline)]
+    finally:
+        plant.close()
