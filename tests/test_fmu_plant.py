@@ -273,11 +273,15 @@ def test_the_rule_based_baseline_runs_on_the_fmu_plant_over_the_bus_as_on_the_bu
 
 @pytest.mark.multiprocess
 def test_dmpc_compare_runs_the_baseline_and_distributed_mpc_on_an_fmu_plant(model_exchange_fmu, tmp_path):
-    """`dmpc compare` on a model-exchange FMU: each strategy over the bus (its own plant process), one
-    comparison with both strategies' KPIs, each KPI the one its run directory's heat gives."""
+    """`dmpc compare` on a model-exchange FMU, its heater enabled by a Boolean flag and its convector run
+    through a valve position: each strategy over the bus (its own plant process), one comparison with
+    both strategies' KPIs, each KPI the one its run directory's heat gives."""
     directory, data = model_exchange_fmu
     scenario_file = directory / "one_room_compare.json"
-    scenario_file.write_text(json.dumps({**data, "plant": room_me_table(communication_step_s=300.0)}))
+    table = room_me_table(communication_step_s=300.0)
+    valve = {"variable": "room1_valve", "kind": "valve_position", "nominal_mass_flow_kg_s": ROOM_VALVE_NOMINAL_KG_S}
+    table["fmu"]["rooms"]["room1"]["inputs"]["convector_mass_flow_kg_s"] = valve
+    scenario_file.write_text(json.dumps({**data, "plant": table}))
     out, steps = tmp_path / "compare", 3
     proc = dmpc_cli(
         "compare", str(scenario_file), "--strategies", "rule-based,distributed", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"
