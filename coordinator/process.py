@@ -152,6 +152,8 @@ class Coordinator(InboxLoop):
             accepted, reason = False, f"zone {request.zone_id!r} is not a room of scenario {self.scenario.name!r}"
         elif request.scenario_hash != self.hash:
             accepted, reason = False, f"scenario differs from the coordinator's (hash {request.scenario_hash} != {self.hash})"
+        elif self.controller is not None:
+            accepted, reason = False, f"the run is {self.settings.strategy}: its coordinator decides for every room, no zone agent takes part"
         elif request.strategy != self.settings.strategy:
             run = self.settings.strategy
             accepted, reason = False, f"the zone solves the {request.strategy} problem, the run is {run} (start the zone with --strategy {run})"
