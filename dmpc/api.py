@@ -185,6 +185,7 @@ def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
             f"| {strategy} | {k['energy_kJ']:,.0f} | {k['discomfort_Kh']:.2f} | {k['discomfort_Kh_per_zone']:.2f} | {k['closed_loop_cost']:.2f} | "
             f"{share} | {peak} | {k['computation_s']:.1f} | {per_step} | {k['time_ratio']:.4f} | {k['iterations_mean']:.2f} | {mae} | {k['solver_failures']} |"
         )
+    lines += metered_table(kpis_by_strategy)
     lines += [
         "",
         "The paper's Table 1 (5 days, San Francisco, JModelica + IPOPT/ma27 on 8 vCPU):",
@@ -205,6 +206,26 @@ def comparison_table(kpis_by_strategy: dict[str, dict], days: float) -> str:
     for name, value in ours.items():
         lines.append(f"| {name} | {_format_ratio(value)} | {_format_ratio(paper.get(name))} |")
     return "\n".join(lines) + "\n"
+
+
+def metered_table(kpis_by_strategy: dict[str, dict]) -> list[str]:
+    """Markdown lines of the plant's own meters (an EnergyPlus plant's), kWh, a row per strategy and a
+    column per meter, each MPC's against the rule-based baseline where it ran; none for a plant without meters."""
+    meters = list(dict.fromkeys(m for k in kpis_by_strategy.values() for m in k.get("metered_energy_kWh") or {}))
+    if not meters:
+        return []
+    baseline = kpis_by_strategy.get("rule-based", {}).get("metered_energy_kWh") or {}
+    lines = ["", "Metered by the plant, kWh (in brackets: over the rule-based baseline's):", "", "| strategy | " + " | ".join(meters) + " |"]
+    lines.append("|---|" + "---|" * len(meters))
+    for strategy, k in kpis_by_strategy.items():
+        metered = k.get("metered_energy_kWh") or {}
+        cells = []
+        for meter in meters:
+            value, base = metered.get(meter), baseline.get(meter)
+            share = f" ({value / base:.3g})" if value is not None and base and strategy != "rule-based" else ""
+            cells.append("-" if value is None else f"{value:,.2f}{share}")
+        lines.append(f"| {strategy} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _format_ratio(value: float | None) -> str:

@@ -426,3 +426,17 @@ def test_comparison_ratios_are_computed_by_hand_on_a_tiny_case():
     )
     assert "| discomfort decentralized / distributed | 4 | 2.36 |" in table
     assert "| energy centralized / rule-based | - | - |" in table
+
+
+def test_the_comparison_shows_the_plants_meters_against_the_baseline():
+    from dmpc.api import metered_table
+
+    kpis = {
+        "rule-based": {"metered_energy_kWh": {"Electricity:HVAC": 4.0, "NaturalGas:HVAC": 8.0}},
+        "distributed": {"metered_energy_kWh": {"Electricity:HVAC": 1.0, "NaturalGas:HVAC": 2.0}},
+        "centralized": {},
+    }
+    lines = metered_table(kpis)
+    assert "| strategy | Electricity:HVAC | NaturalGas:HVAC |" in lines
+    assert "| rule-based | 4.00 | 8.00 |" in lines and "| distributed | 1.00 (0.25) | 2.00 (0.25) |" in lines and "| centralized | - | - |" in lines
+    assert metered_table({"distributed": {"energy_kJ": 1.0}}) == [], "a plant without meters: no table"
