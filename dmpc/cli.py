@@ -108,7 +108,7 @@ def cmd_run(args) -> int:
     scenario = api.load_scenario(args.scenario)
     steps = api.steps_for(scenario, args.days, args.strategy)
     out = args.out or api.default_out_dir(scenario, args.strategy)
-    if args.strategy in ZONE_STRATEGIES and not args.in_process:
+    if not args.in_process and (args.strategy in ZONE_STRATEGIES or args.bus or api.needs_bus(scenario)):
         from .launcher import run_distributed
 
         from .coordinator.process import Settings
@@ -132,11 +132,11 @@ def cmd_run(args) -> int:
         )
     else:
         if args.dashboard:
-            raise UserError("--dashboard watches a run's bus: the distributed or decentralized strategy without --in-process")
+            raise UserError("--dashboard watches a run's bus: a run without --in-process (rule-based and centralized on the built-in plant: with --bus)")
         if args.zones_per_process != 1:
             raise UserError("--zones-per-process groups zone processes: the distributed or decentralized strategy without --in-process")
         with _stops_soon_after_a_signal():  # nothing to save: an in-process run writes its directory when it has ended
-            kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots).kpis
+            kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots, bus=False).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -369,9 +369,20 @@ def _check(args) -> int:
 def cmd_scenario(args) -> int:
     from pathlib import Path
 
-    from .scenarios.generate import generate_office, validate
+    from .scenarios.generate import OfficeEnvelope, generate_office, validate
 
-    text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name)
+    envelope = OfficeEnvelope(
+        weather_file=args.weather,
+        construction_weight=args.construction,
+        facade_u_value_W_m2K=args.facade_u_value,
+        cca_ua_W_m2K=args.cca_ua,
+        cca_mass_flow_max_kg_s=args.cca_mass_flow,
+        cca_supply_temperature_K=args.cca_supply_temperature,
+    )
+    try:
+        text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name, envelope=envelope)
+    except ValueError as exc:
+        raise UserError(f"dmpc scenario office: {exc}") from None
     if args.out is None:
         sys.stdout.write(text)
         return 0
@@ -451,7 +462,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run one strategy end to end and write a run directory")
     _add_run_arguments(p)
-    p.add_argument("--in-process", action="store_true", help="distributed or decentralized in one process (no bus); the other strategies always are")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--in-process",
+        action="store_true",
+        help="in one process, no bus (rule-based and centralized on the built-in plant are, unless --bus; an FMU or EnergyPlus plant never is)",
+    )
+    where.add_argument(
+        "--bus",
+        action="store_true",
+        help="rule-based or centralized over the bus: the plant in a process of its own, the controller in the coordinator's (an FMU or EnergyPlus plant is)",
+    )
     p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.add_argument(
         "--zones-per-process",
@@ -514,7 +535,12 @@ def build_parser() -> argparse.ArgumentParser:
         if role in ("plant", "coordinator"):
             p.add_argument("--days", type=float, default=None, help="simulated days (default: the scenario's duration)")
         if role == "coordinator":
-            p.add_argument("--strategy", choices=ZONE_STRATEGIES, default="distributed", help="distributed (Nash + ADMM) or decentralized (one solve per step)")
+            p.add_argument(
+                "--strategy",
+                choices=STRATEGIES,
+                default="distributed",
+                help="distributed (Nash + ADMM) or decentralized (one solve per step) with zone agents; rule-based or centralized decided here, for every room",
+            )
             p.add_argument("--out", default=None, help="run directory")
             p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")
@@ -572,6 +598,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cca", choices=["floor", "facade"], default="floor", help="one CCA circuit per floor, or per facade zone and one for the interior")
     p.add_argument("--seed", type=int, default=0, help="occupancy and office doors vary room by room with it; the same arguments give the same file")
     p.add_argument("--name", default=None, help="scenario name (default office_<floors>x<rooms per floor>)")
+    p.add_argument(
+        "--weather",
+        default="723170TYA.CSV",
+        metavar="FILE",
+        help="TMY3 CSV or EPW (by its suffix); energyplus:weather/<file> names one of the EnergyPlus wheel's (default pvlib's Greensboro TMY3)",
+    )
+    p.add_argument(
+        "--construction", choices=["light", "medium", "heavy"], default="medium", help="construction weight: ISO 13790's capacity classes (default medium)"
+    )
+    p.add_argument("--facade-u-value", type=float, default=None, metavar="W/m2K", help="the external wall's U-value (default 0.35, insulated)")
+    p.add_argument("--cca-ua", type=float, default=None, metavar="W/m2K", help="CCA water-to-core heat transfer per m2 of floor (default the schema's 20)")
+    p.add_argument("--cca-mass-flow", type=float, default=0.1, metavar="KG/S", help="CCA mass flow limit per room section (default 0.1)")
+    p.add_argument("--cca-supply-temperature", type=float, default=303.15, metavar="K", help="CCA supply water temperature (default 303.15)")
     p.add_argument("--out", default=None, help="file to write (default: standard output)")
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_scenario)

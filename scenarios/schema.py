@@ -17,7 +17,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, field_validator, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, field_validator, model_serializer, model_validator
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 """Where the packaged scenarios (``six_rooms.toml`` ...) live."""
@@ -462,16 +462,66 @@ class PlantMultipliers(_Strict):
         return all(value == 1.0 for value in factors)
 
 
+EMITTER_INPUTS = ("convector_mass_flow_kg_s", "cca_mass_flow_kg_s")
+"""The controllers' inputs that are an emitter's water mass flow: the ones an actuator may take as heat or as a valve position."""
+
+
+class FmuActuator(_Strict):
+    """A controller input as the FMU's actuator takes it, in place of the bare variable name (which
+    hands the controller's value over as it is, in the field's unit)."""
+
+    variable: str = Field(min_length=1, description="FMU input (Real) receiving it")
+    kind: Literal["value", "heat", "valve_position", "setpoint"] = Field(
+        default="value",
+        description="'value': the controller's value times scale; 'heat' (an emitter's mass flow only): the heat the scenario's emitter model "
+        "gives for that flow at the room's measured air temperature at the period's start, W, times scale (an electric heater, a load request); "
+        "'valve_position' (an emitter's mass flow only): the flow over nominal_mass_flow_kg_s, within [0, 1]; 'setpoint' (an emitter's mass "
+        "flow only): the air temperature the room's controller planned for the period's end, in temperature_unit, for the FMU's own local "
+        "controller to hold (without a plan: the baseline's set-point)",
+    )
+    unit: str | None = Field(
+        default=None,
+        description="The unit the FMU receives the value in, checked against the unit the FMU declares "
+        "(default: the field's for 'value', W for 'heat', 1 for 'valve_position', temperature_unit for 'setpoint')",
+    )
+    scale: float = Field(
+        default=1.0, gt=0, description="FMU value per unit of what kind gives ('value': the field's unit, 'heat': W), e.g. 0.001 for kW; not for 'setpoint'"
+    )
+    nominal_mass_flow_kg_s: PositiveFloat | None = Field(
+        default=None, description="valve_position: the mass flow at position 1, kg/s (default: the emitter's mass_flow_max_kg_s)"
+    )
+
+    def unit_for(self, field_unit: str, temperature_unit: str = "K") -> str:
+        """The unit the FMU receives this actuator's value in."""
+        return self.unit or {"value": field_unit, "heat": "W", "valve_position": "1", "setpoint": temperature_unit}[self.kind]
+
+
 class FmuRoomInputs(_Strict):
     """FMU input variables (causality input, Real) that receive a room's control inputs, one per
-    input of the controllers (dmpc.model.physics.INPUT_NAMES). An input left out is an actuator the
-    FMU does not have: nothing is applied and the measurement reports 0 for it."""
+    input of the controllers (dmpc.model.physics.INPUT_NAMES): a variable's name (the value as it is)
+    or an actuator table (:class:`FmuActuator`: its kind, unit and scale). An input left out is an
+    actuator the FMU does not have: nothing is applied and the measurement reports 0 for it."""
 
-    convector_mass_flow_kg_s: str | None = Field(default=None, description="FMU input: convector water mass flow, kg/s")
-    cca_mass_flow_kg_s: str | None = Field(default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s")
-    blind_position: str | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
-    slat_angle_deg: str | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
-    artificial_illuminance_lux: str | None = Field(default=None, description="FMU input: artificial light on the work plane, lux")
+    convector_mass_flow_kg_s: str | FmuActuator | None = Field(default=None, description="FMU input: convector water mass flow, kg/s (or its heat, its valve)")
+    cca_mass_flow_kg_s: str | FmuActuator | None = Field(
+        default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s (or its heat, its valve)"
+    )
+    blind_position: str | FmuActuator | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
+    slat_angle_deg: str | FmuActuator | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
+    artificial_illuminance_lux: str | FmuActuator | None = Field(default=None, description="FMU input: artificial light on the work plane, lux")
+
+    @model_validator(mode="after")
+    def _emitter_kinds_on_emitters_only(self) -> FmuRoomInputs:
+        for name, actuator in self:
+            if isinstance(actuator, FmuActuator) and actuator.kind != "value" and name not in EMITTER_INPUTS:
+                raise ValueError(f"{name}: an actuator of kind {actuator.kind!r} takes an emitter's mass flow ({', '.join(EMITTER_INPUTS)})")
+            if isinstance(actuator, FmuActuator) and actuator.nominal_mass_flow_kg_s is not None and actuator.kind != "valve_position":
+                raise ValueError(f"{name}: nominal_mass_flow_kg_s is a valve position's; this actuator is of kind {actuator.kind!r}")
+        return self
+
+    def actuators(self) -> list[tuple[str, FmuActuator]]:
+        """(input name, its actuator) of every mapped input, a bare variable name as a 'value' actuator."""
+        return [(name, FmuActuator(variable=a) if isinstance(a, str) else a) for name, a in self if a is not None]
 
 
 class FmuRoomDisturbances(_Strict):
@@ -666,7 +716,9 @@ class Scenario(_Strict):
     constructions: dict[str, Construction] = Field(default_factory=_default_constructions, description="Named constructions")
     rooms: list[Room] = Field(min_length=1)
     couplings: list[Coupling] = Field(default_factory=list)
-    cca_circuits: list[CcaCircuit] = Field(min_length=1)
+    cca_circuits: list[CcaCircuit] = Field(
+        default_factory=list, description="Concrete core activation circuits; a room in none has no CCA (its slab is passive mass, its CCA input 0)"
+    )
     comfort: Comfort = Field(default_factory=Comfort)
     schedule: Schedule = Field(default_factory=Schedule)
     blinds: Blinds = Field(default_factory=Blinds)
@@ -790,9 +842,6 @@ class Scenario(_Strict):
                     problems.append(f"cca_circuits[{i}].rooms[{j}]: room {rid!r} is already in circuit {owner[rid]!r}; a room can be in one circuit only")
                 else:
                     owner[rid] = circ.id
-        for i, r in enumerate(self.rooms):
-            if r.id not in owner:
-                problems.append(f"rooms[{i}]: room {r.id!r} is in no CCA circuit")
         for j, rid in enumerate(self.mpc_rooms or []):
             if rid not in seen:
                 problems.append(f"mpc_rooms[{j}]: unknown room {rid!r}")

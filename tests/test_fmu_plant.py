@@ -236,6 +236,81 @@ def test_distributed_mpc_runs_on_the_fmu_plant_over_the_bus(built, tmp_path):
     assert processes_mentioning(str(out)) == []
 
 
+def dmpc_cli(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dmpc.cli", *args], capture_output=True, text=True, timeout=timeout_s)
+
+
+def run_logs(out) -> str:
+    """The tails of a run directory's process logs, for a failed assertion's message."""
+    return "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted(out.glob("**/logs/*.log")))
+
+
+@pytest.mark.multiprocess
+def test_the_rule_based_baseline_runs_on_the_fmu_plant_over_the_bus_as_on_the_builtin_plant(built, tmp_path):
+    """`dmpc run --strategy rule-based` on an FMU plant: the coordinator decides for every room from the
+    plant process's signals, no zone process starts. The test FMU is the built-in model, so the air,
+    the inputs and the heat are the in-process rule-based run's on the built-in plant."""
+    from dmpc.coordinator.closed_loop import run_closed_loop
+
+    directory, nominal = built
+    scenario_file = directory / "three_rooms_rule_based.json"
+    scenario_file.write_text(json.dumps({**nominal, "plant": fmu_table(nominal)}))
+    out, steps = tmp_path / "run", 4
+    proc = dmpc_cli("run", str(scenario_file), "--strategy", "rule-based", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots")
+    assert proc.returncode == 0, proc.stderr[-3000:] + run_logs(out)
+    assert sorted(log.name for log in (out / "logs").glob("*.log")) == ["plant.log"], "no zone processes for the baseline"
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["strategy"] == "rule-based" and kpis["processes"] == "multiprocess" and kpis["steps"] == steps
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries[[f"{r}.fallback" for r in THREE_ROOMS]] == 0).all().all(), "every room under the coordinator's controller, not the plant's fallback"
+    builtin = run_closed_loop(scenario_from_dict(nominal), "rule-based", steps=steps).timeseries
+    for rid in THREE_ROOMS:
+        for column in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s", "heat_convector_W", "heat_cca_W"):
+            np.testing.assert_allclose(timeseries[f"{rid}.{column}"], builtin[f"{rid}.{column}"], rtol=1e-9, atol=1e-9, err_msg=f"{rid}.{column}")
+    assert timeseries[[f"{r}.convector_mass_flow_kg_s" for r in THREE_ROOMS]].to_numpy().max() > 0, "the baseline heated: the comparison is of something"
+    assert processes_mentioning(str(out)) == []
+
+
+@pytest.mark.multiprocess
+def test_dmpc_compare_runs_the_baseline_and_distributed_mpc_on_an_fmu_plant(model_exchange_fmu, tmp_path):
+    """`dmpc compare` on a model-exchange FMU, its heater enabled by a Boolean flag and its convector run
+    through a valve position: each strategy over the bus (its own plant process), one comparison with
+    both strategies' KPIs, each KPI the one its run directory's heat gives."""
+    directory, data = model_exchange_fmu
+    scenario_file = directory / "one_room_compare.json"
+    table = room_me_table(communication_step_s=300.0)
+    valve = {"variable": "room1_valve", "kind": "valve_position", "nominal_mass_flow_kg_s": ROOM_VALVE_NOMINAL_KG_S}
+    table["fmu"]["rooms"]["room1"]["inputs"]["convector_mass_flow_kg_s"] = valve
+    scenario_file.write_text(json.dumps({**data, "plant": table}))
+    out, steps = tmp_path / "compare", 3
+    proc = dmpc_cli(
+        "compare", str(scenario_file), "--strategies", "rule-based,distributed", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:] + run_logs(out)
+    ours = json.loads((out / "comparison.json").read_text())["ours"]
+    assert list(ours) == ["rule-based", "distributed"]
+    rows = [
+        line.split("|")[1].strip()
+        for line in (out / "comparison.md").read_text().splitlines()
+        if line.startswith("| rule-based") or line.startswith("| distributed")
+    ]
+    assert rows[:2] == ["rule-based", "distributed"]
+    for strategy, kpis in ours.items():
+        assert kpis["strategy"] == strategy and kpis["steps"] == steps and kpis["processes"] == "multiprocess", kpis
+        assert kpis == json.loads((out / strategy / "kpis.json").read_text())
+        timeseries = pd.read_csv(out / strategy / "timeseries.csv")
+        heat_kJ = timeseries["room1.heat_convector_W"].clip(lower=0).sum() * 900.0 / 1000.0
+        assert kpis["energy_kJ_by_source"]["convector"] == pytest.approx(heat_kJ, rel=1e-9) and heat_kJ > 0
+        measured = {
+            m.step: m.rooms["room1"].heat_flows_W["convector"]
+            for m in read_record(out / strategy / "record.msgpack").messages()
+            if m.kind == "plant_measurement"
+        }
+        assert sorted(measured) == list(range(steps)) and timeseries["room1.heat_convector_W"].tolist() == pytest.approx([measured[s] for s in range(steps)])
+    assert (out / "distributed" / "logs" / "zone-room1.log").exists() and not (out / "rule-based" / "logs" / "zone-room1.log").exists()
+    assert processes_mentioning(str(out)) == []
+
+
 # -- a model-exchange FMU, as Modelica tools export them: compiled here from tests/fmu_room_model_exchange.c --
 
 ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
@@ -247,6 +322,7 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
     <Unit name="kg/s"><BaseUnit kg="1" s="-1"/></Unit>
     <Unit name="W"><BaseUnit kg="1" m="2" s="-3"/></Unit>
     <Unit name="Pa"><BaseUnit kg="1" m="-1" s="-2"/></Unit>
+    <Unit name="1"/>
   </UnitDefinitions>
   <ModelVariables>
     <ScalarVariable name="room1_T_air" valueReference="0" causality="output" variability="continuous" initial="exact">
@@ -258,6 +334,9 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
     <ScalarVariable name="weaBus.pAtm" valueReference="5" causality="local" variability="constant" initial="approx">
       <Real unit="Pa" start="101325"/></ScalarVariable>
     <ScalarVariable name="heater_enabled" valueReference="0" causality="input" variability="discrete"><Boolean start="false"/></ScalarVariable>
+    <ScalarVariable name="room1_Q_heater" valueReference="6" causality="input" variability="continuous"><Real unit="W" start="0"/></ScalarVariable>
+    <ScalarVariable name="room1_valve" valueReference="7" causality="input" variability="continuous"><Real unit="1" start="0"/></ScalarVariable>
+    <ScalarVariable name="room1_T_set" valueReference="8" causality="input" variability="continuous"><Real unit="K" start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs><Unknown index="1"/><Unknown index="5"/></Outputs>
@@ -266,8 +345,11 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 </fmiModelDescription>
 """
 """The test FMU's model description: one continuous state, a Boolean enable flag, declared units,
-and (weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
-ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER = 2.0e6, 100.0, 323.15, 40.0, 4186.0
+a heater's heat input (W), a valve position (its convector's flow at 1: ROOM_VALVE_NOMINAL_KG_S), a
+thermostat's setpoint (its heater ROOM_LOCAL_GAIN_W_K per K below it, at most ROOM_LOCAL_MAX_W), and
+(weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
+ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER, ROOM_VALVE_NOMINAL_KG_S = 2.0e6, 100.0, 323.15, 40.0, 4186.0, 0.05
+ROOM_LOCAL_GAIN_W_K, ROOM_LOCAL_MAX_W = 2000.0, 3000.0
 """fmu_room_model_exchange.c's constants (its UA doubles at its time event, 1350 s)."""
 ROOM_OUTDOOR_K = 268.15
 """The outdoor temperature the model-exchange tests hold, K."""
@@ -420,4 +502,114 @@ def test_distributed_mpc_runs_on_the_model_exchange_fmu_over_the_bus(model_excha
     for m in measurements:
         assert timeseries.at[m.step, "room1.air_temperature_K"] == m.rooms["room1"].air_temperature_K
         assert timeseries.at[m.step, "room1.heat_convector_W"] == pytest.approx(m.rooms["room1"].heat_flows_W["convector"])
+    # each trigger carries the air the zone planned for the step's end (what a setpoint actuator hands on)
+    triggers = {m.step: m for m in record.messages() if m.kind == "plant_trigger"}
+    assert sorted(triggers) == list(range(steps))
+    assert [triggers[s].planned_air_K["room1"] for s in range(steps)] == pytest.approx(timeseries["room1.predicted_air_temperature_K"].tolist(), abs=1e-9)
     assert processes_mentioning(str(out)) == []
+
+
+def one_period(building, flow: float, step: int):
+    inputs = np.zeros((1, len(INPUT_NAMES)))
+    inputs[0, INPUT.convector_mass_flow_kg_s] = flow
+    disturbances = np.zeros((1, len(DISTURBANCE_NAMES)))
+    disturbances[0, DISTURBANCE.outdoor_temperature_K] = ROOM_OUTDOOR_K
+    return building.step(step, inputs, disturbances, np.zeros(0), np.full(1, 293.0), np.full(1, 295.5))
+
+
+def with_convector_actuator(actuator, heat_output: bool = True, **settings) -> dict:
+    table = room_me_table(communication_step_s=60.0, **settings)
+    table["fmu"]["rooms"]["room1"]["inputs"]["convector_mass_flow_kg_s"] = actuator
+    if not heat_output:
+        del table["fmu"]["rooms"]["room1"]["heat_outputs"]
+    return table
+
+
+def test_a_valve_position_actuator_gets_the_flow_over_its_nominal_flow(model_exchange_fmu):
+    """The test FMU's valve runs its convector at position x nominal flow: the room under the valve
+    mapping is the room under the mass-flow mapping, a flow above the nominal one a fully open valve."""
+    from dmpc.plant.fmu import FmuBuilding
+
+    valve = {"variable": "room1_valve", "kind": "valve_position", "nominal_mass_flow_kg_s": ROOM_VALVE_NOMINAL_KG_S}
+    by_valve = FmuBuilding(me_scenario(model_exchange_fmu, with_convector_actuator(valve)), None)
+    by_flow = FmuBuilding(me_scenario(model_exchange_fmu, with_convector_actuator("room1_m_flow")), None)
+    try:
+        for step, (flow, opened) in enumerate(((0.02, 0.02), (0.08, ROOM_VALVE_NOMINAL_KG_S))):
+            valved, flowed = one_period(by_valve, flow, step), one_period(by_flow, opened, step)
+            assert valved.air_temperature_K[0] == pytest.approx(flowed.air_temperature_K[0], abs=1e-6)
+            assert valved.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(flowed.heat_J[0, HEAT_CATEGORIES.index("convector")], rel=1e-6)
+            assert valved.applied_inputs[0, INPUT.convector_mass_flow_kg_s] == flow, "the measurement reports the controller's flow"
+            assert by_valve._fmu.getReal([7]) == [pytest.approx(min(flow / ROOM_VALVE_NOMINAL_KG_S, 1.0))]
+    finally:
+        by_valve.close()
+        by_flow.close()
+
+
+def test_a_heat_actuator_gets_the_emitter_models_heat_at_the_room_air(model_exchange_fmu):
+    """An electric heater's input in W: the heat the scenario's convector would give for the planned
+    flow at the room's air temperature; the room relaxes to its closed form and reports that heat."""
+    from dmpc.model.physics import effectiveness_heat
+    from dmpc.plant.fmu import FmuBuilding
+
+    scenario = me_scenario(model_exchange_fmu, with_convector_actuator({"variable": "room1_Q_heater", "kind": "heat"}, heat_output=False))
+    convector = scenario.room("room1").convector
+    heat_W = float(effectiveness_heat(0.02, convector.supply_temperature_K, 293.15, convector.ua_W_K))
+    building = FmuBuilding(scenario, None)
+    try:
+        outcome = one_period(building, 0.02, 0)
+        assert building._fmu.getReal([6]) == [pytest.approx(heat_W)] and building._fmu.getReal([2]) == [0.0], "the heater, not the water flow"
+    finally:
+        building.close()
+    final_K = ROOM_OUTDOOR_K + heat_W / ROOM_UA_W_K
+    expected_K = final_K + (293.15 - final_K) * np.exp(-ROOM_UA_W_K * scenario.sampling_s / ROOM_C_J_K)
+    assert outcome.air_temperature_K[0] == pytest.approx(expected_K, abs=1e-3) and heat_W > 100.0
+    assert outcome.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(heat_W * scenario.sampling_s, rel=1e-12)
+
+
+def test_an_actuator_whose_unit_or_kind_does_not_fit_is_refused_naming_it(model_exchange_fmu):
+    from dmpc.plant.fmu import check_fmu
+
+    table = with_convector_actuator({"variable": "room1_m_flow", "kind": "valve_position"})
+    table["fmu"]["rooms"]["room1"]["inputs"]["cca_mass_flow_kg_s"] = {"variable": "room1_Q_heater", "kind": "heat", "unit": "kW", "scale": 0.001}
+    with pytest.raises(ScenarioError) as error:
+        check_fmu(me_scenario(model_exchange_fmu, table))
+    assert sorted(error.value.problems) == [
+        "plant.fmu.rooms.room1.inputs.cca_mass_flow_kg_s.variable: room.fmu's variable 'room1_Q_heater' is in W; the mapping gives it in kW",
+        "plant.fmu.rooms.room1.inputs.convector_mass_flow_kg_s.variable: room.fmu's variable 'room1_m_flow' is in kg/s; the mapping gives it in 1",
+    ]
+    table = with_convector_actuator("room1_m_flow")
+    table["fmu"]["rooms"]["room1"]["inputs"]["blind_position"] = {"variable": "room1_valve", "kind": "heat"}
+    with pytest.raises(ScenarioError) as error:
+        me_scenario(model_exchange_fmu, table)
+    assert any("blind_position: an actuator of kind 'heat' takes an emitter's mass flow" in problem for problem in error.value.problems), error.value.problems
+
+
+def test_a_setpoint_actuator_hands_the_planned_air_to_the_fmus_own_thermostat(model_exchange_fmu):
+    """The plant hands the test FMU's thermostat the air its controller planned for the step's end,
+    and a room under the fallback the baseline's set-point; the thermostat heats the room towards it."""
+    from dmpc.messages import COORDINATOR_SENDER, PlantTrigger, new_incarnation
+    from dmpc.plant.process import Plant
+
+    table = with_convector_actuator({"variable": "room1_T_set", "kind": "setpoint"}, heat_output=False)
+    plant = Plant(me_scenario(model_exchange_fmu, table), steps=2)
+    incarnation = new_incarnation()
+    plan = {name: 0.0 for name in INPUT_NAMES}
+    try:
+        first = PlantTrigger(
+            sender=COORDINATOR_SENDER,
+            incarnation=incarnation,
+            step=0,
+            iteration=0,
+            zone_inputs={"room1": plan},
+            cca_mass_flow_kg_s={},
+            planned_air_K={"room1": 294.5},
+        )
+        rooms, _ = plant.simulate(first)
+        assert plant.building._fmu.getReal([8]) == [pytest.approx(294.5)]
+        assert 293.15 < rooms["room1"].air_temperature_K < 294.5, "the thermostat heats towards its setpoint; January's outdoors alone would cool the room"
+        fallen_back = first.model_copy(update={"step": 1, "zone_inputs": {}, "fallback_zones": ["room1"]})
+        plant.simulate(fallen_back)
+        baseline = plant.fallback.setpoint_bound(plant.disturbances.comfort_lower_K[0], 1) + plant.scenario.baseline.setpoint_margin_K
+        assert plant.building._fmu.getReal([8]) == [pytest.approx(baseline)]
+    finally:
+        plant.close()
