@@ -48,10 +48,11 @@ class Run:
         return self.result.iterations
 
 
-def steps_for(scenario: Scenario, days: float | None, strategy: str | None = None) -> int:
+def steps_for(scenario: Scenario, days: float | None, strategy: str | None = None, solves_here: bool | None = None) -> int:
     """The steps of a run of ``days`` (default: the scenario's duration), checked to fit in this
-    machine's memory (:func:`dmpc.model.memory.check_fits`; without NLPs for the rule-based strategy)
-    and its building to be one an integrator can follow (:func:`dmpc.model.plausible.check_building`)."""
+    machine's memory (:func:`dmpc.model.memory.check_fits`; its NLPs counted if ``solves_here``,
+    default unless the strategy is rule-based) and its building to be one an integrator can follow
+    (:func:`dmpc.model.plausible.check_building`)."""
     from .model.memory import check_fits
     from .model.plausible import check_building
 
@@ -63,7 +64,8 @@ def steps_for(scenario: Scenario, days: float | None, strategy: str | None = Non
         steps = int(round(days * 86400.0 / scenario.sampling_s))
         if steps < 1:
             raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
-    check_fits(scenario, steps, solves=strategy != "rule-based", steps_field="duration_days" if days is None else "--days")
+    solves = strategy != "rule-based" if solves_here is None else solves_here
+    check_fits(scenario, steps, solves=solves, steps_field="duration_days" if days is None else "--days")
     check_building(scenario)
     if scenario.plant.kind == "model" and (scenario.plant.building is not None or not scenario.plant.multipliers.nominal):
         from .plant.mismatch import plant_physics

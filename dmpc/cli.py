@@ -206,7 +206,7 @@ def cmd_plant(args) -> int:
 
     scenario = api.load_scenario(args.scenario)
     _terminate_at_once()
-    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days), run_id=args.run_id)
+    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days, solves_here=False), run_id=args.run_id)
 
 
 def cmd_coordinator(args) -> int:
@@ -229,7 +229,8 @@ def cmd_coordinator(args) -> int:
         settings.strategy = record.strategy
     else:
         scenario = api.load_scenario(args.scenario)
-        steps, run_id = api.steps_for(scenario, args.days, settings.strategy), args.run_id
+        # the coordinator's process solves only the centralized problem; the zones' NLPs are theirs, maybe on other machines
+        steps, run_id = api.steps_for(scenario, args.days, settings.strategy, solves_here=settings.strategy == "centralized"), args.run_id
         out = args.out or api.default_out_dir(scenario, settings.strategy)
     kpis = coordinator_main(
         scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)

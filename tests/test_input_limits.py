@@ -88,7 +88,8 @@ def test_a_scenario_that_would_not_fit_in_memory_is_refused_with_the_estimate(tm
 def test_dmpc_run_refuses_a_horizon_too_large_before_it_allocates(tmp_path, capsys):
     path = scenario_file(tmp_path, "horizon_steps = 100000000")
     out = tmp_path / "run"
-    for argv in (["run", str(path), "--in-process", "--out", str(out)], ["run", str(path), "--strategy", "rule-based", "--out", str(out)]):
+    runs = (["run", str(path), "--in-process", "--out", str(out)], ["run", str(path), "--strategy", "rule-based", "--out", str(out)])
+    for argv in (*runs, ["coordinator", str(path), "--out", str(out)]):  # the coordinator, without the zones' NLPs: the horizon's series alone
         line = refusal(capsys, argv)
         assert f"{path}: horizon_steps: " in line and "would take about" in line, line
     line = refusal(capsys, ["run", str(SIX_ROOMS), "--strategy", "rule-based", "--days", "1e9", "--out", str(out)])
