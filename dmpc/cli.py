@@ -92,6 +92,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_seconds(text: str) -> float:
+    """A timeout: a finite number of seconds above 0 (``inf``, ``nan`` and ``0`` are not one)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds above 0, got {text!r}")
+    return value
+
+
 def _add_run_arguments(p: argparse.ArgumentParser, strategy: bool = True):
     p.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or packaged name (default: six_rooms)")
     if strategy:
@@ -474,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="rule-based or centralized over the bus: the plant in a process of its own, the controller in the coordinator's (an FMU or EnergyPlus plant is)",
     )
-    p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
+    p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.add_argument(
         "--zones-per-process",
         type=_positive_int,
@@ -543,8 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
                 help="distributed (Nash + ADMM) or decentralized (one solve per step) with zone agents; rule-based or centralized decided here, for every room",
             )
             p.add_argument("--out", default=None, help="run directory")
-            p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
-            p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")
+            p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration")
+            p.add_argument("--startup-timeout", type=_positive_seconds, default=180.0, help="s to wait for every zone and the plant")
             p.add_argument(
                 "--resume",
                 metavar="RUN_DIR",

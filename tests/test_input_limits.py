@@ -309,3 +309,12 @@ def test_every_packaged_building_is_slower_than_the_limit():
     for path in [*SCENARIO_DIR.glob("*.toml"), *SCENARIO_DIR.glob("examples/*.toml")]:
         names, tau = time_constants_s(load_scenario(path))
         assert len(names) > 10 and (tau > 100 * MIN_TIME_CONSTANT_S).all(), (path.name, names[int(tau.argmin())], tau.min())
+
+
+@pytest.mark.parametrize("argv", [["run", "--iteration-timeout", "inf"], ["run", "--iteration-timeout", "nan"], ["coordinator", "--startup-timeout", "0"]])
+def test_a_timeout_that_is_not_a_finite_number_of_seconds_is_refused(capsys, argv):
+    with pytest.raises(SystemExit) as exited:
+        main(argv)
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {argv[1]}: expected a finite number of seconds above 0, got '{argv[2]}'" in err and "Traceback" not in err, err
