@@ -303,12 +303,22 @@ def test_finite_values_that_no_integrator_can_follow_are_refused_naming_the_fiel
     assert f"{path}{source}: {field}: node " in line, line
 
 
-def test_every_packaged_building_is_slower_than_the_limit():
-    from dmpc.model.plausible import MIN_TIME_CONSTANT_S, time_constants_s
+def test_gains_no_building_has_are_refused_naming_the_room(tmp_path, capsys):
+    """10^30 occupants are a finite count; the plant's CVODES failed on them mid-run."""
+    room = "[[rooms]]\nid = 'room1'\nfloor_area_m2 = 20.0\nfacade_azimuth_deg = 270.0\nexternal_wall_area_m2 = 9.0\noccupants = " + "1" + "0" * 30 + "\n"
+    path = scenario_file(tmp_path, f"couplings = []\n{room}window = {{ area_m2 = 6.0 }}\n[[cca_circuits]]\nid = 'c1'\nrooms = ['room1']")
+    line = refusal(capsys, ["check", str(path)])
+    assert f"{path}: rooms[0]: node room1.air would warm at 2.21e+26 K/s with every input and gain at its largest" in line, line
+
+
+def test_every_packaged_building_is_well_inside_the_limits():
+    from dmpc.model.plausible import MAX_RATE_K_S, MIN_TIME_CONSTANT_S, peak_rates_K_s, time_constants_s
 
     for path in [*SCENARIO_DIR.glob("*.toml"), *SCENARIO_DIR.glob("examples/*.toml")]:
         names, tau = time_constants_s(load_scenario(path))
         assert len(names) > 10 and (tau > 100 * MIN_TIME_CONSTANT_S).all(), (path.name, names[int(tau.argmin())], tau.min())
+        names, rates = peak_rates_K_s(load_scenario(path))
+        assert (abs(rates) < MAX_RATE_K_S / 100).all() and rates.max() > 0, (path.name, names[int(abs(rates).argmax())], rates)
 
 
 @pytest.mark.parametrize("argv", [["run", "--iteration-timeout", "inf"], ["run", "--iteration-timeout", "nan"], ["coordinator", "--startup-timeout", "0"]])
