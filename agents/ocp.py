@@ -438,8 +438,7 @@ class CollocationProblem:
             "x0": np.asarray(x0, float),
             "disturbances": np.stack([rows[name] for name in DISTURBANCE_NAMES], axis=2).transpose(1, 0, 2),  # (N, rooms, disturbances)
             "door_open": window.door_open[coupling_ids, :N].T if coupling_ids else np.zeros((N, 1)),
-            "comfort_lower": window.comfort_lower_K[idx, :N].T,
-            "comfort_upper": window.comfort_upper_K[idx, :N].T,
+            **self._planned_band(window.comfort_lower_K[idx, :N].T, window.comfort_upper_K[idx, :N].T),
             "illuminance_setpoint": window.illuminance_setpoint_lux[idx, :N].T,
         }
         if self.n_neighbours:
@@ -499,6 +498,12 @@ class CollocationProblem:
                         sl = self.decisions.slice(name)
                         shifted[-1, sl] = blocks[source, sl]
         return shifted.ravel()
+
+    def _planned_band(self, lower_K: np.ndarray, upper_K: np.ndarray) -> dict[str, np.ndarray]:
+        """The band the plan holds: the comfort band narrowed by the scenario's back-off on each side, to its middle where it is narrower than that."""
+        back_off = self.physics.scenario.comfort.mpc_back_off_K
+        middle = 0.5 * (lower_K + upper_K)
+        return {"comfort_lower": np.minimum(lower_K + back_off, middle), "comfort_upper": np.maximum(upper_K - back_off, middle)}
 
     def parameter_value(self, p: np.ndarray, name: str) -> np.ndarray:
         """Parameter field ``name`` of the vector ``p``, in its shape."""

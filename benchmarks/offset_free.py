@@ -12,13 +12,15 @@ identified by ``dmpc identify`` from ``--excite-days`` of ``dmpc excite`` on tha
 offset-free estimator; the rule-based baseline runs once per plant. It prints each row's energy,
 discomfort, closed-loop cost and solver failures, and writes them to
 ``benchmarks/results/offset_free.json``, stamped (benchmarks/provenance.py). ``--work`` keeps the
-scenario files, the excitation data, the identification reports and every run directory.
+scenario files, the excitation data, the identification reports and every run directory; a second
+run with the same ``--work`` reuses the fits it finds there.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import json
 import multiprocessing
 import tempfile
 import time
@@ -52,10 +54,15 @@ def identified_file(work: Path, plant: str, base: Path, excite_days: float, room
     from dmpc.identify.excite import write_experiment
     from dmpc.scenarios.schema import load_scenario
 
+    fitted, report = work / f"{plant}_identified.toml", work / f"{plant}_identify.json"
+    if fitted.exists() and report.exists():  # a --work directory of an earlier run: its fit, made from the same plant
+        print(f"{plant}: the fit in {fitted} reused", flush=True)
+        rooms = json.loads(report.read_text())["rooms"]
+        errors = {room: {k: None if v is None else round(v, 4) for k, v in fit["prediction_24h_rmse_K"].items()} for room, fit in rooms.items()}
+        return fitted, {"excite_days": excite_days, "wall_s": None, "reused": True, "prediction_24h_rmse_K": errors}
     started = time.perf_counter()
     data = write_experiment(load_scenario(base), excite_days, work / f"{plant}_excite.csv", command=f"dmpc excite {base} --days {excite_days:g}")
-    fitted = work / f"{plant}_identified.toml"
-    result = identify(base, data, out=fitted, report=work / f"{plant}_identify.json", rooms=rooms)
+    result = identify(base, data, out=fitted, report=report, rooms=rooms)
     print(result.table(), flush=True)
     summary = {
         "excite_days": excite_days,

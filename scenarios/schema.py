@@ -169,6 +169,14 @@ class Comfort(_Strict):
     occupied_upper_K: float = Field(default=295.5, description="Upper comfort bound when occupied, K")
     unoccupied_lower_K: float = Field(default=292.0, description="Lower comfort bound when unoccupied, K")
     unoccupied_upper_K: float = Field(default=296.5, description="Upper comfort bound when unoccupied, K")
+    mpc_back_off_K: float = Field(
+        default=0.1,
+        ge=0,
+        le=1.0,
+        description="The MPCs plan the air this far inside the band on both sides (a band narrower than twice it: its middle), K: a margin"
+        " for the room sensor's error and the model's, which a plan on the bound itself falls short of about half the time. The KPIs judge"
+        " the band itself",
+    )
 
 
 class Schedule(_Strict):
