@@ -199,8 +199,13 @@ def test_distributed_mpc_over_the_bus_on_a_building_without_cca_is_the_in_proces
     assert kpis["steps"] == steps and kpis["solver_failures"] == 0 and kpis["messages_rejected"] == {}, kpis["messages_rejected"]
     ts = pd.read_csv(out / "timeseries.csv")
     assert (ts[[f"{r}.fallback" for r in rooms]] == 0).all().all()
-    copies = [m for m in read_record(out / "record.msgpack").messages() if m.kind == "zone_cca"]
+    record = read_record(out / "record.msgpack")
+    copies = [m for m in record.messages() if m.kind == "zone_cca"]
     assert copies and all(m.circuit_id is None for m in copies)
+    from dmpc.records.resolve import resolve_zone
+
+    again = resolve_zone(record, "room2", 1, 1)  # replay --zone: a room in no circuit has no global CCA and no dual to look up
+    assert again.success and "global CCA: none (the room is in no CCA circuit)" in again.inputs_from
     builtin = run_closed_loop(scenario_from_dict(data), "distributed", steps=steps).timeseries
     assert ts["iterations"].tolist() == builtin["iterations"].tolist() and ts["iterations"].iloc[0] >= 2, "a Nash exchange, then its equilibrium"
     for room in rooms:

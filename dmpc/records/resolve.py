@@ -101,19 +101,22 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}" + (f", shifted {shift} interval(s)" if shift else ""))
     neighbour_air = controller.neighbour_air(step, latest, measured_air)
 
-    circuit = scenario.circuit_of(zone).id
+    in_circuit = scenario.circuit_of(zone)
+    circuit = in_circuit.id if in_circuit is not None else None  # a room in no circuit: no global CCA, no dual
     updates = sorted(((j, k), r.message) for j, by_k in index.iterations.items() for k, r in by_k.items() if (j, k) < (step, iteration))
     z, dual = np.zeros(N), np.zeros(N)
     z_from = dual_from = None
     for (j, k), update in updates:
-        if circuit in update.global_cca_kg_s:
+        if circuit is not None and circuit in update.global_cca_kg_s:
             z, z_from = np.asarray(update.global_cca_kg_s[circuit], float), (j, k)
         if zone in update.duals:
             dual, dual_from = np.asarray(update.duals[zone], float), (j, k)
     if updates and updates[-1][0][0] < step:
         z, dual = shift_horizon(z), shift_horizon(dual)
     for name, origin in (("global CCA", z_from), ("dual", dual_from)):
-        if origin is None:
+        if circuit is None:
+            sources.append(f"{name}: none (the room is in no CCA circuit)")
+        elif origin is None:
             sources.append(f"{name}: zeros (no coordinator update before)")
         else:
             sources.append(f"{name}: coordinator update of step {origin[0]}, iteration {origin[1]}" + (", shifted one interval" if origin[0] < step else ""))
