@@ -148,3 +148,38 @@ def test_the_offset_free_table_shows_each_run_of_the_result_file(tmp_path):
     assert "(3 of 4 runs)" in table
     assert "| the stated mismatch | offset-free | 231.2 MJ, 0.39 K h, 71.3 | 231.2 MJ, 0.39 K h, 71.3, 2 failures |" in table
     assert "| the stated mismatch | rule-based baseline | 255.4 MJ, 0 K h, 70.9 | (the same) |" in table
+
+
+def test_the_fault_table_shows_each_fault_test_with_its_figures_and_its_result(tmp_path):
+    rows = [
+        {
+            "test": "tests/test_faults.py::test_a_killed_plant_restarts_from_its_last_published_state",
+            "fault": "plant SIGKILLed, restarted",
+            "detected_after_s": 0.0412,
+            "outcome": "recovered",
+            "steps_lost": 0,
+            "note": "the new plant continued at step 4",
+            "result": "passed",
+            "duration_s": 61.2,
+        },
+        {
+            "test": "tests/test_full_disk.py::test_a_run_directory_that_fills_up",
+            "fault": None,
+            "detected_after_s": None,
+            "outcome": None,
+            "steps_lost": None,
+            "note": "AssertionError: the run went | on",
+            "result": "failed",
+            "duration_s": 90.0,
+        },
+    ]
+    command = "python benchmarks/faults.py --no-long"
+    document = {"code_version": "abc1234", "date": "2026-12-22T05:00:00", "command": command, "results": {"long_tests": False, "rows": rows}}
+    path = tmp_path / "faults.json"
+    path.write_text(json.dumps(document))
+    table = _generator().render_fault_table(path)
+    assert f"Code `abc1234`, measured 2026-12-22; command `{command}` (without the tests marked long); 2 fault tests, **1 failed**." in table
+    plant = "`test_a_killed_plant_restarts_from_its_last_published_state`: passed"
+    assert f"| plant SIGKILLed, restarted | 0.04 s | recovered | 0 | the new plant continued at step 4 | {plant} |" in table
+    assert "| test_a_run_directory_that_fills_up | - | - | - | AssertionError: the run went \\| on | `test_a_run_directory_that_fills_up`: failed |" in table
+    assert "No `benchmarks/results/faults.json` yet" in _generator().render_fault_table(tmp_path / "absent.json")

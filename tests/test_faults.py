@@ -5,6 +5,7 @@ twice, and the record shows what happened."""
 from __future__ import annotations
 
 import signal
+import time
 import uuid
 from collections import Counter
 from pathlib import Path
@@ -20,8 +21,9 @@ from dmpc.bus import free_local_endpoint
 from dmpc.records.record import read_record
 from dmpc.records.check import check_record
 from dmpc.records.inspection import inspect_record
-from dmpc.records.reconstruct import reconstruct_events
+from dmpc.records.reconstruct import applied_alone, reconstruct_events
 from dmpc.scenarios import load_scenario
+from fault_table import detected_after, record_fault, seconds_after, steps_lost
 from processes import Processes, processes_mentioning, read_events, wait_for_steps
 
 pytestmark = pytest.mark.multiprocess
@@ -109,10 +111,12 @@ def assert_every_step_once(run: Run, resent_trigger: int | None = None) -> tuple
     return ts, kpis
 
 
+@pytest.mark.fault
 def test_a_killed_coordinator_resumes_from_its_record_and_the_plant_carries_on_meanwhile(tmp_path):
     run = Run(tmp_path, scenario_file(tmp_path))
     try:
         wait_for_steps(run.out, 3, 240)
+        killed_at = time.time()
         run.coordinator.send_signal(signal.SIGKILL)
         run.coordinator.wait(timeout=30)
         # the plant notices, waits plant_autonomous_after_s, and applies steps on its own
@@ -142,12 +146,24 @@ def test_a_killed_coordinator_resumes_from_its_record_and_the_plant_carries_on_m
     checked = check_record(read_record(run.out), steps=alone[0] + 1)  # dmpc replay --check reads a resumed record too
     assert alone[0] in checked.recorded_fallback_steps
     assert processes_mentioning(run.run_id) == []
+    record = read_record(run.out)
+    alone_measured = [m.sent_at for m in record.messages() if m.kind == "plant_measurement" and applied_alone(m)]
+    record_fault(
+        "coordinator SIGKILLed, resumed with --resume",
+        seconds_after(killed_at, alone_measured),  # the plant noticed: its first step on its own
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"{len(alone)} steps applied by the plant alone, recorded as such; resumed at step {resumed_at['step']}, "
+        f"{resumed_at['time'] - killed_at:.1f} s after the kill",
+    )
 
 
+@pytest.mark.fault
 def test_a_killed_plant_restarts_from_its_last_published_state(tmp_path):
     run = Run(tmp_path, scenario_file(tmp_path))
     try:
         wait_for_steps(run.out, 3, 240)
+        killed_at = time.time()
         run.plant.send_signal(signal.SIGKILL)
         run.plant.wait(timeout=30)
         run.plant = run.start_plant("plant-restarted")
@@ -181,6 +197,13 @@ def test_a_killed_plant_restarts_from_its_last_published_state(tmp_path):
         assert np.allclose(room.state_K, by_step[first_of_new].rooms[rid].state_K, rtol=0, atol=1e-9), rid
     assert not ts[[f"{r}.fallback" for r in AGENTS]].any().any()
     assert processes_mentioning(run.run_id) == []
+    record_fault(
+        "plant SIGKILLed, restarted",
+        detected_after(events, killed_at, ["plant_left"]),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"the new plant continued at step {first_of_new}, back {rejoined['time'] - killed_at:.1f} s after the kill",
+    )
 
 
 # -- fuzz ----------------------------------------------------------------------------------------
@@ -217,6 +240,7 @@ def payloads(draw, valid: dict[str, bytes]) -> bytes:
 
 
 @pytest.mark.long  # a minute or more: .ci/run's long stage
+@pytest.mark.fault
 def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_goes_on(tmp_path):
     """Every key some process of the run subscribes to gets random and mutated payloads (each one
     a payload its receiver must reject) for FUZZ_SECONDS, plus registrations and queries with bad
@@ -260,6 +284,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
     valid = sample_payloads()
     try:
         wait_for_steps(run.out, 2, 240)
+        fuzz_started = time.time()
         with zenoh.open(zenoh_config("client", connect=[run.endpoint])) as session:
             publishers = {key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK) for key in targets}
             fuzz_until = time.monotonic() + FUZZ_SECONDS
@@ -344,9 +369,17 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         assert lines, f"{name} did not report its rejections"
         counts = json.loads(lines[-1].split("rejected payloads: ", 1)[1])
         assert sum(counts.values()) == expected[name], (name, counts, expected[name])
-    recorded = inspect_record(read_record(run.out))
+    record = read_record(run.out)
+    recorded = inspect_record(record)
     assert sum(recorded.rejected_by_reason.values()) == sent["published"], "the record holds every bad payload published"
     assert processes_mentioning(run.run_id) == []
+    record_fault(
+        "bad payloads (fuzzed) and a stranger's well-formed messages on every key",
+        detected_after(read_events(run.out / "events.jsonl"), fuzz_started, ["message_rejected"]),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, pd.read_csv(run.out / "timeseries.csv")["step"]),
+        f"{sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s and 300 from a stranger, every one counted",
+    )
     print(
         f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "
         f"and 300 well-formed from a stranger; rejections counted: coordinator {expected['coordinator']}, plant {expected['plant']}, "
@@ -370,6 +403,7 @@ sys.exit(main(sys.argv[2:]))
 
 
 @pytest.mark.long  # a minute or more: .ci/run's long stage
+@pytest.mark.fault
 def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_answers_are_not_used(tmp_path):
     """A real zone agent whose every solve takes 4 s longer than the iteration deadline: the
     coordinator's iteration does not wait for it, the zone is recorded as timed out in every step,
@@ -412,3 +446,12 @@ def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_ans
     assert late, "the slowed zone answered"
     assert all(step in closed and position > closed[step] for step, position in late)
     assert processes_mentioning(run.run_id) == []
+    record = read_record(run.out)
+    first_step_at = min(m.sent_at for m in record.messages() if m.kind == "step_start" and m.step == 0)  # the slow zone's first request
+    record_fault(
+        f"zone slowed past the iteration deadline ({deadline_s:.0f} s)",
+        detected_after(events, first_step_at, ["zone_timed_out"], lambda e: e["zone"] == "room6"),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"room6 timed out in each of {steps} steps, under fallback",
+    )

@@ -19,6 +19,7 @@ import pytest
 from dmpc.output.rundir import EventLog, RunDirectoryUnwritable, write_run_dir
 from dmpc.records.record import read_record
 from dmpc.scenarios import SCENARIO_DIR
+from fault_table import record_fault, steps_lost
 from processes import processes_mentioning, wait_for_steps
 
 
@@ -55,6 +56,7 @@ def fill(disk: Path) -> int:
 
 
 @pytest.mark.multiprocess
+@pytest.mark.fault
 def test_a_run_directory_that_fills_up_stops_the_run_at_once_with_one_line_and_a_readable_record(small_disk, tmp_path):
     scenario = tmp_path / "short.toml"
     scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = 24\n')
@@ -90,6 +92,7 @@ def test_a_run_directory_that_fills_up_stops_the_run_at_once_with_one_line_and_a
     record = read_record(out)
     assert record.damage == [], "a torn tail at most"
     kpis = json.loads((rescue / "kpis.json").read_text())
+    rescued_steps = pd.read_csv(rescue / "timeseries.csv")["step"].tolist() if (rescue / "timeseries.csv").exists() else list(range(kpis["steps"]))
     shutil.rmtree(rescue)
     assert 2 <= kpis["steps"] < steps and kpis["steps"] >= record.complete_steps - 1
     assert record.complete_steps >= 2
@@ -100,6 +103,13 @@ def test_a_run_directory_that_fills_up_stops_the_run_at_once_with_one_line_and_a
     while processes_mentioning(str(out)) and time.monotonic() < deadline:
         time.sleep(0.2)  # the children got the shutdown and the launcher's SIGTERM
     assert processes_mentioning(str(out)) == [], "every child stopped"
+    record_fault(
+        "the run directory's disk filled up mid-run",
+        stopped_after_s,  # nothing more can be written to events.jsonl: the time until the run stopped with its line
+        "stopped",
+        steps_lost(rescued_steps, record.measured_steps),  # steps the coordinator had that the record lacks
+        f"stopped after {record.complete_steps} of {steps} steps, one line, outputs rescued",
+    )
 
 
 def test_a_run_directory_file_that_cannot_be_written_goes_to_a_rescue_directory_and_the_error_says_so(tmp_path, scenario):

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from processes import processes_mentioning, wait_for_event, wait_for_steps
 from contracts import ARCHITECTURE_KPI_KEYS
+from fault_table import detected_after, record_fault, steps_lost
 
 pytestmark = pytest.mark.multiprocess
 
@@ -53,6 +54,7 @@ def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directo
     assert processes_mentioning(str(out)) == [], "no process of the run outlives it"
 
 
+@pytest.mark.fault
 def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
     out = tmp_path / "run"
     proc = dmpc("run", "--days", str(12 * 900 / 86400), "--out", str(out))
@@ -61,6 +63,7 @@ def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
         victims = [pid for pid in processes_mentioning(str(out)) if "--zone room2" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
         assert len(victims) == 1
         wait_for_steps(out, 2, 120)  # it took part in the first steps before it dies
+        killed_at = time.time()
         os.kill(victims[0], signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=600)
     finally:
@@ -74,6 +77,16 @@ def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
     assert kpis["fallback_steps_by_zone"]["room2"] >= 1, "room2 ran the fallback controller once its agent was gone"
     assert all(kpis["fallback_steps_by_zone"][f"room{i}"] == 0 for i in (1, 3, 4, 5, 6))
     assert processes_mentioning(str(out)) == []
+    from dmpc.records.record import read_record
+
+    record = read_record(out)
+    record_fault(
+        "zone SIGKILLed mid-run (dmpc run)",
+        detected_after(events, killed_at, ["zone_left"], lambda e: e["zone"] == "room2"),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, pd.read_csv(out / "timeseries.csv")["step"]),
+        f"room2 under fallback for {kpis['fallback_steps_by_zone']['room2']} of {record.planned_steps} steps",
+    )
 
 
 def test_ctrl_c_stops_every_process_and_leaves_a_readable_run_directory(tmp_path):

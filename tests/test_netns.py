@@ -25,6 +25,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from fault_table import detected_after, record_fault, steps_lost
 from processes import processes_mentioning
 
 pytestmark = pytest.mark.multiprocess
@@ -222,6 +223,7 @@ def generated_building(tmp_path: Path) -> tuple[Path, list[str]]:
 
 
 @pytest.mark.long  # a minute or more: .ci/run's long stage
+@pytest.mark.fault
 def test_four_hosts_share_a_generated_building_and_a_cut_host_is_readmitted(network, tmp_path):
     """Seven hosts: the router, the coordinator, the plant, and four hosts that each run a quarter of
     the zones of a generated 24-room building, every process a client of the router and started
@@ -309,3 +311,13 @@ def test_four_hosts_share_a_generated_building_and_a_cut_host_is_readmitted(netw
         assert not fallback[: leaves[zone]["step"]].any(), f"{zone}: under MPC until the cut"
         assert fallback[leaves[zone]["step"] : leaves[zone]["step"] + 2].any(), f"{zone}: under the fallback controller once dropped"
         assert not fallback[rejoins[zone]["step"] :].any(), f"{zone}: back under MPC from its re-admission on"
+    from dmpc.records.record import read_record
+
+    record = read_record(out)
+    record_fault(
+        "a host of six zones cut from the router (network namespaces), restored",
+        detected_after(events_seen, cut_at, ["zone_left"]),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"its {len(victims)} zones dropped after {min(detection_s):.1f}-{max(detection_s):.1f} s, re-admitted at step {readmitted_at}",
+    )

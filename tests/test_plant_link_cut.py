@@ -107,6 +107,7 @@ def scenario_file(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.fault
 def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path):
     scenario = scenario_file(tmp_path)
     endpoint = free_local_endpoint()
@@ -159,3 +160,14 @@ def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path)
     assert recomputed["discomfort_Kh"] == pytest.approx(kpis["discomfort_Kh"], rel=1e-9, abs=1e-12)
     assert processes_mentioning(run_id) == []
     print(f"plant alone in steps {alone_in_log}; coordinator: {[line for line in procs.log('coordinator').splitlines() if 'the plant is back' in line]}")
+    from fault_table import detected_after, record_fault, steps_lost
+
+    # the test cuts as soon as the record holds three steps (it polls every 0.2 s): the third measurement's recording time stands for the cut
+    cut_at = next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
+    record_fault(
+        "the plant's link cut through a TCP proxy, shorter than the plant timeout",
+        detected_after(events, cut_at, ["plant_left"]),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"{len(alone_in_log)} steps applied by the plant alone, recorded as such; timed from the record's third measurement (the test cuts a poll after it)",
+    )

@@ -46,6 +46,7 @@ def test_a_command_is_obeyed_from_the_followed_coordinator_only_and_with_the_run
 
 
 @pytest.mark.multiprocess
+@pytest.mark.fault
 def test_a_forged_shutdown_in_a_plain_run_is_refused_counted_and_the_run_completes(tmp_path):
     scenario = tmp_path / "short.toml"
     scenario.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = 24\n')
@@ -85,3 +86,16 @@ def test_a_forged_shutdown_in_a_plain_run_is_refused_counted_and_the_run_complet
         counts = json.loads([line for line in lines.splitlines() if "rejected payloads: " in line][-1].split("rejected payloads: ", 1)[1])
         assert counts == {"unknown_sender": 2}, (name, counts)
     assert processes_mentioning(str(out)) == []
+    import pandas as pd
+    from fault_table import detected_after, record_fault, steps_lost
+
+    record = read_record(out)
+    commands = [r for r in record.recorded_messages if r.key == keys.run_control()]  # the forged ones first, the run's own shutdown last
+    forged_at = min(r.message.sent_at if r.message is not None else r.t for r in commands)  # the forger's clock when it built the command
+    record_fault(
+        "a forged RunControl shutdown in a plain dmpc run",
+        detected_after(read_events(out / "events.jsonl"), forged_at, ["message_rejected"], lambda e: e.get("reason") == "unknown_sender"),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, pd.read_csv(out / "timeseries.csv")["step"]),
+        "both forgeries refused and counted by every process",
+    )

@@ -15,6 +15,7 @@ A page asks for a generated part with a marker on a line of its own; the hook re
 - ``<!-- generated: benchmark-results -->``: every result file in benchmarks/results/, with the code
   version, machine and date it was measured on.
 - ``<!-- generated: offset-free-table -->``: benchmarks/results/offset_free.json as the results page's table.
+- ``<!-- generated: fault-table -->``: benchmarks/results/faults.json (benchmarks/faults.py) as the faults page's table.
 - ``<!-- include: PATH -->``: a file of the checkout (its headings one level down).
 
 The render functions import no MkDocs, so tests/test_docs_generated.py can check them without it.
@@ -516,6 +517,36 @@ def render_offset_free_table(path: Path | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def render_fault_table(path: Path | None = None) -> str:
+    """benchmarks/results/faults.json as a table: a row per fault test, with what the test measured and its result."""
+    path = path or RESULTS / "faults.json"
+    if not path.exists():
+        return "No `benchmarks/results/faults.json` yet: run `benchmarks/faults.py`.\n"
+    document = json.loads(path.read_text())
+    results = document["results"]
+    rows = results["rows"]
+    failed = [r for r in rows if r["result"] not in ("passed", "skipped")]
+    lines = [
+        f"Code `{document['code_version']}`, measured {document['date'][:10]}; command `{document.get('command', 'benchmarks/faults.py')}`"
+        + ("" if results.get("long_tests") else " (without the tests marked long)")
+        + f"; {len(rows)} fault tests, "
+        + (f"**{len(failed)} failed**." if failed else "every one passed." if all(r["result"] == "passed" for r in rows) else "none failed.")
+        + " *Detected after*: from the injection to the run's first sign of it (events.jsonl's or the record's times);"
+        + " *steps lost*: steps the building ran that the record or timeseries.csv lacks (a step the plant ran alone and recorded as such is not lost).",
+        "",
+        "| fault | detected after | outcome | steps lost | what the run did | test |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        test = row["test"].split("::")[-1]
+        detected = "-" if row["detected_after_s"] is None else f"{row['detected_after_s']:.2f} s"
+        lost = "-" if row["steps_lost"] is None else str(row["steps_lost"])
+        lines.append(
+            f"| {_cell(row['fault'] or test)} | {detected} | {row['outcome'] or '-'} | {lost} | {_cell(row.get('note') or '')} | `{test}`: {row['result']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 # --- the hook -----------------------------------------------------------------------------------
 
 GENERATORS = {
@@ -528,6 +559,7 @@ GENERATORS = {
     "kpi-keys": render_kpi_keys,
     "benchmark-results": render_benchmark_results,
     "offset-free-table": render_offset_free_table,
+    "fault-table": render_fault_table,
 }
 
 
