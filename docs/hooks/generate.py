@@ -529,7 +529,7 @@ def render_fault_table(path: Path | None = None) -> str:
     lines = [
         f"Code `{document['code_version']}`, measured {document['date'][:10]}; command `{document.get('command', 'benchmarks/faults.py')}`"
         + ("" if results.get("long_tests") else " (without the tests marked long)")
-        + f"; {len(rows)} fault tests, "
+        + f"; {len(rows)} fault test{'' if len(rows) == 1 else 's'}, "
         + (f"**{len(failed)} failed**." if failed else "every one passed." if all(r["result"] == "passed" for r in rows) else "none failed.")
         + " *Detected after*: from the injection to the run's first sign of it (events.jsonl's or the record's times);"
         + " *steps lost*: steps the building ran that the record or timeseries.csv lacks (a step the plant ran alone and recorded as such is not lost).",
