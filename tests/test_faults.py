@@ -153,7 +153,7 @@ def test_a_killed_coordinator_resumes_from_its_record_and_the_plant_carries_on_m
         seconds_after(killed_at, alone_measured),  # the plant noticed: its first step on its own
         "recovered",
         steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
-        f"{len(alone)} steps applied by the plant alone, recorded as such; resumed at step {resumed_at['step']}, "
+        f"{len(alone)} step(s) applied by the plant alone, recorded as such; resumed at step {resumed_at['step']}, "
         f"{resumed_at['time'] - killed_at:.1f} s after the kill",
     )
 

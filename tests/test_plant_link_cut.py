@@ -169,5 +169,5 @@ def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path)
         detected_after(events, cut_at, ["plant_left"]),
         "recovered",
         steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
-        f"{len(alone_in_log)} steps applied by the plant alone, recorded as such; timed from the record's third measurement (the test cuts a poll after it)",
+        f"{len(alone_in_log)} step(s) applied by the plant alone, recorded as such; timed from the record's third measurement (the test cuts a poll after it)",
     )
