@@ -143,8 +143,9 @@ class ZoneAgent(InboxLoop):
             log.info("%s: stopped by its zone host", self.zone_id)
             self.finished = True
         elif isinstance(item, StepStart):
-            self.step_start = item
-            self.step_start_received = time.monotonic()
+            if self.control.obeys(self.keys.step_start(), item, self.followed()):
+                self.step_start = item
+                self.step_start_received = time.monotonic()
         elif isinstance(item, PlantForecast):
             if item.zone_id == self.zone_id:
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
@@ -154,7 +155,7 @@ class ZoneAgent(InboxLoop):
                 self.signals[item.step] = item
                 self._forget_signals()
         elif isinstance(item, CoordinatorIteration):
-            if item.incarnation != self.registered_with:
+            if not self.control.obeys(self.keys.coordinator_iteration(), item, self.followed()) or item.incarnation != self.registered_with:
                 return
             self.coordinator_update = item
             if self.circuit in item.global_cca_kg_s and len(item.global_cca_kg_s[self.circuit]) == self.N:
@@ -172,6 +173,12 @@ class ZoneAgent(InboxLoop):
                 history = self.neighbour_trajectories.setdefault(item.zone_id, [])
                 history.append(item)
                 del history[:-NEIGHBOUR_HISTORY]
+
+    def followed(self) -> set[str]:
+        """The coordinator incarnations whose steps and iterations this zone takes: the one it registered
+        with and any alive (a coordinator resumed in its place announces its step before this zone has
+        registered with it again)."""
+        return self.coordinators | {self.registered_with} - {None}
 
     def tend(self) -> float | None:
         """A coordinator gone for ``coordinator_wait_s`` ends the zone; until then, wake when it will."""

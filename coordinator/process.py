@@ -72,7 +72,7 @@ class Settings:
     plant_timeout_s: float = 120.0
     startup_timeout_s: float = 180.0
     strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM
-    run_key: str | None = None  # dmpc run's key: its RunControl carries the tag the children check (dmpc.run_control)
+    run_key: str | None = None  # dmpc run's key: its coordinator-only messages carry the tag the children check (dmpc.run_control)
 
 
 @dataclass
@@ -344,7 +344,8 @@ class Coordinator(InboxLoop):
         return StepReport(inputs=applied, fallback=set(fallback)), outcome
 
     def publish(self, key: str, message) -> None:
-        self.session.put(key, encode(message), **publication(self.keys.parse(key).kind))
+        """Put ``message`` on ``key``; a coordinator-only message carries the run key's tag (dmpc.run_control)."""
+        self.session.put(key, encode(signed(self.settings.run_key, self.keys.prefix, message)), **publication(self.keys.parse(key).kind))
 
     # -- the run -----------------------------------------------------------------------------
     def missing_members(self) -> list[str]:
@@ -527,13 +528,7 @@ class Coordinator(InboxLoop):
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(
             self.keys.run_control(),
-            signed(
-                self.settings.run_key,
-                self.keys.prefix,
-                RunControl(
-                    sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason
-                ),
-            ),
+            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason),
         )
         timeseries, iterations = self.run_log.timeseries(self.state), self.run_log.iterations()
         rejected = dict(self.rejected_before)

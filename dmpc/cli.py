@@ -212,8 +212,10 @@ def cmd_coordinator(args) -> int:
     from .coordinator.process import Settings
     from .coordinator.process import main as coordinator_main
     from .output.rundir import format_kpi_summary
+    from .run_control import run_key_from_env
 
-    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy)
+    # a coordinator given a run's key (DMPC_RUN_KEY) signs what it commands, as dmpc run's does
+    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy, run_key=run_key_from_env())
     if args.resume:
         from .records.record import RecordError, read_record
 

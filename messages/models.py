@@ -70,6 +70,8 @@ Incarnation = Annotated[str, StringConstraints(pattern=INCARNATION_PATTERN)]
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:-]{1,64}$")]
 """A series, input or heat-flow name; its unit is its suffix (``_K``, ``_W``, ``_kg_s``, ``_lux``, ...)."""
 ShortText = Annotated[str, StringConstraints(max_length=512)]
+ControlTag = Annotated[str, StringConstraints(max_length=64)]
+"""HMAC-SHA256 (hex) of a coordinator-only message under the run's key (dmpc.run_control); empty in a run without one."""
 
 
 class _Strict(BaseModel):
@@ -202,6 +204,7 @@ class StepStart(BusMessage):
     duals: dict[ZoneId, Array1D] = Field(
         default_factory=dict, description="Participant -> the dual it starts iteration 1 from (its last one shifted; zeros for a new zone), shape (horizon,)"
     )
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class CoordinatorIteration(BusMessage):
@@ -220,6 +223,7 @@ class CoordinatorIteration(BusMessage):
     )
     next_iteration: int = Field(ge=0, description="Iteration the zones solve next (iteration + 1 when status is continue)")
     missing_zones: list[ZoneId] = Field(default_factory=list, description="Participants whose CCA copy did not arrive in time")
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
     @model_validator(mode="after")
     def _continue_counts_up(self) -> CoordinatorIteration:
@@ -234,9 +238,7 @@ class RunControl(BusMessage):
     kind: Literal["run_control"] = "run_control"
     command: Literal["shutdown"] = Field(description="shutdown: every process ends")
     reason: ShortText = Field(default="", description="Why, for the logs")
-    tag: Annotated[str, StringConstraints(max_length=64)] = Field(
-        default="", description="HMAC-SHA256 (hex) of the command under the run's key (dmpc.run_control); empty in a run without one"
-    )
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 # -- plant -------------------------------------------------------------------------------------
@@ -247,6 +249,7 @@ class PlantTrigger(BusMessage):
     zone_inputs: dict[ZoneId, dict[Name, float]] = Field(description="Zone id -> input name (unit as suffix) -> value over the step, from the zone's plan")
     cca_mass_flow_kg_s: dict[CircuitId, float] = Field(description="Circuit id -> applied global CCA mass flow over the step, kg/s")
     fallback_zones: list[ZoneId] = Field(default_factory=list, description="Rooms without a live agent: the plant runs its local fallback controller")
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class RoomMeasurement(_Strict):

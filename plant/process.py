@@ -309,6 +309,13 @@ class PlantProcess(InboxLoop):
         wakes = [t for t in (self.next_autonomous, None if self.lost_at is None else self.lost_at + faults.coordinator_wait_s) if t is not None]
         return min(wakes) if wakes else None
 
+    def followed(self) -> set[str]:
+        """The coordinator incarnations the plant obeys (its steps, triggers, commands): the one whose
+        steps it applies; once that one's token is gone (or before the first trigger), also any alive
+        (one resumed in its place)."""
+        followed = {self.driver} | (set() if self.driver in self.coordinators else self.coordinators)
+        return followed - {None}
+
     def absorb(self, item) -> None:
         plant, scenario = self.plant, self.scenario
         if isinstance(item, Liveliness):
@@ -321,11 +328,10 @@ class PlantProcess(InboxLoop):
                 self.lost_at = time.monotonic()
                 self.next_autonomous = self.lost_at + self.faults.plant_autonomous_after_s
         elif isinstance(item, RunControl):
-            # obeyed from the coordinator whose steps the plant applies; once that one's token is gone
-            # (or before the first trigger), also from a coordinator alive (one resumed in its place)
-            followed = {self.driver} | (set() if self.driver in self.coordinators else self.coordinators)
-            self.finished |= self.control.obeys(self.keys.run_control(), item, followed - {None})
+            self.finished |= self.control.obeys(self.keys.run_control(), item, self.followed())
         elif isinstance(item, StepStart):
+            if not self.control.obeys(self.keys.step_start(), item, self.followed()):
+                return
             if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
             for rid in item.participants:
@@ -347,6 +353,8 @@ class PlantProcess(InboxLoop):
                         **publication("plant_forecast"),
                     )
         elif isinstance(item, PlantTrigger):
+            if not self.control.obeys(self.keys.plant_trigger(), item, self.followed()):
+                return
             if item.step != plant.simulated_steps:
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
                 return
