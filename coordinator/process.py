@@ -108,6 +108,7 @@ class Coordinator(InboxLoop):
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.record_fetched = None  # records a measurement fetched from the plant's history (main: the recorder)
+        self.admit_member = None  # tells the recorder of a zone accepted (main: Recorder.admit): its messages are recorded whole
         self.events = EventLog(self.out_dir / "events.jsonl", on_failure=self.inbox.put)  # a failed write stops the run (absorb)
         self.run_log = RunLog(scenario, self.physics, self.disturbances, self.events, ITERATION_COLUMNS)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
@@ -150,6 +151,8 @@ class Coordinator(InboxLoop):
         if accepted:
             with self.membership.lock:
                 self.membership.registered[request.zone_id] = request.incarnation
+            if self.admit_member is not None:  # before the reply: the zone's first message comes after it
+                self.admit_member(request.zone_id, request.incarnation)
         adm = self.scenario.admm
         reply = RegisterReply(
             sender=COORDINATOR_SENDER,
@@ -576,7 +579,8 @@ def main(
     with open_session(config) as session, ExitStack() as stack:
         # first, so that the record holds every message of the run and the tokens already there
         # (messages.roles.recorder_role); closed last, after the token below is withdrawn
-        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=(settings or Settings()).strategy)
+        settings = settings or Settings()
+        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=settings.strategy, run_key=settings.run_key)
         stack.callback(recorder.close)
         recorder.on_failure = lambda failure: coordinator.inbox.put(failure)  # the coordinator, made below, stops the run
 
@@ -585,7 +589,9 @@ def main(
             if progress:
                 progress(step, steps, report)
 
-        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed, member_registered)
+        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings, step_completed, member_registered)
+        recorder.admit(COORDINATOR_SENDER, coordinator.incarnation)  # before anything it publishes
+        coordinator.admit_member = recorder.admit
         role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
             member_exits(coordinator.inbox.put)

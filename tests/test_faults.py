@@ -345,7 +345,8 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         counts = json.loads(lines[-1].split("rejected payloads: ", 1)[1])
         assert sum(counts.values()) == expected[name], (name, counts, expected[name])
     recorded = inspect_record(read_record(run.out))
-    assert sum(recorded.rejected_by_reason.values()) == sent["published"], "the record holds every bad payload published"
+    assert sum(recorded.rejected_by_reason.values()) == sent["published"] + 300, "the record holds every bad payload published, and the stranger's"
+    assert recorded.rejected_by_reason["unknown_sender"] == 300, "the stranger's well-formed messages recorded as nobody's"
     assert processes_mentioning(run.run_id) == []
     print(
         f"fuzz: {sent['payloads']} bad payloads in {FUZZ_SECONDS:.0f} s ({sent['published']} published, the rest as queries) "

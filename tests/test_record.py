@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 
 import msgpack
+import numpy as np
 import pytest
 import zenoh
 
@@ -26,7 +28,8 @@ from dmpc.records.record import (
     read_record,
     record_path,
 )
-from dmpc.messages import BusKeys, PlantMeasurement, StepStart, encode
+from dmpc.messages import BusKeys, PlantMeasurement, PlantTrigger, StepStart, ZoneTemperature, encode
+from dmpc.run_control import new_run_key, signed
 from dmpc.output.rundir import RunDirectoryUnwritable
 
 PREFIX = "dmpc/record_test/0123abcd"
@@ -246,6 +249,7 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
             (seen_token if sample.kind == zenoh.SampleKind.PUT else seen_gone).set()
 
         with Recorder(session, keys, scenario, "0123abcd", 4, tmp_path) as recorder:
+            recorder.admit("coordinator", COORDINATOR_INCARNATION)  # as the coordinator's process does first
             # declared after the recorder's: on this session it is called after the recorder's
             watch = session.liveliness().declare_subscriber(f"{PREFIX}/**", on_token)
             token = session.liveliness().declare_token(keys.plant_alive(PLANT_INCARNATION))
@@ -276,7 +280,9 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
     ]
     liveliness = [(f["key"], f["alive"]) for f in record.frames if "alive" in f]
     assert liveliness == [(keys.plant_alive(PLANT_INCARNATION), True), (keys.plant_alive(PLANT_INCARNATION), False)]
-    order = [("sync" if "sync" in f else f["key"]) for f in record.frames if "alive" not in f]
+    assert [(f["member"], f["incarnation"]) for f in record.frames if "member" in f] == [("coordinator", COORDINATOR_INCARNATION)]
+    assert record.members == {("coordinator", COORDINATOR_INCARNATION), ("plant", PLANT_INCARNATION)}, "the plant a member by its token"
+    order = [("sync" if "sync" in f else f["key"]) for f in record.frames if "alive" not in f and "member" not in f]
     assert order == [keys.step_start(), keys.zone_cca("room1"), keys.plant_measurement(), "sync", keys.step_start(), keys.plant_measurement(), "sync"], (
         "each marker follows its step's measurement"
     )
@@ -285,14 +291,27 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
     assert record.sync_steps == [0, 1] and record.complete_steps == 2 and recorder.callback_errors == 0
 
 
+def members_of_the_run(session, keys, recorder):
+    """The coordinator admitted and the plant's token seen by ``recorder``, as in a run; the token."""
+    recorder.admit("coordinator", COORDINATOR_INCARNATION)
+    token = session.liveliness().declare_token(keys.plant_alive(PLANT_INCARNATION))
+    deadline = time.monotonic() + 5.0
+    while ("plant", PLANT_INCARNATION) not in recorder.members and time.monotonic() < deadline:
+        time.sleep(0.01)  # the recorder's liveliness callback, on a zenoh thread
+    assert ("plant", PLANT_INCARNATION) in recorder.members
+    return token
+
+
 def test_sync_waits_for_the_measurement_of_its_step(tmp_path, scenario):
     keys = BusKeys(PREFIX)
     with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
         with Recorder(session, keys, scenario, None, 1, tmp_path, measurement_wait_s=5.0) as recorder:
+            token = members_of_the_run(session, keys, recorder)
             late = threading.Timer(0.3, lambda: session.put(keys.plant_measurement(), measurement(0)))
             late.start()
             recorder.sync(0)
             late.join()
+        token.undeclare()  # after the recorder's end: not in the record
     frames = read_record(tmp_path).frames
     assert "sync" in frames[-1] and frames[-2]["key"] == keys.plant_measurement()
 
@@ -303,12 +322,14 @@ def test_a_strangers_rejected_payloads_cost_the_record_a_bounded_number_of_bytes
     flood = REJECTED_FRAMES_PER_STEP + 2000
     with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
         with Recorder(session, keys, scenario, None, 1, tmp_path, measurement_wait_s=10.0) as recorder:
+            token = members_of_the_run(session, keys, recorder)
             session.put(keys.zone_cca("room1"), blob)
             for _ in range(flood - 1):
                 session.put(keys.zone_cca("room1"), b"\x00 not msgpack")
             # put last: sync waits for it, so every payload above is in (step 5: the record has no step to recompute)
             session.put(keys.plant_measurement(), measurement(5))
             recorder.sync(5)
+            token.undeclare()
     record = read_record(tmp_path)
     capped = [f for f in record.frames if "size" in f]
     assert len(capped) == 1 and capped[0]["payload"] == blob[:REJECTED_KEEP_BYTES] and capped[0]["size"] == len(blob)
@@ -328,6 +349,7 @@ def test_a_write_that_fails_stops_recording_tells_the_owner_once_and_leaves_the_
     told = []
     with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
         recorder = Recorder(session, keys, scenario, None, 4, tmp_path, measurement_wait_s=5.0)
+        token = members_of_the_run(session, keys, recorder)
         recorder.on_failure = told.append
         session.put(keys.step_start(), step_start(0))
         session.put(keys.plant_measurement(), measurement(0))
@@ -338,7 +360,129 @@ def test_a_write_that_fails_stops_recording_tells_the_owner_once_and_leaves_the_
         with pytest.raises(RunDirectoryUnwritable, match=r"No space left on device \(ENOSPC\); the record is readable and holds steps 0-0"):
             recorder.sync(1)
         session.put(keys.step_start(), step_start(2))  # still handed on, never written again
+        token.undeclare()
         recorder.close()
     assert len(told) == 1 and told[0].path == tmp_path / RECORD_FILE
     record = read_record(tmp_path)
     assert record.sync_steps == [0] and record.complete_steps == 1 and record.damage == []
+
+
+# -- strangers: well-formed messages from no member of the run --------------------------------------
+ZONE_INCARNATION = "0123456789abcdef0123456789abcdef"
+STRANGER_INCARNATION = "deadbeefdeadbeefdeadbeefdeadbeef"
+
+
+def rejected_by_reason(record) -> dict[str, int]:
+    """What ``dmpc inspect`` counts as rejected: the recorded rejections and the ones only counted."""
+    counts: dict[str, int] = dict(record.rejections_counted())
+    for recorded in record.recorded_messages:
+        if recorded.rejection is not None:
+            counts[recorded.rejection.reason_kind] = counts.get(recorded.rejection.reason_kind, 0) + 1
+    return counts
+
+
+def trajectory(incarnation: str, step: int, rows: int = 4) -> bytes:
+    return encode(
+        ZoneTemperature(
+            sender="room1", incarnation=incarnation, step=step, iteration=1, zone_id="room1", initial_K=293.0, trajectory_K=np.full((rows, 2), 293.0)
+        )
+    )
+
+
+def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobodys(tmp_path, scenario):
+    keys, run_key = BusKeys(PREFIX), new_run_key()
+    start = StepStart(
+        sender="coordinator",
+        incarnation=COORDINATOR_INCARNATION,
+        step=0,
+        iteration=0,
+        simulated_time_s=0.0,
+        iteration_budget=7,
+        deadline_s=60.0,
+        participants=["room1"],
+    )
+    trigger = PlantTrigger(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=0, iteration=0, zone_inputs={}, cca_mass_flow_kg_s={})
+    stranger_measurement = measurement(0).replace(PLANT_INCARNATION.encode(), STRANGER_INCARNATION.encode())
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        with Recorder(session, keys, scenario, None, 1, tmp_path, measurement_wait_s=5.0, run_key=run_key) as recorder:
+            token = members_of_the_run(session, keys, recorder)
+            recorder.admit("room1", ZONE_INCARNATION)  # as the coordinator does when it accepts room1's registration
+            session.put(keys.step_start(), encode(signed(run_key, PREFIX, start)))
+            session.put(keys.step_start(), encode(start))  # the coordinator's incarnation, read off the bus, without the run's key
+            session.put(keys.plant_trigger(), encode(signed(run_key, PREFIX, trigger)))
+            session.put(keys.zone_temperature("room1"), trajectory(ZONE_INCARNATION, 0))
+            session.put(keys.zone_temperature("room1"), trajectory(STRANGER_INCARNATION, 0))  # room1 as nobody registered it
+            session.put(keys.zone_temperature("room2"), trajectory(ZONE_INCARNATION, 0))  # room1's incarnation on room2's key
+            session.put(keys.plant_measurement(), stranger_measurement)  # a plant whose token nobody saw
+            session.put(keys.plant_measurement(), measurement(0))
+            recorder.sync(0)
+            token.undeclare()
+    record = read_record(tmp_path)
+    assert [(m.kind, m.incarnation) for m in record.messages()] == [
+        ("step_start", COORDINATOR_INCARNATION),
+        ("plant_trigger", COORDINATOR_INCARNATION),
+        ("zone_temperature", ZONE_INCARNATION),
+        ("plant_measurement", PLANT_INCARNATION),
+    ]
+    capped = [f for f in record.frames if f.get("reason") == "unknown_sender"]
+    assert [(f["key"], f["sender"], f["incarnation"]) for f in capped] == [
+        (keys.step_start(), "coordinator", COORDINATOR_INCARNATION),
+        (keys.zone_temperature("room1"), "room1", STRANGER_INCARNATION),
+        (keys.zone_temperature("room2"), "room1", ZONE_INCARNATION),
+        (keys.plant_measurement(), "plant", STRANGER_INCARNATION),
+    ]
+    assert capped[3]["size"] == len(stranger_measurement) and capped[3]["sha256"] == hashlib.sha256(stranger_measurement).hexdigest()
+    assert all(len(f["payload"]) <= REJECTED_KEEP_BYTES for f in capped)
+    assert rejected_by_reason(record) == {"unknown_sender": 4}
+    assert record.members == {("coordinator", COORDINATOR_INCARNATION), ("plant", PLANT_INCARNATION), ("room1", ZONE_INCARNATION)}
+
+
+def record_steps(path, scenario, steps: int, flood_per_step: int = 0) -> tuple[int, int]:
+    """A run's member traffic for ``steps`` steps, with ``flood_per_step`` well-formed 16 kB
+    trajectories from a stranger each step; the record's size and the bytes the stranger sent."""
+    keys, sent = BusKeys(PREFIX), 0
+    flood = trajectory(STRANGER_INCARNATION, 0, rows=1000)
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        with Recorder(session, keys, scenario, None, steps, path, measurement_wait_s=10.0) as recorder:
+            token = members_of_the_run(session, keys, recorder)
+            recorder.admit("room1", ZONE_INCARNATION)
+            for step in range(steps):
+                session.put(keys.step_start(), step_start(step))
+                for _ in range(flood_per_step):
+                    session.put(keys.zone_temperature("room1"), flood)
+                    sent += len(flood)
+                session.put(keys.zone_temperature("room1"), trajectory(ZONE_INCARNATION, step, rows=24))
+                session.put(keys.plant_measurement(), measurement(step))  # last: sync waits for it, so the flood above is in
+                recorder.sync(step)
+            token.undeclare()
+    return read_record(path).size_bytes, sent
+
+
+def test_a_flood_of_well_formed_strangers_costs_the_record_a_bounded_number_of_bytes_over_the_same_run_without_it(tmp_path, scenario):
+    steps = 3
+    quiet, _ = record_steps(tmp_path / "quiet", scenario, steps)
+    flooded, sent = record_steps(tmp_path / "flooded", scenario, steps, flood_per_step=REJECTED_FRAMES_PER_STEP + 300)
+    # the stated bound: per step at most REJECTED_FRAMES_PER_STEP capped frames of the kept bytes and
+    # their size, digest, sender and incarnation (under 500 B more each), and one frame of counts
+    bound = steps * (REJECTED_FRAMES_PER_STEP * (REJECTED_KEEP_BYTES + 500) + 200)
+    assert sent > 20 * bound, "the flood is large"
+    assert flooded - quiet <= bound, (flooded, quiet, bound)
+    record = read_record(tmp_path / "flooded")
+    assert [(m.kind, m.step) for m in record.messages()] == [(m.kind, m.step) for m in read_record(tmp_path / "quiet").messages()]
+    assert rejected_by_reason(record) == {"unknown_sender": steps * (REJECTED_FRAMES_PER_STEP + 300)}
+    print(f"records: {quiet} B without the flood, {flooded} B with {sent / 1e6:.1f} MB of it (bound {bound} B over)")
+
+
+def test_a_record_from_before_member_frames_ignores_zone_messages_of_incarnations_it_never_saw_alive(tmp_path, scenario):
+    frames = a_run(scenario)
+    frames[1:1] = [{"t": 1_700_000_000.1, "m": 0.1, "key": f"{PREFIX}/zone/room1/alive/{ZONE_INCARNATION}", "alive": True}]
+    frames[4:4] = [
+        message_frame("zone/room1/temperature", trajectory(ZONE_INCARNATION, 0), 0.25, sender="room1"),
+        message_frame("zone/room1/temperature", trajectory(STRANGER_INCARNATION, 0), 0.25, sender="room1"),  # recorded whole, as recorders did
+    ]
+    write_frames(tmp_path / RECORD_FILE, frames)
+    record = read_record(tmp_path)
+    assert record.members is None
+    assert [(m.kind, m.incarnation) for m in record.messages() if m.kind == "zone_temperature"] == [("zone_temperature", ZONE_INCARNATION)]
+    assert [m.kind for m in record.messages()].count("step_start") == 2, "the coordinator's and the plant's as before"
+    assert rejected_by_reason(record) == {"unknown_sender": 1}

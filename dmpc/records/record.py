@@ -34,6 +34,16 @@ the only damage found, and resynchronisation looks for the next map that reads a
      the same map with only its first ``REJECTED_KEEP_BYTES`` bytes in ``payload`` and
      ``"size": <bytes sent>, "sha256": <hex digest>, "reason": <the rejection's reason kind>``, so
      that a stranger's payload costs the record a bounded number of bytes, whatever its size;
+   - a stranger's message, well-formed but from an incarnation that is not a member of the run (see
+     the member frame below; with the run's key, a coordinator-only message without its tag): the
+     capped frame above whatever its size, with ``"reason": "unknown_sender"`` and the
+     ``"incarnation"`` it claims next to its ``sender``; it counts against the same
+     ``REJECTED_FRAMES_PER_STEP``, so a flood of well-formed messages costs what a flood of garbage does;
+   - a member: ``{"t", "m", "member": <sender: "coordinator" or a zone id>, "incarnation": str}``,
+     written when the coordinator starts and when it accepts a zone's registration, before any
+     message of it. The plant is a member from its liveliness token on. A record with member frames
+     is read with only the members' messages (:attr:`Record.members`); one made before them has its
+     zone messages from incarnations whose token it never saw taken as a stranger's;
    - a rejection count: ``{"t", "m", "rejected": {reason kind: count}, "bytes": <their size>}``,
      written before a sync marker for the rejected payloads of the step beyond the first
      ``REJECTED_FRAMES_PER_STEP``, which are counted, not recorded: a flood costs one frame a step;
@@ -80,7 +90,9 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from ..messages import BusKeys, BusMessage, MessageRejected, decode
+from ..messages import COORDINATOR_SENDER, PLANT_SENDER, BusKeys, BusMessage, MessageRejected, decode
+from ..messages.keys import ParsedKey
+from ..run_control import authentic
 from ..output.rundir import RunDirectoryUnwritable
 from ..scenarios.schema import Scenario, scenario_from_dict
 
@@ -104,6 +116,17 @@ REJECTED_KEEP_BYTES = 256
 """The bytes of a rejected payload the record keeps (with its size and digest)."""
 REJECTED_FRAMES_PER_STEP = 200
 """Rejected payloads recorded per step; beyond, they are counted in one frame at the step's end."""
+STRANGER = "unknown_sender"
+"""The reason a capped frame gives for a well-formed message from a sender that is not a member of the run."""
+COORDINATOR_ONLY = frozenset({"step_start", "coordinator_iteration", "plant_trigger", "run_control"})
+"""The kinds that carry the run key's tag (dmpc.run_control)."""
+
+
+def expected_sender(parsed: ParsedKey) -> str:
+    """Who may send on a key: its zone, the plant or the coordinator."""
+    if parsed.zone_id is not None:
+        return parsed.zone_id
+    return COORDINATOR_SENDER if parsed.kind in COORDINATOR_ONLY else PLANT_SENDER
 
 
 class RecordError(ValueError):
@@ -137,8 +160,11 @@ class Recorder:
         measurement_wait_s: float = MEASUREMENT_WAIT_S,
         resume: bool = False,
         strategy: str = "distributed",
+        run_key: str | None = None,
     ):
         self.keys = keys
+        self.run_key = run_key  # dmpc run's key: a coordinator-only message without its tag is a stranger's
+        self.members: set[tuple[str, str]] = set()  # (sender, incarnation) whose messages are recorded whole
         self.path = Path(out_dir) / RECORD_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.measurement_wait_s = measurement_wait_s
@@ -200,6 +226,12 @@ class Recorder:
         with open(self.path, "r+b") as stream:
             stream.truncate(existing.end_of_last_frame)
         self._file = open(self.path, "ab")
+        if existing.members is not None:
+            self.members = set(existing.members)
+        else:  # a record from before member frames: its senders become members, or the frames below would disown them
+            keys = existing.keys
+            for sender, incarnation in sorted({(expected_sender(keys.parse(r.key)), r.message.incarnation) for r in existing.recorded_messages if r.message}):
+                self.admit(sender, incarnation)
 
     def hand_on(self, patterns: tuple[str, ...], take: Callable[[str, BusMessage | None, MessageRejected | None], None]) -> None:
         """After recording it, give every message on a key that one of ``patterns`` (key expressions)
@@ -209,12 +241,33 @@ class Recorder:
         self._take = take  # before the patterns: a callback that sees them finds it
         self._handed_on = tuple(zenoh.KeyExpr(pattern) for pattern in patterns)
 
+    def admit(self, sender: str, incarnation: str) -> None:
+        """``sender``'s ``incarnation`` takes part in the run (the coordinator, a zone it accepted):
+        its messages are recorded whole from now on, and the record says so."""
+        with self._lock:
+            if (sender, incarnation) not in self.members:
+                self.members.add((sender, incarnation))
+                self._write({**self._stamp(), "member": sender, "incarnation": incarnation})
+
+    def stranger(self, key: str, message: BusMessage) -> MessageRejected | None:
+        """Why a well-formed ``message`` on ``key`` is a stranger's (None: a member's)."""
+        sender = expected_sender(self.keys.parse(key))
+        if message.sender != sender or (sender, message.incarnation) not in self.members:
+            return MessageRejected(STRANGER, f"{message.kind} from {message.sender}/{message.incarnation}, not a member of the run")
+        if message.kind in COORDINATOR_ONLY and not authentic(self.run_key, self.keys.prefix, message):
+            return MessageRejected(STRANGER, f"{message.kind} from {message.sender}/{message.incarnation} without the run's key")
+        return None
+
     def record_message(self, key: str, payload: bytes, key_expr: zenoh.KeyExpr | None = None) -> None:
         """One message: from the subscriber, or one that reached this process otherwise (a query's
-        reply, given without ``key_expr``: it is recorded, not handed on)."""
+        reply, given without ``key_expr``: it is recorded, not handed on). A stranger's well-formed
+        message is recorded capped and handed on as a rejection."""
         message, rejection = decode_payload(self.keys, key, payload)
         with self._lock:
-            if message is None:
+            if message is not None and (rejection := self.stranger(key, message)) is not None:
+                self._write_unaccepted(key, payload, rejection, message)
+                message = None
+            elif message is None:
                 self._write_unaccepted(key, payload, rejection)
             else:
                 self._write({**self._stamp(), "key": key, "sender": message.sender, "payload": payload})
@@ -224,9 +277,10 @@ class Recorder:
         if key_expr is not None and any(pattern.includes(key_expr) for pattern in self._handed_on):
             self._take(key, message, rejection)
 
-    def _write_unaccepted(self, key: str, payload: bytes, rejection: MessageRejected | None) -> None:
-        """A rejected payload, or one on a foreign key: at most REJECTED_KEEP_BYTES of it, and beyond
-        REJECTED_FRAMES_PER_STEP in a step only a count. The caller holds the lock."""
+    def _write_unaccepted(self, key: str, payload: bytes, rejection: MessageRejected | None, stranger: BusMessage | None = None) -> None:
+        """A rejected payload, one on a foreign key or a ``stranger``'s message: at most
+        REJECTED_KEEP_BYTES of it (a stranger's always with its size, digest and who it claims to
+        be), and beyond REJECTED_FRAMES_PER_STEP in a step only a count. The caller holds the lock."""
         if self._rejected_frames >= REJECTED_FRAMES_PER_STEP:
             reason = rejection.reason_kind if rejection is not None else FOREIGN
             self._rejected_uncounted[reason] = self._rejected_uncounted.get(reason, 0) + 1
@@ -234,7 +288,9 @@ class Recorder:
             return
         self._rejected_frames += 1
         frame = {**self._stamp(), "key": key, "sender": None, "payload": payload}
-        if len(payload) > REJECTED_KEEP_BYTES:
+        if stranger is not None:
+            frame["sender"], frame["incarnation"] = stranger.sender, stranger.incarnation
+        if len(payload) > REJECTED_KEEP_BYTES or stranger is not None:
             frame |= {
                 "payload": payload[:REJECTED_KEEP_BYTES],
                 "size": len(payload),
@@ -299,8 +355,11 @@ class Recorder:
     def on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
             key, alive = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+            plant = _plant_incarnation(self.keys, key)
             with self._lock:
                 self._write({**self._stamp(), "key": key, "alive": alive})
+                if plant is not None and alive:  # the plant registers with nobody: its token makes it a member
+                    self.members.add((PLANT_SENDER, plant))
         except Exception:
             with self._lock:
                 self.callback_errors += 1
@@ -358,6 +417,14 @@ def decode_payload(keys: BusKeys, key: str, payload: bytes) -> tuple[BusMessage 
         return decode(payload, expected_kind=kind), None
     except MessageRejected as rejection:
         return None, rejection
+
+
+def _plant_incarnation(keys: BusKeys, key: str) -> str | None:
+    """The incarnation of a plant's liveliness token on ``key``; None for any other key."""
+    try:
+        return keys.incarnation_of(key) if keys.parse(key).kind == "plant_alive" else None
+    except ValueError:
+        return None
 
 
 # -- reading -----------------------------------------------------------------------------------
@@ -477,15 +544,53 @@ class Record:
                 continue
             if "size" in frame:  # a capped payload: its recorded reason, not what its first bytes give
                 kind = None if frame.get("reason") == FOREIGN else kind
-                rejection = None if kind is None else MessageRejected(frame["reason"], f"{frame['size']} bytes, sha256 {frame['sha256']}")
+                claimed = f" from {frame['sender']}/{frame.get('incarnation')}" if frame.get("sender") else ""
+                rejection = None if kind is None else MessageRejected(frame["reason"], f"{frame['size']} bytes{claimed}, sha256 {frame['sha256']}")
                 out.append(RecordedMessage(frame["t"], frame["m"], frame["key"], frame["payload"], kind, None, rejection))
                 continue
             try:
                 message, rejection = decode(frame["payload"], expected_kind=kind), None
             except MessageRejected as exc:
                 message, rejection = None, exc
+            if message is not None and not self.from_member(keys.parse(frame["key"]), message):
+                message, rejection = None, MessageRejected(STRANGER, f"{message.kind} from {message.sender}/{message.incarnation}, never a member of the run")
             out.append(RecordedMessage(frame["t"], frame["m"], frame["key"], frame["payload"], kind, message, rejection))
         return out
+
+    @cached_property
+    def members(self) -> frozenset[tuple[str, str]] | None:
+        """(sender, incarnation) of every member of the run: the member frames, every coordinator that
+        resumed the run and every plant whose token the record saw; None in a record from before member frames."""
+        members = {(f["member"], f["incarnation"]) for f in self.frames if "member" in f}
+        if not members:
+            return None
+        members |= {(COORDINATOR_SENDER, f["incarnation"]) for f in self.frames if "resumed" in f}
+        members |= {(PLANT_SENDER, inc) for f in self.frames if f.get("alive") and (inc := _plant_incarnation(self.keys, f["key"])) is not None}
+        return frozenset(members)
+
+    @cached_property
+    def _zone_tokens(self) -> frozenset[tuple[str, str]]:
+        """(zone, incarnation) of every zone token in the record."""
+        keys, tokens = self.keys, set()
+        for frame in self.frames:
+            if "alive" in frame:
+                try:
+                    parsed = keys.parse(frame["key"])
+                    if parsed.kind == "zone_alive":
+                        tokens.add((parsed.zone_id, keys.incarnation_of(frame["key"])))
+                except ValueError:
+                    continue
+        return frozenset(tokens)
+
+    def from_member(self, parsed: ParsedKey, message: BusMessage) -> bool:
+        """Whether ``message`` on a key read as ``parsed`` is a member's (in a record from before member
+        frames: any but a zone message from an incarnation whose token the record never saw)."""
+        sender = expected_sender(parsed)
+        if self.members is not None:
+            return message.sender == sender and (sender, message.incarnation) in self.members
+        if parsed.zone_id is None or not self._zone_tokens:
+            return True
+        return (parsed.zone_id, message.incarnation) in self._zone_tokens
 
     def timeline(self):
         """Every frame in record order, read: a :class:`LivelinessChange` for a token (one whose key
