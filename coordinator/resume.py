@@ -4,7 +4,9 @@ What a resumed coordinator knows it takes from the run directory and the plant, 
 
 1. The record (``record.msgpack``) holds every message of the run up to its predecessor's death, less
    at most the frames it had not written out yet. A torn last frame is cut off; recording goes on in
-   the same file, after a resume marker.
+   the same file, after a resume marker. A record damaged in the middle is read past its damage
+   (``read_record`` resynchronises): the measurements lost in it are taken from the plant's history,
+   the steps the damage reaches are rebuilt from their measurements alone, and one line says so.
 2. The plant never stopped: while no coordinator was alive it applied steps on its own (held inputs
    or the fallback controller, as the scenario's ``faults`` say). Its ``plant/history`` queryable
    returns every measurement since the record's last one; they are recorded now.
@@ -79,26 +81,56 @@ def fetch_plant_history(session: zenoh.Session, coordinator: Coordinator, since_
     return found
 
 
+def step_ranges(steps: list[int]) -> str:
+    """'3-5, 9' for [3, 4, 5, 9]."""
+    spans: list[list[int]] = []
+    for step in steps:
+        if spans and step == spans[-1][1] + 1:
+            spans[-1][1] = step
+        else:
+            spans.append([step, step])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in spans)
+
+
 def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session) -> int:
     """Bring ``coordinator`` to where the run is; return the step it continues at."""
     out_dir = coordinator.out_dir
     recorded = read_record(out_dir)
     recorded_steps = recorded.complete_steps
+    measured = set(recorded.measured_steps)
     if not coordinator.wait_until(lambda: bool(coordinator.plant_alive), coordinator.settings.startup_timeout_s):
         raise ResumeError("no plant on the bus: a resumed coordinator continues from the plant's state")
     history = fetch_plant_history(session, coordinator, recorded_steps)
     plant_steps = recorded_steps
-    while plant_steps in history:
+    while plant_steps in history or plant_steps in measured:
         plant_steps += 1
+    beyond = sorted(s for s in measured | set(history) if s > plant_steps)
+    if beyond:
+        raise ResumeError(
+            f"step {plant_steps} is in neither the record ({recorded.damage_summary() or 'not damaged'}) nor the plant's history, "
+            f"which go on to step {beyond[-1]}: the building's state after it is unknown; start the run again"
+        )
     keys = coordinator.keys
-    for step in range(recorded_steps, plant_steps):
+    fetched = [step for step in range(recorded_steps, plant_steps) if step not in measured]
+    for step in fetched:
         recorder.record_message(keys.plant_measurement(), history[step])
         recorder.sync(step)
+    lost = recorded.steps_in_damage(plant_steps)
+    if recorded.damage:
+        regions = "; ".join(region.describe() for region in recorded.damage)
+        refetched = len(set(fetched) & set(lost))
+        log.warning(
+            "the record is damaged, %s (%s): steps %s rebuilt from their plant measurements alone%s",
+            recorded.damage_summary(),
+            regions,
+            step_ranges(lost) or "none",
+            f", {refetched} of them taken from the plant's history" if refetched else "",
+        )
     recorder.mark_resumed(plant_steps, coordinator.incarnation)
     recorder.flush()
     record = read_record(out_dir)
     index = RunIndex.of(record)
-    run = reconstruct_run(coordinator.scenario, index, plant_steps, record.planned_steps)
+    run = reconstruct_run(coordinator.scenario, index, plant_steps, record.planned_steps, measured_only=set(lost))
     coordinator.restore(
         run, plant_steps, previous_rejections(out_dir / "events.jsonl"), index.measurements[plant_steps - 1].message if plant_steps > 0 else None
     )
@@ -119,6 +151,8 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
         recorded_steps=recorded_steps,
         steps_applied_by_plant_alone=len(alone),
         torn_bytes_dropped=recorder.torn_bytes_dropped,
+        damaged_bytes_skipped=recorded.damaged_bytes,
+        steps_rebuilt_from_measurements=lost,
     )
     for step in alone:
         rooms = index.measurements[step].message.rooms

@@ -107,6 +107,7 @@ def test_a_forged_shutdown_in_a_plain_run_is_refused_counted_and_the_run_complet
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_forged_steps_triggers_and_iterations_from_a_stranger_are_refused_counted_and_the_runs_steps_are_the_coordinators(tmp_path):
     steps = 96
     run, out = start_run(tmp_path, steps)

@@ -11,6 +11,7 @@ coordinator ran it: for ``dmpc inspect`` (``dmpc.records.inspection``) and for a
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -177,7 +178,7 @@ class Reconstruction:
         return {zone: lam for s in self.engine.consensus.values() for zone, lam in s.duals.items()} if self.engine else {}
 
 
-def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_steps: int) -> Reconstruction:
+def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_steps: int, measured_only: Collection[int] = ()) -> Reconstruction:
     """timeseries.csv and iterations.csv rows of the first ``steps`` steps, and the computation time,
     from the recorded messages, the way ``Coordinator.decide`` / ``apply`` made them: the
     engine is given each iteration's recorded local copies and trajectories and the update the
@@ -190,7 +191,9 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
     measurement; previous update to the iteration's last local copy), not the coordinator's clock.
 
     A step the plant applied alone (no coordinator alive: no trigger in the record) has no
-    iterations; its rooms are under the fallback controller, or held, as its measurement says.
+    iterations; its rooms are under the fallback controller, or held, as its measurement says. So
+    has a step of ``measured_only`` (one whose messages a damaged region of the record may hold):
+    its row is what its measurement says the building did.
     """
     physics = BuildingPhysics(scenario)
     disturbances = recorded_disturbances(scenario, index, steps, planned_steps)
@@ -202,7 +205,7 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
     computation_s = 0.0
     for step in range(steps):
         measured = index.measurements[step]
-        if step not in index.triggers:  # applied by the plant alone: the horizon moves on all the same
+        if step not in index.triggers or step in measured_only:  # applied by the plant alone: the horizon moves on all the same
             engine.begin_step(step, [])
             outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
             state = outcome.state

@@ -221,8 +221,8 @@ class Recorder:
         self._started -= float(last["m"]) + max(time.time() - float(last["t"]), 0.0)
         self._version = existing.version  # a version 1 record goes on in version 1: one framing per file
         self.torn_bytes_dropped = existing.size_bytes - existing.end_of_last_frame
-        if existing.damage:
-            log.warning("%s: %s; the record goes on after its last whole frame", self.path, existing.damage_summary())
+        if existing.damage:  # the resume says what it skipped, in one line (coordinator.resume)
+            log.debug("%s: %s; the record goes on after its last whole frame", self.path, existing.damage_summary())
         with open(self.path, "r+b") as stream:
             stream.truncate(existing.end_of_last_frame)
         self._file = open(self.path, "ab")
@@ -566,21 +566,30 @@ class Record:
             return None
         members |= {(COORDINATOR_SENDER, f["incarnation"]) for f in self.frames if "resumed" in f}
         members |= {(PLANT_SENDER, inc) for f in self.frames if f.get("alive") and (inc := _plant_incarnation(self.keys, f["key"])) is not None}
+        if self.damage:  # a member frame may be in the damage: a token the record saw stands for it
+            members |= self._zone_tokens | self._coordinator_tokens
         return frozenset(members)
 
-    @cached_property
-    def _zone_tokens(self) -> frozenset[tuple[str, str]]:
-        """(zone, incarnation) of every zone token in the record."""
+    def _tokens(self, kind: str) -> frozenset[tuple[str, str]]:
+        """(sender, incarnation) of every liveliness token of ``kind`` in the record."""
         keys, tokens = self.keys, set()
         for frame in self.frames:
             if "alive" in frame:
                 try:
                     parsed = keys.parse(frame["key"])
-                    if parsed.kind == "zone_alive":
-                        tokens.add((parsed.zone_id, keys.incarnation_of(frame["key"])))
+                    if parsed.kind == kind:
+                        tokens.add((parsed.zone_id or kind.removesuffix("_alive"), keys.incarnation_of(frame["key"])))
                 except ValueError:
                     continue
         return frozenset(tokens)
+
+    @cached_property
+    def _zone_tokens(self) -> frozenset[tuple[str, str]]:
+        return self._tokens("zone_alive")
+
+    @cached_property
+    def _coordinator_tokens(self) -> frozenset[tuple[str, str]]:
+        return self._tokens("coordinator_alive")
 
     def from_member(self, parsed: ParsedKey, message: BusMessage) -> bool:
         """Whether ``message`` on a key read as ``parsed`` is a member's (in a record from before member
@@ -657,6 +666,16 @@ class Record:
             return self.complete_steps
         after = self.damage[0].after_sync
         return min(self.complete_steps, 0 if after is None else after + 1)
+
+    def steps_in_damage(self, steps: int) -> list[int]:
+        """Steps below ``steps`` some of whose frames may be in a damaged region: those after the sync
+        marker before it, up to the one of the first sync marker after it (every later step if none)."""
+        touched: set[int] = set()
+        for region in self.damage:
+            first = 0 if region.after_sync is None else region.after_sync + 1
+            last = steps - 1 if region.before_sync is None else min(region.before_sync, steps - 1)
+            touched.update(range(first, last + 1))
+        return sorted(touched)
 
     @property
     def missing_steps(self) -> list[int]:
