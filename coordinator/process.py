@@ -573,6 +573,7 @@ def main(
     from ..messages.roles import coordinator_role
     from ..runtime import declare_listeners, declare_tokens
     from ..records.record import Recorder
+    from .resume import ResumeError
     from .resume import resume as resume_run
 
     keys = BusKeys(run_prefix(scenario, run_id))
@@ -609,6 +610,8 @@ def main(
         try:
             coordinator.run(resume_run(coordinator, recorder, session) if resume else 0)
             return coordinator.finish(plots=plots)
+        except ResumeError:  # nothing run: the run directory stays its predecessor's, and the members wait on
+            raise
         except RunAborted as exc:
             coordinator.finish(reason=str(exc), plots=False)
             raise

@@ -98,9 +98,30 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
     recorded = read_record(out_dir)
     recorded_steps = recorded.complete_steps
     measured = set(recorded.measured_steps)
-    if not coordinator.wait_until(lambda: bool(coordinator.plant_alive), coordinator.settings.startup_timeout_s):
-        raise ResumeError("no plant on the bus: a resumed coordinator continues from the plant's state")
-    history = fetch_plant_history(session, coordinator, recorded_steps)
+    keys, timeout_s = coordinator.keys, coordinator.settings.startup_timeout_s
+    last = next((m for m in reversed(recorded.messages()) if m.kind == "plant_measurement" and m.step == recorded_steps - 1), None)
+    if last is not None:  # handed to a plant started from now on (coordinator/plant_state): it continues from the record's last state
+        coordinator.last_measurement = last
+    if not coordinator.plant_alive:
+        log.warning(
+            "resuming the run at step %d of its record: waiting up to %.0f s for its plant on %s (one still running goes on from its own state, "
+            "one started now from the record's)",
+            recorded_steps,
+            timeout_s,
+            keys.prefix,
+        )
+    if not coordinator.wait_until(lambda: bool(coordinator.plant_alive), timeout_s):
+        raise ResumeError(
+            f"no plant appeared on {keys.prefix} within {timeout_s:.0f} s: a resumed coordinator goes on from the plant's state "
+            f"(start it: dmpc plant {coordinator.scenario.name} ... --run-id {keys.prefix.rsplit('/', 1)[-1]}, then --resume again)"
+        )
+    history = fetch_plant_history(session, coordinator, max(recorded_steps - 1, 0))
+    if recorded_steps > 0 and recorded_steps - 1 not in history:
+        raise ResumeError(
+            f"the plant on {keys.prefix} has not the building's state after step {recorded_steps - 1}, the record's last: it started anew "
+            "(at step 0) before this coordinator, and a building that has left the record behind is not stepped; stop that plant, "
+            "--resume again and start the plant while the coordinator waits (it takes the record's last state)"
+        )
     plant_steps = recorded_steps
     while plant_steps in history or plant_steps in measured:
         plant_steps += 1
@@ -110,7 +131,6 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
             f"step {plant_steps} is in neither the record ({recorded.damage_summary() or 'not damaged'}) nor the plant's history, "
             f"which go on to step {beyond[-1]}: the building's state after it is unknown; start the run again"
         )
-    keys = coordinator.keys
     fetched = [step for step in range(recorded_steps, plant_steps) if step not in measured]
     for step in fetched:
         recorder.record_message(keys.plant_measurement(), history[step])
@@ -120,9 +140,10 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
         regions = "; ".join(region.describe() for region in recorded.damage)
         refetched = len(set(fetched) & set(lost))
         log.warning(
-            "the record is damaged, %s (%s): steps %s rebuilt from their plant measurements alone%s",
+            "the record is damaged, %s (%s): %s %s rebuilt from their plant measurements alone%s",
             recorded.damage_summary(),
             regions,
+            "step" if len(lost) == 1 else "steps",
             step_ranges(lost) or "none",
             f", {refetched} of them taken from the plant's history" if refetched else "",
         )

@@ -231,9 +231,14 @@ def cmd_coordinator(args) -> int:
         scenario = api.load_scenario(args.scenario)
         steps, run_id = api.steps_for(scenario, args.days), args.run_id
         out = args.out or api.default_out_dir(scenario, settings.strategy)
-    kpis = coordinator_main(
-        scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
-    )
+    from .coordinator.resume import ResumeError
+
+    try:
+        kpis = coordinator_main(
+            scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
+        )
+    except ResumeError as exc:
+        raise UserError(f"--resume {args.resume}: {exc}") from None
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0

@@ -253,6 +253,9 @@ class PlantProcess(InboxLoop):
         self.lost_at: float | None = None  # when the last coordinator went away
         self.next_autonomous: float | None = None  # when the plant applies a step on its own
         self.driver: str | None = None  # the coordinator incarnation of the last trigger applied
+        self.resumed = False  # continued from a coordinator's last measurement (resume_if_running)
+        self.said_not_in_the_run = False
+        self.refused_start: str | None = None  # why this plant refused the run (a coordinator beyond its step 0)
         self.control = ControlGate("plant", keys.prefix, inbox.counter, log, run_key_from_env())
         # the forecasts, one key per zone, go out with session.put (role.publishes: plant/forecast/*)
         self.publisher = self.own(session.declare_publisher(keys.plant_measurement(), **publication("plant_measurement")))
@@ -264,6 +267,7 @@ class PlantProcess(InboxLoop):
         resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter)
         if resumed is not None:
             self.plant.resume_from(resumed)
+            self.resumed = True
             self.history.add(resumed.step, encode(resumed))
             log.warning("plant restarted into a running run: continuing after step %d from the coordinator's last measurement", resumed.step)
 
@@ -300,7 +304,11 @@ class PlantProcess(InboxLoop):
             self.finished = True
             return None
         if self.next_autonomous is not None and now >= self.next_autonomous:
-            if plant.simulated_steps < plant.steps:
+            if not self.in_the_run:
+                if not self.said_not_in_the_run:
+                    log.warning("no coordinator, and this plant has applied no step of the run nor taken its state: it steps nothing alone")
+                    self.said_not_in_the_run = True
+            elif plant.simulated_steps < plant.steps:
                 step = plant.simulated_steps
                 log.warning("no coordinator: step %d applied by the plant alone (%s)", step, faults.coordinator_loss)
                 rooms, signals = plant.simulate(plant.autonomous_trigger(faults.coordinator_loss, self.incarnation), coordinator_absent=True)
@@ -308,6 +316,26 @@ class PlantProcess(InboxLoop):
             self.next_autonomous = now + faults.plant_autonomous_after_s
         wakes = [t for t in (self.next_autonomous, None if self.lost_at is None else self.lost_at + faults.coordinator_wait_s) if t is not None]
         return min(wakes) if wakes else None
+
+    @property
+    def in_the_run(self) -> bool:
+        """Whether this plant's building is the run's: it applied a trigger, or took the state of a step."""
+        return self.driver is not None or self.resumed
+
+    def refuse_start(self, item) -> bool:
+        """A coordinator beyond step 0 while this plant has neither applied a step nor taken one's state:
+        its building (the scenario's initial state) is not the run's; it refuses, in one line, and ends."""
+        if item.step == 0 or self.in_the_run or self.plant.simulated_steps > 0:
+            return False
+        if self.refused_start is None:
+            self.refused_start = (
+                f"the coordinator {item.incarnation} runs step {item.step}, and this plant starts at step 0 without the building's state "
+                f"after step {item.step - 1}: it does not step a building the run has left behind (start it while the coordinator waits "
+                "for a plant, and it takes the record's last state)"
+            )
+            log.error("%s", self.refused_start)
+        self.finished = True
+        return True
 
     def followed(self) -> set[str]:
         """The coordinator incarnations the plant obeys (its steps, triggers, commands): the one whose
@@ -330,7 +358,7 @@ class PlantProcess(InboxLoop):
         elif isinstance(item, RunControl):
             self.finished |= self.control.obeys(self.keys.run_control(), item, self.followed())
         elif isinstance(item, StepStart):
-            if not self.control.obeys(self.keys.step_start(), item, self.followed()):
+            if not self.control.obeys(self.keys.step_start(), item, self.followed()) or self.refuse_start(item):
                 return
             if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
@@ -353,7 +381,7 @@ class PlantProcess(InboxLoop):
                         **publication("plant_forecast"),
                     )
         elif isinstance(item, PlantTrigger):
-            if not self.control.obeys(self.keys.plant_trigger(), item, self.followed()):
+            if not self.control.obeys(self.keys.plant_trigger(), item, self.followed()) or self.refuse_start(item):
                 return
             if item.step != plant.simulated_steps:
                 log.warning("trigger for step %d ignored: the plant is at step %d", item.step, plant.simulated_steps)
@@ -380,4 +408,4 @@ def main(scenario: Scenario, config: zenoh.Config, steps: int, run_id: str | Non
         declare_tokens(stack, session, role)
         stack.callback(inbox.report_rejections, "plant")
         process.run()
-    return 0
+    return 1 if process.refused_start else 0

@@ -58,7 +58,7 @@ def test_a_resume_on_a_record_damaged_in_the_middle_goes_on_from_what_the_reader
     assert len(said) == 1, log[-3000:]
     span = f"{lost[0]}-{lost[-1]}" if len(lost) > 1 else f"{lost[0]}"
     assert damaged.damage_summary() in said[0] and damaged.damage[0].describe() in said[0], said[0]
-    assert f"steps {span} rebuilt from their plant measurements alone" in said[0], said[0]
+    assert f"{'step' if len(lost) == 1 else 'steps'} {span} rebuilt from their plant measurements alone" in said[0], said[0]
     kpis = json.loads((run.out / "kpis.json").read_text())
     assert kpis["steps"] == STEPS
     ts = pd.read_csv(run.out / "timeseries.csv")
