@@ -120,6 +120,35 @@ def test_inspect_recomputes_the_kpis_and_exports_the_run_directory(recorded_run,
 
 
 @pytest.mark.multiprocess
+def test_a_strangers_trajectories_written_whole_into_a_real_record_are_ignored_and_give_no_false_nash_notes(recorded_run, tmp_path):
+    import numpy as np
+
+    from dmpc.messages import decode, encode, new_incarnation
+    from dmpc.records.inspection import inspect_record
+    from dmpc.records.record import pack_frame
+
+    whole = read_record(recorded_run)
+    assert whole.members is not None and len(whole.members) == 1 + 6 + 1, "the coordinator, six zones and the plant"
+    stranger, frames = new_incarnation(), list(whole.frames)
+    forged = 0
+    for i, frame in reversed(list(enumerate(frames))):  # after each real trajectory, a stranger's as that zone: far off, as a fuzzer's
+        if frame.get("key", "").endswith("/temperature") and "size" not in frame:
+            real = decode(frame["payload"])
+            fake = real.model_copy(update={"incarnation": stranger, "trajectory_K": np.full(real.trajectory_K.shape, 330.0)})
+            frames.insert(i + 1, {**frame, "payload": encode(fake)})  # recorded whole, as recorders did before member frames
+            forged += 1
+    (tmp_path / "record.msgpack").write_bytes(pack_frame(whole.header) + b"".join(pack_frame(f) for f in frames))
+    record = read_record(tmp_path)
+    assert forged > 20 and record.damage == []
+    inspected, clean = inspect_record(record), inspect_record(whole)
+    assert inspected.nash_mismatches == clean.nash_mismatches, [m.describe() for m in inspected.nash_mismatches]
+    assert inspected.rejected_by_reason.get("unknown_sender", 0) == clean.rejected_by_reason.get("unknown_sender", 0) + forged
+    differ = {"messages_rejected", "recomputed_from"}
+    assert {k: v for k, v in inspected.kpis.items() if k not in differ} == {k: v for k, v in clean.kpis.items() if k not in differ}
+    # (replay --check reports the Nash notes of the same reconstruction)
+
+
+@pytest.mark.multiprocess
 def test_a_record_cut_37_bytes_short_is_read_up_to_its_last_whole_frame(recorded_run, tmp_path):
     whole = read_record(recorded_run)
     cut = tmp_path / "record.msgpack"

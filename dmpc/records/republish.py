@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import zenoh
 
 from ..messages import BusKeys
-from .record import Record
+from .record import STRANGER, Record
 
 
 @dataclass
@@ -28,14 +28,17 @@ def replay_prefix(record: Record, suffix: str) -> str:
 
 
 def republish(record: Record, session: zenoh.Session, prefix: str, speed: float | None = 1.0) -> Republished:
-    """Publish every recorded message again, in record order, under ``prefix`` instead of the recorded
-    one; the recorded liveliness tokens appear and go away under it too. ``speed`` scales the
-    recorded spacing by 1/speed; None publishes as fast as the bus takes them."""
+    """Publish every recorded message again (but a stranger's, which the record keeps capped), in record order,
+    under ``prefix`` instead of the recorded one; the recorded liveliness tokens appear and go away
+    under it too. ``speed`` scales the recorded spacing by 1/speed; None publishes as fast as the bus
+    takes them."""
     if speed is not None and not speed > 0:
         raise ValueError(f"replay speed must be positive, got {speed}")
     old = record.header["prefix"]
     new = BusKeys(prefix).prefix
-    frames = [f for f in record.frames if "payload" in f or "alive" in f]
+    message_frames = (f for f in record.frames if "payload" in f)
+    strangers = {id(f) for f, r in zip(message_frames, record.recorded_messages) if r.rejection is not None and r.rejection.reason_kind == STRANGER}
+    frames = [f for f in record.frames if ("payload" in f and id(f) not in strangers) or "alive" in f]
     tokens: dict[str, zenoh.LivelinessToken] = {}
     messages = changes = 0
     origin = frames[0]["m"] if frames else 0.0
