@@ -28,7 +28,7 @@ from dmpc.records.record import (
     read_record,
     record_path,
 )
-from dmpc.messages import BusKeys, PlantMeasurement, PlantTrigger, StepStart, ZoneTemperature, encode
+from dmpc.messages import BusKeys, PlantForecast, PlantMeasurement, PlantTrigger, StepStart, ZoneTemperature, encode
 from dmpc.run_control import new_run_key, signed
 from dmpc.output.rundir import RunDirectoryUnwritable
 
@@ -402,6 +402,9 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
         participants=["room1"],
     )
     trigger = PlantTrigger(sender="coordinator", incarnation=COORDINATOR_INCARNATION, step=0, iteration=0, zone_inputs={}, cca_mass_flow_kg_s={})
+    forecast = encode(
+        PlantForecast(sender="plant", incarnation=PLANT_INCARNATION, step=0, iteration=0, zone_id="room1", start_time_s=0.0, sampling_s=900.0, series={})
+    )
     stranger_measurement = measurement(0).replace(PLANT_INCARNATION.encode(), STRANGER_INCARNATION.encode())
     with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
         with Recorder(session, keys, scenario, None, 1, tmp_path, measurement_wait_s=5.0, run_key=run_key) as recorder:
@@ -413,6 +416,7 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
             session.put(keys.zone_temperature("room1"), trajectory(ZONE_INCARNATION, 0))
             session.put(keys.zone_temperature("room1"), trajectory(STRANGER_INCARNATION, 0))  # room1 as nobody registered it
             session.put(keys.zone_temperature("room2"), trajectory(ZONE_INCARNATION, 0))  # room1's incarnation on room2's key
+            session.put(keys.plant_forecast("room1"), forecast)  # the plant's, on a key that names a zone
             session.put(keys.plant_measurement(), stranger_measurement)  # a plant whose token nobody saw
             session.put(keys.plant_measurement(), measurement(0))
             recorder.sync(0)
@@ -422,6 +426,7 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
         ("step_start", COORDINATOR_INCARNATION),
         ("plant_trigger", COORDINATOR_INCARNATION),
         ("zone_temperature", ZONE_INCARNATION),
+        ("plant_forecast", PLANT_INCARNATION),
         ("plant_measurement", PLANT_INCARNATION),
     ]
     capped = [f for f in record.frames if f.get("reason") == "unknown_sender"]

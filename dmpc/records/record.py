@@ -123,8 +123,8 @@ COORDINATOR_ONLY = frozenset({"step_start", "coordinator_iteration", "plant_trig
 
 
 def expected_sender(parsed: ParsedKey) -> str:
-    """Who may send on a key: its zone, the plant or the coordinator."""
-    if parsed.zone_id is not None:
+    """Who may send on a key: its zone (``zone/<id>/...``), the coordinator or the plant (``plant/forecast/<id>`` too)."""
+    if parsed.kind.startswith("zone_"):
         return parsed.zone_id
     return COORDINATOR_SENDER if parsed.kind in COORDINATOR_ONLY else PLANT_SENDER
 
@@ -597,9 +597,9 @@ class Record:
         sender = expected_sender(parsed)
         if self.members is not None:
             return message.sender == sender and (sender, message.incarnation) in self.members
-        if parsed.zone_id is None or not self._zone_tokens:
+        if sender == PLANT_SENDER or sender == COORDINATOR_SENDER or not self._zone_tokens:
             return True
-        return (parsed.zone_id, message.incarnation) in self._zone_tokens
+        return (sender, message.incarnation) in self._zone_tokens
 
     def timeline(self):
         """Every frame in record order, read: a :class:`LivelinessChange` for a token (one whose key
