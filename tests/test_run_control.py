@@ -16,7 +16,7 @@ import zenoh
 
 from dmpc.bus import zenoh_config
 from dmpc.messages import BusKeys, PlantTrigger, RejectionCounter, RunControl, StepStart, decode, encode, new_incarnation
-from dmpc.records.record import read_record
+from dmpc.records.record import REJECTED_KEEP_BYTES, read_record
 from dmpc.run_control import ControlGate, new_run_key, signed
 from dmpc.scenarios import SCENARIO_DIR
 from processes import processes_mentioning, read_events, wait_for_steps
@@ -147,6 +147,9 @@ def test_forged_steps_triggers_and_iterations_from_a_stranger_are_refused_counte
         assert counts == {"unknown_sender": 2}, (room, counts)
         assert lines.count(f"a step_start of step {at + 6} from coordinator/") == 1, (room, lines[-2000:])
     record = read_record(out)
+    forged = [f for f in record.frames if f.get("reason") == "unknown_sender"]
+    assert len(forged) == 6 and all(len(f["payload"]) <= REJECTED_KEEP_BYTES for f in forged), "the forgeries recorded capped, as nobody's"
+    assert {f["incarnation"] for f in forged} >= {coordinator}
     triggers = [m for m in record.messages() if m.kind == "plant_trigger"]
     assert sorted(m.step for m in triggers) == list(range(steps)), "the record holds the run's triggers only"
     assert {m.incarnation for m in triggers} == {coordinator}
