@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from dmpc.bus import zenoh_config
-from dmpc.messages import BusKeys, PlantTrigger, RejectionCounter, RunControl, StepStart, decode, encode, new_incarnation
+from dmpc.messages import BusKeys, CoordinatorIteration, PlantTrigger, RejectionCounter, RunControl, StepStart, decode, encode, new_incarnation
 from dmpc.records.record import REJECTED_KEEP_BYTES, read_record
 from dmpc.run_control import ControlGate, new_run_key, signed
 from dmpc.scenarios import SCENARIO_DIR
@@ -122,6 +122,21 @@ def test_forged_steps_triggers_and_iterations_from_a_stranger_are_refused_counte
             for incarnation in (new_incarnation(), coordinator):
                 start = step_start(incarnation, at + 6).model_copy(update={"participants": rooms, "global_cca_kg_s": {}, "duals": {}})
                 session.put(keys.step_start(), encode(start))
+            # the step under way declared converged: taken, the zones would send their plans before the coordinator asked
+            converged = CoordinatorIteration(
+                sender="coordinator",
+                incarnation=coordinator,
+                step=at,
+                iteration=1,
+                global_cca_kg_s={},
+                duals={},
+                primal_residual_kg_s=0.0,
+                dual_residual_kg_s=0.0,
+                nash_residual_K=0.0,
+                status="converged",
+                next_iteration=1,
+            )
+            session.put(keys.coordinator_iteration(), encode(converged))
             # the steps the plant is at: taken, it would apply the stranger's inputs and refuse the coordinator's trigger
             session.put(keys.plant_trigger(), encode(trigger(new_incarnation(), at)))
             for step in (at, at + 1, at + 2):
@@ -144,11 +159,12 @@ def test_forged_steps_triggers_and_iterations_from_a_stranger_are_refused_counte
     assert lines.count("a plant_trigger of step") == 1 and lines.count("a step_start of step") == 1, ("each kind logged once", lines[-2000:])
     for room in rooms:
         lines, counts = logged_counts(out, f"zone-{room}")
-        assert counts == {"unknown_sender": 2}, (room, counts)
+        assert counts == {"unknown_sender": 3}, ("two step starts and an iteration refused", room, counts)
         assert lines.count(f"a step_start of step {at + 6} from coordinator/") == 1, (room, lines[-2000:])
+        assert lines.count(f"a coordinator_iteration of step {at} from coordinator/{coordinator} without this run's key") == 1, (room, lines[-2000:])
     record = read_record(out)
     forged = [f for f in record.frames if f.get("reason") == "unknown_sender"]
-    assert len(forged) == 6 and all(len(f["payload"]) <= REJECTED_KEEP_BYTES for f in forged), "the forgeries recorded capped, as nobody's"
+    assert len(forged) == 7 and all(len(f["payload"]) <= REJECTED_KEEP_BYTES for f in forged), "the forgeries recorded capped, as nobody's"
     assert {f["incarnation"] for f in forged} >= {coordinator}
     triggers = [m for m in record.messages() if m.kind == "plant_trigger"]
     assert sorted(m.step for m in triggers) == list(range(steps)), "the record holds the run's triggers only"
