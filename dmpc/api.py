@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import datetime as dt
 import json
+import math
 import multiprocessing
 import os
 import tempfile
@@ -47,12 +48,29 @@ class Run:
         return self.result.iterations
 
 
-def steps_for(scenario: Scenario, days: float | None) -> int:
+def steps_for(scenario: Scenario, days: float | None, strategy: str | None = None, solves_here: bool | None = None) -> int:
+    """The steps of a run of ``days`` (default: the scenario's duration), checked to fit in this
+    machine's memory (:func:`dmpc.model.memory.check_fits`; its NLPs counted if ``solves_here``,
+    default unless the strategy is rule-based) and its building to be one an integrator can follow
+    (:func:`dmpc.model.plausible.check_building`)."""
+    from .model.memory import check_fits
+    from .model.plausible import check_building
+
     if days is None:
-        return scenario.steps
-    steps = int(round(days * 86400.0 / scenario.sampling_s))
-    if steps < 1:
-        raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
+        steps = scenario.steps
+    elif not math.isfinite(days * 86400.0 / scenario.sampling_s):
+        raise ValueError(f"--days {days}: not a finite number of days")
+    else:
+        steps = int(round(days * 86400.0 / scenario.sampling_s))
+        if steps < 1:
+            raise ValueError(f"--days {days} is shorter than one sampling period ({scenario.sampling_s:g} s)")
+    solves = strategy != "rule-based" if solves_here is None else solves_here
+    check_fits(scenario, steps, solves=solves, steps_field="duration_days" if days is None else "--days")
+    check_building(scenario)
+    if scenario.plant.kind == "model" and (scenario.plant.building is not None or not scenario.plant.multipliers.nominal):
+        from .plant.mismatch import plant_physics
+
+        check_building(plant_physics(scenario).scenario)  # the building the plant simulates, when not the controllers' model
     return steps
 
 
@@ -84,8 +102,8 @@ def run(
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
     if bus or (bus is None and needs_bus(scenario)):
-        return _run_over_the_bus(scenario, strategy, steps_for(scenario, days), out, progress, plots)
-    result = run_closed_loop(scenario, strategy, steps_for(scenario, days), progress=progress)
+        return _run_over_the_bus(scenario, strategy, steps_for(scenario, days, strategy), out, progress, plots)
+    result = run_closed_loop(scenario, strategy, steps_for(scenario, days, strategy), progress=progress)
     kpis = compute_kpis(result.timeseries, result.iterations, scenario, strategy, result.computation_s)
     out_dir = None
     if out is not None:

@@ -36,7 +36,7 @@ def plant_scenario(scenario: Scenario) -> Scenario:
     for circuit in data["cca_circuits"]:
         circuit["ua_W_m2K"] *= factors.cca_ua
     data["plant"] = {**scenario.plant.model_dump(mode="json"), "multipliers": PlantMultipliers().model_dump(mode="json")}
-    return scenario_from_dict(data, source=f"{scenario.name} (the plant's building, [plant.multipliers] applied)", source_dir=scenario.source_dir)
+    return scenario_from_dict(data, source=f"{scenario.source} (the plant's building, [plant.multipliers] applied)", source_dir=scenario.source_dir)
 
 
 def plant_building(scenario: Scenario) -> Scenario:
@@ -45,7 +45,7 @@ def plant_building(scenario: Scenario) -> Scenario:
     path = Path(scenario.plant.building)
     if not path.is_absolute() and scenario.source_dir:
         path = Path(scenario.source_dir) / path
-    source = f"{scenario.name}: [plant] building"
+    source = f"{scenario.source}: [plant] building"
     try:
         building = load_scenario(path)
     except ScenarioError as exc:
