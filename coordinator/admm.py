@@ -11,8 +11,17 @@ from ..model.horizon import shift_horizon
 
 
 def global_cca(local_copies: dict[str, np.ndarray], duals: dict[str, np.ndarray], rho: float, upper_bound: float) -> np.ndarray:
-    """Eq. 10: argmin_z sum_i lambda_i (u_i - z) + rho/2 (u_i - z)^2 = mean(u_i + lambda_i / rho),
-    clipped to the actuator bounds [0, upper_bound] kg/s."""
+    """Eq. 10 over what the supply can deliver: argmin_z sum_i lambda_i (u_i - z) + rho/2 (u_i - z)^2
+    subject to 0 <= z <= upper_bound (kg/s, per interval), where ``upper_bound`` is the circuit's
+    :attr:`~dmpc.scenarios.schema.CcaCircuit.section_flow_max_kg_s`: the section's own bound and, with
+    a pump capacity, that capacity over the sections, since every section receives z.
+
+    Per interval the objective is a convex quadratic in the one variable z with its minimum at
+    mean(u_i + lambda_i / rho), so the constrained minimum is that mean clipped: the exact Euclidean
+    projection onto the supply's feasible set, i.e. consensus ADMM with the set's indicator in the
+    z-step (Boyd et al. 2011, section 7.1), the zones' problems and messages unchanged. A sharing
+    formulation (section 7.3: own flows summing to at most the capacity) would model valves per room
+    section, which a circuit with one supply flow does not have."""
     zones = sorted(local_copies)
     stacked = np.stack([local_copies[z] + duals[z] / rho for z in zones])
     return np.clip(stacked.mean(axis=0), 0.0, upper_bound)

@@ -19,7 +19,8 @@ from ..model.physics import INPUT, BuildingPhysics
 
 class SharedSupply(ProblemAddition):
     """One CCA mass flow per circuit (scaled to the circuit's maximum), in place of each room's own:
-    the rooms of a circuit share its supply, as the plant's hydraulics do."""
+    the rooms of a circuit share its supply, as the plant's hydraulics do, at most what its pump
+    delivers to all sections at once (``pump_mass_flow_max_kg_s`` over the sections)."""
 
     supplied_inputs = ("cca_mass_flow_kg_s",)
 
@@ -29,7 +30,9 @@ class SharedSupply(ProblemAddition):
         self.members = [[rooms.index(room) for room in c.rooms if room in rooms] for c in self.circuits]
 
     def declare_decisions(self, problem, decisions):
-        decisions.add("circuit_cca", len(self.circuits), lower=0.0, upper=1.0)
+        # the pump's capacity over the sections, scaled like the flow: every section receives the circuit's flow
+        upper = [c.section_flow_max_kg_s / c.mass_flow_max_kg_s for c in self.circuits]
+        decisions.add("circuit_cca", len(self.circuits), lower=0.0, upper=upper)
 
     def room_input(self, problem, name, room, W):
         return W[int(problem.decisions.indices("circuit_cca")[self.circuit_of_room[room]])]

@@ -21,6 +21,7 @@ from ..plant.rule_based import RuleBasedController
 from ..plant.mismatch import plant_physics
 from ..plant.sensors import Sensors
 from ..plant.simulator import BuildingSimulator, StepOutcome, plant_disturbances
+from ..plant.supply import deliverable_inputs
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
@@ -182,12 +183,14 @@ class RunResult:
 class InProcessSide:
     """The step loop's side in one process (:class:`~.loop.StepSide`): the strategy decides from what
     it observed, the scenario's plant (``[plant.multipliers]`` applied) is simulated, and its
-    sensors' reading is what the strategy observes next, as the zone agents get it on ``plant/signals``."""
+    sensors' reading is what the strategy observes next, as the zone agents get it on ``plant/signals``.
+    The plant applies what the circuits' pumps deliver (``plant.supply``), and that is what is recorded."""
 
     plant_in_computation = False
 
     def __init__(self, scenario: Scenario, physics: BuildingPhysics, strategy: str, disturbances: Disturbances, log: RunLog):
         self.disturbances, self.run_log = disturbances, log
+        self.scenario, self.physics = scenario, physics
         self.simulator = BuildingSimulator(plant_physics(scenario, physics), scenario.sampling_s)
         self.controller = make_strategy(physics, strategy)
         self.sensors = Sensors(physics)
@@ -204,6 +207,7 @@ class InProcessSide:
 
     def apply(self, step: int, report: StepReport) -> StepOutcome:
         d = self.disturbances
+        report.inputs = deliverable_inputs(self.scenario, self.physics.room_ids, report.inputs)  # what the circuits' pumps deliver
         outcome = self.simulator.step_through(self.state, report.inputs, d, step)
         self.controller.observe(step, self.sensors.read(step, outcome.state, report.inputs, plant_disturbances(d, step), d.door_open[:, step]))
         self.state = outcome.state

@@ -196,7 +196,7 @@ class StepEngine:
         adm = scenario.admm
         self.max_iterations = adm.max_iterations if admm else 1
         self.consensus = {
-            c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.mass_flow_max_kg_s, adm.primal_threshold, adm.dual_threshold, adm.nash_threshold)
+            c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.section_flow_max_kg_s, adm.primal_threshold, adm.dual_threshold, adm.nash_threshold)
             for c in scenario.cca_circuits
         }
         self.trajectories: dict[str, np.ndarray] = {}  # zone -> its last accepted (N, collocation points) room air
@@ -296,7 +296,9 @@ class StepEngine:
     def finish(self, plans: dict[str, ZonePlanned]) -> StepReport:
         """The step's report from the plans of the zones in the consensus (a room without one runs the
         fallback controller): first-interval inputs, local copies, predicted air and, per circuit,
-        the mean of its rooms' local copies within its bounds (Algorithm 1, step 10)."""
+        the mean of its rooms' local copies within its bounds (Algorithm 1, step 10): with the ADMM, what
+        its pump can deliver to every section; without (decentralized), the section's bound alone, the
+        zones knowing nothing of one another's draw, and the plant's pump delivers what it can."""
         self.trajectories.update({z: self.previous[z] for z in self.active if z in self.previous})
         report = self.report
         for r, rid in enumerate(self.scenario.room_ids):
@@ -313,7 +315,8 @@ class StepEngine:
         for circuit in self.scenario.cca_circuits:
             local = [report.cca_local[r] for r in circuit.rooms if r in report.cca_local]
             if local:
-                report.cca_global[circuit.id] = float(np.clip(np.mean(local), 0.0, circuit.mass_flow_max_kg_s))
+                bound = circuit.section_flow_max_kg_s if self.admm else circuit.mass_flow_max_kg_s
+                report.cca_global[circuit.id] = float(np.clip(np.mean(local), 0.0, bound))
         return report
 
 

@@ -48,6 +48,7 @@ from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
 from .sensors import Sensors
+from .supply import deliverable_inputs
 from .building import ModelBuilding
 from .simulator import plant_disturbances
 from .disturbances import disturbances_for
@@ -147,7 +148,8 @@ class Plant:
         )
 
     def inputs_for(self, trigger: PlantTrigger) -> tuple[np.ndarray, set[str]]:
-        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA.
+        """(rooms, len(INPUT)) inputs: the zones' plans, the fallback controller for the others, the circuits' CCA
+        as far as their pumps deliver it.
         The fallback reads each room's measured air, as every controller does (the building's own before
         the first measurement, or where the air is not among the measured signals)."""
         d = self.disturbances
@@ -177,7 +179,7 @@ class Plant:
             applied = trigger.cca_mass_flow_kg_s.get(circuit.id)
             if applied is not None:
                 inputs[r, INPUT.cca_mass_flow_kg_s] = float(np.clip(applied, 0.0, circuit.mass_flow_max_kg_s))
-        return inputs, fallback
+        return deliverable_inputs(self.scenario, self.physics.room_ids, inputs), fallback
 
     def simulate(self, trigger: PlantTrigger, coordinator_absent: bool = False) -> tuple[dict[str, RoomMeasurement], dict[str, RoomSignals]]:
         """Simulate ``trigger``'s step: room -> the truth (for the coordinator and the record) and room ->

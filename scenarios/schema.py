@@ -124,6 +124,19 @@ class CcaCircuit(_Strict):
     supply_temperature_K: PositiveFloat = Field(default=303.15, description="Supply water temperature, K")
     mass_flow_max_kg_s: PositiveFloat = Field(default=0.1, description="Upper bound of the shared supply mass flow (per room section), kg/s")
     ua_W_m2K: PositiveFloat = Field(default=20.0, description="Water-to-core heat transfer per m2 of floor, W/(m2 K)")
+    pump_mass_flow_max_kg_s: PositiveFloat | None = Field(
+        default=None,
+        description="Capacity of the circuit's pump: the largest summed mass flow through all its room sections at once, kg/s; "
+        "none: every section can carry mass_flow_max_kg_s together",
+    )
+
+    @property
+    def section_flow_max_kg_s(self) -> float:
+        """The largest flow every room section can carry at once, kg/s: the section's own bound, or the
+        pump's capacity shared evenly, since every section of a circuit receives the same supply flow."""
+        if self.pump_mass_flow_max_kg_s is None:
+            return self.mass_flow_max_kg_s
+        return min(self.mass_flow_max_kg_s, self.pump_mass_flow_max_kg_s / len(self.rooms))
 
 
 MEASUREMENT_ONLY_WEATHER_FIELDS = ("latitude_deg", "longitude_deg", "altitude_m", "utc_offset_h", "ignore_columns")
