@@ -2,10 +2,10 @@
 plant, in one process (a script that prints figures, not a test).
 
     python benchmarks/supply_capacity.py --days 1                 # six_rooms, a pump at 60 % of the sections' summed maximum
-    python benchmarks/supply_capacity.py --days 1 --share 1.0     # the same without a binding pump (every section at its maximum)
+    python benchmarks/supply_capacity.py --days 1 --share 1.0 --out benchmarks/results/supply_capacity.unbound.json  # a pump that never binds
     python benchmarks/supply_capacity.py --smoke                  # seconds: an 8-interval horizon, 3 steps
 
-Results: benchmarks/results/supply_capacity.json, stamped (benchmarks/provenance.py).
+Results: benchmarks/results/supply_capacity.json (``--out`` for another), stamped (benchmarks/provenance.py).
 
 Per strategy: closed-loop cost, energy, discomfort, CCA heat share, the largest summed CCA flow the
 plant delivered (kg/s), the flow the controller asked of the plant (its circuit flow times the
@@ -78,8 +78,7 @@ def main() -> None:
     steps = 3 if args.smoke else int(round(args.days * 86400.0 / scenario.sampling_s))
     results = {"scenario": args.scenario, "days": steps * scenario.sampling_s / 86400.0, "share": args.share, "horizon_steps": scenario.horizon_steps}
     results["strategies"] = {s: figures(scenario, s, steps) for s in args.strategies}
-    suffix = "" if args.share == 0.6 else f".share{args.share:g}"
-    write_results(f"supply_capacity{suffix}", results, smoke=args.smoke, out=args.out)
+    write_results("supply_capacity", results, args.smoke, args.out)
 
 
 if __name__ == "__main__":
