@@ -101,6 +101,7 @@ class ZoneAgent(InboxLoop):
         self.finished = False
         self.z = np.zeros(self.N)
         self.dual = np.zeros(self.N)
+        self.rho = scenario.admm.rho  # the coordinator's, when it adapts rho
         self.solved: tuple[str, int] | None = None  # (coordinator incarnation, step) last solved
         self.registered_with: str | None = None  # the coordinator incarnation that accepted this zone
         self.reregister = False  # a new coordinator replaced the one registered with
@@ -161,6 +162,7 @@ class ZoneAgent(InboxLoop):
                 self.z = np.asarray(item.global_cca_kg_s[self.circuit], float)
             if self.zone_id in item.duals and len(item.duals[self.zone_id]) == self.N:
                 self.dual = np.asarray(item.duals[self.zone_id], float)
+            self.rho = self.rho_from(item.rho)
         elif isinstance(item, ZoneTemperature):
             key = self.keys.zone_temperature(item.zone_id)
             if item.incarnation not in self.neighbour_incarnations.get(item.zone_id, set()):
@@ -260,9 +262,10 @@ class ZoneAgent(InboxLoop):
         # the ones this zone last heard
         self.z = self._horizon_vector(start.global_cca_kg_s.get(self.circuit))
         self.dual = self._horizon_vector(start.duals.get(self.zone_id))
+        self.rho = self.rho_from(start.rho)
         iteration = 1
         while True:
-            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.scenario.admm.rho)
+            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.rho)
             status = outcome.reported_status
             if outcome.failed:
                 log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, outcome.status, step, iteration)
@@ -309,6 +312,10 @@ class ZoneAgent(InboxLoop):
                 )
             )
             return
+
+    def rho_from(self, rho: dict[str, float] | None) -> float:
+        """The penalty of this zone's circuit as the coordinator sent it; the scenario's without one."""
+        return float(rho[self.circuit]) if rho is not None and self.circuit in rho else self.scenario.admm.rho
 
     def _horizon_vector(self, values: np.ndarray | None) -> np.ndarray:
         return np.asarray(values, float).copy() if values is not None and len(values) == self.N else np.zeros(self.N)

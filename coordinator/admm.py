@@ -97,9 +97,52 @@ class IterationResult:
         return max(self.nash.values(), default=0.0)
 
 
+@dataclass(frozen=True)
+class ResidualScale:
+    """What one threshold means on any building: the residuals divided by the circuit's flow range
+    (Eq. 12 and 13, kg/s over kg/s) and by the occupied comfort band's width (Eq. 1, K over K). A
+    threshold given here replaces the absolute one of the same residual; None keeps it."""
+
+    flow_range_kg_s: float
+    band_width_K: float
+    primal_of_range: float | None = None
+    dual_of_range: float | None = None
+    nash_of_band: float | None = None
+
+
+@dataclass(frozen=True)
+class RhoBalancing:
+    """Residual balancing (Boyd et al. 2011, section 3.4.1): rho times ``factor`` when the primal
+    residual exceeds ``balance`` times the dual one, divided by it when the dual exceeds ``balance``
+    times the primal, within [``rho_min``, ``rho_max``]. The residuals compared are relative
+    (Wohlberg 2017): the primal ||u - z|| over max(||u||, ||z||), the dual rho ||z^{k+1} - z^k|| over
+    ||lambda||, both dimensionless, so the rule does not depend on the units of the flow or of the
+    objective. The duals are the unscaled lambda of Eq. 11, so a new rho leaves them as they are
+    (the scaled dual lambda / rho of Boyd's section 3.1.1 is what his rule rescales)."""
+
+    factor: float
+    balance: float
+    rho_min: float
+    rho_max: float
+
+    def next_rho(self, rho: float, copies: np.ndarray, z_new: np.ndarray, z_old: np.ndarray, duals: np.ndarray, floor_kg_s: float) -> float:
+        """The penalty for the next iteration from this one's copies (zones, N), z before and after, and
+        the new duals (zones, N); ``floor_kg_s`` keeps an idle circuit (all flows 0) from dividing by 0."""
+        n = copies.shape[0]
+        primal = np.linalg.norm(copies - z_new) / max(np.linalg.norm(copies), np.sqrt(n) * np.linalg.norm(z_new), floor_kg_s)
+        dual = rho * np.sqrt(n) * np.linalg.norm(z_new - z_old) / max(np.linalg.norm(duals), rho * floor_kg_s)
+        if primal > self.balance * dual:
+            return min(rho * self.factor, self.rho_max)
+        if dual > self.balance * primal:
+            return max(rho / self.factor, self.rho_min)
+        return rho
+
+
 @dataclass
 class ConsensusState:
-    """ADMM variables of one CCA circuit across iterations and MPC steps (shifted between steps)."""
+    """ADMM variables of one CCA circuit across iterations and MPC steps (shifted between steps).
+    ``scale``: thresholds relative to the flow range and the band (none: the absolute ones);
+    ``balancing``: an adaptive rho (none: rho stays as given)."""
 
     horizon: int
     rho: float
@@ -107,6 +150,8 @@ class ConsensusState:
     primal_threshold: float
     dual_threshold: float
     nash_threshold: float
+    scale: ResidualScale | None = None
+    balancing: RhoBalancing | None = None
     z: np.ndarray = field(init=False)
     duals: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -120,21 +165,31 @@ class ConsensusState:
     def iterate(
         self, local_copies: dict[str, np.ndarray], trajectories: dict[str, np.ndarray], previous_trajectories: dict[str, np.ndarray]
     ) -> IterationResult:
-        """One coordinator update from the zones that answered: Eq. 10, 11, 12, 13 and 1, and the stop rule."""
+        """One coordinator update from the zones that answered: Eq. 10, 11, 12, 13 and 1, the stop rule,
+        and with balancing the rho the zones solve the next iteration with."""
         duals = {zone: self.dual_of(zone) for zone in local_copies}
         z_new = global_cca(local_copies, duals, self.rho, self.upper_bound)
         new_duals = update_duals(local_copies, duals, z_new, self.rho)
         found = residuals(local_copies, z_new, self.z, trajectories, previous_trajectories)
+        if self.balancing is not None and local_copies:
+            zones = sorted(local_copies)
+            copies, lam = np.stack([local_copies[z] for z in zones]), np.stack([new_duals[z] for z in zones])
+            self.rho = self.balancing.next_rho(self.rho, copies, z_new, self.z, lam, 1e-3 * self.upper_bound)
         self.z = z_new
         self.duals.update(new_duals)
         return IterationResult(z_new, new_duals, found, self.stops(found))
 
     def stops(self, found: Residuals) -> bool:
-        """The stop rule: every zone's primal and Nash residual and the dual residual under their thresholds."""
+        """The stop rule: every zone's primal and Nash residual and the dual residual under their
+        thresholds, each absolute or, where :class:`ResidualScale` gives one, relative."""
+        primal, dual, nash = max(found.primal.values(), default=0.0), found.dual, max(found.nash.values(), default=0.0)
+        scale = self.scale
+        if scale is None:
+            return primal < self.primal_threshold and dual < self.dual_threshold and nash < self.nash_threshold
         return (
-            max(found.primal.values(), default=0.0) < self.primal_threshold
-            and found.dual < self.dual_threshold
-            and max(found.nash.values(), default=0.0) < self.nash_threshold
+            (primal < self.primal_threshold if scale.primal_of_range is None else primal / scale.flow_range_kg_s < scale.primal_of_range)
+            and (dual < self.dual_threshold if scale.dual_of_range is None else dual / scale.flow_range_kg_s < scale.dual_of_range)
+            and (nash < self.nash_threshold if scale.nash_of_band is None else nash / scale.band_width_K < scale.nash_of_band)
         )
 
     def shift(self):
@@ -149,13 +204,16 @@ class ConsensusState:
         duals: dict[str, np.ndarray],
         trajectories: dict[str, np.ndarray],
         previous_trajectories: dict[str, np.ndarray],
+        rho: float | None = None,
     ) -> IterationResult:
         """One iteration whose update is known (a replay of a record: what the coordinator sent): the
-        residuals (Eq. 12, 13, 1) of the local copies against the given ``z``, which, with ``duals``,
-        becomes the state; the stop rule as in :meth:`iterate`."""
+        residuals (Eq. 12, 13, 1) of the local copies against the given ``z``, which, with ``duals``
+        and the ``rho`` sent (none: unchanged), becomes the state; the stop rule as in :meth:`iterate`."""
         z = np.asarray(z, float)
         duals = {zone: np.asarray(lam, float) for zone, lam in duals.items()}
         found = residuals(local_copies, z, self.z, trajectories, previous_trajectories)
+        if rho is not None:
+            self.rho = float(rho)
         self.z = z
         self.duals.update(duals)
         return IterationResult(z, duals, found, self.stops(found))

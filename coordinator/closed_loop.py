@@ -143,7 +143,8 @@ class ZoneStrategy:
             outcomes = {}
             for rid, zone in self.zones.items():
                 z, dual = engine.targets(rid)
-                outcomes[rid] = zone.solve(step, zone_states[rid], window, zone.neighbour_air(step, latest, measured_air.__getitem__), z, dual, sc.admm.rho)
+                neighbours = zone.neighbour_air(step, latest, measured_air.__getitem__)
+                outcomes[rid] = zone.solve(step, zone_states[rid], window, neighbours, z, dual, engine.rho_of(rid))
             update = engine.iterate(
                 k,
                 {

@@ -30,7 +30,7 @@ from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan
 from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState
+from .admm import ConsensusState, ResidualScale, RhoBalancing
 from ..model.horizon import shift_horizon
 
 ITERATION_COLUMNS = [
@@ -195,8 +195,22 @@ class StepEngine:
         self.scenario, self.admm = scenario, admm
         adm = scenario.admm
         self.max_iterations = adm.max_iterations if admm else 1
+        band_K = scenario.comfort.occupied_upper_K - scenario.comfort.occupied_lower_K
+        balancing = RhoBalancing(adm.rho_factor, adm.rho_balance, adm.rho / adm.rho_range, adm.rho * adm.rho_range) if adm.adaptive_rho else None
+        scaled = any(t is not None for t in (adm.primal_threshold_of_range, adm.dual_threshold_of_range, adm.nash_threshold_of_band))
         self.consensus = {
-            c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.section_flow_max_kg_s, adm.primal_threshold, adm.dual_threshold, adm.nash_threshold)
+            c.id: ConsensusState(
+                scenario.horizon_steps,
+                adm.rho,
+                c.section_flow_max_kg_s,
+                adm.primal_threshold,
+                adm.dual_threshold,
+                adm.nash_threshold,
+                ResidualScale(c.mass_flow_max_kg_s, band_K, adm.primal_threshold_of_range, adm.dual_threshold_of_range, adm.nash_threshold_of_band)
+                if scaled
+                else None,
+                balancing,
+            )
             for c in scenario.cca_circuits
         }
         self.trajectories: dict[str, np.ndarray] = {}  # zone -> its last accepted (N, collocation points) room air
@@ -212,6 +226,15 @@ class StepEngine:
     def targets(self, zone: str) -> tuple[np.ndarray, np.ndarray]:
         """The global CCA of the zone's circuit and the zone's dual, for its next solve (not to be changed)."""
         return self.consensus[self.scenario.circuit_of(zone).id].z, self.dual_of(zone)
+
+    def rho_of(self, zone: str) -> float:
+        """The penalty of the zone's circuit for its next solve ([admm] rho unless it adapts)."""
+        return self.consensus[self.scenario.circuit_of(zone).id].rho
+
+    @property
+    def rho_published(self) -> dict[str, float] | None:
+        """Circuit -> rho, as the coordinator sends it to the zones; None while rho does not adapt (the zones use [admm] rho)."""
+        return {c: s.rho for c, s in self.consensus.items()} if self.scenario.admm.adaptive_rho else None
 
     def begin_step(self, step: int, participants: list[str]) -> StepBegin:
         """A new MPC step with these zones: z, duals and trajectories move on one interval (from step 1 on).
@@ -250,7 +273,8 @@ class StepEngine:
                 if recorded is None:
                     result = consensus.iterate(copies, now, before)
                 else:
-                    result = consensus.adopt(copies, recorded.global_cca_kg_s[circuit.id], {z: recorded.duals[z] for z in members}, now, before)
+                    rho = None if recorded.rho is None else recorded.rho.get(circuit.id)
+                    result = consensus.adopt(copies, recorded.global_cca_kg_s[circuit.id], {z: recorded.duals[z] for z in members}, now, before, rho)
                 converged &= result.converged
                 primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
                 per_zone.update({z: result.residuals.of(z) for z in members})

@@ -427,6 +427,7 @@ class Coordinator(InboxLoop):
             strategy=self.settings.strategy,
             global_cca_kg_s=begun.z,
             duals=begun.duals,
+            rho=self.engine.rho_published,
         )
         self.publish(self.keys.step_start(), self.current_step_start)
         iteration_started = time.perf_counter()
@@ -455,6 +456,7 @@ class Coordinator(InboxLoop):
                     iteration=k,
                     global_cca_kg_s=update.z,
                     duals=update.duals,
+                    rho=self.engine.rho_published,
                     primal_residual_kg_s=update.primal_max,
                     dual_residual_kg_s=update.dual_max,
                     nash_residual_K=update.nash_published,

@@ -70,6 +70,8 @@ Incarnation = Annotated[str, StringConstraints(pattern=INCARNATION_PATTERN)]
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:-]{1,64}$")]
 """A series, input or heat-flow name; its unit is its suffix (``_K``, ``_W``, ``_kg_s``, ``_lux``, ...)."""
 ShortText = Annotated[str, StringConstraints(max_length=512)]
+Penalty = Annotated[float, Field(gt=0)]
+"""An ADMM penalty rho: positive and finite (every message refuses NaN and infinity)."""
 
 
 class _Strict(BaseModel):
@@ -202,6 +204,11 @@ class StepStart(BusMessage):
     duals: dict[ZoneId, Array1D] = Field(
         default_factory=dict, description="Participant -> the dual it starts iteration 1 from (its last one shifted; zeros for a new zone), shape (horizon,)"
     )
+    rho: dict[CircuitId, Penalty] | None = Field(
+        default=None,
+        description="Circuit id -> the ADMM penalty iteration 1 is solved with, objective units per (kg/s)2 per interval; "
+        "None: the scenario's [admm] rho (no adaptive penalty)",
+    )
 
 
 class CoordinatorIteration(BusMessage):
@@ -212,6 +219,11 @@ class CoordinatorIteration(BusMessage):
         description="Circuit id -> global CCA mass flow (average of the local copies, Eq. 10), shape (horizon,), kg/s"
     )
     duals: dict[ZoneId, Array1D] = Field(description="Zone id -> dual variable of its consensus constraint (Eq. 11), shape (horizon,), cost units per kg/s")
+    rho: dict[CircuitId, Penalty] | None = Field(
+        default=None,
+        description="Circuit id -> the ADMM penalty the next iteration is solved with (residual balancing), objective units per (kg/s)2 per interval; "
+        "None: the scenario's [admm] rho",
+    )
     primal_residual_kg_s: float | None = Field(description="Primal residual (Eq. 12), kg/s; None when not defined yet")
     dual_residual_kg_s: float | None = Field(description="Dual residual (Eq. 13), kg/s; None when not defined yet")
     nash_residual_K: float | None = Field(description="Nash residual (Eq. 1), K; None when not defined yet")

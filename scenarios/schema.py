@@ -221,6 +221,26 @@ class Admm(_Strict):
     dual_threshold: PositiveFloat = Field(default=0.2, description="Eq. 13 threshold, kg/s")
     nash_threshold: PositiveFloat = Field(default=0.2, description="Eq. 1 threshold, K")
     max_iterations: int = Field(default=7, ge=1, description="K: at most this many iterations per MPC step")
+    primal_threshold_of_range: PositiveFloat | None = Field(
+        default=None,
+        description="Eq. 12 threshold relative to the circuit's flow range (its residual over mass_flow_max_kg_s), -; "
+        "replaces primal_threshold when set, so one value means the same on every building",
+    )
+    dual_threshold_of_range: PositiveFloat | None = Field(
+        default=None, description="Eq. 13 threshold relative to the circuit's flow range, -; replaces dual_threshold when set"
+    )
+    nash_threshold_of_band: PositiveFloat | None = Field(
+        default=None, description="Eq. 1 threshold relative to the occupied comfort band's width, -; replaces nash_threshold when set"
+    )
+    adaptive_rho: bool = Field(
+        default=False,
+        description="Residual balancing (Boyd et al. 2011, section 3.4.1, on relative residuals): after each iteration the coordinator "
+        "multiplies rho by rho_factor when the primal residual exceeds rho_balance times the dual one, divides it when the dual exceeds "
+        "rho_balance times the primal, and sends it to the zones; rho is then the starting value",
+    )
+    rho_factor: float = Field(default=2.0, gt=1, description="Residual balancing: the factor rho changes by, -")
+    rho_balance: float = Field(default=10.0, gt=1, description="Residual balancing: the ratio of the residuals that changes rho, -")
+    rho_range: float = Field(default=1000.0, gt=1, description="Residual balancing: rho stays within [rho / rho_range, rho * rho_range], -")
 
 
 class SolvePolicy(_Strict):
