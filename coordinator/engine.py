@@ -273,7 +273,8 @@ class StepEngine:
                 if recorded is None:
                     result = consensus.iterate(copies, now, before)
                 else:
-                    rho = None if recorded.rho is None else recorded.rho.get(circuit.id)
+                    sent_rho = getattr(recorded, "rho", None)  # a record from before rho was sent has none
+                    rho = None if sent_rho is None else sent_rho.get(circuit.id)
                     result = consensus.adopt(copies, recorded.global_cca_kg_s[circuit.id], {z: recorded.duals[z] for z in members}, now, before, rho)
                 converged &= result.converged
                 primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
