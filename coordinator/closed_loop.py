@@ -31,10 +31,11 @@ from .strategies import STRATEGIES, ZONE_STRATEGIES
 
 
 def apply_cca(scenario: Scenario, physics: BuildingPhysics, inputs: np.ndarray, cca_by_circuit: dict[str, float]) -> np.ndarray:
-    """Every room of a circuit receives that circuit's mass flow."""
+    """Every room of a circuit receives that circuit's mass flow; a room in no circuit none."""
     out = inputs.copy()
     for r, rid in enumerate(physics.room_ids):
-        out[r, INPUT.cca_mass_flow_kg_s] = cca_by_circuit[scenario.circuit_of(rid).id]
+        circuit = scenario.circuit_of(rid)
+        out[r, INPUT.cca_mass_flow_kg_s] = 0.0 if circuit is None else cca_by_circuit[circuit.id]
     return out
 
 
@@ -178,7 +179,7 @@ class RunResult:
     iterations: pd.DataFrame
     events: list[dict]
     computation_s: float
-    final_state: np.ndarray
+    final_state: np.ndarray | None  # None for a run over the bus: the state is the plant process's
 
 
 class InProcessSide:

@@ -30,7 +30,7 @@ from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan
 from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState, ResidualScale, RhoBalancing
+from .admm import ConsensusState, ResidualScale, RhoBalancing, nash_residuals
 from ..model.horizon import shift_horizon
 
 ITERATION_COLUMNS = [
@@ -196,6 +196,7 @@ class StepEngine:
         adm = scenario.admm
         self.max_iterations = adm.max_iterations if admm else 1
         band_K = scenario.comfort.occupied_upper_K - scenario.comfort.occupied_lower_K
+        self.nash_threshold_K = adm.nash_threshold if adm.nash_threshold_of_band is None else adm.nash_threshold_of_band * band_K  # rooms in no circuit
         balancing = RhoBalancing(adm.rho_factor, adm.rho_balance, adm.rho / adm.rho_range, adm.rho * adm.rho_range) if adm.adaptive_rho else None
         scaled = any(t is not None for t in (adm.primal_threshold_of_range, adm.dual_threshold_of_range, adm.nash_threshold_of_band))
         self.consensus = {
@@ -220,16 +221,25 @@ class StepEngine:
         self.active: list[str] = []
         self.report = StepReport(inputs=np.zeros((len(scenario.rooms), len(INPUT_NAMES))))
 
+    def in_consensus(self, zone: str) -> bool:
+        """Whether the zone's CCA copy takes part in a consensus: it is in a CCA circuit."""
+        return self.scenario.circuit_of(zone) is not None
+
     def dual_of(self, zone: str) -> np.ndarray:
-        return self.consensus[self.scenario.circuit_of(zone).id].dual_of(zone)
+        """The zone's dual; zeros for a zone in no circuit (it has no consensus to be in)."""
+        circuit = self.scenario.circuit_of(zone)
+        return np.zeros(self.scenario.horizon_steps) if circuit is None else self.consensus[circuit.id].dual_of(zone)
 
     def targets(self, zone: str) -> tuple[np.ndarray, np.ndarray]:
-        """The global CCA of the zone's circuit and the zone's dual, for its next solve (not to be changed)."""
-        return self.consensus[self.scenario.circuit_of(zone).id].z, self.dual_of(zone)
+        """The global CCA of the zone's circuit and the zone's dual, for its next solve (not to be changed);
+        zeros for a zone in no circuit."""
+        circuit = self.scenario.circuit_of(zone)
+        return (np.zeros(self.scenario.horizon_steps) if circuit is None else self.consensus[circuit.id].z), self.dual_of(zone)
 
     def rho_of(self, zone: str) -> float:
         """The penalty of the zone's circuit for its next solve ([admm] rho unless it adapts)."""
-        return self.consensus[self.scenario.circuit_of(zone).id].rho
+        circuit = self.scenario.circuit_of(zone)
+        return self.scenario.admm.rho if circuit is None else self.consensus[circuit.id].rho
 
     @property
     def rho_published(self) -> dict[str, float] | None:
@@ -245,7 +255,8 @@ class StepEngine:
         self.step, self.participants, self.active = step, list(participants), list(participants)
         self.previous = {z: shift_horizon(t) for z, t in self.trajectories.items()}
         self.report = StepReport(inputs=np.zeros((len(self.scenario.rooms), len(INPUT_NAMES))))
-        return StepBegin(step, list(participants), {c: s.z.copy() for c, s in self.consensus.items()}, {z: self.dual_of(z).copy() for z in self.participants})
+        duals = {z: self.dual_of(z).copy() for z in self.participants if self.in_consensus(z)}
+        return StepBegin(step, list(participants), {c: s.z.copy() for c, s in self.consensus.items()}, duals)
 
     def iterate(self, k: int, answers: dict[str, ZoneAnswer], wall_s: float | None = None, recorded: CoordinatorIteration | None = None) -> IterationUpdate:
         """Iteration ``k`` from the answers of the zones still in the consensus (others are ignored):
@@ -279,6 +290,14 @@ class StepEngine:
                 converged &= result.converged
                 primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
                 per_zone.update({z: result.residuals.of(z) for z in members})
+            # rooms in no circuit (every room, in a building without CCA): no consensus, only the Nash exchange (Eq. 1)
+            free = [z for z in answered if not self.in_consensus(z)]
+            if free:
+                now = {z: trajectories[z][:, -1] for z in free if z in trajectories}
+                nash = nash_residuals(now, {z: self.previous[z][:, -1] for z in free if z in self.previous})
+                converged &= max(nash.values(), default=0.0) < self.nash_threshold_K
+                nash_max = max(nash_max, *nash.values()) if nash else nash_max
+                per_zone.update({z: (float("nan"), nash[z], float("nan")) for z in nash})
         if recorded is None:
             status = "converged" if converged else ("cap_reached" if k == self.max_iterations or not answered else "continue")
         else:
@@ -306,7 +325,7 @@ class StepEngine:
             k,
             status,
             {c: s.z.copy() for c, s in self.consensus.items()},
-            {z: self.dual_of(z).copy() for z in answered},
+            {z: self.dual_of(z).copy() for z in answered if self.in_consensus(z)},
             primal_max,
             dual_max,
             nash_max,

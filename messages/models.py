@@ -123,7 +123,7 @@ class ZoneCca(_FromZone):
     """A zone's local copy of its circuit's CCA mass flow after its local solve, with solve info."""
 
     kind: Literal["zone_cca"] = "zone_cca"
-    circuit_id: CircuitId = Field(description="The CCA circuit the zone belongs to")
+    circuit_id: CircuitId | None = Field(description="The CCA circuit the zone belongs to; None for a room in no circuit (its copy is all zeros)")
     mass_flow_kg_s: Array1D = Field(description="Local copy of the CCA supply mass flow per interval, shape (horizon,), kg/s")
     objective: float = Field(description="Local objective at the solution (Eq. 2 with the ADMM terms), cost units")
     solve_time_s: float = Field(ge=0, description="Wall time of the local solve, s")
@@ -259,6 +259,11 @@ class PlantTrigger(BusMessage):
     zone_inputs: dict[ZoneId, dict[Name, float]] = Field(description="Zone id -> input name (unit as suffix) -> value over the step, from the zone's plan")
     cca_mass_flow_kg_s: dict[CircuitId, float] = Field(description="Circuit id -> applied global CCA mass flow over the step, kg/s")
     fallback_zones: list[ZoneId] = Field(default_factory=list, description="Rooms without a live agent: the plant runs its local fallback controller")
+    planned_air_K: dict[ZoneId, float] = Field(
+        default_factory=dict,
+        description="Zone id -> the air temperature its controller planned for the end of the step, K: what a setpoint actuator hands the "
+        "plant's local controller (a room without one gets the baseline's set-point)",
+    )
 
 
 class RoomMeasurement(_Strict):
