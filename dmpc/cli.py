@@ -11,6 +11,7 @@ each; the work is done in the modules they call.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
 import sys
@@ -91,6 +92,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_seconds(text: str) -> float:
+    """A timeout: a finite number of seconds above 0 (``inf``, ``nan`` and ``0`` are not one)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds above 0, got {text!r}")
+    return value
+
+
 def _add_run_arguments(p: argparse.ArgumentParser, strategy: bool = True):
     p.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or packaged name (default: six_rooms)")
     if strategy:
@@ -105,7 +117,7 @@ def cmd_run(args) -> int:
     from .output.rundir import format_kpi_summary
 
     scenario = api.load_scenario(args.scenario)
-    steps = api.steps_for(scenario, args.days)
+    steps = api.steps_for(scenario, args.days, args.strategy)
     out = args.out or api.default_out_dir(scenario, args.strategy)
     if not args.in_process and (args.strategy in ZONE_STRATEGIES or args.bus or api.needs_bus(scenario)):
         from .launcher import run_distributed
@@ -134,7 +146,8 @@ def cmd_run(args) -> int:
             raise UserError("--dashboard watches a run's bus: a run without --in-process (rule-based and centralized on the built-in plant: with --bus)")
         if args.zones_per_process != 1:
             raise UserError("--zones-per-process groups zone processes: the distributed or decentralized strategy without --in-process")
-        kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots, bus=False).kpis
+        with _stops_soon_after_a_signal():  # nothing to save: an in-process run writes its directory when it has ended
+            kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots, bus=False).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -204,7 +217,7 @@ def cmd_plant(args) -> int:
 
     scenario = api.load_scenario(args.scenario)
     _terminate_at_once()
-    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days), run_id=args.run_id)
+    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days, solves_here=False), run_id=args.run_id)
 
 
 def cmd_coordinator(args) -> int:
@@ -227,7 +240,8 @@ def cmd_coordinator(args) -> int:
         settings.strategy = record.strategy
     else:
         scenario = api.load_scenario(args.scenario)
-        steps, run_id = api.steps_for(scenario, args.days), args.run_id
+        # the coordinator's process solves only the centralized problem; the zones' NLPs are theirs, maybe on other machines
+        steps, run_id = api.steps_for(scenario, args.days, settings.strategy, solves_here=settings.strategy == "centralized"), args.run_id
         out = args.out or api.default_out_dir(scenario, settings.strategy)
     kpis = coordinator_main(
         scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
@@ -327,13 +341,28 @@ def cmd_schema(args) -> int:
 
 
 def cmd_check(args) -> int:
+    with _stops_soon_after_a_signal():
+        return _check(args)
+
+
+def _check(args) -> int:
     from .scenarios.schema import load_scenario
 
     from .plant.disturbances import disturbances_for
 
+    from .model.memory import check_fits
+    from .model.plausible import check_building
+
     scenario = load_scenario(args.scenario)
+    check_fits(scenario, scenario.steps)  # before any array of the run's size exists
+    check_building(scenario)
     scenario.resolve_weather_file()
     disturbances_for(scenario, scenario.steps + scenario.horizon_steps)  # reads the weather or measurement file through
+    if scenario.plant.kind == "model" and (scenario.plant.building is not None or not scenario.plant.multipliers.nominal):
+        from .plant.mismatch import plant_physics
+
+        # the building the plant simulates: a fitted file's (readable, the controllers' rooms and nodes) or the multiplied one
+        check_building(plant_physics(scenario).scenario)
     if scenario.plant.kind == "fmu":
         from .plant.fmu import check_fmu
 
@@ -456,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="rule-based or centralized over the bus: the plant in a process of its own, the controller in the coordinator's (an FMU or EnergyPlus plant is)",
     )
-    p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
+    p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
     p.add_argument(
         "--zones-per-process",
         type=_positive_int,
@@ -525,8 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
                 help="distributed (Nash + ADMM) or decentralized (one solve per step) with zone agents; rule-based or centralized decided here, for every room",
             )
             p.add_argument("--out", default=None, help="run directory")
-            p.add_argument("--iteration-timeout", type=float, default=120.0, help="s a zone may take for one iteration")
-            p.add_argument("--startup-timeout", type=float, default=180.0, help="s to wait for every zone and the plant")
+            p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration")
+            p.add_argument("--startup-timeout", type=_positive_seconds, default=180.0, help="s to wait for every zone and the plant")
             p.add_argument(
                 "--resume",
                 metavar="RUN_DIR",
@@ -692,6 +721,53 @@ def _terminate_at_once() -> None:
 
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
+
+
+INTERRUPT_GRACE_S = 3.0
+"""How long after SIGTERM or Ctrl-C a command with nothing to save (``check``, an in-process ``run``)
+leaves Python to stop it before it exits regardless."""
+
+
+@contextlib.contextmanager
+def _stops_soon_after_a_signal(grace_s: float = INTERRUPT_GRACE_S):
+    """Within this block, SIGTERM or SIGINT ends the process at most ``grace_s`` after it arrives.
+    Python runs its handler only between bytecodes, so a CasADi solver's build holds it back for as
+    long as the build takes, and inside an IPOPT solve CasADi turns the KeyboardInterrupt into a
+    failed solve that the run carries on from. The signal's wakeup byte reaches a watchdog thread at
+    once, whatever the main thread is doing; if the process still runs after ``grace_s``, it exits."""
+    import signal
+    import socket
+    import threading
+
+    receiver, sender = socket.socketpair()
+    sender.setblocking(False)
+    previous = signal.set_wakeup_fd(sender.fileno(), warn_on_full_buffer=False)
+
+    def watch() -> None:
+        while True:
+            try:
+                byte = receiver.recv(1)
+            except OSError:
+                return
+            if not byte:  # the block ended: the socket pair is closed
+                return
+            if byte[0] in (signal.SIGTERM, signal.SIGINT):
+                break
+        time.sleep(grace_s)
+        name = signal.Signals(byte[0]).name
+        print(f"\ndmpc: interrupted ({name}); exited {grace_s:g} s after it without waiting for the solver that held the process", file=sys.stderr, flush=True)
+        os._exit(128 + byte[0])
+
+    watchdog = threading.Thread(target=watch, name="interrupt-watchdog", daemon=True)
+    watchdog.start()
+    try:
+        yield
+    finally:
+        signal.set_wakeup_fd(previous)
+        sender.close()
+        receiver.shutdown(socket.SHUT_RDWR)
+        watchdog.join(timeout=1.0)
+        receiver.close()
 
 
 def main(argv: list[str] | None = None) -> int:
