@@ -124,7 +124,16 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
     gain = recorded_temperature.message.heat_gain_W
     if controller.problem.offset_free:
         sources.append(f"heat gain: the zone's estimate, {gain:.1f} W, as it published it" if gain is not None else "heat gain: none published, 0 W")
-    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, scenario.admm.rho, 0.0 if gain is None else gain)
+    # the penalty the zone solved with: StepStart's for iteration 1, else the update before's (None in either: the scenario's)
+    if iteration == 1:
+        rho_by_circuit = index.step_starts[step].message.rho
+    else:
+        update = index.iterations.get(step, {}).get(iteration - 1)
+        rho_by_circuit = update.message.rho if update is not None else None
+    rho = float(rho_by_circuit[circuit]) if rho_by_circuit is not None and circuit in rho_by_circuit else scenario.admm.rho
+    if rho != scenario.admm.rho:
+        sources.append(f"rho: {rho:g}, the coordinator's (adaptive penalty)")
+    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, rho, 0.0 if gain is None else gain)
     cca_message, temperature_message = recorded_cca.message, recorded_temperature.message
     first_solve = min(key for key in index.cca if key[2] == zone) == (step, iteration, zone)
     return ZoneResolve(
