@@ -30,7 +30,7 @@ from ..messages import CoordinatorIteration, PlantMeasurement, ZoneCca, ZonePlan
 from ..model.physics import HEAT_CATEGORIES, INPUT_NAMES, BuildingPhysics, air_node
 from ..plant.simulator import StepOutcome
 from ..scenarios.schema import Scenario
-from .admm import ConsensusState, nash_residuals
+from .admm import ConsensusState, ResidualScale, RhoBalancing, nash_residuals
 from ..model.horizon import shift_horizon
 
 ITERATION_COLUMNS = [
@@ -195,8 +195,23 @@ class StepEngine:
         self.scenario, self.admm = scenario, admm
         adm = scenario.admm
         self.max_iterations = adm.max_iterations if admm else 1
+        band_K = scenario.comfort.occupied_upper_K - scenario.comfort.occupied_lower_K
+        self.nash_threshold_K = adm.nash_threshold if adm.nash_threshold_of_band is None else adm.nash_threshold_of_band * band_K  # rooms in no circuit
+        balancing = RhoBalancing(adm.rho_factor, adm.rho_balance, adm.rho / adm.rho_range, adm.rho * adm.rho_range) if adm.adaptive_rho else None
+        scaled = any(t is not None for t in (adm.primal_threshold_of_range, adm.dual_threshold_of_range, adm.nash_threshold_of_band))
         self.consensus = {
-            c.id: ConsensusState(scenario.horizon_steps, adm.rho, c.mass_flow_max_kg_s, adm.primal_threshold, adm.dual_threshold, adm.nash_threshold)
+            c.id: ConsensusState(
+                scenario.horizon_steps,
+                adm.rho,
+                c.section_flow_max_kg_s,
+                adm.primal_threshold,
+                adm.dual_threshold,
+                adm.nash_threshold,
+                ResidualScale(c.mass_flow_max_kg_s, band_K, adm.primal_threshold_of_range, adm.dual_threshold_of_range, adm.nash_threshold_of_band)
+                if scaled
+                else None,
+                balancing,
+            )
             for c in scenario.cca_circuits
         }
         self.trajectories: dict[str, np.ndarray] = {}  # zone -> its last accepted (N, collocation points) room air
@@ -220,6 +235,16 @@ class StepEngine:
         zeros for a zone in no circuit."""
         circuit = self.scenario.circuit_of(zone)
         return (np.zeros(self.scenario.horizon_steps) if circuit is None else self.consensus[circuit.id].z), self.dual_of(zone)
+
+    def rho_of(self, zone: str) -> float:
+        """The penalty of the zone's circuit for its next solve ([admm] rho unless it adapts)."""
+        circuit = self.scenario.circuit_of(zone)
+        return self.scenario.admm.rho if circuit is None else self.consensus[circuit.id].rho
+
+    @property
+    def rho_published(self) -> dict[str, float] | None:
+        """Circuit -> rho, as the coordinator sends it to the zones; None while rho does not adapt (the zones use [admm] rho)."""
+        return {c: s.rho for c, s in self.consensus.items()} if self.scenario.admm.adaptive_rho else None
 
     def begin_step(self, step: int, participants: list[str]) -> StepBegin:
         """A new MPC step with these zones: z, duals and trajectories move on one interval (from step 1 on).
@@ -259,7 +284,9 @@ class StepEngine:
                 if recorded is None:
                     result = consensus.iterate(copies, now, before)
                 else:
-                    result = consensus.adopt(copies, recorded.global_cca_kg_s[circuit.id], {z: recorded.duals[z] for z in members}, now, before)
+                    sent_rho = getattr(recorded, "rho", None)  # a record from before rho was sent has none
+                    rho = None if sent_rho is None else sent_rho.get(circuit.id)
+                    result = consensus.adopt(copies, recorded.global_cca_kg_s[circuit.id], {z: recorded.duals[z] for z in members}, now, before, rho)
                 converged &= result.converged
                 primal_max, dual_max, nash_max = max(primal_max, result.primal_max), max(dual_max, result.dual), max(nash_max, result.nash_max)
                 per_zone.update({z: result.residuals.of(z) for z in members})
@@ -268,7 +295,7 @@ class StepEngine:
             if free:
                 now = {z: trajectories[z][:, -1] for z in free if z in trajectories}
                 nash = nash_residuals(now, {z: self.previous[z][:, -1] for z in free if z in self.previous})
-                converged &= max(nash.values(), default=0.0) < self.scenario.admm.nash_threshold
+                converged &= max(nash.values(), default=0.0) < self.nash_threshold_K
                 nash_max = max(nash_max, *nash.values()) if nash else nash_max
                 per_zone.update({z: (float("nan"), nash[z], float("nan")) for z in nash})
         if recorded is None:
@@ -313,7 +340,9 @@ class StepEngine:
     def finish(self, plans: dict[str, ZonePlanned]) -> StepReport:
         """The step's report from the plans of the zones in the consensus (a room without one runs the
         fallback controller): first-interval inputs, local copies, predicted air and, per circuit,
-        the mean of its rooms' local copies within its bounds (Algorithm 1, step 10)."""
+        the mean of its rooms' local copies within its bounds (Algorithm 1, step 10): with the ADMM, what
+        its pump can deliver to every section; without (decentralized), the section's bound alone, the
+        zones knowing nothing of one another's draw, and the plant's pump delivers what it can."""
         self.trajectories.update({z: self.previous[z] for z in self.active if z in self.previous})
         report = self.report
         for r, rid in enumerate(self.scenario.room_ids):
@@ -330,7 +359,8 @@ class StepEngine:
         for circuit in self.scenario.cca_circuits:
             local = [report.cca_local[r] for r in circuit.rooms if r in report.cca_local]
             if local:
-                report.cca_global[circuit.id] = float(np.clip(np.mean(local), 0.0, circuit.mass_flow_max_kg_s))
+                bound = circuit.section_flow_max_kg_s if self.admm else circuit.mass_flow_max_kg_s
+                report.cca_global[circuit.id] = float(np.clip(np.mean(local), 0.0, bound))
         return report
 
 

@@ -128,6 +128,19 @@ class CcaCircuit(_Strict):
     supply_temperature_K: PositiveFloat = Field(default=303.15, description="Supply water temperature, K")
     mass_flow_max_kg_s: PositiveFloat = Field(default=0.1, description="Upper bound of the shared supply mass flow (per room section), kg/s")
     ua_W_m2K: PositiveFloat = Field(default=20.0, description="Water-to-core heat transfer per m2 of floor, W/(m2 K)")
+    pump_mass_flow_max_kg_s: PositiveFloat | None = Field(
+        default=None,
+        description="Capacity of the circuit's pump: the largest summed mass flow through all its room sections at once, kg/s; "
+        "none: every section can carry mass_flow_max_kg_s together",
+    )
+
+    @property
+    def section_flow_max_kg_s(self) -> float:
+        """The largest flow every room section can carry at once, kg/s: the section's own bound, or the
+        pump's capacity shared evenly, since every section of a circuit receives the same supply flow."""
+        if self.pump_mass_flow_max_kg_s is None:
+            return self.mass_flow_max_kg_s
+        return min(self.mass_flow_max_kg_s, self.pump_mass_flow_max_kg_s / len(self.rooms))
 
 
 MEASUREMENT_ONLY_WEATHER_FIELDS = ("latitude_deg", "longitude_deg", "altitude_m", "utc_offset_h", "ignore_columns", "max_gap_s")
@@ -227,6 +240,26 @@ class Admm(_Strict):
     dual_threshold: PositiveFloat = Field(default=0.2, description="Eq. 13 threshold, kg/s")
     nash_threshold: PositiveFloat = Field(default=0.2, description="Eq. 1 threshold, K")
     max_iterations: int = Field(default=7, ge=1, description="K: at most this many iterations per MPC step")
+    primal_threshold_of_range: PositiveFloat | None = Field(
+        default=None,
+        description="Eq. 12 threshold relative to the circuit's flow range (its residual over mass_flow_max_kg_s), -; "
+        "replaces primal_threshold when set, so one value means the same on every building",
+    )
+    dual_threshold_of_range: PositiveFloat | None = Field(
+        default=None, description="Eq. 13 threshold relative to the circuit's flow range, -; replaces dual_threshold when set"
+    )
+    nash_threshold_of_band: PositiveFloat | None = Field(
+        default=None, description="Eq. 1 threshold relative to the occupied comfort band's width, -; replaces nash_threshold when set"
+    )
+    adaptive_rho: bool = Field(
+        default=False,
+        description="Residual balancing (Boyd et al. 2011, section 3.4.1, on relative residuals): after each iteration the coordinator "
+        "multiplies rho by rho_factor when the primal residual exceeds rho_balance times the dual one, divides it when the dual exceeds "
+        "rho_balance times the primal, and sends it to the zones; rho is then the starting value",
+    )
+    rho_factor: float = Field(default=2.0, gt=1, description="Residual balancing: the factor rho changes by, -")
+    rho_balance: float = Field(default=10.0, gt=1, description="Residual balancing: the ratio of the residuals that changes rho, -")
+    rho_range: float = Field(default=1000.0, gt=1, description="Residual balancing: rho stays within [rho / rho_range, rho * rho_range], -")
 
 
 class SolvePolicy(_Strict):
