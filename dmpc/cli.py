@@ -390,6 +390,7 @@ def cmd_scenario(args) -> int:
         cca_ua_W_m2K=args.cca_ua,
         cca_mass_flow_max_kg_s=args.cca_mass_flow,
         cca_supply_temperature_K=args.cca_supply_temperature,
+        cca_pump_share=args.cca_pump_share,
     )
     try:
         text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name, envelope=envelope)
@@ -623,6 +624,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cca-ua", type=float, default=None, metavar="W/m2K", help="CCA water-to-core heat transfer per m2 of floor (default the schema's 20)")
     p.add_argument("--cca-mass-flow", type=float, default=0.1, metavar="KG/S", help="CCA mass flow limit per room section (default 0.1)")
     p.add_argument("--cca-supply-temperature", type=float, default=303.15, metavar="K", help="CCA supply water temperature (default 303.15)")
+    p.add_argument(
+        "--cca-pump-share",
+        type=float,
+        default=None,
+        metavar="F",
+        help="each circuit's pump delivers at once this share of its sections' summed maximum flow, e.g. 0.6 (default: no limit)",
+    )
     p.add_argument("--out", default=None, help="file to write (default: standard output)")
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_scenario)

@@ -90,6 +90,7 @@ class OfficeEnvelope:
     cca_ua_W_m2K: float | None = None  # water-to-core heat transfer per m2 of floor; None: the schema's default
     cca_mass_flow_max_kg_s: float = 0.1  # per room section
     cca_supply_temperature_K: float = 303.15
+    cca_pump_share: float | None = None  # each circuit's pump delivers this share of its sections' summed maximum at once; None: no limit
 
     def weather_format(self) -> str:
         return "epw" if self.weather_file.lower().endswith(".epw") else "tmy3"
@@ -257,6 +258,7 @@ def generate_office(
         ("CCA UA", envelope.cca_ua_W_m2K),
         ("CCA mass flow", envelope.cca_mass_flow_max_kg_s),
         ("CCA supply temperature", envelope.cca_supply_temperature_K),
+        ("CCA pump share", envelope.cca_pump_share),
     ):
         if value is not None and not (math.isfinite(value) and value > 0):
             raise ValueError(f"{what}: give a positive number, not {value}")
@@ -291,6 +293,9 @@ def generate_office(
             out += f'\n[[cca_circuits]]\nid = "{cid}"\nrooms = [{", ".join(_q(r) for r in circuits[cid])}]\n'
             out += f"supply_temperature_K = {_num(envelope.cca_supply_temperature_K)}\n"
             out += f"mass_flow_max_kg_s = {_num(envelope.cca_mass_flow_max_kg_s)}   # per room section\n"
+            if envelope.cca_pump_share is not None:
+                pump = envelope.cca_pump_share * envelope.cca_mass_flow_max_kg_s * len(circuits[cid])
+                out += f"pump_mass_flow_max_kg_s = {_num(pump)}   # {_num(envelope.cca_pump_share)} of the sections' summed maximum\n"
             if envelope.cca_ua_W_m2K is not None:
                 out += f"ua_W_m2K = {_num(envelope.cca_ua_W_m2K)}   # water to core, per m2 of floor\n"
     validate(out)
@@ -423,6 +428,7 @@ def _envelope_arguments(envelope: OfficeEnvelope) -> str:
         ("--cca-ua", envelope.cca_ua_W_m2K, default.cca_ua_W_m2K),
         ("--cca-mass-flow", envelope.cca_mass_flow_max_kg_s, default.cca_mass_flow_max_kg_s),
         ("--cca-supply-temperature", envelope.cca_supply_temperature_K, default.cca_supply_temperature_K),
+        ("--cca-pump-share", envelope.cca_pump_share, default.cca_pump_share),
     ]
     return "".join(f" {flag} {value:g}" if isinstance(value, float) else f" {flag} {value}" for flag, value, base in options if value != base)
 

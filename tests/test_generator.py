@@ -197,7 +197,9 @@ def test_the_envelope_options_write_what_they_say():
     assert CONSTRUCTION_WEIGHT["heavy"] == pytest.approx(260.0 / 165.0)
     assert sc.constructions["external_wall"].u_value_W_m2K == 0.8
     assert sc.constructions["inner_wall"].u_value_W_m2K == defaults["inner_wall"].u_value_W_m2K
-    assert all(c.ua_W_m2K == 30.0 and c.mass_flow_max_kg_s == 0.2 for c in sc.cca_circuits)
+    assert all(c.ua_W_m2K == 30.0 and c.mass_flow_max_kg_s == 0.2 and c.pump_mass_flow_max_kg_s is None for c in sc.cca_circuits)
+    pumped = validate(generate_office(1, 12, envelope=OfficeEnvelope(cca_pump_share=0.6)))
+    assert all(c.pump_mass_flow_max_kg_s == pytest.approx(0.6 * 0.1 * len(c.rooms), abs=1e-3) for c in pumped.cca_circuits)
     assert "--construction heavy --facade-u-value 0.8 --cca-ua 30 --cca-mass-flow 0.2" in generate_office(1, 12, envelope=envelope)
 
 
