@@ -102,6 +102,7 @@ class ZoneAgent(InboxLoop):
         self.finished = False
         self.z = np.zeros(self.N)
         self.dual = np.zeros(self.N)
+        self.rho = scenario.admm.rho  # the coordinator's, when it adapts rho
         self.solved: tuple[str, int] | None = None  # (coordinator incarnation, step) last solved
         self.registered_with: str | None = None  # the coordinator incarnation that accepted this zone
         self.reregister = False  # a new coordinator replaced the one registered with
@@ -144,8 +145,9 @@ class ZoneAgent(InboxLoop):
             log.info("%s: stopped by its zone host", self.zone_id)
             self.finished = True
         elif isinstance(item, StepStart):
-            self.step_start = item
-            self.step_start_received = time.monotonic()
+            if self.control.obeys(self.keys.step_start(), item, self.followed()):
+                self.step_start = item
+                self.step_start_received = time.monotonic()
         elif isinstance(item, PlantForecast):
             if item.zone_id == self.zone_id:
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
@@ -155,13 +157,14 @@ class ZoneAgent(InboxLoop):
                 self.signals[item.step] = item
                 self._forget_signals()
         elif isinstance(item, CoordinatorIteration):
-            if item.incarnation != self.registered_with:
+            if not self.control.obeys(self.keys.coordinator_iteration(), item, self.followed()) or item.incarnation != self.registered_with:
                 return
             self.coordinator_update = item
             if self.circuit in item.global_cca_kg_s and len(item.global_cca_kg_s[self.circuit]) == self.N:
                 self.z = np.asarray(item.global_cca_kg_s[self.circuit], float)
             if self.zone_id in item.duals and len(item.duals[self.zone_id]) == self.N:
                 self.dual = np.asarray(item.duals[self.zone_id], float)
+            self.rho = self.rho_from(item.rho)
         elif isinstance(item, ZoneTemperature):
             key = self.keys.zone_temperature(item.zone_id)
             if item.incarnation not in self.neighbour_incarnations.get(item.zone_id, set()):
@@ -173,6 +176,12 @@ class ZoneAgent(InboxLoop):
                 history = self.neighbour_trajectories.setdefault(item.zone_id, [])
                 history.append(item)
                 del history[:-NEIGHBOUR_HISTORY]
+
+    def followed(self) -> set[str]:
+        """The coordinator incarnations whose steps and iterations this zone takes: the one it registered
+        with and any alive (a coordinator resumed in its place announces its step before this zone has
+        registered with it again)."""
+        return self.coordinators | {self.registered_with} - {None}
 
     def tend(self) -> float | None:
         """A coordinator gone for ``coordinator_wait_s`` ends the zone; until then, wake when it will."""
@@ -261,9 +270,10 @@ class ZoneAgent(InboxLoop):
         # the ones this zone last heard
         self.z = self._horizon_vector(start.global_cca_kg_s.get(self.circuit))
         self.dual = self._horizon_vector(start.duals.get(self.zone_id))
+        self.rho = self.rho_from(start.rho)
         iteration = 1
         while True:
-            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.scenario.admm.rho)
+            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.rho)
             status = outcome.reported_status
             if outcome.failed:
                 log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, outcome.status, step, iteration)
@@ -310,6 +320,10 @@ class ZoneAgent(InboxLoop):
                 )
             )
             return
+
+    def rho_from(self, rho: dict[str, float] | None) -> float:
+        """The penalty of this zone's circuit as the coordinator sent it; the scenario's without one."""
+        return float(rho[self.circuit]) if rho is not None and self.circuit in rho else self.scenario.admm.rho
 
     def _horizon_vector(self, values: np.ndarray | None) -> np.ndarray:
         return np.asarray(values, float).copy() if values is not None and len(values) == self.N else np.zeros(self.N)

@@ -74,7 +74,7 @@ class Settings:
     plant_timeout_s: float = 120.0
     startup_timeout_s: float = 180.0
     strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM; or a BUILDING_STRATEGIES one, decided here
-    run_key: str | None = None  # dmpc run's key: its RunControl carries the tag the children check (dmpc.run_control)
+    run_key: str | None = None  # dmpc run's key: its coordinator-only messages carry the tag the children check (dmpc.run_control)
 
 
 @dataclass
@@ -110,6 +110,7 @@ class Coordinator(InboxLoop):
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.record_fetched = None  # records a measurement fetched from the plant's history (main: the recorder)
+        self.admit_member = None  # tells the recorder of a zone accepted (main: Recorder.admit): its messages are recorded whole
         self.events = EventLog(self.out_dir / "events.jsonl", on_failure=self.inbox.put)  # a failed write stops the run (absorb)
         self.run_log = RunLog(scenario, self.physics, self.disturbances, self.events, ITERATION_COLUMNS)
         self.engine = StepEngine(scenario, admm=settings.strategy == "distributed")  # the ADMM state: consensus per circuit, last trajectories
@@ -160,6 +161,8 @@ class Coordinator(InboxLoop):
         if accepted:
             with self.membership.lock:
                 self.membership.registered[request.zone_id] = request.incarnation
+            if self.admit_member is not None:  # before the reply: the zone's first message comes after it
+                self.admit_member(request.zone_id, request.incarnation)
         adm = self.scenario.admm
         reply = RegisterReply(
             sender=COORDINATOR_SENDER,
@@ -362,7 +365,8 @@ class Coordinator(InboxLoop):
         return StepReport(inputs=applied, fallback=set(fallback)), outcome
 
     def publish(self, key: str, message) -> None:
-        self.session.put(key, encode(message), **publication(self.keys.parse(key).kind))
+        """Put ``message`` on ``key``; a coordinator-only message carries the run key's tag (dmpc.run_control)."""
+        self.session.put(key, encode(signed(self.settings.run_key, self.keys.prefix, message)), **publication(self.keys.parse(key).kind))
 
     # -- the run -----------------------------------------------------------------------------
     @property
@@ -455,6 +459,7 @@ class Coordinator(InboxLoop):
             strategy=self.settings.strategy,
             global_cca_kg_s=begun.z,
             duals=begun.duals,
+            rho=self.engine.rho_published,
         )
         self.publish(self.keys.step_start(), self.current_step_start)
         iteration_started = time.perf_counter()
@@ -483,6 +488,7 @@ class Coordinator(InboxLoop):
                     iteration=k,
                     global_cca_kg_s=update.z,
                     duals=update.duals,
+                    rho=self.engine.rho_published,
                     primal_residual_kg_s=update.primal_max,
                     dual_residual_kg_s=update.dual_max,
                     nash_residual_K=update.nash_published,
@@ -569,13 +575,7 @@ class Coordinator(InboxLoop):
     def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
         self.publish(
             self.keys.run_control(),
-            signed(
-                self.settings.run_key,
-                self.keys.prefix,
-                RunControl(
-                    sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason
-                ),
-            ),
+            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason),
         )
         timeseries, iterations = self.run_log.timeseries(self.state), self.run_log.iterations()
         rejected = dict(self.rejected_before)
@@ -617,13 +617,15 @@ def main(
     from ..messages.roles import coordinator_role
     from ..runtime import declare_listeners, declare_tokens
     from ..records.record import Recorder
+    from .resume import ResumeError
     from .resume import resume as resume_run
 
     keys = BusKeys(run_prefix(scenario, run_id))
     with open_session(config) as session, ExitStack() as stack:
         # first, so that the record holds every message of the run and the tokens already there
         # (messages.roles.recorder_role); closed last, after the token below is withdrawn
-        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=(settings or Settings()).strategy)
+        settings = settings or Settings()
+        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=settings.strategy, run_key=settings.run_key)
         stack.callback(recorder.close)
         recorder.on_failure = lambda failure: coordinator.inbox.put(failure)  # the coordinator, made below, stops the run
 
@@ -632,7 +634,9 @@ def main(
             if progress:
                 progress(step, steps, report)
 
-        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings or Settings(), step_completed, member_registered)
+        coordinator = Coordinator(scenario, session, keys, steps, out_dir, settings, step_completed, member_registered)
+        recorder.admit(COORDINATOR_SENDER, coordinator.incarnation)  # before anything it publishes
+        coordinator.admit_member = recorder.admit
         role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
             member_exits(coordinator.inbox.put)
@@ -650,6 +654,8 @@ def main(
         try:
             coordinator.run(resume_run(coordinator, recorder, session) if resume else 0)
             return coordinator.finish(plots=plots)
+        except ResumeError:  # nothing run: the run directory stays its predecessor's, and the members wait on
+            raise
         except RunAborted as exc:
             coordinator.finish(reason=str(exc), plots=False)
             raise

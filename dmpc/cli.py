@@ -225,8 +225,10 @@ def cmd_coordinator(args) -> int:
     from .coordinator.process import Settings
     from .coordinator.process import main as coordinator_main
     from .output.rundir import format_kpi_summary
+    from .run_control import run_key_from_env
 
-    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy)
+    # a coordinator given a run's key (DMPC_RUN_KEY) signs what it commands, as dmpc run's does
+    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy, run_key=run_key_from_env())
     if args.resume:
         from .records.record import RecordError, read_record
 
@@ -243,9 +245,14 @@ def cmd_coordinator(args) -> int:
         # the coordinator's process solves only the centralized problem; the zones' NLPs are theirs, maybe on other machines
         steps, run_id = api.steps_for(scenario, args.days, settings.strategy, solves_here=settings.strategy == "centralized"), args.run_id
         out = args.out or api.default_out_dir(scenario, settings.strategy)
-    kpis = coordinator_main(
-        scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
-    )
+    from .coordinator.resume import ResumeError
+
+    try:
+        kpis = coordinator_main(
+            scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
+        )
+    except ResumeError as exc:
+        raise UserError(f"--resume {args.resume}: {exc}") from None
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -390,6 +397,7 @@ def cmd_scenario(args) -> int:
         cca_ua_W_m2K=args.cca_ua,
         cca_mass_flow_max_kg_s=args.cca_mass_flow,
         cca_supply_temperature_K=args.cca_supply_temperature,
+        cca_pump_share=args.cca_pump_share,
     )
     try:
         text = generate_office(args.floors, args.rooms_per_floor, seed=args.seed, cca=args.cca, name=args.name, envelope=envelope)
@@ -623,6 +631,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cca-ua", type=float, default=None, metavar="W/m2K", help="CCA water-to-core heat transfer per m2 of floor (default the schema's 20)")
     p.add_argument("--cca-mass-flow", type=float, default=0.1, metavar="KG/S", help="CCA mass flow limit per room section (default 0.1)")
     p.add_argument("--cca-supply-temperature", type=float, default=303.15, metavar="K", help="CCA supply water temperature (default 303.15)")
+    p.add_argument(
+        "--cca-pump-share",
+        type=float,
+        default=None,
+        metavar="F",
+        help="each circuit's pump delivers at once this share of its sections' summed maximum flow, e.g. 0.6 (default: no limit)",
+    )
     p.add_argument("--out", default=None, help="file to write (default: standard output)")
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_scenario)

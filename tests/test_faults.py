@@ -371,7 +371,8 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         assert sum(counts.values()) == expected[name], (name, counts, expected[name])
     record = read_record(run.out)
     recorded = inspect_record(record)
-    assert sum(recorded.rejected_by_reason.values()) == sent["published"], "the record holds every bad payload published"
+    assert sum(recorded.rejected_by_reason.values()) == sent["published"] + 300, "the record holds every bad payload published, and the stranger's"
+    assert recorded.rejected_by_reason["unknown_sender"] == 300, "the stranger's well-formed messages recorded as nobody's"
     assert processes_mentioning(run.run_id) == []
     record_fault(
         "bad payloads (fuzzed) and a stranger's well-formed messages on every key",
