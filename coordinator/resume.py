@@ -133,7 +133,7 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
         )
     fetched = [step for step in range(recorded_steps, plant_steps) if step not in measured]
     for step in fetched:
-        recorder.record_message(keys.plant_measurement(), history[step])
+        recorder.record_missing_measurement(keys.plant_measurement(), history[step], step)
         recorder.sync(step)
     lost = recorded.steps_in_damage(plant_steps)
     if recorded.damage:

@@ -344,4 +344,7 @@ def reconstruct_events(record: Record) -> list[dict]:
                         events.append({"time": recorded.t, "step": m.step, "event": "zone_timed_out", "zone": zone, "iteration": m.iteration})
             elif m.kind == "plant_trigger":
                 events += [{"time": recorded.t, "step": m.step, "event": "fallback", "zone": zone} for zone in m.fallback_zones]
+    # by step, stably: a measurement fetched from the plant's history while it stepped on alone can be
+    # recorded after a later step's, which came live
+    events.sort(key=lambda event: event["step"])
     return events

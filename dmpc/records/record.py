@@ -175,6 +175,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._measured = threading.Condition(self._lock)
         self._measured_steps: set[int] = set()
+        self._every_measured_step: set[int] = set()  # never pruned: a measurement fetched later is recorded only if none came live
         self._rejected_frames = 0  # rejected payloads recorded since the last sync marker
         self._rejected_uncounted: dict[str, int] = {}  # reason -> count beyond REJECTED_FRAMES_PER_STEP, since the last sync
         self._rejected_uncounted_bytes = 0
@@ -273,9 +274,19 @@ class Recorder:
                 self._write({**self._stamp(), "key": key, "sender": message.sender, "payload": payload})
             if message is not None and message.kind == "plant_measurement":
                 self._measured_steps.add(message.step)
+                self._every_measured_step.add(message.step)
                 self._measured.notify_all()
         if key_expr is not None and any(pattern.includes(key_expr) for pattern in self._handed_on):
             self._take(key, message, rejection)
+
+    def record_missing_measurement(self, key: str, payload: bytes, step: int) -> bool:
+        """A plant measurement fetched from the plant's history: recorded unless step ``step``'s came
+        through the subscription meanwhile (the plant steps on while a coordinator resumes); whether it was."""
+        with self._lock:
+            if step in self._every_measured_step:
+                return False
+        self.record_message(key, payload)
+        return True
 
     def _write_unaccepted(self, key: str, payload: bytes, rejection: MessageRejected | None, stranger: BusMessage | None = None) -> None:
         """A rejected payload, one on a foreign key or a ``stranger``'s message: at most
