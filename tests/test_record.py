@@ -254,6 +254,10 @@ def test_the_recorder_records_messages_as_sent_liveliness_and_durable_sync_marke
             watch = session.liveliness().declare_subscriber(f"{PREFIX}/**", on_token)
             token = session.liveliness().declare_token(keys.plant_alive(PLANT_INCARNATION))
             assert seen_token.wait(5.0)
+            deadline = time.monotonic() + 5.0  # the recorder's own callback may run after ours on a loaded machine
+            while ("plant", PLANT_INCARNATION) not in recorder.members and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert ("plant", PLANT_INCARNATION) in recorder.members, "the recorder saw the plant's token: its measurements are a member's"
             session.put(keys.step_start(), step_start(0))
             session.put(keys.zone_cca("room1"), foreign_payload)
             session.put(keys.plant_measurement(), measurement(0))
