@@ -41,10 +41,11 @@ RUN_ORDER = ("distributed", "rule-based", "centralized", "decentralized")
 KPI_KEYS = ("energy_kJ", "discomfort_Kh", "closed_loop_cost", "solver_failures", "iterations_mean", "computation_s", "consensus_mae")
 
 
-def variant_file(work: Path, label: str, base: Path, disturbance_model: str) -> Path:
-    """A scenario that extends ``base`` with the estimator's disturbance model stated."""
+def variant_file(work: Path, label: str, base: Path, disturbance_model: str, horizon_steps: int | None = None) -> Path:
+    """A scenario that extends ``base`` with the estimator's disturbance model stated (and a shorter horizon, for a smoke run)."""
     path = work / f"{label}.toml"
-    path.write_text(f'extends = "{base.resolve()}"\n\n[estimator]\ndisturbance_model = "{disturbance_model}"\n', encoding="utf-8")
+    horizon = f"horizon_steps = {horizon_steps}\n" if horizon_steps else ""
+    path.write_text(f'extends = "{base.resolve()}"\n{horizon}\n[estimator]\ndisturbance_model = "{disturbance_model}"\n', encoding="utf-8")
     return path
 
 
@@ -88,14 +89,19 @@ def main() -> None:
     parser.add_argument("--plants", default=",".join(PLANTS), help=f"comma-separated subset of {', '.join(PLANTS)}")
     parser.add_argument("--strategies", default=",".join(MPC_STRATEGIES), help="comma-separated MPC strategies (the baseline always runs)")
     parser.add_argument("--work", default=None, help="keep scenario files, excitation data and run directories here (default: a temporary directory)")
-    parser.add_argument("--smoke", action="store_true", help="minutes: the stated mismatch, five steps, distributed and the baseline, one room fitted to a day")
+    parser.add_argument(
+        "--smoke",
+        action="store_true",
+        help="seconds: the stated mismatch, five steps of a 2 h horizon, distributed and the baseline, one room fitted to half a day",
+    )
     parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/offset_free.json)")
     args = parser.parse_args()
     plants = [p.strip() for p in args.plants.split(",") if p.strip()]
     strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
-    identify_rooms = None
+    identify_rooms, horizon_steps = None, None
     if args.smoke:
-        args.days, args.excite_days, plants, strategies, identify_rooms = 5 * 900.0 / 86400.0, 1.0, ["stated_mismatch"], ["distributed"], ["room1"]
+        args.days, args.excite_days, plants, strategies, identify_rooms = 5 * 900.0 / 86400.0, 0.5, ["stated_mismatch"], ["distributed"], ["room1"]
+        horizon_steps = 8
     unknown = sorted(set(plants) - set(PLANTS)) + sorted(set(strategies) - set(MPC_STRATEGIES))
     if unknown:
         parser.error(f"unknown plant or strategy: {', '.join(unknown)}")
@@ -107,11 +113,11 @@ def main() -> None:
         tasks = []  # (plant, controllers, strategy, scenario file)
         for plant in plants:
             base = PLANTS[plant]
-            controllers = {"offset_free": variant_file(work, f"{plant}_offset_free", base, "air_heat_gain")}
+            controllers = {"offset_free": variant_file(work, f"{plant}_offset_free", base, "air_heat_gain", horizon_steps)}
             if plant != "own_model":  # on their own model the disturbance model changes nothing worth five days (docs/results.md)
-                controllers["no_disturbance_model"] = variant_file(work, f"{plant}_none", base, "none")
+                controllers["no_disturbance_model"] = variant_file(work, f"{plant}_none", base, "none", horizon_steps)
                 fitted, identification[plant] = identified_file(work, plant, base, args.excite_days, identify_rooms)
-                controllers["identified_offset_free"] = variant_file(work, f"{plant}_identified_offset_free", fitted, "air_heat_gain")
+                controllers["identified_offset_free"] = variant_file(work, f"{plant}_identified_offset_free", fitted, "air_heat_gain", horizon_steps)
             tasks.append((plant, "baseline", "rule-based", base))
             tasks += [(plant, label, strategy, path) for label, path in controllers.items() for strategy in strategies]
         tasks.sort(key=lambda task: RUN_ORDER.index(task[2]))  # distributed and the baseline first: partial results are written as they come

@@ -2,6 +2,8 @@
 
 import socket
 
+import pytest
+
 from dmpc.cli import main
 
 
@@ -36,6 +38,7 @@ def test_resume_needs_a_run_record_and_takes_nothing_the_record_says(tmp_path, c
     assert "give none of them" in capsys.readouterr().err
 
 
+@pytest.mark.long
 def test_compare_runs_the_chosen_strategies_only_in_the_order_given(tmp_path, capsys):
     """Also side by side (--jobs 2: each strategy in its own process, started slowest first): the
     table keeps the order asked for, and a run's figures are those it has when run alone."""

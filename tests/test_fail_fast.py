@@ -123,6 +123,7 @@ def assert_one_line_and_a_readable_run_directory(ran, out: Path, who: str, why: 
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long
 def test_a_plant_whose_integrator_fails_ends_the_run_within_seconds_naming_it(tmp_path):
     ran, out, _ = run_with_fault(tmp_path, "plant-integrator-fails", "plant", 2)
     kpis, exited = assert_one_line_and_a_readable_run_directory(ran, out, "plant", 'CVode returned "CV_CONV_FAILURE"')

@@ -12,6 +12,7 @@ from dmpc.scenarios import load_scenario
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_centralized_optimum_is_no_worse_than_the_distributed_consensus_plan():
     scenario = load_scenario()
     scenario.admm.max_iterations = 25

@@ -452,6 +452,7 @@ def test_a_zone_cannot_subscribe_to_everything(deployment):
 
 
 @pytest.mark.multiprocess
+@pytest.mark.long
 def test_a_distributed_run_completes_with_the_acl_on(deployment, tmp_path):
     steps = 3
     days = str(steps * 900 / 86400)
