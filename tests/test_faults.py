@@ -266,7 +266,7 @@ def test_thousands_of_bad_payloads_on_every_subscriber_are_counted_and_the_run_g
         keys.run_control(): ("run_control", ["coordinator", "plant", *agents]),  # the coordinator counts a command not its own
         keys.plant_trigger(): ("plant_trigger", ["plant"]),
         keys.plant_measurement(): ("plant_measurement", ["coordinator"]),
-        keys.plant_signals(): ("plant_signals", agents),
+        keys.plant_signals(): ("plant_signals", ["coordinator", *agents]),  # the coordinator reads them too (building strategies over the bus)
     }
     for z in agents:
         targets[keys.plant_forecast(z)] = ("plant_forecast", [z])
