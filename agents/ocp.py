@@ -200,6 +200,8 @@ class CollocationProblem:
         weights[HEAT.convector] = sc.costs.convector_weight
         weights[HEAT.cca] = sc.costs.cca_weight
         weights[HEAT.light] = sc.costs.light_weight
+        self.back_off_K = sc.comfort.mpc_back_off_K
+        """How far inside the comfort band the plan holds the air, K (:meth:`_planned_band`)."""
         self.offset_free = sc.estimator.disturbance_model == "air_heat_gain" and not sc.measurement.full_state
         """Whether the rooms' estimated unmeasured heat gains (``air_heat_gain_W``) enter the model, held over the horizon."""
         gain_rate = gain_rate_matrix(model, rooms) if self.offset_free else None
@@ -501,9 +503,8 @@ class CollocationProblem:
 
     def _planned_band(self, lower_K: np.ndarray, upper_K: np.ndarray) -> dict[str, np.ndarray]:
         """The band the plan holds: the comfort band narrowed by the scenario's back-off on each side, to its middle where it is narrower than that."""
-        back_off = self.physics.scenario.comfort.mpc_back_off_K
         middle = 0.5 * (lower_K + upper_K)
-        return {"comfort_lower": np.minimum(lower_K + back_off, middle), "comfort_upper": np.maximum(upper_K - back_off, middle)}
+        return {"comfort_lower": np.minimum(lower_K + self.back_off_K, middle), "comfort_upper": np.maximum(upper_K - self.back_off_K, middle)}
 
     def parameter_value(self, p: np.ndarray, name: str) -> np.ndarray:
         """Parameter field ``name`` of the vector ``p``, in its shape."""

@@ -481,12 +481,21 @@ CONTROLLER_LABELS = {
 }
 
 
+def _result_document(benchmark: str, path: Path | None) -> dict | None:
+    """The result file of ``benchmark`` (``path``, default benchmarks/results/<benchmark>.json); None when there is none."""
+    path = path or RESULTS / f"{benchmark}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _no_result(benchmark: str) -> str:
+    return f"No `benchmarks/results/{benchmark}.json` yet: run `benchmarks/{benchmark}.py`.\n"
+
+
 def render_offset_free_table(path: Path | None = None) -> str:
     """benchmarks/results/offset_free.json as a table: a row per plant and controllers, a column per strategy."""
-    path = path or RESULTS / "offset_free.json"
-    if not path.exists():
-        return "No `benchmarks/results/offset_free.json` yet: run `benchmarks/offset_free.py`.\n"
-    document = json.loads(path.read_text())
+    document = _result_document("offset_free", path)
+    if document is None:
+        return _no_result("offset_free")
     results = document["results"]
     rows = results["rows"]
     strategies = [s for s in ("distributed", "decentralized", "centralized") if any(s in c for p in rows.values() for c in p.values())]
@@ -519,10 +528,9 @@ def render_offset_free_table(path: Path | None = None) -> str:
 
 def render_fault_table(path: Path | None = None) -> str:
     """benchmarks/results/faults.json as a table: a row per fault test, with what the test measured and its result."""
-    path = path or RESULTS / "faults.json"
-    if not path.exists():
-        return "No `benchmarks/results/faults.json` yet: run `benchmarks/faults.py`.\n"
-    document = json.loads(path.read_text())
+    document = _result_document("faults", path)
+    if document is None:
+        return _no_result("faults")
     results = document["results"]
     rows = results["rows"]
     failed = [r for r in rows if r["result"] not in ("passed", "skipped")]
