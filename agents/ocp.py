@@ -136,8 +136,9 @@ class ProblemAddition:
         """The scaled input ``name`` (one of ``supplied_inputs``) of room ``room`` in the interval block ``W``."""
         raise NotImplementedError
 
-    def objective(self, problem: CollocationProblem, P: ca.SX, k: int, inputs: list[ca.SX]):
-        """This addition's objective term of interval ``k`` (``inputs``: each room's physical inputs), or None."""
+    def objective(self, problem: CollocationProblem, P: ca.SX, k: int, inputs: list[ca.SX], states: ca.SX):
+        """This addition's objective term of interval ``k`` (``inputs``: each room's physical inputs;
+        ``states``: (nodes, collocation points), deviations from T_REF in K), or None."""
         return None
 
     def scaled_inputs(self, problem: CollocationProblem, blocks: np.ndarray) -> dict[str, np.ndarray]:
@@ -166,12 +167,30 @@ class ConsensusTerm(ProblemAddition):
     def parameter_values(self, problem, cca_global=None, cca_dual=None, rho=0.0, **_):
         return {"cca_global": cca_global, "cca_dual": cca_dual, "rho": np.array([rho], float)}
 
-    def objective(self, problem, P, k, inputs):
+    def objective(self, problem, P, k, inputs, states):
         z = problem.param_symbol(P, "cca_global", k)
         lam = problem.param_symbol(P, "cca_dual", k)
         rho = problem.param_symbol(P, "rho", 0)
         deviation = inputs[0][INPUT.cca_mass_flow_kg_s] - z
         return lam * deviation + 0.5 * rho * deviation**2
+
+
+class CooperationTerm(ProblemAddition):
+    """Sensitivity-driven cooperation on the thermal coupling (Scheu and Marquardt 2011): the
+    gradient of the neighbours' optimal objectives with respect to this room's air at each
+    collocation point (N, points; objective units per K) is a parameter, and the objective gains
+    its product with the room's air (as a deviation from T_REF), a first-order model of what this
+    room's plan costs its neighbours. The constant of that model is left out: it moves no decision."""
+
+    def declare_parameters(self, problem, params):
+        params.add("neighbour_cost_gradient", (problem.N, problem.degree))
+
+    def parameter_values(self, problem, neighbour_cost_gradient=None, **_):
+        return {"neighbour_cost_gradient": np.zeros((problem.N, problem.degree)) if neighbour_cost_gradient is None else neighbour_cost_gradient}
+
+    def objective(self, problem, P, k, inputs, states):
+        gradient = problem.param_symbol(P, "neighbour_cost_gradient", k)
+        return ca.dot(gradient, states[problem.air_index[0], :].T)
 
 
 class CollocationProblem:
@@ -357,7 +376,7 @@ class CollocationProblem:
                 self._light(rows, P, inputs, k, r)
                 objective += energy_k[r] + discomfort_cost
             for part in self.additions:
-                term = part.objective(self, P, k, inputs)
+                term = part.objective(self, P, k, inputs, X)
                 if term is not None:
                     objective += term
             energy_terms.append(energy_k)
@@ -424,10 +443,13 @@ class CollocationProblem:
         return opts
 
     # -- parameters and guesses --------------------------------------------------------------
-    def parameters(self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0, air_heat_gain_W=None) -> np.ndarray:
+    def parameters(
+        self, x0, window: Disturbances, neighbour_air=None, cca_global=None, cca_dual=None, rho=0.0, air_heat_gain_W=None, neighbour_cost_gradient=None
+    ) -> np.ndarray:
         """The parameter vector of a solve: the initial state, the forecast ``window`` from now on,
         the neighbours' air (N, points, neighbours) when coupled, the rooms' estimated heat gains (W,
-        held over the horizon; none: zero) when offset-free, and the additions' values."""
+        held over the horizon; none: zero) when offset-free, and the additions' values (the
+        cooperative term's gradient (N, points), objective units per K; none: zero)."""
         N = self.N
         idx = [window.room_ids.index(r) for r in self.rooms]
         coupling_ids = self._coupling_ids()
@@ -449,7 +471,7 @@ class CollocationProblem:
             gain = np.zeros(self.n_rooms) if air_heat_gain_W is None else np.asarray(air_heat_gain_W, float)
             values["air_heat_gain_W"] = np.broadcast_to(gain, (N, self.n_rooms))
         for part in self.additions:
-            values.update(part.parameter_values(self, cca_global=cca_global, cca_dual=cca_dual, rho=rho))
+            values.update(part.parameter_values(self, cca_global=cca_global, cca_dual=cca_dual, rho=rho, neighbour_cost_gradient=neighbour_cost_gradient))
         return self.params.pack(values)
 
     def _coupling_ids(self) -> list[int]:
@@ -617,10 +639,38 @@ class CollocationProblem:
 
 class ZoneProblem(CollocationProblem):
     """A room's local problem (Eq. 2-9): coupled to neighbours by parameters (their air trajectories);
-    with ``admm`` the consensus term on its CCA copy (:class:`ConsensusTerm`), if the room is in a CCA circuit."""
+    with ``admm`` the consensus term on its CCA copy (:class:`ConsensusTerm`), if the room is in a CCA
+    circuit; with ``cooperative`` (and neighbours) the neighbours' cost gradient on its air
+    (:class:`CooperationTerm`), and :meth:`cost_gradient` gives its own cost's gradient with respect to
+    its neighbours' air."""
 
-    def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True):
+    def __init__(self, physics: BuildingPhysics, room_id: str, *, coupled: bool = True, admm: bool = True, cooperative: bool = False):
         self.room_id = room_id
         self.neighbours = physics.scenario.neighbours_of(room_id) if coupled else []
+        self.cooperative = cooperative and bool(self.neighbours)
         additions = (ConsensusTerm(),) if admm and physics.scenario.circuit_of(room_id) is not None else ()
+        if self.cooperative:
+            additions += (CooperationTerm(),)
         super().__init__(physics, physics.zone_model(room_id, coupled=coupled), [room_id], physics.scenario.solver.zone, additions)
+        self._cost_gradient = self._cost_gradient_function() if self.cooperative else None
+
+    def _cost_gradient_function(self) -> ca.Function:
+        """(w, p, lam_g) -> the gradient of the Lagrangian f + lam_g' g with respect to the neighbour-air
+        parameters: at an optimum the gradient of the optimal objective (the envelope theorem), which
+        IPOPT's lam_p is the negative of. A function of those entries alone, evaluated after a solve,
+        so the solvers keep CasADi's lam_p (its largest function, every parameter) switched off."""
+        lam_g = ca.SX.sym("lam_g", self.n_g)
+        P = self._nlp["p"]
+        lagrangian = self._nlp["f"] + ca.dot(lam_g, self._nlp["g"])
+        neighbour_p = P[self.params.indices("neighbour_air").ravel().tolist()]
+        return ca.Function("neighbour_cost_gradient", [self._nlp["x"], P, lam_g], [ca.gradient(lagrangian, neighbour_p)])
+
+    def cost_gradient(self, p: np.ndarray) -> np.ndarray | None:
+        """(N, collocation points, neighbours): the gradient of the last solve's optimal objective
+        (solved with parameters ``p``) with respect to each neighbour's air, objective units per K;
+        None when the problem is not cooperative or has no solution to take it at."""
+        if self._cost_gradient is None or self._last is None:
+            return None
+        w, _, lam_g = self._last
+        gradient = np.array(self._cost_gradient(w, p, lam_g)).ravel()
+        return gradient.reshape(self.params.shape("neighbour_air"))

@@ -173,6 +173,10 @@ class ZoneAgent(InboxLoop):
                 self.inbox.counter.reject(key, MessageRejected("unknown_sender", f"{item.zone_id}/{item.incarnation} never seen alive"))
                 return
             if item.zone_id in self.controller.neighbours and item.trajectory_K.shape == (self.N, self.degree):
+                gradient = (item.cost_gradient_per_K or {}).get(self.zone_id)
+                if gradient is not None and gradient.shape != (self.N, self.degree):
+                    self.inbox.counter.reject(key, MessageRejected("wrong_shape", f"cost_gradient_per_K[{self.zone_id}]: shape {gradient.shape}"))
+                    return
                 history = self.neighbour_trajectories.setdefault(item.zone_id, [])
                 history.append(item)
                 del history[:-NEIGHBOUR_HISTORY]
@@ -215,6 +219,17 @@ class ZoneAgent(InboxLoop):
             if msg is not None and nb in participants:
                 latest[nb] = (msg.step, msg.trajectory_K)
         return self.controller.neighbour_air(step, latest, lambda nb: self.measured_air(nb, step))
+
+    def neighbour_gradients(self, step: int, iteration: int) -> dict[str, tuple[int, np.ndarray]]:
+        """Cooperative: each neighbour's gradient of its optimal objective with respect to this zone's
+        air, from the same message as its trajectory (:meth:`neighbour_air`)."""
+        participants = self.step_start.participants if self.step_start else []
+        published = {}
+        for nb in self.controller.neighbours:
+            msg = self.neighbour_trajectory(nb, step, iteration)
+            if msg is not None and nb in participants:
+                published[nb] = (msg.step, msg.cost_gradient_per_K)
+        return self.controller.gradients_on_own_air(published)
 
     def measured_air(self, room_id: str, step: int) -> float:
         """A room's air temperature at the start of ``step``: measured, or the scenario's initial one."""
@@ -273,7 +288,8 @@ class ZoneAgent(InboxLoop):
         self.rho = self.rho_from(start.rho)
         iteration = 1
         while True:
-            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.rho)
+            gradients = self.neighbour_gradients(step, iteration) if self.controller.cooperative else None
+            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.rho, neighbour_gradients=gradients)
             status = outcome.reported_status
             if outcome.failed:
                 log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, outcome.status, step, iteration)
@@ -286,6 +302,8 @@ class ZoneAgent(InboxLoop):
                         trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float),
                         initial_state_K=np.ascontiguousarray(zone_state, float),
                         heat_gain_W=self.controller.heat_gain_W,
+                        cost_gradient_per_K=outcome.cost_gradient,
+                        neighbour_cost_gradient_per_K=outcome.neighbour_cost_gradient,
                     )
                 )
             )

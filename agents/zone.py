@@ -37,6 +37,8 @@ class ZoneOutcome:
     status: str  # the solver's
     ipopt_iterations: int
     degraded: bool = False  # this solve ended a run of DEGRADED_AFTER_FAILURES or more failed ones
+    cost_gradient: dict[str, np.ndarray] | None = None  # cooperative: neighbour -> d(own optimal objective)/d(its air) (N, points), per K; None after a failed solve
+    neighbour_cost_gradient: np.ndarray | None = None  # cooperative: the gradient on its own air the solve used (N, points), per K
 
     @property
     def reported_status(self) -> str:
@@ -52,7 +54,11 @@ class ZoneController:
             raise ValueError(f"unknown zone mode {mode!r}")
         self.physics, self.room_id, self.mode = physics, room_id, mode
         coupled = mode == "distributed"
-        self.problem = ZoneProblem(physics, room_id, coupled=coupled, admm=coupled)
+        self.cooperative = coupled and physics.scenario.admm.thermal_coupling == "cooperative"
+        self.problem = ZoneProblem(physics, room_id, coupled=coupled, admm=coupled, cooperative=self.cooperative)
+        self.sensitivity_step = physics.scenario.admm.sensitivity_step
+        self.used_gradient: tuple[int, np.ndarray] | None = None
+        """Cooperative: (step it was used at, (N, points)) the neighbours' cost gradient of the last solve, the base of the next one's damping."""
         self.neighbours = self.problem.neighbours
         self.state_names = self.problem.model.node_names
         building_names = [n.name for n in physics.building_nodes]
@@ -88,14 +94,20 @@ class ZoneController:
         cca_dual: np.ndarray | None = None,
         rho: float = 0.0,
         heat_gain_W: float | None = None,
+        neighbour_gradients: Mapping[str, tuple[int, np.ndarray]] | None = None,
     ) -> ZoneOutcome:
         """Solve for MPC step ``step``; ``neighbour_air`` is (N, collocation points, neighbours) K
         (:meth:`neighbour_air`); ``heat_gain_W`` the unmeasured gain held over the horizon (default: the
-        estimator's, when offset-free). A failed solve offers the fallback plan and counts towards degraded."""
+        estimator's, when offset-free); ``neighbour_gradients`` (cooperative) each neighbour's (step
+        made at, gradient of its optimal objective with respect to this room's air (N, points)), combined
+        by :meth:`neighbour_cost_gradient`. A failed solve offers the fallback plan and counts towards degraded."""
         gain = self.heat_gain_W if heat_gain_W is None else heat_gain_W
-        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho, None if gain is None else [gain])
+        used = self.neighbour_cost_gradient(step, neighbour_gradients or {}) if self.problem.cooperative else None
+        p = self.problem.parameters(zone_state, window, neighbour_air, cca_global, cca_dual, rho, None if gain is None else [gain], used)
         cold_guess = self.problem.cold_guess(zone_state, window) if self.problem.needs_cold_start else None  # not on the hot path
         solution = self.problem.solve(p, cold_guess)
+        if used is not None:
+            self.used_gradient = (step, used)
         self.consecutive_failures = 0 if solution.success else self.consecutive_failures + 1
         if solution.success:
             self._plan = (step, solution)
@@ -108,10 +120,57 @@ class ZoneController:
                 solution.solve_s,
                 solution.status,
                 solution.iterations,
+                cost_gradient=self._cost_gradient_by_neighbour(p),
+                neighbour_cost_gradient=used,
             )
         inputs, air = self.fallback_plan(step, zone_state)
         degraded = self.consecutive_failures >= DEGRADED_AFTER_FAILURES
-        return ZoneOutcome(None, inputs, inputs[:, INPUT.cca_mass_flow_kg_s], air, True, solution.solve_s, solution.status, solution.iterations, degraded)
+        return ZoneOutcome(
+            None,
+            inputs,
+            inputs[:, INPUT.cca_mass_flow_kg_s],
+            air,
+            True,
+            solution.solve_s,
+            solution.status,
+            solution.iterations,
+            degraded,
+            neighbour_cost_gradient=used,
+        )
+
+    def _cost_gradient_by_neighbour(self, p: np.ndarray) -> dict[str, np.ndarray] | None:
+        gradient = self.problem.cost_gradient(p)
+        return None if gradient is None else {nb: np.ascontiguousarray(gradient[:, :, i]) for i, nb in enumerate(self.neighbours)}
+
+    def gradients_on_own_air(self, published: Mapping[str, tuple[int, Mapping[str, np.ndarray] | None]]) -> dict[str, tuple[int, np.ndarray]]:
+        """Neighbour -> (step made at, the gradient of its optimal objective with respect to this room's
+        air), from what each room published last (room -> (step, its cost gradient by neighbour, or
+        None)); a neighbour that published none for this room is left out."""
+        out = {}
+        for nb in self.neighbours:
+            made_at, by_room = published.get(nb, (0, None))
+            if by_room is not None and self.room_id in by_room:
+                out[nb] = (made_at, by_room[self.room_id])
+        return out
+
+    def neighbour_cost_gradient(self, step: int, gradients: Mapping[str, tuple[int, np.ndarray]]) -> np.ndarray:
+        """(N, collocation points), objective units per K: the gradient of the neighbours' optimal
+        objectives with respect to this room's air that its next solve adds to its objective. The sum
+        of ``gradients`` (neighbour -> (step made at, (N, points))), each shifted to ``step``, taken at
+        ``sensitivity_step`` with the rest from the gradient the last solve used (:attr:`used_gradient`,
+        shifted): the gradient is exact only where the neighbour linearised, and a step below 1 keeps a
+        plan from overshooting a model it is moving away from, as a relaxed fixed-point iteration does.
+        The first solve takes the sum whole. A neighbour without a gradient (its solve failed, or none
+        heard yet) adds nothing."""
+        total = np.zeros((self.horizon, self.degree))
+        for nb in self.neighbours:
+            if nb in gradients:
+                made_at, gradient = gradients[nb]
+                total += shift_horizon(np.asarray(gradient, float), max(step - made_at, 0))
+        if self.used_gradient is None or self.sensitivity_step >= 1.0:
+            return total
+        made_at, before = self.used_gradient
+        return self.sensitivity_step * total + (1.0 - self.sensitivity_step) * shift_horizon(before, max(step - made_at, 0))
 
     def neighbour_air(self, step: int, trajectories: Mapping[str, tuple[int, np.ndarray]], measured_air: Callable[[str], float]) -> np.ndarray | None:
         """(N, collocation points, neighbours) K, the neighbour air of a solve at ``step`` (None without

@@ -119,6 +119,8 @@ class ZoneStrategy:
         self.zones = {r: ZoneController(physics, r, mode) for r in physics.room_ids}
         self.engine = StepEngine(physics.scenario, admm=mode == "distributed")
         self.last_outcomes: dict[str, ZoneOutcome] = {}  # room -> its outcome in the last iteration of the last step
+        self.cost_gradients: dict[str, tuple[int, dict[str, np.ndarray] | None]] = {}
+        """Cooperative: room -> (step, its last published cost gradient by neighbour), as its neighbours hear it on the bus."""
         self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
 
     def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
@@ -145,7 +147,9 @@ class ZoneStrategy:
             for rid, zone in self.zones.items():
                 z, dual = engine.targets(rid)
                 neighbours = zone.neighbour_air(step, latest, measured_air.__getitem__)
-                outcomes[rid] = zone.solve(step, zone_states[rid], window, neighbours, z, dual, engine.rho_of(rid))
+                gradients = zone.gradients_on_own_air(self.cost_gradients)
+                outcomes[rid] = zone.solve(step, zone_states[rid], window, neighbours, z, dual, engine.rho_of(rid), neighbour_gradients=gradients)
+            self.cost_gradients.update({r: (step, o.cost_gradient) for r, o in outcomes.items()})  # None after a failed solve, as on the bus
             update = engine.iterate(
                 k,
                 {

@@ -260,6 +260,21 @@ class Admm(_Strict):
     rho_factor: float = Field(default=2.0, gt=1, description="Residual balancing: the factor rho changes by, -")
     rho_balance: float = Field(default=10.0, gt=1, description="Residual balancing: the ratio of the residuals that changes rho, -")
     rho_range: float = Field(default=1000.0, gt=1, description="Residual balancing: rho stays within [rho / rho_range, rho * rho_range], -")
+    thermal_coupling: Literal["nash", "cooperative"] = Field(
+        default="nash",
+        description="How distributed MPC's zones treat the air temperatures they exchange: 'nash', each zone minimises its own cost "
+        "against its neighbours' last trajectories (the paper's Nash exchange, Eq. 1); 'cooperative', each zone also publishes the "
+        "gradient of its optimal objective with respect to each neighbour's air trajectory, and each zone adds its neighbours' "
+        "gradients with respect to its own air as a linear term to its objective (sensitivity-driven distributed MPC, Scheu and "
+        "Marquardt 2011), so the iteration heads for the building's optimum instead of a Nash point",
+    )
+    sensitivity_step: float = Field(
+        default=1.0,
+        gt=0,
+        le=1,
+        description="cooperative only: the share of a neighbour's newest gradient a zone takes in each iteration, the rest being the "
+        "gradient it used before (1: the newest alone, Scheu and Marquardt's first-order model), -",
+    )
 
 
 class SolvePolicy(_Strict):
