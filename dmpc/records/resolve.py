@@ -35,6 +35,8 @@ class ZoneResolve:
     temperature_max_abs_diff_K: float
     inputs_from: list[str]
     """Where each input of the re-solve came from, for the printout."""
+    gradient_max_abs_diff_per_K: float | None = None
+    """Cooperative ([admm] thermal_coupling): max |neighbours' cost gradient the re-solve used - the one the zone published it used|, objective units per K."""
 
 
 def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneResolve:
@@ -45,7 +47,8 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
     the iteration before (for iteration 1 the last ones of the step before, shifted one interval; a
     neighbour not taking part, or never heard of, at its measured air temperature) and the global CCA
     and its dual from the coordinator's update before (for iteration 1 the previous step's last,
-    shifted; zeros at step 0)."""
+    shifted; zeros at step 0); cooperative, its neighbours' cost gradients from those same messages
+    and, for the damping, the gradient its own solve before used."""
     scenario = record.scenario()
     if zone not in scenario.room_ids:
         raise ValueError(f"unknown zone {zone!r}; scenario {scenario.name!r} has {', '.join(scenario.room_ids)}")
@@ -89,7 +92,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
     sources.append(f"forecast: plant forecast of step {step}")
 
     participants = index.step_starts[step].message.participants
-    latest = {}
+    latest, published = {}, {}
     for nb in controller.neighbours:
         heard = [key for key in index.temperatures if key[2] == nb and key[:2] < (step, iteration)]
         if nb not in participants or not heard:
@@ -97,9 +100,20 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
             continue
         msg_step, msg_iteration, _ = max(heard)
         latest[nb] = (msg_step, index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K)
+        published[nb] = (msg_step, index.temperatures[(msg_step, msg_iteration, nb)].message.cost_gradient_per_K)
         shift = min(step - msg_step, N - 1)
         sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}" + (f", shifted {shift} interval(s)" if shift else ""))
     neighbour_air = controller.neighbour_air(step, latest, measured_air)
+    gradients = None
+    if controller.cooperative:
+        gradients = controller.gradients_on_own_air(published)
+        heard = ", ".join(f"{nb}'s of step {published[nb][0]}" for nb in gradients) or "none"
+        sources.append(f"neighbours' cost gradient on {zone}'s air: {heard}, as they published it with their trajectories")
+        own = [key for key in index.temperatures if key[2] == zone and key[:2] < (step, iteration)]
+        if own:  # the base of the damping (sensitivity_step): the gradient the zone's solve before used
+            before = index.temperatures[max(own)].message
+            if before.neighbour_cost_gradient_per_K is not None:
+                controller.used_gradient = (before.step, np.asarray(before.neighbour_cost_gradient_per_K, float))
 
     in_circuit = scenario.circuit_of(zone)
     circuit = in_circuit.id if in_circuit is not None else None  # a room in no circuit: no global CCA, no dual
@@ -133,8 +147,10 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
     rho = float(rho_by_circuit[circuit]) if rho_by_circuit is not None and circuit in rho_by_circuit else scenario.admm.rho
     if rho != scenario.admm.rho:
         sources.append(f"rho: {rho:g}, the coordinator's (adaptive penalty)")
-    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, rho, 0.0 if gain is None else gain)
+    outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, rho, 0.0 if gain is None else gain, neighbour_gradients=gradients)
     cca_message, temperature_message = recorded_cca.message, recorded_temperature.message
+    used, recorded_used = outcome.neighbour_cost_gradient, temperature_message.neighbour_cost_gradient_per_K
+    gradient_diff = None if used is None or recorded_used is None else float(np.max(np.abs(used - recorded_used)))
     first_solve = min(key for key in index.cca if key[2] == zone) == (step, iteration, zone)
     return ZoneResolve(
         zone=zone,
@@ -153,6 +169,7 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         cca_max_abs_diff_kg_s=float(np.max(np.abs(outcome.cca_local - cca_message.mass_flow_kg_s))),
         temperature_max_abs_diff_K=float(np.max(np.abs(outcome.air_trajectory - temperature_message.trajectory_K))),
         inputs_from=sources,
+        gradient_max_abs_diff_per_K=gradient_diff,
     )
 
 
@@ -169,4 +186,6 @@ def format_resolve(result: ZoneResolve) -> str:
         f"max |d air trajectory| {result.temperature_max_abs_diff_K:.3e} K, "
         f"|d objective| {abs(result.objective - result.recorded_objective):.3e}",
     ]
+    if result.gradient_max_abs_diff_per_K is not None:
+        lines.append(f"neighbours' cost gradient used: max |d| {result.gradient_max_abs_diff_per_K:.3e} per K against the one the zone published")
     return "\n".join(lines)
