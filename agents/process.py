@@ -25,6 +25,7 @@ from ..messages import (
     ANY,
     BusKeys,
     CoordinatorIteration,
+    CostGradients,
     MessageRejected,
     PlantForecast,
     PlantHistoryRequest,
@@ -173,9 +174,10 @@ class ZoneAgent(InboxLoop):
                 self.inbox.counter.reject(key, MessageRejected("unknown_sender", f"{item.zone_id}/{item.incarnation} never seen alive"))
                 return
             if item.zone_id in self.controller.neighbours and item.trajectory_K.shape == (self.N, self.degree):
-                gradient = (item.cost_gradient_per_K or {}).get(self.zone_id)
+                gradients = item.cost_gradients.to_neighbours_per_K if item.cost_gradients is not None else None
+                gradient = (gradients or {}).get(self.zone_id)
                 if gradient is not None and gradient.shape != (self.N, self.degree):
-                    self.inbox.counter.reject(key, MessageRejected("wrong_shape", f"cost_gradient_per_K[{self.zone_id}]: shape {gradient.shape}"))
+                    self.inbox.counter.reject(key, MessageRejected("wrong_shape", f"cost_gradients[{self.zone_id}]: shape {gradient.shape}"))
                     return
                 history = self.neighbour_trajectories.setdefault(item.zone_id, [])
                 history.append(item)
@@ -228,7 +230,7 @@ class ZoneAgent(InboxLoop):
         for nb in self.controller.neighbours:
             msg = self.neighbour_trajectory(nb, step, iteration)
             if msg is not None and nb in participants:
-                published[nb] = (msg.step, msg.cost_gradient_per_K)
+                published[nb] = (msg.step, msg.cost_gradients.to_neighbours_per_K if msg.cost_gradients is not None else None)
         return self.controller.gradients_on_own_air(published)
 
     def measured_air(self, room_id: str, step: int) -> float:
@@ -289,7 +291,8 @@ class ZoneAgent(InboxLoop):
         iteration = 1
         while True:
             gradients = self.neighbour_gradients(step, iteration) if self.controller.cooperative else None
-            outcome = self.controller.solve(step, zone_state, window, self.neighbour_air(step, iteration), self.z, self.dual, self.rho, neighbour_gradients=gradients)
+            neighbour_air = self.neighbour_air(step, iteration)
+            outcome = self.controller.solve(step, zone_state, window, neighbour_air, self.z, self.dual, self.rho, neighbour_gradients=gradients)
             status = outcome.reported_status
             if outcome.failed:
                 log.warning("%s: solve failed (%s) at step %d iteration %d: sending the previous plan, shifted", self.zone_id, outcome.status, step, iteration)
@@ -302,8 +305,9 @@ class ZoneAgent(InboxLoop):
                         trajectory_K=np.ascontiguousarray(outcome.air_trajectory, float),
                         initial_state_K=np.ascontiguousarray(zone_state, float),
                         heat_gain_W=self.controller.heat_gain_W,
-                        cost_gradient_per_K=outcome.cost_gradient,
-                        neighbour_cost_gradient_per_K=outcome.neighbour_cost_gradient,
+                        cost_gradients=None
+                        if outcome.neighbour_cost_gradient is None
+                        else CostGradients(to_neighbours_per_K=outcome.cost_gradient, on_own_air_per_K=outcome.neighbour_cost_gradient),
                     )
                 )
             )

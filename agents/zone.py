@@ -37,7 +37,7 @@ class ZoneOutcome:
     status: str  # the solver's
     ipopt_iterations: int
     degraded: bool = False  # this solve ended a run of DEGRADED_AFTER_FAILURES or more failed ones
-    cost_gradient: dict[str, np.ndarray] | None = None  # cooperative: neighbour -> d(own optimal objective)/d(its air) (N, points), per K; None after a failed solve
+    cost_gradient: dict[str, np.ndarray] | None = None  # cooperative: neighbour -> d(own optimal objective)/d(its air) (N, points), per K; None if failed
     neighbour_cost_gradient: np.ndarray | None = None  # cooperative: the gradient on its own air the solve used (N, points), per K
 
     @property

@@ -103,6 +103,20 @@ class _FromZone(BusMessage):
 
 
 # -- zones -------------------------------------------------------------------------------------
+class CostGradients(_Strict):
+    """The cooperative exchange's gradients of one zone's solve (sensitivity-driven distributed MPC)."""
+
+    to_neighbours_per_K: dict[ZoneId, Array2D] | None = Field(
+        description="Neighbour zone id -> the gradient of this zone's optimal objective (as it solved it) with respect to that "
+        "neighbour's air temperature at its collocation points, shape (horizon, collocation_points), objective units per K; the "
+        "neighbour adds it to its own objective. None after a failed solve"
+    )
+    on_own_air_per_K: Array2D = Field(
+        description="The gradient of the neighbours' objectives with respect to this zone's air that its solve added to its objective "
+        "(their published gradients summed, damped by [admm] sensitivity_step), shape (horizon, collocation_points), objective units per K"
+    )
+
+
 class ZoneTemperature(_FromZone):
     """A zone's predicted room-air temperature for one iteration; neighbours subscribe to it."""
 
@@ -119,18 +133,8 @@ class ZoneTemperature(_FromZone):
         description="The unmeasured heat gain on the room's air that the zone's estimator believes its model misses, held over the horizon "
         "it solved with (offset-free estimation), W; None without that estimation",
     )
-    cost_gradient_per_K: dict[ZoneId, Array2D] | None = Field(
-        default=None,
-        description="[admm] thermal_coupling = 'cooperative': neighbour zone id -> the gradient of this zone's optimal objective "
-        "(as it solved it) with respect to that neighbour's air temperature at its collocation points, shape (horizon, "
-        "collocation_points), objective units per K; the neighbour adds it to its own objective. None in the Nash exchange, and "
-        "after a failed solve",
-    )
-    neighbour_cost_gradient_per_K: Array2D | None = Field(
-        default=None,
-        description="[admm] thermal_coupling = 'cooperative': the gradient of the neighbours' objectives with respect to this "
-        "zone's air that its solve added to its objective (their published gradients summed, damped by sensitivity_step), shape "
-        "(horizon, collocation_points), objective units per K; None in the Nash exchange",
+    cost_gradients: CostGradients | None = Field(
+        default=None, description="[admm] thermal_coupling = 'cooperative': the gradients this zone exchanges with its neighbours; None in the Nash exchange"
     )
 
 

@@ -17,7 +17,7 @@ import pytest
 from dmpc.agents.zone import ZoneController
 from dmpc.coordinator.centralized import CentralizedProblem
 from dmpc.coordinator.closed_loop import ZoneStrategy
-from dmpc.messages import MessageRejected, ZoneTemperature, decode, encode, new_incarnation, pack
+from dmpc.messages import CostGradients, MessageRejected, ZoneTemperature, decode, encode, new_incarnation, pack
 from dmpc.model.physics import BuildingPhysics
 from dmpc.plant.disturbances import disturbances_for
 from dmpc.scenarios.schema import Scenario, load_scenario, scenario_from_dict
@@ -80,11 +80,12 @@ def test_the_cost_gradient_from_the_multipliers_is_the_finite_difference_of_the_
     for k, j in [(0, 0), (0, 1), (3, 1), (8, 0), (N - 1, 1)]:
         bump = np.zeros_like(neighbour)
         bump[k, j, 0] = h
-        fd = (zone_solve(room4, window, zone_state, neighbour + bump)[0].objective - zone_solve(room4, window, zone_state, neighbour - bump)[0].objective) / (2 * h)
+        up, down = zone_solve(room4, window, zone_state, neighbour + bump)[0], zone_solve(room4, window, zone_state, neighbour - bump)[0]
+        fd = (up.objective - down.objective) / (2 * h)
         assert abs(gradient[k, j] - fd) <= 1e-5 + 1e-3 * abs(fd), (k, j, gradient[k, j], fd)
-    whole = (
-        zone_solve(room4, window, zone_state, neighbour + h)[0].objective - zone_solve(room4, window, zone_state, neighbour - h)[0].objective
-    ) / (2 * h)  # the neighbour 1 mK warmer throughout
+    whole = (zone_solve(room4, window, zone_state, neighbour + h)[0].objective - zone_solve(room4, window, zone_state, neighbour - h)[0].objective) / (
+        2 * h
+    )  # the neighbour 1 mK warmer throughout
     assert abs(gradient.sum() - whole) <= 1e-3 * abs(whole), (gradient.sum(), whole)
 
 
@@ -158,19 +159,22 @@ def temperature(**fields) -> ZoneTemperature:
 
 def test_a_zone_temperature_carries_the_gradients_and_refuses_bad_ones():
     gradient = np.linspace(-0.01, 0.01, HORIZON * 2).reshape(HORIZON, 2)
-    message = temperature(cost_gradient_per_K={"room3": gradient}, neighbour_cost_gradient_per_K=-gradient)
+    message = temperature(cost_gradients=CostGradients(to_neighbours_per_K={"room3": gradient}, on_own_air_per_K=-gradient))
     back = decode(encode(message), expected_kind="zone_temperature")
-    np.testing.assert_array_equal(back.cost_gradient_per_K["room3"], gradient)
-    np.testing.assert_array_equal(back.neighbour_cost_gradient_per_K, -gradient)
-    assert decode(encode(temperature()), expected_kind="zone_temperature").cost_gradient_per_K is None  # Nash: none
+    np.testing.assert_array_equal(back.cost_gradients.to_neighbours_per_K["room3"], gradient)
+    np.testing.assert_array_equal(back.cost_gradients.on_own_air_per_K, -gradient)
+    assert decode(encode(temperature()), expected_kind="zone_temperature").cost_gradients is None  # Nash: none
+    after_failure = temperature(cost_gradients=CostGradients(to_neighbours_per_K=None, on_own_air_per_K=gradient))
+    assert decode(encode(after_failure), expected_kind="zone_temperature").cost_gradients.to_neighbours_per_K is None
     bad = gradient.copy()
     bad[3, 1] = np.nan
-    for fields, reason in (
-        ({"cost_gradient_per_K": {"room3": bad}}, "non_finite"),
-        ({"cost_gradient_per_K": {"room3": gradient.ravel()}}, "invalid_field"),  # one dimension, not (horizon, points)
-        ({"cost_gradient_per_K": {"room/3": gradient}}, "invalid_field"),  # not a zone id
-        ({"neighbour_cost_gradient_per_K": bad}, "non_finite"),
+    for gradients, reason in (
+        ({"to_neighbours_per_K": {"room3": bad}, "on_own_air_per_K": gradient}, "non_finite"),
+        ({"to_neighbours_per_K": {"room3": gradient.ravel()}, "on_own_air_per_K": gradient}, "invalid_field"),  # one dimension, not (horizon, points)
+        ({"to_neighbours_per_K": {"room/3": gradient}, "on_own_air_per_K": gradient}, "invalid_field"),  # not a zone id
+        ({"to_neighbours_per_K": None, "on_own_air_per_K": bad}, "non_finite"),
+        ({"to_neighbours_per_K": None}, "invalid_field"),  # what the solve used is always said
     ):
         with pytest.raises(MessageRejected) as rejected:
-            decode(pack(temperature().model_dump() | fields), expected_kind="zone_temperature")
-        assert rejected.value.reason_kind == reason, (fields, rejected.value)
+            decode(pack(temperature().model_dump() | {"cost_gradients": gradients}), expected_kind="zone_temperature")
+        assert rejected.value.reason_kind == reason, (gradients, rejected.value)

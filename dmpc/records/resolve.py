@@ -100,7 +100,8 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
             continue
         msg_step, msg_iteration, _ = max(heard)
         latest[nb] = (msg_step, index.temperatures[(msg_step, msg_iteration, nb)].message.trajectory_K)
-        published[nb] = (msg_step, index.temperatures[(msg_step, msg_iteration, nb)].message.cost_gradient_per_K)
+        exchanged = index.temperatures[(msg_step, msg_iteration, nb)].message.cost_gradients
+        published[nb] = (msg_step, exchanged.to_neighbours_per_K if exchanged is not None else None)
         shift = min(step - msg_step, N - 1)
         sources.append(f"neighbour {nb}: trajectory of step {msg_step}, iteration {msg_iteration}" + (f", shifted {shift} interval(s)" if shift else ""))
     neighbour_air = controller.neighbour_air(step, latest, measured_air)
@@ -112,8 +113,8 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         own = [key for key in index.temperatures if key[2] == zone and key[:2] < (step, iteration)]
         if own:  # the base of the damping (sensitivity_step): the gradient the zone's solve before used
             before = index.temperatures[max(own)].message
-            if before.neighbour_cost_gradient_per_K is not None:
-                controller.used_gradient = (before.step, np.asarray(before.neighbour_cost_gradient_per_K, float))
+            if before.cost_gradients is not None:
+                controller.used_gradient = (before.step, np.asarray(before.cost_gradients.on_own_air_per_K, float))
 
     in_circuit = scenario.circuit_of(zone)
     circuit = in_circuit.id if in_circuit is not None else None  # a room in no circuit: no global CCA, no dual
@@ -149,7 +150,8 @@ def resolve_zone(record: Record, zone: str, step: int, iteration: int) -> ZoneRe
         sources.append(f"rho: {rho:g}, the coordinator's (adaptive penalty)")
     outcome = controller.solve(step, zone_state, window, neighbour_air, z, dual, rho, 0.0 if gain is None else gain, neighbour_gradients=gradients)
     cca_message, temperature_message = recorded_cca.message, recorded_temperature.message
-    used, recorded_used = outcome.neighbour_cost_gradient, temperature_message.neighbour_cost_gradient_per_K
+    used = outcome.neighbour_cost_gradient
+    recorded_used = temperature_message.cost_gradients.on_own_air_per_K if temperature_message.cost_gradients is not None else None
     gradient_diff = None if used is None or recorded_used is None else float(np.max(np.abs(used - recorded_used)))
     first_solve = min(key for key in index.cca if key[2] == zone) == (step, iteration, zone)
     return ZoneResolve(
