@@ -39,7 +39,7 @@ def two_rooms(thermal_coupling: str | None = "cooperative", **admm) -> Scenario:
         room["initial_temperature_K"] = initial_K
     data["couplings"] = [c for c in data["couplings"] if set(c["rooms"]) <= set(ROOMS)]
     data["cca_circuits"][0]["rooms"] = list(ROOMS)
-    data["admm"].update(max_iterations=30, primal_threshold=1e-5, dual_threshold=1e-5, nash_threshold=1e-4, **admm)
+    data["admm"].update({"max_iterations": 30, "primal_threshold": 1e-5, "dual_threshold": 1e-5, "nash_threshold": 1e-4, **admm})
     if thermal_coupling is not None:
         data["admm"]["thermal_coupling"] = thermal_coupling
     return scenario_from_dict(data, source="two_rooms")
