@@ -4,7 +4,8 @@ It registers with the coordinator, then for every MPC step it takes part in: wai
 and the building's signals of the step before (``plant/signals``: what is measured, never the
 plant's states), brings its state estimate up to the step's start (``agents.estimator``), solves
 its local problem (``agents.zone``: neighbours' air trajectories and the ADMM terms as parameters),
-publishes its air trajectory (neighbours subscribe to it directly) and its local CCA copy, and
+publishes its air trajectory (neighbours subscribe to it directly; in the cooperative thermal coupling
+with its cost's gradients to its neighbours' air) and its local CCA copy, and
 reacts to the coordinator's iteration status: solve again, or publish its plan.
 
 When its coordinator dies the zone waits for another (``faults.coordinator_wait_s``): a coordinator

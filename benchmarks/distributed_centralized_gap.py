@@ -13,7 +13,10 @@ from that very plant state:
   same coupled problem, with its inputs fixed: the open-loop suboptimality of the distributed step;
 - repeats the distributed step with tight ADMM settings (25 iterations, thresholds 1e-4 kg/s and
   1e-3 K) from a fresh start and prices that plan too: how much of the gap the thresholds and the
-  iteration cap leave, and how much the Nash exchange's fixed point itself.
+  iteration cap leave, and how much the Nash exchange's fixed point itself;
+- repeats it once more with the same tight settings and the cooperative thermal coupling
+  (``[admm] thermal_coupling = "cooperative"``) and prices that plan: how much of the Nash point's
+  gap the neighbours' cost gradients close.
 The gaps are open-loop costs over the whole horizon (kWh-weighted energy + comfort penalty), so
 they add up to more than the closed-loop difference, which only pays for the applied first steps.
 """
@@ -56,6 +59,8 @@ def gaps(scenario, steps: int, every: int) -> list[dict]:
     distributed = ZoneStrategy(physics, "distributed")
     tight_scenario = scenario_from_dict({**scenario.model_dump(mode="json"), "admm": {**scenario.admm.model_dump(), **TIGHT_ADMM}})
     tight_physics = BuildingPhysics(tight_scenario)
+    cooperative_admm = {**tight_scenario.admm.model_dump(), "thermal_coupling": "cooperative"}
+    cooperative_physics = BuildingPhysics(scenario_from_dict({**tight_scenario.model_dump(mode="json"), "admm": cooperative_admm}))
     central = CentralizedProblem(physics)
     state = simulator.initial_state
     rows = []
@@ -70,25 +75,32 @@ def gaps(scenario, steps: int, every: int) -> list[dict]:
             tight = ZoneStrategy(tight_physics, "distributed")
             tight_report = tight.decide(step, state, disturbances)
             tight_cost = priced(central, p, state, window, plan_of(tight, tight_physics))
+            cooperative = ZoneStrategy(cooperative_physics, "distributed")
+            cooperative_report = cooperative.decide(step, state, disturbances)
+            cooperative_cost = priced(central, p, state, window, plan_of(cooperative, cooperative_physics))
             rows.append(
                 {
                     "step": step,
                     "centralized_optimum": optimum.objective if optimum.success else float("nan"),
                     "distributed_plan": distributed_cost,
                     "tight_admm_plan": tight_cost,
+                    "tight_cooperative_plan": cooperative_cost,
                     "iterations": report.iterations,
                     "tight_iterations": tight_report.iterations,
                     "primal_residual": report.primal_residual,
                     "nash_residual": report.nash_residual,
                     "tight_primal_residual": tight_report.primal_residual,
                     "tight_nash_residual": tight_report.nash_residual,
+                    "tight_cooperative_iterations": cooperative_report.iterations,
+                    "tight_cooperative_nash_residual": cooperative_report.nash_residual,
                 }
             )
             r = rows[-1]
             print(
                 f"step {step:4d}: centralized {r['centralized_optimum']:9.4f}  distributed {r['distributed_plan']:9.4f} "
                 f"(+{r['distributed_plan'] - r['centralized_optimum']:.4f}, {report.iterations} it)  "
-                f"tight ADMM {r['tight_admm_plan']:9.4f} (+{r['tight_admm_plan'] - r['centralized_optimum']:.4f}, {tight_report.iterations} it)",
+                f"tight ADMM {r['tight_admm_plan']:9.4f} (+{r['tight_admm_plan'] - r['centralized_optimum']:.4f}, {tight_report.iterations} it)  "
+                f"tight cooperative {cooperative_cost:9.4f} (+{cooperative_cost - r['centralized_optimum']:.4f}, {cooperative_report.iterations} it)",
                 flush=True,
             )
         outcome = simulator.step_through(state, report.inputs, disturbances, step)
@@ -114,7 +126,9 @@ def main() -> None:
     relative_tight = [(r["tight_admm_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
     print(f"{len(rows)} steps compared in {time.perf_counter() - started:.0f} s")
     print(f"open-loop gap of the distributed plan: median {statistics.median(relative):.2%}, max {max(relative):.2%}")
+    relative_cooperative = [(r["tight_cooperative_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
     print(f"open-loop gap with tight ADMM:        median {statistics.median(relative_tight):.2%}, max {max(relative_tight):.2%}")
+    print(f"  and cooperative coupling:           median {statistics.median(relative_cooperative):.2%}, max {max(relative_cooperative):.2%}")
     summary = {
         "scenario": scenario.name,
         "steps": steps,
@@ -123,6 +137,8 @@ def main() -> None:
         "gap_max": max(relative),
         "tight_admm_gap_median": statistics.median(relative_tight),
         "tight_admm_gap_max": max(relative_tight),
+        "tight_cooperative_gap_median": statistics.median(relative_cooperative),
+        "tight_cooperative_gap_max": max(relative_cooperative),
     }
     write_results("distributed_centralized_gap", {"summary": summary, "rows": rows}, args.smoke, args.out)
 

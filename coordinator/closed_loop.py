@@ -111,7 +111,7 @@ class CentralizedStrategy:
 
 class ZoneStrategy:
     """Decentralized (each room alone, applied CCA = mean of the local copies) and distributed
-    (Nash exchange of air trajectories + consensus ADMM on the CCA, Algorithm 1), in one process:
+    (Nash or cooperative exchange of air trajectories + consensus ADMM on the CCA, Algorithm 1), in one process:
     the step is :class:`~.engine.StepEngine`'s, the answers come from each room's ZoneController."""
 
     def __init__(self, physics: BuildingPhysics, mode: str):
