@@ -178,3 +178,19 @@ def test_a_zone_temperature_carries_the_gradients_and_refuses_bad_ones():
         with pytest.raises(MessageRejected) as rejected:
             decode(pack(temperature().model_dump() | {"cost_gradients": gradients}), expected_kind="zone_temperature")
         assert rejected.value.reason_kind == reason, (gradients, rejected.value)
+
+
+def test_the_gradient_a_zone_uses_is_its_neighbours_shifted_to_the_step_and_damped_by_the_step_factor():
+    scenario = two_rooms("cooperative", sensitivity_step=0.25)
+    room4 = ZoneController(BuildingPhysics(scenario), "room4")
+    N, points = HORIZON, scenario.collocation_points
+    ramp = np.arange(N * points, dtype=float).reshape(N, points)
+    # what room3 published: a gradient for room4 (made at step 2), and nothing after a failed solve
+    assert room4.gradients_on_own_air({"room3": (2, {"room4": ramp})}) == {"room3": (2, ramp)}
+    assert room4.gradients_on_own_air({"room3": (2, None)}) == {} and room4.gradients_on_own_air({}) == {}
+    first = room4.neighbour_cost_gradient(3, {"room3": (2, ramp)})
+    np.testing.assert_array_equal(first, np.vstack([ramp[1:], ramp[-1:]]))  # shifted one interval, last repeated; the first taken whole
+    room4.used_gradient = (3, first)
+    later = room4.neighbour_cost_gradient(3, {"room3": (3, np.ones((N, points)))})
+    np.testing.assert_allclose(later, 0.25 * 1.0 + 0.75 * first)
+    assert np.all(room4.neighbour_cost_gradient(3, {}) == 0.75 * first), "a neighbour without a gradient adds nothing"
