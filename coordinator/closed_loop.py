@@ -161,13 +161,18 @@ class ZoneStrategy:
         return report
 
 
-def make_strategy(physics: BuildingPhysics, strategy: str):
+def make_strategy(physics: BuildingPhysics, strategy: str, steps: int = 0, seed: int = 0):
+    """The strategy's controller; ``steps`` and ``seed``: the identification experiment's length and draw."""
     if strategy == "rule-based":
         return RuleBasedStrategy(physics)
     if strategy == "centralized":
         return CentralizedStrategy(physics)
     if strategy in ZONE_STRATEGIES:
         return ZoneStrategy(physics, strategy)
+    if strategy == "excite":
+        from ..identify.excite import ExcitationStrategy
+
+        return ExcitationStrategy(physics, steps, seed)
     raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
 
 

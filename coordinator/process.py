@@ -75,6 +75,7 @@ class Settings:
     startup_timeout_s: float = 180.0
     strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM; or a BUILDING_STRATEGIES one, decided here
     run_key: str | None = None  # dmpc run's key: its coordinator-only messages carry the tag the children check (dmpc.run_control)
+    excitation_seed: int = 0  # strategy "excite" (dmpc excite on a foreign plant): the seed of its pseudo-random steps
 
 
 @dataclass
@@ -118,7 +119,7 @@ class Coordinator(InboxLoop):
         if settings.strategy in BUILDING_STRATEGIES:
             from .closed_loop import make_strategy
 
-            self.controller = make_strategy(self.physics, settings.strategy)
+            self.controller = make_strategy(self.physics, settings.strategy, steps=steps, seed=settings.excitation_seed)
         self.signals: dict[int, PlantSignals] = {}  # step -> what the building measured after it (for the controller above)
         self.plant_alive: set[str] = set()
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message

@@ -705,7 +705,7 @@ def cmd_identify(args) -> int:
 
 
 def cmd_excite(args) -> int:
-    from .identify.excite import write_experiment
+    from .identify.excite import run_dir_of, write_experiment
     from .scenarios.schema import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -715,6 +715,8 @@ def cmd_excite(args) -> int:
         f"wrote {path}: {args.days:g} days of pseudo-random steps on {scenario.name}'s plant ({scenario.plant.summary}); "
         f"fit it with dmpc identify {args.scenario} {path}"
     )
+    if scenario.plant.kind != "model":
+        print(f"the experiment's run directory: {run_dir_of(path)}")
     return 0
 
 

@@ -613,3 +613,35 @@ def test_a_setpoint_actuator_hands_the_planned_air_to_the_fmus_own_thermostat(mo
         assert plant.building._fmu.getReal([8]) == [pytest.approx(baseline)]
     finally:
         plant.close()
+
+
+@pytest.mark.multiprocess
+def test_dmpc_excite_on_an_fmu_plant_runs_the_experiment_over_the_bus_as_on_the_builtin_plant(built, tmp_path):
+    """`dmpc excite` on a plant that is not the scenario's own model: the experiment is the building's
+    controller of a bus run and its CSV the run's timeseries. The test FMU is the built-in model, so
+    identify reads the same air and the same pseudo-random inputs as from the in-process experiment."""
+    from dmpc.identify.data import read_identification_data
+    from dmpc.identify.excite import run_dir_of, write_experiment
+
+    directory, nominal = built
+    scenario_file = directory / "three_rooms_excite.json"
+    scenario_file.write_text(json.dumps({**nominal, "plant": fmu_table(nominal)}))
+    steps, seed = 8, 3
+    days = steps * 900 / 86400
+    out = tmp_path / "excite.csv"
+    proc = dmpc_cli("excite", str(scenario_file), "--days", str(days), "--seed", str(seed), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:] + run_logs(run_dir_of(out))
+    assert sorted(log.name for log in (run_dir_of(out) / "logs").glob("*.log")) == ["plant.log"], "the experiment decides in the coordinator"
+    builtin_file = write_experiment(scenario_from_dict(nominal), days, tmp_path / "builtin.csv", seed=seed)
+    nominal_scenario = scenario_from_dict(nominal)
+    over_the_bus, in_process = read_identification_data(out, nominal_scenario), read_identification_data(builtin_file, nominal_scenario)
+    # a run's timeseries has the air at each step's end, so its data start one period later, at the first measured air
+    assert in_process.intervals == steps and over_the_bus.intervals == steps - 1
+    in_process = in_process.part(1, steps)
+    assert over_the_bus.start == in_process.start
+    for rid in THREE_ROOMS:
+        np.testing.assert_allclose(over_the_bus.air_K[rid], in_process.air_K[rid], atol=1e-9, err_msg=f"{rid} air")
+        np.testing.assert_allclose(over_the_bus.inputs[rid], in_process.inputs[rid], atol=1e-12, err_msg=f"{rid} inputs")
+    moved = np.concatenate([over_the_bus.inputs[r][:, INPUT.convector_mass_flow_kg_s] for r in THREE_ROOMS])
+    assert moved.min() == 0.0 and moved.max() > 0.0, "the convectors stepped: the comparison is of something"
+    assert processes_mentioning(str(run_dir_of(out))) == []

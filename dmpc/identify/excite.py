@@ -8,13 +8,18 @@ override keeps the air inside the comfort band of the moment: within ``OVERRIDE_
 lower edge the room heats with everything it has, within the margin of the upper edge it stops
 heating and lowers its blinds. Artificial light gives the illuminance set-point when required.
 
-It runs in one process on the scenario's own plant (``[plant.multipliers]`` applied), through the
-plant's sensors (the scenario's measurement noise), over the scenario's weather and schedule.
+On the scenario's own model plant (``[plant.multipliers]`` applied) it runs in one process, through
+the plant's sensors (the scenario's measurement noise), over the scenario's weather and schedule.
+On any other plant (an FMU, EnergyPlus) :class:`Excitation` is the building's controller of a bus
+run, like ``dmpc run``'s rule-based one (:class:`ExcitationStrategy`), and the CSV is that run's
+``timeseries.csv``, which ``dmpc identify`` reads as it is; the run directory is kept beside it.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import shutil
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +29,7 @@ from ..model.physics import INPUT, INPUT_NAMES, BuildingPhysics, door_series_nam
 from ..plant.disturbances import disturbances_for
 from ..plant.mismatch import plant_physics
 from ..plant.sensors import Sensors
+from ..plant.signals import Disturbances
 from ..plant.simulator import BuildingSimulator, plant_disturbances
 from ..scenarios.schema import Scenario
 
@@ -48,26 +54,97 @@ def _binary_sequence(rng: np.random.Generator, steps: int, period_steps: int) ->
     return np.repeat(levels, period_steps)[:steps].astype(float)
 
 
-def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFrame:
-    """Run the experiment for ``days`` and return its table: the columns of ``dmpc.identify.data``, one row per sample."""
+def experiment_steps(scenario: Scenario, days: float) -> int:
+    """The experiment's sampling periods in ``days``; at least two, or a one-line error."""
     steps = int(round(days * 86400.0 / scenario.sampling_s))
     if steps < 2:
         raise ValueError(f"--days {days:g}: the experiment needs at least two sampling periods of {scenario.sampling_s:g} s")
+    return steps
+
+
+class Excitation:
+    """The experiment's decisions for ``steps`` periods: the pseudo-random steps, drawn once from
+    ``seed``, and the override that keeps the measured air inside the band."""
+
+    def __init__(self, scenario: Scenario, steps: int, seed: int = 0):
+        self.scenario = scenario
+        rng = np.random.default_rng(seed)
+        rooms = scenario.room_ids
+        every = {
+            name: max(1, int(round(period / scenario.sampling_s)))
+            for name, period in (("conv", CONVECTOR_PERIOD_S), ("cca", CCA_PERIOD_S), ("blinds", BLINDS_PERIOD_S))
+        }
+        self.convector = {r: _binary_sequence(rng, steps, every["conv"]) for r in rooms}
+        self.blinds = {r: _binary_sequence(rng, steps, every["blinds"]) for r in rooms}
+        self.cca = {c.id: _binary_sequence(rng, steps, every["cca"]) for c in scenario.cca_circuits}
+        self.steps = steps
+
+    def inputs(self, step: int, air: Mapping[str, float], disturbances: Disturbances) -> np.ndarray:
+        """(rooms, inputs) for period ``step`` from the air measured at its start; past the last
+        drawn period the sequences hold their last level."""
+        scenario, rooms = self.scenario, self.scenario.room_ids
+        k = min(step, self.steps - 1)
+        lower, upper = disturbances.comfort_lower_K[:, step], disturbances.comfort_upper_K[:, step]
+        inputs = np.zeros((len(rooms), len(INPUT_NAMES)))
+        for r, rid in enumerate(rooms):
+            room = scenario.room(rid)
+            circuit = scenario.circuit_of(rid)
+            inputs[r, INPUT.convector_mass_flow_kg_s] = self.convector[rid][k] * room.convector.mass_flow_max_kg_s
+            inputs[r, INPUT.cca_mass_flow_kg_s] = 0.0 if circuit is None else self.cca[circuit.id][k] * circuit.mass_flow_max_kg_s
+            lowered = self.blinds[rid][k] > 0 and room.window.area_m2 > 0
+            if air[rid] < lower[r] + OVERRIDE_MARGIN_K:
+                inputs[r, INPUT.convector_mass_flow_kg_s] = room.convector.mass_flow_max_kg_s
+                lowered = False
+            elif air[rid] > upper[r] - OVERRIDE_MARGIN_K:
+                inputs[r, INPUT.convector_mass_flow_kg_s] = 0.0
+                lowered = room.window.area_m2 > 0
+            inputs[r, INPUT.blind_position] = min(1.0, scenario.blinds.position_max) if lowered else 0.0
+            inputs[r, INPUT.slat_angle_deg] = min(LOWERED_SLAT_ANGLE_DEG, scenario.blinds.slat_angle_max_deg) if lowered else 0.0
+            inputs[r, INPUT.artificial_illuminance_lux] = disturbances.illuminance_setpoint_lux[r, step]
+        # a circuit is shared: it stops only when every room it serves is near its upper edge, and runs when any is near its lower edge
+        for circuit in scenario.cca_circuits:
+            idx = [rooms.index(rid) for rid in circuit.rooms]
+            if any(air[rooms[i]] < lower[i] + OVERRIDE_MARGIN_K for i in idx):
+                inputs[idx, INPUT.cca_mass_flow_kg_s] = circuit.mass_flow_max_kg_s
+            elif all(air[rooms[i]] > upper[i] - OVERRIDE_MARGIN_K for i in idx):
+                inputs[idx, INPUT.cca_mass_flow_kg_s] = 0.0
+        return inputs
+
+
+class ExcitationStrategy:
+    """:class:`Excitation` as the building's one controller of a bus run (``coordinator.closed_loop``'s
+    strategy interface: ``observe`` what the building measured, ``decide`` the next period)."""
+
+    def __init__(self, physics: BuildingPhysics, steps: int, seed: int = 0):
+        self.physics = physics
+        self.excitation = Excitation(physics.scenario, steps, seed)
+        self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
+
+    def observe(self, step: int, rooms) -> None:
+        self.measured_air.update({rid: float(room.measured["air_temperature_K"]) for rid, room in rooms.items()})
+
+    def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances):
+        from ..coordinator.closed_loop import air_of
+        from ..coordinator.engine import StepReport
+
+        inputs = self.excitation.inputs(step, self.measured_air if state is None else air_of(self.physics, state), disturbances)
+        rooms = self.physics.room_ids
+        cca = {c.id: float(inputs[rooms.index(c.rooms[0]), INPUT.cca_mass_flow_kg_s]) for c in self.physics.scenario.cca_circuits}
+        return StepReport(inputs=inputs, cca_global=cca)
+
+
+def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFrame:
+    """Run the experiment for ``days`` on the scenario's own model plant and return its table: the
+    columns of ``dmpc.identify.data``, one row per sample."""
+    steps = experiment_steps(scenario, days)
     if scenario.plant.kind != "model":
-        raise ValueError(f"plant.kind: the experiment runs in one process on the scenario's own model plant, not on a {scenario.plant.kind!r} plant")
+        raise ValueError(f"plant.kind: a {scenario.plant.kind!r} plant runs the experiment over the bus (write_experiment), not in this process")
     physics = BuildingPhysics(scenario)
     simulator = BuildingSimulator(plant_physics(scenario, physics), scenario.sampling_s)
     sensors = Sensors(physics)
     disturbances = disturbances_for(scenario, steps)
-    rng = np.random.default_rng(seed)
+    excitation = Excitation(scenario, steps, seed)
     rooms = scenario.room_ids
-    every = {
-        name: max(1, int(round(period / scenario.sampling_s)))
-        for name, period in (("conv", CONVECTOR_PERIOD_S), ("cca", CCA_PERIOD_S), ("blinds", BLINDS_PERIOD_S))
-    }
-    convector = {r: _binary_sequence(rng, steps, every["conv"]) for r in rooms}
-    blinds = {r: _binary_sequence(rng, steps, every["blinds"]) for r in rooms}
-    cca = {c.id: _binary_sequence(rng, steps, every["cca"]) for c in scenario.cca_circuits}
     state = simulator.initial_state
     air = {r: float(v) for r, v in zip(rooms, simulator.initial_state[[physics.building_model.index(f"{r}.air") for r in rooms]])}
     rows = []
@@ -75,31 +152,8 @@ def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFra
     for step in range(steps + 1):
         row = {"timestamp": (scenario.start + dt.timedelta(seconds=step * scenario.sampling_s)).isoformat()}
         k = min(step, steps - 1)  # the last row: the air at the end, the inputs of the last period again (not used)
-        lower, upper = disturbances.comfort_lower_K[:, k], disturbances.comfort_upper_K[:, k]
         if step < steps:
-            inputs = np.zeros((len(rooms), len(INPUT_NAMES)))
-            for r, rid in enumerate(rooms):
-                room = scenario.room(rid)
-                circuit = scenario.circuit_of(rid)
-                inputs[r, INPUT.convector_mass_flow_kg_s] = convector[rid][step] * room.convector.mass_flow_max_kg_s
-                inputs[r, INPUT.cca_mass_flow_kg_s] = 0.0 if circuit is None else cca[circuit.id][step] * circuit.mass_flow_max_kg_s
-                lowered = blinds[rid][step] > 0 and room.window.area_m2 > 0
-                if air[rid] < lower[r] + OVERRIDE_MARGIN_K:
-                    inputs[r, INPUT.convector_mass_flow_kg_s] = room.convector.mass_flow_max_kg_s
-                    lowered = False
-                elif air[rid] > upper[r] - OVERRIDE_MARGIN_K:
-                    inputs[r, INPUT.convector_mass_flow_kg_s] = 0.0
-                    lowered = room.window.area_m2 > 0
-                inputs[r, INPUT.blind_position] = min(1.0, scenario.blinds.position_max) if lowered else 0.0
-                inputs[r, INPUT.slat_angle_deg] = min(LOWERED_SLAT_ANGLE_DEG, scenario.blinds.slat_angle_max_deg) if lowered else 0.0
-                inputs[r, INPUT.artificial_illuminance_lux] = disturbances.illuminance_setpoint_lux[r, step]
-            # a circuit is shared: it stops only when every room it serves is near its upper edge, and runs when any is near its lower edge
-            for circuit in scenario.cca_circuits:
-                idx = [rooms.index(rid) for rid in circuit.rooms]
-                if any(air[rooms[i]] < lower[i] + OVERRIDE_MARGIN_K for i in idx):
-                    inputs[idx, INPUT.cca_mass_flow_kg_s] = circuit.mass_flow_max_kg_s
-                elif all(air[rooms[i]] > upper[i] - OVERRIDE_MARGIN_K for i in idx):
-                    inputs[idx, INPUT.cca_mass_flow_kg_s] = 0.0
+            inputs = excitation.inputs(step, air, disturbances)
         for r, rid in enumerate(rooms):
             row[f"{rid}.air_temperature_K"] = air[rid]
             for name, value in zip(INPUT_NAMES, inputs[r]):
@@ -121,16 +175,41 @@ def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFra
     return pd.DataFrame(rows)
 
 
+def run_dir_of(out: str | Path) -> Path:
+    """Where the experiment on a foreign plant keeps its run directory: beside the CSV, named after it."""
+    out = Path(out)
+    return out.with_name(out.stem + "-run")
+
+
+def _experiment_over_the_bus(scenario: Scenario, days: float, seed: int, run_dir: Path) -> Path:
+    """The experiment as the building's controller of a bus run on ``scenario``'s plant; return its ``timeseries.csv``."""
+    from ..coordinator.process import Settings
+    from ..launcher import run_distributed
+
+    steps = experiment_steps(scenario, days)
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    run_distributed(scenario, steps, run_dir, settings=Settings(strategy="excite", excitation_seed=seed), plots=False)
+    return run_dir / "timeseries.csv"
+
+
 def write_experiment(scenario: Scenario, days: float, out: str | Path, seed: int = 0, command: str = "") -> Path:
     """Run the experiment and write its CSV (with a header saying what made it); return the path."""
-    table = run_experiment(scenario, days, seed)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     header = [
         f"# Identification experiment on scenario {scenario.name!r}'s plant ({scenario.plant.summary}), "
         f"{days:g} days from {scenario.start.isoformat()}, seed {seed}.",
         f"# Made by: {command or 'dmpc excite'}",
-        "# Row i: the air measured at its timestamp, and the inputs and disturbances from then to the next row (dmpc.identify.data).",
     ]
-    out.write_text("\n".join(header) + "\n" + table.to_csv(index=False, float_format="%.10g", lineterminator="\n"), encoding="utf-8")
+    if scenario.plant.kind == "model":
+        table = run_experiment(scenario, days, seed)
+        header.append("# Row i: the air measured at its timestamp, and the inputs and disturbances from then to the next row (dmpc.identify.data).")
+        body = table.to_csv(index=False, float_format="%.10g", lineterminator="\n")
+    else:
+        run_dir = run_dir_of(out)
+        timeseries = _experiment_over_the_bus(scenario, days, seed, run_dir)
+        header.append(f"# The timeseries.csv of the bus run in {run_dir} (its record, logs and KPIs there), as dmpc.identify.data reads a run's.")
+        body = timeseries.read_text(encoding="utf-8")
+    out.write_text("\n".join(header) + "\n" + body, encoding="utf-8")
     return out
