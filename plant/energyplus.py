@@ -160,7 +160,11 @@ def mapping_problems(scenario: Scenario, catalogue: _Catalogue) -> list[str]:
         if zone not in catalogue.zones:
             problems.append(f"{where}.zone: the IDF has no zone {room.zone!r} (its zones: {_shown(catalogue.zones.values())})")
             continue
-        expected = (("air_temperature_variable", room.air_temperature_variable, "C"), ("heat_delivered_variable", room.heat_delivered_variable, "W"))
+        expected = (
+            ("air_temperature_variable", room.air_temperature_variable, "C"),
+            ("heat_delivered_variable", room.heat_delivered_variable, "W"),
+            ("cooling_load_variable", room.cooling_load_variable, "W"),
+        )
         for field, variable, unit in expected:
             if variable is None:
                 continue
@@ -240,7 +244,7 @@ class EnergyPlusBuilding:
         self._api.runtime.set_console_output_status(self._ep, False)
         rooms = [self.settings.rooms[r] for r in self.room_ids]
         for room in rooms:
-            for variable in (room.air_temperature_variable, room.heat_delivered_variable):
+            for variable in (room.air_temperature_variable, room.heat_delivered_variable, room.cooling_load_variable):
                 if variable is not None:
                     self._api.exchange.request_variable(self._ep, variable, room.zone)
         self._reports: queue.Queue = queue.Queue()
@@ -250,8 +254,10 @@ class EnergyPlusBuilding:
         self._period_steps = 0  # time steps per sampling period (from the IDF's Timestep)
         self._steps_in_period = 0
         self._flow = np.zeros(len(self.room_ids))
+        self._heat_W = np.zeros(len(self.room_ids))  # each convector's heat in the current zone time step, W
         self._stopping = False
         self._api.runtime.callback_begin_zone_timestep_after_init_heat_balance(self._ep, self._guarded(self._begin_time_step))
+        self._api.runtime.callback_after_predictor_before_hvac_managers(self._ep, self._guarded(self._after_predictor))
         self._api.runtime.callback_end_zone_timestep_after_zone_reporting(self._ep, self._guarded(self._end_time_step))
         arguments = ["-w", str(epw), "-d", str(self._directory / "output"), str(run_idf)]
         self._thread = threading.Thread(target=self._run, args=(arguments,), name="energyplus", daemon=True)
@@ -302,13 +308,18 @@ class EnergyPlusBuilding:
             handles["air"] = [exchange.get_variable_handle(ep, r.air_temperature_variable, r.zone) for r in rooms]
             handles["heat"] = [exchange.get_variable_handle(ep, r.heat_delivered_variable, r.zone) if r.heat_delivered_variable else None for r in rooms]
             handles["convector"] = [self._actuator(ep, r.convector_heat) if r.convector_heat else None for r in rooms]
+            handles["cooling_load"] = [exchange.get_variable_handle(ep, r.cooling_load_variable, r.zone) if r.cooling_load_variable else None for r in rooms]
             handles["constants"] = [(self._actuator(ep, c), c.value) for c in self.settings.constant_actuators]
             handles["meters"] = [exchange.get_meter_handle(ep, m) for m in self.settings.meters]
             for i, handle in enumerate(handles["meters"]):
                 if handle < 0:  # EnergyPlus 25.2 lists Electricity:Facility but gives no handle for it
                     meter = self.settings.meters[i]
                     problems.append(f"plant.energyplus.meters[{i}]: EnergyPlus lists {meter!r} but gives no API handle for it; meter its parts instead")
-            for field, values in (("air_temperature_variable", handles["air"]), ("heat_delivered_variable", handles["heat"])):
+            for field, values in (
+                ("air_temperature_variable", handles["air"]),
+                ("heat_delivered_variable", handles["heat"]),
+                ("cooling_load_variable", handles["cooling_load"]),
+            ):
                 for rid, handle in zip(self.room_ids, values):
                     if handle is not None and handle < 0:
                         problems.append(f"plant.energyplus.rooms.{rid}.{field}: EnergyPlus gives no handle for it")
@@ -351,10 +362,20 @@ class EnergyPlusBuilding:
         air = self._air_K(ep)
         for r, handle in enumerate(self._handles["convector"]):
             if handle is not None:
-                heat_W = float(effectiveness_heat(self._flow[r], self._supply_K[r], air[r], self._ua_W_K[r]))
-                exchange.set_actuator_value(ep, handle, max(0.0, heat_W))
+                self._heat_W[r] = max(0.0, float(effectiveness_heat(self._flow[r], self._supply_K[r], air[r], self._ua_W_K[r])))
+                exchange.set_actuator_value(ep, handle, self._heat_W[r])
         for handle, value in self._handles["constants"]:
             exchange.set_actuator_value(ep, handle, value)
+
+    def _after_predictor(self, ep) -> None:
+        """A zone with a ``cooling_load_variable`` whose convector gives no heat is handed this time
+        step's load to its cooling setpoint where that is negative: the IDF's cooling, as its thermostat would."""
+        if self._stopping or not self._started or not self.settings.override or not self._ready(ep):
+            return
+        exchange = self._api.exchange
+        for r, (actuator, load) in enumerate(zip(self._handles["convector"], self._handles["cooling_load"])):
+            if actuator is not None and load is not None and self._heat_W[r] <= 0.0:
+                exchange.set_actuator_value(ep, actuator, min(0.0, exchange.get_variable_value(ep, load)))
 
     def _end_time_step(self, ep) -> None:
         if self._stopping or not self._started or not self._ready(ep):

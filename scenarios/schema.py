@@ -675,6 +675,13 @@ class EnergyPlusRoom(_Strict):
         default="Zone Air System Sensible Heating Rate",
         description="Output variable of the zone giving the heat its HVAC delivered, W, reported as the room's convector heat (none: not reported)",
     )
+    cooling_load_variable: str | None = Field(
+        default=None,
+        description="Output variable of the zone giving the load to its cooling setpoint, W, negative when cooling is needed (e.g. 'Zone Predicted "
+        "Sensible Load to Cooling Setpoint Heat Transfer Rate'): while the convector gives no heat, convector_heat's actuator is handed that load "
+        "where it is negative, so the IDF's cooling setpoint schedule cools the zone as its own thermostat would (dmpc controls the heating). "
+        "None: the zone is not cooled while dmpc controls",
+    )
 
 
 class EnergyPlusPlant(_Strict):
