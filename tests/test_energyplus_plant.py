@@ -99,6 +99,31 @@ def test_the_idf_own_control_runs_when_dmpc_does_not_override():
         assert (outcome.applied_inputs == 0).all(), "nothing of dmpc's is applied"
 
 
+def test_a_zone_dmpc_does_not_heat_is_cooled_on_the_idf_cooling_setpoint_only_where_the_mapping_says_so():
+    """A working Wednesday afternoon with no heat requested: the core (people, lights and plug loads,
+    no facade) is held at the IDF's 23.89 C cooling setpoint by its own cooling where
+    ``cooling_load_variable`` is mapped, and warms past it where it is not."""
+    from dmpc.plant.energyplus import EnergyPlusBuilding
+
+    steps, cooling_setpoint_K = 14, 273.15 + 23.89
+    core = {}
+    for cooled in (True, False):
+        data = office(start="2023-01-11T13:00:00")
+        if not cooled:
+            for room in data["plant"]["energyplus"]["rooms"].values():
+                room["cooling_load_variable"] = None
+        scenario = scenario_of(data)
+        building = EnergyPlusBuilding(scenario, BuildingPhysics(scenario), steps=steps)
+        try:
+            inputs = np.zeros((5, len(INPUT_NAMES)))
+            outcomes = [building.step(k, inputs, None, None, np.full(5, 294.26), np.full(5, 297.04)) for k in range(steps)]
+        finally:
+            building.close()
+        core[cooled] = np.array([o.air_temperature_K[0] for o in outcomes])
+    assert core[False].max() > cooling_setpoint_K + 0.3, f"uncooled, the core warms past the setpoint: {core[False] - 273.15}"
+    assert core[True].max() < cooling_setpoint_K + 0.05, f"cooled, it is held at it: {core[True] - 273.15}"
+
+
 def test_a_mapping_that_names_what_energyplus_does_not_have_is_refused_naming_each():
     from dmpc.plant.energyplus import check_energyplus
 
@@ -108,6 +133,7 @@ def test_a_mapping_that_names_what_energyplus_does_not_have_is_refused_naming_ea
     rooms["p2"]["convector_heat"]["key"] = "PSZ-AC:9_HeatPump"
     rooms["p1"]["air_temperature_variable"] = "Zone Operative Temperatures"
     rooms["core"]["convector_heat"]["control_type"] = "Latent Load Request"
+    rooms["p3"]["cooling_load_variable"] = "Zone Mean Air Temperature"  # in C, not a load in W
     data["plant"]["energyplus"]["constant_actuators"][0]["unit"] = "W"  # a heating setpoint is in C
     data["plant"]["energyplus"]["meters"] = ["Electricity:HVAC", "Steam:Facility", "Electricity:Facility"]
     with pytest.raises(ScenarioError) as error:
@@ -118,6 +144,7 @@ def test_a_mapping_that_names_what_energyplus_does_not_have_is_refused_naming_ea
         "plant.energyplus.rooms.p2.convector_heat: EnergyPlus has no 'Unitary HVAC' / 'Sensible Load Request' actuator for 'PSZ-AC:9_HeatPump' (its keys: ",
         "plant.energyplus.rooms.p1.air_temperature_variable: EnergyPlus has no variable 'Zone Operative Temperatures' for zone 'Perimeter_ZN_1'",
         "plant.energyplus.rooms.core.convector_heat: EnergyPlus has no actuator 'Unitary HVAC' / 'Latent Load Request' (its types: ",
+        "plant.energyplus.rooms.p3.cooling_load_variable: 'Zone Mean Air Temperature' is in C; the mapping needs W",
         "plant.energyplus.constant_actuators[0]: 'Zone Temperature Control' / 'Heating Setpoint' is in C; the mapping says W",
         "plant.energyplus.meters[1]: EnergyPlus has no meter 'Steam:Facility' (its meters: ",
     ]
