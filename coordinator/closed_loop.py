@@ -14,6 +14,7 @@ import pandas as pd
 from .centralized import CentralizedProblem
 from ..agents.estimator import building_estimator
 from ..agents.zone import ZoneController, ZoneOutcome
+from ..identify.excite import Excitation
 from ..messages import RoomSignals
 from ..model.physics import INPUT, BuildingPhysics, air_node
 from ..output.rundir import EventLog
@@ -69,6 +70,25 @@ class RuleBasedStrategy:
         sc = self.physics.scenario
         cca = {c.id: float(np.mean([inputs[self.physics.room_ids.index(r), INPUT.cca_mass_flow_kg_s] for r in c.rooms])) for c in sc.cca_circuits}
         return StepReport(inputs=apply_cca(sc, self.physics, inputs, cca), cca_global=cca)
+
+
+class ExcitationStrategy:
+    """``dmpc excite``'s identification experiment (:class:`~dmpc.identify.excite.Excitation`) as the
+    building's one controller of a bus run on a plant that is not the scenario's own model."""
+
+    def __init__(self, physics: BuildingPhysics, steps: int, seed: int = 0):
+        self.physics = physics
+        self.excitation = Excitation(physics.scenario, steps, seed)
+        self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
+
+    def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
+        self.measured_air.update({rid: float(room.measured["air_temperature_K"]) for rid, room in rooms.items()})
+
+    def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
+        inputs = self.excitation.inputs(step, self.measured_air if state is None else air_of(self.physics, state), disturbances)
+        rooms = self.physics.room_ids
+        cca = {c.id: float(inputs[rooms.index(c.rooms[0]), INPUT.cca_mass_flow_kg_s]) for c in self.physics.scenario.cca_circuits}
+        return StepReport(inputs=inputs, cca_global=cca)
 
 
 class CentralizedStrategy:
@@ -170,8 +190,6 @@ def make_strategy(physics: BuildingPhysics, strategy: str, steps: int = 0, seed:
     if strategy in ZONE_STRATEGIES:
         return ZoneStrategy(physics, strategy)
     if strategy == "excite":
-        from ..identify.excite import ExcitationStrategy
-
         return ExcitationStrategy(physics, steps, seed)
     raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
 

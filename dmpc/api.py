@@ -17,6 +17,7 @@ import json
 import math
 import multiprocessing
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,6 +132,28 @@ def _run_over_the_bus(scenario: Scenario, strategy: str, steps: int, out, progre
             None,  # the building's state is the plant process's (an FMU or EnergyPlus has none to report)
         )
     return Run(result, kpis, None if out is None else out_dir)
+
+
+def excite(scenario: Scenario | str | os.PathLike, days: float, out: str | os.PathLike, seed: int = 0, command: str = "") -> Path:
+    """``dmpc excite``: the identification experiment on the scenario's plant, its CSV written to
+    ``out``. The built-in plant runs it in this process; any other runs it over the bus as the
+    building's controller (strategy ``excite``), its run directory kept beside the CSV."""
+    from .identify.excite import experiment_steps, run_dir_of, write_experiment, write_experiment_of_run
+
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if scenario.plant.kind == "model":
+        return write_experiment(scenario, days, out, seed=seed, command=command)
+    from .coordinator.process import Settings
+    from .launcher import run_distributed
+
+    steps = experiment_steps(scenario, days)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    run_dir = run_dir_of(out)
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    run_distributed(scenario, steps, run_dir, settings=Settings(strategy="excite", excitation_seed=seed), plots=False)
+    return write_experiment_of_run(scenario, days, out, seed, run_dir, command=command)
 
 
 LONGEST_FIRST = ("centralized", "distributed", "decentralized", "rule-based")

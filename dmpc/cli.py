@@ -705,12 +705,13 @@ def cmd_identify(args) -> int:
 
 
 def cmd_excite(args) -> int:
-    from .identify.excite import run_dir_of, write_experiment
+    from . import api
+    from .identify.excite import run_dir_of
     from .scenarios.schema import load_scenario
 
     scenario = load_scenario(args.scenario)
     out = args.out or f"runs/{scenario.name}-excite.csv"
-    path = write_experiment(scenario, args.days, out, seed=args.seed, command=" ".join(["dmpc", *sys.argv[1:]]))
+    path = api.excite(scenario, args.days, out, seed=args.seed, command=" ".join(["dmpc", *sys.argv[1:]]))
     print(
         f"wrote {path}: {args.days:g} days of pseudo-random steps on {scenario.name}'s plant ({scenario.plant.summary}); "
         f"fit it with dmpc identify {args.scenario} {path}"

@@ -11,14 +11,14 @@ heating and lowers its blinds. Artificial light gives the illuminance set-point 
 On the scenario's own model plant (``[plant.multipliers]`` applied) it runs in one process, through
 the plant's sensors (the scenario's measurement noise), over the scenario's weather and schedule.
 On any other plant (an FMU, EnergyPlus) :class:`Excitation` is the building's controller of a bus
-run, like ``dmpc run``'s rule-based one (:class:`ExcitationStrategy`), and the CSV is that run's
-``timeseries.csv``, which ``dmpc identify`` reads as it is; the run directory is kept beside it.
+run, like ``dmpc run``'s rule-based one (strategy ``excite``, ``coordinator.closed_loop``), and the
+CSV is that run's ``timeseries.csv``, which ``dmpc identify`` reads as it is; the run directory is
+kept beside it (``dmpc.api.excite``).
 """
 
 from __future__ import annotations
 
 import datetime as dt
-import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -111,34 +111,12 @@ class Excitation:
         return inputs
 
 
-class ExcitationStrategy:
-    """:class:`Excitation` as the building's one controller of a bus run (``coordinator.closed_loop``'s
-    strategy interface: ``observe`` what the building measured, ``decide`` the next period)."""
-
-    def __init__(self, physics: BuildingPhysics, steps: int, seed: int = 0):
-        self.physics = physics
-        self.excitation = Excitation(physics.scenario, steps, seed)
-        self.measured_air = {r.id: float(r.initial_temperature_K) for r in physics.scenario.rooms}
-
-    def observe(self, step: int, rooms) -> None:
-        self.measured_air.update({rid: float(room.measured["air_temperature_K"]) for rid, room in rooms.items()})
-
-    def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances):
-        from ..coordinator.closed_loop import air_of
-        from ..coordinator.engine import StepReport
-
-        inputs = self.excitation.inputs(step, self.measured_air if state is None else air_of(self.physics, state), disturbances)
-        rooms = self.physics.room_ids
-        cca = {c.id: float(inputs[rooms.index(c.rooms[0]), INPUT.cca_mass_flow_kg_s]) for c in self.physics.scenario.cca_circuits}
-        return StepReport(inputs=inputs, cca_global=cca)
-
-
 def run_experiment(scenario: Scenario, days: float, seed: int = 0) -> pd.DataFrame:
     """Run the experiment for ``days`` on the scenario's own model plant and return its table: the
     columns of ``dmpc.identify.data``, one row per sample."""
     steps = experiment_steps(scenario, days)
     if scenario.plant.kind != "model":
-        raise ValueError(f"plant.kind: a {scenario.plant.kind!r} plant runs the experiment over the bus (write_experiment), not in this process")
+        raise ValueError(f"plant.kind: a {scenario.plant.kind!r} plant runs the experiment over the bus (dmpc excite, dmpc.api.excite), not in this process")
     physics = BuildingPhysics(scenario)
     simulator = BuildingSimulator(plant_physics(scenario, physics), scenario.sampling_s)
     sensors = Sensors(physics)
@@ -181,35 +159,30 @@ def run_dir_of(out: str | Path) -> Path:
     return out.with_name(out.stem + "-run")
 
 
-def _experiment_over_the_bus(scenario: Scenario, days: float, seed: int, run_dir: Path) -> Path:
-    """The experiment as the building's controller of a bus run on ``scenario``'s plant; return its ``timeseries.csv``."""
-    from ..coordinator.process import Settings
-    from ..launcher import run_distributed
-
-    steps = experiment_steps(scenario, days)
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
-    run_distributed(scenario, steps, run_dir, settings=Settings(strategy="excite", excitation_seed=seed), plots=False)
-    return run_dir / "timeseries.csv"
-
-
-def write_experiment(scenario: Scenario, days: float, out: str | Path, seed: int = 0, command: str = "") -> Path:
-    """Run the experiment and write its CSV (with a header saying what made it); return the path."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    header = [
+def _header(scenario: Scenario, days: float, seed: int, command: str) -> list[str]:
+    return [
         f"# Identification experiment on scenario {scenario.name!r}'s plant ({scenario.plant.summary}), "
         f"{days:g} days from {scenario.start.isoformat()}, seed {seed}.",
         f"# Made by: {command or 'dmpc excite'}",
     ]
-    if scenario.plant.kind == "model":
-        table = run_experiment(scenario, days, seed)
-        header.append("# Row i: the air measured at its timestamp, and the inputs and disturbances from then to the next row (dmpc.identify.data).")
-        body = table.to_csv(index=False, float_format="%.10g", lineterminator="\n")
-    else:
-        run_dir = run_dir_of(out)
-        timeseries = _experiment_over_the_bus(scenario, days, seed, run_dir)
-        header.append(f"# The timeseries.csv of the bus run in {run_dir} (its record, logs and KPIs there), as dmpc.identify.data reads a run's.")
-        body = timeseries.read_text(encoding="utf-8")
-    out.write_text("\n".join(header) + "\n" + body, encoding="utf-8")
+
+
+def write_experiment(scenario: Scenario, days: float, out: str | Path, seed: int = 0, command: str = "") -> Path:
+    """Run the experiment on the scenario's own model plant and write its CSV (with a header saying
+    what made it); return the path. On another plant it runs over the bus: ``dmpc.api.excite``."""
+    table = run_experiment(scenario, days, seed)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meaning = "# Row i: the air measured at its timestamp, and the inputs and disturbances from then to the next row (dmpc.identify.data)."
+    header = [*_header(scenario, days, seed, command), meaning]
+    out.write_text("\n".join(header) + "\n" + table.to_csv(index=False, float_format="%.10g", lineterminator="\n"), encoding="utf-8")
+    return out
+
+
+def write_experiment_of_run(scenario: Scenario, days: float, out: str | Path, seed: int, run_dir: Path, command: str = "") -> Path:
+    """The CSV of an experiment that ran over the bus (strategy ``excite``): its run's ``timeseries.csv`` under the header."""
+    out = Path(out)
+    meaning = f"# The timeseries.csv of the bus run in {run_dir} (its record, logs and KPIs there), as dmpc.identify.data reads a run's."
+    header = [*_header(scenario, days, seed, command), meaning]
+    out.write_text("\n".join(header) + "\n" + (Path(run_dir) / "timeseries.csv").read_text(encoding="utf-8"), encoding="utf-8")
     return out
