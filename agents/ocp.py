@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from ..interrupts import raise_if_interrupted
 from ..model.horizon import shift_horizon
 from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, Model, air_node
 from ..scenarios.schema import ARTIFICIAL_LIGHT_MAX_LUX, SolvePolicy
@@ -595,6 +596,7 @@ class CollocationProblem:
     def _run(solver: ca.Function, args: dict) -> tuple[dict, dict, float]:
         started = time.perf_counter()
         res = solver(**args)
+        raise_if_interrupted()  # CasADi turns Ctrl-C or SIGTERM in a solve into a failed solve: it stops the process here
         return res, solver.stats(), time.perf_counter() - started
 
     def physical_inputs(self, blocks: np.ndarray) -> np.ndarray:

@@ -145,9 +145,48 @@ def _run_in_parallel(scenario: Scenario, strategies, days, out: Path, progress_f
     # spawn, not fork: a child starts from a clean interpreter, whatever threads this process runs
     context = multiprocessing.get_context("spawn")
     order = sorted(strategies, key=LONGEST_FIRST.index)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(order)), mp_context=context) as pool:
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(order)), mp_context=context, initializer=_comparison_worker_signals)
+    try:
         futures = {s: pool.submit(_run_one, scenario, s, days, out, progress_for, plots) for s in order}
         return {s: futures[s].result() for s in strategies}
+    except KeyboardInterrupt:
+        _stop_workers(pool)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+WORKER_STOP_S = 10.0
+"""How long an interrupted comparison waits for a worker to end its run (a run over the bus writes its
+run directory) before it kills it."""
+
+
+def _comparison_worker_signals() -> None:
+    """In a comparison's worker: Ctrl-C, which a terminal sends the whole process group, is left to the
+    parent (it stops the workers); SIGTERM interrupts the worker's run as it does ``dmpc run``'s."""
+    import signal
+
+    from .interrupts import install
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    install((signal.SIGTERM,))
+
+
+def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """SIGTERM to every worker of ``pool``, SIGKILL to those still running ``WORKER_STOP_S`` later. The
+    executor has no public way to stop calls that have started: its ``_processes`` are the workers."""
+    import time
+
+    workers = list((pool._processes or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.terminate()
+    deadline = time.monotonic() + WORKER_STOP_S
+    for worker in workers:
+        worker.join(timeout=max(deadline - time.monotonic(), 0.0))
+        if worker.is_alive():
+            worker.kill()
+            worker.join()
 
 
 PAPER_TABLE_1 = {

@@ -20,6 +20,8 @@ import time
 from zenoh import ZError
 
 from .coordinator.strategies import STRATEGIES, ZONE_STRATEGIES
+from .interrupts import Interrupted, exits_soon_after_a_signal
+from .interrupts import install as install_interrupts
 from .runtime import RunAborted
 from .scenarios.schema import ScenarioError
 
@@ -146,7 +148,7 @@ def cmd_run(args) -> int:
             raise UserError("--dashboard watches a run's bus: a run without --in-process (rule-based and centralized on the built-in plant: with --bus)")
         if args.zones_per_process != 1:
             raise UserError("--zones-per-process groups zone processes: the distributed or decentralized strategy without --in-process")
-        with _stops_soon_after_a_signal():  # nothing to save: an in-process run writes its directory when it has ended
+        with exits_soon_after_a_signal():  # nothing to save: an in-process run writes its directory when it has ended
             kpis = api.run(scenario, args.strategy, args.days, out, progress=Progress(args.strategy), plots=not args.no_plots, bus=False).kpis
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
@@ -334,7 +336,10 @@ def cmd_compare(args) -> int:
     out = args.out or f"runs/{scenario.name}-compare"
     jobs = args.jobs if args.jobs is not None else min(os.cpu_count() or 1, len(args.strategies))
     progress = functools.partial(Progress, lines=jobs > 1)
-    api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=progress, plots=not args.no_plots, jobs=jobs)
+    in_process_here = (jobs == 1 or len(args.strategies) == 1) and not api.needs_bus(scenario)
+    # runs in this process have nothing to save until they end; a worker's or a bus run's coordinator writes its run directory
+    with exits_soon_after_a_signal() if in_process_here else contextlib.nullcontext():
+        api.compare(scenario, args.days, out, strategies=args.strategies, progress_for=progress, plots=not args.no_plots, jobs=jobs)
     print((api.Path(out) / "comparison.md").read_text())
     print(f"results: {out}")
     return 0
@@ -348,7 +353,7 @@ def cmd_schema(args) -> int:
 
 
 def cmd_check(args) -> int:
-    with _stops_soon_after_a_signal():
+    with exits_soon_after_a_signal():
         return _check(args)
 
 
@@ -734,64 +739,11 @@ def _terminate_at_once() -> None:
     signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(128 + signum))
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-INTERRUPT_GRACE_S = 3.0
-"""How long after SIGTERM or Ctrl-C a command with nothing to save (``check``, an in-process ``run``)
-leaves Python to stop it before it exits regardless."""
-
-
-@contextlib.contextmanager
-def _stops_soon_after_a_signal(grace_s: float = INTERRUPT_GRACE_S):
-    """Within this block, SIGTERM or SIGINT ends the process at most ``grace_s`` after it arrives.
-    Python runs its handler only between bytecodes, so a CasADi solver's build holds it back for as
-    long as the build takes, and inside an IPOPT solve CasADi turns the KeyboardInterrupt into a
-    failed solve that the run carries on from. The signal's wakeup byte reaches a watchdog thread at
-    once, whatever the main thread is doing; if the process still runs after ``grace_s``, it exits."""
-    import signal
-    import socket
-    import threading
-
-    receiver, sender = socket.socketpair()
-    sender.setblocking(False)
-    previous = signal.set_wakeup_fd(sender.fileno(), warn_on_full_buffer=False)
-
-    def watch() -> None:
-        while True:
-            try:
-                byte = receiver.recv(1)
-            except OSError:
-                return
-            if not byte:  # the block ended: the socket pair is closed
-                return
-            if byte[0] in (signal.SIGTERM, signal.SIGINT):
-                break
-        time.sleep(grace_s)
-        name = signal.Signals(byte[0]).name
-        print(f"\ndmpc: interrupted ({name}); exited {grace_s:g} s after it without waiting for the solver that held the process", file=sys.stderr, flush=True)
-        os._exit(128 + byte[0])
-
-    watchdog = threading.Thread(target=watch, name="interrupt-watchdog", daemon=True)
-    watchdog.start()
-    try:
-        yield
-    finally:
-        signal.set_wakeup_fd(previous)
-        sender.close()
-        receiver.shutdown(socket.SHUT_RDWR)
-        watchdog.join(timeout=1.0)
-        receiver.close()
-
-
 def main(argv: list[str] | None = None) -> int:
     import logging
 
-    import signal
-
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    signal.signal(signal.SIGTERM, _interrupt)  # a terminated process ends like Ctrl-C: sessions closed, run directory written
+    install_interrupts()  # SIGTERM ends a process like Ctrl-C: sessions closed, run directory written, the signal's exit status
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
@@ -816,9 +768,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"\ndmpc: error: run stopped: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    except KeyboardInterrupt:
-        print("dmpc: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        name = f" ({exc})" if isinstance(exc, Interrupted) else ""
+        print(f"\ndmpc: interrupted{name}", file=sys.stderr)
+        return exc.exit_status if isinstance(exc, Interrupted) else 130
     return EXIT_USER_ERROR
 
 

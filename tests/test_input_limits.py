@@ -251,21 +251,18 @@ def test_a_weather_file_with_a_value_that_is_not_a_number_is_refused_naming_the_
     assert f"{path}: weather.file: {weather}: temp_air: 1 value(s) not a finite number: record 101 (01-05 hour 5)" in line, line
 
 
-# Ctrl-C 12 s in is not here: on a loaded machine it was seen both still running 13 s after it and
-# finishing the run (exit 0) when it landed in an IPOPT solve, which CasADi turns into a failed solve.
-@pytest.mark.parametrize("signum, after_s", [("SIGTERM", 5.0)])
-def test_an_in_process_run_stops_within_seconds_of_sigterm_or_ctrl_c_while_casadi_works(tmp_path, signum, after_s):
+@pytest.mark.parametrize("signum, after_s, times", [("SIGTERM", 5.0, 1), ("SIGINT", 12.0, 1), ("SIGINT", 12.0, 3)])
+def test_an_in_process_run_stops_within_seconds_of_sigterm_or_ctrl_c_while_casadi_works(tmp_path, signum, after_s, times):
     """The centralized problem's solvers take seconds to build and its solves are long: a signal
     5 s in lands in the build, 12 s in in the build or a solve (where CasADi turns the interrupt
-    into a failed solve the run would carry on from). Either way the process ends interrupted (its
-    exit status says so; a run that carried on would end 0), without a run directory. How soon is a
-    timing, not asserted here: on a loaded machine a solver build holds the interpreter longer."""
+    into a failed solve the run would carry on from; it is raised again after the solve). Either
+    way the process ends interrupted (its exit status says so; a run that carried on would end 0
+    and print its KPIs), with one line, without a run directory; Ctrl-C pressed three times ends
+    it the same way. How soon is a timing, not asserted here."""
     import signal
     import subprocess
     import sys
     import time
-
-    from dmpc.cli import INTERRUPT_GRACE_S
 
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "dmpc.cli", "run", "six_rooms", "--in-process", "--strategy", "centralized", "--days", "0.25", "--no-plots"]
@@ -274,13 +271,17 @@ def test_an_in_process_run_stops_within_seconds_of_sigterm_or_ctrl_c_while_casad
     try:
         time.sleep(after_s)
         assert process.poll() is None, "the run ended before the signal"
-        process.send_signal(getattr(signal, signum))
-        _, err = process.communicate(timeout=INTERRUPT_GRACE_S + 300.0)
+        for _ in range(times):
+            process.send_signal(getattr(signal, signum))
+            time.sleep(0.5)
+        stdout, err = process.communicate(timeout=300.0)
     finally:
         process.kill()
         process.wait()
-    assert process.returncode in (130, 128 + getattr(signal, signum)), (process.returncode, err[-500:])
-    assert "dmpc: interrupted" in err and "Traceback" not in err, err[-500:]
+    assert process.returncode == 128 + getattr(signal, signum), (process.returncode, err[-500:])
+    assert [line for line in err.splitlines() if line.startswith("dmpc:")] == [line for line in err.splitlines() if line.startswith("dmpc: interrupted")]
+    assert err.count("dmpc: interrupted") == 1 and "Traceback" not in err, err[-500:]
+    assert "results:" not in stdout, stdout[-500:]
     assert not out.exists()
 
 

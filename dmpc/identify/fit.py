@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..interrupts import raise_if_interrupted
 from ..scenarios.schema import Scenario
 from .data import IdentificationData
 from .model import ParametricZoneModel
@@ -246,6 +247,7 @@ class RoomProblem:
             ubg=0.0,
             p=np.concatenate([[1.0 / noise_K**2], [] if free_factors else np.asarray(fixed_factors, float)]),
         )
+        raise_if_interrupted()  # CasADi turns Ctrl-C in a solve into a failed solve
         w = np.array(res["x"]).ravel()
         states = w[: nx * (n + 1)].reshape((nx, n + 1), order="F") + REFERENCE_K
         factors = w[size:] if free_factors else np.asarray(fixed_factors, float)
