@@ -16,11 +16,16 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+import zenoh
+
+from dmpc.bus import free_local_endpoint, zenoh_config
+from dmpc.messages import BusKeys
 from dmpc.output.rundir import EventLog, RunDirectoryUnwritable, write_run_dir
-from dmpc.records.record import read_record
+from dmpc.records.record import RESERVE_FILE, RESERVE_MIN_BYTES, Recorder, read_record
 from dmpc.scenarios import SCENARIO_DIR
 from fault_table import record_fault, steps_lost
 from processes import processes_mentioning, wait_for_steps
+from test_record import PREFIX, measurement, members_of_the_run, step_start
 
 
 @pytest.fixture
@@ -85,15 +90,16 @@ def test_a_run_directory_that_fills_up_stops_the_run_at_once_with_one_line_and_a
     line = errors[0]
     written_first = rf"{re.escape(str(out))}/(record\.msgpack|events\.jsonl)"
     assert re.match(rf"dmpc: error: run stopped: cannot write {written_first}: No space left on device \(ENOSPC\)", line), line
-    rescued = re.search(r"written to (\S+) instead", line)
-    assert rescued, line
-    rescue = Path(rescued.group(1))
+    rescued = re.search(r"written to (\S+) instead", line)  # the outputs the run directory refused; all may fit in the reserve's space
+    rescue = Path(rescued.group(1)) if rescued else out
+    assert rescued or "the record went on in its reserve" in line, line
     (small_disk / "filler").unlink()  # what a user does next: make room, then read what was recorded
     record = read_record(out)
     assert record.damage == [], "a torn tail at most"
     kpis = json.loads((rescue / "kpis.json").read_text())
     rescued_steps = pd.read_csv(rescue / "timeseries.csv")["step"].tolist() if (rescue / "timeseries.csv").exists() else list(range(kpis["steps"]))
-    shutil.rmtree(rescue)
+    if rescued:
+        shutil.rmtree(rescue)
     assert 2 <= kpis["steps"] < steps and kpis["steps"] >= record.complete_steps - 1
     assert record.complete_steps >= 2
     inspected = subprocess.run([sys.executable, "-m", "dmpc.cli", "inspect", str(out)], capture_output=True, text=True, timeout=300)
@@ -103,11 +109,14 @@ def test_a_run_directory_that_fills_up_stops_the_run_at_once_with_one_line_and_a
     while processes_mentioning(str(out)) and time.monotonic() < deadline:
         time.sleep(0.2)  # the children got the shutdown and the launcher's SIGTERM
     assert processes_mentioning(str(out)) == [], "every child stopped"
+    lost = steps_lost(rescued_steps, record.measured_steps)  # steps the coordinator had that the record lacks
+    assert lost == 0, f"{lost} step(s) the plant applied are not in the record"
+    assert not (out / RESERVE_FILE).exists(), "the record's reserve was given up or removed"
     record_fault(
         "the run directory's disk filled up mid-run",
         stopped_after_s,  # nothing more can be written to events.jsonl: the time until the run stopped with its line
         "stopped",
-        steps_lost(rescued_steps, record.measured_steps),  # steps the coordinator had that the record lacks
+        lost,
         f"stopped after {record.complete_steps} of {steps} steps, one line, outputs rescued",
     )
 
@@ -139,3 +148,31 @@ def test_an_event_log_that_cannot_write_raises_once_and_tells_its_owner(tmp_path
     log.emit("zone_left", 2, zone="room2")  # the run is stopping: dropped, no second error
     log.close()
     assert len(told) == 1 and [json.loads(line)["step"] for line in (tmp_path / "events.jsonl").read_text().splitlines()] == [0]
+
+
+def test_a_record_that_meets_a_full_disk_goes_on_in_its_reserve_and_loses_no_step(small_disk, scenario):
+    """The recorder holds disk space in reserve: when the disk fills up, the step whose frames no
+    longer fit (the plant applied it) is still recorded whole with its sync marker, the owner is
+    told once that the run must stop, and the reserve is gone afterwards."""
+    keys, told = BusKeys(PREFIX), []
+    out = small_disk / "run"
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        recorder = Recorder(session, keys, scenario, None, 4, out, measurement_wait_s=5.0)
+        assert (out / RESERVE_FILE).stat().st_blocks * 512 >= RESERVE_MIN_BYTES, "the reserve is allocated, not sparse"
+        token = members_of_the_run(session, keys, recorder)
+        recorder.on_failure = told.append
+        session.put(keys.step_start(), step_start(0))
+        session.put(keys.plant_measurement(), measurement(0))
+        recorder.sync(0)
+        fill(small_disk)
+        session.put(keys.step_start(), step_start(1))
+        session.put(keys.plant_measurement(), measurement(1))
+        with pytest.raises(RunDirectoryUnwritable, match=r"No space left on device \(ENOSPC\); the record went on in its reserve"):
+            recorder.sync(1)
+        token.undeclare()
+        recorder.close()
+    assert len(told) == 1 and told[0].path == out / "record.msgpack"
+    assert not (out / RESERVE_FILE).exists()
+    record = read_record(out)
+    assert record.damage == [] and record.torn_tail_bytes == 0
+    assert record.sync_steps == [0, 1] and record.measured_steps == [0, 1]

@@ -73,6 +73,7 @@ header, every whole frame, the decoded messages, ``torn_tail_bytes`` and ``damag
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import logging
@@ -105,6 +106,13 @@ FRAME_MAGIC = b"\xf0dmR"
 """The 4 bytes that open every frame of a version 2 record (where a reader resynchronises)."""
 _FRAME_HEAD = struct.Struct("<4sII")  # magic, body length in bytes, CRC-32 of the body
 RECORD_FILE = "record.msgpack"
+RESERVE_FILE = "record.reserve"
+RESERVE_MIN_BYTES = 1 << 20
+"""The least disk space the recorder holds in reserve (``RESERVE_FILE``): released when a write of
+the record fails for a full disk, so that the frame that failed, those after it until the run has
+stopped (the measurement of a step the plant already applied) and the last sync marker still fit."""
+RESERVE_STEPS = 2
+"""The reserve also holds this many times the largest step's frames so far (it grows at a step's end)."""
 FOREIGN = "foreign_key"
 """The reason a capped frame or a count gives for a payload on a key outside the bus contract."""
 MEASUREMENT_WAIT_S = 2.0
@@ -188,6 +196,11 @@ class Recorder:
         self._handed_on: tuple[zenoh.KeyExpr, ...] = ()  # hand_on: patterns whose messages go on to _take
         self._take: Callable[[str, BusMessage | None, MessageRejected | None], None] | None = None
         self._version = RECORD_VERSION
+        self.reserve_path = self.path.parent / RESERVE_FILE
+        self.reserve_used = False
+        """A full disk met the record, and its reserve was given up so the record could go on."""
+        self._reserve_bytes = 0
+        self._step_began_at = 0  # the record's size at the last sync marker
         if resume:
             self._continue_record()
         else:
@@ -205,8 +218,11 @@ class Recorder:
                 }
             )
             self._durable()
-            if self.failed is not None:  # a run directory that cannot take the header: stop before anything starts
-                raise self.failed
+        if self.failed is None:
+            self._hold_reserve(RESERVE_MIN_BYTES)
+            self._step_began_at = self._file.tell()
+        if self.failed is not None:  # a run directory that cannot take the header or the reserve: stop before anything starts
+            raise self.failed
         self._subscribers = [
             session.declare_subscriber(keys.everything(), self.on_sample),
             session.liveliness().declare_subscriber(keys.everything(), self.on_liveliness, history=True),
@@ -327,11 +343,19 @@ class Recorder:
         """Append one frame; the caller holds the lock, or is the constructor."""
         if self._file.closed:
             return
+        data = pack_frame(frame, self._version)
         try:
-            self._file.write(pack_frame(frame, self._version))
+            self._file.write(data)
         except OSError as exc:
-            self._fail(exc)
-            return
+            if not self._use_reserve(exc):
+                self._fail(exc)
+                return
+            try:  # what the buffer held went out first; the buffered file keeps the frames' order
+                self._file.write(data)
+            except OSError as again:
+                self._fail(again)
+                return
+            self._went_on_in_reserve(exc)
         self.frames_written += 1
 
     def _durable(self) -> None:
@@ -342,17 +366,81 @@ class Recorder:
             self._file.flush()
             os.fsync(self._file.fileno())
         except OSError as exc:
-            self._fail(exc)
+            if not self._use_reserve(exc):
+                self._fail(exc)
+                return
+            try:
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            except OSError as again:
+                self._fail(again)
+                return
+            self._went_on_in_reserve(exc)
+
+    def _hold_reserve(self, size: int) -> None:
+        """Hold at least ``size`` bytes of disk in ``RESERVE_FILE`` (allocated, not a sparse file); a
+        disk that cannot give them fails the record now, before the run depends on it."""
+        if self.reserve_used or size <= self._reserve_bytes:
+            return
+        try:
+            fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CREAT, 0o644)
+            try:
+                os.posix_fallocate(fd, 0, size)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                self.failed = RunDirectoryUnwritable(self.reserve_path, exc, f"; {size} bytes held in reserve for the record ({self.path})")
+            else:  # a file system that cannot allocate ahead: the record goes without a reserve
+                log.info("%s: no reserve for the record (%s)", self.reserve_path, exc.strerror or exc)
+                self.reserve_used = True
+            return
+        self._reserve_bytes = size
+
+    def _use_reserve(self, exc: OSError) -> bool:
+        """A write of the record met a full disk: give up the reserve so that the write can be tried
+        again. False when there was no reserve left."""
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT) or self.reserve_used or not self._reserve_bytes:
+            return False
+        self.reserve_used = True
+        try:
+            self.reserve_path.unlink()
+        except OSError:
+            return False
+        return True
+
+    def _went_on_in_reserve(self, exc: OSError) -> None:
+        """The write that met a full disk went through in the reserve's space: the record goes on
+        until the run has stopped, and ``on_failure`` is told (the run stops: the disk is full)."""
+        held = f"steps 0-{self.synced_step}" if self.synced_step is not None else "no whole step"
+        self.failed = RunDirectoryUnwritable(
+            self.path, exc, f"; the record went on in its reserve until the run stopped (it held {held} then; dmpc inspect {self.path.parent})"
+        )
+        log.warning("%s: %s; the record goes on in the %d bytes it held in reserve", self.path, exc.strerror or exc, self._reserve_bytes)
+        if self.on_failure is not None:
+            self.on_failure(self.failed)
+
+    def _release_reserve(self) -> None:
+        """The record is closed: the reserve goes (a full disk has already taken it)."""
+        if not self.reserve_used and self._reserve_bytes:
+            try:
+                self.reserve_path.unlink()
+            except OSError:
+                pass
+            self._reserve_bytes = 0
 
     def _fail(self, exc: OSError) -> None:
         """A write failed: stop recording (the file keeps what reached it) and tell ``on_failure``."""
+        told = self.failed is not None  # the reserve was given up at the first failure, and on_failure told then
         held = f"steps 0-{self.synced_step}" if self.synced_step is not None else "no whole step"
-        self.failed = RunDirectoryUnwritable(self.path, exc, f"; the record is readable and holds {held} (dmpc inspect {self.path.parent})")
+        if not told:
+            self.failed = RunDirectoryUnwritable(self.path, exc, f"; the record is readable and holds {held} (dmpc inspect {self.path.parent})")
         try:
             self._file.close()
         except OSError:  # its buffer cannot be written either
             pass
-        if self.on_failure is not None:
+        self._release_reserve()
+        if self.on_failure is not None and not told:
             self.on_failure(self.failed)
 
     # -- zenoh callbacks ---------------------------------------------------------------------
@@ -385,8 +473,12 @@ class Recorder:
             self._write_rejection_count()
             self._write({**self._stamp(), "sync": step})
             self._durable()
-            if self.failed is None:
+            if not self._file.closed:
                 self.synced_step = step
+                if self.failed is None:  # a step's end: the reserve covers the largest step so far
+                    size = self._file.tell()
+                    self._hold_reserve(max(RESERVE_MIN_BYTES, RESERVE_STEPS * (size - self._step_began_at)))
+                    self._step_began_at = size
         if self.failed is not None:
             raise self.failed
 
@@ -402,11 +494,13 @@ class Recorder:
         self._subscribers = []
         with self._lock:
             if self._file.closed:
+                self._release_reserve()
                 return
             self._write_rejection_count()
             self._durable()
             if not self._file.closed:
                 self._file.close()
+            self._release_reserve()
         if self.callback_errors:
             log.warning("%s: %d samples could not be recorded", self.path, self.callback_errors)
 
