@@ -133,6 +133,29 @@ def test_the_cli_reference_has_every_command():
         assert f"## `dmpc {name}`" in reference
 
 
+def test_the_energyplus_table_shows_each_case_against_the_native_control(tmp_path):
+    def figures(hvac, steps, by_zone, versus):
+        return {"steps": steps, "hvac_kWh": hvac, "hvac_vs_native": versus, "discomfort_Kh_by_zone": by_zone, "discomfort_Kh_per_zone": sum(by_zone.values()) / 2}
+
+    rows = {
+        "native": {"days": 7.0, "whole_run": figures(380.0, 672, {"a": 1.0, "b": 3.0}, 0.0), "common_period": figures(100.0, 192, {"a": 0.5, "b": 0.5}, 0.0)},
+        "centralized": {"days": 2.0, "whole_run": figures(90.0, 192, {"a": 0.2, "b": 0.4}, None), "common_period": figures(90.0, 192, {"a": 0.2, "b": 0.4}, -0.1)},
+    }
+    for row in rows.values():
+        row.update(computation_s=1234.0, solver_failures=0)
+    document = {
+        "code_version": "abc1234",
+        "date": "2026-12-22T08:00:00",
+        "results": {"rows": rows, "common_steps": 192, "hvac_meters": ["Electricity:HVAC", "NaturalGas:HVAC"]},
+    }
+    path = tmp_path / "energyplus_week.json"
+    path.write_text(json.dumps(document))
+    table = _generator().render_energyplus_table(path)
+    assert "Electricity:HVAC + NaturalGas:HVAC" in table and "first 2 days" in table
+    assert "| the IDF's own control | 7 | 380.0 | +0.0 % | 2.00 | b 3.00 | 100.0 | +0.0 % | 0.50 | 1,234 | 0 |" in table
+    assert "| centralized MPC | 2 | 90.0 | - | 0.30 | b 0.40 | 90.0 | -10.0 % | 0.30 | 1,234 | 0 |" in table
+
+
 def test_the_offset_free_table_shows_each_run_of_the_result_file(tmp_path):
     kpis = {"energy_kJ": 231192.0, "discomfort_Kh": 0.39, "closed_loop_cost": 71.3, "solver_failures": 0}
     rows = {

@@ -16,6 +16,7 @@ A page asks for a generated part with a marker on a line of its own; the hook re
   version, machine and date it was measured on.
 - ``<!-- generated: offset-free-table -->``: benchmarks/results/offset_free.json as the results page's table.
 - ``<!-- generated: fault-table -->``: benchmarks/results/faults.json (benchmarks/faults.py) as the faults page's table.
+- ``<!-- generated: energyplus-table -->``: benchmarks/results/energyplus_week.json as the results page's EnergyPlus table.
 - ``<!-- include: PATH -->``: a file of the checkout (its headings one level down).
 
 The render functions import no MkDocs, so tests/test_docs_generated.py can check them without it.
@@ -526,6 +527,49 @@ def render_offset_free_table(path: Path | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+ENERGYPLUS_CASES = {
+    "native": "the IDF's own control",
+    "rule-based": "dmpc rule-based",
+    "decentralized": "decentralized MPC",
+    "distributed": "distributed MPC",
+    "centralized": "centralized MPC",
+    "identified": "distributed MPC, identified models",
+}
+
+
+def render_energyplus_table(path: Path | None = None) -> str:
+    """benchmarks/results/energyplus_week.json as a table: a row per case, over its whole run and over the common first period."""
+    document = _result_document("energyplus_week", path)
+    if document is None:
+        return _no_result("energyplus_week")
+    results = document["results"]
+    rows = results["rows"]
+    common_days = results["common_steps"] * 900.0 / 86400.0
+
+    def versus(x) -> str:
+        return "-" if x is None else f"{100.0 * x:+.1f} %"
+
+    lines = [
+        f"Code `{document['code_version']}`, measured {document['date'][:10]}; command `{document.get('command', 'benchmarks/energyplus_week.py')}`."
+        f" HVAC energy: {' + '.join(results['hvac_meters'])} (EnergyPlus's meters); discomfort: K h per zone against the IDF's own thermostat band;"
+        f" *first {_figure(common_days)} days*: every case over the shortest run's period.",
+        "",
+        "| case | days | HVAC kWh | vs native | K h per zone | worst zone, K h | first "
+        + _figure(common_days)
+        + " days: HVAC kWh | vs native | K h per zone | computation s | solver failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in rows.items():
+        w, c = row["whole_run"], row["common_period"]
+        worst = max(w["discomfort_Kh_by_zone"].items(), key=lambda item: item[1])
+        lines.append(
+            f"| {ENERGYPLUS_CASES.get(name, name)} | {_figure(row['days'])} | {w['hvac_kWh']:,.1f} | {versus(w['hvac_vs_native'])} | "
+            f"{w['discomfort_Kh_per_zone']:.2f} | {worst[0]} {worst[1]:.2f} | {c['hvac_kWh']:,.1f} | {versus(c['hvac_vs_native'])} | "
+            f"{c['discomfort_Kh_per_zone']:.2f} | {row['computation_s']:,.0f} | {row['solver_failures']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def render_fault_table(path: Path | None = None) -> str:
     """benchmarks/results/faults.json as a table: a row per fault test, with what the test measured and its result."""
     document = _result_document("faults", path)
@@ -568,6 +612,7 @@ GENERATORS = {
     "benchmark-results": render_benchmark_results,
     "offset-free-table": render_offset_free_table,
     "fault-table": render_fault_table,
+    "energyplus-table": render_energyplus_table,
 }
 
 
