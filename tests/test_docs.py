@@ -135,12 +135,14 @@ def test_the_cli_reference_has_every_command():
 
 def test_the_energyplus_table_shows_each_case_against_the_native_control(tmp_path):
     def figures(hvac, steps, by_zone, versus):
-        return {"steps": steps, "hvac_kWh": hvac, "hvac_vs_native": versus, "discomfort_Kh_by_zone": by_zone, "discomfort_Kh_per_zone": sum(by_zone.values()) / 2}
+        per_zone = sum(by_zone.values()) / len(by_zone)
+        return {"steps": steps, "hvac_kWh": hvac, "hvac_vs_native": versus, "discomfort_Kh_by_zone": by_zone, "discomfort_Kh_per_zone": per_zone}
 
     rows = {
         "native": {"days": 7.0, "whole_run": figures(380.0, 672, {"a": 1.0, "b": 3.0}, 0.0), "common_period": figures(100.0, 192, {"a": 0.5, "b": 0.5}, 0.0)},
-        "centralized": {"days": 2.0, "whole_run": figures(90.0, 192, {"a": 0.2, "b": 0.4}, None), "common_period": figures(90.0, 192, {"a": 0.2, "b": 0.4}, -0.1)},
+        "centralized": {"days": 2.0, "whole_run": figures(90.0, 192, {"a": 0.2, "b": 0.4}, None)},
     }
+    rows["centralized"]["common_period"] = figures(90.0, 192, {"a": 0.2, "b": 0.4}, -0.1)
     for row in rows.values():
         row.update(computation_s=1234.0, solver_failures=0)
     document = {
