@@ -139,8 +139,11 @@ class ZoneController:
         )
 
     def _cost_gradient_by_neighbour(self, p: np.ndarray) -> dict[str, np.ndarray] | None:
+        """Neighbour -> the last solve's cost gradient to its air; None without one (or a non-finite one, which no message may carry)."""
         gradient = self.problem.cost_gradient(p)
-        return None if gradient is None else {nb: np.ascontiguousarray(gradient[:, :, i]) for i, nb in enumerate(self.neighbours)}
+        if gradient is None or not np.all(np.isfinite(gradient)):
+            return None
+        return {nb: np.ascontiguousarray(gradient[:, :, i]) for i, nb in enumerate(self.neighbours)}
 
     def gradients_on_own_air(self, published: Mapping[str, tuple[int, Mapping[str, np.ndarray] | None]]) -> dict[str, tuple[int, np.ndarray]]:
         """Neighbour -> (step made at, the gradient of its optimal objective with respect to this room's
