@@ -269,11 +269,13 @@ class Admm(_Strict):
         "Marquardt 2011), so the iteration heads for the building's optimum instead of a Nash point",
     )
     sensitivity_step: float = Field(
-        default=1.0,
+        default=0.5,
         gt=0,
         le=1,
-        description="cooperative only: the share of a neighbour's newest gradient a zone takes in each iteration, the rest being the "
-        "gradient it used before (1: the newest alone, Scheu and Marquardt's first-order model), -",
+        description="cooperative only: the share of its neighbours' newest gradient a zone takes in each iteration, the rest being the "
+        "gradient it used before, -. 1, the newest alone, is Scheu and Marquardt's first-order model, which a Jacobi iteration can "
+        "overshoot into a period-2 oscillation between two plans (each zone reacting to gradients taken at the plans its "
+        "neighbours are leaving); 0.5, the mean of the two, is the relaxation that cancels such an oscillation",
     )
 
 
