@@ -121,10 +121,10 @@ def test_the_cooperative_plan_costs_the_building_less_than_the_nash_plan_and_abo
     assert all(np.abs(g).max() > 0 for g in used.values()), "each zone solved with its neighbour's gradient"
 
 
-def test_a_damped_step_still_heads_for_the_optimum():
+def test_the_undamped_step_heads_for_the_optimum_too():
     nash, centralized, _ = one_step_plan_cost(two_rooms("nash"))
-    damped, _, _ = one_step_plan_cost(two_rooms("cooperative", sensitivity_step=0.5))
-    assert centralized - 1e-6 <= damped < nash
+    undamped, _, _ = one_step_plan_cost(two_rooms("cooperative", sensitivity_step=1.0))
+    assert centralized - 1e-6 <= undamped < nash
 
 
 def test_nash_stays_the_default_and_its_zone_problem_and_messages_have_no_cooperative_part():

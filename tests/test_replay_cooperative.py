@@ -30,6 +30,8 @@ def dmpc(*args: str) -> subprocess.CompletedProcess:
 
 def test_a_cooperative_run_records_its_gradients_and_replays_from_them(tmp_path):
     scenario = two_rooms("cooperative", max_iterations=4)
+    step_factor = scenario.admm.sensitivity_step
+    assert 0 < step_factor < 1, "the default damps: the replay has to take the zone's own gradient before too"
     path, out = tmp_path / "two_rooms.json", tmp_path / "run"
     path.write_text(json.dumps(scenario.model_dump(mode="json")))
     done = dmpc("run", str(path), "--days", repr(STEPS * scenario.sampling_s / 86400), "--out", str(out), "--no-plots")
@@ -38,13 +40,14 @@ def test_a_cooperative_run_records_its_gradients_and_replays_from_them(tmp_path)
     index = RunIndex.of(record)
     temperatures = {key: r.message for key, r in index.temperatures.items()}
     assert {z for (_, _, z), m in temperatures.items() if m.cost_gradients is not None and m.cost_gradients.to_neighbours_per_K} == {"room3", "room4"}
-    # each zone's solve used what its neighbour published in the iteration before (sensitivity_step 1: that alone)
+    # each zone's solve used the neighbour's gradient of the iteration before, mixed with its own gradient before
     checked = 0
     for (step, iteration, zone), message in temperatures.items():
         other = "room3" if zone == "room4" else "room4"
-        before = temperatures.get((step, iteration - 1, other))
-        if iteration > 1 and before is not None and before.cost_gradients.to_neighbours_per_K is not None:
-            np.testing.assert_allclose(message.cost_gradients.on_own_air_per_K, before.cost_gradients.to_neighbours_per_K[zone], rtol=0, atol=1e-12)
+        before, own_before = temperatures.get((step, iteration - 1, other)), temperatures.get((step, iteration - 1, zone))
+        if iteration > 1 and before is not None and own_before is not None and before.cost_gradients.to_neighbours_per_K is not None:
+            expected = step_factor * before.cost_gradients.to_neighbours_per_K[zone] + (1 - step_factor) * own_before.cost_gradients.on_own_air_per_K
+            np.testing.assert_allclose(message.cost_gradients.on_own_air_per_K, expected, rtol=0, atol=1e-12)
             checked += 1
     assert checked, "no iteration after the first: the exchange of gradients was not exercised"
 
