@@ -51,7 +51,7 @@ def priced(central: CentralizedProblem, p: np.ndarray, state, window, plan: np.n
     return solution.objective if solution.success else float("nan")
 
 
-def gaps(scenario, steps: int, every: int) -> list[dict]:
+def gaps(scenario, steps: int, every: int, sensitivity_step: float | None = None) -> list[dict]:
     physics = BuildingPhysics(scenario)
     N = scenario.horizon_steps
     simulator = BuildingSimulator(physics, scenario.sampling_s)
@@ -60,6 +60,8 @@ def gaps(scenario, steps: int, every: int) -> list[dict]:
     tight_scenario = scenario_from_dict({**scenario.model_dump(mode="json"), "admm": {**scenario.admm.model_dump(), **TIGHT_ADMM}})
     tight_physics = BuildingPhysics(tight_scenario)
     cooperative_admm = {**tight_scenario.admm.model_dump(), "thermal_coupling": "cooperative"}
+    if sensitivity_step is not None:
+        cooperative_admm["sensitivity_step"] = sensitivity_step
     cooperative_physics = BuildingPhysics(scenario_from_dict({**tight_scenario.model_dump(mode="json"), "admm": cooperative_admm}))
     central = CentralizedProblem(physics)
     state = simulator.initial_state
@@ -113,6 +115,7 @@ def main() -> None:
     parser.add_argument("scenario", nargs="?", default=None)
     parser.add_argument("--days", type=float, default=1.0)
     parser.add_argument("--every", type=int, default=8, help="compare every this many MPC steps")
+    parser.add_argument("--sensitivity-step", type=float, default=None, help="the cooperative plan's [admm] sensitivity_step (default: the scenario's)")
     parser.add_argument("--smoke", action="store_true", help="seconds: an 8-interval horizon, 2 steps, both compared")
     parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/distributed_centralized_gap.json)")
     args = parser.parse_args()
@@ -121,7 +124,7 @@ def main() -> None:
     if args.smoke:
         scenario, steps, args.every = smoke_scenario(scenario), 2, 1
     started = time.perf_counter()
-    rows = gaps(scenario, steps, args.every)
+    rows = gaps(scenario, steps, args.every, args.sensitivity_step)
     relative = [(r["distributed_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
     relative_tight = [(r["tight_admm_plan"] - r["centralized_optimum"]) / abs(r["centralized_optimum"]) for r in rows if r["centralized_optimum"]]
     print(f"{len(rows)} steps compared in {time.perf_counter() - started:.0f} s")
@@ -133,6 +136,7 @@ def main() -> None:
         "scenario": scenario.name,
         "steps": steps,
         "every": args.every,
+        "sensitivity_step": args.sensitivity_step if args.sensitivity_step is not None else scenario.admm.sensitivity_step,
         "gap_median": statistics.median(relative),
         "gap_max": max(relative),
         "tight_admm_gap_median": statistics.median(relative_tight),
