@@ -153,7 +153,7 @@ class ZoneAgent(InboxLoop):
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
                 self.forecasts[item.step] = item
         elif isinstance(item, PlantSignals):
-            if self.zone_id in item.rooms:
+            if self.zone_id in item.rooms and self.control.takes(self.keys.plant_signals(), item):  # with a run key, only the plant's
                 self.signals[item.step] = item
                 self._forget_signals()
         elif isinstance(item, CoordinatorIteration):
@@ -249,7 +249,7 @@ class ZoneAgent(InboxLoop):
                 estimator.forget()
             missing = [s for s in range(first, step) if s not in self.signals]
             if missing:
-                fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, missing[0], self.inbox)
+                fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, missing[0], self.inbox, self.control)
                 self.signals.update({s: m for s, m in fetched.items() if s < step})
             for s in range(first, step):
                 if s in self.signals:
@@ -384,7 +384,7 @@ class ZoneAgent(InboxLoop):
             missing.append(f"signals of step {s.step - 1}")
         log.warning("%s: step %d started %.1f s ago without its %s", self.zone_id, s.step, INPUTS_GRACE_S, " and ".join(missing) or "inputs")
         if s.step > 0 and (s.step - 1) not in self.signals:
-            fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, s.step - 1, self.inbox)
+            fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, s.step - 1, self.inbox, self.control)
             if s.step - 1 in fetched:
                 self.absorb(fetched[s.step - 1])
                 log.warning("%s: got the signals of step %d from the plant", self.zone_id, s.step - 1)
@@ -405,9 +405,11 @@ class ZoneAgent(InboxLoop):
         self.registered_with = reply.incarnation
 
 
-def fetch_signals(session: zenoh.Session, keys: BusKeys, zone_id: str, incarnation: str, since_step: int, inbox: Inbox) -> dict[int, PlantSignals]:
+def fetch_signals(
+    session: zenoh.Session, keys: BusKeys, zone_id: str, incarnation: str, since_step: int, inbox: Inbox, control: ControlGate | None = None
+) -> dict[int, PlantSignals]:
     """Step -> the building's signals, for every step from ``since_step`` the plant still serves
-    (``plant/signals_history``); an unusable reply is counted as rejected."""
+    (``plant/signals_history``); an unusable reply, or one ``control`` refuses (without the run's tag), is counted as rejected."""
     request = encode(PlantHistoryRequest(sender=zone_id, incarnation=incarnation, step=since_step, iteration=0))
     found: dict[int, PlantSignals] = {}
     # every reply has the same key: the default consolidation would keep only one of them
@@ -418,6 +420,8 @@ def fetch_signals(session: zenoh.Session, keys: BusKeys, zone_id: str, incarnati
             signals = decode(reply.ok.payload.to_bytes(), expected_kind="plant_signals")
         except MessageRejected as exc:
             inbox.counter.reject(keys.plant_signals_history(), exc)
+            continue
+        if control is not None and not control.takes(keys.plant_signals_history(), signals):
             continue
         if signals.step >= since_step and zone_id in signals.rooms:
             found[signals.step] = signals

@@ -51,7 +51,7 @@ from ..plant.simulator import StepOutcome
 from ..plant.disturbances import disturbances_for
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
-from ..run_control import authentic, signed
+from ..run_control import ControlGate, authentic, signed
 from ..scenarios.schema import Scenario
 from .engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from .loop import RunLog, run_steps
@@ -107,6 +107,7 @@ class Coordinator(InboxLoop):
         self.physics = BuildingPhysics(scenario)
         self.disturbances = disturbances_for(scenario, steps + scenario.horizon_steps)
         self.inbox = Inbox(keys)
+        self.control = ControlGate("coordinator", keys.prefix, self.inbox.counter, log, settings.run_key)  # refuses the plant's messages without the run's tag
         self.membership = Membership()
         self.hash = scenario_hash(scenario)
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -142,6 +143,13 @@ class Coordinator(InboxLoop):
         self.current_trigger: PlantTrigger | None = None
 
     # -- bus callbacks (zenoh threads) -------------------------------------------------------
+    def take(self, key: str, message, rejection: MessageRejected | None) -> None:
+        """A message its recorder decoded (:meth:`Inbox.take`); a stranger's is counted and logged once per kind."""
+        if rejection is not None and rejection.reason_kind == "unknown_sender":
+            self.control.refuse(key, self.keys.parse(key).kind, rejection.detail)
+        else:
+            self.inbox.take(key, message, rejection)
+
     def on_register(self, query: zenoh.Query) -> None:
         try:
             request = decode(query.payload.to_bytes() if query.payload else b"", expected_kind="register_request")
@@ -641,7 +649,7 @@ def main(
         role = coordinator_role(keys, coordinator.incarnation)
         if member_exits is not None:
             member_exits(coordinator.inbox.put)
-        recorder.hand_on(role.takes, coordinator.inbox.take)
+        recorder.hand_on(role.takes, coordinator.take)
         coordinator.record_fetched = lambda payload: recorder.record_message(keys.plant_measurement(), payload)
         declare_listeners(
             stack,

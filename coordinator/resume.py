@@ -61,7 +61,8 @@ def previous_rejections(events_path: Path) -> dict[str, int]:
 
 
 def fetch_plant_history(session: zenoh.Session, coordinator: Coordinator, since_step: int) -> dict[int, bytes]:
-    """Step -> encoded measurement, for every step from ``since_step`` the plant has applied."""
+    """Step -> encoded measurement, for every step from ``since_step`` the plant has applied. With a
+    run key, a reply without its tag is a stranger's: refused (counted, logged once) and recorded capped."""
     request = PlantHistoryRequest(sender=COORDINATOR_SENDER, incarnation=coordinator.incarnation, step=since_step, iteration=0)
     found: dict[int, bytes] = {}
     # every reply has the same key: the default consolidation would keep only one of them
@@ -75,6 +76,10 @@ def fetch_plant_history(session: zenoh.Session, coordinator: Coordinator, since_
             measurement = decode(payload, expected_kind="plant_measurement")
         except MessageRejected as exc:
             coordinator.inbox.counter.reject(coordinator.keys.plant_history(), exc)
+            continue
+        if not coordinator.control.takes(coordinator.keys.plant_history(), measurement):
+            if coordinator.record_fetched is not None:
+                coordinator.record_fetched(payload)  # the record keeps a stranger's capped: its size, digest and who it claims to be
             continue
         if measurement.step >= since_step:
             found[measurement.step] = payload

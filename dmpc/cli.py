@@ -183,6 +183,7 @@ def cmd_zone(args) -> int:
         args.connect = args.connect or [bus["endpoint"]]
         args.strategy = args.strategy or bus.get("strategy", "distributed")
         _join_as_its_zones_do(args, bus)
+    _run_key(args, f"zone {', '.join(args.zone)}", args.join)
     scenario = load_scenario(args.scenario)
     try:
         check_zone_ids(scenario, args.zone)
@@ -213,10 +214,50 @@ def _join_as_its_zones_do(args, bus: dict) -> None:
         args.mode = args.mode or "client"
 
 
+def _run_key(args, who: str, run_dir: str | None = None) -> str | None:
+    """The run key of a process started by hand: ``--key-file``'s, else ``run_dir``'s (``--join``,
+    ``--resume``: the key ``dmpc run`` left there), else ``DMPC_RUN_KEY``'s. It goes into this
+    process's environment, where the process and its children read it (dmpc.run_control); without
+    one, the warning line that it obeys anyone on its bus."""
+    import logging
+    from pathlib import Path
+
+    from .run_control import RUN_KEY_ENV, RUN_KEY_FILE, RunKeyError, read_key_file, run_key_from_env, say_if_unkeyed
+
+    left = Path(run_dir) / RUN_KEY_FILE if run_dir else None
+    try:
+        if args.key_file:
+            key = read_key_file(args.key_file)
+        elif left is not None and left.exists():
+            key = read_key_file(left)
+        else:
+            key = run_key_from_env()
+    except RunKeyError as exc:
+        raise UserError(str(exc)) from None
+    if key is not None:
+        os.environ[RUN_KEY_ENV] = key
+    say_if_unkeyed(who, key, logging.getLogger("dmpc"))
+    return key
+
+
+def cmd_key(args) -> int:
+    from .run_control import write_key_file
+
+    try:
+        write_key_file(args.out)
+    except FileExistsError:
+        raise UserError(f"--out {args.out}: the file exists; a run's processes may be using its key (remove it first, or choose another path)") from None
+    except OSError as exc:
+        raise UserError(f"--out {args.out}: cannot write it ({exc.strerror or exc})") from None
+    print(f"run key written to {args.out} (mode 0600): give it to every process of the run with --key-file {args.out}")
+    return 0
+
+
 def cmd_plant(args) -> int:
     from . import api
     from .plant.process import main as plant_main
 
+    _run_key(args, "plant")
     scenario = api.load_scenario(args.scenario)
     _terminate_at_once()
     return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days, solves_here=False), run_id=args.run_id)
@@ -227,10 +268,10 @@ def cmd_coordinator(args) -> int:
     from .coordinator.process import Settings
     from .coordinator.process import main as coordinator_main
     from .output.rundir import format_kpi_summary
-    from .run_control import run_key_from_env
 
-    # a coordinator given a run's key (DMPC_RUN_KEY) signs what it commands, as dmpc run's does
-    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy, run_key=run_key_from_env())
+    # a coordinator given a run's key signs what it commands and refuses the plant's messages without its tag, as dmpc run's does
+    run_key = _run_key(args, "coordinator", args.resume)
+    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy, run_key=run_key)
     if args.resume:
         from .records.record import RecordError, read_record
 
@@ -537,6 +578,13 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(role, help=text)
         p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (or a run's scenario.json)")
         p.add_argument("--run-id", default=None, help="run-specific key prefix chunk; every process of a run must use the same")
+        p.add_argument(
+            "--key-file",
+            metavar="FILE",
+            default=None,
+            help="the run's key (dmpc key --out FILE; or DMPC_RUN_KEY): give every process of the run the same; "
+            "without one a process obeys commands from any sender on its bus",
+        )
         add_bus_arguments(p)
         if role == "zone":
             p.add_argument(
@@ -576,6 +624,9 @@ def build_parser() -> argparse.ArgumentParser:
                 help="continue the run recorded in RUN_DIR after its coordinator died (the plant and the zones kept running)",
             )
         p.set_defaults(func={"zone": cmd_zone, "plant": cmd_plant, "coordinator": cmd_coordinator}[role])
+    p = sub.add_parser("key", help="write a new run key to a file (mode 0600), for dmpc zone/plant/coordinator --key-file")
+    p.add_argument("--out", required=True, metavar="FILE", help="the key file to write (it must not exist)")
+    p.set_defaults(func=cmd_key)
     p = sub.add_parser("dashboard", help="a web page of a running building (live, from its bus), a finished run directory or a record")
     p.add_argument(
         "source",

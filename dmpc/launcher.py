@@ -29,7 +29,7 @@ from .bus import free_local_endpoint, use_router_runtime, zenoh_config
 from .coordinator.process import Settings
 from .coordinator.process import main as coordinator_main
 from .coordinator.strategies import BUILDING_STRATEGIES
-from .run_control import RUN_KEY_ENV, new_run_key
+from .run_control import RUN_KEY_ENV, RUN_KEY_FILE, new_run_key, write_key_file
 from .runtime import MemberExit
 from .scenarios.schema import Scenario, scenario_from_dict
 
@@ -245,6 +245,9 @@ def run_distributed(
     observer_env = dict(env)  # an observer gets no run key: it commands nothing
     run_key = new_run_key()  # the children obey only commands tagged with it (dmpc.run_control)
     env[RUN_KEY_ENV] = run_key
+    key_file = out_dir / RUN_KEY_FILE  # for a zone added with --join and a coordinator --resume-d: readable by this user only
+    key_file.unlink(missing_ok=True)
+    write_key_file(key_file, run_key)
     settings = dataclasses.replace(settings, run_key=run_key)
     zone_ids = [] if settings.strategy in BUILDING_STRATEGIES else list(zones if zones is not None else scenario.agent_rooms)
     hosts = zone_hosts(zone_ids, zones_per_process)

@@ -73,7 +73,7 @@ ShortText = Annotated[str, StringConstraints(max_length=512)]
 Penalty = Annotated[float, Field(gt=0)]
 """An ADMM penalty rho: positive and finite (every message refuses NaN and infinity)."""
 ControlTag = Annotated[str, StringConstraints(max_length=64)]
-"""HMAC-SHA256 (hex) of a coordinator-only message under the run's key (dmpc.run_control); empty in a run without one."""
+"""HMAC-SHA256 (hex) of a coordinator-only message, or of what the plant measured, under the run's key (dmpc.run_control); empty in a run without one."""
 
 
 class _Strict(BaseModel):
@@ -312,6 +312,7 @@ class PlantSignals(BusMessage):
     kind: Literal["plant_signals"] = "plant_signals"
     simulated_time_s: float = Field(ge=0, description="Simulated time at the end of the step, s since the run start")
     rooms: dict[ZoneId, RoomSignals] = Field(description="Zone id -> what was measured in it")
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class PlantHistoryRequest(BusMessage):
@@ -339,6 +340,7 @@ class PlantMeasurement(BusMessage):
         default_factory=dict,
         description="Building meter (e.g. EnergyPlus's 'Electricity:HVAC') -> energy it metered over the step, J; empty for a plant without meters",
     )
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class PlantForecast(BusMessage):

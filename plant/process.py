@@ -43,7 +43,7 @@ from ..messages import (
 from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
-from ..run_control import ControlGate, run_key_from_env
+from ..run_control import ControlGate, run_key_from_env, signed
 from ..scenarios.schema import Scenario
 from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
@@ -282,7 +282,7 @@ class PlantProcess(InboxLoop):
         """A plant started while a coordinator runs (a restart after a crash) continues from the last
         measurement that coordinator received."""
         resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter)
-        if resumed is not None:
+        if resumed is not None and self.control.takes(self.keys.coordinator_plant_state(), resumed):  # a state without the run's tag is a stranger's
             self.plant.resume_from(resumed)
             self.resumed = True
             self.history.add(resumed.step, encode(resumed))
@@ -294,20 +294,20 @@ class PlantProcess(InboxLoop):
 
     def publish(self, step: int, rooms: dict[str, RoomMeasurement], signals: dict[str, RoomSignals]) -> None:
         """The truth first (the coordinator ends the step on it), then the signals the zones estimate from."""
-        payload = encode(
-            PlantMeasurement(
-                sender=PLANT_SENDER,
-                incarnation=self.incarnation,
-                step=step,
-                iteration=0,
-                simulated_time_s=(step + 1) * self.scenario.sampling_s,
-                rooms=rooms,
-                meters_J=self.plant.meters_J,
-            )
+        measurement = PlantMeasurement(
+            sender=PLANT_SENDER,
+            incarnation=self.incarnation,
+            step=step,
+            iteration=0,
+            simulated_time_s=(step + 1) * self.scenario.sampling_s,
+            rooms=rooms,
+            meters_J=self.plant.meters_J,
         )
+        # with a run key both carry its tag: what the coordinator, the record and the zones take from the plant (dmpc.run_control)
+        payload = encode(signed(self.control.run_key, self.keys.prefix, measurement))
         self.history.add(step, payload)
         self.publisher.put(payload)
-        signals_payload = encode(self.plant.sensors.message(step, signals, self.incarnation))
+        signals_payload = encode(signed(self.control.run_key, self.keys.prefix, self.plant.sensors.message(step, signals, self.incarnation)))
         self.signals_history.add(step, signals_payload)
         self.signals_publisher.put(signals_payload)
 

@@ -28,7 +28,7 @@ from dmpc.records.record import (
     read_record,
     record_path,
 )
-from dmpc.messages import BusKeys, PlantForecast, PlantMeasurement, PlantTrigger, StepStart, ZoneTemperature, encode
+from dmpc.messages import BusKeys, PlantForecast, PlantMeasurement, PlantTrigger, StepStart, ZoneTemperature, decode, encode
 from dmpc.run_control import new_run_key, signed
 from dmpc.output.rundir import RunDirectoryUnwritable
 
@@ -422,7 +422,8 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
             session.put(keys.zone_temperature("room2"), trajectory(ZONE_INCARNATION, 0))  # room1's incarnation on room2's key
             session.put(keys.plant_forecast("room1"), forecast)  # the plant's, on a key that names a zone
             session.put(keys.plant_measurement(), stranger_measurement)  # a plant whose token nobody saw
-            session.put(keys.plant_measurement(), measurement(0))
+            session.put(keys.plant_measurement(), measurement(0))  # the plant's incarnation, read off the bus, without the run's key
+            session.put(keys.plant_measurement(), encode(signed(run_key, PREFIX, decode(measurement(0)))))
             recorder.sync(0)
             token.undeclare()
     record = read_record(tmp_path)
@@ -439,10 +440,13 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
         (keys.zone_temperature("room1"), "room1", STRANGER_INCARNATION),
         (keys.zone_temperature("room2"), "room1", ZONE_INCARNATION),
         (keys.plant_measurement(), "plant", STRANGER_INCARNATION),
+        (keys.plant_measurement(), "plant", PLANT_INCARNATION),
     ]
     assert capped[3]["size"] == len(stranger_measurement) and capped[3]["sha256"] == hashlib.sha256(stranger_measurement).hexdigest()
     assert all(len(f["payload"]) <= REJECTED_KEEP_BYTES for f in capped)
-    assert rejected_by_reason(record) == {"unknown_sender": 4}
+    assert rejected_by_reason(record) == {"unknown_sender": 5}
+    taken = [m for m in record.messages() if m.kind == "plant_measurement"]
+    assert len(taken) == 1 and taken[0].tag, "the measurement taken is the signed one"
     assert record.members == {("coordinator", COORDINATOR_INCARNATION), ("plant", PLANT_INCARNATION), ("room1", ZONE_INCARNATION)}
 
 

@@ -35,7 +35,8 @@ the only damage found, and resynchronisation looks for the next map that reads a
      ``"size": <bytes sent>, "sha256": <hex digest>, "reason": <the rejection's reason kind>``, so
      that a stranger's payload costs the record a bounded number of bytes, whatever its size;
    - a stranger's message, well-formed but from an incarnation that is not a member of the run (see
-     the member frame below; with the run's key, a coordinator-only message without its tag): the
+     the member frame below; with the run's key, a coordinator-only message, a plant measurement or
+     plant signals without its tag, also one fetched from the plant's history): the
      capped frame above whatever its size, with ``"reason": "unknown_sender"`` and the
      ``"incarnation"`` it claims next to its ``sender``; it counts against the same
      ``REJECTED_FRAMES_PER_STEP``, so a flood of well-formed messages costs what a flood of garbage does;
@@ -93,7 +94,7 @@ import zenoh
 
 from ..messages import COORDINATOR_SENDER, PLANT_SENDER, BusKeys, BusMessage, MessageRejected, decode
 from ..messages.keys import ParsedKey
-from ..run_control import authentic
+from ..run_control import COORDINATOR_ONLY, PLANT_SIGNED, authentic
 from ..output.rundir import RunDirectoryUnwritable
 from ..scenarios.schema import Scenario, scenario_from_dict
 
@@ -126,8 +127,6 @@ REJECTED_FRAMES_PER_STEP = 200
 """Rejected payloads recorded per step; beyond, they are counted in one frame at the step's end."""
 STRANGER = "unknown_sender"
 """The reason a capped frame gives for a well-formed message from a sender that is not a member of the run."""
-COORDINATOR_ONLY = frozenset({"step_start", "coordinator_iteration", "plant_trigger", "run_control"})
-"""The kinds that carry the run key's tag (dmpc.run_control)."""
 
 
 def expected_sender(parsed: ParsedKey) -> str:
@@ -171,7 +170,7 @@ class Recorder:
         run_key: str | None = None,
     ):
         self.keys = keys
-        self.run_key = run_key  # dmpc run's key: a coordinator-only message without its tag is a stranger's
+        self.run_key = run_key  # the run's key: a coordinator-only message or a plant measurement without its tag is a stranger's
         self.members: set[tuple[str, str]] = set()  # (sender, incarnation) whose messages are recorded whole
         self.path = Path(out_dir) / RECORD_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -271,7 +270,7 @@ class Recorder:
         sender = expected_sender(self.keys.parse(key))
         if message.sender != sender or (sender, message.incarnation) not in self.members:
             return MessageRejected(STRANGER, f"{message.kind} from {message.sender}/{message.incarnation}, not a member of the run")
-        if message.kind in COORDINATOR_ONLY and not authentic(self.run_key, self.keys.prefix, message):
+        if (message.kind in COORDINATOR_ONLY or message.kind in PLANT_SIGNED) and not authentic(self.run_key, self.keys.prefix, message):
             return MessageRejected(STRANGER, f"{message.kind} from {message.sender}/{message.incarnation} without the run's key")
         return None
 
