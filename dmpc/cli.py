@@ -183,12 +183,13 @@ def cmd_zone(args) -> int:
         args.connect = args.connect or [bus["endpoint"]]
         args.strategy = args.strategy or bus.get("strategy", "distributed")
         _join_as_its_zones_do(args, bus)
-    _run_key(args, f"zone {', '.join(args.zone)}", args.join)
+    key = _run_key(args, args.join)
     scenario = load_scenario(args.scenario)
     try:
         check_zone_ids(scenario, args.zone)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    _say_if_unkeyed(f"zone {', '.join(args.zone)}", key)
     config = _bus_config(args, lease_ms=args.lease_ms)
     _terminate_at_once()
     try:
@@ -214,15 +215,13 @@ def _join_as_its_zones_do(args, bus: dict) -> None:
         args.mode = args.mode or "client"
 
 
-def _run_key(args, who: str, run_dir: str | None = None) -> str | None:
+def _run_key(args, run_dir: str | None = None) -> str | None:
     """The run key of a process started by hand: ``--key-file``'s, else ``run_dir``'s (``--join``,
     ``--resume``: the key ``dmpc run`` left there), else ``DMPC_RUN_KEY``'s. It goes into this
-    process's environment, where the process and its children read it (dmpc.run_control); without
-    one, the warning line that it obeys anyone on its bus."""
-    import logging
+    process's environment, where the process and its children read it (dmpc.run_control)."""
     from pathlib import Path
 
-    from .run_control import RUN_KEY_ENV, RUN_KEY_FILE, RunKeyError, read_key_file, run_key_from_env, say_if_unkeyed
+    from .run_control import RUN_KEY_ENV, RUN_KEY_FILE, RunKeyError, read_key_file, run_key_from_env
 
     left = Path(run_dir) / RUN_KEY_FILE if run_dir else None
     try:
@@ -236,8 +235,16 @@ def _run_key(args, who: str, run_dir: str | None = None) -> str | None:
         raise UserError(str(exc)) from None
     if key is not None:
         os.environ[RUN_KEY_ENV] = key
-    say_if_unkeyed(who, key, logging.getLogger("dmpc"))
     return key
+
+
+def _say_if_unkeyed(who: str, key: str | None) -> None:
+    """Just before a process started by hand opens its bus: one warning line when it has no run key."""
+    import logging
+
+    from .run_control import say_if_unkeyed
+
+    say_if_unkeyed(who, key, logging.getLogger("dmpc"))
 
 
 def cmd_key(args) -> int:
@@ -257,10 +264,12 @@ def cmd_plant(args) -> int:
     from . import api
     from .plant.process import main as plant_main
 
-    _run_key(args, "plant")
+    key = _run_key(args)
     scenario = api.load_scenario(args.scenario)
     _terminate_at_once()
-    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), api.steps_for(scenario, args.days, solves_here=False), run_id=args.run_id)
+    steps = api.steps_for(scenario, args.days, solves_here=False)
+    _say_if_unkeyed("plant", key)
+    return plant_main(scenario, _bus_config(args, lease_ms=args.lease_ms), steps, run_id=args.run_id)
 
 
 def cmd_coordinator(args) -> int:
@@ -270,7 +279,7 @@ def cmd_coordinator(args) -> int:
     from .output.rundir import format_kpi_summary
 
     # a coordinator given a run's key signs what it commands and refuses the plant's messages without its tag, as dmpc run's does
-    run_key = _run_key(args, "coordinator", args.resume)
+    run_key = _run_key(args, args.resume)
     settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy, run_key=run_key)
     if args.resume:
         from .records.record import RecordError, read_record
@@ -290,6 +299,7 @@ def cmd_coordinator(args) -> int:
         out = args.out or api.default_out_dir(scenario, settings.strategy)
     from .coordinator.resume import ResumeError
 
+    _say_if_unkeyed("coordinator", run_key)
     try:
         kpis = coordinator_main(
             scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
