@@ -149,7 +149,7 @@ class ZoneAgent(InboxLoop):
                 self.step_start = item
                 self.step_start_received = time.monotonic()
         elif isinstance(item, PlantForecast):
-            if item.zone_id == self.zone_id:
+            if item.zone_id == self.zone_id and self.control.takes(self.keys.plant_forecast(self.zone_id), item):  # with a run key, only the plant's
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
                 self.forecasts[item.step] = item
         elif isinstance(item, PlantSignals):

@@ -1,7 +1,7 @@
 """Who a zone or the plant obeys: a coordinator-only message (``RunControl``, ``StepStart``,
 ``CoordinatorIteration``, ``PlantTrigger``) only from the coordinator it follows; and what the
-coordinator and the record take from the plant (``PlantMeasurement``, ``PlantSignals``, also when
-served from ``plant/history``) only with the run key's tag, when the run has a key.
+coordinator, the record and the zones take from the plant (``PlantMeasurement``, ``PlantSignals``,
+``PlantForecast``, also when served from ``plant/history``) only with the run key's tag, when the run has a key.
 
 Two checks, both needed: the message must come from the coordinator incarnation the process
 registered with (a zone) or is driven by (the plant), and, in a run started by ``dmpc run``, carry
@@ -37,8 +37,8 @@ RUN_KEY_ENV = "DMPC_RUN_KEY"
 RUN_KEY_BYTES = 32
 RUN_KEY_FILE = "run.key"
 """Where ``dmpc run`` leaves its key in the run directory (mode 0600), for ``dmpc zone --join`` and ``dmpc coordinator --resume``."""
-PLANT_SIGNED = frozenset({"plant_measurement", "plant_signals"})
-"""The plant's kinds that carry the run key's tag: what the coordinator and the record take from it."""
+PLANT_SIGNED = frozenset({"plant_measurement", "plant_signals", "plant_forecast"})
+"""The plant's kinds that carry the run key's tag: what the coordinator, the record and the zones take from it."""
 COORDINATOR_ONLY = frozenset({"step_start", "coordinator_iteration", "plant_trigger", "run_control"})
 """The coordinator's kinds that carry the run key's tag: what zones and the plant obey."""
 

@@ -355,6 +355,7 @@ class PlantForecast(BusMessage):
         "'occupants'; a door as 'door_open:<roomA>-<roomB>', its coupling's rooms in the scenario's order) "
         "-> value per interval, shape (horizon,)"
     )
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 Message = Annotated[

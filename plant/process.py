@@ -381,21 +381,18 @@ class PlantProcess(InboxLoop):
                 return
             for rid in item.participants:
                 if rid in plant.physics.room_ids:
+                    forecast = PlantForecast(
+                        sender=PLANT_SENDER,
+                        incarnation=self.incarnation,
+                        step=item.step,
+                        iteration=0,
+                        zone_id=rid,
+                        start_time_s=item.step * scenario.sampling_s,
+                        sampling_s=scenario.sampling_s,
+                        series=forecast_series(scenario, plant.disturbances, rid, item.step),
+                    )
                     self.session.put(
-                        self.keys.plant_forecast(rid),
-                        encode(
-                            PlantForecast(
-                                sender=PLANT_SENDER,
-                                incarnation=self.incarnation,
-                                step=item.step,
-                                iteration=0,
-                                zone_id=rid,
-                                start_time_s=item.step * scenario.sampling_s,
-                                sampling_s=scenario.sampling_s,
-                                series=forecast_series(scenario, plant.disturbances, rid, item.step),
-                            )
-                        ),
-                        **publication("plant_forecast"),
+                        self.keys.plant_forecast(rid), encode(signed(self.control.run_key, self.keys.prefix, forecast)), **publication("plant_forecast")
                     )
         elif isinstance(item, PlantTrigger):
             if not self.control.obeys(self.keys.plant_trigger(), item, self.followed()) or self.refuse_start(item):

@@ -1,5 +1,5 @@
 """The plant's identity (issue 26): with a run key, what the coordinator, its record and the zones take
-from the plant (its measurements and signals, also served from ``plant/history``) carries the key's
+from the plant (its measurements, signals and forecasts, also served from ``plant/history``) carries the key's
 tag; a stranger's, even one that declares a plant's liveliness token, is refused, counted, logged
 once per kind and recorded capped, and the run's KPIs are the plant's own."""
 
@@ -12,7 +12,7 @@ import time
 import pandas as pd
 import pytest
 
-from dmpc.messages import PlantHistoryRequest, PlantMeasurement, PlantSignals, RejectionCounter, decode, encode, new_incarnation
+from dmpc.messages import PlantForecast, PlantHistoryRequest, PlantMeasurement, PlantSignals, RejectionCounter, decode, encode, new_incarnation
 from dmpc.records.record import REJECTED_KEEP_BYTES, read_record
 from dmpc.run_control import ControlGate, new_run_key, signed
 from processes import processes_mentioning, read_events
@@ -42,10 +42,12 @@ def test_the_coordinator_takes_the_plants_messages_with_the_runs_tag_only(caplog
     assert not gate.takes("k", moved), "the tag covers the step"
     signals = PlantSignals(sender="plant", incarnation=plant, step=3, iteration=0, simulated_time_s=3600.0, rooms={})
     assert gate.takes("k", signed(key, PREFIX, signals)) and not gate.takes("k", signals)
+    forecast = PlantForecast(sender="plant", incarnation=plant, step=3, iteration=0, zone_id="room1", start_time_s=2700.0, sampling_s=900.0, series={})
+    assert gate.takes("k", signed(key, PREFIX, forecast)) and not gate.takes("k", forecast)
     assert ControlGate("coordinator", PREFIX, RejectionCounter(), logging.getLogger("test"), None).takes("k", measurement), "a run without a key trusts anyone"
-    assert dict(gate.refused_by_kind) == {"plant_measurement": 3, "plant_signals": 1}
+    assert dict(gate.refused_by_kind) == {"plant_measurement": 3, "plant_signals": 1, "plant_forecast": 1}
     lines = [r.getMessage() for r in caplog.records if r.name.startswith("test.")]
-    assert len(lines) == 2 and sum("plant_measurement" in line for line in lines) == 1, ("logged once per kind", lines)
+    assert len(lines) == 3 and sum("plant_measurement" in line for line in lines) == 1, ("logged once per kind", lines)
 
 
 @pytest.mark.multiprocess
@@ -81,6 +83,8 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
                 session.put(keys.plant_measurement(), encode(forged(real, step, real.incarnation)))  # the plant's incarnation, without the tag
             session.put(keys.plant_measurement(), encode(forged(real, at + 4, real.incarnation, tag="0" * 64)))  # a tag, not the key's
             session.put(keys.plant_signals(), encode(real_signals.model_copy(update={"step": at, "tag": "", "sent_at": time.time()})))
+            forecast = next(m for m in record.messages() if m.kind == "plant_forecast" and m.zone_id == "room1")
+            session.put(keys.plant_forecast("room1"), encode(forecast.model_copy(update={"step": at + 1, "tag": "", "sent_at": time.time()})))
             time.sleep(2.0)
             assert run.poll() is None and read_record(out).complete_steps < steps - 10, "the run ended before the forgeries reached it: raise steps"
             token.undeclare()
@@ -101,7 +105,7 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
         assert len(refusals) == 1, ("the coordinator logs each kind once", kind, refusals)
     for room in (f"room{i}" for i in range(1, 7)):
         _, counts = logged_counts(out, f"zone-{room}")
-        assert counts == {"unknown_sender": 1}, ("the forged signals refused", room, counts)
+        assert counts == {"unknown_sender": 2 if room == "room1" else 1}, ("the forged signals refused, and room1 its forged forecast", room, counts)
     record = read_record(out)
     taken = [m for m in record.messages() if m.kind == "plant_measurement"]
     assert sorted(m.step for m in taken) == list(range(steps)), "one measurement a step, the plant's"
@@ -109,6 +113,7 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
     capped = [f for f in record.frames if f.get("reason") == "unknown_sender"]
     assert sum(f["key"] == keys.plant_measurement() for f in capped) == forged_measurements, "every forgery recorded, capped, as a stranger's"
     assert sum(f["key"] == keys.plant_signals() for f in capped) == 1
+    assert sum(f["key"] == keys.plant_forecast("room1") for f in capped) == 1
     assert all(len(f["payload"]) <= REJECTED_KEEP_BYTES for f in capped)
     assert not [e for e in read_events(out / "events.jsonl") if e["event"] == "plant_alone"], "no forged step taken as one the plant applied alone"
     timeseries = pd.read_csv(out / "timeseries.csv")

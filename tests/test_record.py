@@ -420,7 +420,7 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
             session.put(keys.zone_temperature("room1"), trajectory(ZONE_INCARNATION, 0))
             session.put(keys.zone_temperature("room1"), trajectory(STRANGER_INCARNATION, 0))  # room1 as nobody registered it
             session.put(keys.zone_temperature("room2"), trajectory(ZONE_INCARNATION, 0))  # room1's incarnation on room2's key
-            session.put(keys.plant_forecast("room1"), forecast)  # the plant's, on a key that names a zone
+            session.put(keys.plant_forecast("room1"), encode(signed(run_key, PREFIX, decode(forecast))))  # the plant's, on a key that names a zone
             session.put(keys.plant_measurement(), stranger_measurement)  # a plant whose token nobody saw
             session.put(keys.plant_measurement(), measurement(0))  # the plant's incarnation, read off the bus, without the run's key
             session.put(keys.plant_measurement(), encode(signed(run_key, PREFIX, decode(measurement(0)))))
