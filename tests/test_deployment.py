@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from dmpc.bus import free_local_endpoint
-from processes import Processes, processes_mentioning
+from processes import DMPC, Processes, processes_mentioning
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -58,13 +58,15 @@ def finish(procs: Processes, router: subprocess.Popen, others: list[subprocess.P
 @pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_a_run_through_a_router_started_after_its_clients(tmp_path):
     """Three 'machines' as docs/deployment.md describes them, on loopback: the coordinator, the plant and
-    the zones are started first, as clients; each waits for the router; then the router comes up."""
+    the zones are started first, as clients, with the run's key file; each waits for the router; then the router comes up."""
     endpoint = free_local_endpoint()
     run_id = f"dep{uuid.uuid4().hex[:10]}"
     steps = 3
     days = "0.03"  # 3 steps of 15 min
     out = tmp_path / "run"
-    client = ["--mode", "client", "--connect", endpoint, "--run-id", run_id]
+    key = tmp_path / "week1.key"
+    assert subprocess.run([DMPC, "key", "--out", str(key)], capture_output=True).returncode == 0
+    client = ["--mode", "client", "--connect", endpoint, "--run-id", run_id, "--key-file", str(key)]
     procs = Processes(tmp_path / "logs")
     try:
         coordinator = procs.start("coordinator", ["coordinator", "six_rooms", *client, "--days", days, "--out", str(out)])
@@ -81,6 +83,7 @@ def test_a_run_through_a_router_started_after_its_clients(tmp_path):
         procs.kill_all()
     check_run_dir(out, steps)
     assert "listening on " + endpoint in procs.log("router")
+    assert not [name for name in procs.started if "has no run key" in procs.log(name)], "every process of the run has its key"
     assert processes_mentioning(run_id) == [] and processes_mentioning(endpoint) == [], "no process outlives the run"
 
 
