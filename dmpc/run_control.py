@@ -93,8 +93,8 @@ def say_if_unkeyed(who: str, run_key: str | None, log: logging.Logger) -> None:
     """The one warning line of a process without a run key: it obeys anyone on its bus."""
     if run_key is None:
         log.warning(
-            "%s has no run key (--key-file FILE, or %s): it obeys commands from any sender on its bus and takes the plant's measurements "
-            "from anyone (give every process of the run the same key: dmpc key --out FILE)",
+            "%s has no run key (--key-file FILE, or %s): it obeys commands from any sender on its bus and takes anyone's plant messages "
+            "(give every process of the run the same key: dmpc key --out FILE)",
             who,
             RUN_KEY_ENV,
         )
