@@ -45,7 +45,7 @@ from ..bus import publication
 from ..runtime import Inbox, InboxLoop, Liveliness, scenario_hash
 from ..scenarios.schema import Scenario
 from .forecast import ForecastWindow
-from ..run_control import ControlGate, run_key_from_env
+from ..run_control import ControlGate, authentic, run_key_from_env
 from .zone import ZoneController
 
 log = logging.getLogger("dmpc.zone")
@@ -443,7 +443,10 @@ def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> N
 def register(
     session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float, strategy: str = "distributed"
 ) -> RegisterReply:
-    """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet)."""
+    """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet).
+    With a run key, an answer without its tag is a stranger's (one that would stop this zone with a
+    refusal, or have it follow another coordinator): logged once and passed over."""
+    run_key, passed_over = run_key_from_env(), 0
     request = encode(
         RegisterRequest(
             sender=zone_id,
@@ -461,8 +464,14 @@ def register(
         # One request waits as long as the deadline allows: a coordinator that is there answers it,
         # however loaded, and a request asked again after a short timeout only adds to its queue.
         # No coordinator yet: get() returns at once with no reply, and the request is asked again.
-        for reply in session.get(keys.coordinator_register(), payload=request, timeout=max(left_s, 1.0)):
+        # every reply has the same key: the default consolidation would keep one of them, maybe a stranger's
+        for reply in session.get(keys.coordinator_register(), payload=request, timeout=max(left_s, 1.0), consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
+                answer = decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
+                if authentic(run_key, keys.prefix, answer):
+                    return answer
+                passed_over += 1
+                if passed_over == 1:
+                    log.warning("%s: passed over a registration answer from %s/%s without this run's key", zone_id, answer.sender, answer.incarnation)
         time.sleep(0.5)  # registration only, before the run: the coordinator is not there yet
     raise TimeoutError(f"no coordinator answered on {keys.coordinator_register()} within {timeout_s:.0f} s")

@@ -193,7 +193,7 @@ class Coordinator(InboxLoop):
                 max_iterations=adm.max_iterations,
             ),
         )
-        query.reply(str(query.key_expr), encode(reply))
+        query.reply(str(query.key_expr), encode(signed(self.settings.run_key, self.keys.prefix, reply)))  # a zone takes only a tagged answer
         self.inbox.put(("registered", request.zone_id, request.incarnation, accepted, reason))
 
     def on_plant_state(self, query: zenoh.Query) -> None:

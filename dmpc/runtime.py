@@ -218,19 +218,31 @@ STATE_QUERY_TIMEOUT_S = 5.0
 """How long a process asks the coordinator for the last measurement it received."""
 
 
-def last_coordinator_measurement(session: zenoh.Session, keys: BusKeys, sender: str, incarnation: str, counter: RejectionCounter) -> PlantMeasurement | None:
+def last_coordinator_measurement(
+    session: zenoh.Session,
+    keys: BusKeys,
+    sender: str,
+    incarnation: str,
+    counter: RejectionCounter,
+    accepts: Callable[[PlantMeasurement], bool] = lambda measurement: True,
+) -> PlantMeasurement | None:
     """The last plant measurement a running coordinator received (``coordinator/plant_state``), or
     None: no coordinator, or none received yet. A restarted plant resumes from it (zones never ask:
     it carries the plant's true states; they ask the plant's ``plant/signals_history``). An
-    unusable reply is counted in ``counter``."""
+    unusable reply is counted in ``counter``; one ``accepts`` refuses (without the run's tag) is passed over."""
     request = PlantStateRequest(sender=sender, incarnation=incarnation, step=0, iteration=0)
-    for reply in session.get(keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S):
+    # every reply has the same key: the default consolidation would keep one of them, maybe a stranger's
+    replies = session.get(keys.coordinator_plant_state(), payload=encode(request), timeout=STATE_QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
+    for reply in replies:
         if reply.ok is None:
             continue
         try:
-            return decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
+            measurement = decode(reply.ok.payload.to_bytes(), expected_kind="plant_measurement")
         except MessageRejected as exc:
             counter.reject(keys.coordinator_plant_state(), exc)
+            continue
+        if accepts(measurement):
+            return measurement
     return None
 
 

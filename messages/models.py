@@ -189,6 +189,7 @@ class RegisterReply(BusMessage):
     horizon_steps: int = Field(ge=1, description="Prediction horizon, sampling intervals")
     sampling_s: float = Field(gt=0, description="MPC sampling period, s")
     admm: AdmmSettings
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class StepStart(BusMessage):

@@ -281,8 +281,10 @@ class PlantProcess(InboxLoop):
     def resume_if_running(self) -> None:
         """A plant started while a coordinator runs (a restart after a crash) continues from the last
         measurement that coordinator received."""
-        resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter)
-        if resumed is not None and self.control.takes(self.keys.coordinator_plant_state(), resumed):  # a state without the run's tag is a stranger's
+        # a state without the run's tag is a stranger's: passed over
+        accepts = lambda measurement: self.control.takes(self.keys.coordinator_plant_state(), measurement)  # noqa: E731
+        resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter, accepts)
+        if resumed is not None:
             self.plant.resume_from(resumed)
             self.resumed = True
             self.history.add(resumed.step, encode(resumed))

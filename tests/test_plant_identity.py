@@ -123,3 +123,68 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
         own = sum(by_step[s].rooms[room].kpi_increments["discomfort_Kh"] for s in range(steps))
         assert kpis["discomfort_Kh_by_zone"][room] == pytest.approx(own, abs=1e-9), room
     assert processes_mentioning(str(out)) == []
+
+
+def test_a_zone_and_a_restarted_plant_pass_over_a_strangers_answers_without_the_runs_tag(monkeypatch, scenario):
+    """A stranger's queryable on coordinator/register (a refusal: taken, it would stop the zone) and on
+    coordinator/plant_state (a building state it made up): with the run's key both are passed over
+    for the coordinator's tagged answers, whichever comes first; with only the stranger's, nothing is taken."""
+    import zenoh
+
+    from dmpc.agents.process import register
+    from dmpc.bus import free_local_endpoint, zenoh_config
+    from dmpc.messages import AdmmSettings, BusKeys, RegisterReply
+    from dmpc.run_control import RUN_KEY_ENV
+    from dmpc.runtime import last_coordinator_measurement
+
+    key, keys, coordinator, stranger = new_run_key(), BusKeys(PREFIX), new_incarnation(), new_incarnation()
+    monkeypatch.setenv(RUN_KEY_ENV, key)
+    admm = AdmmSettings(rho=1.0, primal_threshold=1e-3, dual_threshold=1e-3, nash_threshold=1e-2, max_iterations=10)
+
+    def answer(incarnation: str, accepted: bool) -> RegisterReply:
+        return RegisterReply(
+            sender="coordinator",
+            incarnation=incarnation,
+            step=0,
+            iteration=0,
+            zone_id="room1",
+            accepted=accepted,
+            reason="" if accepted else "go away",
+            scenario_name=scenario.name,
+            scenario_hash="x",
+            horizon_steps=scenario.horizon_steps,
+            sampling_s=scenario.sampling_s,
+            admm=admm,
+        )
+
+    state = PlantMeasurement(sender="plant", incarnation=new_incarnation(), step=7, iteration=0, simulated_time_s=7200.0, rooms={})
+    endpoint = free_local_endpoint()
+    with (
+        zenoh.open(zenoh_config("peer", listen=[endpoint], multicast=False)) as bus,
+        zenoh.open(zenoh_config("peer", connect=[endpoint], multicast=False)) as zone,
+    ):
+        refusal = encode(answer(stranger, False))
+        forged_state = encode(state.model_copy(update={"step": 9}))
+        strangers = [
+            bus.declare_queryable(keys.coordinator_register(), lambda q: q.reply(str(q.key_expr), refusal)),
+            bus.declare_queryable(keys.coordinator_plant_state(), lambda q: q.reply(str(q.key_expr), forged_state)),
+        ]
+        time.sleep(1.0)  # the two sessions linked
+        with pytest.raises(TimeoutError):
+            register(zone, keys, scenario, "room1", new_incarnation(), timeout_s=2.0)
+        gate = ControlGate("plant", PREFIX, RejectionCounter(), logging.getLogger("test"), key)
+        takes = lambda m: gate.takes("k", m)  # noqa: E731
+        assert last_coordinator_measurement(zone, keys, "plant", new_incarnation(), RejectionCounter(), takes) is None
+        accepted, signed_state = encode(signed(key, PREFIX, answer(coordinator, True))), encode(signed(key, PREFIX, state))
+        with (
+            bus.declare_queryable(keys.coordinator_register(), lambda q: q.reply(str(q.key_expr), accepted)),
+            bus.declare_queryable(keys.coordinator_plant_state(), lambda q: q.reply(str(q.key_expr), signed_state)),
+        ):
+            time.sleep(0.5)
+            reply = register(zone, keys, scenario, "room1", new_incarnation(), timeout_s=10.0)
+            assert reply.accepted and reply.incarnation == coordinator
+            resumed = last_coordinator_measurement(zone, keys, "plant", new_incarnation(), RejectionCounter(), takes)
+            assert resumed is not None and resumed.step == 7, "the coordinator's state, not the stranger's step 9"
+        for queryable in strangers:
+            queryable.undeclare()
+    assert gate.refused_by_kind["plant_measurement"] >= 2
