@@ -3,6 +3,7 @@ recovered from an experiment on the project's own plant, bad data files are refu
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -212,3 +213,26 @@ def test_a_week_of_excitation_identifies_more_and_recovers_it(tmp_path):
         for name in identifiable:
             assert room.factors[name] == pytest.approx(TRUE_FACTORS[name], rel=0.10), (room.room, name)
         assert room.prediction_24h_rmse_K["after"] < 0.5 * room.prediction_24h_rmse_K["before"]
+
+
+def test_a_fit_with_a_non_finite_figure_still_writes_its_report_with_null_there():
+    """A standard error or correlation that came out NaN or infinite (a singular information matrix)
+    is written as null: the report of a fit that took minutes is not lost to json's allow_nan=False."""
+    from dmpc.identify.fit import RoomFit
+    from dmpc.identify.report import Identification
+
+    fit = RoomFit(
+        room="room1",
+        parameters=["air_heat_capacity", "cca_ua"],
+        factors={"air_heat_capacity": 1.1, "cca_ua": 1.0},
+        standard_error={"air_heat_capacity": 0.01, "cca_ua": float("inf")},
+        identifiable={"air_heat_capacity": True, "cca_ua": False},
+        confounded_with={"cca_ua": ("air_heat_capacity", float("nan"))},
+        fit_rmse_K=0.02,
+        validation_rmse_K=None,
+    )
+    report = Identification("s.toml", "d.csv", [fit], None, 1.0, 0.25, 96, 900.0).to_json()
+    room = json.loads(json.dumps(report, allow_nan=False))["rooms"]["room1"]
+    assert room["standard_error"] == {"air_heat_capacity": 0.01, "cca_ua": None}
+    assert room["confounded_with"] == {"cca_ua": ["air_heat_capacity", None]}
+    assert room["factors"]["air_heat_capacity"] == 1.1

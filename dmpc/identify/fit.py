@@ -319,7 +319,8 @@ def fit_room(scenario: Scenario, room_id: str, data: IdentificationData, validat
     covariance = np.linalg.inv(information + ridge * np.eye(information.shape[0]))
     std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     names = [f"initial {node}" for node in m.node_names] + list(m.parameters)
-    correlation = covariance / np.outer(std, std)
+    scale = np.where(std > 0.0, std, np.inf)  # a zero standard error correlates with nothing (not 0/0)
+    correlation = covariance / np.outer(scale, scale)
     standard_error, identifiable, confounded = {}, {}, {}
     for j, name in enumerate(m.parameters):
         k = problem.nx + j

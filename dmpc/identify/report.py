@@ -4,6 +4,7 @@ with them, and the report (JSON and a printed table)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import time
@@ -14,6 +15,17 @@ from ..scenarios.schema import SCENARIO_DIR, Scenario, ScenarioError, load_scena
 from .data import read_identification_data
 from .fit import COLLOCATION_DEGREE, IDENTIFIABLE_STD, MEASUREMENT_STD_K, PRIOR_STD, SENSOR_FLOOR_K, RoomFit, fit_room
 from .model import scenario_with_factors
+
+
+def _finite_or_none(value):
+    """``value`` with every non-finite float (a fit's NaN or infinite error) as None, JSON's null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    return value
 
 
 @dataclass
@@ -28,25 +40,28 @@ class Identification:
     step_s: float
 
     def to_json(self) -> dict:
-        return {
-            "code_version": code_version(),
-            "scenario": self.scenario,
-            "data": self.data,
-            "fitted_scenario": self.fitted_scenario,
-            "intervals": self.intervals,
-            "step_s": self.step_s,
-            "validation_fraction": self.validation_fraction,
-            "wall_s": self.wall_s,
-            "settings": {
-                "measurement_std_K": MEASUREMENT_STD_K,
-                "prior_std": PRIOR_STD,
-                "identifiable_std": IDENTIFIABLE_STD,
-                "sensor_floor_K": SENSOR_FLOOR_K,
-                "collocation_degree": COLLOCATION_DEGREE,
-            },
-            "rooms": {r.room: {k: v for k, v in asdict(r).items() if k != "room"} for r in self.rooms},
-            "not_identifiable": {r.room: [name for name in r.parameters if not r.identifiable[name]] for r in self.rooms},
-        }
+        """The report as JSON data; a non-finite figure is null."""
+        return _finite_or_none(
+            {
+                "code_version": code_version(),
+                "scenario": self.scenario,
+                "data": self.data,
+                "fitted_scenario": self.fitted_scenario,
+                "intervals": self.intervals,
+                "step_s": self.step_s,
+                "validation_fraction": self.validation_fraction,
+                "wall_s": self.wall_s,
+                "settings": {
+                    "measurement_std_K": MEASUREMENT_STD_K,
+                    "prior_std": PRIOR_STD,
+                    "identifiable_std": IDENTIFIABLE_STD,
+                    "sensor_floor_K": SENSOR_FLOOR_K,
+                    "collocation_degree": COLLOCATION_DEGREE,
+                },
+                "rooms": {r.room: {k: v for k, v in asdict(r).items() if k != "room"} for r in self.rooms},
+                "not_identifiable": {r.room: [name for name in r.parameters if not r.identifiable[name]] for r in self.rooms},
+            }
+        )
 
     def table(self) -> str:
         """The report as text: per room its errors, then every parameter before and after."""
