@@ -45,7 +45,7 @@ HVAC_METERS = ("Electricity:HVAC", "NaturalGas:HVAC")
 
 def dmpc(*args: str) -> None:
     """``dmpc ARGS`` in a child process, its output passed through; a failure stops the benchmark."""
-    subprocess.run([sys.executable, "-m", "dmpc.cli", *args], check=True)
+    subprocess.run([sys.executable, "-P", "-m", "dmpc.cli", *args], check=True)  # -P: the installed dmpc, not a checkout in the working directory
 
 
 def run_case(out: Path, scenario: Path, strategy: str, days: float) -> Path:
