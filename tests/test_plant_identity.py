@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import stat
 import time
 
 import pandas as pd
@@ -14,7 +15,7 @@ import pytest
 
 from dmpc.messages import PlantForecast, PlantHistoryRequest, PlantMeasurement, PlantSignals, RejectionCounter, decode, encode, new_incarnation
 from dmpc.records.record import REJECTED_KEEP_BYTES, read_record
-from dmpc.run_control import ControlGate, new_run_key, signed
+from dmpc.run_control import ControlGate, authentic, new_run_key, read_key_file, signed
 from processes import processes_mentioning, read_events
 from test_run_control import PREFIX, logged_counts, start_run, stranger_session
 
@@ -110,6 +111,8 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
     taken = [m for m in record.messages() if m.kind == "plant_measurement"]
     assert sorted(m.step for m in taken) == list(range(steps)), "one measurement a step, the plant's"
     assert {m.incarnation for m in taken} == {real.incarnation} and all(m.tag for m in taken)
+    left = out / "run.key"  # the run's key, for dmpc zone --join and dmpc coordinator --resume: its owner's alone, the key the plant signed with
+    assert stat.S_IMODE(left.stat().st_mode) == 0o600 and all(authentic(read_key_file(left), keys.prefix, m) for m in taken)
     capped = [f for f in record.frames if f.get("reason") == "unknown_sender"]
     assert sum(f["key"] == keys.plant_measurement() for f in capped) == forged_measurements, "every forgery recorded, capped, as a stranger's"
     assert sum(f["key"] == keys.plant_signals() for f in capped) == 1

@@ -88,3 +88,23 @@ def test_a_process_without_a_run_key_says_once_that_it_obeys_anyone_and_one_with
     finally:
         procs.kill_all()
     assert procs.log("plant").count(UNKEYED) == 1 and procs.log("zone").count(UNKEYED) == 1
+
+
+def test_a_process_takes_its_key_file_before_the_run_directorys_before_the_environment(tmp_path, monkeypatch):
+    import argparse
+
+    from dmpc.cli import _run_key
+    from dmpc.run_control import RUN_KEY_FILE, write_key_file
+
+    given, left = tmp_path / "given.key", tmp_path / "run" / RUN_KEY_FILE
+    (tmp_path / "run").mkdir()
+    keys = [write_key_file(path) for path in (given, left)]
+    monkeypatch.setenv(RUN_KEY_ENV, "ab" * 32)
+    assert _run_key(argparse.Namespace(key_file=str(given)), str(tmp_path / "run")) == keys[0]
+    assert os.environ[RUN_KEY_ENV] == keys[0], "handed on to the process and its children"
+    monkeypatch.setenv(RUN_KEY_ENV, "ab" * 32)
+    assert _run_key(argparse.Namespace(key_file=None), str(tmp_path / "run")) == keys[1], "--join and --resume take dmpc run's run.key"
+    monkeypatch.setenv(RUN_KEY_ENV, "AB" * 32)
+    assert _run_key(argparse.Namespace(key_file=None), str(tmp_path)) == "ab" * 32, "no run.key there: DMPC_RUN_KEY"
+    monkeypatch.delenv(RUN_KEY_ENV)
+    assert _run_key(argparse.Namespace(key_file=None), None) is None
