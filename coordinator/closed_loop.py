@@ -64,6 +64,16 @@ class RuleBasedStrategy:
     def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
         return self.decide_from_air(step, self.measured_air if state is None else air_of(self.physics, state), disturbances)
 
+    def catch_up(self, step: int, decided: bool, rooms: Mapping[str, RoomSignals] | None, disturbances: Disturbances) -> None:
+        """Go through a step of a run this strategy takes over (a resumed coordinator), as it went:
+        decided here (``decided``: its PI integrals, filtered outdoor temperature and blinds move on,
+        from the air it had measured) and the signals measured after it observed (``rooms``, None
+        where they never came); the decision itself is thrown away, the plant applied the recorded one."""
+        if decided:
+            self.decide(step, None, disturbances)
+        if rooms is not None:
+            self.observe(step, rooms)
+
     def decide_from_air(self, step: int, air: dict[str, float], disturbances: Disturbances) -> StepReport:
         inputs = self.controller.act(air, disturbances, step)
         sc = self.physics.scenario
@@ -83,6 +93,13 @@ class CentralizedStrategy:
 
     def observe(self, step: int, rooms: Mapping[str, RoomSignals]) -> None:
         self.estimator.observe(step, rooms)
+
+    def catch_up(self, step: int, decided: bool, rooms: Mapping[str, RoomSignals] | None, disturbances: Disturbances) -> None:
+        """Go through a step of a run this strategy takes over (a resumed coordinator): its state between
+        steps is the estimator's, which the signals alone move on; the NLP is not solved again (the
+        next solve starts cold, from the estimate, as after a solver failure)."""
+        if rooms is not None:
+            self.observe(step, rooms)
 
     def decide(self, step: int, state: np.ndarray | None, disturbances: Disturbances) -> StepReport:
         sc = self.physics.scenario

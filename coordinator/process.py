@@ -435,11 +435,39 @@ class Coordinator(InboxLoop):
         if last_measurement is not None:
             self.last_measurement = last_measurement
 
+    def catch_up_controller(self, index, steps: int, signals: dict[int, PlantSignals]) -> None:
+        """A resumed building strategy: its controller goes through the ``steps`` steps of the record
+        (a :class:`~dmpc.records.reconstruct.RunIndex`) as its predecessor's did, deciding where a
+        coordinator decided (the step's measurement is not one the plant made alone) and observing
+        ``signals`` (step -> what the plant measured after it: the record's, else its history's), so
+        that it continues from the state it had (the rule-based PI integrals, filter and blinds; the
+        centralized estimator), not from a fresh start."""
+        from ..records.reconstruct import applied_alone
+
+        for step in range(steps):
+            measured = index.measurements.get(step)
+            decided = measured is not None and not applied_alone(measured.message)
+            self.controller.catch_up(step, decided, signals[step].rooms if step in signals else None, self.disturbances)
+
     def decide(self, step: int) -> StepReport:
         """One MPC step over the bus: the waiting, deadlines and publishing here, the step itself the
         engine's (:class:`~.engine.StepEngine`). A building strategy decides here, from what the building measured."""
         sc = self.scenario
         if self.controller is not None:
+            # the step announced as a zone run's is, every room a participant: the plant sends each its forecast
+            # (the dashboard's comfort band), the dashboard and the record see the step begin; no iteration follows
+            self.current_step_start = StepStart(
+                sender=COORDINATOR_SENDER,
+                incarnation=self.incarnation,
+                step=step,
+                iteration=0,
+                simulated_time_s=step * sc.sampling_s,
+                iteration_budget=1,
+                deadline_s=self.settings.iteration_timeout_s,
+                participants=list(sc.room_ids),
+                strategy=self.settings.strategy,
+            )
+            self.publish(self.keys.step_start(), self.current_step_start)
             report = self.controller.decide(step, None, self.disturbances)
             for event in report.events:
                 self.run_log.step_event(step, event)

@@ -12,7 +12,8 @@ What a resumed coordinator knows it takes from the run directory and the plant, 
    returns every measurement since the record's last one; they are recorded now.
 3. The rows of every step so far, the building state, the last trajectories and the ADMM variables
    are rebuilt from the record exactly as ``dmpc inspect`` does (:func:`~.reconstruct.reconstruct_run`),
-   and the coordinator takes them over (:meth:`~.process.Coordinator.restore`).
+   and the coordinator takes them over (:meth:`~.process.Coordinator.restore`); a building strategy's
+   controller goes through the recorded steps again (:meth:`~.process.Coordinator.catch_up_controller`).
 4. The run continues at the plant's next step: a step the predecessor left unfinished before its
    trigger is run again (its StepStart replaces the unfinished one), a step the plant has applied is
    never applied again. The zones still alive register again when they see this coordinator's token.
@@ -27,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from ..messages import COORDINATOR_SENDER, MessageRejected, PlantHistoryRequest, decode, encode
+from ..messages import COORDINATOR_SENDER, MessageRejected, PlantHistoryRequest, PlantSignals, decode, encode
 from ..messages.keys import ANY
 from ..records.reconstruct import RunIndex, applied_alone, reconstruct_run
 from ..records.record import Recorder, read_record
@@ -78,6 +79,27 @@ def fetch_plant_history(session: zenoh.Session, coordinator: Coordinator, since_
             continue
         if measurement.step >= since_step:
             found[measurement.step] = payload
+    return found
+
+
+def fetch_plant_signals(session: zenoh.Session, coordinator: Coordinator, since_step: int) -> dict[int, PlantSignals]:
+    """Step -> the signals the plant measured after it, for every step from ``since_step`` it still
+    serves (``plant/signals_history``): what a resumed building strategy's controller observed and the
+    record lost (the predecessor's last frames) or never had (steps the plant applied alone)."""
+    request = PlantHistoryRequest(sender=COORDINATOR_SENDER, incarnation=coordinator.incarnation, step=since_step, iteration=0)
+    found: dict[int, PlantSignals] = {}
+    for reply in session.get(
+        coordinator.keys.plant_signals_history(), payload=encode(request), timeout=HISTORY_QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE
+    ):
+        if reply.ok is None:
+            continue
+        try:
+            signals = decode(reply.ok.payload.to_bytes(), expected_kind="plant_signals")
+        except MessageRejected as exc:
+            coordinator.inbox.counter.reject(coordinator.keys.plant_signals_history(), exc)
+            continue
+        if signals.step >= since_step:
+            found[signals.step] = signals
     return found
 
 
@@ -155,6 +177,11 @@ def resume(coordinator: Coordinator, recorder: Recorder, session: zenoh.Session)
     coordinator.restore(
         run, plant_steps, previous_rejections(out_dir / "events.jsonl"), index.measurements[plant_steps - 1].message if plant_steps > 0 else None
     )
+    if coordinator.controller is not None:
+        recorded_signals = {step: m.message for step, m in index.signals.items()}
+        missing = [step for step in range(plant_steps) if step not in recorded_signals]
+        fetched_signals = fetch_plant_signals(session, coordinator, missing[0]) if missing else {}
+        coordinator.catch_up_controller(index, plant_steps, {**fetched_signals, **recorded_signals})
 
     # the zones still alive register again when they see this coordinator's token: wait for them
     live = set()

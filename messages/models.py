@@ -154,6 +154,9 @@ class ZonePlan(_FromZone):
 ZoneStrategyName = Literal["distributed", "decentralized"]
 """The strategies run by zone agents over the bus (centralized and rule-based MPC need none)."""
 
+StrategyName = Literal["distributed", "decentralized", "rule-based", "centralized"]
+"""Every strategy a run over the bus can have (coordinator.strategies.STRATEGIES)."""
+
 
 class RegisterRequest(_FromZone):
     """A zone asking the coordinator to take part (the payload of a get on coordinator/register)."""
@@ -198,8 +201,14 @@ class StepStart(BusMessage):
     simulated_time_s: float = Field(ge=0, description="Simulated time at the start of the step, s since the run start")
     iteration_budget: int = Field(ge=1, description="At most this many ADMM iterations in this step")
     deadline_s: float = Field(gt=0, description="Wall time after receipt by which the step's iterations end, s (relative: clocks are not synchronised)")
-    participants: list[ZoneId] = Field(description="Zones expected to take part in this step")
-    strategy: ZoneStrategyName = Field(default="distributed", description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step)")
+    participants: list[ZoneId] = Field(
+        description="Zones expected to take part in this step (a building strategy's: the rooms the coordinator decides for, each sent its forecast)"
+    )
+    strategy: StrategyName = Field(
+        default="distributed",
+        description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step); 'rule-based', 'centralized': the "
+        "coordinator decides for every participant itself (no zone agent, no iteration follows)",
+    )
     global_cca_kg_s: dict[CircuitId, Array1D] = Field(
         default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s"
     )

@@ -147,8 +147,9 @@ def coordinator_role(keys: BusKeys, incarnation: str = ANY) -> Role:
         # a resumed coordinator waits for the zones still alive to register again
         liveliness_queries=(keys.zone_alive(ANY, ANY),),
         serves=(keys.coordinator_register(), keys.coordinator_plant_state()),
-        # a resumed coordinator fetches the measurements of the steps the plant applied alone
-        queries=(keys.plant_history(),),
+        # a resumed coordinator fetches the measurements of the steps the plant applied alone, and
+        # a building strategy's the signals its controller observed (coordinator.resume)
+        queries=(keys.plant_history(), keys.plant_signals_history()),
     )
 
 

@@ -456,3 +456,73 @@ def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_ans
         steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
         f"room6 timed out in each of {steps} steps, under fallback",
     )
+
+
+@pytest.mark.fault
+def test_a_resumed_rule_based_coordinator_continues_its_controllers_state(tmp_path):
+    """The rule-based baseline over the bus, its coordinator SIGKILLed mid-run (the plant held, so
+    that it applies nothing alone) and resumed with ``--resume``: the controller's PI integrals,
+    filtered outdoor temperature and blinds are rebuilt from the record, so the run is step for step
+    the in-process one; a controller started fresh at the resumed step would have decided otherwise."""
+    from dmpc.coordinator.closed_loop import RuleBasedStrategy, run_closed_loop
+    from dmpc.model.physics import INPUT_NAMES, BuildingPhysics
+    from dmpc.plant.disturbances import disturbances_for
+    from dmpc.records.reconstruct import RunIndex
+    from dmpc.records.record import RecordError
+    from dmpc.scenarios import SCENARIO_DIR
+
+    steps = 192
+    path = tmp_path / "rule_based.toml"
+    path.write_text(
+        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = {HORIZON_STEPS}\n'
+        "[faults]\nplant_autonomous_after_s = 600.0\ncoordinator_wait_s = 600.0\n"
+    )
+    endpoint, run_id, out = free_local_endpoint(), f"rb{uuid.uuid4().hex[:10]}", tmp_path / "run"
+    client, days = ["--mode", "client", "--connect", endpoint], str(steps * 900 / 86400)
+    procs = Processes(tmp_path / "logs")
+    try:
+        router = procs.start("router", ["router", "--listen", endpoint])
+        coordinator = procs.start(
+            "coordinator", ["coordinator", str(path), *client, "--run-id", run_id, "--days", days, "--out", str(out), "--strategy", "rule-based"]
+        )
+        plant = procs.start("plant", ["plant", str(path), *client, "--run-id", run_id, "--days", days])
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            try:
+                if read_record(out).complete_steps >= 5:
+                    break
+            except RecordError:  # not written yet
+                pass
+            time.sleep(0.02)  # the test watches a file another process writes
+        plant.send_signal(signal.SIGSTOP)  # the coordinator waits for the plant: it dies mid-run
+        coordinator.send_signal(signal.SIGKILL)
+        coordinator.wait(timeout=30)
+        plant.send_signal(signal.SIGCONT)
+        killed_at_step = read_record(out).complete_steps
+        assert 5 <= killed_at_step < steps
+        resumed = procs.start("resumed", ["coordinator", "--resume", str(out), *client])
+        resumed.wait(timeout=400)
+        assert resumed.returncode == 0, procs.log("resumed")[-3000:]
+        plant.wait(timeout=60)
+        assert plant.returncode == 0, procs.log("plant")[-3000:]
+        router.send_signal(signal.SIGINT)
+        router.wait(timeout=30)
+    finally:
+        procs.kill_all()
+    events = read_events(out / "events.jsonl")
+    resumed_at = next(e for e in events if e["event"] == "coordinator_resumed")["step"]
+    assert killed_at_step <= resumed_at < steps and not [e for e in events if e["event"] == "plant_alone"]
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert list(ts["step"]) == list(range(steps))
+    scenario = load_scenario(path)
+    in_process = run_closed_loop(scenario, "rule-based", steps=steps).timeseries
+    columns = [f"{r}.{c}" for r in scenario.room_ids for c in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s", "blind_position")]
+    pd.testing.assert_frame_equal(ts[columns], in_process[columns], check_exact=False, rtol=1e-9, atol=1e-9)
+    # a controller started fresh at the resumed step, from the same measurement, decides otherwise
+    physics = BuildingPhysics(scenario)
+    fresh = RuleBasedStrategy(physics)
+    fresh.observe(resumed_at - 1, RunIndex.of(read_record(out)).signals[resumed_at - 1].message.rooms)
+    fresh_inputs = fresh.decide(resumed_at, None, disturbances_for(scenario, steps + scenario.horizon_steps)).inputs
+    applied = np.array([[ts.at[resumed_at, f"{r}.{name}"] for name in INPUT_NAMES] for r in scenario.room_ids])
+    assert np.abs(fresh_inputs - applied).max() > 1e-4
+    assert processes_mentioning(run_id) == []

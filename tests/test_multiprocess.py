@@ -253,3 +253,30 @@ def test_a_building_strategy_over_the_bus_is_its_in_process_run(tmp_path, strate
         for column in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s", "blind_position"):
             pd.testing.assert_series_equal(ts[f"{room}.{column}"], builtin[f"{room}.{column}"], check_exact=False, rtol=1e-9, atol=1e-9)
     assert processes_mentioning(str(out)) == []
+    assert_building_steps_announced(out, strategy, rooms, steps, ts)
+
+
+def assert_building_steps_announced(out, strategy: str, rooms: list[str], steps: int, ts: pd.DataFrame) -> None:
+    """A building strategy's record: a StepStart per step, signed with the run key, every room a
+    participant; the plant obeyed each (a forecast for every room and step, sent only on a StepStart
+    it follows); the dashboard's page of the record has every room under control and its comfort band;
+    ``dmpc inspect``'s rebuilt rows are timeseries.csv's."""
+    from dmpc.dashboard.sources import open_finished
+    from dmpc.records.inspection import inspect_record
+    from dmpc.records.reconstruct import RunIndex
+    from dmpc.records.record import read_record
+
+    record = read_record(out)
+    starts = [m for m in record.messages() if m.kind == "step_start"]
+    assert [m.step for m in starts] == list(range(steps))
+    assert all(m.strategy == strategy and m.participants == rooms and len(m.tag) == 64 for m in starts)
+    index = RunIndex.of(record)
+    assert set(index.forecasts) == {(step, room) for step in range(steps) for room in rooms}
+    view = open_finished(out)
+    assert {room: state.status for room, state in view.zones.items()} == dict.fromkeys(rooms, "mpc")
+    assert sorted(view.steps) == list(range(steps))
+    for step, summary in view.steps.items():
+        assert summary.lower_K == [pytest.approx(ts.at[step, f"{r}.comfort_lower_K"], abs=1e-4) for r in rooms]
+    rebuilt = inspect_record(record).timeseries
+    for column in [f"{r}.{c}" for r in rooms for c in ("air_temperature_K", "convector_mass_flow_kg_s", "predicted_air_temperature_K", "fallback")]:
+        pd.testing.assert_series_equal(rebuilt[column], ts[column], check_exact=False, rtol=1e-9, atol=1e-9, check_dtype=False)

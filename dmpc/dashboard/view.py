@@ -40,7 +40,7 @@ MAX_EVENTS = 500
 """Events the page is sent at most (the newest): a long run's joins and fallbacks, not a log."""
 
 ZoneStatusName = Literal["waiting", "mpc", "fallback", "timed_out", "left", "rejoined"]
-"""waiting: no token seen yet; mpc: under its agent; fallback: its room runs the fallback controller
+"""waiting: no token seen yet; mpc: under its agent (or the coordinator's, in a rule-based or centralized run); fallback: its room runs the fallback controller
 (no agent, or not admitted yet); timed_out: left out of the current step for a missed deadline;
 left: its agent's token went away; rejoined: a new incarnation is back, until its next step under MPC."""
 

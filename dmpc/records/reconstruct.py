@@ -17,11 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ..model.physics import BuildingPhysics, door_series_of
+from ..model.physics import INPUT_NAMES, BuildingPhysics, door_series_of
 from ..plant.disturbances import disturbances_for
 from ..plant.signals import Disturbances
 from ..scenarios.schema import Scenario
 from ..output.timeseries import timeseries_columns, timeseries_row
+from ..coordinator.strategies import BUILDING_STRATEGIES
 from ..coordinator.engine import ITERATION_COLUMNS, StepEngine, StepReport, ZoneAnswer, ZonePlanned, outcome_from_measurement
 from ..messages import REASON_KINDS
 from .record import LivelinessChange, Record, RecordedMessage
@@ -212,7 +213,18 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
             report = StepReport(inputs=applied, fallback=set(fallback))
             rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
             continue
-        started = index.step_starts[step]
+        started = index.step_starts.get(step)  # none in a building strategy's record made before it announced its steps
+        if started is None or started.message.strategy in BUILDING_STRATEGIES:
+            engine.begin_step(step, [])
+            report = building_step_report(physics, index.triggers[step].message)
+            outcome, applied, fallback = outcome_from_measurement(physics, measured.message, state)
+            state = outcome.state
+            report.inputs = applied
+            report.fallback |= fallback
+            report.computation_s = measured.m - (started or index.triggers[step]).m
+            computation_s += report.computation_s
+            rows.append(timeseries_row(scenario, physics, step, disturbances, report, outcome))
+            continue
         admitted.update(started.message.participants)
         engine.begin_step(step, started.message.participants)
         iteration_started = started.m
@@ -243,6 +255,18 @@ def reconstruct_run(scenario: Scenario, index: RunIndex, steps: int, planned_ste
     columns = timeseries_columns(scenario, physics, disturbances, state)
     return Reconstruction(
         pd.DataFrame(rows, columns=columns), pd.DataFrame(iteration_rows, columns=ITERATION_COLUMNS), computation_s, mismatches, state, engine, admitted
+    )
+
+
+def building_step_report(physics: BuildingPhysics, trigger) -> StepReport:
+    """A step a building strategy decided in the coordinator (rule-based, centralized): what its
+    trigger says (the circuits' flows, the planned air, the rooms under the fallback); its solve's
+    statistics and estimated heat gains never went on the bus."""
+    return StepReport(
+        inputs=np.zeros((len(physics.room_ids), len(INPUT_NAMES))),
+        cca_global=dict(trigger.cca_mass_flow_kg_s),
+        predicted_air_K=dict(trigger.planned_air_K),
+        fallback=set(trigger.fallback_zones),
     )
 
 
