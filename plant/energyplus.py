@@ -25,10 +25,14 @@ What the plant reports per period:
 - the convector heat: the mean of ``heat_delivered_variable`` (the HVAC's delivered sensible
   heat, W) over the time steps; no other heat category;
 - the meters' energy over the period (J), as the measurement's ``meters_J``.
-While dmpc controls (``override``), each time step the convector actuator gets the heat the
+While dmpc controls (``override``), each time step a ``convector_heat`` actuator gets the heat the
 scenario's emitter model gives for the controllers' convector mass flow at the zone's air
-temperature at the step's start, and every constant actuator its value; with ``override = false``
-nothing is set and the IDF's own controls run.
+temperature at the step's start, or a ``convector_setpoint`` actuator (a zone's heating setpoint,
+in C) the air temperature the room's controller planned for the period's end (``PlantTrigger.planned_air_K``;
+the baseline's set-point where there is no plan), which the IDF's own HVAC then heats to; and every
+constant actuator its value. The convector mass flow reported as applied is the controllers' (the
+heat is what the HVAC delivered, ``heat_delivered_variable``). With ``override = false`` nothing is
+set and the IDF's own controls run.
 """
 
 from __future__ import annotations
@@ -172,8 +176,21 @@ def mapping_problems(scenario: Scenario, catalogue: _Catalogue) -> list[str]:
                 problems.append(f"{where}.{field}: {variable!r} is in {found}; the mapping needs {unit}")
         if room.convector_heat is not None:
             problems += _actuator_problems(f"{where}.convector_heat", room.convector_heat, "W", catalogue)
+        if room.convector_setpoint is not None:
+            problems += _actuator_problems(f"{where}.convector_setpoint", room.convector_setpoint, "C", catalogue)
+    driven = {
+        _actuator_key(a): f"plant.energyplus.rooms.{rid}.{field}"
+        for rid, r in settings.rooms.items()
+        for field in ("convector_heat", "convector_setpoint")
+        if (a := getattr(r, field)) is not None
+    }
     for i, constant in enumerate(settings.constant_actuators):
-        problems += _actuator_problems(f"plant.energyplus.constant_actuators[{i}]", constant, constant.unit, catalogue)
+        where = f"plant.energyplus.constant_actuators[{i}]"
+        problems += _actuator_problems(where, constant, constant.unit, catalogue)
+        mapped = driven.get(_actuator_key(constant))
+        if mapped is not None:
+            what = f"{constant.component_type!r} / {constant.control_type!r} / {constant.key!r}"
+            problems.append(f"{where}: {what} is {mapped}'s, set every step: hold it or map it, not both")
     for i, meter in enumerate(settings.meters):
         unit = catalogue.meters.get(meter.upper())
         if unit is None:
@@ -186,8 +203,12 @@ def mapping_problems(scenario: Scenario, catalogue: _Catalogue) -> list[str]:
     return problems
 
 
+def _actuator_key(actuator) -> tuple[str, str, str]:
+    return (actuator.component_type.upper(), actuator.control_type.upper(), actuator.key.upper())
+
+
 def _actuator_problems(where: str, actuator, unit: str | None, catalogue: _Catalogue) -> list[str]:
-    key = (actuator.component_type.upper(), actuator.control_type.upper(), actuator.key.upper())
+    key = _actuator_key(actuator)
     found = catalogue.actuators.get(key)
     if found is None:
         same_type = [k for (c, t, k) in catalogue.actuators if (c, t) == key[:2]]
@@ -250,6 +271,8 @@ class EnergyPlusBuilding:
         self._period_steps = 0  # time steps per sampling period (from the IDF's Timestep)
         self._steps_in_period = 0
         self._flow = np.zeros(len(self.room_ids))
+        self._setpoint_K = np.array([scenario.room(r).initial_temperature_K for r in self.room_ids], float)  # until hand_setpoints
+        self._next_setpoint_K = self._setpoint_K.copy()
         self._stopping = False
         self._api.runtime.callback_begin_zone_timestep_after_init_heat_balance(self._ep, self._guarded(self._begin_time_step))
         self._api.runtime.callback_end_zone_timestep_after_zone_reporting(self._ep, self._guarded(self._end_time_step))
@@ -302,6 +325,7 @@ class EnergyPlusBuilding:
             handles["air"] = [exchange.get_variable_handle(ep, r.air_temperature_variable, r.zone) for r in rooms]
             handles["heat"] = [exchange.get_variable_handle(ep, r.heat_delivered_variable, r.zone) if r.heat_delivered_variable else None for r in rooms]
             handles["convector"] = [self._actuator(ep, r.convector_heat) if r.convector_heat else None for r in rooms]
+            handles["setpoint"] = [self._actuator(ep, r.convector_setpoint) if r.convector_setpoint else None for r in rooms]
             handles["constants"] = [(self._actuator(ep, c), c.value) for c in self.settings.constant_actuators]
             handles["meters"] = [exchange.get_meter_handle(ep, m) for m in self.settings.meters]
             for i, handle in enumerate(handles["meters"]):
@@ -353,6 +377,9 @@ class EnergyPlusBuilding:
             if handle is not None:
                 heat_W = float(effectiveness_heat(self._flow[r], self._supply_K[r], air[r], self._ua_W_K[r]))
                 exchange.set_actuator_value(ep, handle, max(0.0, heat_W))
+        for r, handle in enumerate(self._handles["setpoint"]):
+            if handle is not None:
+                exchange.set_actuator_value(ep, handle, float(self._setpoint_K[r]) - CELSIUS_OFFSET_K)
         for handle, value in self._handles["constants"]:
             exchange.set_actuator_value(ep, handle, value)
 
@@ -384,7 +411,7 @@ class EnergyPlusBuilding:
             self._stopping = True
             self._api.runtime.stop_simulation(ep)
             return False
-        self._flow = command
+        self._flow, self._setpoint_K = command
         return True
 
     # -- the plant's side --------------------------------------------------------------------
@@ -430,9 +457,9 @@ class EnergyPlusBuilding:
         applied = np.zeros_like(inputs)
         if self.settings.override:
             for r, room in enumerate(self.settings.rooms[rid] for rid in self.room_ids):
-                if room.convector_heat is not None:
+                if room.convector_heat is not None or room.convector_setpoint is not None:
                     applied[r, INPUT.convector_mass_flow_kg_s] = inputs[r, INPUT.convector_mass_flow_kg_s]
-        self._commands.put(applied[:, INPUT.convector_mass_flow_kg_s].copy())
+        self._commands.put((applied[:, INPUT.convector_mass_flow_kg_s].copy(), self._next_setpoint_K.copy()))
         period = self._report(STARTUP_TIMEOUT_S)
         air = period["air_points"]
         lower, upper = np.asarray(comfort_lower, float), np.asarray(comfort_upper, float)
@@ -447,6 +474,10 @@ class EnergyPlusBuilding:
         self.air_temperature_K = air[-1]
         self.steps_done += 1
         return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
+
+    def hand_setpoints(self, air_K) -> None:
+        """(rooms,) K: what the rooms' ``convector_setpoint`` actuators receive over the next step."""
+        self._next_setpoint_K = np.asarray(air_K, float).copy()
 
     def close(self) -> None:
         """Stop EnergyPlus (once) and remove its run directory."""

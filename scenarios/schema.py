@@ -671,10 +671,22 @@ class EnergyPlusRoom(_Strict):
         description="Actuator in W receiving the heat the room's convector would give at the zone's air temperature (the scenario's emitter model "
         "of the controllers' convector_mass_flow_kg_s), set every zone time step; leave out for a zone dmpc does not heat",
     )
+    convector_setpoint: EnergyPlusActuator | None = Field(
+        default=None,
+        description="Actuator in C receiving, in place of a heat, the air temperature the room's controller planned for the period's end "
+        "(without a plan, under the fallback or the baseline: the baseline's set-point), set every zone time step, e.g. 'Zone Temperature "
+        "Control' / 'Heating Setpoint' / the zone: the IDF's own HVAC heats to it. Not with convector_heat",
+    )
     heat_delivered_variable: str | None = Field(
         default="Zone Air System Sensible Heating Rate",
         description="Output variable of the zone giving the heat its HVAC delivered, W, reported as the room's convector heat (none: not reported)",
     )
+
+    @model_validator(mode="after")
+    def _one_convector_actuator(self) -> EnergyPlusRoom:
+        if self.convector_heat is not None and self.convector_setpoint is not None:
+            raise ValueError("convector_heat and convector_setpoint both take the convector: map one")
+        return self
 
 
 class EnergyPlusPlant(_Strict):

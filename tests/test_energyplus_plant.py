@@ -238,3 +238,99 @@ def test_a_working_directory_left_by_an_ended_plant_process_is_removed_by_the_ne
         assert not stale.exists() and alive.is_dir()
     finally:
         alive.rmdir()
+
+
+def setpoint_office(**changes) -> dict:
+    """The example with each zone's heating setpoint as its convector actuator (``convector_setpoint``):
+    the packaged heat pumps run under their own thermostats, which hold what dmpc hands them; the
+    cooling setpoints stay held at 40 C (no cooling in January)."""
+    data = office(**changes)
+    settings = data["plant"]["energyplus"]
+    for room in settings["rooms"].values():
+        room["convector_heat"] = None
+        room["convector_setpoint"] = {"component_type": "Zone Temperature Control", "control_type": "Heating Setpoint", "key": room["zone"]}
+    settings["constant_actuators"] = [c for c in settings["constant_actuators"] if c["control_type"] != "Heating Setpoint"]
+    return data
+
+
+def test_a_setpoint_actuator_hands_the_zones_hvac_the_planned_air():
+    """From 6 a.m. (the IDF's units available): handed 22 C, every zone's heat pump heats it to 22 C
+    and holds it there; handed 15 C, the gas coils stop and the zones cool, none below 15 C."""
+    from dmpc.plant.energyplus import EnergyPlusBuilding
+
+    scenario = scenario_of(setpoint_office(start="2023-01-09T06:00:00"))
+    building = EnergyPlusBuilding(scenario, BuildingPhysics(scenario), steps=8)
+    lower, upper = np.full(5, 294.26), np.full(5, 297.04)
+    outcomes, airs, gas = [], [building.air_temperature_K.copy()], []
+    try:
+        inputs = np.zeros((5, len(INPUT_NAMES)))
+        inputs[:, INPUT.convector_mass_flow_kg_s] = 0.02
+        for step in range(8):
+            building.hand_setpoints(np.full(5, 295.15 if step < 4 else 288.15))
+            outcomes.append(building.step(step, inputs, None, None, lower, upper))
+            airs.append(outcomes[-1].air_temperature_K)
+            gas.append(building.meters_J["Heating:NaturalGas"])
+    finally:
+        building.close()
+    airs = np.array(airs)
+    heat = np.array([o.heat_J[:, CONVECTOR] for o in outcomes])
+    assert (airs[0] < 295.15 - 1.0).all(), "the zones start below the setpoint handed"
+    assert (heat[:4] > 0).all() and min(gas[:4]) > 1e6, "every zone's unit heated"
+    np.testing.assert_allclose(airs[3:5], 295.15, atol=0.3, err_msg="to the setpoint, and held it")
+    assert (heat[4] == 0).all() and max(gas[4:]) == 0, "handed 15 C: the coils stop"
+    assert (airs[5:] < airs[4]).all() and (airs[5:] > 288.15 - 0.3).all(), "the zones cool, to 15 C at most"
+    assert all((o.applied_inputs[:, INPUT.convector_mass_flow_kg_s] == 0.02).all() for o in outcomes), "the plan's flow is reported as applied"
+
+
+def test_a_setpoint_actuator_in_another_unit_or_also_held_is_refused_naming_the_field():
+    from dmpc.plant.energyplus import check_energyplus
+
+    data = setpoint_office()
+    settings = data["plant"]["energyplus"]
+    settings["rooms"]["p2"]["convector_setpoint"] = {"component_type": "Unitary HVAC", "control_type": "Sensible Load Request", "key": "PSZ-AC:3_HeatPump"}
+    settings["constant_actuators"].append({"component_type": "Zone Temperature Control", "control_type": "Heating Setpoint", "key": "core_zn", "value": 30.0})
+    with pytest.raises(ScenarioError) as error:
+        check_energyplus(scenario_of(data), steps=1)
+    assert error.value.problems == [
+        "plant.energyplus.rooms.p2.convector_setpoint: 'Unitary HVAC' / 'Sensible Load Request' is in W; the mapping says C",
+        f"plant.energyplus.constant_actuators[{len(settings['constant_actuators']) - 1}]: 'Zone Temperature Control' / 'Heating Setpoint' / 'core_zn' "
+        "is plant.energyplus.rooms.core.convector_setpoint's, set every step: hold it or map it, not both",
+    ]
+    both = office()
+    both["plant"]["energyplus"]["rooms"]["p1"]["convector_setpoint"] = setpoint_office()["plant"]["energyplus"]["rooms"]["p1"]["convector_setpoint"]
+    with pytest.raises(ScenarioError, match=r"plant\.energyplus\.rooms\.p1.*convector_heat and convector_setpoint both take the convector: map one"):
+        scenario_of(both)
+
+
+@pytest.mark.multiprocess
+def test_distributed_mpc_runs_on_energyplus_through_the_zones_setpoints_over_the_bus(tmp_path):
+    """Five zone agents, the coordinator and an EnergyPlus plant whose zones' heating setpoints are
+    handed the air each agent planned for the step's end (PlantTrigger.planned_air_K), from 6 a.m.:
+    every room under its agent, each step's recorded trigger carries the plan, and the heat is what the
+    IDF's heat pumps delivered."""
+    scenario_file = tmp_path / "office.json"
+    scenario_file.write_text(json.dumps(setpoint_office(start="2023-01-09T06:00:00")))
+    out, steps = tmp_path / "run", 3
+    proc = subprocess.run(
+        [sys.executable, "-m", "dmpc.cli", "run", str(scenario_file), "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    logs = "".join(f"\n--- {log.name}\n{log.read_text()[-2000:]}" for log in sorted((out / "logs").glob("*.log")))
+    assert proc.returncode == 0, proc.stderr[-3000:] + logs
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["zones"] == 5 and kpis["solver_failures"] == 0
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    assert (timeseries[[f"{r}.fallback" for r in ROOMS]] == 0).all().all(), "every room under its agent"
+    record = read_record(out / "record.msgpack")
+    triggers = {m.step: m for m in record.messages() if m.kind == "plant_trigger"}
+    assert sorted(triggers) == list(range(steps))
+    for step, trigger in triggers.items():
+        assert sorted(trigger.planned_air_K) == sorted(ROOMS), "every agent's plan went to its zone's setpoint"
+        for rid in ROOMS:
+            assert timeseries.at[step, f"{rid}.predicted_air_temperature_K"] == pytest.approx(trigger.planned_air_K[rid])
+    # 6 a.m.: the occupied band (21.1 C) begins; the agents plan the zones up and the heat pumps heat to their plans
+    assert kpis["energy_kJ_by_source"]["convector"] > 0
+    assert (timeseries[[f"{r}.heat_convector_W" for r in ROOMS]].sum() > 0).all()
+    assert processes_mentioning(str(out)) == []
