@@ -13,6 +13,7 @@ mathematics is the engine's (``coordinator.engine``).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -360,9 +361,22 @@ class Coordinator(InboxLoop):
         measurement = self.measurements.pop(step)
         if self.controller is not None:
             self.observe_signals(step, measurement.incarnation, wait=False)
+        self.take_measured_weather(measurement)
         outcome, applied, fallback = outcome_from_measurement(self.physics, measurement, self.state)
         self.state = outcome.state
         return StepReport(inputs=applied, fallback=set(fallback)), outcome
+
+    def take_measured_weather(self, measurement: PlantMeasurement) -> None:
+        """The step's row says the outdoor temperature the plant measured (a building with its own
+        weather, an FMU's, is not the scenario's), as ``dmpc inspect``'s rebuilt rows do; the
+        controllers keep the scenario's weather, their forecasts' (``self.disturbances``)."""
+        logged = self.run_log.disturbances
+        outdoor = next((room.disturbances.get("outdoor_temperature_K") for room in measurement.rooms.values()), None)
+        if outdoor is None or measurement.step >= logged.steps or logged.outdoor_temperature_K[measurement.step] == outdoor:
+            return
+        series = np.array(logged.outdoor_temperature_K, float)
+        series[measurement.step] = outdoor
+        self.run_log.disturbances = dataclasses.replace(logged, outdoor_temperature_K=series)
 
     def publish(self, key: str, message) -> None:
         """Put ``message`` on ``key``; a coordinator-only message carries the run key's tag (dmpc.run_control)."""
@@ -583,6 +597,7 @@ class Coordinator(InboxLoop):
             self.observe_signals(step, measurement.incarnation)
         for meter, joules in measurement.meters_J.items():
             self.metered_J[meter] = self.metered_J.get(meter, 0.0) + joules
+        self.take_measured_weather(measurement)
         outcome, applied, fallback = outcome_from_measurement(self.physics, measurement, self.state)
         self.state = outcome.state
         report.inputs = applied

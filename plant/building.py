@@ -26,6 +26,7 @@ class BuildingStep:
     applied_inputs: np.ndarray  # (rooms, len(INPUT)) what reached the building over the period
     heat_J: np.ndarray  # (rooms, len(HEAT_CATEGORIES)) heat into each room by source over the period, J; NaN where not known
     discomfort_Kh: np.ndarray  # (rooms,) integral of the comfort-band violation over the period, K h
+    outdoor_temperature_K: float | None = None  # the outdoor temperature that acted, K, where the building has its own weather (an FMU's); None: the scenario's
 
 
 class ModelBuilding:

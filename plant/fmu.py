@@ -17,7 +17,11 @@ validation rejects is read anyway, with a warning naming the first problem: only
 mapping refuses the FMU.
 
 Each sampling period the plant sets the inputs, held over the period, and steps the FMU in
-communication steps of ``communication_step_s`` (default: one step per period). An FMU has no
+communication steps of ``communication_step_s`` (default: one step per period). An FMU with its own
+weather reports its outdoor temperature (``outdoor_temperature_output``): the mean of its values at
+the ends of the communication steps is what the measurement and the signals say acted, while the
+forecasts come from the scenario's weather. ``warm_up_s`` before the run's start the FMU is
+simulated under its own control (only the constant inputs set). An FMU has no
 controller-shaped state: the plant reports the rooms' air temperatures and heat flows, nothing else.
 
 What it reports, and how (an FMU gives values at communication points only):
@@ -100,6 +104,8 @@ def mapped_variables(scenario: Scenario) -> list[MappedVariable]:
     out = []
     if fmu.outdoor_temperature_K is not None:
         out.append(MappedVariable(f"{where}.outdoor_temperature_K", fmu.outdoor_temperature_K, "input", temperature))
+    if fmu.outdoor_temperature_output is not None:
+        out.append(MappedVariable(f"{where}.outdoor_temperature_output", fmu.outdoor_temperature_output, "output", temperature))
     for series, name in fmu.doors.items():
         out.append(MappedVariable(f"{where}.doors.{series}", name, "input", "1"))
     for rid in scenario.room_ids:
@@ -217,6 +223,8 @@ class FmuBuilding:
         self._disturbance_refs = [(r, DISTURBANCE[k], reference[v]) for r, room in enumerate(rooms) for k, v in room.disturbances if v is not None]
         self._heat_refs = [(r, HEAT_CATEGORIES.index(k), reference[v]) for r, room in enumerate(rooms) for k, v in room.heat_outputs if v is not None]
         self._outdoor_ref = reference[self.settings.outdoor_temperature_K] if self.settings.outdoor_temperature_K is not None else None
+        own_outdoor = self.settings.outdoor_temperature_output
+        self._own_outdoor_ref = reference[own_outdoor] if own_outdoor is not None else None
         door_index = {door_series_name(c.rooms): i for i, c in enumerate(scenario.couplings)}
         self._door_refs = [(door_index[series], reference[name]) for series, name in self.settings.doors.items()]
         self._setpoints_K = np.array([r.initial_temperature_K for r in scenario.rooms])  # until the plant hands the first (hand_setpoints)
@@ -232,11 +240,12 @@ class FmuBuilding:
             self.interface = "model exchange"
             self._fmu = ModelExchangeStepper(description, self._unzipped, max_step_s=self.communication_step_s)
         self._fmu.instantiate()
-        self.time_s = float(self.settings.start_time_s)
+        self.time_s = float(self.settings.start_time_s) - self.settings.warm_up_s
         self._set_constants(description)
         self._fmu.setupExperiment(startTime=self.time_s)
         self._fmu.enterInitializationMode()
         self._fmu.exitInitializationMode()
+        self._warm_up()
         self.air_temperature_K = self._read_air()
         self.steps_done = 0
         log.info(
@@ -247,6 +256,17 @@ class FmuBuilding:
             self.communication_steps,
             self.communication_step_s,
         )
+
+    def _warm_up(self) -> None:
+        """``warm_up_s`` of the FMU under its own control, in communication steps, up to the run's start:
+        only the constant inputs are set (before initialisation), the rest keep their start values."""
+        steps = round(self.settings.warm_up_s / self.communication_step_s)
+        for _ in range(steps):
+            self._fmu.doStep(currentCommunicationPoint=self.time_s, communicationStepSize=self.communication_step_s)
+            self.time_s += self.communication_step_s
+        self.time_s = float(self.settings.start_time_s)  # no drift from the sum of the steps
+        if steps:
+            log.info("FMU plant: warmed up %g s under its own control, to FMU time %g s", self.settings.warm_up_s, self.time_s)
 
     def _set_constants(self, description) -> None:
         """The ``constant_inputs``, each by its variable's type (checked by :func:`mapping_problems`)."""
@@ -293,10 +313,13 @@ class FmuBuilding:
         air[0] = self.air_temperature_K
         heat_sum = np.zeros((len(self.room_ids), len(HEAT_CATEGORIES)))
         heat_refs = [ref for _, _, ref in self._heat_refs]
+        own_outdoor_K = 0.0
         for k in range(n):
             self._fmu.doStep(currentCommunicationPoint=self.time_s, communicationStepSize=h)  # FMPy raises on a status worse than fmi2Warning
             self.time_s += h
             air[k + 1] = self._read_air()
+            if self._own_outdoor_ref is not None:
+                own_outdoor_K += (self._fmu.getReal([self._own_outdoor_ref])[0] + self._offset_K) / n
             if heat_refs:
                 for (r, c, _), value in zip(self._heat_refs, self._fmu.getReal(heat_refs)):
                     heat_sum[r, c] += value
@@ -311,7 +334,14 @@ class FmuBuilding:
         self._model_heat(heat_J, applied, air)
         self.air_temperature_K = air[-1]
         self.steps_done += 1
-        return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
+        return BuildingStep(
+            air_temperature_K=air[-1].copy(),
+            state=None,
+            applied_inputs=applied,
+            heat_J=heat_J,
+            discomfort_Kh=discomfort_Kh,
+            outdoor_temperature_K=own_outdoor_K if self._own_outdoor_ref is not None else None,
+        )
 
     def hand_setpoints(self, air_K) -> None:
         """(rooms,) K: the air temperatures setpoint actuators hand the FMU's local controllers at the next step."""

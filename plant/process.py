@@ -45,7 +45,7 @@ from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..run_control import ControlGate, run_key_from_env
 from ..scenarios.schema import Scenario
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
+from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
 from .sensors import Sensors
 from .supply import deliverable_inputs
@@ -204,6 +204,9 @@ class Plant:
         if hasattr(self.building, "hand_setpoints"):  # an FMU with setpoint actuators: its local controllers track these
             self.building.hand_setpoints(self.setpoints_K(trigger, fallback))
         outcome = self.building.step(step, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
+        if outcome.outdoor_temperature_K is not None:  # the building's own weather acted, not the scenario's: measured and recorded as such
+            disturbances = np.array(disturbances, float)
+            disturbances[:, DISTURBANCE.outdoor_temperature_K] = outcome.outdoor_temperature_K
         self.simulated_steps = step + 1
         dt = self.scenario.sampling_s
         rooms = {}

@@ -596,6 +596,11 @@ class FmuRoom(_Strict):
     heat_outputs: FmuHeatOutputs = Field(default_factory=FmuHeatOutputs)
 
 
+WEEKDAY_NAMES = ("Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday")
+"""Weekdays as Python numbers them (``datetime.weekday()``: Monday 0)."""
+Weekday = Literal["Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday"]
+
+
 class FmuPlant(_Strict):
     """An FMI 2.0 FMU simulated through FMPy as the plant (``dmpc.plant.fmu``): co-simulation, or model
     exchange integrated by FMPy's CVode; and which of its variables are which room's. A mapped
@@ -616,11 +621,51 @@ class FmuPlant(_Strict):
         "overrides), in the variable's own type and unit: true/false for a Boolean",
     )
     temperature_unit: Literal["K", "degC"] = Field(default="K", description="Unit of the FMU's temperature variables (Modelica: K; EnergyPlus: degC)")
+    outdoor_temperature_output: str | None = Field(
+        default=None,
+        description="FMU output: the outdoor temperature of the FMU's own weather (in temperature_unit), measured and recorded as the outdoor "
+        "temperature that acted over each period (its mean over the communication points); the forecasts still come from the scenario's "
+        "[weather], which should be the FMU's weather file. Not with outdoor_temperature_K",
+    )
     start_time_s: float = Field(default=0.0, description="FMU time at the run's start, s (an EnergyPlus FMU counts seconds from 1 January)")
+    time_zero_weekday: Weekday | None = Field(
+        default=None,
+        description="The FMU's calendar: the weekday whose midnight its time 0 is (its own schedules count from it); the scenario's start must "
+        "then be that calendar's weekday and time of day at start_time_s, else the scenario is refused (its schedules and the FMU's would disagree)",
+    )
+    warm_up_s: float = Field(
+        default=0.0,
+        ge=0,
+        description="Simulated before the run's start under the FMU's own control, s: from start_time_s - warm_up_s the FMU runs with its "
+        "constant_inputs set and nothing of the controllers' or of the scenario's weather handed to it (its own weather, schedules and "
+        "controllers act), so that the run starts from a building in its own operating state; a multiple of the communication step",
+    )
     communication_step_s: PositiveFloat | None = Field(
         default=None,
         description="FMU communication step, s, a divisor of sampling_s (default sampling_s); discomfort and mean heat flows are integrated over these points",
     )
+
+
+def fmu_calendar_problems(fmu: FmuPlant, start: _dt.datetime, sampling_s: float) -> list[str]:
+    """The FMU's outdoor temperature, calendar and warm-up against the scenario's start, one line per problem."""
+    problems = []
+    if fmu.outdoor_temperature_K is not None and fmu.outdoor_temperature_output is not None:
+        problems.append("plant.fmu.outdoor_temperature_output: the FMU has its own weather or takes the scenario's (outdoor_temperature_K), not both")
+    if fmu.time_zero_weekday is not None:
+        days, second = divmod(fmu.start_time_s, 86400.0)
+        weekdays = WEEKDAY_NAMES
+        weekday = weekdays[(weekdays.index(fmu.time_zero_weekday) + int(days)) % 7]
+        at = f"{int(second // 3600):02d}:{int(second % 3600 // 60):02d}"
+        starts = start.hour * 3600 + start.minute * 60 + start.second
+        if weekday != weekdays[start.weekday()] or abs(second - starts) > 1e-6:
+            problems.append(
+                f"plant.fmu.time_zero_weekday: the FMU's time 0 is a {fmu.time_zero_weekday}, so its start_time_s ({fmu.start_time_s:g} s) is a "
+                f"{weekday} at {at}; the scenario starts on a {weekdays[start.weekday()]} at {start:%H:%M} ({start:%Y-%m-%d}): set start_time_s to match"
+            )
+    step = fmu.communication_step_s or sampling_s
+    if fmu.warm_up_s > 0 and abs(fmu.warm_up_s / step - round(fmu.warm_up_s / step)) > 1e-9:
+        problems.append(f"plant.fmu.warm_up_s: {fmu.warm_up_s:g} s is not a multiple of the communication step ({step:g} s)")
+    return problems
 
 
 ENERGYPLUS_DATA_PREFIX = "energyplus:"
@@ -978,6 +1023,7 @@ class Scenario(_Strict):
                 step = plant.fmu.communication_step_s
                 if step is not None and abs(self.sampling_s / step - round(self.sampling_s / step)) > 1e-9:
                     problems.append(f"plant.fmu.communication_step_s: {step:g} s does not divide sampling_s ({self.sampling_s:g} s)")
+                problems += fmu_calendar_problems(plant.fmu, self.start, self.sampling_s)
         if plant.kind == "energyplus":
             if plant.energyplus is None:
                 problems.append('plant.energyplus: kind = "energyplus" needs a [plant.energyplus] table (the IDF and a zone per room)')

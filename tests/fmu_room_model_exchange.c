@@ -2,18 +2,20 @@
    Q the heat of a water convector (effectiveness form) while the heater is enabled, its flow the mass
    flow input plus the valve position times VALVE_NOMINAL_KG_S; Q_in an electric heater's input, W, plus its
    local thermostat's heat, LOCAL_GAIN_W_K (T_set - T) within [0, LOCAL_MAX_W] (T_set 0: off). A time
-   event at VENT_OPEN_S (a window opened) doubles UA: the FMU announces it and switches in event mode only. */
+   event at VENT_OPEN_S (a window opened) doubles UA: the FMU announces it and switches in event mode only.
+   T_out is its own weather (output weaBus_TDryBul), OWN_MEAN_K + OWN_SWING_K sin(2 pi t / 1 day), until the
+   T_out input is first set: from then on the input's value. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
 
-enum { T_ = 0, DER_T, M_FLOW, T_OUT, Q_CONV, P_ATM, Q_IN, VALVE, T_SET, N_REALS };
+enum { T_ = 0, DER_T, M_FLOW, T_OUT, Q_CONV, P_ATM, Q_IN, VALVE, T_SET, T_DRY, N_REALS };
 #define HEATER_ENABLED 0
 static const double C_J_K = 2.0e6, UA_W_K = 100.0, T_SUPPLY_K = 323.15, UA_CONV_W_K = 40.0, CP = 4186.0, VENT_OPEN_S = 1350.0, VALVE_NOMINAL_KG_S = 0.05,
-                    LOCAL_GAIN_W_K = 2000.0, LOCAL_MAX_W = 3000.0;
+                    LOCAL_GAIN_W_K = 2000.0, LOCAL_MAX_W = 3000.0, OWN_MEAN_K = 268.15, OWN_SWING_K = 5.0;
 
-typedef struct { double r[N_REALS]; fmi2Boolean enabled, vent_open; double time; } Room;
+typedef struct { double r[N_REALS]; fmi2Boolean enabled, vent_open, t_out_set; double time; } Room;
 
 static double heat(const Room *s) {
     double m = s->r[M_FLOW] + s->r[VALVE] * VALVE_NOMINAL_KG_S;
@@ -25,8 +27,9 @@ static double local(const Room *s) {
     return fmin(fmax(LOCAL_GAIN_W_K * (s->r[T_SET] - s->r[T_]), 0.0), LOCAL_MAX_W);
 }
 static void update(Room *s) {
+    s->r[T_DRY] = s->t_out_set ? s->r[T_OUT] : OWN_MEAN_K + OWN_SWING_K * sin(2.0 * M_PI * s->time / 86400.0);
     s->r[Q_CONV] = heat(s);
-    s->r[DER_T] = ((s->vent_open ? 2.0 : 1.0) * UA_W_K * (s->r[T_OUT] - s->r[T_]) + s->r[Q_CONV] + s->r[Q_IN] + local(s)) / C_J_K;
+    s->r[DER_T] = ((s->vent_open ? 2.0 : 1.0) * UA_W_K * (s->r[T_DRY] - s->r[T_]) + s->r[Q_CONV] + s->r[Q_IN] + local(s)) / C_J_K;
 }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -58,7 +61,11 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Room *s = c;
-    for (size_t i = 0; i < n; i++) { if (vr[i] != M_FLOW && vr[i] != T_OUT && vr[i] != Q_IN && vr[i] != VALVE && vr[i] != T_SET) return fmi2Error; s->r[vr[i]] = v[i]; }
+    for (size_t i = 0; i < n; i++) {
+        if (vr[i] != M_FLOW && vr[i] != T_OUT && vr[i] != Q_IN && vr[i] != VALVE && vr[i] != T_SET) return fmi2Error;
+        s->r[vr[i]] = v[i];
+        s->t_out_set |= vr[i] == T_OUT;
+    }
     update(s);
     return fmi2OK;
 }
@@ -86,7 +93,7 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *e) {
 }
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return fmi2OK; }
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSet, fmi2Boolean *enter, fmi2Boolean *term) { *enter = fmi2False; *term = fmi2False; return fmi2OK; }
-fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) { ((Room *)c)->time = t; return fmi2OK; }
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) { ((Room *)c)->time = t; update(c); return fmi2OK; }
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n) { ((Room *)c)->r[T_] = x[0]; update(c); return fmi2OK; }
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t n) { update(c); dx[0] = ((Room *)c)->r[DER_T]; return fmi2OK; }
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t n) { return fmi2OK; }

@@ -337,22 +337,29 @@ ROOM_ME_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
     <ScalarVariable name="room1_Q_heater" valueReference="6" causality="input" variability="continuous"><Real unit="W" start="0"/></ScalarVariable>
     <ScalarVariable name="room1_valve" valueReference="7" causality="input" variability="continuous"><Real unit="1" start="0"/></ScalarVariable>
     <ScalarVariable name="room1_T_set" valueReference="8" causality="input" variability="continuous"><Real unit="K" start="0"/></ScalarVariable>
+    <ScalarVariable name="weaBus_TDryBul" valueReference="9" causality="output" variability="continuous"><Real unit="K"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
-    <Outputs><Unknown index="1"/><Unknown index="5"/></Outputs>
+    <Outputs><Unknown index="1"/><Unknown index="5"/><Unknown index="11"/></Outputs>
     <Derivatives><Unknown index="2"/></Derivatives>
   </ModelStructure>
 </fmiModelDescription>
 """
 """The test FMU's model description: one continuous state, a Boolean enable flag, declared units,
 a heater's heat input (W), a valve position (its convector's flow at 1: ROOM_VALVE_NOMINAL_KG_S), a
-thermostat's setpoint (its heater ROOM_LOCAL_GAIN_W_K per K below it, at most ROOM_LOCAL_MAX_W), and
+thermostat's setpoint (its heater ROOM_LOCAL_GAIN_W_K per K below it, at most ROOM_LOCAL_MAX_W), its own
+weather's outdoor temperature (weaBus_TDryBul: room_own_outdoor_K(), until T_out is first set), and
 (weaBus.pAtm) the causality/variability/initial combination FMPy's strict validation rejects."""
 ROOM_C_J_K, ROOM_UA_W_K, ROOM_SUPPLY_K, ROOM_CONVECTOR_UA_W_K, CP_WATER, ROOM_VALVE_NOMINAL_KG_S = 2.0e6, 100.0, 323.15, 40.0, 4186.0, 0.05
 ROOM_LOCAL_GAIN_W_K, ROOM_LOCAL_MAX_W = 2000.0, 3000.0
 """fmu_room_model_exchange.c's constants (its UA doubles at its time event, 1350 s)."""
 ROOM_OUTDOOR_K = 268.15
 """The outdoor temperature the model-exchange tests hold, K."""
+
+
+def room_own_outdoor_K(t_s):
+    """The test FMU's own weather at FMU time ``t_s``, K (fmu_room_model_exchange.c's OWN_MEAN_K, OWN_SWING_K)."""
+    return 268.15 + 5.0 * np.sin(2.0 * np.pi * np.asarray(t_s, float) / 86400.0)
 
 
 @pytest.fixture(scope="module")
@@ -613,3 +620,114 @@ def test_a_setpoint_actuator_hands_the_planned_air_to_the_fmus_own_thermostat(mo
         assert plant.building._fmu.getReal([8]) == [pytest.approx(baseline)]
     finally:
         plant.close()
+
+
+def own_weather_table(**settings) -> dict:
+    """The test FMU on its own weather: the scenario's outdoor temperature not handed to it, its own measured."""
+    table = room_me_table(communication_step_s=60.0, **settings)
+    table["fmu"]["outdoor_temperature_K"] = None
+    table["fmu"]["outdoor_temperature_output"] = "weaBus_TDryBul"
+    return table
+
+
+def test_an_fmu_on_its_own_weather_is_measured_so_and_warmed_up_under_its_own_control(model_exchange_fmu):
+    """The test FMU on its own weather, warmed up for an hour before the run: the run starts from the
+    room the FMU left at its start time (the same FMU stepped through that hour from an earlier start);
+    each step's measurement and signals carry the FMU's own outdoor temperature (the mean of its 15
+    communication points), not the scenario's, which the forecasts keep."""
+    from dmpc.messages import COORDINATOR_SENDER, PlantTrigger, new_incarnation
+    from dmpc.plant.fmu import FmuBuilding
+    from dmpc.plant.process import Plant
+
+    start_s, warm_up_s = 18 * 3600.0, 3600.0
+    plant = Plant(me_scenario(model_exchange_fmu, own_weather_table(start_time_s=start_s, warm_up_s=warm_up_s)), steps=2)
+    reference = FmuBuilding(me_scenario(model_exchange_fmu, own_weather_table(start_time_s=start_s - warm_up_s)), None)
+    try:
+        assert plant.building.time_s == start_s
+        for step in range(4):  # the hour as four periods with nothing set but the constants (0 is each input's start value)
+            reference.step(step, np.zeros((1, len(INPUT_NAMES))), np.zeros((1, len(DISTURBANCE_NAMES))), np.zeros(0), np.full(1, 293.0), np.full(1, 295.5))
+        warmed = float(plant.building.air_temperature_K[0])
+        assert warmed == pytest.approx(float(reference.air_temperature_K[0]), abs=1e-3)  # CVode at relative tolerance 1e-6, reset where inputs are set
+        assert warmed < 293.15 - 2.0, "the hour in the FMU's own cold weather cooled the room from its start value"
+        trigger = PlantTrigger(
+            sender=COORDINATOR_SENDER,
+            incarnation=new_incarnation(),
+            step=0,
+            iteration=0,
+            zone_inputs={"room1": dict.fromkeys(INPUT_NAMES, 0.0)},
+            cca_mass_flow_kg_s={},
+        )
+        rooms, signals = plant.simulate(trigger)
+        own = float(np.mean(room_own_outdoor_K(start_s + 60.0 * np.arange(1, 16))))
+        assert rooms["room1"].disturbances["outdoor_temperature_K"] == pytest.approx(own, abs=1e-9)
+        assert signals["room1"].disturbances["outdoor_temperature_K"] == pytest.approx(own, abs=1e-9)
+        forecast = float(plant.disturbances.outdoor_temperature_K[0])
+        assert abs(forecast - own) > 0.5, "the scenario's weather, which the forecasts keep, is another"
+    finally:
+        plant.close()
+        reference.close()
+
+
+def test_an_fmu_calendar_warm_up_or_weather_that_does_not_fit_is_refused_naming_it(model_exchange_fmu):
+    _, data = model_exchange_fmu
+    start = scenario_from_dict(data).start
+    weekdays = ("Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday")
+    of_day = start.hour * 3600.0 + start.minute * 60.0
+    # time 0 a week and a day before the start, at midnight: the FMU's calendar agrees with the scenario's
+    agreeing = own_weather_table(time_zero_weekday=weekdays[(start.weekday() - 1) % 7], start_time_s=8 * 86400.0 + of_day)
+    assert me_scenario(model_exchange_fmu, agreeing).plant.fmu.warm_up_s == 0.0
+    wrong_day = own_weather_table(time_zero_weekday=weekdays[start.weekday()], start_time_s=8 * 86400.0 + of_day)
+    with pytest.raises(ScenarioError) as error:
+        me_scenario(model_exchange_fmu, wrong_day)
+    assert error.value.problems == [
+        f"plant.fmu.time_zero_weekday: the FMU's time 0 is a {weekdays[start.weekday()]}, so its start_time_s ({8 * 86400.0 + of_day:g} s) is a "
+        f"{weekdays[(start.weekday() + 1) % 7]} at {start:%H:%M}; the scenario starts on a {weekdays[start.weekday()]} at {start:%H:%M} "
+        f"({start:%Y-%m-%d}): set start_time_s to match"
+    ]
+    both = own_weather_table(warm_up_s=90.0)
+    both["fmu"]["outdoor_temperature_K"] = "T_out"
+    with pytest.raises(ScenarioError) as error:
+        me_scenario(model_exchange_fmu, both)
+    assert error.value.problems == [
+        "plant.fmu.outdoor_temperature_output: the FMU has its own weather or takes the scenario's (outdoor_temperature_K), not both",
+        "plant.fmu.warm_up_s: 90 s is not a multiple of the communication step (60 s)",
+    ]
+    from dmpc.plant.fmu import check_fmu
+
+    unknown = own_weather_table()
+    unknown["fmu"]["outdoor_temperature_output"] = "weaBus.TDryBul"
+    with pytest.raises(ScenarioError) as error:
+        check_fmu(me_scenario(model_exchange_fmu, unknown))
+    assert error.value.problems[0].startswith("plant.fmu.outdoor_temperature_output: room.fmu has no variable 'weaBus.TDryBul' (its outputs: ")
+
+
+@pytest.mark.multiprocess
+def test_the_baseline_over_the_bus_on_an_fmu_with_its_own_weather_records_the_fmus_outdoor_temperature(model_exchange_fmu, tmp_path):
+    """`dmpc run --strategy rule-based` on the test FMU with its own weather, calendar and an hour's
+    warm-up: timeseries.csv, the record and ``dmpc inspect`` all give the outdoor temperature the FMU
+    reported (its own weather's), not the scenario's, which the plant's forecasts keep."""
+    from dmpc.plant.disturbances import disturbances_for
+    from dmpc.records.inspection import inspect_record
+
+    directory, data = model_exchange_fmu
+    start = scenario_from_dict(data).start
+    weekdays = ("Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday")
+    start_s = 7 * 86400.0 + start.hour * 3600.0 + start.minute * 60.0
+    table = own_weather_table(time_zero_weekday=weekdays[start.weekday()], start_time_s=start_s, warm_up_s=3600.0)
+    scenario_file = directory / "one_room_own_weather.json"
+    scenario_file.write_text(json.dumps({**data, "plant": table}))
+    out, steps = tmp_path / "run", 3
+    proc = dmpc_cli("run", str(scenario_file), "--strategy", "rule-based", "--days", str(steps * 900 / 86400), "--out", str(out), "--no-plots")
+    assert proc.returncode == 0, proc.stderr[-3000:] + run_logs(out)
+    timeseries = pd.read_csv(out / "timeseries.csv")
+    record = read_record(out / "record.msgpack")
+    measured = {m.step: m.rooms["room1"].disturbances["outdoor_temperature_K"] for m in record.messages() if m.kind == "plant_measurement"}
+    own = [float(np.mean(room_own_outdoor_K(start_s + 900.0 * step + 60.0 * np.arange(1, 16)))) for step in range(steps)]
+    assert [measured[s] for s in range(steps)] == pytest.approx(own, abs=1e-9)
+    assert timeseries["outdoor_temperature_K"].tolist() == pytest.approx(own, abs=1e-9)
+    assert inspect_record(record).timeseries["outdoor_temperature_K"].tolist() == pytest.approx(own, abs=1e-9)
+    scenario = scenario_from_dict({**data, "plant": table}, source_dir=str(directory))
+    forecasts = [m.series["outdoor_temperature_K"][0] for m in record.messages() if m.kind == "plant_forecast"]
+    assert forecasts == pytest.approx(list(disturbances_for(scenario, steps + 8).outdoor_temperature_K[:steps]), abs=1e-9)
+    assert np.abs(np.array(forecasts) - own).min() > 0.5, "the two weathers differ: the test tells them apart"
+    assert processes_mentioning(str(out)) == []
