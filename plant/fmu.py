@@ -111,9 +111,16 @@ def mapped_variables(scenario: Scenario) -> list[MappedVariable]:
     for rid in scenario.room_ids:
         room = fmu.rooms[rid]
         out.append(MappedVariable(f"{where}.rooms.{rid}.air_temperature_K", room.air_temperature_K, "output", temperature))
-        for key, actuator in room.inputs.actuators():
-            field = f"{where}.rooms.{rid}.inputs.{key}" + ("" if isinstance(getattr(room.inputs, key), str) else ".variable")
-            out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key], temperature)))
+        for key, mapped in room.inputs:
+            for i, actuator in enumerate(mapped if isinstance(mapped, list) else [mapped]):
+                if actuator is None:
+                    continue
+                field = f"{where}.rooms.{rid}.inputs.{key}" + (f"[{i}]" if isinstance(mapped, list) else "")
+                if isinstance(actuator, str):
+                    actuator = FmuActuator(variable=actuator)
+                else:
+                    field += ".variable"
+                out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key], temperature)))
         for table, causality in (("disturbances", "input"), ("heat_outputs", "output")):
             for key, name in getattr(room, table):
                 if name is not None:
@@ -152,6 +159,15 @@ def mapping_problems(scenario: Scenario, model_description) -> list[str]:
             problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.type}; got {value!r}")
         elif variable.type not in ("Real", "Integer", "Boolean", "Enumeration"):
             problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.type}; only Real, Integer and Boolean constants are set")
+    for rid, room in scenario.plant.fmu.rooms.items():
+        for key, mapped in room.inputs:
+            category = "convector" if key == "convector_mass_flow_kg_s" else "cca"
+            kinds = {a.kind for a in mapped} if isinstance(mapped, list) else set()
+            if "heat" in kinds and len(kinds) > 1 and getattr(room.heat_outputs, category) is None:
+                problems.append(
+                    f"plant.fmu.rooms.{rid}.inputs.{key}: emitters handed heat and emitters handed a flow or value need the room's heat output "
+                    f"mapped (heat_outputs.{category}): the heat of the others is not known"
+                )
     known_doors = {door_series_name(c.rooms) for c in scenario.couplings if c.door is not None}
     for series in scenario.plant.fmu.doors:
         if series not in known_doors:
@@ -298,8 +314,9 @@ class FmuBuilding:
         for r, column, actuator in self._actuators:
             value = self.actuator_value(r, column, actuator, float(inputs[r, column]))
             actuated.append(value)
-            if actuator.kind == "heat":
-                handed_heat_W[r, HEAT_CATEGORIES.index("convector" if column == INPUT.convector_mass_flow_kg_s else "cca")] = value / actuator.scale
+            if actuator.kind == "heat":  # several emitters of one input: their heat adds up
+                category = HEAT_CATEGORIES.index("convector" if column == INPUT.convector_mass_flow_kg_s else "cca")
+                handed_heat_W[r, category] = np.nan_to_num(handed_heat_W[r, category]) + value / actuator.scale
         refs = [ref for _, _, ref in self._input_refs] + [ref for _, _, ref in self._disturbance_refs] + [ref for _, ref in self._door_refs]
         values = actuated + [disturbances[r, c] for r, c, _ in self._disturbance_refs]
         values += [float(door_open[i]) for i, _ in self._door_refs]
@@ -358,9 +375,10 @@ class FmuBuilding:
     def actuator_value(self, r: int, column: int, actuator: FmuActuator, value: float) -> float:
         """What the FMU's input receives for the controller's ``value`` of input ``column`` in room ``r``
         (:class:`~dmpc.scenarios.schema.FmuActuator`): the value scaled, the emitter's heat at the room's
-        air temperature now (the CCA's too: the FMU gives no slab core temperature), or a valve position."""
+        air temperature now (the CCA's too: the FMU gives no slab core temperature), or a valve position;
+        of each its ``share`` (several emitters of one input)."""
         if actuator.kind == "value":
-            return value * actuator.scale
+            return value * actuator.share * actuator.scale
         if actuator.kind == "setpoint":
             return float(self._setpoints_K[r]) - self._offset_K
         emitter = self.emitter(r, column)
@@ -368,8 +386,9 @@ class FmuBuilding:
             return 0.0
         supply_K, ua_W_K, largest_kg_s = emitter
         if actuator.kind == "heat":
-            return max(0.0, float(effectiveness_heat(max(value, 0.0), supply_K, float(self.air_temperature_K[r]), ua_W_K))) * actuator.scale
-        return float(np.clip(value / (actuator.nominal_mass_flow_kg_s or largest_kg_s), 0.0, 1.0))
+            heat_W = max(0.0, float(effectiveness_heat(max(value, 0.0), supply_K, float(self.air_temperature_K[r]), ua_W_K)))
+            return heat_W * actuator.share * actuator.scale
+        return float(np.clip(value * actuator.share / (actuator.nominal_mass_flow_kg_s or largest_kg_s), 0.0, 1.0))
 
     def _model_heat(self, heat_J: np.ndarray, applied: np.ndarray, air: np.ndarray) -> None:
         """Fill the convector, CCA and light heat of rooms whose FMU does not report them (see the module docstring)."""

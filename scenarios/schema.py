@@ -531,6 +531,13 @@ class FmuActuator(_Strict):
     nominal_mass_flow_kg_s: PositiveFloat | None = Field(
         default=None, description="valve_position: the mass flow at position 1, kg/s (default: the emitter's mass_flow_max_kg_s)"
     )
+    share: float = Field(
+        default=1.0,
+        gt=0,
+        le=1,
+        description="The part of the controller's input this actuator takes, for several emitters per room (a list of actuators for one "
+        "input, their shares summing to 1): 'value' and 'heat' get that part of the value or heat, 'valve_position' that part of the flow",
+    )
 
     def unit_for(self, field_unit: str, temperature_unit: str = "K") -> str:
         """The unit the FMU receives this actuator's value in."""
@@ -543,9 +550,11 @@ class FmuRoomInputs(_Strict):
     or an actuator table (:class:`FmuActuator`: its kind, unit and scale). An input left out is an
     actuator the FMU does not have: nothing is applied and the measurement reports 0 for it."""
 
-    convector_mass_flow_kg_s: str | FmuActuator | None = Field(default=None, description="FMU input: convector water mass flow, kg/s (or its heat, its valve)")
-    cca_mass_flow_kg_s: str | FmuActuator | None = Field(
-        default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s (or its heat, its valve)"
+    convector_mass_flow_kg_s: str | FmuActuator | list[FmuActuator] | None = Field(
+        default=None, description="FMU input: convector water mass flow, kg/s (or its heat, its valve; a list: several emitters, each its share)"
+    )
+    cca_mass_flow_kg_s: str | FmuActuator | list[FmuActuator] | None = Field(
+        default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s (or its heat, its valve; a list: several emitters)"
     )
     blind_position: str | FmuActuator | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
     slat_angle_deg: str | FmuActuator | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
@@ -553,16 +562,32 @@ class FmuRoomInputs(_Strict):
 
     @model_validator(mode="after")
     def _emitter_kinds_on_emitters_only(self) -> FmuRoomInputs:
-        for name, actuator in self:
-            if isinstance(actuator, FmuActuator) and actuator.kind != "value" and name not in EMITTER_INPUTS:
-                raise ValueError(f"{name}: an actuator of kind {actuator.kind!r} takes an emitter's mass flow ({', '.join(EMITTER_INPUTS)})")
-            if isinstance(actuator, FmuActuator) and actuator.nominal_mass_flow_kg_s is not None and actuator.kind != "valve_position":
-                raise ValueError(f"{name}: nominal_mass_flow_kg_s is a valve position's; this actuator is of kind {actuator.kind!r}")
+        for name, mapped in self:
+            for actuator in mapped if isinstance(mapped, list) else [mapped]:
+                if isinstance(actuator, FmuActuator) and actuator.kind != "value" and name not in EMITTER_INPUTS:
+                    raise ValueError(f"{name}: an actuator of kind {actuator.kind!r} takes an emitter's mass flow ({', '.join(EMITTER_INPUTS)})")
+                if isinstance(actuator, FmuActuator) and actuator.nominal_mass_flow_kg_s is not None and actuator.kind != "valve_position":
+                    raise ValueError(f"{name}: nominal_mass_flow_kg_s is a valve position's; this actuator is of kind {actuator.kind!r}")
+            if isinstance(mapped, list):
+                if len(mapped) < 2 or len({a.variable for a in mapped}) < len(mapped):
+                    raise ValueError(f"{name}: a list is several emitters, each its own FMU variable (map one as a table)")
+                if any(a.kind == "setpoint" for a in mapped):
+                    raise ValueError(f"{name}: a setpoint is not shared out among emitters; map the room's setpoint once")
+                if abs(sum(a.share for a in mapped) - 1.0) > 1e-9:
+                    raise ValueError(f"{name}: the emitters' shares sum to {sum(a.share for a in mapped):g}, not 1")
+            elif isinstance(mapped, FmuActuator) and mapped.share != 1.0:
+                raise ValueError(f"{name}: share {mapped.share:g} of one emitter; the share is for a list of several")
         return self
 
     def actuators(self) -> list[tuple[str, FmuActuator]]:
-        """(input name, its actuator) of every mapped input, a bare variable name as a 'value' actuator."""
-        return [(name, FmuActuator(variable=a) if isinstance(a, str) else a) for name, a in self if a is not None]
+        """(input name, its actuator) of every mapped input, a bare variable name as a 'value' actuator
+        and several emitters of one input as one entry each."""
+        out = []
+        for name, mapped in self:
+            for actuator in mapped if isinstance(mapped, list) else [mapped]:
+                if actuator is not None:
+                    out.append((name, FmuActuator(variable=actuator) if isinstance(actuator, str) else actuator))
+        return out
 
 
 class FmuRoomDisturbances(_Strict):

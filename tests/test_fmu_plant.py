@@ -731,3 +731,60 @@ def test_the_baseline_over_the_bus_on_an_fmu_with_its_own_weather_records_the_fm
     assert forecasts == pytest.approx(list(disturbances_for(scenario, steps + 8).outdoor_temperature_K[:steps]), abs=1e-9)
     assert np.abs(np.array(forecasts) - own).min() > 0.5, "the two weathers differ: the test tells them apart"
     assert processes_mentioning(str(out)) == []
+
+
+def test_two_emitters_share_one_rooms_convector_input(model_exchange_fmu):
+    """One controller input on two of the test FMU's emitters: 60 % of the planned flow as a mass flow,
+    40 % through the valve (the two feed the same convector): the room is the room of the one flow
+    mapping; 30 % as the heater's heat (the emitter model's heat of the whole flow at the room's air,
+    times 0.3) beside 70 % as the flow."""
+    from dmpc.model.physics import effectiveness_heat
+    from dmpc.plant.fmu import FmuBuilding, check_fmu
+
+    valve = {"variable": "room1_valve", "kind": "valve_position", "nominal_mass_flow_kg_s": ROOM_VALVE_NOMINAL_KG_S, "share": 0.4}
+    shared = [{"variable": "room1_m_flow", "share": 0.6}, valve]
+    by_two = FmuBuilding(me_scenario(model_exchange_fmu, with_convector_actuator(shared)), None)
+    by_one = FmuBuilding(me_scenario(model_exchange_fmu, with_convector_actuator("room1_m_flow")), None)
+    try:
+        for step, flow in enumerate((0.02, 0.04)):
+            two, one = one_period(by_two, flow, step), one_period(by_one, flow, step)
+            assert by_two._fmu.getReal([2, 7]) == [pytest.approx(0.6 * flow), pytest.approx(0.4 * flow / ROOM_VALVE_NOMINAL_KG_S)]
+            assert two.air_temperature_K[0] == pytest.approx(one.air_temperature_K[0], abs=1e-6)
+            assert two.heat_J[0, HEAT_CATEGORIES.index("convector")] == pytest.approx(one.heat_J[0, HEAT_CATEGORIES.index("convector")], rel=1e-6)
+            assert two.applied_inputs[0, INPUT.convector_mass_flow_kg_s] == flow, "the measurement reports the controller's flow"
+    finally:
+        by_two.close()
+        by_one.close()
+    heater_and_flow = [{"variable": "room1_Q_heater", "kind": "heat", "share": 0.3}, {"variable": "room1_m_flow", "share": 0.7}]
+    with pytest.raises(ScenarioError) as error:
+        check_fmu(me_scenario(model_exchange_fmu, with_convector_actuator(heater_and_flow, heat_output=False)))
+    assert error.value.problems == [
+        "plant.fmu.rooms.room1.inputs.convector_mass_flow_kg_s: emitters handed heat and emitters handed a flow or value need the room's heat "
+        "output mapped (heat_outputs.convector): the heat of the others is not known"
+    ]
+    scenario = me_scenario(model_exchange_fmu, with_convector_actuator(heater_and_flow))
+    building = FmuBuilding(scenario, None)
+    try:
+        start_K = float(building.air_temperature_K[0])
+        one_period(building, 0.03, 0)
+        convector = scenario.room("room1").convector
+        heat_W = float(effectiveness_heat(0.03, convector.supply_temperature_K, start_K, convector.ua_W_K))
+        assert building._fmu.getReal([6, 2]) == [pytest.approx(0.3 * heat_W), pytest.approx(0.7 * 0.03)]
+    finally:
+        building.close()
+
+
+@pytest.mark.parametrize(
+    ("mapped", "problem"),
+    [
+        ([{"variable": "room1_m_flow", "share": 0.5}, {"variable": "room1_valve", "kind": "valve_position", "share": 0.4}], "shares sum to 0.9, not 1"),
+        ([{"variable": "room1_m_flow", "share": 0.5}, {"variable": "room1_m_flow", "share": 0.5}], "a list is several emitters, each its own FMU variable"),
+        ([{"variable": "room1_T_set", "kind": "setpoint", "share": 0.5}, {"variable": "room1_m_flow", "share": 0.5}], "a setpoint is not shared out"),
+        ({"variable": "room1_m_flow", "share": 0.5}, "share 0.5 of one emitter; the share is for a list of several"),
+    ],
+)
+def test_emitters_shared_out_wrongly_are_refused_naming_the_input(model_exchange_fmu, mapped, problem):
+    with pytest.raises(ScenarioError) as error:
+        me_scenario(model_exchange_fmu, with_convector_actuator(mapped))
+    problems = error.value.problems
+    assert len(problems) == 1 and "convector_mass_flow_kg_s: " in problems[0] and problem in problems[0], problems
