@@ -154,8 +154,8 @@ class ZonePlan(_FromZone):
 ZoneStrategyName = Literal["distributed", "decentralized"]
 """The strategies run by zone agents over the bus (centralized and rule-based MPC need none)."""
 
-StrategyName = Literal["distributed", "decentralized", "rule-based", "centralized"]
-"""Every strategy a run over the bus can have (coordinator.strategies.STRATEGIES)."""
+StrategyName = Literal["distributed", "decentralized", "rule-based", "centralized", "excite"]
+"""Every strategy a run over the bus can have (coordinator.strategies: STRATEGIES, and the identification experiment, excite)."""
 
 
 class RegisterRequest(_FromZone):
@@ -206,8 +206,8 @@ class StepStart(BusMessage):
     )
     strategy: StrategyName = Field(
         default="distributed",
-        description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step); 'rule-based', 'centralized': the "
-        "coordinator decides for every participant itself (no zone agent, no iteration follows)",
+        description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step); 'rule-based', 'centralized', "
+        "'excite' (dmpc excite's experiment): the coordinator decides for every participant itself (no zone agent, no iteration follows)",
     )
     global_cca_kg_s: dict[CircuitId, Array1D] = Field(
         default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s"
