@@ -380,7 +380,10 @@ class PlantProcess(InboxLoop):
         elif isinstance(item, StepStart):
             if not self.control.obeys(self.keys.step_start(), item, self.followed()) or self.refuse_start(item):
                 return
-            if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
+            # the step about to be triggered; or the step just applied, whose trigger overtook its start (they come through
+            # different subscribers, and a building strategy decides at once): its forecasts are the same either way
+            overtaken = item.step == plant.simulated_steps - 1 and item.incarnation == self.driver
+            if not (item.step == plant.simulated_steps or overtaken) or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
             for rid in item.participants:
                 if rid in plant.physics.room_ids:
