@@ -458,38 +458,32 @@ def test_a_slowed_zone_is_left_out_after_the_iteration_deadline_and_its_late_ans
     )
 
 
-@pytest.mark.fault
-def test_a_resumed_rule_based_coordinator_continues_its_controllers_state(tmp_path):
-    """The rule-based baseline over the bus, its coordinator SIGKILLed mid-run (the plant held, so
-    that it applies nothing alone) and resumed with ``--resume``: the controller's PI integrals,
-    filtered outdoor temperature and blinds are rebuilt from the record, so the run is step for step
-    the in-process one; a controller started fresh at the resumed step would have decided otherwise."""
-    from dmpc.coordinator.closed_loop import RuleBasedStrategy, run_closed_loop
-    from dmpc.model.physics import INPUT_NAMES, BuildingPhysics
-    from dmpc.plant.disturbances import disturbances_for
-    from dmpc.records.reconstruct import RunIndex
+def killed_and_resumed(tmp_path: Path, strategy: str, steps: int, horizon_steps: int, kill_after: int):
+    """A building strategy's run over the bus (a router, the coordinator, the plant) whose coordinator is
+    SIGKILLed once the record holds ``kill_after`` steps (the plant held meanwhile, so that it applies
+    nothing alone and the kill lands mid-run) and resumed with ``--resume``: (run directory, its
+    timeseries, the scenario, the step the run resumed at)."""
     from dmpc.records.record import RecordError
     from dmpc.scenarios import SCENARIO_DIR
 
-    steps = 192
-    path = tmp_path / "rule_based.toml"
+    path = tmp_path / f"{strategy}.toml"
     path.write_text(
-        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = {HORIZON_STEPS}\n'
+        f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = {horizon_steps}\n'
         "[faults]\nplant_autonomous_after_s = 600.0\ncoordinator_wait_s = 600.0\n"
     )
-    endpoint, run_id, out = free_local_endpoint(), f"rb{uuid.uuid4().hex[:10]}", tmp_path / "run"
+    endpoint, run_id, out = free_local_endpoint(), f"rs{uuid.uuid4().hex[:10]}", tmp_path / "run"
     client, days = ["--mode", "client", "--connect", endpoint], str(steps * 900 / 86400)
     procs = Processes(tmp_path / "logs")
     try:
         router = procs.start("router", ["router", "--listen", endpoint])
         coordinator = procs.start(
-            "coordinator", ["coordinator", str(path), *client, "--run-id", run_id, "--days", days, "--out", str(out), "--strategy", "rule-based"]
+            "coordinator", ["coordinator", str(path), *client, "--run-id", run_id, "--days", days, "--out", str(out), "--strategy", strategy]
         )
         plant = procs.start("plant", ["plant", str(path), *client, "--run-id", run_id, "--days", days])
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:
             try:
-                if read_record(out).complete_steps >= 5:
+                if read_record(out).complete_steps >= kill_after:
                     break
             except RecordError:  # not written yet
                 pass
@@ -499,7 +493,7 @@ def test_a_resumed_rule_based_coordinator_continues_its_controllers_state(tmp_pa
         coordinator.wait(timeout=30)
         plant.send_signal(signal.SIGCONT)
         killed_at_step = read_record(out).complete_steps
-        assert 5 <= killed_at_step < steps
+        assert kill_after <= killed_at_step < steps
         resumed = procs.start("resumed", ["coordinator", "--resume", str(out), *client])
         resumed.wait(timeout=400)
         assert resumed.returncode == 0, procs.log("resumed")[-3000:]
@@ -514,15 +508,54 @@ def test_a_resumed_rule_based_coordinator_continues_its_controllers_state(tmp_pa
     assert killed_at_step <= resumed_at < steps and not [e for e in events if e["event"] == "plant_alone"]
     ts = pd.read_csv(out / "timeseries.csv")
     assert list(ts["step"]) == list(range(steps))
-    scenario = load_scenario(path)
+    assert processes_mentioning(run_id) == []
+    return out, ts, load_scenario(path), resumed_at
+
+
+@pytest.mark.fault
+def test_a_resumed_rule_based_coordinator_continues_its_controllers_state(tmp_path):
+    """The rule-based baseline over the bus, its coordinator SIGKILLed mid-run and resumed with
+    ``--resume``: the controller's PI integrals, filtered outdoor temperature and blinds are rebuilt
+    from the record, so the run is step for step the in-process one; a controller started fresh at
+    the resumed step would have decided otherwise."""
+    from dmpc.coordinator.closed_loop import RuleBasedStrategy, run_closed_loop
+    from dmpc.model.physics import INPUT_NAMES, BuildingPhysics
+    from dmpc.plant.disturbances import disturbances_for
+
+    steps = 192
+    out, ts, scenario, resumed_at = killed_and_resumed(tmp_path, "rule-based", steps, HORIZON_STEPS, kill_after=5)
     in_process = run_closed_loop(scenario, "rule-based", steps=steps).timeseries
     columns = [f"{r}.{c}" for r in scenario.room_ids for c in ("air_temperature_K", "convector_mass_flow_kg_s", "cca_mass_flow_kg_s", "blind_position")]
     pd.testing.assert_frame_equal(ts[columns], in_process[columns], check_exact=False, rtol=1e-9, atol=1e-9)
-    # a controller started fresh at the resumed step, from the same measurement, decides otherwise
+    # a controller started fresh at the resumed step, from the same measured air (the scenario's sensors have no noise), decides otherwise
+    assert scenario.measurement.noise_std_K == 0.0
     physics = BuildingPhysics(scenario)
     fresh = RuleBasedStrategy(physics)
-    fresh.observe(resumed_at - 1, RunIndex.of(read_record(out)).signals[resumed_at - 1].message.rooms)
+    fresh.measured_air.update({r: float(ts.at[resumed_at - 1, f"{r}.air_temperature_K"]) for r in scenario.room_ids})
     fresh_inputs = fresh.decide(resumed_at, None, disturbances_for(scenario, steps + scenario.horizon_steps)).inputs
     applied = np.array([[ts.at[resumed_at, f"{r}.{name}"] for name in INPUT_NAMES] for r in scenario.room_ids])
     assert np.abs(fresh_inputs - applied).max() > 1e-4
-    assert processes_mentioning(run_id) == []
+
+
+@pytest.mark.fault
+def test_a_resumed_centralized_coordinator_continues_from_its_estimate(tmp_path):
+    """Centralized MPC over the bus, its coordinator SIGKILLed mid-run and resumed: its building-wide
+    estimator is rebuilt from the recorded signals, so the resumed steps start from the estimate the
+    uninterrupted run had; only the NLP's warm start is lost, so the run is the in-process one within
+    the solver's tolerance."""
+    from dmpc.coordinator.closed_loop import run_closed_loop
+
+    steps = 8
+    out, ts, scenario, resumed_at = killed_and_resumed(tmp_path, "centralized", steps, 8, kill_after=2)
+    in_process = run_closed_loop(scenario, "centralized", steps=steps).timeseries
+    assert (ts[[f"{r}.fallback" for r in scenario.room_ids]] == 0).all().all()
+    for column in [f"{r}.{c}" for r in scenario.room_ids for c in ("air_temperature_K", "predicted_air_temperature_K")]:
+        np.testing.assert_allclose(ts[column], in_process[column], atol=1e-3, err_msg=column)
+    # the first resumed step planned from the estimate: a filter started afresh from the scenario's initial state plans otherwise
+    from dmpc.coordinator.closed_loop import CentralizedStrategy
+    from dmpc.model.physics import BuildingPhysics
+    from dmpc.plant.disturbances import disturbances_for
+
+    fresh = CentralizedStrategy(BuildingPhysics(scenario)).decide(resumed_at, None, disturbances_for(scenario, steps + scenario.horizon_steps))
+    planned = {r: ts.at[resumed_at, f"{r}.predicted_air_temperature_K"] for r in scenario.room_ids}
+    assert max(abs(fresh.predicted_air_K[r] - planned[r]) for r in scenario.room_ids) > 0.01
