@@ -684,6 +684,12 @@ def test_an_fmu_calendar_warm_up_or_weather_that_does_not_fit_is_refused_naming_
         f"{weekdays[(start.weekday() + 1) % 7]} at {start:%H:%M}; the scenario starts on a {weekdays[start.weekday()]} at {start:%H:%M} "
         f"({start:%Y-%m-%d}): set start_time_s to match"
     ]
+    directory, _ = model_exchange_fmu
+    scenario_file = directory / "one_room_wrong_day.json"
+    scenario_file.write_text(json.dumps({**data, "plant": wrong_day}))
+    checked = dmpc_cli("check", str(scenario_file))
+    lines = checked.stderr.strip().splitlines()
+    assert checked.returncode == 2 and len(lines) == 1 and "plant.fmu.time_zero_weekday: the FMU's time 0 is a" in lines[0], checked.stderr
     both = own_weather_table(warm_up_s=90.0)
     both["fmu"]["outdoor_temperature_K"] = "T_out"
     with pytest.raises(ScenarioError) as error:
