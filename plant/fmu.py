@@ -17,7 +17,11 @@ validation rejects is read anyway, with a warning naming the first problem: only
 mapping refuses the FMU.
 
 Each sampling period the plant sets the inputs, held over the period, and steps the FMU in
-communication steps of ``communication_step_s`` (default: one step per period). An FMU has no
+communication steps of ``communication_step_s`` (default: one step per period). An FMU with its own
+weather reports its outdoor temperature (``outdoor_temperature_output``): the mean of its values at
+the ends of the communication steps is what the measurement and the signals say acted, while the
+forecasts come from the scenario's weather. ``warm_up_s`` before the run's start the FMU is
+simulated under its own control (only the constant inputs set). An FMU has no
 controller-shaped state: the plant reports the rooms' air temperatures and heat flows, nothing else.
 
 What it reports, and how (an FMU gives values at communication points only):
@@ -100,14 +104,23 @@ def mapped_variables(scenario: Scenario) -> list[MappedVariable]:
     out = []
     if fmu.outdoor_temperature_K is not None:
         out.append(MappedVariable(f"{where}.outdoor_temperature_K", fmu.outdoor_temperature_K, "input", temperature))
+    if fmu.outdoor_temperature_output is not None:
+        out.append(MappedVariable(f"{where}.outdoor_temperature_output", fmu.outdoor_temperature_output, "output", temperature))
     for series, name in fmu.doors.items():
         out.append(MappedVariable(f"{where}.doors.{series}", name, "input", "1"))
     for rid in scenario.room_ids:
         room = fmu.rooms[rid]
         out.append(MappedVariable(f"{where}.rooms.{rid}.air_temperature_K", room.air_temperature_K, "output", temperature))
-        for key, actuator in room.inputs.actuators():
-            field = f"{where}.rooms.{rid}.inputs.{key}" + ("" if isinstance(getattr(room.inputs, key), str) else ".variable")
-            out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key], temperature)))
+        for key, mapped in room.inputs:
+            for i, actuator in enumerate(mapped if isinstance(mapped, list) else [mapped]):
+                if actuator is None:
+                    continue
+                field = f"{where}.rooms.{rid}.inputs.{key}" + (f"[{i}]" if isinstance(mapped, list) else "")
+                if isinstance(actuator, str):
+                    actuator = FmuActuator(variable=actuator)
+                else:
+                    field += ".variable"
+                out.append(MappedVariable(field, actuator.variable, "input", actuator.unit_for(FIELD_UNITS[key], temperature)))
         for table, causality in (("disturbances", "input"), ("heat_outputs", "output")):
             for key, name in getattr(room, table):
                 if name is not None:
@@ -146,6 +159,15 @@ def mapping_problems(scenario: Scenario, model_description) -> list[str]:
             problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.type}; got {value!r}")
         elif variable.type not in ("Real", "Integer", "Boolean", "Enumeration"):
             problems.append(f"{field}: {fmu_name}'s variable {name!r} is a {variable.type}; only Real, Integer and Boolean constants are set")
+    for rid, room in scenario.plant.fmu.rooms.items():
+        for key, mapped in room.inputs:
+            category = "convector" if key == "convector_mass_flow_kg_s" else "cca"
+            kinds = {a.kind for a in mapped} if isinstance(mapped, list) else set()
+            if "heat" in kinds and len(kinds) > 1 and getattr(room.heat_outputs, category) is None:
+                problems.append(
+                    f"plant.fmu.rooms.{rid}.inputs.{key}: emitters handed heat and emitters handed a flow or value need the room's heat output "
+                    f"mapped (heat_outputs.{category}): the heat of the others is not known"
+                )
     known_doors = {door_series_name(c.rooms) for c in scenario.couplings if c.door is not None}
     for series in scenario.plant.fmu.doors:
         if series not in known_doors:
@@ -217,6 +239,8 @@ class FmuBuilding:
         self._disturbance_refs = [(r, DISTURBANCE[k], reference[v]) for r, room in enumerate(rooms) for k, v in room.disturbances if v is not None]
         self._heat_refs = [(r, HEAT_CATEGORIES.index(k), reference[v]) for r, room in enumerate(rooms) for k, v in room.heat_outputs if v is not None]
         self._outdoor_ref = reference[self.settings.outdoor_temperature_K] if self.settings.outdoor_temperature_K is not None else None
+        own_outdoor = self.settings.outdoor_temperature_output
+        self._own_outdoor_ref = reference[own_outdoor] if own_outdoor is not None else None
         door_index = {door_series_name(c.rooms): i for i, c in enumerate(scenario.couplings)}
         self._door_refs = [(door_index[series], reference[name]) for series, name in self.settings.doors.items()]
         self._setpoints_K = np.array([r.initial_temperature_K for r in scenario.rooms])  # until the plant hands the first (hand_setpoints)
@@ -232,11 +256,12 @@ class FmuBuilding:
             self.interface = "model exchange"
             self._fmu = ModelExchangeStepper(description, self._unzipped, max_step_s=self.communication_step_s)
         self._fmu.instantiate()
-        self.time_s = float(self.settings.start_time_s)
+        self.time_s = float(self.settings.start_time_s) - self.settings.warm_up_s
         self._set_constants(description)
         self._fmu.setupExperiment(startTime=self.time_s)
         self._fmu.enterInitializationMode()
         self._fmu.exitInitializationMode()
+        self._warm_up()
         self.air_temperature_K = self._read_air()
         self.steps_done = 0
         log.info(
@@ -247,6 +272,17 @@ class FmuBuilding:
             self.communication_steps,
             self.communication_step_s,
         )
+
+    def _warm_up(self) -> None:
+        """``warm_up_s`` of the FMU under its own control, in communication steps, up to the run's start:
+        only the constant inputs are set (before initialisation), the rest keep their start values."""
+        steps = round(self.settings.warm_up_s / self.communication_step_s)
+        for _ in range(steps):
+            self._fmu.doStep(currentCommunicationPoint=self.time_s, communicationStepSize=self.communication_step_s)
+            self.time_s += self.communication_step_s
+        self.time_s = float(self.settings.start_time_s)  # no drift from the sum of the steps
+        if steps:
+            log.info("FMU plant: warmed up %g s under its own control, to FMU time %g s", self.settings.warm_up_s, self.time_s)
 
     def _set_constants(self, description) -> None:
         """The ``constant_inputs``, each by its variable's type (checked by :func:`mapping_problems`)."""
@@ -278,8 +314,9 @@ class FmuBuilding:
         for r, column, actuator in self._actuators:
             value = self.actuator_value(r, column, actuator, float(inputs[r, column]))
             actuated.append(value)
-            if actuator.kind == "heat":
-                handed_heat_W[r, HEAT_CATEGORIES.index("convector" if column == INPUT.convector_mass_flow_kg_s else "cca")] = value / actuator.scale
+            if actuator.kind == "heat":  # several emitters of one input: their heat adds up
+                category = HEAT_CATEGORIES.index("convector" if column == INPUT.convector_mass_flow_kg_s else "cca")
+                handed_heat_W[r, category] = np.nan_to_num(handed_heat_W[r, category]) + value / actuator.scale
         refs = [ref for _, _, ref in self._input_refs] + [ref for _, _, ref in self._disturbance_refs] + [ref for _, ref in self._door_refs]
         values = actuated + [disturbances[r, c] for r, c, _ in self._disturbance_refs]
         values += [float(door_open[i]) for i, _ in self._door_refs]
@@ -293,10 +330,13 @@ class FmuBuilding:
         air[0] = self.air_temperature_K
         heat_sum = np.zeros((len(self.room_ids), len(HEAT_CATEGORIES)))
         heat_refs = [ref for _, _, ref in self._heat_refs]
+        own_outdoor_K = 0.0
         for k in range(n):
             self._fmu.doStep(currentCommunicationPoint=self.time_s, communicationStepSize=h)  # FMPy raises on a status worse than fmi2Warning
             self.time_s += h
             air[k + 1] = self._read_air()
+            if self._own_outdoor_ref is not None:
+                own_outdoor_K += (self._fmu.getReal([self._own_outdoor_ref])[0] + self._offset_K) / n
             if heat_refs:
                 for (r, c, _), value in zip(self._heat_refs, self._fmu.getReal(heat_refs)):
                     heat_sum[r, c] += value
@@ -311,7 +351,14 @@ class FmuBuilding:
         self._model_heat(heat_J, applied, air)
         self.air_temperature_K = air[-1]
         self.steps_done += 1
-        return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
+        return BuildingStep(
+            air_temperature_K=air[-1].copy(),
+            state=None,
+            applied_inputs=applied,
+            heat_J=heat_J,
+            discomfort_Kh=discomfort_Kh,
+            outdoor_temperature_K=own_outdoor_K if self._own_outdoor_ref is not None else None,
+        )
 
     def hand_setpoints(self, air_K) -> None:
         """(rooms,) K: the air temperatures setpoint actuators hand the FMU's local controllers at the next step."""
@@ -328,9 +375,10 @@ class FmuBuilding:
     def actuator_value(self, r: int, column: int, actuator: FmuActuator, value: float) -> float:
         """What the FMU's input receives for the controller's ``value`` of input ``column`` in room ``r``
         (:class:`~dmpc.scenarios.schema.FmuActuator`): the value scaled, the emitter's heat at the room's
-        air temperature now (the CCA's too: the FMU gives no slab core temperature), or a valve position."""
+        air temperature now (the CCA's too: the FMU gives no slab core temperature), or a valve position;
+        of each its ``share`` (several emitters of one input)."""
         if actuator.kind == "value":
-            return value * actuator.scale
+            return value * actuator.share * actuator.scale
         if actuator.kind == "setpoint":
             return float(self._setpoints_K[r]) - self._offset_K
         emitter = self.emitter(r, column)
@@ -338,8 +386,9 @@ class FmuBuilding:
             return 0.0
         supply_K, ua_W_K, largest_kg_s = emitter
         if actuator.kind == "heat":
-            return max(0.0, float(effectiveness_heat(max(value, 0.0), supply_K, float(self.air_temperature_K[r]), ua_W_K))) * actuator.scale
-        return float(np.clip(value / (actuator.nominal_mass_flow_kg_s or largest_kg_s), 0.0, 1.0))
+            heat_W = max(0.0, float(effectiveness_heat(max(value, 0.0), supply_K, float(self.air_temperature_K[r]), ua_W_K)))
+            return heat_W * actuator.share * actuator.scale
+        return float(np.clip(value * actuator.share / (actuator.nominal_mass_flow_kg_s or largest_kg_s), 0.0, 1.0))
 
     def _model_heat(self, heat_J: np.ndarray, applied: np.ndarray, air: np.ndarray) -> None:
         """Fill the convector, CCA and light heat of rooms whose FMU does not report them (see the module docstring)."""

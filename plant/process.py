@@ -45,7 +45,7 @@ from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
 from ..run_control import ControlGate, run_key_from_env, signed
 from ..scenarios.schema import Scenario
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
+from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
 from .sensors import Sensors
 from .supply import deliverable_inputs
@@ -204,6 +204,9 @@ class Plant:
         if hasattr(self.building, "hand_setpoints"):  # an FMU with setpoint actuators: its local controllers track these
             self.building.hand_setpoints(self.setpoints_K(trigger, fallback))
         outcome = self.building.step(step, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
+        if outcome.outdoor_temperature_K is not None:  # the building's own weather acted, not the scenario's: measured and recorded as such
+            disturbances = np.array(disturbances, float)
+            disturbances[:, DISTURBANCE.outdoor_temperature_K] = outcome.outdoor_temperature_K
         self.simulated_steps = step + 1
         dt = self.scenario.sampling_s
         rooms = {}
@@ -379,7 +382,10 @@ class PlantProcess(InboxLoop):
         elif isinstance(item, StepStart):
             if not self.control.obeys(self.keys.step_start(), item, self.followed()) or self.refuse_start(item):
                 return
-            if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
+            # the step about to be triggered; or the step just applied, whose trigger overtook its start (they come through
+            # different subscribers, and a building strategy decides at once): its forecasts are the same either way
+            overtaken = item.step == plant.simulated_steps - 1 and item.incarnation == self.driver
+            if not (item.step == plant.simulated_steps or overtaken) or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
             for rid in item.participants:
                 if rid in plant.physics.room_ids:
