@@ -47,7 +47,7 @@ from ..bus import publication
 from ..runtime import Inbox, InboxLoop, Liveliness, scenario_hash
 from ..scenarios.schema import Scenario
 from .forecast import ForecastWindow
-from ..run_control import ControlGate, run_key_from_env
+from ..run_control import ControlGate, authentic, run_key_from_env
 from .zone import ZoneController
 
 log = logging.getLogger("dmpc.zone")
@@ -151,11 +151,11 @@ class ZoneAgent(InboxLoop):
                 self.step_start = item
                 self.step_start_received = time.monotonic()
         elif isinstance(item, PlantForecast):
-            if item.zone_id == self.zone_id:
+            if item.zone_id == self.zone_id and self.control.takes(self.keys.plant_forecast(self.zone_id), item):  # with a run key, only the plant's
                 self.forecasts = {s: f for s, f in self.forecasts.items() if s >= item.step - 1}
                 self.forecasts[item.step] = item
         elif isinstance(item, PlantSignals):
-            if self.zone_id in item.rooms:
+            if self.zone_id in item.rooms and self.control.takes(self.keys.plant_signals(), item):  # with a run key, only the plant's
                 self.signals[item.step] = item
                 self._forget_signals()
         elif isinstance(item, CoordinatorIteration):
@@ -267,7 +267,7 @@ class ZoneAgent(InboxLoop):
                 estimator.forget()
             missing = [s for s in range(first, step) if s not in self.signals]
             if missing:
-                fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, missing[0], self.inbox)
+                fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, missing[0], self.inbox, self.control)
                 self.signals.update({s: m for s, m in fetched.items() if s < step})
             for s in range(first, step):
                 if s in self.signals:
@@ -407,7 +407,7 @@ class ZoneAgent(InboxLoop):
             missing.append(f"signals of step {s.step - 1}")
         log.warning("%s: step %d started %.1f s ago without its %s", self.zone_id, s.step, INPUTS_GRACE_S, " and ".join(missing) or "inputs")
         if s.step > 0 and (s.step - 1) not in self.signals:
-            fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, s.step - 1, self.inbox)
+            fetched = fetch_signals(self.session, self.keys, self.zone_id, self.incarnation, s.step - 1, self.inbox, self.control)
             if s.step - 1 in fetched:
                 self.absorb(fetched[s.step - 1])
                 log.warning("%s: got the signals of step %d from the plant", self.zone_id, s.step - 1)
@@ -428,9 +428,11 @@ class ZoneAgent(InboxLoop):
         self.registered_with = reply.incarnation
 
 
-def fetch_signals(session: zenoh.Session, keys: BusKeys, zone_id: str, incarnation: str, since_step: int, inbox: Inbox) -> dict[int, PlantSignals]:
+def fetch_signals(
+    session: zenoh.Session, keys: BusKeys, zone_id: str, incarnation: str, since_step: int, inbox: Inbox, control: ControlGate | None = None
+) -> dict[int, PlantSignals]:
     """Step -> the building's signals, for every step from ``since_step`` the plant still serves
-    (``plant/signals_history``); an unusable reply is counted as rejected."""
+    (``plant/signals_history``); an unusable reply, or one ``control`` refuses (without the run's tag), is counted as rejected."""
     request = encode(PlantHistoryRequest(sender=zone_id, incarnation=incarnation, step=since_step, iteration=0))
     found: dict[int, PlantSignals] = {}
     # every reply has the same key: the default consolidation would keep only one of them
@@ -441,6 +443,8 @@ def fetch_signals(session: zenoh.Session, keys: BusKeys, zone_id: str, incarnati
             signals = decode(reply.ok.payload.to_bytes(), expected_kind="plant_signals")
         except MessageRejected as exc:
             inbox.counter.reject(keys.plant_signals_history(), exc)
+            continue
+        if control is not None and not control.takes(keys.plant_signals_history(), signals):
             continue
         if signals.step >= since_step and zone_id in signals.rooms:
             found[signals.step] = signals
@@ -462,7 +466,10 @@ def wait_for_plant(session: zenoh.Session, keys: BusKeys, timeout_s: float) -> N
 def register(
     session: zenoh.Session, keys: BusKeys, scenario: Scenario, zone_id: str, incarnation: str, timeout_s: float, strategy: str = "distributed"
 ) -> RegisterReply:
-    """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet)."""
+    """Ask the coordinator to take part; retried until ``timeout_s`` (the coordinator may not be up yet).
+    With a run key, an answer without its tag is a stranger's (one that would stop this zone with a
+    refusal, or have it follow another coordinator): logged once and passed over."""
+    run_key, passed_over = run_key_from_env(), 0
     request = encode(
         RegisterRequest(
             sender=zone_id,
@@ -480,8 +487,14 @@ def register(
         # One request waits as long as the deadline allows: a coordinator that is there answers it,
         # however loaded, and a request asked again after a short timeout only adds to its queue.
         # No coordinator yet: get() returns at once with no reply, and the request is asked again.
-        for reply in session.get(keys.coordinator_register(), payload=request, timeout=max(left_s, 1.0)):
+        # every reply has the same key: the default consolidation would keep one of them, maybe a stranger's
+        for reply in session.get(keys.coordinator_register(), payload=request, timeout=max(left_s, 1.0), consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
+                answer = decode(reply.ok.payload.to_bytes(), expected_kind="register_reply")
+                if authentic(run_key, keys.prefix, answer):
+                    return answer
+                passed_over += 1
+                if passed_over == 1:
+                    log.warning("%s: passed over a registration answer from %s/%s without this run's key", zone_id, answer.sender, answer.incarnation)
         time.sleep(0.5)  # registration only, before the run: the coordinator is not there yet
     raise TimeoutError(f"no coordinator answered on {keys.coordinator_register()} within {timeout_s:.0f} s")

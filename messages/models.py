@@ -73,7 +73,7 @@ ShortText = Annotated[str, StringConstraints(max_length=512)]
 Penalty = Annotated[float, Field(gt=0)]
 """An ADMM penalty rho: positive and finite (every message refuses NaN and infinity)."""
 ControlTag = Annotated[str, StringConstraints(max_length=64)]
-"""HMAC-SHA256 (hex) of a coordinator-only message under the run's key (dmpc.run_control); empty in a run without one."""
+"""HMAC-SHA256 (hex) of a coordinator-only message, or of what the plant measured, under the run's key (dmpc.run_control); empty in a run without one."""
 
 
 class _Strict(BaseModel):
@@ -173,6 +173,9 @@ class ZonePlan(_FromZone):
 ZoneStrategyName = Literal["distributed", "decentralized"]
 """The strategies run by zone agents over the bus (centralized and rule-based MPC need none)."""
 
+StrategyName = Literal["distributed", "decentralized", "rule-based", "centralized", "excite"]
+"""Every strategy a run over the bus can have (coordinator.strategies: STRATEGIES, and the identification experiment, excite)."""
+
 
 class RegisterRequest(_FromZone):
     """A zone asking the coordinator to take part (the payload of a get on coordinator/register)."""
@@ -208,6 +211,7 @@ class RegisterReply(BusMessage):
     horizon_steps: int = Field(ge=1, description="Prediction horizon, sampling intervals")
     sampling_s: float = Field(gt=0, description="MPC sampling period, s")
     admm: AdmmSettings
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class StepStart(BusMessage):
@@ -217,8 +221,14 @@ class StepStart(BusMessage):
     simulated_time_s: float = Field(ge=0, description="Simulated time at the start of the step, s since the run start")
     iteration_budget: int = Field(ge=1, description="At most this many ADMM iterations in this step")
     deadline_s: float = Field(gt=0, description="Wall time after receipt by which the step's iterations end, s (relative: clocks are not synchronised)")
-    participants: list[ZoneId] = Field(description="Zones expected to take part in this step")
-    strategy: ZoneStrategyName = Field(default="distributed", description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step)")
+    participants: list[ZoneId] = Field(
+        description="Zones expected to take part in this step (a building strategy's: the rooms the coordinator decides for, each sent its forecast)"
+    )
+    strategy: StrategyName = Field(
+        default="distributed",
+        description="The run's strategy: 'distributed' (Nash + ADMM), 'decentralized' (one solve a step); 'rule-based', 'centralized', "
+        "'excite' (dmpc excite's experiment): the coordinator decides for every participant itself (no zone agent, no iteration follows)",
+    )
     global_cca_kg_s: dict[CircuitId, Array1D] = Field(
         default_factory=dict, description="Circuit id -> global CCA mass flow the zones start iteration 1 from (the last one, shifted), shape (horizon,), kg/s"
     )
@@ -331,6 +341,7 @@ class PlantSignals(BusMessage):
     kind: Literal["plant_signals"] = "plant_signals"
     simulated_time_s: float = Field(ge=0, description="Simulated time at the end of the step, s since the run start")
     rooms: dict[ZoneId, RoomSignals] = Field(description="Zone id -> what was measured in it")
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class PlantHistoryRequest(BusMessage):
@@ -358,6 +369,7 @@ class PlantMeasurement(BusMessage):
         default_factory=dict,
         description="Building meter (e.g. EnergyPlus's 'Electricity:HVAC') -> energy it metered over the step, J; empty for a plant without meters",
     )
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 class PlantForecast(BusMessage):
@@ -372,6 +384,7 @@ class PlantForecast(BusMessage):
         "'occupants'; a door as 'door_open:<roomA>-<roomB>', its coupling's rooms in the scenario's order) "
         "-> value per interval, shape (horizon,)"
     )
+    tag: ControlTag = Field(default="", description="HMAC-SHA256 (hex) of the message under the run's key (dmpc.run_control); empty in a run without one")
 
 
 Message = Annotated[

@@ -43,9 +43,9 @@ from ..messages import (
 from ..messages.roles import plant_role
 from ..bus import open_session, publication
 from ..runtime import Inbox, InboxLoop, Liveliness, declare_listeners, declare_tokens, last_coordinator_measurement, run_prefix
-from ..run_control import ControlGate, run_key_from_env
+from ..run_control import ControlGate, run_key_from_env, signed
 from ..scenarios.schema import Scenario
-from ..model.physics import DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
+from ..model.physics import DISTURBANCE, DISTURBANCE_NAMES, HEAT_CATEGORIES, INPUT, INPUT_NAMES, BuildingPhysics, door_series_name
 from .rule_based import RuleBasedController
 from .sensors import Sensors
 from .supply import deliverable_inputs
@@ -204,6 +204,9 @@ class Plant:
         if hasattr(self.building, "hand_setpoints"):  # an FMU with setpoint actuators: its local controllers track these
             self.building.hand_setpoints(self.setpoints_K(trigger, fallback))
         outcome = self.building.step(step, inputs, disturbances, d.door_open[:, step], d.comfort_lower_K[:, step], d.comfort_upper_K[:, step])
+        if outcome.outdoor_temperature_K is not None:  # the building's own weather acted, not the scenario's: measured and recorded as such
+            disturbances = np.array(disturbances, float)
+            disturbances[:, DISTURBANCE.outdoor_temperature_K] = outcome.outdoor_temperature_K
         self.simulated_steps = step + 1
         dt = self.scenario.sampling_s
         rooms = {}
@@ -281,7 +284,9 @@ class PlantProcess(InboxLoop):
     def resume_if_running(self) -> None:
         """A plant started while a coordinator runs (a restart after a crash) continues from the last
         measurement that coordinator received."""
-        resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter)
+        # a state without the run's tag is a stranger's: passed over
+        accepts = lambda measurement: self.control.takes(self.keys.coordinator_plant_state(), measurement)  # noqa: E731
+        resumed = last_coordinator_measurement(self.session, self.keys, PLANT_SENDER, self.incarnation, self.inbox.counter, accepts)
         if resumed is not None:
             self.plant.resume_from(resumed)
             self.resumed = True
@@ -294,20 +299,20 @@ class PlantProcess(InboxLoop):
 
     def publish(self, step: int, rooms: dict[str, RoomMeasurement], signals: dict[str, RoomSignals]) -> None:
         """The truth first (the coordinator ends the step on it), then the signals the zones estimate from."""
-        payload = encode(
-            PlantMeasurement(
-                sender=PLANT_SENDER,
-                incarnation=self.incarnation,
-                step=step,
-                iteration=0,
-                simulated_time_s=(step + 1) * self.scenario.sampling_s,
-                rooms=rooms,
-                meters_J=self.plant.meters_J,
-            )
+        measurement = PlantMeasurement(
+            sender=PLANT_SENDER,
+            incarnation=self.incarnation,
+            step=step,
+            iteration=0,
+            simulated_time_s=(step + 1) * self.scenario.sampling_s,
+            rooms=rooms,
+            meters_J=self.plant.meters_J,
         )
+        # with a run key both carry its tag: what the coordinator, the record and the zones take from the plant (dmpc.run_control)
+        payload = encode(signed(self.control.run_key, self.keys.prefix, measurement))
         self.history.add(step, payload)
         self.publisher.put(payload)
-        signals_payload = encode(self.plant.sensors.message(step, signals, self.incarnation))
+        signals_payload = encode(signed(self.control.run_key, self.keys.prefix, self.plant.sensors.message(step, signals, self.incarnation)))
         self.signals_history.add(step, signals_payload)
         self.signals_publisher.put(signals_payload)
 
@@ -377,25 +382,25 @@ class PlantProcess(InboxLoop):
         elif isinstance(item, StepStart):
             if not self.control.obeys(self.keys.step_start(), item, self.followed()) or self.refuse_start(item):
                 return
-            if item.step != plant.simulated_steps or item.step + scenario.horizon_steps > plant.disturbances.steps:
+            # the step about to be triggered; or the step just applied, whose trigger overtook its start (they come through
+            # different subscribers, and a building strategy decides at once): its forecasts are the same either way
+            overtaken = item.step == plant.simulated_steps - 1 and item.incarnation == self.driver
+            if not (item.step == plant.simulated_steps or overtaken) or item.step + scenario.horizon_steps > plant.disturbances.steps:
                 return
             for rid in item.participants:
                 if rid in plant.physics.room_ids:
+                    forecast = PlantForecast(
+                        sender=PLANT_SENDER,
+                        incarnation=self.incarnation,
+                        step=item.step,
+                        iteration=0,
+                        zone_id=rid,
+                        start_time_s=item.step * scenario.sampling_s,
+                        sampling_s=scenario.sampling_s,
+                        series=forecast_series(scenario, plant.disturbances, rid, item.step),
+                    )
                     self.session.put(
-                        self.keys.plant_forecast(rid),
-                        encode(
-                            PlantForecast(
-                                sender=PLANT_SENDER,
-                                incarnation=self.incarnation,
-                                step=item.step,
-                                iteration=0,
-                                zone_id=rid,
-                                start_time_s=item.step * scenario.sampling_s,
-                                sampling_s=scenario.sampling_s,
-                                series=forecast_series(scenario, plant.disturbances, rid, item.step),
-                            )
-                        ),
-                        **publication("plant_forecast"),
+                        self.keys.plant_forecast(rid), encode(signed(self.control.run_key, self.keys.prefix, forecast)), **publication("plant_forecast")
                     )
         elif isinstance(item, PlantTrigger):
             if not self.control.obeys(self.keys.plant_trigger(), item, self.followed()) or self.refuse_start(item):

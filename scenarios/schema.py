@@ -548,6 +548,13 @@ class FmuActuator(_Strict):
     nominal_mass_flow_kg_s: PositiveFloat | None = Field(
         default=None, description="valve_position: the mass flow at position 1, kg/s (default: the emitter's mass_flow_max_kg_s)"
     )
+    share: float = Field(
+        default=1.0,
+        gt=0,
+        le=1,
+        description="The part of the controller's input this actuator takes, for several emitters per room (a list of actuators for one "
+        "input, their shares summing to 1): 'value' and 'heat' get that part of the value or heat, 'valve_position' that part of the flow",
+    )
 
     def unit_for(self, field_unit: str, temperature_unit: str = "K") -> str:
         """The unit the FMU receives this actuator's value in."""
@@ -560,9 +567,11 @@ class FmuRoomInputs(_Strict):
     or an actuator table (:class:`FmuActuator`: its kind, unit and scale). An input left out is an
     actuator the FMU does not have: nothing is applied and the measurement reports 0 for it."""
 
-    convector_mass_flow_kg_s: str | FmuActuator | None = Field(default=None, description="FMU input: convector water mass flow, kg/s (or its heat, its valve)")
-    cca_mass_flow_kg_s: str | FmuActuator | None = Field(
-        default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s (or its heat, its valve)"
+    convector_mass_flow_kg_s: str | FmuActuator | list[FmuActuator] | None = Field(
+        default=None, description="FMU input: convector water mass flow, kg/s (or its heat, its valve; a list: several emitters, each its share)"
+    )
+    cca_mass_flow_kg_s: str | FmuActuator | list[FmuActuator] | None = Field(
+        default=None, description="FMU input: CCA water mass flow of the room's slab section, kg/s (or its heat, its valve; a list: several emitters)"
     )
     blind_position: str | FmuActuator | None = Field(default=None, description="FMU input: blind position (0 open, 1 closed), -")
     slat_angle_deg: str | FmuActuator | None = Field(default=None, description="FMU input: slat angle (0 open, 90 closed), deg")
@@ -570,16 +579,32 @@ class FmuRoomInputs(_Strict):
 
     @model_validator(mode="after")
     def _emitter_kinds_on_emitters_only(self) -> FmuRoomInputs:
-        for name, actuator in self:
-            if isinstance(actuator, FmuActuator) and actuator.kind != "value" and name not in EMITTER_INPUTS:
-                raise ValueError(f"{name}: an actuator of kind {actuator.kind!r} takes an emitter's mass flow ({', '.join(EMITTER_INPUTS)})")
-            if isinstance(actuator, FmuActuator) and actuator.nominal_mass_flow_kg_s is not None and actuator.kind != "valve_position":
-                raise ValueError(f"{name}: nominal_mass_flow_kg_s is a valve position's; this actuator is of kind {actuator.kind!r}")
+        for name, mapped in self:
+            for actuator in mapped if isinstance(mapped, list) else [mapped]:
+                if isinstance(actuator, FmuActuator) and actuator.kind != "value" and name not in EMITTER_INPUTS:
+                    raise ValueError(f"{name}: an actuator of kind {actuator.kind!r} takes an emitter's mass flow ({', '.join(EMITTER_INPUTS)})")
+                if isinstance(actuator, FmuActuator) and actuator.nominal_mass_flow_kg_s is not None and actuator.kind != "valve_position":
+                    raise ValueError(f"{name}: nominal_mass_flow_kg_s is a valve position's; this actuator is of kind {actuator.kind!r}")
+            if isinstance(mapped, list):
+                if len(mapped) < 2 or len({a.variable for a in mapped}) < len(mapped):
+                    raise ValueError(f"{name}: a list is several emitters, each its own FMU variable (map one as a table)")
+                if any(a.kind == "setpoint" for a in mapped):
+                    raise ValueError(f"{name}: a setpoint is not shared out among emitters; map the room's setpoint once")
+                if abs(sum(a.share for a in mapped) - 1.0) > 1e-9:
+                    raise ValueError(f"{name}: the emitters' shares sum to {sum(a.share for a in mapped):g}, not 1")
+            elif isinstance(mapped, FmuActuator) and mapped.share != 1.0:
+                raise ValueError(f"{name}: share {mapped.share:g} of one emitter; the share is for a list of several")
         return self
 
     def actuators(self) -> list[tuple[str, FmuActuator]]:
-        """(input name, its actuator) of every mapped input, a bare variable name as a 'value' actuator."""
-        return [(name, FmuActuator(variable=a) if isinstance(a, str) else a) for name, a in self if a is not None]
+        """(input name, its actuator) of every mapped input, a bare variable name as a 'value' actuator
+        and several emitters of one input as one entry each."""
+        out = []
+        for name, mapped in self:
+            for actuator in mapped if isinstance(mapped, list) else [mapped]:
+                if actuator is not None:
+                    out.append((name, FmuActuator(variable=actuator) if isinstance(actuator, str) else actuator))
+        return out
 
 
 class FmuRoomDisturbances(_Strict):
@@ -613,6 +638,11 @@ class FmuRoom(_Strict):
     heat_outputs: FmuHeatOutputs = Field(default_factory=FmuHeatOutputs)
 
 
+WEEKDAY_NAMES = ("Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday")
+"""Weekdays as Python numbers them (``datetime.weekday()``: Monday 0)."""
+Weekday = Literal["Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday"]
+
+
 class FmuPlant(_Strict):
     """An FMI 2.0 FMU simulated through FMPy as the plant (``dmpc.plant.fmu``): co-simulation, or model
     exchange integrated by FMPy's CVode; and which of its variables are which room's. A mapped
@@ -633,11 +663,51 @@ class FmuPlant(_Strict):
         "overrides), in the variable's own type and unit: true/false for a Boolean",
     )
     temperature_unit: Literal["K", "degC"] = Field(default="K", description="Unit of the FMU's temperature variables (Modelica: K; EnergyPlus: degC)")
+    outdoor_temperature_output: str | None = Field(
+        default=None,
+        description="FMU output: the outdoor temperature of the FMU's own weather (in temperature_unit), measured and recorded as the outdoor "
+        "temperature that acted over each period (its mean over the communication points); the forecasts still come from the scenario's "
+        "[weather], which should be the FMU's weather file. Not with outdoor_temperature_K",
+    )
     start_time_s: float = Field(default=0.0, description="FMU time at the run's start, s (an EnergyPlus FMU counts seconds from 1 January)")
+    time_zero_weekday: Weekday | None = Field(
+        default=None,
+        description="The FMU's calendar: the weekday whose midnight its time 0 is (its own schedules count from it); the scenario's start must "
+        "then be that calendar's weekday and time of day at start_time_s, else the scenario is refused (its schedules and the FMU's would disagree)",
+    )
+    warm_up_s: float = Field(
+        default=0.0,
+        ge=0,
+        description="Simulated before the run's start under the FMU's own control, s: from start_time_s - warm_up_s the FMU runs with its "
+        "constant_inputs set and nothing of the controllers' or of the scenario's weather handed to it (its own weather, schedules and "
+        "controllers act), so that the run starts from a building in its own operating state; a multiple of the communication step",
+    )
     communication_step_s: PositiveFloat | None = Field(
         default=None,
         description="FMU communication step, s, a divisor of sampling_s (default sampling_s); discomfort and mean heat flows are integrated over these points",
     )
+
+
+def fmu_calendar_problems(fmu: FmuPlant, start: _dt.datetime, sampling_s: float) -> list[str]:
+    """The FMU's outdoor temperature, calendar and warm-up against the scenario's start, one line per problem."""
+    problems = []
+    if fmu.outdoor_temperature_K is not None and fmu.outdoor_temperature_output is not None:
+        problems.append("plant.fmu.outdoor_temperature_output: the FMU has its own weather or takes the scenario's (outdoor_temperature_K), not both")
+    if fmu.time_zero_weekday is not None:
+        days, second = divmod(fmu.start_time_s, 86400.0)
+        weekdays = WEEKDAY_NAMES
+        weekday = weekdays[(weekdays.index(fmu.time_zero_weekday) + int(days)) % 7]
+        at = f"{int(second // 3600):02d}:{int(second % 3600 // 60):02d}"
+        starts = start.hour * 3600 + start.minute * 60 + start.second
+        if weekday != weekdays[start.weekday()] or abs(second - starts) > 1e-6:
+            problems.append(
+                f"plant.fmu.time_zero_weekday: the FMU's time 0 is a {fmu.time_zero_weekday}, so its start_time_s ({fmu.start_time_s:g} s) is a "
+                f"{weekday} at {at}; the scenario starts on a {weekdays[start.weekday()]} at {start:%H:%M} ({start:%Y-%m-%d}): set start_time_s to match"
+            )
+    step = fmu.communication_step_s or sampling_s
+    if fmu.warm_up_s > 0 and abs(fmu.warm_up_s / step - round(fmu.warm_up_s / step)) > 1e-9:
+        problems.append(f"plant.fmu.warm_up_s: {fmu.warm_up_s:g} s is not a multiple of the communication step ({step:g} s)")
+    return problems
 
 
 ENERGYPLUS_DATA_PREFIX = "energyplus:"
@@ -688,6 +758,12 @@ class EnergyPlusRoom(_Strict):
         description="Actuator in W receiving the heat the room's convector would give at the zone's air temperature (the scenario's emitter model "
         "of the controllers' convector_mass_flow_kg_s), set every zone time step; leave out for a zone dmpc does not heat",
     )
+    convector_setpoint: EnergyPlusActuator | None = Field(
+        default=None,
+        description="Actuator in C receiving, in place of a heat, the air temperature the room's controller planned for the period's end "
+        "(without a plan, under the fallback or the baseline: the baseline's set-point), set every zone time step, e.g. 'Zone Temperature "
+        "Control' / 'Heating Setpoint' / the zone: the IDF's own HVAC heats to it. Not with convector_heat",
+    )
     heat_delivered_variable: str | None = Field(
         default="Zone Air System Sensible Heating Rate",
         description="Output variable of the zone giving the heat its HVAC delivered, W, reported as the room's convector heat (none: not reported)",
@@ -699,6 +775,12 @@ class EnergyPlusRoom(_Strict):
         "where it is negative, so the IDF's cooling setpoint schedule cools the zone as its own thermostat would (dmpc controls the heating). "
         "None: the zone is not cooled while dmpc controls",
     )
+
+    @model_validator(mode="after")
+    def _one_convector_actuator(self) -> EnergyPlusRoom:
+        if self.convector_heat is not None and self.convector_setpoint is not None:
+            raise ValueError("convector_heat and convector_setpoint both take the convector: map one")
+        return self
 
 
 class EnergyPlusPlant(_Strict):
@@ -990,6 +1072,7 @@ class Scenario(_Strict):
                 step = plant.fmu.communication_step_s
                 if step is not None and abs(self.sampling_s / step - round(self.sampling_s / step)) > 1e-9:
                     problems.append(f"plant.fmu.communication_step_s: {step:g} s does not divide sampling_s ({self.sampling_s:g} s)")
+                problems += fmu_calendar_problems(plant.fmu, self.start, self.sampling_s)
         if plant.kind == "energyplus":
             if plant.energyplus is None:
                 problems.append('plant.energyplus: kind = "energyplus" needs a [plant.energyplus] table (the IDF and a zone per room)')
