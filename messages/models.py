@@ -145,7 +145,8 @@ class ZoneCca(_FromZone):
     circuit_id: CircuitId | None = Field(description="The CCA circuit the zone belongs to; None for a room in no circuit (its copy is all zeros)")
     mass_flow_kg_s: Array1D = Field(description="Local copy of the CCA supply mass flow per interval, shape (horizon,), kg/s")
     objective: float = Field(
-        description="Local objective at the solution (Eq. 2 with the ADMM terms and, cooperative, the neighbours' gradient times the air's deviation from 293.15 K), cost units"
+        description="Local objective at the solution (Eq. 2 with the ADMM terms and, cooperative, the neighbours' gradient times the air's "
+        "deviation from 293.15 K), cost units"
     )
     solve_time_s: float = Field(ge=0, description="Wall time of the local solve, s")
     solver_status: ShortText = Field(description="Solver return status, e.g. IPOPT's 'Solve_Succeeded'")
