@@ -156,6 +156,12 @@ def test_the_energyplus_table_shows_each_case_against_the_native_control(tmp_pat
     assert "Electricity:HVAC + NaturalGas:HVAC" in table and "first 2 days" in table
     assert "| the IDF's own control | 7 | 380.0 | +0.0 % | 2.00 | b 3.00 | 100.0 | +0.0 % | 0.50 | 1,234 | 0 |" in table
     assert "| centralized MPC | 2 | 90.0 | - | 0.30 | b 0.40 | 90.0 | -10.0 % | 0.30 | 1,234 | 0 |" in table
+    # runs of one length: no common-period columns, which would repeat the whole run's
+    del rows["centralized"]
+    document["results"]["common_steps"] = 672
+    path.write_text(json.dumps(document))
+    table = _generator().render_energyplus_table(path)
+    assert "first" not in table and "| the IDF's own control | 7 | 380.0 | +0.0 % | 2.00 | b 3.00 | 1,234 | 0 |" in table
 
 
 def test_the_offset_free_table_shows_each_run_of_the_result_file(tmp_path):

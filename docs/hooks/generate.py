@@ -538,35 +538,41 @@ ENERGYPLUS_CASES = {
 
 
 def render_energyplus_table(path: Path | None = None) -> str:
-    """benchmarks/results/energyplus_week.json as a table: a row per case, over its whole run and over the common first period."""
+    """benchmarks/results/energyplus_week.json as a table: a row per case, over its whole run and
+    (where the runs differ in length) over the common first period."""
     document = _result_document("energyplus_week", path)
     if document is None:
         return _no_result("energyplus_week")
     results = document["results"]
     rows = results["rows"]
     common_days = results["common_steps"] * 900.0 / 86400.0
+    common = any(row["whole_run"]["steps"] != results["common_steps"] for row in rows.values())
 
     def versus(x) -> str:
         return "-" if x is None else f"{100.0 * x:+.1f} %"
 
+    header = "| case | days | HVAC kWh | vs native | K h per zone | worst zone, K h |"
+    if common:
+        header += f" first {_figure(common_days)} days: HVAC kWh | vs native | K h per zone |"
+    header += " computation s | solver failures |"
     lines = [
         f"Code `{document['code_version']}`, measured {document['date'][:10]}; command `{document.get('command', 'benchmarks/energyplus_week.py')}`."
-        f" HVAC energy: {' + '.join(results['hvac_meters'])} (EnergyPlus's meters); discomfort: K h per zone against the IDF's own thermostat band;"
-        f" *first {_figure(common_days)} days*: every case over the shortest run's period.",
+        f" HVAC energy: {' + '.join(results['hvac_meters'])} (EnergyPlus's meters); discomfort: K h per zone against the IDF's own thermostat band"
+        + (f"; *first {_figure(common_days)} days*: every case over the shortest run's period." if common else "."),
         "",
-        "| case | days | HVAC kWh | vs native | K h per zone | worst zone, K h | first "
-        + _figure(common_days)
-        + " days: HVAC kWh | vs native | K h per zone | computation s | solver failures |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        header,
+        "|" + "---|" * (header.count("|") - 1),
     ]
     for name, row in rows.items():
         w, c = row["whole_run"], row["common_period"]
         worst = max(w["discomfort_Kh_by_zone"].items(), key=lambda item: item[1])
-        lines.append(
+        line = (
             f"| {ENERGYPLUS_CASES.get(name, name)} | {_figure(row['days'])} | {w['hvac_kWh']:,.1f} | {versus(w['hvac_vs_native'])} | "
-            f"{w['discomfort_Kh_per_zone']:.2f} | {worst[0]} {worst[1]:.2f} | {c['hvac_kWh']:,.1f} | {versus(c['hvac_vs_native'])} | "
-            f"{c['discomfort_Kh_per_zone']:.2f} | {row['computation_s']:,.0f} | {row['solver_failures']} |"
+            f"{w['discomfort_Kh_per_zone']:.2f} | {worst[0]} {worst[1]:.2f} |"
         )
+        if common:
+            line += f" {c['hvac_kWh']:,.1f} | {versus(c['hvac_vs_native'])} | {c['discomfort_Kh_per_zone']:.2f} |"
+        lines.append(line + f" {row['computation_s']:,.0f} | {row['solver_failures']} |")
     return "\n".join(lines) + "\n"
 
 
