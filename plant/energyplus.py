@@ -491,10 +491,34 @@ class EnergyPlusBuilding:
         for r, rid in enumerate(self.room_ids):
             if self.settings.rooms[rid].heat_delivered_variable is not None:
                 heat_J[r, HEAT_CATEGORIES.index("convector")] = period["heat_J"][r]
+        for r, rid in enumerate(self.room_ids):
+            room = self.settings.rooms[rid]
+            if self.settings.override and room.convector_setpoint is not None and room.heat_delivered_variable is not None:
+                # the zone's own HVAC decided the heat: report the convector flow that gives it, so the
+                # controllers' estimators are told what acted, not what was planned
+                applied[r, INPUT.convector_mass_flow_kg_s] = self._flow_for_heat(r, period["heat_J"][r] / self.scenario.sampling_s, air[0, r])
         self.meters_J = {name: float(j) for name, j in zip(self.settings.meters, period["meters_J"])}
         self.air_temperature_K = air[-1]
         self.steps_done += 1
         return BuildingStep(air_temperature_K=air[-1].copy(), state=None, applied_inputs=applied, heat_J=heat_J, discomfort_Kh=discomfort_Kh)
+
+    def _flow_for_heat(self, r: int, heat_W: float, air_K: float) -> float:
+        """The convector mass flow whose heat (the scenario's emitter model at ``air_K``) is ``heat_W``,
+        within [0, the convector's maximum], kg/s (bisection: the heat grows with the flow)."""
+        convector = self.scenario.room(self.room_ids[r]).convector
+        low, high = 0.0, convector.mass_flow_max_kg_s
+
+        def heat(flow: float) -> float:
+            return float(effectiveness_heat(flow, convector.supply_temperature_K, air_K, convector.ua_W_K))
+
+        if heat_W <= 0.0:
+            return 0.0
+        if heat(high) <= heat_W:
+            return high
+        for _ in range(60):
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if heat(middle) < heat_W else (low, middle)
+        return 0.5 * (low + high)
 
     def hand_setpoints(self, air_K) -> None:
         """(rooms,) K: what the rooms' ``convector_setpoint`` actuators receive over the next step."""

@@ -306,7 +306,21 @@ def test_a_setpoint_actuator_hands_the_zones_hvac_the_planned_air():
     np.testing.assert_allclose(airs[3:5], 295.15, atol=0.3, err_msg="to the setpoint, and held it")
     assert (heat[4] == 0).all() and max(gas[4:]) == 0, "handed 15 C: the coils stop"
     assert (airs[5:] < airs[4]).all() and (airs[5:] > 288.15 - 0.3).all(), "the zones cool, to 15 C at most"
-    assert all((o.applied_inputs[:, INPUT.convector_mass_flow_kg_s] == 0.02).all() for o in outcomes), "the plan's flow is reported as applied"
+    # what acted is reported: the convector flow whose heat (the emitter model at the period's first air) the HVAC delivered, up to the maximum
+    from dmpc.model.physics import effectiveness_heat
+
+    for k, outcome in enumerate(outcomes):
+        for r, rid in enumerate(ROOMS):
+            convector = scenario.room(rid).convector
+            flow = outcome.applied_inputs[r, INPUT.convector_mass_flow_kg_s]
+            assert 0.0 <= flow <= convector.mass_flow_max_kg_s
+            modelled_W = float(effectiveness_heat(flow, convector.supply_temperature_K, airs[k, r], convector.ua_W_K))
+            delivered_W = heat[k, r] / 900.0
+            if flow < convector.mass_flow_max_kg_s:
+                assert modelled_W == pytest.approx(delivered_W, rel=1e-6, abs=1e-6), (k, rid)
+            else:
+                assert delivered_W >= modelled_W, (k, rid)
+    assert (outcomes[4].applied_inputs[:, INPUT.convector_mass_flow_kg_s] == 0.0).all(), "handed 15 C: no heat, no flow, whatever was planned"
 
 
 def test_a_setpoint_actuator_in_another_unit_or_also_held_is_refused_naming_the_field():
