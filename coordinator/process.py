@@ -677,7 +677,18 @@ def main(
         # first, so that the record holds every message of the run and the tokens already there
         # (messages.roles.recorder_role); closed last, after the token below is withdrawn
         settings = settings or Settings()
-        recorder = Recorder(session, keys, scenario, run_id, steps, out_dir, resume=resume, strategy=settings.strategy, run_key=settings.run_key)
+        recorder = Recorder(
+            session,
+            keys,
+            scenario,
+            run_id,
+            steps,
+            out_dir,
+            resume=resume,
+            strategy=settings.strategy,
+            run_key=settings.run_key,
+            segment_steps=max(1, round(86400.0 / scenario.sampling_s)),  # a segment per simulated day
+        )
         stack.callback(recorder.close)
         recorder.on_failure = lambda failure: coordinator.inbox.put(failure)  # the coordinator, made below, stops the run
 

@@ -811,6 +811,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:  # the reader of the output went (``dmpc inspect RUN | head``): quiet, as a Unix tool
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except ScenarioError as exc:
         print(f"dmpc: error: {exc}", file=sys.stderr)
     except (UserError, ValueError) as exc:

@@ -3,7 +3,9 @@ child processes."""
 
 from __future__ import annotations
 
+import gzip
 import hashlib
+import shutil
 import threading
 import time
 
@@ -24,10 +26,12 @@ from dmpc.records.record import (
     RECORD_VERSION,
     Recorder,
     RecordError,
+    compress_segment,
     pack_frame,
     read_record,
     record_path,
 )
+from dmpc.records import record as record_module
 from dmpc.messages import BusKeys, PlantForecast, PlantMeasurement, PlantTrigger, StepStart, ZoneTemperature, decode, encode
 from dmpc.run_control import new_run_key, signed
 from dmpc.output.rundir import RunDirectoryUnwritable
@@ -450,20 +454,39 @@ def test_a_strangers_well_formed_messages_are_recorded_capped_and_read_as_nobody
     assert record.members == {("coordinator", COORDINATOR_INCARNATION), ("plant", PLANT_INCARNATION), ("room1", ZONE_INCARNATION)}
 
 
-def record_steps(path, scenario, steps: int, flood_per_step: int = 0) -> tuple[int, int]:
+def fuzz(keys: BusKeys, count: int, rng: np.random.Generator) -> list[tuple[str, bytes]]:
+    """``count`` payloads no member sent, a mix: random bytes on a zone's key, a stranger's
+    well-formed 16 kB trajectory, random bytes on a key outside the contract, each of 4-16 kB."""
+    stranger = trajectory(STRANGER_INCARNATION, 0, rows=1000)
+    kinds = [
+        lambda: (keys.zone_cca("room1"), rng.bytes(4096)),
+        lambda: (keys.zone_temperature("room1"), stranger),
+        lambda: (f"{PREFIX}/no/such/key", rng.bytes(8192)),
+    ]
+    return [kinds[i % 3]() for i in range(count)]
+
+
+def record_steps(
+    path, scenario, steps: int, flood_per_step: int = 0, first_step: int = 0, fuzz_per_step: int = 0, **recorder_settings
+) -> tuple[int, int]:
     """A run's member traffic for ``steps`` steps, with ``flood_per_step`` well-formed 16 kB
-    trajectories from a stranger each step; the record's size and the bytes the stranger sent."""
+    trajectories from a stranger each step (and ``fuzz_per_step`` payloads of :func:`fuzz`); the
+    record's size and the bytes the stranger sent."""
     keys, sent = BusKeys(PREFIX), 0
     flood = trajectory(STRANGER_INCARNATION, 0, rows=1000)
+    rng = np.random.default_rng(7)
     with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
-        with Recorder(session, keys, scenario, None, steps, path, measurement_wait_s=10.0) as recorder:
+        with Recorder(session, keys, scenario, None, steps, path, measurement_wait_s=10.0, **recorder_settings) as recorder:
             token = members_of_the_run(session, keys, recorder)
             recorder.admit("room1", ZONE_INCARNATION)
-            for step in range(steps):
+            for step in range(first_step, steps):
                 session.put(keys.step_start(), step_start(step))
                 for _ in range(flood_per_step):
                     session.put(keys.zone_temperature("room1"), flood)
                     sent += len(flood)
+                for key, payload in fuzz(keys, fuzz_per_step, rng):
+                    session.put(key, payload)
+                    sent += len(payload)
                 session.put(keys.zone_temperature("room1"), trajectory(ZONE_INCARNATION, step, rows=24))
                 session.put(keys.plant_measurement(), measurement(step))  # last: sync waits for it, so the flood above is in
                 recorder.sync(step)
@@ -486,6 +509,20 @@ def test_a_flood_of_well_formed_strangers_costs_the_record_a_bounded_number_of_b
     print(f"records: {quiet} B without the flood, {flooded} B with {sent / 1e6:.1f} MB of it (bound {bound} B over)")
 
 
+def test_a_fuzzed_day_costs_the_record_at_most_the_stated_bound_per_step_over_the_same_day_without_it(tmp_path, scenario):
+    steps = round(86400 / scenario.sampling_s)  # a simulated day
+    quiet, _ = record_steps(tmp_path / "quiet", scenario, steps)
+    fuzzed, sent = record_steps(tmp_path / "fuzzed", scenario, steps, fuzz_per_step=REJECTED_FRAMES_PER_STEP + 60)
+    bound = steps * (REJECTED_FRAMES_PER_STEP * (REJECTED_KEEP_BYTES + 500) + 200)  # the bound stated in the test above
+    assert sent > 3 * bound and fuzzed - quiet <= bound, (fuzzed, quiet, bound, sent)
+    record = read_record(tmp_path / "fuzzed")
+    assert [(m.kind, m.step) for m in record.messages()] == [(m.kind, m.step) for m in read_record(tmp_path / "quiet").messages()]
+    rejected = rejected_by_reason(record)
+    foreign_recorded = sum(1 for r in record.recorded_messages if r.kind is None)  # the counted ones are in rejected's "foreign_key"
+    assert sum(rejected.values()) + foreign_recorded == steps * (REJECTED_FRAMES_PER_STEP + 60), "every fuzzed payload recorded capped or counted"
+    print(f"a day of {steps} steps: {quiet} B without fuzz, {fuzzed} B with {sent / 1e6:.1f} MB of it (bound {bound} B over)")
+
+
 def test_a_record_from_before_member_frames_ignores_zone_messages_of_incarnations_it_never_saw_alive(tmp_path, scenario):
     frames = a_run(scenario)
     frames[1:1] = [{"t": 1_700_000_000.1, "m": 0.1, "key": f"{PREFIX}/zone/room1/alive/{ZONE_INCARNATION}", "alive": True}]
@@ -499,3 +536,73 @@ def test_a_record_from_before_member_frames_ignores_zone_messages_of_incarnation
     assert [(m.kind, m.incarnation) for m in record.messages() if m.kind == "zone_temperature"] == [("zone_temperature", ZONE_INCARNATION)]
     assert [m.kind for m in record.messages()].count("step_start") == 2, "the coordinator's and the plant's as before"
     assert rejected_by_reason(record) == {"unknown_sender": 1}
+
+
+def record_files(directory) -> list[str]:
+    return sorted(p.name for p in directory.iterdir() if p.name.startswith("record"))
+
+
+def test_a_long_record_is_written_in_segments_compressed_and_read_as_one(tmp_path, scenario):
+    record_steps(tmp_path / "one", scenario, 5)
+    record_steps(tmp_path / "segmented", scenario, 5, segment_steps=2)
+    assert record_files(tmp_path / "one") == [RECORD_FILE]
+    assert record_files(tmp_path / "segmented") == ["record-0001.msgpack.gz", "record-0002.msgpack", "record.msgpack.gz"], (
+        "segments of two steps; the ended ones compressed, the last one not"
+    )
+    one, segmented = read_record(tmp_path / "one"), read_record(tmp_path / "segmented")
+    assert [(m.kind, m.step, m.incarnation) for m in segmented.messages()] == [(m.kind, m.step, m.incarnation) for m in one.messages()]
+    assert segmented.sync_steps == [0, 1, 2, 3, 4] and segmented.complete_steps == 5
+    assert not segmented.damage and segmented.torn_tail_bytes == 0
+    assert not any("segment" in f for f in segmented.frames), "segment frames are the reader's, not the run's"
+    assert segmented.header == one.header | {"started_at": segmented.header["started_at"]}
+    # each compressed segment is plain gzip: decompressed, it is a record of whole frames
+    (tmp_path / "segment1.msgpack").write_bytes(gzip.decompress((tmp_path / "segmented" / "record-0001.msgpack.gz").read_bytes()))
+    with pytest.raises(RecordError, match="segment 1 of a record of 'dmpc/record_test/0123abcd', not its first file"):
+        read_record(tmp_path / "segment1.msgpack")
+    (tmp_path / "segment0.msgpack").write_bytes(gzip.decompress((tmp_path / "segmented" / "record.msgpack.gz").read_bytes()))
+    assert read_record(tmp_path / "segment0.msgpack").sync_steps == [0, 1], "segment 0 ends at the sync marker of its last step"
+
+
+def test_damage_in_a_compressed_segment_costs_one_gzip_member_and_is_named(tmp_path, scenario, monkeypatch):
+    monkeypatch.setattr(record_module, "GZIP_MEMBER_BYTES", 1)  # a member per frame
+    record_steps(tmp_path, scenario, 6, segment_steps=2)
+    segment = tmp_path / "record-0001.msgpack.gz"
+    data = bytearray(segment.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 8] = bytes(8)
+    segment.write_bytes(bytes(data))
+    record = read_record(tmp_path)
+    assert len(record.damage) == 1
+    region = record.damage[0]
+    assert region.segment == "record-0001.msgpack.gz" and region.compressed and region.offset <= middle < region.offset + region.length
+    assert region.after_sync in (1, 2) and region.before_sync in (2, 3), "inside segment 1, which holds steps 2 and 3"
+    assert region.describe().startswith("record-0001.msgpack.gz: compressed bytes that do not decompress")
+    assert {0, 1, 4, 5} <= set(record.measured_steps) and len(record.measured_steps) >= 5, "one frame lost, the other segments whole"
+    assert record.steps_in_damage(6) and set(record.steps_in_damage(6)) <= {2, 3}
+
+
+def test_a_missing_segment_is_damage_between_its_neighbours_and_a_foreign_one_is_refused(tmp_path, scenario):
+    record_steps(tmp_path, scenario, 6, segment_steps=2)
+    kept = (tmp_path / "record-0001.msgpack.gz").read_bytes()
+    (tmp_path / "record-0001.msgpack.gz").unlink()
+    record = read_record(tmp_path)
+    assert [region.describe() for region in record.damage] == ["segment record-0001.msgpack missing, between the sync markers of steps 1 and 4"]
+    assert record.measured_steps == [0, 1, 4, 5] and record.missing_steps == [2, 3]
+    foreign = pack_frame({"t": 1_700_000_000.0, "m": 1.0, "segment": 1, "prefix": "dmpc/another_building/99"})
+    (tmp_path / "record-0001.msgpack.gz").write_bytes(gzip.compress(foreign))
+    with pytest.raises(RecordError, match=r"record-0001\.msgpack\.gz: a segment of 'dmpc/another_building/99', not of this record"):
+        read_record(tmp_path)
+    (tmp_path / "record-0001.msgpack.gz").write_bytes(kept)
+    assert read_record(tmp_path).measured_steps == [0, 1, 2, 3, 4, 5]
+
+
+def test_a_resumed_record_goes_on_in_a_new_segment_after_a_compressed_one_and_a_new_run_drops_old_segments(tmp_path, scenario):
+    record_steps(tmp_path, scenario, 4, segment_steps=2)
+    assert compress_segment(tmp_path / "record-0001.msgpack") == tmp_path / "record-0001.msgpack.gz"
+    record_steps(tmp_path, scenario, 6, first_step=4, segment_steps=2, resume=True)
+    assert record_files(tmp_path) == ["record-0001.msgpack.gz", "record-0002.msgpack", "record.msgpack.gz"]
+    record = read_record(tmp_path)
+    assert record.sync_steps == [0, 1, 2, 3, 4, 5] and not record.damage
+    shutil.copy(tmp_path / "record-0002.msgpack", tmp_path / "kept.msgpack")
+    record_steps(tmp_path, scenario, 1, segment_steps=2)  # a new run in the same directory
+    assert record_files(tmp_path) == [RECORD_FILE] and read_record(tmp_path).sync_steps == [0]

@@ -20,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..model.physics import INPUT_NAMES
-from ..records.record import RECORD_FILE, LivelinessChange, Record, RecordedMessage, read_record
+from ..records.record import RECORD_FILE, LivelinessChange, Record, RecordedMessage, read_record, record_exists
 from ..scenarios.schema import scenario_from_dict
 from .view import RunView, StepSummary, rounded, run_info
 
@@ -35,7 +35,7 @@ def open_finished(path: str | Path) -> RunView:
     path = Path(path)
     if path.is_dir():
         kpis = _read_kpis(path)
-        if (path / RECORD_FILE).is_file():
+        if record_exists(path):
             return view_of_record(read_record(path), kpis)
         if (path / "timeseries.csv").is_file():
             return view_of_run_dir(path, kpis)

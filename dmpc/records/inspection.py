@@ -139,8 +139,12 @@ def format_inspection(inspection: Inspection, max_events: int = 40) -> str:
     started = dt.datetime.fromtimestamp(header["started_at"]).isoformat(timespec="seconds")
     last_sync = record.last_sync
     per_step = record.size_bytes / inspection.complete_steps if inspection.complete_steps else float("nan")
+    segments = ""
+    if len(record.segments) > 1:
+        compressed = sum(1 for segment in record.segments if segment.name.endswith(".gz"))
+        segments = f" in {len(record.segments)} segments ({compressed} compressed)"
     lines = [
-        f"record    {record.path}: version {record.version}, {record.size_bytes:,} bytes, {len(record.frames) + 1} frames, {tail}",
+        f"record    {record.path}: version {record.version}, {record.size_bytes:,} bytes{segments}, {len(record.frames) + 1} frames, {tail}",
         f"scenario  {sc.name}: {len(sc.rooms)} zones ({', '.join(sc.room_ids)}), {sc.sampling_s:g} s sampling, horizon {sc.horizon_steps} intervals",
         f"plant     {sc.plant.summary}",
         f"run       prefix {header['prefix']}, run id {header['run_id']}, recording started {started}",

@@ -58,6 +58,17 @@ the only damage found, and resynchronisation looks for the next map that reads a
      the unfinished one's messages) and the plant measurements of the steps the plant applied alone
      meanwhile, fetched from the plant and recorded then. ``m`` goes on from the predecessor's.
 
+Segments: a long run's record is a sequence of files in the run directory, ``record.msgpack``
+(segment 0, with the header) then ``record-0001.msgpack``, ``record-0002.msgpack``, ... Each later
+segment opens with a segment frame ``{"t", "m", "segment": n, "prefix": str}`` (which the reader
+checks and drops: a segment of another run is refused) and holds whole frames only. A segment ends
+at the sync marker of a simulated day's last step (``segment_steps``), or of a step that took it past
+``SEGMENT_BYTES``; then the next segment is opened and the closed one is compressed in the
+background to ``<name>.gz``: gzip, one member per ``GZIP_MEMBER_BYTES`` or so of whole frames, so
+damage there costs one member, not the rest of the segment (readable with ``gzip -dc``; the members'
+concatenation is the segment's bytes). The segment being written is never compressed, nor is the
+last one when the run ends.
+
 Durability: at a sync marker the file has been flushed and fsync-ed, so every frame up to it survives
 even a crash of the machine. Later frames may still sit in the writer's buffer: a killed coordinator
 loses at most the frames since its last sync marker, and a write cut short (a crash in the middle of
@@ -75,6 +86,7 @@ header, every whole frame, the decoded messages, ``torn_tail_bytes`` and ``damag
 from __future__ import annotations
 
 import errno
+import gzip
 import hashlib
 import io
 import logging
@@ -107,6 +119,19 @@ FRAME_MAGIC = b"\xf0dmR"
 """The 4 bytes that open every frame of a version 2 record (where a reader resynchronises)."""
 _FRAME_HEAD = struct.Struct("<4sII")  # magic, body length in bytes, CRC-32 of the body
 RECORD_FILE = "record.msgpack"
+COMPRESSED_SUFFIX = ".gz"
+SEGMENT_BYTES = 64 << 20
+"""A segment also ends at the end of a step that took it past this many bytes."""
+GZIP_MEMBER_BYTES = 1 << 20
+"""A compressed segment holds one gzip member per this many bytes of whole frames (the last one less)."""
+_SEGMENT_NAME = re.compile(r"record-(\d{4,})\.msgpack(\.gz)?")
+
+
+def segment_name(index: int) -> str:
+    """The file of segment ``index`` (0 holds the header), before it is compressed."""
+    return RECORD_FILE if index == 0 else f"record-{index:04d}.msgpack"
+
+
 RESERVE_FILE = "record.reserve"
 RESERVE_MIN_BYTES = 1 << 20
 """The least disk space the recorder holds in reserve (``RESERVE_FILE``): released when a write of
@@ -123,7 +148,7 @@ coordinator and the recorder get it through different subscribers, each on its o
 
 REJECTED_KEEP_BYTES = 256
 """The bytes of a rejected payload the record keeps (with its size and digest)."""
-REJECTED_FRAMES_PER_STEP = 200
+REJECTED_FRAMES_PER_STEP = 50
 """Rejected payloads recorded per step; beyond, they are counted in one frame at the step's end."""
 STRANGER = "unknown_sender"
 """The reason a capped frame gives for a well-formed message from a sender that is not a member of the run."""
@@ -168,12 +193,21 @@ class Recorder:
         resume: bool = False,
         strategy: str = "distributed",
         run_key: str | None = None,
+        segment_steps: int | None = None,
+        segment_bytes: int = SEGMENT_BYTES,
     ):
         self.keys = keys
+        self.steps = steps
+        self.segment_steps = segment_steps
+        """A segment ends after every this many steps (the coordinator: a simulated day's); None: by size only."""
+        self.segment_bytes = segment_bytes
+        self._compressing: threading.Thread | None = None  # the closed segment being compressed
+        self.segments_compressed = 0
         self.run_key = run_key  # the run's key: a coordinator-only message or a plant measurement without its tag is a stranger's
         self.members: set[tuple[str, str]] = set()  # (sender, incarnation) whose messages are recorded whole
         self.path = Path(out_dir) / RECORD_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._segment, self._segment_path = 0, self.path  # the segment being written
         self.measurement_wait_s = measurement_wait_s
         self.frames_written = 0
         self.callback_errors = 0
@@ -203,7 +237,9 @@ class Recorder:
         if resume:
             self._continue_record()
         else:
-            self._file = open(self.path, "wb")  # a new run, a new record
+            for stale in record_segments(self.path, strict=False)[1:] + [self.path.with_name(RECORD_FILE + COMPRESSED_SUFFIX)]:
+                stale.unlink(missing_ok=True)  # a new run, a new record: an earlier one's segments go
+            self._file = open(self.path, "wb")
             self._write(
                 {
                     "format": RECORD_FORMAT,
@@ -236,12 +272,18 @@ class Recorder:
         last = existing.frames[-1] if existing.frames else {"t": existing.header["started_at"], "m": 0.0}
         self._started -= float(last["m"]) + max(time.time() - float(last["t"]), 0.0)
         self._version = existing.version  # a version 1 record goes on in version 1: one framing per file
-        self.torn_bytes_dropped = existing.size_bytes - existing.end_of_last_frame
+        last = existing.segments[-1]
         if existing.damage:  # the resume says what it skipped, in one line (coordinator.resume)
             log.debug("%s: %s; the record goes on after its last whole frame", self.path, existing.damage_summary())
-        with open(self.path, "r+b") as stream:
-            stream.truncate(existing.end_of_last_frame)
-        self._file = open(self.path, "ab")
+        self._segment = _segment_index(last)
+        if last.name.endswith(COMPRESSED_SUFFIX):  # its last segment was closed: the record goes on in a new one
+            self._open_segment(self._segment + 1)
+        else:
+            self.torn_bytes_dropped = last.stat().st_size - existing.end_of_last_frame
+            with open(last, "r+b") as stream:
+                stream.truncate(existing.end_of_last_frame)
+            self._segment_path = last
+            self._file = open(last, "ab")
         if existing.members is not None:
             self.members = set(existing.members)
         else:  # a record from before member frames: its senders become members, or the frames below would disown them
@@ -478,8 +520,39 @@ class Recorder:
                     size = self._file.tell()
                     self._hold_reserve(max(RESERVE_MIN_BYTES, RESERVE_STEPS * (size - self._step_began_at)))
                     self._step_began_at = size
+                    if step + 1 < self.steps and (size >= self.segment_bytes or (self.segment_steps and (step + 1) % self.segment_steps == 0)):
+                        self._next_segment()
         if self.failed is not None:
             raise self.failed
+
+    def _open_segment(self, index: int) -> None:
+        """Open segment ``index`` and write its segment frame; the caller holds the lock."""
+        self._segment, self._segment_path = index, self.path.with_name(segment_name(index))
+        try:
+            self._file = open(self._segment_path, "wb")
+        except OSError as exc:
+            self._file = open(os.devnull, "wb")  # closed by _fail, so nothing more is written
+            self._fail(exc)
+            return
+        self._write({**self._stamp(), "segment": index, "prefix": self.keys.prefix})
+        self._durable()
+
+    def _next_segment(self) -> None:
+        """End the segment at a sync marker (durable already), go on in the next and compress the
+        ended one in the background; the caller holds the lock."""
+        ended = self._segment_path
+        self._file.close()
+        self._open_segment(self._segment + 1)
+        if not self._file.closed:
+            self._step_began_at = self._file.tell()
+        if self._compressing is not None:  # the one before: a day of steps ago, done long since
+            self._compressing.join()
+        self._compressing = threading.Thread(target=self._compress, args=(ended,), name="record-compress", daemon=True)
+        self._compressing.start()
+
+    def _compress(self, segment: Path) -> None:
+        if compress_segment(segment) is not None:
+            self.segments_compressed += 1
 
     def flush(self) -> None:
         """Every frame so far on disk (flushed and fsync-ed)."""
@@ -487,10 +560,13 @@ class Recorder:
             self._durable()
 
     def close(self) -> None:
-        """Stop recording; the file is flushed, synced and closed."""
+        """Stop recording; the file is flushed, synced and closed (a segment being compressed is finished first)."""
         for subscriber in self._subscribers:
             subscriber.undeclare()
         self._subscribers = []
+        if self._compressing is not None:
+            self._compressing.join()
+            self._compressing = None
         with self._lock:
             if self._file.closed:
                 self._release_reserve()
@@ -529,6 +605,76 @@ def _plant_incarnation(keys: BusKeys, key: str) -> str | None:
         return keys.incarnation_of(key) if keys.parse(key).kind == "plant_alive" else None
     except ValueError:
         return None
+
+
+def compress_segment(segment: Path) -> Path | None:
+    """Compress an ended segment to ``<segment>.gz`` (written aside, fsync-ed, renamed), then remove
+    it; the compressed file, or None when it could not be written (the segment stays as it is)."""
+    target = segment.with_name(segment.name + COMPRESSED_SUFFIX)
+    partial = target.with_name(target.name + ".partial")
+    try:
+        data = segment.read_bytes()
+        with open(partial, "wb") as out:
+            for start, end in _member_spans(data):
+                out.write(gzip.compress(data[start:end], compresslevel=6, mtime=0))
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(partial, target)
+        _fsync_directory(segment.parent)
+        segment.unlink()
+    except OSError as exc:
+        partial.unlink(missing_ok=True)
+        log.warning("%s: not compressed (%s); the segment stays as it is", segment, exc.strerror or exc)
+        return None
+    return target
+
+
+def _member_spans(data: bytes) -> list[tuple[int, int]]:
+    """Byte spans of ``data`` (whole version 2 frames) of about GZIP_MEMBER_BYTES each, cut between frames."""
+    spans, start, offset = [], 0, 0
+    while offset + _FRAME_HEAD.size <= len(data) and data[offset : offset + 4] == FRAME_MAGIC:
+        offset += _FRAME_HEAD.size + _FRAME_HEAD.unpack_from(data, offset)[1]
+        if offset - start >= GZIP_MEMBER_BYTES:
+            spans.append((start, min(offset, len(data))))
+            start = offset
+    if start < len(data):
+        spans.append((start, len(data)))  # the rest, whatever it is, in one member
+    return spans
+
+
+def _fsync_directory(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _segment_index(segment: Path) -> int:
+    match = _SEGMENT_NAME.fullmatch(segment.name)
+    return int(match.group(1)) if match else 0
+
+
+def record_segments(first: Path, strict: bool = True) -> list[Path]:
+    """The files of the record whose segment 0 is ``first`` (``record.msgpack``, or its ``.gz``),
+    in order. A file of another name is a record of one file. ``strict``: segment 0 must exist."""
+    directory = first.parent
+    if first.name not in (RECORD_FILE, RECORD_FILE + COMPRESSED_SUFFIX):
+        return [first]
+    segments = [first]
+    if not first.exists():
+        compressed = directory / (RECORD_FILE + COMPRESSED_SUFFIX)
+        segments = [compressed] if compressed.exists() or strict else [first]
+    later: dict[int, Path] = {}
+    try:
+        names = [p.name for p in directory.iterdir()]
+    except OSError:
+        names = []
+    for name in names:
+        match = _SEGMENT_NAME.fullmatch(name)
+        if match and (int(match.group(1)) not in later or not match.group(2)):  # both: the compression did not finish removing it
+            later[int(match.group(1))] = directory / name
+    return segments + [later[index] for index in sorted(later)]
 
 
 # -- reading -----------------------------------------------------------------------------------
@@ -571,6 +717,12 @@ class DamagedRegion:
     """The step of the last sync marker before it (None: before the first)."""
     before_sync: int | None
     """The step of the first sync marker after it (None: none after it)."""
+    segment: str = ""
+    """The file it is in, in a record of several segments or a compressed one ("" in a record of one plain file)."""
+    compressed: bool = False
+    """``offset`` and ``length`` count compressed bytes: a gzip member that did not decompress."""
+    unreadable: str = ""
+    """Why the segment could not be read at all (its whole content is lost to the reader)."""
 
     def describe(self) -> str:
         if self.after_sync is not None and self.before_sync is not None:
@@ -582,7 +734,13 @@ class DamagedRegion:
         else:
             where = "in a record with no sync marker"
         lost = f", {self.frame_starts} frame opening{'s' if self.frame_starts != 1 else ''} in it" if self.frame_starts else ""
-        return f"bytes {self.offset:,}-{self.offset + self.length - 1:,} ({self.length:,} bytes{lost}) {where}"
+        if self.unreadable:
+            return f"segment {self.segment} unreadable ({self.unreadable}), {where}"
+        if not self.length:
+            return f"segment {self.segment} missing, {where}"
+        in_file = f"{self.segment}: " if self.segment else ""
+        what = "compressed bytes that do not decompress" if self.compressed else "bytes"
+        return f"{in_file}{what} {self.offset:,}-{self.offset + self.length - 1:,} ({self.length:,} bytes{lost}) {where}"
 
 
 @dataclass
@@ -602,7 +760,9 @@ class Record:
     (bytes that are not the start of a frame)."""
     version: int = RECORD_VERSION
     end_of_last_frame: int = 0
-    """The file offset just after the last whole frame."""
+    """The offset just after the last whole frame in the last segment."""
+    segments: list[Path] = field(default_factory=list)
+    """Its files in order: ``record.msgpack`` (or its ``.gz``), then ``record-0001.msgpack``, ..."""
 
     @property
     def damaged_bytes(self) -> int:
@@ -789,57 +949,147 @@ class Record:
 
 
 def record_path(path: str | os.PathLike) -> Path:
-    """The record file itself, given the file or the run directory that holds it."""
+    """The record file itself (its segment 0), given the file or the run directory that holds it."""
     path = Path(path)
-    return path / RECORD_FILE if path.is_dir() else path
+    if path.is_dir():
+        plain, compressed = path / RECORD_FILE, path / (RECORD_FILE + COMPRESSED_SUFFIX)
+        return compressed if not plain.exists() and compressed.exists() else plain
+    return path
+
+
+def record_exists(directory: str | os.PathLike) -> bool:
+    """Whether ``directory`` holds a record (its segment 0, compressed or not)."""
+    return record_path(directory).is_file() and Path(directory).is_dir()
 
 
 def read_record(path: str | os.PathLike) -> Record:
-    """Read a record (the file or its run directory): every whole frame, resynchronising past damage.
+    """Read a record (the file or its run directory, every segment): every whole frame, resynchronising past damage.
 
     A partial last frame is not an error: its length is ``torn_tail_bytes``. Any other bytes that
-    are not a whole frame (whose checksum fails, in version 2) are skipped and listed in ``damage``;
-    the frames after them are read. A file without a whole dmpc-record header raises RecordError.
+    are not a whole frame (whose checksum fails, in version 2; a gzip member that does not
+    decompress, in a compressed segment; a missing segment) are skipped and listed in ``damage``;
+    the frames after them are read. A file without a whole dmpc-record header, or a segment of
+    another run among its segments, raises RecordError.
     """
-    path = record_path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise RecordError(f"cannot read the run record {path}: {exc.strerror or exc}") from None
-    size = len(data)
-    version = 2 if data.startswith(FRAME_MAGIC) else 1
-    scan = _scan_framed(data) if version == 2 else _scan_unframed(data)
-    if not scan.frames or scan.frames[0][0] != 0:
-        raise RecordError(f"{path}: no whole header frame ({size} bytes); not a dmpc run record or cut before its header")
-    header = scan.frames[0][1]
-    if header.get("format") != RECORD_FORMAT:
-        raise RecordError(f"{path}: not a dmpc run record (format {header.get('format')!r})")
-    if header.get("version") not in VERSIONS_READ:
-        raise RecordError(f"{path}: record version {header.get('version')!r}; this dmpc reads versions {', '.join(map(str, VERSIONS_READ))}")
-    if header.get("version") != version:
-        raise RecordError(f"{path}: its header says version {header.get('version')!r}, its framing is version {version}'s")
-    frames = [frame for _, frame in scan.frames[1:]]
-    syncs = [(offset, frame["sync"]) for offset, frame in scan.frames if "sync" in frame]
+    first = record_path(path)
+    segments = record_segments(first)
+    named = len(segments) > 1 or first.name.endswith(COMPRESSED_SUFFIX)  # damage says in which file
+    frames: list[dict] = []
+    syncs: list[tuple[tuple[int, int], int]] = []  # ((segment, offset), step) of every sync marker
+    regions: list[tuple[tuple[int, int], dict]] = []  # (where, DamagedRegion's fields but the syncs)
+    header, version, size, torn, end_of_last_frame = None, 2, 0, 0, 0
+    expected_index = 0
+    for position, segment in enumerate(segments):
+        index, last = _segment_index(segment), position == len(segments) - 1
+        label = segment.name if named else ""
+        for missing in range(expected_index, index):  # a segment that is not there
+            regions.append(((position, -1), {"offset": 0, "length": 0, "frame_starts": 0, "segment": segment_name(missing)}))
+        expected_index = index + 1
+        try:
+            raw = segment.read_bytes()
+        except OSError as exc:
+            if position == 0:
+                raise RecordError(f"cannot read the run record {segment}: {exc.strerror or exc}") from None
+            regions.append(((position, 0), {"offset": 0, "length": 0, "frame_starts": 0, "segment": segment.name, "unreadable": exc.strerror or str(exc)}))
+            continue
+        size += len(raw)
+        data, gaps = _gunzip(raw) if segment.name.endswith(COMPRESSED_SUFFIX) else (raw, [])
+        for at, compressed_at, compressed_length in gaps:
+            regions.append(((position, at), {"offset": compressed_at, "length": compressed_length, "frame_starts": 0, "segment": label, "compressed": True}))
+        if position == 0:
+            version = 2 if data.startswith(FRAME_MAGIC) else 1
+        scan = _scan_framed(data) if version == 2 else _scan_unframed(data)
+        if position == 0:
+            if not scan.frames or scan.frames[0][0] != 0:
+                raise RecordError(f"{segment}: no whole header frame ({len(raw)} bytes); not a dmpc run record or cut before its header")
+            header = scan.frames[0][1]
+            if "segment" in header and "format" not in header:
+                raise RecordError(f"{segment}: segment {header['segment']} of a record of {header.get('prefix')!r}, not its first file; read its run directory")
+            if header.get("format") != RECORD_FORMAT:
+                raise RecordError(f"{segment}: not a dmpc run record (format {header.get('format')!r})")
+            if header.get("version") not in VERSIONS_READ:
+                raise RecordError(f"{segment}: record version {header.get('version')!r}; this dmpc reads versions {', '.join(map(str, VERSIONS_READ))}")
+            if header.get("version") != version:
+                raise RecordError(f"{segment}: its header says version {header.get('version')!r}, its framing is version {version}'s")
+            body = scan.frames[1:]
+        else:
+            if scan.frames and scan.frames[0][0] == 0 and "segment" in scan.frames[0][1] and scan.frames[0][1].get("prefix") != header.get("prefix"):
+                raise RecordError(f"{segment}: a segment of {scan.frames[0][1].get('prefix')!r}, not of this record ({header.get('prefix')!r})")
+            body = [(offset, frame) for offset, frame in scan.frames if "segment" not in frame]
+        frames += [frame for _, frame in body]
+        syncs += [((position, offset), frame["sync"]) for offset, frame in body if "sync" in frame]
+        for offset, length in scan.skipped:
+            regions.append(
+                (
+                    (position, offset),
+                    {
+                        "offset": offset,
+                        "length": length,
+                        "frame_starts": data.count(FRAME_MAGIC, offset, offset + length) if version == 2 else 0,
+                        "segment": label,
+                    },
+                )
+            )
+        after_frames = len(data) - scan.end_of_last_frame - sum(length for offset, length in scan.skipped if offset >= scan.end_of_last_frame)
+        if last:
+            torn, end_of_last_frame = after_frames, scan.end_of_last_frame
+        elif after_frames:  # a segment ends at a sync marker: a partial frame at its end is damage
+            regions.append(
+                ((position, scan.end_of_last_frame), {"offset": scan.end_of_last_frame, "length": after_frames, "frame_starts": 1, "segment": label})
+            )
     damage = [
         DamagedRegion(
-            offset,
-            length,
-            data.count(FRAME_MAGIC, offset, offset + length) if version == 2 else 0,
-            next((step for at, step in reversed(syncs) if at < offset), None),
-            next((step for at, step in syncs if at > offset), None),
+            after_sync=next((step for at, step in reversed(syncs) if at < where), None),
+            before_sync=next((step for at, step in syncs if at > where), None),
+            **fields,
         )
-        for offset, length in scan.skipped
+        for where, fields in sorted(regions, key=lambda region: region[0])
     ]
     return Record(
-        path=path,
+        path=first,
         header=header,
         frames=frames,
-        torn_tail_bytes=size - scan.end_of_last_frame - sum(length for offset, length in scan.skipped if offset >= scan.end_of_last_frame),
+        torn_tail_bytes=torn,
         size_bytes=size,
         damage=damage,
         version=version,
-        end_of_last_frame=scan.end_of_last_frame,
+        end_of_last_frame=end_of_last_frame,
+        segments=segments,
     )
+
+
+_GZIP_MAGIC = b"\x1f\x8b\x08"
+
+
+def _gunzip_member(raw: memoryview, offset: int) -> tuple[bytes, int] | None:
+    """The gzip member at ``offset`` decompressed (its checksum checked) and the offset after it; None if it does not read."""
+    decompressor = zlib.decompressobj(wbits=31)
+    try:
+        data = decompressor.decompress(raw[offset:])
+    except zlib.error:
+        return None
+    if not decompressor.eof:
+        return None
+    return data, len(raw) - len(decompressor.unused_data)
+
+
+def _gunzip(raw: bytes) -> tuple[bytes, list[tuple[int, int, int]]]:
+    """A compressed segment's bytes, member after member, and every region that did not decompress:
+    (where in the bytes it would have been, its offset and length in the compressed file)."""
+    view, out, gaps, offset = memoryview(raw), bytearray(), [], 0
+    while offset < len(raw):
+        member = _gunzip_member(view, offset)
+        if member is not None:
+            out += member[0]
+            offset = member[1]
+            continue
+        following = raw.find(_GZIP_MAGIC, offset + 1)
+        while following != -1 and _gunzip_member(view, following) is None:
+            following = raw.find(_GZIP_MAGIC, following + 1)
+        end = len(raw) if following == -1 else following
+        gaps.append((len(out), offset, end - offset))
+        offset = end
+    return bytes(out), gaps
 
 
 @dataclass
