@@ -14,7 +14,8 @@ as ``dmpc run`` does: every zone its own process on this machine (or, with ``--z
 K``, zone hosts of at most K zones each, as ``dmpc run --zones-per-process K``), the plant another,
 the coordinator in this one.
 
-Per building: wall time per MPC step (the first, cold step apart), ADMM iterations per step, the
+Per building: the record's bytes per step (as written, and gzip-compressed as its ended segments
+are), wall time per MPC step (the first, cold step apart), ADMM iterations per step, the
 framework's own time per iteration (the iteration's wall time minus its slowest solve: bus, codec,
 coordinator), peak resident memory per zone process (median and largest, VmHWM sampled every
 second), per zone (a zone process's peak over the zones it runs: the same with one zone a process)
@@ -25,6 +26,7 @@ and fallback steps.
 from __future__ import annotations
 
 import argparse
+import gzip
 import os
 import statistics
 import tempfile
@@ -37,6 +39,7 @@ import pandas as pd
 from provenance import smoke_scenario, write_results
 
 from dmpc.launcher import run_distributed, zones_of_command
+from dmpc.records.record import read_record
 from dmpc.runtime import peak_resident_MB
 from dmpc.scenarios.generate import generate_office
 from dmpc.scenarios.schema import load_scenario
@@ -114,6 +117,8 @@ def scale_run(zones: int, steps: int, work: Path, zones_per_process: int = 1, sm
     overhead_ms = (warm.wall - warm.slowest) * 1000.0
     step_s = pd.read_csv(run_dir / "timeseries.csv")["computation_s"]  # the coordinator's wall time per MPC step
     zone_peaks_MB, per_zone_MB = memory.zone_process_peaks_MB(), memory.per_zone_MB()
+    record = read_record(run_dir)
+    record_raw = b"".join(gzip.decompress(p.read_bytes()) if p.name.endswith(".gz") else p.read_bytes() for p in record.segments)
     total_MB = (sum(memory.zone_peak_kB.values()) + sum(memory.other_peak_kB.values())) / 1024 + peak_resident_MB()
     return {
         "zones": zones,
@@ -138,6 +143,8 @@ def scale_run(zones: int, steps: int, work: Path, zones_per_process: int = 1, sm
         "fallback_steps": sum(kpis["fallback_steps_by_zone"].values()),
         "energy_kJ": kpis["energy_kJ"],
         "discomfort_Kh": kpis["discomfort_Kh"],
+        "record_bytes_per_step": len(record_raw) / steps,
+        "record_bytes_per_step_compressed": len(gzip.compress(record_raw, compresslevel=6)) / steps,  # as an ended segment is
     }
 
 
@@ -157,7 +164,7 @@ def main() -> None:
     results = {"load_before": os.getloadavg(), "runs": []}
     header = (
         f"{'zones':>5} {'s/step':>7} {'ADMM it/step':>12} {'framework ms/it':>16} {'MB/process med/max':>18} {'MB/zone med/max':>16} {'MB total':>9} "
-        f"{'consensus':>10} {'fail':>5} {'fallback':>8}"
+        f"{'consensus':>10} {'fail':>5} {'fallback':>8} {'record kB/step raw/gz':>21}"
     )
     print(header, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -171,7 +178,8 @@ def main() -> None:
                 f"{row['framework_ms_per_iteration_median'] or float('nan'):>16.2f} "
                 f"{row['zone_process_peak_MB_median'] or 0:>9.0f}/{row['zone_process_peak_MB_max'] or 0:<8.0f} "
                 f"{row['MB_per_zone_median'] or 0:>7.0f}/{row['MB_per_zone_max'] or 0:<8.0f} {row['total_peak_MB']:>9.0f} "
-                f"{row['consensus_mae_kg_s']:>10.2e} {row['solver_failures']:>5} {row['fallback_steps']:>8}",
+                f"{row['consensus_mae_kg_s']:>10.2e} {row['solver_failures']:>5} {row['fallback_steps']:>8} "
+                f"{row['record_bytes_per_step'] / 1e3:>12.1f}/{row['record_bytes_per_step_compressed'] / 1e3:<8.1f}",
                 flush=True,
             )
     results["load_after"] = os.getloadavg()
