@@ -10,6 +10,12 @@
 #   DMPC_DAYS=0.25 docker compose up ...            # a shorter run (simulated days; default 1)
 #   DMPC_ROUTER_PORT=17447 docker compose up ...    # the router on another port of the host
 #
+# The run's key: with DMPC_RUN_KEY set (64 hex digits), every agent signs and checks the coordinator's
+# commands and the plant's messages with it, so nobody else on the bus is obeyed; without it every
+# agent warns that it obeys any sender (docs/deployment.md, the threat model). Give agents on other
+# machines the same key (their DMPC_RUN_KEY, or --key-file).
+#   export DMPC_RUN_KEY=$(openssl rand -hex 32)     # or: dmpc key --out run.key; export DMPC_RUN_KEY=$(cat run.key)
+#
 # Not `up --abort-on-container-exit` (nor --exit-code-from, which implies it): the zones and the
 # plant exit as soon as the coordinator ends the run, while it still writes its results, and
 # compose then stops the coordinator too (done so by hand under podman: the coordinator was drawing
@@ -33,6 +39,7 @@ x-agent: &agent
   image: dmpc:latest
   environment:
     PYTHONUNBUFFERED: "1"
+    DMPC_RUN_KEY: "${DMPC_RUN_KEY:-}"   # the run's key (hex), the same in every agent; empty: none, and they say so
   depends_on:
     - router
   restart: "no"

@@ -122,7 +122,9 @@ def run_dir(tmp_path):
 def test_the_compose_file_runs_under_podman_with_the_kpis_of_the_same_steps_as_processes(engine, run_dir, tmp_path):
     from dmpc.api import load_scenario, steps_for
 
-    env = {**engine, "DMPC_DAYS": DAYS, "DMPC_ROUTER_PORT": str(free_host_port())}
+    from dmpc.run_control import RUN_KEY_ENV, new_run_key
+
+    env = {**engine, "DMPC_DAYS": DAYS, "DMPC_ROUTER_PORT": str(free_host_port()), RUN_KEY_ENV: new_run_key()}  # every agent keyed
     steps = steps_for(load_scenario("six_rooms"), float(DAYS))
     project = f"dmpcct{uuid.uuid4().hex[:8]}"
     # The same steps as processes, meanwhile (the README's first command, shortened).
@@ -171,6 +173,7 @@ def test_the_compose_file_runs_under_podman_with_the_kpis_of_the_same_steps_as_p
     assert project_containers(engine, project) == [] and project_networks(engine, project) == [], "nothing left running"
     assert "listening on tcp/0.0.0.0:7447" in router_log, router_log
     assert "results: /runs/six_rooms-compose" in coordinator_log, coordinator_log
+    assert "has no run key" not in coordinator_log, "the coordinator took the key from DMPC_RUN_KEY"
 
     assert local.returncode == 0, (tmp_path / "processes.log").read_text(errors="replace")[-3000:]
     containers = json.loads((run_dir / "kpis.json").read_text())

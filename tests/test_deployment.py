@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from dmpc.records.record import read_record
+
 from dmpc.bus import free_local_endpoint
 from processes import DMPC, Processes, processes_mentioning
 
@@ -114,10 +116,12 @@ def test_a_client_waiting_for_its_router_stops_on_ctrl_c_or_sigterm(tmp_path, ro
         procs.kill_all()
 
 
-def load_compose() -> dict:
-    """The compose file as compose reads it with no variable set: ${DMPC_DAYS:-1} is 1."""
+def load_compose(variables: dict[str, str] | None = None) -> dict:
+    """The compose file as compose reads it with ``variables`` set and no other: ${DMPC_DAYS:-1} is 1."""
     yaml = pytest.importorskip("yaml", reason="PyYAML (the test extra) reads docker-compose.yml")
-    return yaml.safe_load(re.sub(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-([^}]*)\}", r"\1", COMPOSE.read_text()))
+    variables = variables or {}
+    text = re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*):-([^}]*)\}", lambda m: variables.get(m.group(1), m.group(2)), COMPOSE.read_text())
+    return yaml.safe_load(text)
 
 
 def parse_command(service: str, command) -> "argparse.Namespace":  # noqa: F821
@@ -136,7 +140,19 @@ def compose_services() -> dict[str, tuple[dict, object]]:
 
 def test_every_variable_of_the_compose_file_has_a_default():
     text = COMPOSE.read_text()
-    assert re.findall(r"\$\{[^}]*\}", text) == re.findall(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-[^}]+\}", text), "every ${VAR} as ${VAR:-default}"
+    defaulted = re.findall(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-[^}]+\}", text) + re.findall(r"\$\{DMPC_RUN_KEY:-\}", text)  # no key by default
+    assert sorted(re.findall(r"\$\{[^}]*\}", text)) == sorted(defaulted), "every ${VAR} as ${VAR:-default}"
+
+
+def test_every_agent_of_the_compose_file_takes_the_run_key_from_the_environment():
+    from dmpc.run_control import RUN_KEY_ENV, new_run_key
+
+    key = new_run_key()
+    services = load_compose({RUN_KEY_ENV: key})["services"]
+    agents = {name for name, spec in services.items() if spec["command"][0] in ("coordinator", "plant", "zone")}
+    assert agents == {"coordinator", "plant", *(f"room{i}" for i in range(1, 7))}
+    assert all((services[name].get("environment") or {}).get(RUN_KEY_ENV) == key for name in agents)
+    assert all((spec.get("environment") or {}).get(RUN_KEY_ENV) == "" for spec in load_compose()["services"].values() if spec["command"][0] != "router")
 
 
 def test_every_compose_service_runs_a_valid_dmpc_command_from_the_project_image():
@@ -210,7 +226,10 @@ def local_command(args: list[str], endpoint: str, days: str, run_root: Path, mou
 @pytest.mark.multiprocess
 @pytest.mark.long  # a minute or more: .ci/run's long stage
 def test_the_compose_commands_run_as_plain_processes_and_complete_a_short_run(tmp_path):
-    compose = load_compose()
+    from dmpc.run_control import RUN_KEY_ENV, authentic, new_run_key
+
+    run_key = new_run_key()
+    compose = load_compose({RUN_KEY_ENV: run_key})  # as after `export DMPC_RUN_KEY=$(openssl rand -hex 32)`
     endpoint = free_local_endpoint()
     steps, days = 3, "0.03"
     procs = Processes(tmp_path / "logs")
@@ -231,4 +250,9 @@ def test_the_compose_commands_run_as_plain_processes_and_complete_a_short_run(tm
     out = Path(coordinator_args.out)
     assert out.is_relative_to(tmp_path / "host"), "the run directory landed in the coordinator's volume"
     check_run_dir(out, steps)
+    for name in started:
+        assert "has no run key" not in procs.log(name), f"{name} got the run key from DMPC_RUN_KEY"
+    record = read_record(out)
+    signed_kinds = [m for m in record.messages() if m.kind in ("plant_measurement", "step_start", "plant_trigger")]
+    assert signed_kinds and all(authentic(run_key, record.keys.prefix, m) for m in signed_kinds), "signed with the compose file's key"
     assert processes_mentioning(endpoint) == [], "no process outlives the run"
