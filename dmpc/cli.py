@@ -337,6 +337,7 @@ DASHBOARD_LEASE_MS = 2000
 
 
 def cmd_dashboard(args) -> int:
+    import logging
     from pathlib import Path
 
     from . import api
@@ -350,7 +351,7 @@ def cmd_dashboard(args) -> int:
 
     source = Path(args.source) if args.source else None
     try:
-        if source is not None and not args.join and (source.is_dir() or source.suffix == ".msgpack"):
+        if source is not None and not args.join and (source.is_dir() or source.name.endswith((".msgpack", ".msgpack.gz"))):
             if args.run_id or args.days is not None:
                 raise UserError(f"{source} is a finished run: --run-id and --days are for a live one")
             return server.main_finished(str(source), args.host, args.port)
@@ -361,8 +362,13 @@ def cmd_dashboard(args) -> int:
             _join_as_its_zones_do(args, bus)
         scenario = load_scenario(args.source)
         steps = api.steps_for(scenario, args.days) if args.days is not None else None
+        key = _run_key(args, args.join)
+        if key is None:
+            logging.getLogger("dmpc").warning(
+                "the dashboard has no run key (--key-file FILE, or DMPC_RUN_KEY): it shows anyone's commands and plant messages as the run's"
+            )
         # a dashboard that hangs is dropped by the run's processes after its lease, as a hung zone is
-        return server.main(scenario, _bus_config(args, lease_ms=DASHBOARD_LEASE_MS), args.run_id, steps, args.host, args.port, args.backlog)
+        return server.main(scenario, _bus_config(args, lease_ms=DASHBOARD_LEASE_MS), args.run_id, steps, args.host, args.port, args.backlog, run_key=key)
     except (NotARun, RecordError) as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:  # the web server's address
@@ -650,6 +656,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1; 0.0.0.0 for every interface)")
     p.add_argument("--port", type=int, default=8765, help="port to serve the page on (default 8765; 0: a free one)")
     p.add_argument("--backlog", type=int, default=256, help="updates queued per page before its oldest is dropped (a slow browser never holds up the run)")
+    p.add_argument(
+        "--key-file",
+        metavar="FILE",
+        default=None,
+        help="the live run's key (default: --join's run directory's, else DMPC_RUN_KEY): the coordinator's and the plant's messages "
+        "without its tag are shown as rejected",
+    )
     add_bus_arguments(p)
     p.set_defaults(func=cmd_dashboard)
     p = sub.add_parser("router", help="run a Zenoh router (no zenohd needed)")

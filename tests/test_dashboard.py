@@ -257,6 +257,32 @@ def test_the_bus_callbacks_only_copy_into_a_bounded_backlog():
     assert view.steps[0].air_K == [294.0] * 6 and view.tally().messages_rejected == 1
 
 
+def test_with_the_run_key_the_dashboard_folds_only_signed_plant_messages_and_counts_the_others_rejected():
+    from dmpc.dashboard.feed import BusFeed
+    from dmpc.messages import BusKeys, encode
+    from dmpc.run_control import new_run_key, signed
+
+    scenario = load_scenario("six_rooms")
+    keys, run_key = BusKeys("dmpc/six_rooms/t"), new_run_key()
+
+    class Sample:
+        def __init__(self, key: str, payload: bytes):
+            self.key_expr, self.payload = key, type("Payload", (), {"to_bytes": lambda _: payload})()
+
+    forged = measurement(scenario, 0, {z: 280.0 for z in scenario.room_ids})  # a stranger's: no tag
+    genuine = signed(run_key, keys.prefix, measurement(scenario, 0, {z: 294.0 for z in scenario.room_ids}))
+    for key_of_feed, sent, expected_air, expected_rejected in ((run_key, (forged, genuine), 294.0, 1), (None, (forged,), 280.0, 0)):
+        view = RunView(run_info(scenario, "live", keys.prefix, None, None))
+        feed = BusFeed(keys, view, Hub(), run_key=key_of_feed)
+        for message in sent:
+            feed.on_sample(Sample(keys.plant_measurement(), encode(message)))
+        with feed:
+            pass
+        assert view.steps[0].air_K == [expected_air] * 6, "keyed: the signed one only; unkeyed: the stranger's is believed"
+        assert view.tally().messages_rejected == expected_rejected
+        assert feed.stats()["rejected"] == ({"unknown_sender": 1} if key_of_feed else {})
+
+
 def test_the_wheel_carries_the_page_and_the_run_processes_never_import_the_dashboard():
     package_data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["dmpc.dashboard"]
     static = ROOT / "dmpc" / "dashboard"

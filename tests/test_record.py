@@ -466,9 +466,7 @@ def fuzz(keys: BusKeys, count: int, rng: np.random.Generator) -> list[tuple[str,
     return [kinds[i % 3]() for i in range(count)]
 
 
-def record_steps(
-    path, scenario, steps: int, flood_per_step: int = 0, first_step: int = 0, fuzz_per_step: int = 0, **recorder_settings
-) -> tuple[int, int]:
+def record_steps(path, scenario, steps: int, flood_per_step: int = 0, first_step: int = 0, fuzz_per_step: int = 0, **recorder_settings) -> tuple[int, int]:
     """A run's member traffic for ``steps`` steps, with ``flood_per_step`` well-formed 16 kB
     trajectories from a stranger each step (and ``fuzz_per_step`` payloads of :func:`fuzz`); the
     record's size and the bytes the stranger sent."""

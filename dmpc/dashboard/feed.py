@@ -23,7 +23,8 @@ from collections import deque
 
 import zenoh
 
-from ..messages import BusKeys, RejectionCounter, safe_decode
+from ..messages import BusKeys, MessageRejected, RejectionCounter, safe_decode
+from ..run_control import COORDINATOR_ONLY, PLANT_SIGNED, authentic
 from .hub import Hub
 from .view import RunView
 
@@ -40,8 +41,12 @@ class BusFeed:
     docstring). Pass it where :func:`dmpc.runtime.declare_listeners` takes an inbox; ``with`` it
     (or :meth:`start` and :meth:`close`) around the declarations."""
 
-    def __init__(self, keys: BusKeys, view: RunView, hub: Hub, backlog: int = BUS_BACKLOG, live_interval_s: float = LIVE_INTERVAL_S):
+    def __init__(
+        self, keys: BusKeys, view: RunView, hub: Hub, backlog: int = BUS_BACKLOG, live_interval_s: float = LIVE_INTERVAL_S, run_key: str | None = None
+    ):
         self.keys = keys
+        self.run_key = run_key
+        """The run's key: a coordinator's command or a plant message without its tag is a stranger's, shown as rejected, not folded."""
         self.view = view
         self.hub = hub
         self.backlog = backlog
@@ -124,6 +129,11 @@ class BusFeed:
                     except ValueError:
                         continue
                     message = safe_decode(payload, self.counter, key, expected_kind=kind)
+                    if message is not None and self.run_key and (kind in COORDINATOR_ONLY or kind in PLANT_SIGNED):
+                        if not authentic(self.run_key, self.keys.prefix, message):
+                            why = f"{kind} from {message.sender}/{message.incarnation} without the run's key"
+                            self.counter.reject(key, MessageRejected("unknown_sender", why))
+                            message = None
                     if message is None:
                         self.view.rejected()
                     else:

@@ -166,14 +166,16 @@ def main(
     port: int = DEFAULT_PORT,
     backlog: int = DEFAULT_BACKLOG,
     announce=print,
+    run_key: str | None = None,
 ) -> int:
-    """Serve the live page of the run of ``scenario`` under ``run_id`` on the bus ``config`` reaches."""
+    """Serve the live page of the run of ``scenario`` under ``run_id`` on the bus ``config`` reaches
+    (with ``run_key``, only the coordinator's and the plant's messages signed with it)."""
     keys = BusKeys(run_prefix(scenario, run_id))
     view = RunView(run_info(scenario, "live", keys.prefix, None, planned_steps))
     hub = Hub(backlog)
     sock = listening_socket(host, port)
     with sock, open_session(config) as session, ExitStack() as stack:
-        feed = stack.enter_context(BusFeed(keys, view, hub))
+        feed = stack.enter_context(BusFeed(keys, view, hub, run_key=run_key))
         # an observer's declarations only: subscribers and liveliness subscribers (no token: the
         # run's processes neither see nor wait for a dashboard)
         declare_listeners(stack, session, dashboard_role(keys), feed)
