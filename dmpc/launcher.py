@@ -242,7 +242,7 @@ def run_distributed(
     run_id = uuid.uuid4().hex[:12]
     days = steps * scenario.sampling_s / 86400.0
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    observer_env = dict(env)  # an observer gets no run key: it commands nothing
+    observer_env = dict(env)  # no run key in an observer's environment: it commands nothing (the dashboard reads run.key to check tags)
     run_key = new_run_key()  # the children obey only commands tagged with it (dmpc.run_control)
     env[RUN_KEY_ENV] = run_key
     key_file = out_dir / RUN_KEY_FILE  # for a zone added with --join and a coordinator --resume-d: readable by this user only
