@@ -455,7 +455,7 @@ class Recorder:
         until the run has stopped, and ``on_failure`` is told (the run stops: the disk is full)."""
         held = f"steps 0-{self.synced_step}" if self.synced_step is not None else "no whole step"
         self.failed = RunDirectoryUnwritable(
-            self.path, exc, f"; the record went on in its reserve until the run stopped (it held {held} then; dmpc inspect {self.path.parent})"
+            self._segment_path, exc, f"; the record went on in its reserve until the run stopped (it held {held} then; dmpc inspect {self.path.parent})"
         )
         log.warning("%s: %s; the record goes on in the %d bytes it held in reserve", self.path, exc.strerror or exc, self._reserve_bytes)
         if self.on_failure is not None:
@@ -475,7 +475,7 @@ class Recorder:
         told = self.failed is not None  # the reserve was given up at the first failure, and on_failure told then
         held = f"steps 0-{self.synced_step}" if self.synced_step is not None else "no whole step"
         if not told:
-            self.failed = RunDirectoryUnwritable(self.path, exc, f"; the record is readable and holds {held} (dmpc inspect {self.path.parent})")
+            self.failed = RunDirectoryUnwritable(self._segment_path, exc, f"; the record is readable and holds {held} (dmpc inspect {self.path.parent})")
         try:
             self._file.close()
         except OSError:  # its buffer cannot be written either
@@ -981,18 +981,24 @@ def read_record(path: str | os.PathLike) -> Record:
     expected_index = 0
     for position, segment in enumerate(segments):
         index, last = _segment_index(segment), position == len(segments) - 1
-        label = segment.name if named else ""
         for missing in range(expected_index, index):  # a segment that is not there
             regions.append(((position, -1), {"offset": 0, "length": 0, "frame_starts": 0, "segment": segment_name(missing)}))
         expected_index = index + 1
         try:
-            raw = segment.read_bytes()
+            try:
+                raw = segment.read_bytes()
+            except FileNotFoundError:  # compressed since the directory was listed (a live record)
+                if segment.name.endswith(COMPRESSED_SUFFIX):
+                    raise
+                segment = segments[position] = segment.with_name(segment.name + COMPRESSED_SUFFIX)
+                raw = segment.read_bytes()
         except OSError as exc:
             if position == 0:
                 raise RecordError(f"cannot read the run record {segment}: {exc.strerror or exc}") from None
             regions.append(((position, 0), {"offset": 0, "length": 0, "frame_starts": 0, "segment": segment.name, "unreadable": exc.strerror or str(exc)}))
             continue
         size += len(raw)
+        label = segment.name if named else ""
         data, gaps = _gunzip(raw) if segment.name.endswith(COMPRESSED_SUFFIX) else (raw, [])
         for at, compressed_at, compressed_length in gaps:
             regions.append(((position, at), {"offset": compressed_at, "length": compressed_length, "frame_starts": 0, "segment": label, "compressed": True}))
