@@ -190,4 +190,6 @@ def test_a_zone_and_a_restarted_plant_pass_over_a_strangers_answers_without_the_
             assert resumed is not None and resumed.step == 7, "the coordinator's state, not the stranger's step 9"
         for queryable in strangers:
             queryable.undeclare()
-    assert gate.refused_by_kind["plant_measurement"] >= 2
+    # refused at least in the first query (the stranger's answer alone); in the second, the genuine
+    # answer may come first and end the query before the stranger's is read
+    assert gate.refused_by_kind["plant_measurement"] >= 1
