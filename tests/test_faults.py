@@ -489,6 +489,7 @@ def killed_and_resumed(tmp_path: Path, strategy: str, steps: int, horizon_steps:
                 pass
             time.sleep(0.02)  # the test watches a file another process writes
         plant.send_signal(signal.SIGSTOP)  # the coordinator waits for the plant: it dies mid-run
+        killed_at = time.time()
         coordinator.send_signal(signal.SIGKILL)
         coordinator.wait(timeout=30)
         plant.send_signal(signal.SIGCONT)
@@ -509,6 +510,14 @@ def killed_and_resumed(tmp_path: Path, strategy: str, steps: int, horizon_steps:
     ts = pd.read_csv(out / "timeseries.csv")
     assert list(ts["step"]) == list(range(steps))
     assert processes_mentioning(run_id) == []
+    resumed_event = next(e for e in events if e["event"] == "coordinator_resumed")
+    record_fault(
+        f"{strategy} coordinator SIGKILLed, resumed with --resume",
+        None,  # the plant was held meanwhile (SIGSTOP): nobody is there to notice; the operator resumes
+        "recovered",
+        steps_lost(steps, read_record(out).measured_steps, ts["step"]),
+        f"resumed at step {resumed_at}, {resumed_event['time'] - killed_at:.1f} s after the kill, its controller's state rebuilt from the record",
+    )
     return out, ts, load_scenario(path), resumed_at
 
 

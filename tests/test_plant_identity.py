@@ -12,6 +12,7 @@ import time
 
 import pandas as pd
 import pytest
+from fault_table import record_fault, steps_lost
 
 from dmpc.messages import PlantForecast, PlantHistoryRequest, PlantMeasurement, PlantSignals, RejectionCounter, decode, encode, new_incarnation
 from dmpc.records.record import REJECTED_KEEP_BYTES, read_record
@@ -76,6 +77,7 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
         with stranger as session:
             session.declare_queryable(keys.plant_history(), history)
             # a plant's token of its own: a member of the run, for the record, and a plant come back, for the coordinator, which asks it for its history
+            forged_at = time.time()  # the first forgery: the token, then the history replies the coordinator asks for
             token = session.liveliness().declare_token(keys.plant_alive(impostor))
             time.sleep(1.0)  # the link up and the run's subscribers matched
             at = read_record(out).complete_steps  # the plant is at this step or a little further
@@ -126,6 +128,14 @@ def test_forged_plant_measurements_signals_and_history_replies_in_a_keyed_run_ar
         own = sum(by_step[s].rooms[room].kpi_increments["discomfort_Kh"] for s in range(steps))
         assert kpis["discomfort_Kh_by_zone"][room] == pytest.approx(own, abs=1e-9), room
     assert processes_mentioning(str(out)) == []
+    record_fault(
+        "forged plant measurements, signals, forecast and history replies in a keyed run",
+        min(f["t"] for f in capped) - forged_at,  # the record took the first as a stranger's
+        "recovered",
+        steps_lost(steps, record.measured_steps, timeseries["step"]),
+        f"{forged_measurements} forged measurements ({3 * len(queries)} as history replies to a stranger's plant token), "
+        "a forged signals and forecast: all refused and counted; the KPIs are the plant's",
+    )
 
 
 def test_a_zone_and_a_restarted_plant_pass_over_a_strangers_answers_without_the_runs_tag(monkeypatch, scenario):
