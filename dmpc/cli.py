@@ -380,7 +380,17 @@ def cmd_security(args) -> int:
     from .security import init
 
     scenario = api.load_scenario(args.scenario)
-    deployment = init(scenario, args.out, tuple(args.router_host), args.run_id, args.listen, args.cert_dir, scenario_arg=args.scenario, force=args.force)
+    deployment = init(
+        scenario,
+        args.out,
+        tuple(args.router_host),
+        args.run_id,
+        args.listen,
+        args.cert_dir,
+        scenario_arg=args.scenario,
+        force=args.force,
+        zones_per_host=args.zones_per_host,
+    )
     print(deployment.summary())
     return 0
 
@@ -684,6 +694,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default=None, help="the router's endpoint (default tls/0.0.0.0:7447)")
     p.add_argument("--cert-dir", default=None, help="where the files will be on the machines, as the configs name them (default: --out, absolute)")
     p.add_argument("--force", action="store_true", help="replace an existing deployment in --out (a new CA: every process needs the new files)")
+    p.add_argument(
+        "--zones-per-host",
+        type=int,
+        default=1,
+        metavar="K",
+        help="zones per zone process (zone hosts of at most K zones in the scenario's order); each host's certificate and ACL grant exactly its zones' keys",
+    )
     p.set_defaults(func=cmd_security)
     p = sub.add_parser("schema", help="print the scenario file's JSON schema")
     p.set_defaults(func=cmd_schema)

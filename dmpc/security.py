@@ -37,8 +37,12 @@ import datetime as _dt
 import ipaddress
 import json
 import os
+import dataclasses
+import functools
+import operator
 import re
 import shlex
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -201,11 +205,23 @@ def role_rules(role: Role, keys: BusKeys) -> list[dict]:
     return [_rule(f"{role.identity}-{what}", flow, messages, list(key_exprs)) for what, flow, messages, key_exprs in wanted if key_exprs]
 
 
-def access_control(scenario: Scenario, keys: BusKeys) -> dict:
+def host_roles(roles: list[Role], hosts: Mapping[str, list[str]]) -> list[Role]:
+    """``roles`` with the zones of each zone host (identity -> its zones) as one role of the host's
+    identity: every declaration of its zones, and no other zone's."""
+    hosted = {zone: host for host, zones in hosts.items() for zone in zones}
+    by_zone = {role.identity: role for role in roles if role.identity in hosted}
+    merged = [
+        dataclasses.replace(functools.reduce(operator.add, (by_zone[zone] for zone in zones)), identity=host, role="zone_host") for host, zones in hosts.items()
+    ]
+    return [role for role in roles if role.identity not in hosted] + merged
+
+
+def access_control(scenario: Scenario, keys: BusKeys, hosts: Mapping[str, list[str]] | None = None) -> dict:
     """The router's ``access_control`` section: deny by default, one policy per identity, generated
     from the lists of :mod:`dmpc.messages.roles` that the processes declare from
     (:func:`role_rules`): the coordinator (with its recorder), the plant and every room of the
-    scenario (its neighbours from the scenario).
+    scenario (its neighbours from the scenario), or for the rooms of a zone host (``hosts``: its
+    identity -> its zones) one policy of the host's that grants its zones' declarations.
 
     Flows are seen from the router: ``ingress`` is what a client sends it, ``egress`` what it
     forwards to a client. As measured with zenoh 1.10: receiving a put needs the subscriber's
@@ -226,7 +242,7 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
     ``<prefix>/**``): the key layout is no secret, and what a process may send or receive stays
     governed by the ``put`` rules.
     """
-    roles = run_roles(keys, {zone: scenario.neighbours_of(zone) for zone in scenario.room_ids})
+    roles = host_roles(run_roles(keys, {zone: scenario.neighbours_of(zone) for zone in scenario.room_ids}), hosts or {})
     rules: list[dict] = []
     policies: list[dict] = []
     for role in roles:
@@ -240,7 +256,7 @@ def access_control(scenario: Scenario, keys: BusKeys) -> dict:
 # -- Zenoh configs -----------------------------------------------------------------------------
 
 
-def router_config(scenario: Scenario, keys: BusKeys, cert_dir: str, listen: str = DEFAULT_LISTEN) -> dict:
+def router_config(scenario: Scenario, keys: BusKeys, cert_dir: str, listen: str = DEFAULT_LISTEN, hosts: Mapping[str, list[str]] | None = None) -> dict:
     return {
         "mode": "router",
         "listen": {"endpoints": [listen]},
@@ -256,7 +272,7 @@ def router_config(scenario: Scenario, keys: BusKeys, cert_dir: str, listen: str 
                 "tx": {"lease": 10000, "keep_alive": 4},
             }
         },
-        "access_control": access_control(scenario, keys),
+        "access_control": access_control(scenario, keys, hosts),
     }
 
 
@@ -318,12 +334,26 @@ class Deployment:
         return "\n".join(lines)
 
 
-def identities(scenario: Scenario) -> list[str]:
-    """The certificate common names of a scenario's processes: router, coordinator, plant, dashboard, each zone."""
-    clashes = sorted(set(ROLES) & set(scenario.room_ids))
+def zone_host_identities(scenario: Scenario, zones_per_host: int) -> dict[str, list[str]]:
+    """The zone hosts of a deployment with ``zones_per_host`` zones a process (none for 1): identity
+    ``zonehost<n>`` -> its zones, runs of the scenario's rooms in order, as ``dmpc run --zones-per-process``."""
+    if zones_per_host < 1:
+        raise ValueError(f"--zones-per-host must be at least 1, got {zones_per_host}")
+    if zones_per_host == 1:
+        return {}
+    rooms = list(scenario.room_ids)
+    return {f"zonehost{n + 1}": rooms[i : i + zones_per_host] for n, i in enumerate(range(0, len(rooms), zones_per_host))}
+
+
+def identities(scenario: Scenario, hosts: Mapping[str, list[str]] | None = None) -> list[str]:
+    """The certificate common names of a scenario's processes: router, coordinator, plant, dashboard,
+    each zone not in a zone host, each zone host (``hosts``: identity -> its zones)."""
+    hosts = hosts or {}
+    clashes = sorted((set(ROLES) | set(hosts)) & set(scenario.room_ids))
     if clashes:
-        raise ValueError(f"room id(s) {', '.join(clashes)} clash with the process identities {', '.join(ROLES)}; rename the room(s)")
-    return [*ROLES, *scenario.room_ids]
+        raise ValueError(f"room id(s) {', '.join(clashes)} clash with the process identities {', '.join([*ROLES, *hosts])}; rename the room(s)")
+    hosted = {zone for zones in hosts.values() for zone in zones}
+    return [*ROLES, *(room for room in scenario.room_ids if room not in hosted), *hosts]
 
 
 def init(
@@ -335,6 +365,7 @@ def init(
     cert_dir: str | None = None,
     scenario_arg: str | None = None,
     force: bool = False,
+    zones_per_host: int = 1,
 ) -> Deployment:
     """Write a CA, a key and certificate per process, ``router.json5`` and ``<identity>.json5`` per client.
 
@@ -344,13 +375,16 @@ def init(
     scenario_arg: how the printed commands name the scenario (default: its name).
     force: replace the files of an earlier ``init`` in ``out_dir`` (else ValueError: a new CA
     would lock out every process deployed with the old files).
+    zones_per_host: zones per zone process (``dmpc zone --zone A --zone B ...``): each host gets one
+    identity (``zonehost<n>``) whose certificate and ACL policy grant exactly its zones' keys.
     """
     if run_id is not None and not re.match(ID_PATTERN, run_id):
         raise ValueError(f"--run-id {run_id!r} does not match {ID_PATTERN}")
     listen = listen or DEFAULT_LISTEN
     if not listen.startswith("tls/") or ":" not in listen:
         raise ValueError(f"--listen {listen!r}: the secure router listens on a tls/<address>:<port> endpoint")
-    names = identities(scenario)
+    zone_hosts = zone_host_identities(scenario, zones_per_host)
+    names = identities(scenario, zone_hosts)
     out = Path(out_dir)
     if (out / f"{CA_NAME}.pem").exists() and not force:
         raise ValueError(f"{out} already holds a deployment ({CA_NAME}.pem); --force replaces it with a new CA")
@@ -378,7 +412,7 @@ def init(
         f"list generated from scenario {scenario.name!r} (deny by default). Written by 'dmpc security init'.\n"
         "Start: dmpc router --config router.json5 (--listen overrides the endpoint)."
     )
-    _write_json5(out / "router.json5", header, router_config(scenario, keys, cert_dir, listen))
+    _write_json5(out / "router.json5", header, router_config(scenario, keys, cert_dir, listen, zone_hosts))
     deployment.files.append(out / "router.json5")
     for identity in names[1:]:
         header = f"dmpc client config of {identity!r} for {keys.prefix}: mutual TLS to the router at {router_endpoint}.\nWritten by 'dmpc security init'."
@@ -394,7 +428,11 @@ def init(
     deployment.commands[ROUTER] = ["dmpc", "router", *config(ROUTER)]
     deployment.commands[COORDINATOR] = ["dmpc", "coordinator", scenario_word, *config(COORDINATOR), *run, "--out", f"runs/{scenario.name}-secure"]
     deployment.commands[PLANT] = ["dmpc", "plant", scenario_word, *config(PLANT), *run]
+    hosted = {zone for zones in zone_hosts.values() for zone in zones}
     for zone in scenario.room_ids:
-        deployment.commands[zone] = ["dmpc", "zone", scenario_word, "--zone", zone, *config(zone), *run]
+        if zone not in hosted:
+            deployment.commands[zone] = ["dmpc", "zone", scenario_word, "--zone", zone, *config(zone), *run]
+    for host, zones in zone_hosts.items():
+        deployment.commands[host] = ["dmpc", "zone", scenario_word, *(a for zone in zones for a in ("--zone", zone)), *config(host), *run]
     deployment.observers[DASHBOARD] = ["dmpc", "dashboard", scenario_word, *config(DASHBOARD), *run]
     return deployment

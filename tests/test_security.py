@@ -87,11 +87,21 @@ class Deployment:
 
 @pytest.fixture(scope="module")
 def deployment(tmp_path_factory):
-    out = tmp_path_factory.mktemp("secure")
+    yield from running_deployment(tmp_path_factory.mktemp("secure"))
+
+
+@pytest.fixture(scope="module")
+def hosted_deployment(tmp_path_factory):
+    """The same with zone hosts of three zones: zonehost1 runs room1-room3, zonehost2 room4-room6."""
+    yield from running_deployment(tmp_path_factory.mktemp("secure_hosts"), zones_per_host=3)
+
+
+def running_deployment(out: Path, zones_per_host: int = 1):
+    """``dmpc security init`` in ``out`` and its router, running until the generator is closed."""
     port = int(free_local_endpoint().rsplit(":", 1)[1])
     run_id = f"sec{uuid.uuid4().hex[:10]}"
     scenario = load_scenario(SCENARIO)
-    written = security.init(scenario, out, run_id=run_id, listen=f"tls/0.0.0.0:{port}")
+    written = security.init(scenario, out, run_id=run_id, listen=f"tls/0.0.0.0:{port}", zones_per_host=zones_per_host)
     router = start(out / "router.log", ["router", "--config", str(out / "router.json5"), "--listen", f"tls/127.0.0.1:{port}"])
     try:
         deadline = time.monotonic() + 30
@@ -478,6 +488,54 @@ def test_a_distributed_run_completes_with_the_acl_on(deployment, tmp_path):
     assert kpis["consensus_mae"] < 0.005
     assert all(v == 0 for v in kpis["fallback_steps_by_zone"].values()), "every room was under its agent"
     assert processes_mentioning(str(run_dir)) == [] and processes_mentioning(deployment.run_id) == []
+
+
+def test_a_zone_hosts_certificate_and_acl_grant_exactly_its_zones_keys(hosted_deployment):
+    k, written = hosted_deployment.keys, hosted_deployment.written
+    assert set(written.identities) == {"router", "coordinator", "plant", "dashboard", "zonehost1", "zonehost2"}, "no certificate per hosted zone"
+    assert written.commands["zonehost1"][:9] == ["dmpc", "zone", SCENARIO, "--zone", "room1", "--zone", "room2", "--zone", "room3"]
+    coordinator_sees, host2_sees = Received(), Received()
+    with ExitStack() as stack:
+        coordinator = stack.enter_context(zenoh.open(hosted_deployment.config("coordinator")))
+        host1 = stack.enter_context(zenoh.open(hosted_deployment.config("zonehost1")))
+        host2 = stack.enter_context(zenoh.open(hosted_deployment.config("zonehost2")))
+        coordinator.declare_subscriber(k.everything(), coordinator_sees)
+        host2.declare_subscriber(k.zone_temperature("room3"), host2_sees)  # room4's neighbour in host 1
+        for zone in ("room1", "room2", "room3"):
+            assert delivered(host1, coordinator_sees, k.zone_cca(zone), f"{zone} from its host".encode()), f"host 1 publishes as {zone}"
+        assert delivered(host1, host2_sees, k.zone_temperature("room3"), b"room3 trajectory"), "a neighbour's trajectory crosses hosts"
+        forged = {k.zone_cca(zone): b"host1 as " + zone.encode() for zone in ("room4", "room5", "room6")}
+        forged |= {k.zone_temperature("room4"): b"host1 as room4", k.coordinator_iteration(): b"fake global cca", k.run_control(): b"fake shutdown"}
+        for key, payload in forged.items():
+            host1.put(key, payload)  # dropped by the router
+        assert delivered(host1, coordinator_sees, k.zone_cca("room1"), b"marker")
+        assert delivered(host2, coordinator_sees, k.zone_cca("room4"), b"room4 from its host"), "host 2 is heard as its own zones"
+    assert not set(forged.items()) & set(coordinator_sees.seen), f"host 1's forgeries reached the coordinator: {coordinator_sees.seen}"
+
+
+@pytest.mark.multiprocess
+@pytest.mark.long
+def test_a_distributed_run_of_two_zone_hosts_completes_with_the_acl_on(hosted_deployment, tmp_path):
+    steps, commands, logs = 3, hosted_deployment.written.commands, tmp_path / "logs"
+    days, run_dir = str(steps * 900 / 86400), tmp_path / "run"
+    logs.mkdir()
+    processes: dict[str, subprocess.Popen] = {}
+    try:
+        processes["coordinator"] = start(logs / "coordinator.log", [*commands["coordinator"][1:], "--days", days, "--out", str(run_dir)])
+        processes["plant"] = start(logs / "plant.log", [*commands["plant"][1:], "--days", days])
+        for host in ("zonehost1", "zonehost2"):
+            processes[host] = start(logs / f"{host}.log", commands[host][1:])
+        processes["coordinator"].wait(timeout=300)
+        assert processes["coordinator"].returncode == 0, (logs / "coordinator.log").read_text()[-3000:]
+        for name, p in processes.items():
+            p.wait(timeout=60)
+            assert p.returncode == 0, f"{name} ended with {p.returncode}: {(logs / f'{name}.log').read_text()[-2000:]}"
+    finally:
+        kill(list(processes.values()))
+    kpis = json.loads((run_dir / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["zones"] == 6 and kpis["consensus_mae"] < 0.005
+    assert all(v == 0 for v in kpis["fallback_steps_by_zone"].values()), "every room was under its agent, in its host"
+    assert processes_mentioning(str(run_dir)) == [] and processes_mentioning(hosted_deployment.run_id) == []
 
 
 # -- docker-compose.secure.yml ---------------------------------------------------------------------
