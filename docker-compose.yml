@@ -39,7 +39,7 @@ x-agent: &agent
   image: dmpc:latest
   environment:
     PYTHONUNBUFFERED: "1"
-    DMPC_RUN_KEY: "${DMPC_RUN_KEY:-}"   # the run's key (hex), the same in every agent; empty: none, and they say so
+    DMPC_RUN_KEY: "${DMPC_RUN_KEY}"   # the run's key (hex), the same in every agent; unset: none, and they say so
   depends_on:
     - router
   restart: "no"

@@ -120,7 +120,7 @@ def load_compose(variables: dict[str, str] | None = None) -> dict:
     """The compose file as compose reads it with ``variables`` set and no other: ${DMPC_DAYS:-1} is 1."""
     yaml = pytest.importorskip("yaml", reason="PyYAML (the test extra) reads docker-compose.yml")
     variables = variables or {}
-    text = re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*):-([^}]*)\}", lambda m: variables.get(m.group(1), m.group(2)), COMPOSE.read_text())
+    text = re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::-([^}]*))?\}", lambda m: variables.get(m.group(1), m.group(2) or ""), COMPOSE.read_text())
     return yaml.safe_load(text)
 
 
@@ -140,7 +140,8 @@ def compose_services() -> dict[str, tuple[dict, object]]:
 
 def test_every_variable_of_the_compose_file_has_a_default():
     text = COMPOSE.read_text()
-    defaulted = re.findall(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-[^}]+\}", text) + re.findall(r"\$\{DMPC_RUN_KEY:-\}", text)  # no key by default
+    # no key by default: ${DMPC_RUN_KEY} is empty when unset (podman-compose 1.0.3 reads no empty default, ${VAR:-})
+    defaulted = re.findall(r"\$\{[A-Za-z_][A-Za-z0-9_]*:-[^}]+\}", text) + re.findall(r"\$\{DMPC_RUN_KEY\}", text)
     assert sorted(re.findall(r"\$\{[^}]*\}", text)) == sorted(defaulted), "every ${VAR} as ${VAR:-default}"
 
 
