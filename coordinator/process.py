@@ -472,6 +472,23 @@ class Coordinator(InboxLoop):
             decided = measured is not None and not applied_alone(measured.message)
             self.controller.catch_up(step, decided, signals[step].rooms if step in signals else None, self.disturbances)
 
+    def announce_step(self, step: int, participants: list[str], iteration_budget: int, deadline_s: float, **consensus) -> None:
+        """Publish step ``step``'s StepStart (kept, for a plant that restarts); ``consensus``: the
+        distributed run's global CCA, duals and rho."""
+        self.current_step_start = StepStart(
+            sender=COORDINATOR_SENDER,
+            incarnation=self.incarnation,
+            step=step,
+            iteration=0,
+            simulated_time_s=step * self.scenario.sampling_s,
+            iteration_budget=iteration_budget,
+            deadline_s=deadline_s,
+            participants=participants,
+            strategy=self.settings.strategy,
+            **consensus,
+        )
+        self.publish(self.keys.step_start(), self.current_step_start)
+
     def decide(self, step: int) -> StepReport:
         """One MPC step over the bus: the waiting, deadlines and publishing here, the step itself the
         engine's (:class:`~.engine.StepEngine`). A building strategy decides here, from what the building measured."""
@@ -479,18 +496,7 @@ class Coordinator(InboxLoop):
         if self.controller is not None:
             # the step announced as a zone run's is, every room a participant: the plant sends each its forecast
             # (the dashboard's comfort band), the dashboard and the record see the step begin; no iteration follows
-            self.current_step_start = StepStart(
-                sender=COORDINATOR_SENDER,
-                incarnation=self.incarnation,
-                step=step,
-                iteration=0,
-                simulated_time_s=step * sc.sampling_s,
-                iteration_budget=1,
-                deadline_s=self.settings.iteration_timeout_s,
-                participants=list(sc.room_ids),
-                strategy=self.settings.strategy,
-            )
-            self.publish(self.keys.step_start(), self.current_step_start)
+            self.announce_step(step, list(sc.room_ids), iteration_budget=1, deadline_s=self.settings.iteration_timeout_s)
             report = self.controller.decide(step, None, self.disturbances)
             for event in report.events:
                 self.run_log.step_event(step, event)
@@ -498,21 +504,15 @@ class Coordinator(InboxLoop):
         self.departed.clear()
         participants = self.admit(step)
         begun = self.engine.begin_step(step, participants)
-        self.current_step_start = StepStart(
-            sender=COORDINATOR_SENDER,
-            incarnation=self.incarnation,
-            step=step,
-            iteration=0,
-            simulated_time_s=step * sc.sampling_s,
+        self.announce_step(
+            step,
+            participants,
             iteration_budget=self.engine.max_iterations,
             deadline_s=self.settings.iteration_timeout_s * self.engine.max_iterations,
-            participants=participants,
-            strategy=self.settings.strategy,
             global_cca_kg_s=begun.z,
             duals=begun.duals,
             rho=self.engine.rho_published,
         )
-        self.publish(self.keys.step_start(), self.current_step_start)
         iteration_started = time.perf_counter()
         for k in range(1, self.engine.max_iterations + 1):
             active = self.engine.active

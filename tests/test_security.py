@@ -467,15 +467,24 @@ def test_a_distributed_run_completes_with_the_acl_on(deployment, tmp_path):
     steps = 3
     days = str(steps * 900 / 86400)
     run_dir = tmp_path / "run"
-    commands = deployment.written.commands  # as 'dmpc security init' prints them; a later --out wins
-    processes: dict[str, subprocess.Popen] = {}
-    logs = tmp_path / "logs"
+    run_printed_commands(deployment.written.commands, ZONES, days, run_dir, tmp_path / "logs")
+    kpis = json.loads((run_dir / "kpis.json").read_text())
+    assert kpis["steps"] == steps and kpis["zones"] == 6
+    assert kpis["consensus_mae"] < 0.005
+    assert all(v == 0 for v in kpis["fallback_steps_by_zone"].values()), "every room was under its agent"
+    assert processes_mentioning(str(run_dir)) == [] and processes_mentioning(deployment.run_id) == []
+
+
+def run_printed_commands(commands: dict[str, list[str]], zone_processes: list[str], days: str, run_dir: Path, logs: Path) -> None:
+    """The coordinator, the plant and ``zone_processes`` started as 'dmpc security init' printed
+    them (``--days`` and a later ``--out`` added); every one must end with status 0."""
     logs.mkdir()
+    processes: dict[str, subprocess.Popen] = {}
     try:
         processes["coordinator"] = start(logs / "coordinator.log", [*commands["coordinator"][1:], "--days", days, "--out", str(run_dir)])
         processes["plant"] = start(logs / "plant.log", [*commands["plant"][1:], "--days", days])
-        for zone in ZONES:
-            processes[zone] = start(logs / f"{zone}.log", commands[zone][1:])
+        for name in zone_processes:
+            processes[name] = start(logs / f"{name}.log", commands[name][1:])
         processes["coordinator"].wait(timeout=300)
         assert processes["coordinator"].returncode == 0, (logs / "coordinator.log").read_text()[-3000:]
         for name, p in processes.items():
@@ -483,11 +492,6 @@ def test_a_distributed_run_completes_with_the_acl_on(deployment, tmp_path):
             assert p.returncode == 0, f"{name} ended with {p.returncode}: {(logs / f'{name}.log').read_text()[-2000:]}"
     finally:
         kill(list(processes.values()))
-    kpis = json.loads((run_dir / "kpis.json").read_text())
-    assert kpis["steps"] == steps and kpis["zones"] == 6
-    assert kpis["consensus_mae"] < 0.005
-    assert all(v == 0 for v in kpis["fallback_steps_by_zone"].values()), "every room was under its agent"
-    assert processes_mentioning(str(run_dir)) == [] and processes_mentioning(deployment.run_id) == []
 
 
 def test_a_zone_hosts_certificate_and_acl_grant_exactly_its_zones_keys(hosted_deployment):
@@ -516,22 +520,8 @@ def test_a_zone_hosts_certificate_and_acl_grant_exactly_its_zones_keys(hosted_de
 @pytest.mark.multiprocess
 @pytest.mark.long
 def test_a_distributed_run_of_two_zone_hosts_completes_with_the_acl_on(hosted_deployment, tmp_path):
-    steps, commands, logs = 3, hosted_deployment.written.commands, tmp_path / "logs"
-    days, run_dir = str(steps * 900 / 86400), tmp_path / "run"
-    logs.mkdir()
-    processes: dict[str, subprocess.Popen] = {}
-    try:
-        processes["coordinator"] = start(logs / "coordinator.log", [*commands["coordinator"][1:], "--days", days, "--out", str(run_dir)])
-        processes["plant"] = start(logs / "plant.log", [*commands["plant"][1:], "--days", days])
-        for host in ("zonehost1", "zonehost2"):
-            processes[host] = start(logs / f"{host}.log", commands[host][1:])
-        processes["coordinator"].wait(timeout=300)
-        assert processes["coordinator"].returncode == 0, (logs / "coordinator.log").read_text()[-3000:]
-        for name, p in processes.items():
-            p.wait(timeout=60)
-            assert p.returncode == 0, f"{name} ended with {p.returncode}: {(logs / f'{name}.log').read_text()[-2000:]}"
-    finally:
-        kill(list(processes.values()))
+    steps, run_dir = 3, tmp_path / "run"
+    run_printed_commands(hosted_deployment.written.commands, ["zonehost1", "zonehost2"], str(steps * 900 / 86400), run_dir, tmp_path / "logs")
     kpis = json.loads((run_dir / "kpis.json").read_text())
     assert kpis["steps"] == steps and kpis["zones"] == 6 and kpis["consensus_mae"] < 0.005
     assert all(v == 0 for v in kpis["fallback_steps_by_zone"].values()), "every room was under its agent, in its host"
