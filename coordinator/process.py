@@ -51,6 +51,7 @@ from ..model.physics import INPUT_NAMES, BuildingPhysics
 from ..plant.simulator import StepOutcome
 from ..plant.disturbances import disturbances_for
 from ..bus import open_session, publication
+from ..errors import PlantLost
 from ..runtime import Inbox, InboxLoop, Liveliness, MemberExit, RunAborted, run_prefix, scenario_hash
 from ..run_control import ControlGate, authentic, signed
 from ..scenarios.schema import Scenario
@@ -72,7 +73,7 @@ PHYSICAL_TEMPERATURE_K = (250.0, 340.0)  # a room-air temperature outside this i
 @dataclass
 class Settings:
     iteration_timeout_s: float = 120.0
-    plant_timeout_s: float = 120.0
+    plant_timeout_s: float = 120.0  # s a live plant may take to answer a trigger (without a live plant: the scenario's faults.plant_wait_s)
     startup_timeout_s: float = 180.0
     strategy: str = "distributed"  # or "decentralized": one solve per zone and step, no Nash exchange, no ADMM; or a BUILDING_STRATEGIES one, decided here
     run_key: str | None = None  # dmpc run's key: its coordinator-only messages carry the tag the children check (dmpc.run_control)
@@ -124,6 +125,7 @@ class Coordinator(InboxLoop):
             self.controller = make_strategy(self.physics, settings.strategy, steps=steps, seed=settings.excitation_seed)
         self.signals: dict[int, PlantSignals] = {}  # step -> what the building measured after it (for the controller above)
         self.plant_alive: set[str] = set()
+        self.plant_changed_at = time.monotonic()  # when plant_alive last became empty or not (the plant waits count from it)
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
         # (kind, step, iteration) -> the zones whose message of that kind is in self.messages: what the
         # waits test after every message, as set operations (a scan of self.messages per message is
@@ -213,7 +215,10 @@ class Coordinator(InboxLoop):
     def absorb(self, item) -> None:
         if isinstance(item, Liveliness):
             if item.kind == "plant_alive":
+                was_alive = bool(self.plant_alive)
                 (self.plant_alive.add if item.alive else self.plant_alive.discard)(item.incarnation)
+                if bool(self.plant_alive) != was_alive:
+                    self.plant_changed_at = time.monotonic()
                 if item.alive:
                     self.plant_restarted |= self.plant_seen
                     self.plant_seen = True
@@ -228,7 +233,7 @@ class Coordinator(InboxLoop):
                             "(start it again: dmpc plant ... with the same --run-id)",
                             item.incarnation,
                             self.run_log.steps_done,
-                            self.settings.plant_timeout_s,
+                            self.scenario.faults.plant_wait_s,
                         )
             elif item.kind == "zone_alive":
                 with self.membership.lock:
@@ -596,11 +601,12 @@ class Coordinator(InboxLoop):
             planned_air_K={rid: float(air) for rid, air in report.predicted_air_K.items() if rid in zone_inputs and np.isfinite(air)},
         )
         self.publish(self.keys.plant_trigger(), self.current_trigger)
-        answered = self.wait_until(lambda: step in self.measurements, self.settings.plant_timeout_s)
+        answered = self.wait_for_plant(lambda: step in self.measurements)
         self.current_trigger = None
         if not answered:
+            waited = self.settings.plant_timeout_s if self.plant_alive else self.scenario.faults.plant_wait_s
             why = "it is alive but silent" if self.plant_alive else "no plant is alive on the bus"
-            raise RunAborted(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s ({why})")
+            raise PlantLost(f"the plant did not answer the trigger of step {step} within {waited:.0f} s ({why})")
         measurement = self.measurements.pop(step)
         if self.controller is not None:
             self.observe_signals(step, measurement.incarnation)
@@ -613,6 +619,22 @@ class Coordinator(InboxLoop):
         report.fallback |= fallback
         return outcome
 
+    def wait_for_plant(self, ready) -> bool:
+        """Absorb inbox items until ``ready()`` (True). False once a live plant has been silent for the
+        plant timeout, or no plant has been alive for ``faults.plant_wait_s``, each counted from the
+        later of the call and the plant's last coming or going (a plant back meanwhile is briefed, and
+        answers or hands over what it ran alone)."""
+        called = time.monotonic()
+        while True:
+            alive = bool(self.plant_alive)
+            limit = self.settings.plant_timeout_s if alive else self.scenario.faults.plant_wait_s
+            remaining = max(called, self.plant_changed_at) + limit - time.monotonic()
+            if self.wait_until(lambda: ready() or bool(self.plant_alive) != alive, max(remaining, 0.0)):
+                if ready():
+                    return True
+                continue
+            return False
+
     def observe_signals(self, step: int, plant: str, wait: bool = True) -> None:
         """The building controller reads what the building measured after ``step``, from the plant
         incarnation that measured it (it publishes the signals right after the measurement); signals
@@ -624,11 +646,15 @@ class Coordinator(InboxLoop):
             self.controller.observe(step, self.signals[step].rooms)
         self.signals = {s: m for s, m in self.signals.items() if s > step}
 
-    def finish(self, reason: str = "run complete", plots: bool = True) -> dict:
-        self.publish(
-            self.keys.run_control(),
-            RunControl(sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason),
-        )
+    def finish(self, reason: str = "run complete", plots: bool = True, shutdown: bool = True) -> dict:
+        """Tell the members to stop (unless not ``shutdown``) and write the run directory; its KPIs."""
+        if shutdown:
+            self.publish(
+                self.keys.run_control(),
+                RunControl(
+                    sender=COORDINATOR_SENDER, incarnation=self.incarnation, step=self.run_log.steps_done, iteration=0, command="shutdown", reason=reason
+                ),
+            )
         timeseries, iterations = self.run_log.timeseries(self.state), self.run_log.iterations()
         rejected = dict(self.rejected_before)
         for reason, count in self.inbox.counter.counts().items():
@@ -718,6 +744,9 @@ def main(
             coordinator.run(resume_run(coordinator, recorder, session) if resume else 0)
             return coordinator.finish(plots=plots)
         except ResumeError:  # nothing run: the run directory stays its predecessor's, and the members wait on
+            raise
+        except PlantLost as exc:  # the members are not told to stop: a resumed coordinator continues with them
+            coordinator.finish(reason=str(exc), plots=False, shutdown=False)
             raise
         except RunAborted as exc:
             coordinator.finish(reason=str(exc), plots=False)

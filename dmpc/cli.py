@@ -22,6 +22,7 @@ from zenoh import ZError
 from .coordinator.strategies import STRATEGIES, ZONE_STRATEGIES
 from .interrupts import Interrupted, exits_soon_after_a_signal
 from .interrupts import install as install_interrupts
+from .errors import PlantLost
 from .runtime import RunAborted
 from .scenarios.schema import ScenarioError
 
@@ -94,6 +95,12 @@ def _positive_int(text: str) -> int:
     return value
 
 
+PLANT_TIMEOUT_HELP = (
+    "s the coordinator waits for the plant's answer to a trigger; longer, the run stops in one line and "
+    "dmpc coordinator --resume RUN_DIR continues it (default 120)"
+)
+
+
 def _positive_seconds(text: str) -> float:
     """A timeout: a finite number of seconds above 0 (``inf``, ``nan`` and ``0`` are not one)."""
     try:
@@ -126,7 +133,7 @@ def cmd_run(args) -> int:
 
         from .coordinator.process import Settings
 
-        settings = Settings(iteration_timeout_s=args.iteration_timeout, strategy=args.strategy)
+        settings = Settings(iteration_timeout_s=args.iteration_timeout, plant_timeout_s=args.plant_timeout, strategy=args.strategy)
         observer = None
         if args.dashboard:
             from .dashboard.launch import beside_run
@@ -280,7 +287,13 @@ def cmd_coordinator(args) -> int:
 
     # a coordinator given a run's key signs what it commands and refuses the plant's messages without its tag, as dmpc run's does
     run_key = _run_key(args, args.resume)
-    settings = Settings(iteration_timeout_s=args.iteration_timeout, startup_timeout_s=args.startup_timeout, strategy=args.strategy, run_key=run_key)
+    settings = Settings(
+        iteration_timeout_s=args.iteration_timeout,
+        plant_timeout_s=args.plant_timeout,
+        startup_timeout_s=args.startup_timeout,
+        strategy=args.strategy,
+        run_key=run_key,
+    )
     if args.resume:
         from .records.record import RecordError, read_record
 
@@ -306,6 +319,8 @@ def cmd_coordinator(args) -> int:
         )
     except ResumeError as exc:
         raise UserError(f"--resume {args.resume}: {exc}") from None
+    except PlantLost as exc:  # the zones were not stopped and the plant steps alone: the run can go on
+        raise PlantLost(f"{exc}; the zones wait for a coordinator: dmpc coordinator --resume {out} continues the run") from None
     print(format_kpi_summary(kpis))
     print(f"results: {out}")
     return 0
@@ -566,6 +581,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="rule-based or centralized over the bus: the plant in a process of its own, the controller in the coordinator's (an FMU or EnergyPlus plant is)",
     )
     p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration before it is left out of the step")
+    p.add_argument("--plant-timeout", type=_positive_seconds, default=120.0, help=PLANT_TIMEOUT_HELP)
     p.add_argument(
         "--zones-per-process",
         type=_positive_int,
@@ -643,6 +659,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--out", default=None, help="run directory")
             p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=_positive_seconds, default=180.0, help="s to wait for every zone and the plant")
+            p.add_argument("--plant-timeout", type=_positive_seconds, default=120.0, help=PLANT_TIMEOUT_HELP)
             p.add_argument(
                 "--resume",
                 metavar="RUN_DIR",

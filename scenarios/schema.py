@@ -368,6 +368,12 @@ class Faults(_Strict):
     coordinator_wait_s: PositiveFloat = Field(
         default=300.0, description="Wall time the plant and the zones wait for a coordinator to come back (a resumed one) before they stop, s"
     )
+    plant_wait_s: PositiveFloat = Field(
+        default=300.0,
+        description="Wall time the coordinator waits, while no plant is alive on the bus (a plant restarting, its link cut), for one "
+        "to answer its trigger before the run stops, s. A plant alive but silent is waited for the coordinator's plant timeout "
+        "(dmpc run/coordinator --plant-timeout) instead. The zones are not stopped then: dmpc coordinator --resume continues the run",
+    )
 
 
 class Baseline(_Strict):

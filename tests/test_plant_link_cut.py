@@ -1,7 +1,10 @@
-"""The plant's link cut for less than the plant timeout (issue 26): through a user-space TCP proxy
-between the plant and the router, cut mid-run and restored. The plant steps alone meanwhile; when it
-is back the coordinator takes those steps from its history, records them and goes on at the plant's
-step: no step the building ran is missing from the record, timeseries.csv or the KPIs."""
+"""The plant's link cut (issue 26), through a user-space TCP proxy between the plant and the router,
+mid-run and restored. The plant steps alone meanwhile. Cut for less than the coordinator waits for an
+absent plant (``faults.plant_wait_s``): when the plant is back the coordinator takes those steps from
+its history, records them and goes on at the plant's step. Cut for longer: the coordinator stops in
+one line without stopping the zones, and ``dmpc coordinator --resume`` continues with them once the
+link is back. Either way no step the building ran is missing from the record, timeseries.csv or the
+KPIs."""
 
 from __future__ import annotations
 
@@ -28,6 +31,7 @@ pytestmark = [pytest.mark.multiprocess, pytest.mark.long]
 
 STEPS = 16
 AGENTS = ["room1", "room2", "room3"]
+PLANT_TIMEOUT_S = 8.0  # s: the coordinator's --plant-timeout in the shorter cut
 
 
 class CuttableProxy:
@@ -98,18 +102,102 @@ class CuttableProxy:
         self.server.close()
 
 
-def scenario_file(tmp_path: Path) -> Path:
+def scenario_file(tmp_path: Path, plant_wait_s: float = 300.0) -> Path:
     path = tmp_path / "cut.toml"
     path.write_text(
         f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nmpc_rooms = {json.dumps(AGENTS)}\nhorizon_steps = 24\n'
         '[faults]\ncoordinator_loss = "fallback"\nplant_autonomous_after_s = 2.0\ncoordinator_wait_s = 120.0\n'
+        f"plant_wait_s = {plant_wait_s}\n"
     )
     return path
 
 
+def assert_no_step_lost(out: Path, alone_in_log: list[int]) -> tuple[object, object, list[dict]]:
+    """Every planned step once in the record, timeseries.csv and kpis.json, the plant's own steps
+    recorded as such; the KPIs recomputed from the record: (record, timeseries, events)."""
+    record = read_record(out)
+    assert record.measured_steps == list(range(STEPS)) and record.damage == []
+    measurements = {m.step: m for m in record.messages() if m.kind == "plant_measurement"}
+    assert sorted(s for s, m in measurements.items() if applied_alone(m)) == alone_in_log, "every step the plant ran alone is in the record, as such"
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert ts.step.tolist() == list(range(STEPS))
+    kpis = json.loads((out / "kpis.json").read_text())
+    assert kpis["steps"] == STEPS
+    recomputed = inspect_record(record).kpis
+    assert recomputed["energy_kJ"] == pytest.approx(kpis["energy_kJ"], rel=1e-9)
+    assert recomputed["discomfort_Kh"] == pytest.approx(kpis["discomfort_Kh"], rel=1e-9, abs=1e-12)
+    return record, ts, read_events(out / "events.jsonl")
+
+
 @pytest.mark.fault
-def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path):
+def test_a_plant_link_cut_longer_than_the_plant_timeout_and_shorter_than_the_plant_wait_loses_no_step(tmp_path):
+    """The 60 s and 150 s cuts of issue 26 against a 120 s plant timeout, scaled: a PLANT_TIMEOUT_S
+    timeout, the link cut for twice as long (the coordinator waits faults.plant_wait_s for an absent plant)."""
     scenario = scenario_file(tmp_path)
+    endpoint = free_local_endpoint()
+    run_id, out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
+    days = str(STEPS * 900 / 86400)
+    procs = Processes(tmp_path / "logs")
+    proxy = None
+    try:
+        router = procs.start("router", ["router", "--listen", endpoint])
+        time.sleep(0.5)
+        proxy = CuttableProxy(endpoint)
+        client = ["--mode", "client", "--connect", endpoint]
+        timeout = ["--plant-timeout", str(PLANT_TIMEOUT_S)]
+        coordinator = procs.start("coordinator", ["coordinator", str(scenario), *client, *timeout, "--run-id", run_id, "--days", days, "--out", str(out)])
+        procs.start("plant", ["plant", str(scenario), "--mode", "client", "--connect", proxy.endpoint, "--run-id", run_id, "--days", days])
+        for zone in AGENTS:
+            procs.start(zone, ["zone", str(scenario), "--zone", zone, *client, "--run-id", run_id])
+        wait_for_steps(out, 3, 300)
+        proxy.cut()
+        restore_at = time.monotonic() + 2 * PLANT_TIMEOUT_S
+        deadline = time.monotonic() + 60
+        while procs.log("plant").count("applied by the plant alone") < 3 or time.monotonic() < restore_at:
+            assert time.monotonic() < deadline, procs.log("plant")[-2000:]
+            time.sleep(0.2)  # the test reads the log another process writes
+        assert coordinator.poll() is None, procs.log("coordinator")[-3000:]
+        proxy.restore()
+        coordinator.wait(timeout=400)
+        assert coordinator.returncode == 0, procs.log("coordinator")[-3000:]
+        for name in ["plant", *AGENTS]:
+            procs.started[name].wait(timeout=60)
+            assert procs.started[name].returncode == 0, procs.log(name)[-2000:]
+        router.send_signal(signal.SIGINT)
+        router.wait(timeout=30)
+    finally:
+        procs.kill_all()
+        if proxy is not None:
+            proxy.close()
+    alone_in_log = sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", procs.log("plant")))
+    assert len(alone_in_log) >= 3
+    record, ts, events = assert_no_step_lost(out, alone_in_log)
+    assert sorted(e["step"] for e in events if e["event"] == "plant_alone") == alone_in_log
+    assert any(e["event"] == "plant_rejoined" for e in events)
+    assert processes_mentioning(run_id) == []
+    print(f"plant alone in steps {alone_in_log}; coordinator: {[line for line in procs.log('coordinator').splitlines() if 'the plant is back' in line]}")
+    from fault_table import detected_after, record_fault, steps_lost
+
+    # the test cuts as soon as the record holds three steps (it polls every 0.2 s): the third measurement's recording time stands for the cut
+    cut_at = next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
+    record_fault(
+        "the plant's link cut through a TCP proxy, longer than the plant timeout, shorter than the coordinator's wait for a plant",
+        detected_after(events, cut_at, ["plant_left"]),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"cut {2 * PLANT_TIMEOUT_S:.0f} s against a {PLANT_TIMEOUT_S:.0f} s plant timeout; {len(alone_in_log)} step(s) applied by the plant alone, "
+        "recorded as such; timed from the record's third measurement (the test cuts a poll after it)",
+    )
+
+
+PLANT_WAIT_S = 6.0
+
+
+@pytest.mark.fault
+def test_a_plant_link_cut_longer_than_the_plant_wait_stops_the_run_in_one_line_and_resume_loses_no_step(tmp_path):
+    """The 150 s cut of issue 26 against the default 120 s, scaled: the coordinator waits PLANT_WAIT_S
+    for an absent plant, the link stays cut until it has stopped."""
+    scenario = scenario_file(tmp_path, plant_wait_s=PLANT_WAIT_S)
     endpoint = free_local_endpoint()
     run_id, out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
     days = str(STEPS * 900 / 86400)
@@ -126,13 +214,17 @@ def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path)
             procs.start(zone, ["zone", str(scenario), "--zone", zone, *client, "--run-id", run_id])
         wait_for_steps(out, 3, 300)
         proxy.cut()
-        deadline = time.monotonic() + 60
-        while "applied by the plant alone" not in procs.log("plant") or procs.log("plant").count("applied by the plant alone") < 3:
-            assert time.monotonic() < deadline, procs.log("plant")[-2000:]
-            time.sleep(0.2)  # the test reads the log another process writes
+        cut_at = time.monotonic()
+        coordinator.wait(timeout=120)
+        stopped_after_s = time.monotonic() - cut_at
+        assert coordinator.returncode == 1, procs.log("coordinator")[-3000:]
+        for name in ["plant", *AGENTS]:
+            assert procs.started[name].poll() is None, f"{name} was stopped with the coordinator:\n{procs.log(name)[-2000:]}"
         proxy.restore()
-        coordinator.wait(timeout=400)
-        assert coordinator.returncode == 0, procs.log("coordinator")[-3000:]
+        procs.wait_for_output("plant", "applied by the plant alone", 60)
+        resumed = procs.start("resumed", ["coordinator", "--resume", str(out), *client])
+        resumed.wait(timeout=400)
+        assert resumed.returncode == 0, procs.log("resumed")[-3000:]
         for name in ["plant", *AGENTS]:
             procs.started[name].wait(timeout=60)
             assert procs.started[name].returncode == 0, procs.log(name)[-2000:]
@@ -142,32 +234,28 @@ def test_a_plant_link_cut_shorter_than_the_plant_timeout_loses_no_step(tmp_path)
         procs.kill_all()
         if proxy is not None:
             proxy.close()
+    stopped = procs.log("coordinator")
+    assert "Traceback" not in stopped, stopped[-3000:]
+    errors = [line for line in stopped.splitlines() if line.startswith("dmpc: error:")]
+    assert len(errors) == 1, stopped[-3000:]
+    assert f"within {PLANT_WAIT_S:.0f} s (no plant is alive on the bus)" in errors[0] and f"dmpc coordinator --resume {out}" in errors[0], errors[0]
+    assert stopped_after_s < PLANT_WAIT_S + 30, f"the coordinator stopped {stopped_after_s:.0f} s after the cut"
     alone_in_log = sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", procs.log("plant")))
-    assert len(alone_in_log) >= 3
-    record = read_record(out)
-    assert record.measured_steps == list(range(STEPS)) and record.damage == []
-    measurements = {m.step: m for m in record.messages() if m.kind == "plant_measurement"}
-    assert sorted(s for s, m in measurements.items() if applied_alone(m)) == alone_in_log, "every step the plant ran alone is in the record, as such"
-    ts = pd.read_csv(out / "timeseries.csv")
-    assert ts.step.tolist() == list(range(STEPS))
-    kpis = json.loads((out / "kpis.json").read_text())
-    assert kpis["steps"] == STEPS
-    events = read_events(out / "events.jsonl")
-    assert sorted(e["step"] for e in events if e["event"] == "plant_alone") == alone_in_log
-    assert any(e["event"] == "plant_rejoined" for e in events)
-    recomputed = inspect_record(record).kpis
-    assert recomputed["energy_kJ"] == pytest.approx(kpis["energy_kJ"], rel=1e-9)
-    assert recomputed["discomfort_Kh"] == pytest.approx(kpis["discomfort_Kh"], rel=1e-9, abs=1e-12)
+    assert len(alone_in_log) >= 2
+    record, ts, events = assert_no_step_lost(out, alone_in_log)
+    resumed_at = next(e for e in events if e["event"] == "coordinator_resumed")
+    assert resumed_at["steps_applied_by_plant_alone"] >= 1
+    for zone in AGENTS:  # the zones that waited took part again after the resume
+        assert not ts.loc[ts.step >= resumed_at["step"], f"{zone}.fallback"].all(), zone
     assert processes_mentioning(run_id) == []
-    print(f"plant alone in steps {alone_in_log}; coordinator: {[line for line in procs.log('coordinator').splitlines() if 'the plant is back' in line]}")
     from fault_table import detected_after, record_fault, steps_lost
 
-    # the test cuts as soon as the record holds three steps (it polls every 0.2 s): the third measurement's recording time stands for the cut
-    cut_at = next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
+    cut_at_recorded = next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
     record_fault(
-        "the plant's link cut through a TCP proxy, shorter than the plant timeout",
-        detected_after(events, cut_at, ["plant_left"]),
+        "the plant's link cut through a TCP proxy, longer than the coordinator's wait for a plant; then --resume",
+        detected_after(events, cut_at_recorded, ["plant_left"]),
         "recovered",
         steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
-        f"{len(alone_in_log)} step(s) applied by the plant alone, recorded as such; timed from the record's third measurement (the test cuts a poll after it)",
+        f"the coordinator stopped in one line {stopped_after_s:.1f} s after the cut (plant_wait_s {PLANT_WAIT_S:.0f} s), the zones waited; "
+        f"{len(alone_in_log)} step(s) applied by the plant alone, recorded as such; resumed at step {resumed_at['step']}",
     )
