@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import signal
 import struct
+import time
 
 import numpy as np
 import pandas as pd
@@ -32,6 +33,7 @@ def frame_spans(data: bytes) -> list[tuple[int, int]]:
     return spans
 
 
+@pytest.mark.fault
 def test_a_resume_on_a_record_damaged_in_the_middle_goes_on_from_what_the_reader_recovered_and_says_what_it_skipped(tmp_path):
     run = Run(tmp_path, scenario_file(tmp_path), steps=STEPS)
     try:
@@ -48,6 +50,7 @@ def test_a_resume_on_a_record_damaged_in_the_middle_goes_on_from_what_the_reader
         assert len(damaged.damage) == 1 and damaged.damage[0].after_sync is not None and damaged.damage[0].before_sync is not None, damaged.damage
         lost = damaged.steps_in_damage(STEPS)
         assert lost, damaged.damage
+        damaged_at = time.time()
         resumed = run.procs.start("resumed", ["coordinator", "--resume", str(run.out), *run.client])
         run.finish(resumed)
     finally:
@@ -75,3 +78,12 @@ def test_a_resume_on_a_record_damaged_in_the_middle_goes_on_from_what_the_reader
     assert resumed_at["damaged_bytes_skipped"] == damaged.damaged_bytes and resumed_at["steps_rebuilt_from_measurements"] == lost
     assert processes_mentioning(run.run_id) == []
     print(said[0])
+    from fault_table import detected_after, record_fault, steps_lost
+
+    record_fault(
+        "200 bytes flipped in the middle of a killed coordinator's record, then --resume",
+        detected_after(read_events(run.out / "events.jsonl"), damaged_at, ["coordinator_resumed"]),
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
+        f"{damaged.damaged_bytes} bytes skipped, said in one line; step(s) {span} rebuilt from their plant measurements",
+    )

@@ -7,17 +7,19 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 
 import pandas as pd
 import pytest
 
 from dmpc.records.record import read_record
-from processes import processes_mentioning, wait_for_steps
+from processes import processes_mentioning, read_events, wait_for_steps
 from test_faults import STEPS, Run, scenario_file
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.long]
 
 
+@pytest.mark.fault
 def test_coordinator_and_plant_killed_together_a_resume_waits_for_a_plant_in_one_line_and_never_steps_a_fresh_one(tmp_path):
     run = Run(tmp_path, scenario_file(tmp_path))
     try:
@@ -56,6 +58,7 @@ def test_coordinator_and_plant_killed_together_a_resume_waits_for_a_plant_in_one
         # the resumed coordinator waits, a plant started then takes the record's last state
         resumed = run.procs.start("resumed", resume)
         run.procs.wait_for_output("resumed", "waiting up to 180 s for its plant", 120)
+        plant_started_at = time.time()
         run.plant = run.start_plant("plant-after")
         run.finish(resumed)
     finally:
@@ -63,7 +66,8 @@ def test_coordinator_and_plant_killed_together_a_resume_waits_for_a_plant_in_one
     assert f"continuing after step {recorded - 1}" in run.procs.log("plant-after")
     kpis = json.loads((run.out / "kpis.json").read_text())
     assert kpis["steps"] == STEPS
-    assert list(pd.read_csv(run.out / "timeseries.csv")["step"]) == list(range(STEPS)), "no step lost, none doubled"
+    rows = list(pd.read_csv(run.out / "timeseries.csv")["step"])
+    assert rows == list(range(STEPS)), "no step lost, none doubled"
     record = read_record(run.out)
     steps_by_plant: dict[str, list[int]] = {}
     for m in record.messages():
@@ -72,12 +76,22 @@ def test_coordinator_and_plant_killed_together_a_resume_waits_for_a_plant_in_one
     # the first plant, then the one that took over; every step once
     assert sorted(steps_by_plant.values()) == [list(range(recorded)), list(range(recorded, STEPS))], steps_by_plant
     assert processes_mentioning(run.run_id) == []
+    from fault_table import record_fault, steps_lost
+
+    events = read_events(run.out / "events.jsonl")
+    resumed_at = next(e for e in events if e["event"] == "coordinator_resumed")
+    record_fault(
+        "coordinator and plant SIGKILLed together; --resume without a plant, with a fresh plant, then with a plant started while it waits",
+        None,  # nothing is left running to notice: the test drives each resume
+        "recovered",
+        steps_lost(record.planned_steps, record.measured_steps, rows),
+        f"the two refused resumes each ended in one line; resumed at step {resumed_at['step']}, "
+        f"{resumed_at['time'] - plant_started_at:.1f} s after the new plant was started",
+    )
 
 
 def wait_for_a_plant(run: Run, timeout_s: float = 60.0) -> None:
     """Until a plant's liveliness token is on the run's bus."""
-    import time
-
     import zenoh
 
     from dmpc.bus import zenoh_config
