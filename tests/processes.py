@@ -110,3 +110,13 @@ def wait_for_steps(run_dir: Path, steps: int, timeout_s: float) -> None:
             pass
         time.sleep(0.2)  # the test watches a file written by another process
     raise AssertionError(f"the record in {run_dir} did not reach {steps} steps within {timeout_s} s")
+
+
+def six_rooms_6h(directory: Path, name: str = "six_rooms_6h.toml") -> Path:
+    """The reference case on a 6 h horizon, written into ``directory``: the same processes, messages
+    and record as the 24 h one, solves about three times faster (for tests the horizon does not matter to)."""
+    from dmpc.scenarios import SCENARIO_DIR
+
+    path = Path(directory) / name
+    path.write_text(f'extends = "{SCENARIO_DIR / "six_rooms.toml"}"\nhorizon_steps = 24\n')
+    return path

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from processes import processes_mentioning
+from processes import processes_mentioning, six_rooms_6h
 
 from dmpc.launcher import child_command, last_error_line
 from dmpc.runtime import MemberExit
@@ -82,7 +82,7 @@ RUN_WITH_A_FAULT = textwrap.dedent("""\
         return command
 
     launcher.child_command = child_command
-    sys.exit(main(["run", "--days", sys.argv[5], "--out", sys.argv[6], "--no-plots"]))
+    sys.exit(main(["run", sys.argv[7], "--days", sys.argv[5], "--out", sys.argv[6], "--no-plots"]))
     """).format(inject=str(TESTS / "inject_fault.py"))
 
 
@@ -92,7 +92,7 @@ def run_with_fault(tmp_path: Path, fault: str, role: str, step: int, zone: str =
     out = tmp_path / "run"
     started = time.monotonic()
     ran = subprocess.run(
-        [sys.executable, "-c", RUN_WITH_A_FAULT, fault, role, str(step), zone, repr(days), str(out)],
+        [sys.executable, "-c", RUN_WITH_A_FAULT, fault, role, str(step), zone, repr(days), str(out), str(six_rooms_6h(tmp_path))],
         capture_output=True,
         text=True,
         timeout=600,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from processes import processes_mentioning, wait_for_event, wait_for_steps
+from processes import processes_mentioning, six_rooms_6h, wait_for_event, wait_for_steps
 from contracts import ARCHITECTURE_KPI_KEYS
 from fault_table import detected_after, record_fault, steps_lost
 
@@ -57,7 +57,7 @@ def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directo
 @pytest.mark.fault
 def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
     out = tmp_path / "run"
-    proc = dmpc("run", "--days", str(12 * 900 / 86400), "--out", str(out))
+    proc = dmpc("run", str(six_rooms_6h(tmp_path)), "--days", str(12 * 900 / 86400), "--out", str(out), "--no-plots")
     try:
         wait_for_event(out / "events.jsonl", lambda e: e["event"] == "zone_registered" and e["zone"] == "room2", 120)
         victims = [pid for pid in processes_mentioning(str(out)) if "--zone room2" in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
@@ -174,7 +174,7 @@ def test_a_decentralized_run_goes_over_the_bus_and_replays_exactly(tmp_path):
     step (no Nash exchange, no ADMM iterations), the run directory labelled decentralized, and its
     record re-run in one process by the in-process decentralized strategy step for step."""
     out = tmp_path / "run"
-    proc = dmpc("run", "--strategy", "decentralized", "--days", str(3 * 900 / 86400), "--out", str(out), "--no-plots")
+    proc = dmpc("run", str(six_rooms_6h(tmp_path)), "--strategy", "decentralized", "--days", str(3 * 900 / 86400), "--out", str(out), "--no-plots")
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr[-3000:]
     kpis = json.loads((out / "kpis.json").read_text())

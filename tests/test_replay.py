@@ -26,6 +26,7 @@ from dmpc.records.reconstruct import RunIndex
 from dmpc.records.resolve import resolve_zone
 from dmpc.scenarios.schema import load_scenario
 from processes import processes_mentioning as live_processes_mentioning
+from processes import six_rooms_6h
 
 STEPS = 3
 SAMPLING_S = 900.0
@@ -39,9 +40,11 @@ def dmpc(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory) -> Path:
-    """A real distributed run of the six-room reference case, STEPS steps, as separate processes."""
-    out = tmp_path_factory.mktemp("recorded") / "run"
-    done = dmpc("run", "--days", repr(STEPS * SAMPLING_S / 86400), "--out", str(out), "--no-plots")
+    """A real distributed run of the six-room reference case, STEPS steps, as separate processes; on
+    a 6 h horizon, which the record and its replays do not depend on, for solves about three times faster."""
+    base = tmp_path_factory.mktemp("recorded")
+    scenario, out = six_rooms_6h(base), base / "run"
+    done = dmpc("run", str(scenario), "--days", repr(STEPS * SAMPLING_S / 86400), "--out", str(out), "--no-plots")
     assert done.returncode == 0, done.stderr[-3000:]
     return out
 
