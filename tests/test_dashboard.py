@@ -409,7 +409,7 @@ def runs(tmp_path_factory):
     r = Runs(root)
     days = str(STEPS * 900 / 86400)
     scenario = root / "three_agents.toml"
-    scenario.write_text(f'extends = "{(SCENARIO_DIR / "six_rooms.toml").resolve()}"\nmpc_rooms = {json.dumps(AGENTS)}\nhorizon_steps = 24\n')
+    scenario.write_text(f'extends = "{(SCENARIO_DIR / "six_rooms.toml").resolve()}"\nmpc_rooms = {json.dumps(AGENTS)}\n')
     processes = []
     try:
         watched = start(["run", str(scenario), "--days", days, "--out", str(r.watched), "--no-plots", "--dashboard", "127.0.0.1:0"], root / "watched.log")

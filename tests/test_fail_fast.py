@@ -135,9 +135,9 @@ def test_a_plant_whose_integrator_fails_ends_the_run_within_seconds_naming_it(tm
 def test_a_zone_whose_problem_raises_ends_the_run_within_seconds_naming_it(tmp_path):
     ran, out, _ = run_with_fault(tmp_path, "zone-solver-raises", "zone", 1, zone="room3")
     kpis, exited = assert_one_line_and_a_readable_run_directory(ran, out, "zone room3", "FloatingPointError: room3: NaN in the NLP")
-    # its token may go (the session closes) a moment before the process has ended: then step 1 is
-    # finished with room3 on the fallback controller, and the exit is seen at step 2
-    assert kpis["steps"] in (1, 2)
+    # its token may go (the session closes) a moment before the process has ended: the steps finished
+    # meanwhile (fast on a 6 h horizon) have room3 on the fallback controller; the run stops before its end
+    assert 1 <= kpis["steps"] < 6
     assert kpis["fallback_steps_by_zone"]["room3"] == kpis["steps"] - 1
     assert_ended_soon_after_the_failure(out, "zone-room3.log")
 

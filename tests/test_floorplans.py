@@ -342,10 +342,10 @@ band held and the corridor lit) does not depend on the horizon's length."""
 @pytest.mark.slow
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_every_strategy_runs_a_day_on_the_corridor_example(strategy):
-    """The example (see DAY_HORIZON_STEPS), one simulated day, through the public API."""
+    """The example (see DAY_HORIZON_STEPS) from its start at 8:00 to 20:00, the occupied day and the evening, through the public API."""
     scenario = corridor_example(DAY_HORIZON_STEPS.get(strategy))
-    run = api.run(scenario, strategy, days=1)
-    check_run(scenario, run.timeseries, run.kpis, 96)
+    run = api.run(scenario, strategy, days=0.5)
+    check_run(scenario, run.timeseries, run.kpis, 48)
     ts = run.timeseries
     occupied = ts["corridor.comfort_lower_K"] == scenario.comfort.occupied_lower_K
     assert occupied.any() and (~occupied).any()

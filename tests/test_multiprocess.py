@@ -35,7 +35,7 @@ def dmpc(*args: str) -> subprocess.Popen:
 
 def test_distributed_run_over_zenoh_reaches_consensus_and_writes_the_run_directory(tmp_path):
     out = tmp_path / "run"
-    proc = dmpc("run", "--days", str(4 * 900 / 86400), "--out", str(out))
+    proc = dmpc("run", str(six_rooms_6h(tmp_path)), "--days", str(4 * 900 / 86400), "--out", str(out))
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr[-3000:]
     kpis = json.loads((out / "kpis.json").read_text())
