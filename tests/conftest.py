@@ -8,7 +8,16 @@ import pytest
 from dmpc.scenarios.schema import load_scenario
 
 PROCESS_MARKERS = ("multiprocess", "container")  # "long" tests that start processes are marked multiprocess too
-LIGHT_PROCESS_MODULES = {"test_bus_delivery", "test_deployment", "test_fmu_plant", "test_messages_bus", "test_process_shape", "test_run_keys", "test_security"}
+LIGHT_PROCESS_MODULES = {
+    "test_bus_delivery",
+    "test_deployment",
+    "test_fmu_plant",
+    "test_messages_bus",
+    "test_process_shape",
+    "test_replay_cooperative",
+    "test_run_keys",
+    "test_security",
+}
 """Modules whose processes are few and mostly idle (single processes refusing input, one- and
 two-room FMU runs, a few sessions exchanging messages): they run beside the in-process tests, at the
 same time as the process group, and no deadline of theirs is near what they take."""

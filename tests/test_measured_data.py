@@ -107,9 +107,11 @@ def test_example_runs_rule_based(example):
     assert np.isfinite(result.timeseries.filter(regex=r"^room\d\.air_temperature_K$").to_numpy()).all()
 
 
-@pytest.mark.slow  # six 96-interval NLPs per step, like the MPC runs of test_closed_loop
+@pytest.mark.slow  # six NLPs per step, like the MPC runs of test_closed_loop
 def test_example_runs_decentralized(example):
-    result = run_closed_loop(example, "decentralized", steps=2)
+    short = example.model_copy(deep=True)
+    short.horizon_steps = 24  # 6 h: the measured weather is read all the same, the solves three times faster
+    result = run_closed_loop(short, "decentralized", steps=2)
     assert len(result.timeseries) == 2
     assert not any(e["event"] == "solver_failure" for e in result.events)
     assert np.isfinite(result.timeseries.filter(regex=r"^room\d\.air_temperature_K$").to_numpy()).all()

@@ -91,10 +91,10 @@ def test_a_zone_killed_mid_run_is_dropped_and_the_run_completes(tmp_path):
 
 def test_ctrl_c_stops_every_process_and_leaves_a_readable_run_directory(tmp_path):
     out = tmp_path / "run"
-    proc = dmpc("run", "--days", "1", "--out", str(out), "--no-plots")
+    proc = dmpc("run", str(six_rooms_6h(tmp_path)), "--days", "1", "--out", str(out), "--no-plots")
     try:
         wait_for_event(out / "events.jsonl", lambda e: e["event"] == "zone_registered", 120)
-        time.sleep(10)
+        time.sleep(6)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:

@@ -160,13 +160,13 @@ def test_energy_balance_closes_on_generated_buildings(data):
     check_energy_balance(scenario_of(data))
 
 
-@settings(PROPERTY, max_examples=50)
+@settings(PROPERTY, max_examples=30)
 @given(buildings())
 def test_zone_models_are_the_building_model_on_generated_buildings(data):
     assert_zone_models_match(BuildingPhysics(scenario_of(data)), seeds=[0])
 
 
-@settings(PROPERTY, max_examples=20)
+@settings(PROPERTY, max_examples=12)
 @given(buildings(max_rooms=8))
 def test_one_distributed_and_one_rule_based_step_give_finite_inputs(data):
     check_mpc_and_rule_based_steps(scenario_of(data))

@@ -58,7 +58,7 @@ def assert_declares_its_role(log: list[tuple[str, str]], role: Role, who: str) -
 @pytest.mark.multiprocess
 def test_each_process_declares_exactly_its_roles_lists(tmp_path):
     scenario_file = tmp_path / "two_agents.toml"
-    scenario_file.write_text(f'extends = "{(SCENARIO_DIR / "six_rooms.toml").resolve()}"\nmpc_rooms = {json.dumps(AGENTS)}\n')
+    scenario_file.write_text(f'extends = "{(SCENARIO_DIR / "six_rooms.toml").resolve()}"\nmpc_rooms = {json.dumps(AGENTS)}\nhorizon_steps = 24\n')
     scenario = load_scenario(scenario_file)
     run_id = f"shape{uuid.uuid4().hex[:8]}"
     keys = BusKeys(run_prefix(scenario, run_id))
