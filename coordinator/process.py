@@ -126,6 +126,7 @@ class Coordinator(InboxLoop):
         self.signals: dict[int, PlantSignals] = {}  # step -> what the building measured after it (for the controller above)
         self.plant_alive: set[str] = set()
         self.plant_changed_at = time.monotonic()  # when plant_alive last became empty or not (the plant waits count from it)
+        self.plant_left_at_step = 0  # the step under way when the last plant left
         self.messages: dict[tuple, object] = {}  # (kind, step, iteration, zone) -> message
         # (kind, step, iteration) -> the zones whose message of that kind is in self.messages: what the
         # waits test after every message, as set operations (a scan of self.messages per message is
@@ -228,6 +229,7 @@ class Coordinator(InboxLoop):
                 else:
                     self.events.emit("plant_left", self.run_log.steps_done, incarnation=item.incarnation)
                     if not self.plant_alive:
+                        self.plant_left_at_step = self.run_log.steps_done
                         log.warning(
                             "the plant (%s) left at step %d; waiting up to %.0f s for a plant to take over "
                             "(start it again: dmpc plant ... with the same --run-id)",
@@ -603,10 +605,8 @@ class Coordinator(InboxLoop):
         self.publish(self.keys.plant_trigger(), self.current_trigger)
         answered = self.wait_for_plant(lambda: step in self.measurements)
         self.current_trigger = None
-        if not answered:
-            waited = self.settings.plant_timeout_s if self.plant_alive else self.scenario.faults.plant_wait_s
-            why = "it is alive but silent" if self.plant_alive else "no plant is alive on the bus"
-            raise PlantLost(f"the plant did not answer the trigger of step {step} within {waited:.0f} s ({why})")
+        if not answered:  # a plant alive but silent (without one, tend() ends the wait)
+            raise PlantLost(f"the plant did not answer the trigger of step {step} within {self.settings.plant_timeout_s:.0f} s (it is alive but silent)")
         measurement = self.measurements.pop(step)
         if self.controller is not None:
             self.observe_signals(step, measurement.incarnation)
@@ -620,20 +620,30 @@ class Coordinator(InboxLoop):
         return outcome
 
     def wait_for_plant(self, ready) -> bool:
-        """Absorb inbox items until ``ready()`` (True). False once a live plant has been silent for the
-        plant timeout, or no plant has been alive for ``faults.plant_wait_s``, each counted from the
-        later of the call and the plant's last coming or going (a plant back meanwhile is briefed, and
-        answers or hands over what it ran alone)."""
+        """Absorb inbox items until ``ready()`` (True); False once a live plant has been silent for the
+        plant timeout, counted from the later of the call and the plant's coming back. While no plant
+        is alive, :meth:`tend` bounds the wait (a plant back meanwhile is briefed, and answers or
+        hands over what it ran alone)."""
         called = time.monotonic()
         while True:
             alive = bool(self.plant_alive)
-            limit = self.settings.plant_timeout_s if alive else self.scenario.faults.plant_wait_s
-            remaining = max(called, self.plant_changed_at) + limit - time.monotonic()
-            if self.wait_until(lambda: ready() or bool(self.plant_alive) != alive, max(remaining, 0.0)):
+            remaining = max(called, self.plant_changed_at) + self.settings.plant_timeout_s - time.monotonic() if alive else None
+            if self.wait_until(lambda: ready() or bool(self.plant_alive) != alive, None if remaining is None else max(remaining, 0.0)):
                 if ready():
                     return True
                 continue
             return False
+
+    def tend(self) -> float | None:
+        """A plant seen in this run and then gone for ``faults.plant_wait_s`` ends the run
+        (:class:`~dmpc.errors.PlantLost`) in whatever the coordinator waits for: the zones of a step
+        under way wait for the plant's forecasts too. Otherwise: when that would fall due."""
+        if not self.plant_seen or self.plant_alive:
+            return None
+        wait_s = self.scenario.faults.plant_wait_s
+        if time.monotonic() - self.plant_changed_at >= wait_s:
+            raise PlantLost(f"the plant left at step {self.plant_left_at_step} and no plant came back within {wait_s:.0f} s (no plant is alive on the bus)")
+        return self.plant_changed_at + wait_s
 
     def observe_signals(self, step: int, plant: str, wait: bool = True) -> None:
         """The building controller reads what the building measured after ``step``, from the plant

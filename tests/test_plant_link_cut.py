@@ -196,7 +196,9 @@ PLANT_WAIT_S = 6.0
 @pytest.mark.fault
 def test_a_plant_link_cut_longer_than_the_plant_wait_stops_the_run_in_one_line_and_resume_loses_no_step(tmp_path):
     """The 150 s cut of issue 26 against the default 120 s, scaled: the coordinator waits PLANT_WAIT_S
-    for an absent plant, the link stays cut until it has stopped."""
+    for an absent plant, the link stays cut until it has stopped. Wherever in the step the cut lands
+    (the zones of a step under way wait for the plant's forecasts; the iteration deadline is 120 s),
+    the coordinator stops PLANT_WAIT_S after the plant left."""
     scenario = scenario_file(tmp_path, plant_wait_s=PLANT_WAIT_S)
     endpoint = free_local_endpoint()
     run_id, out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
@@ -238,8 +240,9 @@ def test_a_plant_link_cut_longer_than_the_plant_wait_stops_the_run_in_one_line_a
     assert "Traceback" not in stopped, stopped[-3000:]
     errors = [line for line in stopped.splitlines() if line.startswith("dmpc: error:")]
     assert len(errors) == 1, stopped[-3000:]
-    assert f"within {PLANT_WAIT_S:.0f} s (no plant is alive on the bus)" in errors[0] and f"dmpc coordinator --resume {out}" in errors[0], errors[0]
-    assert stopped_after_s < PLANT_WAIT_S + 30, f"the coordinator stopped {stopped_after_s:.0f} s after the cut"
+    assert f"no plant came back within {PLANT_WAIT_S:.0f} s (no plant is alive on the bus)" in errors[0], errors[0]
+    assert f"dmpc coordinator --resume {out}" in errors[0], errors[0]
+    assert stopped_after_s < PLANT_WAIT_S + 20, f"the coordinator stopped {stopped_after_s:.0f} s after the cut"
     alone_in_log = sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", procs.log("plant")))
     assert len(alone_in_log) >= 2
     record, ts, events = assert_no_step_lost(out, alone_in_log)
