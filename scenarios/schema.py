@@ -370,9 +370,10 @@ class Faults(_Strict):
     )
     plant_wait_s: PositiveFloat = Field(
         default=300.0,
-        description="Wall time the coordinator waits, while no plant is alive on the bus (a plant restarting, its link cut), for one "
-        "to answer its trigger before the run stops, s. A plant alive but silent is waited for the coordinator's plant timeout "
-        "(dmpc run/coordinator --plant-timeout) instead. The zones are not stopped then: dmpc coordinator --resume continues the run",
+        description="Wall time the coordinator waits for a plant to come back once no plant is alive on the bus (a plant restarting, "
+        "its link cut), counted from when the last one left, before the run stops, s. A plant alive but silent is waited for the "
+        "coordinator's plant timeout (dmpc run/coordinator --plant-timeout) instead. The zones are not stopped then: "
+        "dmpc coordinator --resume continues the run",
     )
 
 
