@@ -96,8 +96,8 @@ def _positive_int(text: str) -> int:
 
 
 PLANT_TIMEOUT_HELP = (
-    "s the coordinator waits for the plant's answer to a trigger; longer, the run stops in one line and "
-    "dmpc coordinator --resume RUN_DIR continues it (default 120)"
+    "s the coordinator waits for a live plant's answer to a trigger (with no plant alive: the scenario's faults.plant_wait_s); "
+    "longer, the run stops in one line and dmpc coordinator --resume RUN_DIR continues it (default 120)"
 )
 
 
