@@ -129,60 +129,93 @@ def assert_no_step_lost(out: Path, alone_in_log: list[int]) -> tuple[object, obj
     return record, ts, read_events(out / "events.jsonl")
 
 
+class CutRun:
+    """A router, the coordinator, the plant behind a CuttableProxy and the zones, each its own process,
+    started up to the record's third step; closed (everything killed, the proxy shut) on exit."""
+
+    def __init__(self, tmp_path: Path, scenario: Path, coordinator_args: tuple[str, ...] = ()):
+        self.endpoint = free_local_endpoint()
+        self.run_id, self.out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
+        self.client = ["--mode", "client", "--connect", self.endpoint]
+        self.procs = Processes(tmp_path / "logs")
+        self.proxy = None
+        try:
+            self._start(scenario, coordinator_args)
+        except BaseException:  # a run that did not come up is not left running
+            self.__exit__()
+            raise
+
+    def _start(self, scenario: Path, coordinator_args: tuple[str, ...]) -> None:
+        days = str(STEPS * 900 / 86400)
+        self.router = self.procs.start("router", ["router", "--listen", self.endpoint])
+        time.sleep(0.5)
+        self.proxy = CuttableProxy(self.endpoint)
+        self.coordinator = self.procs.start(
+            "coordinator", ["coordinator", str(scenario), *self.client, *coordinator_args, "--run-id", self.run_id, "--days", days, "--out", str(self.out)]
+        )
+        plant_client = ["--mode", "client", "--connect", self.proxy.endpoint]
+        self.procs.start("plant", ["plant", str(scenario), *plant_client, "--run-id", self.run_id, "--days", days])
+        for zone in AGENTS:
+            self.procs.start(zone, ["zone", str(scenario), "--zone", zone, *self.client, "--run-id", self.run_id])
+        wait_for_steps(self.out, 3, 300)
+
+    def __enter__(self) -> CutRun:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.procs.kill_all()
+        if self.proxy is not None:
+            self.proxy.close()
+
+    def finish(self, coordinator) -> None:
+        """``coordinator`` ends the run: it, the plant and the zones exit 0; the router is stopped."""
+        name = next(n for n, p in self.procs.started.items() if p is coordinator)
+        coordinator.wait(timeout=400)
+        assert coordinator.returncode == 0, self.procs.log(name)[-3000:]
+        for member in ["plant", *AGENTS]:
+            self.procs.started[member].wait(timeout=60)
+            assert self.procs.started[member].returncode == 0, self.procs.log(member)[-2000:]
+        self.router.send_signal(signal.SIGINT)
+        self.router.wait(timeout=30)
+
+    def steps_alone(self) -> list[int]:
+        """The steps the plant's log says it applied alone."""
+        return sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", self.procs.log("plant")))
+
+
+def cut_time_in_the_record(record) -> float:
+    """The test cuts as soon as the record holds three steps (it polls every 0.2 s): the third
+    measurement's recording time stands for the cut."""
+    return next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
+
+
 @pytest.mark.fault
 def test_a_plant_link_cut_longer_than_the_plant_timeout_and_shorter_than_the_plant_wait_loses_no_step(tmp_path):
     """The 60 s and 150 s cuts of issue 26 against a 120 s plant timeout, scaled: a PLANT_TIMEOUT_S
     timeout, the link cut for twice as long (the coordinator waits faults.plant_wait_s for an absent plant)."""
-    scenario = scenario_file(tmp_path)
-    endpoint = free_local_endpoint()
-    run_id, out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
-    days = str(STEPS * 900 / 86400)
-    procs = Processes(tmp_path / "logs")
-    proxy = None
-    try:
-        router = procs.start("router", ["router", "--listen", endpoint])
-        time.sleep(0.5)
-        proxy = CuttableProxy(endpoint)
-        client = ["--mode", "client", "--connect", endpoint]
-        timeout = ["--plant-timeout", str(PLANT_TIMEOUT_S)]
-        coordinator = procs.start("coordinator", ["coordinator", str(scenario), *client, *timeout, "--run-id", run_id, "--days", days, "--out", str(out)])
-        procs.start("plant", ["plant", str(scenario), "--mode", "client", "--connect", proxy.endpoint, "--run-id", run_id, "--days", days])
-        for zone in AGENTS:
-            procs.start(zone, ["zone", str(scenario), "--zone", zone, *client, "--run-id", run_id])
-        wait_for_steps(out, 3, 300)
-        proxy.cut()
+    with CutRun(tmp_path, scenario_file(tmp_path), ("--plant-timeout", str(PLANT_TIMEOUT_S))) as run:
+        procs = run.procs
+        run.proxy.cut()
         restore_at = time.monotonic() + 2 * PLANT_TIMEOUT_S
         deadline = time.monotonic() + 60
         while procs.log("plant").count("applied by the plant alone") < 3 or time.monotonic() < restore_at:
             assert time.monotonic() < deadline, procs.log("plant")[-2000:]
             time.sleep(0.2)  # the test reads the log another process writes
-        assert coordinator.poll() is None, procs.log("coordinator")[-3000:]
-        proxy.restore()
-        coordinator.wait(timeout=400)
-        assert coordinator.returncode == 0, procs.log("coordinator")[-3000:]
-        for name in ["plant", *AGENTS]:
-            procs.started[name].wait(timeout=60)
-            assert procs.started[name].returncode == 0, procs.log(name)[-2000:]
-        router.send_signal(signal.SIGINT)
-        router.wait(timeout=30)
-    finally:
-        procs.kill_all()
-        if proxy is not None:
-            proxy.close()
-    alone_in_log = sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", procs.log("plant")))
+        assert run.coordinator.poll() is None, procs.log("coordinator")[-3000:]
+        run.proxy.restore()
+        run.finish(run.coordinator)
+    alone_in_log = run.steps_alone()
     assert len(alone_in_log) >= 3
-    record, ts, events = assert_no_step_lost(out, alone_in_log)
+    record, ts, events = assert_no_step_lost(run.out, alone_in_log)
     assert sorted(e["step"] for e in events if e["event"] == "plant_alone") == alone_in_log
     assert any(e["event"] == "plant_rejoined" for e in events)
-    assert processes_mentioning(run_id) == []
+    assert processes_mentioning(run.run_id) == []
     print(f"plant alone in steps {alone_in_log}; coordinator: {[line for line in procs.log('coordinator').splitlines() if 'the plant is back' in line]}")
     from fault_table import detected_after, record_fault, steps_lost
 
-    # the test cuts as soon as the record holds three steps (it polls every 0.2 s): the third measurement's recording time stands for the cut
-    cut_at = next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
     record_fault(
         "the plant's link cut through a TCP proxy, longer than the plant timeout, shorter than the coordinator's wait for a plant",
-        detected_after(events, cut_at, ["plant_left"]),
+        detected_after(events, cut_time_in_the_record(record), ["plant_left"]),
         "recovered",
         steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
         f"cut {2 * PLANT_TIMEOUT_S:.0f} s against a {PLANT_TIMEOUT_S:.0f} s plant timeout; {len(alone_in_log)} step(s) applied by the plant alone, "
@@ -199,43 +232,18 @@ def test_a_plant_link_cut_longer_than_the_plant_wait_stops_the_run_in_one_line_a
     for an absent plant, the link stays cut until it has stopped. Wherever in the step the cut lands
     (the zones of a step under way wait for the plant's forecasts; the iteration deadline is 120 s),
     the coordinator stops PLANT_WAIT_S after the plant left."""
-    scenario = scenario_file(tmp_path, plant_wait_s=PLANT_WAIT_S)
-    endpoint = free_local_endpoint()
-    run_id, out = f"cut{uuid.uuid4().hex[:10]}", tmp_path / "run"
-    days = str(STEPS * 900 / 86400)
-    procs = Processes(tmp_path / "logs")
-    proxy = None
-    try:
-        router = procs.start("router", ["router", "--listen", endpoint])
-        time.sleep(0.5)
-        proxy = CuttableProxy(endpoint)
-        client = ["--mode", "client", "--connect", endpoint]
-        coordinator = procs.start("coordinator", ["coordinator", str(scenario), *client, "--run-id", run_id, "--days", days, "--out", str(out)])
-        procs.start("plant", ["plant", str(scenario), "--mode", "client", "--connect", proxy.endpoint, "--run-id", run_id, "--days", days])
-        for zone in AGENTS:
-            procs.start(zone, ["zone", str(scenario), "--zone", zone, *client, "--run-id", run_id])
-        wait_for_steps(out, 3, 300)
-        proxy.cut()
+    with CutRun(tmp_path, scenario_file(tmp_path, plant_wait_s=PLANT_WAIT_S)) as run:
+        procs, out = run.procs, run.out
+        run.proxy.cut()
         cut_at = time.monotonic()
-        coordinator.wait(timeout=120)
+        run.coordinator.wait(timeout=120)
         stopped_after_s = time.monotonic() - cut_at
-        assert coordinator.returncode == 1, procs.log("coordinator")[-3000:]
+        assert run.coordinator.returncode == 1, procs.log("coordinator")[-3000:]
         for name in ["plant", *AGENTS]:
             assert procs.started[name].poll() is None, f"{name} was stopped with the coordinator:\n{procs.log(name)[-2000:]}"
-        proxy.restore()
+        run.proxy.restore()
         procs.wait_for_output("plant", "applied by the plant alone", 60)
-        resumed = procs.start("resumed", ["coordinator", "--resume", str(out), *client])
-        resumed.wait(timeout=400)
-        assert resumed.returncode == 0, procs.log("resumed")[-3000:]
-        for name in ["plant", *AGENTS]:
-            procs.started[name].wait(timeout=60)
-            assert procs.started[name].returncode == 0, procs.log(name)[-2000:]
-        router.send_signal(signal.SIGINT)
-        router.wait(timeout=30)
-    finally:
-        procs.kill_all()
-        if proxy is not None:
-            proxy.close()
+        run.finish(procs.start("resumed", ["coordinator", "--resume", str(out), *run.client]))
     stopped = procs.log("coordinator")
     assert "Traceback" not in stopped, stopped[-3000:]
     errors = [line for line in stopped.splitlines() if line.startswith("dmpc: error:")]
@@ -243,20 +251,19 @@ def test_a_plant_link_cut_longer_than_the_plant_wait_stops_the_run_in_one_line_a
     assert f"no plant came back within {PLANT_WAIT_S:.0f} s (no plant is alive on the bus)" in errors[0], errors[0]
     assert f"dmpc coordinator --resume {out}" in errors[0], errors[0]
     assert stopped_after_s < PLANT_WAIT_S + 20, f"the coordinator stopped {stopped_after_s:.0f} s after the cut"
-    alone_in_log = sorted(int(s) for s in re.findall(r"step (\d+) applied by the plant alone", procs.log("plant")))
+    alone_in_log = run.steps_alone()
     assert len(alone_in_log) >= 2
     record, ts, events = assert_no_step_lost(out, alone_in_log)
     resumed_at = next(e for e in events if e["event"] == "coordinator_resumed")
     assert resumed_at["steps_applied_by_plant_alone"] >= 1
     for zone in AGENTS:  # the zones that waited took part again after the resume
         assert not ts.loc[ts.step >= resumed_at["step"], f"{zone}.fallback"].all(), zone
-    assert processes_mentioning(run_id) == []
+    assert processes_mentioning(run.run_id) == []
     from fault_table import detected_after, record_fault, steps_lost
 
-    cut_at_recorded = next(r.t for r in record.recorded_messages if r.message is not None and r.kind == "plant_measurement" and r.message.step == 2)
     record_fault(
         "the plant's link cut through a TCP proxy, longer than the coordinator's wait for a plant; then --resume",
-        detected_after(events, cut_at_recorded, ["plant_left"]),
+        detected_after(events, cut_time_in_the_record(record), ["plant_left"]),
         "recovered",
         steps_lost(record.planned_steps, record.measured_steps, ts["step"]),
         f"the coordinator stopped in one line {stopped_after_s:.1f} s after the cut (plant_wait_s {PLANT_WAIT_S:.0f} s), the zones waited; "
