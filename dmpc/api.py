@@ -12,12 +12,14 @@ Each function below says what it reads and writes; the docs' Python API page lis
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import datetime as dt
 import json
 import math
 import multiprocessing
 import os
 import shutil
+import signal
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -170,7 +172,8 @@ def _run_in_parallel(scenario: Scenario, strategies, days, out: Path, progress_f
     order = sorted(strategies, key=LONGEST_FIRST.index)
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(order)), mp_context=context, initializer=_comparison_worker_signals)
     try:
-        futures = {s: pool.submit(_run_one, scenario, s, days, out, progress_for, plots) for s in order}
+        with _ctrl_c_held():  # the submits start the workers; they inherit the held Ctrl-C
+            futures = {s: pool.submit(_run_one, scenario, s, days, out, progress_for, plots) for s in order}
         return {s: futures[s].result() for s in strategies}
     except KeyboardInterrupt:
         _stop_workers(pool)
@@ -184,14 +187,27 @@ WORKER_STOP_S = 10.0
 run directory) before it kills it."""
 
 
+@contextlib.contextmanager
+def _ctrl_c_held():
+    """SIGINT blocked in this thread while the pool starts its workers, released (and any Ctrl-C that
+    came meanwhile delivered) after. A spawned worker inherits the block, so a Ctrl-C during its
+    interpreter's start and its imports, before :func:`_comparison_worker_signals` runs, stays
+    pending instead of raising a KeyboardInterrupt traceback out of the import."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _comparison_worker_signals() -> None:
     """In a comparison's worker: Ctrl-C, which a terminal sends the whole process group, is left to the
-    parent (it stops the workers); SIGTERM interrupts the worker's run as it does ``dmpc run``'s."""
-    import signal
-
+    parent (it stops the workers): ignored first, which drops one held since the worker started, then
+    unblocked. SIGTERM interrupts the worker's run as it does ``dmpc run``'s."""
     from .interrupts import install
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     install((signal.SIGTERM,))
 
 

@@ -73,10 +73,11 @@ def test_a_signal_inside_a_solve_raises_after_it_instead_of_a_failed_solve(signu
     assert "Traceback" not in err, err[-2000:]
 
 
-def test_ctrl_c_stops_a_parallel_comparison_and_its_workers(tmp_path):
-    """``dmpc compare --jobs 2``: a terminal's Ctrl-C reaches the whole process group, workers in the
-    middle of their runs' solves too. The comparison ends with status 130 and one line, and no
-    worker outlives it."""
+@pytest.mark.parametrize("moment", ["workers_starting", "workers_solving"])
+def test_ctrl_c_stops_a_parallel_comparison_and_its_workers(tmp_path, moment):
+    """``dmpc compare --jobs 2``: a terminal's Ctrl-C reaches the whole process group, workers still
+    importing (just started) or in the middle of their runs' solves. The comparison ends with status
+    130 and one line, no traceback, and no worker outlives it."""
     out = tmp_path / "compare"
     argv = [sys.executable, "-m", "dmpc.cli", "compare", "six_rooms", "--strategies", "centralized,distributed", "--jobs", "2", "--days", "0.25"]
     argv += ["--no-plots", "--out", str(out)]
@@ -84,7 +85,20 @@ def test_ctrl_c_stops_a_parallel_comparison_and_its_workers(tmp_path):
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)
     )
     try:
-        time.sleep(15.0)  # the workers build their solvers and solve
+        if moment == "workers_starting":
+            # from its first sample on, a worker holds or ignores Ctrl-C: one that arrives during its
+            # interpreter's start and imports would otherwise end it with a KeyboardInterrupt traceback
+            exposed, sampled_until = [], time.monotonic() + 60.0
+            while time.monotonic() < sampled_until:
+                workers = workers_of_session(process.pid)
+                exposed += [pid for pid in workers if not ctrl_c_held_or_ignored(pid)]
+                if len(workers) == 2 and sampled_until - time.monotonic() > 3.0:
+                    sampled_until = time.monotonic() + 3.0  # both started: their first seconds
+                time.sleep(0.01)
+            assert len(workers_of_session(process.pid)) == 2, "the two workers never started"
+            assert not exposed, f"workers {sorted(set(exposed))} took Ctrl-C while starting"
+        else:
+            time.sleep(15.0)  # the workers build their solvers and solve
         assert process.poll() is None, "the comparison ended before the signal"
         os.killpg(process.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to every process of the group
         stdout, err = process.communicate(timeout=120)
@@ -110,3 +124,26 @@ def processes_of_session(session: int) -> list[int]:
         if entry.name.isdigit() and int(fields[3]) == session and fields[0] != "Z":
             found.append(int(entry.name))
     return found
+
+
+def workers_of_session(session: int) -> list[int]:
+    """Pids of a comparison's spawned workers in the session ``session``."""
+    found = []
+    for pid in processes_of_session(session):
+        try:
+            command = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"multiprocessing.spawn" in command:
+            found.append(pid)
+    return found
+
+
+def ctrl_c_held_or_ignored(pid: int) -> bool:
+    """Whether SIGINT is blocked or ignored in ``pid``'s main thread (True when it has gone)."""
+    try:
+        status = dict(line.split(":\t", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":\t" in line)
+    except OSError:
+        return True
+    sigint = 1 << (signal.SIGINT - 1)
+    return bool((int(status["SigBlk"], 16) | int(status["SigIgn"], 16)) & sigint)
