@@ -102,9 +102,27 @@ class _RunSeries:
         return total / 1000.0
 
 
+MARGINS_IN = {"left": 0.85, "right": 0.85, "bottom": 0.5, "top": 0.8, "row_gap": 0.3, "col_gap": 0.85}
+"""Fixed margins and gaps around the axes, inches: room for tick labels, axis labels (a twin axis's on
+the right) and the title. A layout engine would find them per figure at about half of the drawing's
+time; every figure here has the same furniture."""
+
+
 def _new_figure(rows: int, cols: int = 1, width: float = 11.0, row_height: float = 2.6) -> tuple[Figure, np.ndarray]:
-    figure = Figure(figsize=(width, max(3.0, row_height * rows + 0.8)), layout="constrained")
+    height = max(3.0, row_height * rows + 0.8)
+    figure = Figure(figsize=(width, height))
     FigureCanvasAgg(figure)
+    m = MARGINS_IN
+    axes_height = (height - m["top"] - m["bottom"] - (rows - 1) * m["row_gap"]) / rows
+    axes_width = (width - m["left"] - m["right"] - (cols - 1) * m["col_gap"]) / cols
+    figure.subplots_adjust(
+        left=m["left"] / width,
+        right=1.0 - m["right"] / width,
+        bottom=m["bottom"] / height,
+        top=1.0 - m["top"] / height,
+        hspace=m["row_gap"] / axes_height,
+        wspace=m["col_gap"] / axes_width,
+    )
     axes = figure.subplots(rows, cols, sharex=True, squeeze=False)
     for ax in axes[-1]:
         ax.set_xlabel("time since start, h")
