@@ -315,7 +315,15 @@ def cmd_coordinator(args) -> int:
     _say_if_unkeyed("coordinator", run_key)
     try:
         kpis = coordinator_main(
-            scenario, _bus_config(args), steps, out, run_id=run_id, settings=settings, progress=Progress(settings.strategy), resume=bool(args.resume)
+            scenario,
+            _bus_config(args),
+            steps,
+            out,
+            run_id=run_id,
+            settings=settings,
+            progress=Progress(settings.strategy),
+            resume=bool(args.resume),
+            plots=not args.no_plots,
         )
     except ResumeError as exc:
         raise UserError(f"--resume {args.resume}: {exc}") from None
@@ -657,6 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
                 help="distributed (Nash + ADMM) or decentralized (one solve per step) with zone agents; rule-based or centralized decided here, for every room",
             )
             p.add_argument("--out", default=None, help="run directory")
+            p.add_argument("--no-plots", action="store_true", help="skip the PNG figures (dmpc inspect RUN_DIR --export DIR draws them later)")
             p.add_argument("--iteration-timeout", type=_positive_seconds, default=120.0, help="s a zone may take for one iteration")
             p.add_argument("--startup-timeout", type=_positive_seconds, default=180.0, help="s to wait for every zone and the plant")
             p.add_argument("--plant-timeout", type=_positive_seconds, default=120.0, help=PLANT_TIMEOUT_HELP)

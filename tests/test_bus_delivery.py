@@ -221,7 +221,7 @@ def test_every_control_message_of_a_run_arrives_with_the_machine_and_the_bus_loa
         flood = procs.start("flood", args, program=program)
         procs.wait_for_output("flood", "flooding", 30)
         burners = [procs.start(f"burner{i}", ["-c", "while True: pass"], program=[sys.executable]) for i in range(2)]
-        coordinator = procs.start("coordinator", ["coordinator", str(scenario), *client, "--days", days, "--out", str(out)])
+        coordinator = procs.start("coordinator", ["coordinator", str(scenario), *client, "--days", days, "--out", str(out), "--no-plots"])
         plant = procs.start("plant", ["plant", str(scenario), *client, "--days", days])
         zones = [procs.start(z, ["zone", str(scenario), "--zone", z, *client]) for z in AGENTS]
         coordinator.wait(timeout=300)

@@ -71,7 +71,7 @@ def test_a_run_through_a_router_started_after_its_clients(tmp_path):
     client = ["--mode", "client", "--connect", endpoint, "--run-id", run_id, "--key-file", str(key)]
     procs = Processes(tmp_path / "logs")
     try:
-        coordinator = procs.start("coordinator", ["coordinator", "six_rooms", *client, "--days", days, "--out", str(out)])
+        coordinator = procs.start("coordinator", ["coordinator", "six_rooms", *client, "--days", days, "--out", str(out), "--no-plots"])
         procs.wait_for_output("coordinator", "waiting until the router is up", 60)
         plant = procs.start("plant", ["plant", "six_rooms", *client, "--days", days])
         zones = [procs.start(f"room{i}", ["zone", "six_rooms", "--zone", f"room{i}", *client]) for i in range(1, 7)]

@@ -61,7 +61,8 @@ class Run:
         self.procs = Processes(tmp_path / "logs")
         self.router = self.procs.start("router", ["router", "--listen", self.endpoint])
         self.coordinator = self.procs.start(
-            "coordinator", ["coordinator", str(scenario), *self.client, "--run-id", self.run_id, "--days", self.days, "--out", str(self.out), *coordinator_args]
+            "coordinator",
+            ["coordinator", str(scenario), *self.client, "--run-id", self.run_id, "--days", self.days, "--out", str(self.out), "--no-plots", *coordinator_args],
         )
         self.plant = self.start_plant("plant")
         self.agents = load_scenario(scenario).agent_rooms
@@ -121,7 +122,7 @@ def test_a_killed_coordinator_resumes_from_its_record_and_the_plant_carries_on_m
         run.coordinator.wait(timeout=30)
         # the plant notices, waits plant_autonomous_after_s, and applies steps on its own
         run.procs.wait_for_output("plant", "applied by the plant alone", 60)
-        resumed = run.procs.start("resumed", ["coordinator", "--resume", str(run.out), *run.client])
+        resumed = run.procs.start("resumed", ["coordinator", "--resume", str(run.out), "--no-plots", *run.client])
         run.finish(resumed)
     finally:
         run.procs.kill_all()
@@ -477,7 +478,7 @@ def killed_and_resumed(tmp_path: Path, strategy: str, steps: int, horizon_steps:
     try:
         router = procs.start("router", ["router", "--listen", endpoint])
         coordinator = procs.start(
-            "coordinator", ["coordinator", str(path), *client, "--run-id", run_id, "--days", days, "--out", str(out), "--strategy", strategy]
+            "coordinator", ["coordinator", str(path), *client, "--run-id", run_id, "--days", days, "--out", str(out), "--strategy", strategy, "--no-plots"]
         )
         plant = procs.start("plant", ["plant", str(path), *client, "--run-id", run_id, "--days", days])
         deadline = time.monotonic() + 240
@@ -495,7 +496,7 @@ def killed_and_resumed(tmp_path: Path, strategy: str, steps: int, horizon_steps:
         plant.send_signal(signal.SIGCONT)
         killed_at_step = read_record(out).complete_steps
         assert kill_after <= killed_at_step < steps
-        resumed = procs.start("resumed", ["coordinator", "--resume", str(out), *client])
+        resumed = procs.start("resumed", ["coordinator", "--resume", str(out), "--no-plots", *client])
         resumed.wait(timeout=400)
         assert resumed.returncode == 0, procs.log("resumed")[-3000:]
         plant.wait(timeout=60)

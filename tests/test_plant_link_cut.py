@@ -151,7 +151,8 @@ class CutRun:
         time.sleep(0.5)
         self.proxy = CuttableProxy(self.endpoint)
         self.coordinator = self.procs.start(
-            "coordinator", ["coordinator", str(scenario), *self.client, *coordinator_args, "--run-id", self.run_id, "--days", days, "--out", str(self.out)]
+            "coordinator",
+            ["coordinator", str(scenario), *self.client, *coordinator_args, "--run-id", self.run_id, "--days", days, "--out", str(self.out), "--no-plots"],
         )
         plant_client = ["--mode", "client", "--connect", self.proxy.endpoint]
         self.procs.start("plant", ["plant", str(scenario), *plant_client, "--run-id", self.run_id, "--days", days])
@@ -243,7 +244,7 @@ def test_a_plant_link_cut_longer_than_the_plant_wait_stops_the_run_in_one_line_a
             assert procs.started[name].poll() is None, f"{name} was stopped with the coordinator:\n{procs.log(name)[-2000:]}"
         run.proxy.restore()
         procs.wait_for_output("plant", "applied by the plant alone", 60)
-        run.finish(procs.start("resumed", ["coordinator", "--resume", str(out), *run.client]))
+        run.finish(procs.start("resumed", ["coordinator", "--resume", str(out), "--no-plots", *run.client]))
     stopped = procs.log("coordinator")
     assert "Traceback" not in stopped, stopped[-3000:]
     errors = [line for line in stopped.splitlines() if line.startswith("dmpc: error:")]

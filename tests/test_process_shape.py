@@ -74,7 +74,7 @@ def test_each_process_declares_exactly_its_roles_lists(tmp_path):
 
     try:
         with zenoh.open(zenoh_config("router", listen=[endpoint])):
-            start("coordinator", "coordinator", str(scenario_file), *bus, "--days", days, "--out", str(tmp_path / "run"))
+            start("coordinator", "coordinator", str(scenario_file), *bus, "--days", days, "--out", str(tmp_path / "run"), "--no-plots")
             start("plant", "plant", str(scenario_file), *bus, "--days", days)
             for zone in AGENTS:
                 start(zone, "zone", str(scenario_file), "--zone", zone, *bus)
@@ -84,6 +84,7 @@ def test_each_process_declares_exactly_its_roles_lists(tmp_path):
     finally:
         procs.kill_all()
     assert json.loads((tmp_path / "run" / "kpis.json").read_text())["steps"] == 1
+    assert not (tmp_path / "run" / "plots").exists(), "dmpc coordinator --no-plots drew figures"
     assert processes_mentioning(run_id) == []
     declared = {name: [tuple(json.loads(line)) for line in (logs / f"{name}.jsonl").read_text().splitlines()] for name in procs.started}
 
