@@ -121,11 +121,10 @@ def assemble_disturbances(
     """
     occupants = occupants or {}
     door_open = door_open or {}
-    occupied_fraction = office_hours_fraction(scenario, steps)
-    occupied = occupied_fraction > 0.5
+    occupied = office_hours_fraction(scenario, steps) > 0.5
     room_shape = (len(scenario.rooms), steps)
     comfort = scenario.comfort
-    people = np.outer([r.occupants for r in scenario.rooms], occupied_fraction)
+    people = np.outer([r.occupants for r in scenario.rooms], presence_fraction(scenario, steps))
     illuminance = np.outer([r.illuminance_setpoint_lux for r in scenario.rooms], occupied)
     for i, room in enumerate(scenario.rooms):
         if room.id in occupants:
@@ -186,26 +185,43 @@ def transpose_to_facades(
 
 
 def office_hours_fraction(scenario: Scenario, steps: int) -> np.ndarray:
-    """(steps,) fraction of each sampling interval inside office hours of a working day, -.
+    """(steps,) fraction of each sampling interval inside office hours of a working day, -."""
+    office = [(begin_h, end_h, 1.0) for begin_h, end_h in merged_periods(scenario.schedule.office_hours)]
+    return daily_profile_means(scenario, steps, office, [])
 
-    Exact: the difference of the cumulative office time at the interval's two ends.
-    """
+
+def presence_fraction(scenario: Scenario, steps: int) -> np.ndarray:
+    """(steps,) mean share of each room's occupants present over each sampling interval, -: the
+    schedule's ``presence`` profiles, or all of them in office hours."""
+    schedule = scenario.schedule
+    if schedule.presence is None:
+        working = [(begin_h, end_h, 1.0) for begin_h, end_h in merged_periods(schedule.office_hours)]
+    else:
+        working = sorted(schedule.presence)
+    return daily_profile_means(scenario, steps, working, sorted(schedule.presence_other_days))
+
+
+def daily_profile_means(
+    scenario: Scenario, steps: int, working_day: list[tuple[float, float, float]], other_day: list[tuple[float, float, float]]
+) -> np.ndarray:
+    """(steps,) mean over each sampling interval of a profile that is ``share`` from ``begin_h`` to
+    ``end_h`` of each working day (``working_day``) or other day (``other_day``) and 0 elsewhere;
+    periods sorted, not overlapping. Exact: the difference of the profile's integral at the
+    interval's two ends, the integral piecewise linear between the periods' edges."""
     start = scenario.start
     start_of_day_s = start.hour * _HOUR_S + start.minute * 60.0 + start.second + start.microsecond * 1e-6
     interval_edges_s = start_of_day_s + np.arange(steps + 1) * scenario.sampling_s
     days = int(interval_edges_s[-1] // DAY_S) + 1
-    periods_h = merged_periods(scenario.schedule.office_hours)
     working_days = set(scenario.schedule.working_days)
     knots_s = [0.0]
-    office_s = [0.0]
+    integral_s = [0.0]
     for day in range(days + 1):
-        if (start.weekday() + day) % 7 not in working_days:
-            continue
-        for begin_h, end_h in periods_h:
+        periods = working_day if (start.weekday() + day) % 7 in working_days else other_day
+        for begin_h, end_h, share in periods:
             knots_s += [day * DAY_S + begin_h * _HOUR_S, day * DAY_S + end_h * _HOUR_S]
-            office_s += [office_s[-1], office_s[-1] + (end_h - begin_h) * _HOUR_S]
-    cumulative_office_s = np.interp(interval_edges_s, knots_s, office_s)
-    return np.diff(cumulative_office_s) / scenario.sampling_s
+            integral_s += [integral_s[-1], integral_s[-1] + share * (end_h - begin_h) * _HOUR_S]
+    cumulative_s = np.interp(interval_edges_s, knots_s, integral_s)
+    return np.diff(cumulative_s) / scenario.sampling_s
 
 
 def merged_periods(periods_h: list[tuple[float, float]]) -> list[tuple[float, float]]:

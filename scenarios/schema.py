@@ -206,6 +206,16 @@ class Schedule(_Strict):
         default=[(8.0, 12.0), (13.0, 18.0)], description="Occupied periods of a working day, hours [start, end)"
     )
     working_days: list[int] = Field(default=[0, 1, 2, 3, 4], description="Working weekdays, 0 = Monday")
+    presence: list[Annotated[tuple[float, float, float], Strict(False)]] | None = Field(
+        default=None,
+        description="Share of each room's occupants present, by period of a working day: [start h, end h, share], -; hours in no "
+        "period have nobody (an office's arrival, lunch and evening: [[7, 8, 0.2], [8, 12, 0.95], [12, 13, 0.5], [13, 17, 0.95], "
+        "[17, 18, 0.3]]; a share above 1 is more people than the room's occupants). Default: all of them in office hours. "
+        "Office hours alone set the comfort band, the lights and the doors",
+    )
+    presence_other_days: list[Annotated[tuple[float, float, float], Strict(False)]] = Field(
+        default=[], description="The same for the days that are not working days, -; default: nobody"
+    )
 
 
 class Blinds(_Strict):
@@ -1007,6 +1017,17 @@ class Scenario(_Strict):
         for i, (h0, h1) in enumerate(self.schedule.office_hours):
             if not (0 <= h0 < h1 <= 24):
                 problems.append(f"schedule.office_hours[{i}]: need 0 <= start < end <= 24, got [{h0}, {h1}]")
+        for name in ("presence", "presence_other_days"):
+            periods = getattr(self.schedule, name) or []
+            for i, (h0, h1, share) in enumerate(periods):
+                if not (0 <= h0 < h1 <= 24):
+                    problems.append(f"schedule.{name}[{i}]: need 0 <= start < end <= 24, got [{h0}, {h1}, {share}]")
+                if share < 0:
+                    problems.append(f"schedule.{name}[{i}]: a share of the occupants cannot be negative, got {share}")
+            ordered = sorted(range(len(periods)), key=lambda k: periods[k][0])
+            for before, after in zip(ordered, ordered[1:]):
+                if periods[after][0] < periods[before][1]:
+                    problems.append(f"schedule.{name}[{after}]: overlaps schedule.{name}[{before}]; each hour has one share")
         if not math.isfinite(self.duration_days * 86400.0 / self.sampling_s):
             problems.append(f"duration_days: {self.duration_days:g} days of {self.sampling_s:g} s sampling periods are more steps than can be counted")
         elif self.steps < 1:

@@ -312,6 +312,30 @@ def test_gains_no_building_has_are_refused_naming_the_room(tmp_path, capsys):
     assert f"{path}: rooms[0]: node room1.air would warm at 2.21e+26 K/s with every input and gain at its largest" in line, line
 
 
+def test_a_presence_share_no_building_has_is_refused_naming_the_room(tmp_path, capsys):
+    """A share of 1e28 of each room's occupants is finite; the check counts the largest share."""
+    path = scenario_file(tmp_path, "[schedule]\npresence = [[8.0, 12.0, 1e28]]")
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: 6 problems" in err and "Traceback" not in err, err
+    assert "rooms[0]: node room1.air would warm at" in err and "the schedule's presence shares" in err, err
+
+
+@pytest.mark.parametrize(
+    "text, says",
+    [
+        ("presence = [[8.0, 12.0, 1.0], [11.0, 13.0, 0.5]]", "schedule.presence[1]: overlaps schedule.presence[0]; each hour has one share"),
+        ("presence = [[12.0, 8.0, 1.0]]", "schedule.presence[0]: need 0 <= start < end <= 24, got [12.0, 8.0, 1.0]"),
+        ("presence_other_days = [[8.0, 12.0, -0.5]]", "schedule.presence_other_days[0]: a share of the occupants cannot be negative, got -0.5"),
+        ("presence = [[8.0, 12.0]]", "schedule.presence[0]"),
+    ],
+)
+def test_a_presence_profile_that_is_not_one_is_refused_naming_the_period(tmp_path, capsys, text, says):
+    path = scenario_file(tmp_path, f"[schedule]\n{text}")
+    line = refusal(capsys, ["check", str(path)])
+    assert says in line, line
+
+
 def test_every_packaged_building_is_well_inside_the_limits():
     from dmpc.model.plausible import MAX_RATE_K_S, MIN_TIME_CONSTANT_S, peak_rates_K_s, time_constants_s
 

@@ -154,6 +154,24 @@ def test_intervals_partly_in_office_hours_count_by_overlap():
     np.testing.assert_array_equal(disturbances.occupied, [False, True, True, True, False, False])
 
 
+def test_a_presence_profile_sets_the_people_and_office_hours_still_set_the_band():
+    """Occupants follow the schedule's ``presence`` shares, averaged exactly over each interval;
+    the comfort band, the lights and ``occupied`` keep to office hours (8-12, 13-18)."""
+    scenario = six_rooms(start=MONDAY.replace(hour=6, minute=30), sampling_s=3600.0)
+    scenario.schedule.presence = [(7.0, 8.0, 0.2), (8.0, 12.0, 0.95), (12.0, 13.0, 0.5), (13.0, 17.0, 0.95), (17.0, 18.0, 0.3)]
+    scenario.schedule.presence_other_days = [(9.0, 12.0, 0.1)]
+    disturbances = disturbances_for(scenario, 6 * 24)  # Monday 6:30 to Sunday 6:30, hourly
+    room2 = disturbances.occupants[scenario.room_ids.index("room2")] / scenario.rooms[scenario.room_ids.index("room2")].occupants
+    # 6:30-7:30, 7:30-8:30, 8:30-9:30, 11:30-12:30, 12:30-13:30, 16:30-17:30, 17:30-18:30, 18:30-19:30 on Monday
+    monday = {0: 0.5 * 0.2, 1: 0.5 * 0.2 + 0.5 * 0.95, 2: 0.95, 5: (0.95 + 0.5) / 2, 6: (0.5 + 0.95) / 2, 10: (0.95 + 0.3) / 2, 11: 0.5 * 0.3, 12: 0.0}
+    np.testing.assert_allclose([room2[k] for k in monday], list(monday.values()), rtol=0, atol=1e-12)
+    saturday = 5 * 24 - 6.5  # hours from the start to Saturday 0:00
+    index = {h: int(saturday + h) for h in (8.5, 9.5, 11.5, 12.5)}  # the intervals starting 8:30, 9:30, 11:30, 12:30
+    np.testing.assert_allclose([room2[index[h]] for h in index], [0.05, 0.1, 0.05, 0.0], rtol=0, atol=1e-12)
+    assert disturbances.occupied[2] and not disturbances.occupied[0] and not disturbances.occupied[6]  # 8:30, 6:30, 12:30
+    np.testing.assert_array_equal(disturbances.illuminance_setpoint_lux[:, 6], 0.0)  # lunch: some people, no band, no lights
+
+
 def test_doors_follow_their_rule():
     scenario = six_rooms(start=MONDAY, sampling_s=900.0)
     scenario.couplings[0].door.open = "never"

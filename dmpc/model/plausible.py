@@ -70,10 +70,14 @@ def time_constants_s(scenario: Scenario) -> tuple[list[str], np.ndarray]:
 
 def peak_rates_K_s(scenario: Scenario) -> tuple[list[str], np.ndarray]:
     """Every node of the building and how fast it warms at the initial state with every input and gain
-    at its largest: full convector and CCA flow, blinds open, lamps at full, every occupant present,
-    the sun at PEAK_IRRADIANCE_W_M2 on every facade, doors shut, K/s."""
+    at its largest: full convector and CCA flow, blinds open, lamps at full, every occupant present
+    (times the schedule's largest presence share), the sun at PEAK_IRRADIANCE_W_M2 on every facade,
+    doors shut, K/s."""
     from .physics import DISTURBANCE_NAMES, INPUT_NAMES
 
+    schedule = scenario.schedule
+    shares = [share for _, _, share in [*(schedule.presence or [(0.0, 24.0, 1.0)]), *schedule.presence_other_days]]
+    presence_max = max(shares, default=0.0)
     physics = BuildingPhysics(scenario)
     model = physics.building_model
     inputs, gains = [], []
@@ -87,7 +91,11 @@ def peak_rates_K_s(scenario: Scenario) -> tuple[list[str], np.ndarray]:
             "artificial_illuminance_lux": ARTIFICIAL_LIGHT_MAX_LUX,
         }
         inputs += [largest[name] for name in INPUT_NAMES]
-        drive = {"outdoor_temperature_K": room.initial_temperature_K, "facade_irradiance_W_m2": PEAK_IRRADIANCE_W_M2, "occupants": float(room.occupants)}
+        drive = {
+            "outdoor_temperature_K": room.initial_temperature_K,
+            "facade_irradiance_W_m2": PEAK_IRRADIANCE_W_M2,
+            "occupants": room.occupants * presence_max,
+        }
         gains += [drive[name] for name in DISTURBANCE_NAMES]
     with np.errstate(all="ignore"):
         rates = np.array(model.function()(physics.initial_state(model.nodes), inputs, gains, np.zeros(int(model.doors.numel())))[0]).ravel()
@@ -120,7 +128,7 @@ def check_building(scenario: Scenario) -> None:
     problems += [
         f"{field}: node {name} would warm at {rate:.3g} K/s with every input and gain at its largest (heating, lamps, occupants, "
         f"sun at {PEAK_IRRADIANCE_W_M2:g} W/m2), faster than any building's ({MAX_RATE_K_S:g} K/s); check the occupants, their heat, "
-        "the convector and the CCA circuit"
+        "the schedule's presence shares, the convector and the CCA circuit"
         for field, (name, rate) in fastest.items()
     ]
     if problems:
