@@ -10,7 +10,9 @@ in a January week in Chicago, run by:
   nothing of dmpc's is applied);
 - each of dmpc's four strategies on the example's RC models sized from the IDF (``dmpc run``);
 - ``identified``: distributed MPC on models identified by ``dmpc identify`` from three days of
-  ``dmpc excite`` on the same EnergyPlus building in the week before.
+  ``dmpc excite`` on the same EnergyPlus building in the week before;
+- ``gains`` (with ``--gains``): distributed MPC on the example's models with the IDF's hourly
+  internal gains in their schedule (``small_office_energyplus_gains.toml``).
 
 Every case is judged the same way: discomfort from EnergyPlus's zone air against the IDF's own
 thermostat band, energy from EnergyPlus's meters. Centralized MPC's one NLP takes far longer per
@@ -38,6 +40,7 @@ from dmpc.scenarios.schema import SCENARIO_DIR
 
 OFFICE = SCENARIO_DIR / "examples" / "small_office_energyplus.toml"
 NATIVE = SCENARIO_DIR / "examples" / "small_office_energyplus_native.toml"
+GAINS = SCENARIO_DIR / "examples" / "small_office_energyplus_gains.toml"
 STRATEGIES = ("rule-based", "decentralized", "distributed", "centralized")
 HVAC_METERS = ("Electricity:HVAC", "NaturalGas:HVAC")
 """The meters whose sum is a case's HVAC energy (heat pumps, supplementary gas coils, fans)."""
@@ -116,6 +119,7 @@ def main() -> None:
     parser.add_argument("--centralized-days", type=float, default=None, help="days of the centralized case (default --days)")
     parser.add_argument("--strategies", default=",".join(STRATEGIES), help=f"comma-separated subset of {','.join(STRATEGIES)}")
     parser.add_argument("--no-identified", action="store_true", help="leave out the case on identified models")
+    parser.add_argument("--gains", action="store_true", help="add the case of distributed MPC with the IDF's hourly internal gains in the schedule")
     parser.add_argument("--work", default=None, help="keep the run directories here, and reuse finished ones (default: a temporary directory)")
     parser.add_argument("--smoke", action="store_true", help="four steps: the native control and distributed MPC only")
     parser.add_argument("--out", default=None, help="write the results here (default: benchmarks/results/energyplus_week.json)")
@@ -145,6 +149,9 @@ def main() -> None:
             cases[strategy] = run_case(work / strategy, office_file, strategy, days)
         if not args.no_identified:
             cases["identified"] = run_case(work / "identified-distributed", identified_scenario(work), "distributed", args.days)
+        if args.gains:
+            gains_file = Path(smoke_scenario_file(str(GAINS), work)) if args.smoke else GAINS
+            cases["gains"] = run_case(work / "gains-distributed", gains_file, "distributed", args.days)
         kpis = {name: json.loads((run_dir / "kpis.json").read_text()) for name, run_dir in cases.items()}
         common_steps = min(k["steps"] for k in kpis.values())
         rows = {}
