@@ -16,7 +16,8 @@ A page asks for a generated part with a marker on a line of its own; the hook re
   version, machine and date it was measured on.
 - ``<!-- generated: offset-free-table -->``: benchmarks/results/offset_free.json as the results page's table.
 - ``<!-- generated: fault-table -->``: benchmarks/results/faults.json (benchmarks/faults.py) as the faults page's table.
-- ``<!-- generated: energyplus-table -->``: benchmarks/results/energyplus_week.json as the results page's EnergyPlus table.
+- ``<!-- generated: energyplus-table -->``: benchmarks/results/energyplus_week.json as the results page's EnergyPlus table;
+  ``energyplus-gains-table``: energyplus_week.gains.json, the run with the IDF's hourly gains, the same way.
 - ``<!-- include: PATH -->``: a file of the checkout (its headings one level down).
 
 The render functions import no MkDocs, so tests/test_docs_generated.py can check them without it.
@@ -534,6 +535,7 @@ ENERGYPLUS_CASES = {
     "distributed": "distributed MPC",
     "centralized": "centralized MPC",
     "identified": "distributed MPC, identified models",
+    "gains": "distributed MPC, the IDF's hourly gains",
 }
 
 
@@ -619,6 +621,7 @@ GENERATORS = {
     "offset-free-table": render_offset_free_table,
     "fault-table": render_fault_table,
     "energyplus-table": render_energyplus_table,
+    "energyplus-gains-table": lambda: render_energyplus_table(RESULTS / "energyplus_week.gains.json"),
 }
 
 
