@@ -324,6 +324,31 @@ def test_sync_waits_for_the_measurement_of_its_step(tmp_path, scenario):
     assert "sync" in frames[-1] and frames[-2]["key"] == keys.plant_measurement()
 
 
+def test_a_measurement_that_comes_twice_is_recorded_once(tmp_path, scenario):
+    """A plant come back answers the coordinator's history query with a step whose measurement also
+    came, or is still coming, through the subscription: whichever comes first is recorded, the
+    second is not (the record keeps one measurement a step); both are still handed on."""
+    keys = BusKeys(PREFIX)
+    handed_on = []
+    with zenoh.open(zenoh_config("peer", listen=[free_local_endpoint()], multicast=False)) as session:
+        with Recorder(session, keys, scenario, None, 2, tmp_path, measurement_wait_s=5.0) as recorder:
+            recorder.hand_on((keys.plant_measurement(),), lambda key, message, rejection: handed_on.append(message.step))
+            token = members_of_the_run(session, keys, recorder)
+            session.put(keys.plant_measurement(), measurement(0))  # live first, then fetched
+            recorder.sync(0)
+            recorder.record_message(keys.plant_measurement(), measurement(0))
+            recorder.record_message(keys.plant_measurement(), measurement(1))  # fetched first, then live
+            session.put(keys.plant_measurement(), measurement(1))
+            deadline = time.monotonic() + 5.0
+            while handed_on.count(1) < 1 and time.monotonic() < deadline:
+                time.sleep(0.01)  # the subscriber's callback, on a zenoh thread
+            recorder.sync(1)
+        token.undeclare()
+    record = read_record(tmp_path)
+    assert sorted(m.step for m in record.messages() if m.kind == "plant_measurement") == [0, 1]
+    assert handed_on == [0, 1]  # the subscription's copies; a query's reply is recorded, not handed on
+
+
 def test_a_strangers_rejected_payloads_cost_the_record_a_bounded_number_of_bytes(tmp_path, scenario):
     keys = BusKeys(PREFIX)
     blob = bytes(range(256)) * 400  # 100 kB that is no message

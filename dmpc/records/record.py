@@ -217,6 +217,7 @@ class Recorder:
         self._measured = threading.Condition(self._lock)
         self._measured_steps: set[int] = set()
         self._every_measured_step: set[int] = set()  # never pruned: a measurement fetched later is recorded only if none came live
+        self._recorded_measurements: set[tuple[int, str]] = set()  # (step, plant incarnation) of every measurement written
         self._rejected_frames = 0  # rejected payloads recorded since the last sync marker
         self._rejected_uncounted: dict[str, int] = {}  # reason -> count beyond REJECTED_FRAMES_PER_STEP, since the last sync
         self._rejected_uncounted_bytes = 0
@@ -327,8 +328,12 @@ class Recorder:
                 message = None
             elif message is None:
                 self._write_unaccepted(key, payload, rejection)
+            elif message.kind == "plant_measurement" and (message.step, message.incarnation) in self._recorded_measurements:
+                pass  # the same step's measurement twice, from the subscription and a history reply (a plant come back): one frame
             else:
                 self._write({**self._stamp(), "key": key, "sender": message.sender, "payload": payload})
+                if message.kind == "plant_measurement":
+                    self._recorded_measurements.add((message.step, message.incarnation))
             if message is not None and message.kind == "plant_measurement":
                 self._measured_steps.add(message.step)
                 self._every_measured_step.add(message.step)
