@@ -140,9 +140,12 @@ def main() -> None:
         work = Path(args.work or scratch).resolve()
         work.mkdir(parents=True, exist_ok=True)
         print(f"code {version}; {args.days:g} days (centralized {centralized_days:g}); work in {work}", flush=True)
-        office_file, native_file = OFFICE, NATIVE
-        if args.smoke:  # an 8-step horizon
-            office_file, native_file = (Path(smoke_scenario_file(str(f), work)) for f in (OFFICE, NATIVE))
+
+        def for_run(path: Path) -> Path:
+            """The scenario file a case runs: ``path``, or a copy with an 8-step horizon for a smoke run."""
+            return Path(smoke_scenario_file(str(path), work)) if args.smoke else path
+
+        office_file, native_file = for_run(OFFICE), for_run(NATIVE)
         cases = {"native": run_case(work / "native", native_file, "rule-based", args.days)}
         for strategy in strategies:
             days = centralized_days if strategy == "centralized" else args.days
@@ -150,8 +153,7 @@ def main() -> None:
         if not args.no_identified:
             cases["identified"] = run_case(work / "identified-distributed", identified_scenario(work), "distributed", args.days)
         if args.gains:
-            gains_file = Path(smoke_scenario_file(str(GAINS), work)) if args.smoke else GAINS
-            cases["gains"] = run_case(work / "gains-distributed", gains_file, "distributed", args.days)
+            cases["gains"] = run_case(work / "gains-distributed", for_run(GAINS), "distributed", args.days)
         kpis = {name: json.loads((run_dir / "kpis.json").read_text()) for name, run_dir in cases.items()}
         common_steps = min(k["steps"] for k in kpis.values())
         rows = {}

@@ -186,19 +186,20 @@ def transpose_to_facades(
 
 def office_hours_fraction(scenario: Scenario, steps: int) -> np.ndarray:
     """(steps,) fraction of each sampling interval inside office hours of a working day, -."""
-    office = [(begin_h, end_h, 1.0) for begin_h, end_h in merged_periods(scenario.schedule.office_hours)]
-    return daily_profile_means(scenario, steps, office, [])
+    return daily_profile_means(scenario, steps, _office_hours_profile(scenario), [])
 
 
 def presence_fraction(scenario: Scenario, steps: int) -> np.ndarray:
     """(steps,) mean share of each room's occupants present over each sampling interval, -: the
     schedule's ``presence`` profiles, or all of them in office hours."""
     schedule = scenario.schedule
-    if schedule.presence is None:
-        working = [(begin_h, end_h, 1.0) for begin_h, end_h in merged_periods(schedule.office_hours)]
-    else:
-        working = sorted(schedule.presence)
+    working = _office_hours_profile(scenario) if schedule.presence is None else sorted(schedule.presence)
     return daily_profile_means(scenario, steps, working, sorted(schedule.presence_other_days))
+
+
+def _office_hours_profile(scenario: Scenario) -> list[tuple[float, float, float]]:
+    """Office hours as a profile of share 1 (periods merged: an hour in two of them counts once)."""
+    return [(begin_h, end_h, 1.0) for begin_h, end_h in merged_periods(scenario.schedule.office_hours)]
 
 
 def daily_profile_means(

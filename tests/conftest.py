@@ -30,15 +30,15 @@ def pytest_collection_modifyitems(config, items):
     such as a recorded run, are then built once); the in-process tests and the light process modules
     (LIGHT_PROCESS_MODULES) share out over the other worker."""
     with_processes = {item.module.__name__ for item in items if any(item.get_closest_marker(m) for m in PROCESS_MARKERS)}
-    in_process_group = set()
+    process_group = set()
     for item in items:
         if item.module.__name__ in LIGHT_PROCESS_MODULES:
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))  # its module fixtures built once
         elif item.module.__name__ in with_processes:
             item.add_marker(pytest.mark.xdist_group("processes"))
-            in_process_group.add(item.nodeid)
+            process_group.add(item.nodeid)
     # the process group is the longest single unit of work: first, so that its worker starts on it at once
-    items.sort(key=lambda item: item.nodeid not in in_process_group)
+    items.sort(key=lambda item: item.nodeid not in process_group)
 
 
 @pytest.fixture(scope="module")

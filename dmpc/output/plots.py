@@ -104,8 +104,8 @@ class _RunSeries:
 
 MARGINS_IN = {"left": 0.85, "right": 0.85, "bottom": 0.5, "top": 0.8, "row_gap": 0.3, "col_gap": 0.85}
 """Fixed margins and gaps around the axes, inches: room for tick labels, axis labels (a twin axis's on
-the right) and the title. A layout engine would find them per figure at about half of the drawing's
-time; every figure here has the same furniture."""
+the right) and the title. A layout engine would work them out again for every figure, which is
+slow, and every figure here has the same furniture."""
 
 
 def _new_figure(rows: int, cols: int = 1, width: float = 11.0, row_height: float = 2.6) -> tuple[Figure, np.ndarray]:

@@ -216,8 +216,9 @@ class Recorder:
         self._lock = threading.Lock()
         self._measured = threading.Condition(self._lock)
         self._measured_steps: set[int] = set()
-        self._every_measured_step: set[int] = set()  # never pruned: a measurement fetched later is recorded only if none came live
-        self._recorded_measurements: set[tuple[int, str]] = set()  # (step, plant incarnation) of every measurement written
+        # step -> the plant incarnations whose measurement of it is recorded; never pruned: a measurement
+        # fetched later is recorded only if none came live, and each once
+        self._recorded_measurements: dict[int, set[str]] = {}
         self._rejected_frames = 0  # rejected payloads recorded since the last sync marker
         self._rejected_uncounted: dict[str, int] = {}  # reason -> count beyond REJECTED_FRAMES_PER_STEP, since the last sync
         self._rejected_uncounted_bytes = 0
@@ -328,15 +329,14 @@ class Recorder:
                 message = None
             elif message is None:
                 self._write_unaccepted(key, payload, rejection)
-            elif message.kind == "plant_measurement" and (message.step, message.incarnation) in self._recorded_measurements:
+            elif message.kind == "plant_measurement" and message.incarnation in self._recorded_measurements.get(message.step, ()):
                 pass  # the same step's measurement twice, from the subscription and a history reply (a plant come back): one frame
             else:
                 self._write({**self._stamp(), "key": key, "sender": message.sender, "payload": payload})
                 if message.kind == "plant_measurement":
-                    self._recorded_measurements.add((message.step, message.incarnation))
+                    self._recorded_measurements.setdefault(message.step, set()).add(message.incarnation)
             if message is not None and message.kind == "plant_measurement":
                 self._measured_steps.add(message.step)
-                self._every_measured_step.add(message.step)
                 self._measured.notify_all()
         if key_expr is not None and any(pattern.includes(key_expr) for pattern in self._handed_on):
             self._take(key, message, rejection)
@@ -345,7 +345,7 @@ class Recorder:
         """A plant measurement fetched from the plant's history: recorded unless step ``step``'s came
         through the subscription meanwhile (the plant steps on while a coordinator resumes); whether it was."""
         with self._lock:
-            if step in self._every_measured_step:
+            if step in self._recorded_measurements:
                 return False
         self.record_message(key, payload)
         return True
